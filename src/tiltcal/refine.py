@@ -1,0 +1,223 @@
+"""Nonlinear refinement (SPEC.md section 5): Levenberg-Marquardt with the analytic Jacobian.
+
+The parameter vector is ``[intrinsics (7, INTRINSIC_NAMES order) | pose of view 0 (rvec, tvec) |
+pose of view 1 | ...]``; every view shares the intrinsics. The normal matrix ``J^T J`` is built
+view by view (each view touches only the intrinsics and its own pose), so memory grows with the
+number of points only through the residual and the per-point Jacobian.
+
+The covariance of the free parameters is ``s^2 (J^T J)^-1`` with ``s^2 = |r|^2 / (2N - p)``;
+:func:`cramer_rao` evaluates the same ``(J^T J)^-1`` at given (true) parameters with a known noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import INTRINSIC_NAMES, Intrinsics, Pose, project_lens_jacobian
+from .rotations import rodrigues, rodrigues_jacobian
+
+__all__ = ["Refinement", "refine", "normal_equations", "cramer_rao", "levenberg_marquardt", "N_INTRINSICS"]
+
+N_INTRINSICS = len(INTRINSIC_NAMES)
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """Result of :func:`refine`.
+
+    ``covariance`` is over the full parameter vector; rows and columns of fixed parameters are 0.
+    """
+
+    intrinsics: Intrinsics
+    poses: tuple[Pose, ...]
+    residuals_px: np.ndarray  # (N, 2), measured - projected, in the caller's point order
+    rms_px: float
+    view_rms_px: np.ndarray
+    covariance: np.ndarray
+    free: np.ndarray
+    iterations: int
+    converged: bool
+
+    @property
+    def intrinsic_sigma(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.covariance)[:N_INTRINSICS])
+
+
+def _unpack(x, pixel_size_mm, n_views):
+    intr = Intrinsics.from_vector(x[:N_INTRINSICS], pixel_size_mm)
+    poses = x[N_INTRINSICS:].reshape(n_views, 6)
+    return intr, poses
+
+
+def normal_equations(x, points_w, pixels, view, segments, pixel_size_mm, jacobian=True):
+    """Residual ``r = pixels - projection`` (N, 2), and ``J^T J``, ``J^T r`` of the projection.
+
+    ``segments`` are the ``(start, stop)`` rows of each view in the (view-sorted) arrays.
+    """
+    n_views = len(segments)
+    intr, poses = _unpack(x, pixel_size_mm, n_views)
+    rots = np.stack([rodrigues(p[:3]) for p in poses])
+    p_lens = np.einsum("nij,nj->ni", rots[view], points_w) + poses[view, 3:]
+    pix, d_int, d_pts = project_lens_jacobian(intr, p_lens, jacobian)
+    r = pixels - pix
+    if not jacobian:
+        return r, None, None
+    npar = N_INTRINSICS + 6 * n_views
+    jtj = np.zeros((npar, npar))
+    jtr = np.zeros(npar)
+    for v, (a, b) in enumerate(segments):
+        drot = rodrigues_jacobian(poses[v, :3])
+        dp = d_pts[a:b]
+        jv = np.empty((b - a, 2, N_INTRINSICS + 6))
+        jv[:, :, :N_INTRINSICS] = d_int[a:b]
+        for k in range(3):  # d P_l / d rvec_k = (dS/dv_k) P_w
+            jv[:, :, N_INTRINSICS + k] = np.einsum("nij,nj->ni", dp, points_w[a:b] @ drot[k].T)
+        jv[:, :, N_INTRINSICS + 3 :] = dp
+        jv = jv.reshape(-1, N_INTRINSICS + 6)
+        rv = r[a:b].reshape(-1)
+        idx = np.r_[0:N_INTRINSICS, N_INTRINSICS + 6 * v : N_INTRINSICS + 6 * v + 6]
+        jtj[np.ix_(idx, idx)] += jv.T @ jv
+        jtr[idx] += jv.T @ rv
+    return r, jtj, jtr
+
+
+def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-10, xtol=1e-10):
+    """Minimise ``|r(x)|^2`` over ``x[free]`` with Marquardt's diagonal damping.
+
+    ``evaluate(x, jacobian)`` returns ``(r, JtJ, Jtr)`` where ``J = dr/dx`` of the model
+    *prediction* (so the Gauss-Newton step is ``+(JtJ)^-1 Jtr`` for ``r = data - prediction``).
+    Returns ``(x, JtJ, r, iterations, converged)``.
+    """
+    x = np.array(x0, float)
+    idx = np.flatnonzero(free)
+    r, jtj, jtr = evaluate(x, True)
+    cost = float(np.sum(r**2))
+    mu = 1e-3
+    converged = False
+    it = 0
+    for it in range(1, max_iterations + 1):
+        a = jtj[np.ix_(idx, idx)]
+        g = jtr[idx]
+        d = np.diag(a).copy()
+        d[d <= 0] = 1.0
+        improved = False
+        for _ in range(30):
+            try:
+                step = np.linalg.solve(a + mu * np.diag(d), g)
+            except np.linalg.LinAlgError:
+                mu *= 10.0
+                continue
+            x_new = x.copy()
+            x_new[idx] += step
+            r_new, _, _ = evaluate(x_new, False)
+            cost_new = float(np.sum(r_new**2)) if np.all(np.isfinite(r_new)) else np.inf
+            if cost_new <= cost:
+                improved = True
+                break
+            mu *= 10.0
+        if not improved:
+            converged = True  # no descent direction left at machine precision
+            break
+        small_step = np.all(np.abs(step) <= xtol * (np.abs(x[idx]) + xtol))
+        small_cost = cost - cost_new <= ftol * max(cost, 1e-300)
+        x = x_new
+        r, jtj, jtr = evaluate(x, True)
+        cost = float(np.sum(r**2))
+        mu = max(mu / 10.0, 1e-12)
+        if small_step or small_cost:
+            converged = True
+            break
+    return x, jtj, r, it, converged
+
+
+def _sorted_views(view):
+    order = np.argsort(view, kind="stable")
+    v_sorted = view[order]
+    starts = np.flatnonzero(np.r_[True, v_sorted[1:] != v_sorted[:-1]])
+    stops = np.r_[starts[1:], len(v_sorted)]
+    return order, np.repeat(np.arange(len(starts)), stops - starts), list(zip(starts, stops))
+
+
+def refine(
+    points_w: np.ndarray,
+    pixels: np.ndarray,
+    view: np.ndarray,
+    intrinsics: Intrinsics,
+    poses: tuple[Pose, ...] | list[Pose],
+    free_intrinsics: tuple[bool, ...] | np.ndarray = (True,) * 7,
+    free_poses: np.ndarray | None = None,
+    max_iterations: int = 100,
+) -> Refinement:
+    """Refine intrinsics and poses by minimising the pixel reprojection error.
+
+    Parameters
+    ----------
+    view : (N,) int array
+        Index ``0..V-1`` of each point's pose in ``poses``.
+    free_intrinsics : 7 bools
+        Which of ``INTRINSIC_NAMES`` are estimated (RAC fixes ``rho, sigma`` at their value).
+    free_poses : (V, 6) bool array, optional
+        Which pose parameters are estimated (default: all).
+    """
+    pw = np.asarray(points_w, float)
+    pix = np.asarray(pixels, float)
+    order, vs, segments = _sorted_views(np.asarray(view))
+    if len(segments) != len(poses):
+        raise ValueError("every pose must have points")
+    pw_s, pix_s = pw[order], pix[order]
+    n_views = len(poses)
+    x0 = np.concatenate([intrinsics.vector()] + [p.vector() for p in poses])
+    free = np.concatenate(
+        [np.asarray(free_intrinsics, bool), np.ones(6 * n_views, bool) if free_poses is None else np.asarray(free_poses, bool).ravel()]
+    )
+    size = intrinsics.pixel_size_mm
+
+    def evaluate(x, jac):
+        return normal_equations(x, pw_s, pix_s, vs, segments, size, jac)
+
+    x, jtj, r, it, ok = levenberg_marquardt(evaluate, x0, free, max_iterations)
+    idx = np.flatnonzero(free)
+    dof = max(r.size - idx.size, 1)
+    s2 = float(np.sum(r**2)) / dof
+    cov = np.zeros((x.size, x.size))
+    a = jtj[np.ix_(idx, idx)]
+    cov[np.ix_(idx, idx)] = s2 * _inverse(a)
+    intr, pose_arr = _unpack(x, size, n_views)
+    res = np.empty_like(r)
+    res[order] = r
+    sq = np.sum(r**2, axis=1)
+    view_rms = np.array([np.sqrt(sq[a:b].mean()) for a, b in segments])
+    return Refinement(
+        intr,
+        tuple(Pose.from_arrays(p[:3], p[3:]) for p in pose_arr),
+        res,
+        float(np.sqrt(sq.mean())),
+        view_rms,
+        cov,
+        free,
+        it,
+        ok,
+    )
+
+
+def _inverse(a: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric positive (semi-)definite matrix, scaled for conditioning."""
+    d = np.sqrt(np.maximum(np.diag(a), 1e-300))
+    return np.linalg.pinv(a / np.outer(d, d), rcond=1e-15, hermitian=True) / np.outer(d, d)
+
+
+def cramer_rao(
+    points_w, view, intrinsics: Intrinsics, poses, noise_px: float, free_intrinsics=(True,) * 7
+) -> np.ndarray:
+    """Cramér-Rao covariance ``noise^2 (J^T J)^-1`` of the free parameters at the given truth."""
+    pw = np.asarray(points_w, float)
+    order, vs, segments = _sorted_views(np.asarray(view))
+    x = np.concatenate([intrinsics.vector()] + [p.vector() for p in poses])
+    _, jtj, _ = normal_equations(x, pw[order], np.zeros((len(pw), 2)), vs, segments, intrinsics.pixel_size_mm)
+    free = np.concatenate([np.asarray(free_intrinsics, bool), np.ones(6 * len(poses), bool)])
+    idx = np.flatnonzero(free)
+    cov = np.zeros_like(jtj)
+    cov[np.ix_(idx, idx)] = noise_px**2 * _inverse(jtj[np.ix_(idx, idx)])
+    return cov

@@ -1,0 +1,151 @@
+"""Rotations: elementary axes, the sensor tilt, Rodrigues vectors and Euler angles.
+
+Conventions are those of SPEC.md section 2:
+
+* ``Rx(a) = [[1,0,0],[0,cos a,-sin a],[0,sin a,cos a]]``,
+  ``Ry(a) = [[cos a,0,sin a],[0,1,0],[-sin a,0,cos a]]``, ``Rz`` likewise.
+* Sensor tilt ``R(rho, sigma) = Ry(sigma) @ Rx(rho)`` (paper Eq. 1).
+* Extrinsic Euler angles ``S = Rz(psi) @ Ry(phi) @ Rx(theta)``.
+* Poses are stored and optimised as Rodrigues vectors (axis times angle, radians).
+
+All angles are in radians unless a name ends in ``_deg``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "rot_x",
+    "rot_y",
+    "rot_z",
+    "tilt_matrix",
+    "tilt_matrix_derivatives",
+    "skew",
+    "rodrigues",
+    "rodrigues_jacobian",
+    "matrix_to_rodrigues",
+    "euler_to_matrix",
+    "matrix_to_euler",
+    "nearest_rotation",
+]
+
+
+def rot_x(a: float) -> np.ndarray:
+    """Rotation about x by ``a`` radians."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    """Rotation about y by ``a`` radians."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    """Rotation about z by ``a`` radians."""
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def tilt_matrix(rho: float, sigma: float) -> np.ndarray:
+    """Sensor tilt ``R = Ry(sigma) @ Rx(rho)`` (paper Eq. 1), radians."""
+    return rot_y(sigma) @ rot_x(rho)
+
+
+def tilt_matrix_derivatives(rho: float, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(dR/drho, dR/dsigma)`` of :func:`tilt_matrix`."""
+    cr, sr = np.cos(rho), np.sin(rho)
+    cs, ss = np.cos(sigma), np.sin(sigma)
+    drx = np.array([[0.0, 0.0, 0.0], [0.0, -sr, -cr], [0.0, cr, -sr]])
+    dry = np.array([[-ss, 0.0, cs], [0.0, 0.0, 0.0], [-cs, 0.0, -ss]])
+    return rot_y(sigma) @ drx, dry @ rot_x(rho)
+
+
+def skew(w) -> np.ndarray:
+    """Cross-product matrix ``[w]_x`` so that ``skew(w) @ p == cross(w, p)``."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def rodrigues(rvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a Rodrigues vector (axis * angle, radians)."""
+    x, y, z = (float(t) for t in np.asarray(rvec, dtype=float).reshape(3))
+    theta2 = x * x + y * y + z * z
+    k = skew((x, y, z))
+    if theta2 < 1e-24:
+        return np.eye(3) + k
+    theta = math.sqrt(theta2)
+    return np.eye(3) + (math.sin(theta) / theta) * k + ((1.0 - math.cos(theta)) / theta2) * (k @ k)
+
+
+def rodrigues_jacobian(rvec: np.ndarray) -> np.ndarray:
+    """Derivatives ``dR/dv_i`` of :func:`rodrigues`, shape ``(3, 3, 3)`` indexed ``[i]``.
+
+    Closed form of Gallego & Yezzi (2015), ``dR/dv_i = (v_i [v]x + [v x (I - R) e_i]x) R / |v|^2``,
+    with its first-order limit ``[e_i]x + ([e_i]x [v]x + [v]x [e_i]x) / 2`` near the identity.
+    """
+    v = np.asarray(rvec, dtype=float).reshape(3)
+    theta2 = float(v @ v)
+    kv = skew(v)
+    out = np.empty((3, 3, 3))
+    if theta2 < 1e-16:
+        for i in range(3):
+            ki = skew(np.eye(3)[i])
+            out[i] = ki + 0.5 * (ki @ kv + kv @ ki)
+        return out
+    r = rodrigues(v)
+    # column i of (I - R) crossed with v: kv @ (I - R) gives v x (I - R) e_i as its columns
+    c = kv @ (np.eye(3) - r)
+    for i in range(3):
+        out[i] = (v[i] * kv + skew(c[:, i])) @ r / theta2
+    return out
+
+
+def matrix_to_rodrigues(r: np.ndarray) -> np.ndarray:
+    """Rodrigues vector of a rotation matrix (via the quaternion, stable near 0 and pi)."""
+    r = np.asarray(r, dtype=float)
+    tr = np.trace(r)
+    # Shepperd's method: pick the largest of the four quaternion magnitudes.
+    cand = np.array([tr, r[0, 0], r[1, 1], r[2, 2]])
+    i = int(np.argmax(cand))
+    if i == 0:
+        w = 0.5 * np.sqrt(1.0 + tr)
+        q = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / (4.0 * w)
+    else:
+        a = i - 1
+        b, c = (a + 1) % 3, (a + 2) % 3
+        qa = 0.5 * np.sqrt(max(1.0 + 2.0 * r[a, a] - tr, 0.0))
+        w = (r[c, b] - r[b, c]) / (4.0 * qa)
+        q = np.empty(3)
+        q[a] = qa
+        q[b] = (r[b, a] + r[a, b]) / (4.0 * qa)
+        q[c] = (r[c, a] + r[a, c]) / (4.0 * qa)
+    if w < 0:
+        w, q = -w, -q
+    s = float(np.linalg.norm(q))
+    if s < 1e-15:
+        return 2.0 * q
+    return 2.0 * np.arctan2(s, w) * q / s
+
+
+def euler_to_matrix(theta: float, phi: float, psi: float) -> np.ndarray:
+    """``S = Rz(psi) @ Ry(phi) @ Rx(theta)`` (SPEC.md section 2), radians."""
+    return rot_z(psi) @ rot_y(phi) @ rot_x(theta)
+
+
+def matrix_to_euler(s: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`euler_to_matrix`: ``(theta, phi, psi)`` in radians."""
+    phi = -np.arcsin(np.clip(s[2, 0], -1.0, 1.0))
+    theta = np.arctan2(s[2, 1], s[2, 2])
+    psi = np.arctan2(s[1, 0], s[0, 0])
+    return np.array([theta, phi, psi])
+
+
+def nearest_rotation(m: np.ndarray) -> np.ndarray:
+    """The rotation matrix closest to ``m`` in the Frobenius norm (SVD projection)."""
+    u, _, vt = np.linalg.svd(m)
+    d = np.sign(np.linalg.det(u @ vt))
+    return u @ np.diag([1.0, 1.0, d]) @ vt
