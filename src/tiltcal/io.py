@@ -81,7 +81,7 @@ def read_points_csv(path: str | os.PathLike) -> PointSet:
     arr = np.array(values, float)
     if np.all(arr == arr[0]):
         raise InputError(f"{p}: all points are identical")
-    return PointSet(tuple(labels), np.array(view_idx, int), arr[:, :3], arr[:, 3:])
+    return PointSet(tuple(labels), np.array(view_idx, int), np.ascontiguousarray(arr[:, :3]), np.ascontiguousarray(arr[:, 3:]))
 
 
 def _is_float(s: str) -> bool:

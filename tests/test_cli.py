@@ -1,0 +1,134 @@
+"""The command line end to end, and its answers to bad input."""
+
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from tiltcal.cli import main
+from tiltcal.io import read_points_csv, write_points_csv
+from tiltcal.simulate import paper_dataset
+
+
+@pytest.fixture(scope="module")
+def points_csv(tmp_path_factory):
+    data = paper_dataset(noise_px=0.1, seed=4)
+    path = tmp_path_factory.mktemp("cli") / "points.csv"
+    write_points_csv(path, ["near"], data.view, data.points_w, data.pixels)
+    return path, data
+
+
+def test_calibrate_end_to_end_and_opencv_block(points_csv, tmp_path, capsys):
+    path, data = points_csv
+    out = tmp_path / "cam.json"
+    rc = main(["calibrate", str(path), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "-o", str(out)])
+    assert rc == 0
+    stdout = capsys.readouterr().out
+    assert "focal length" in stdout and "rms" in stdout
+    doc = json.loads(out.read_text())
+    for key in ["method", "image_size", "pixel_size_mm", "focal_length_mm", "center_of_distortion_px", "radial_mm",
+                "tilt_deg", "rms_px", "views", "opencv", "analytic", "uncertainty"]:
+        assert key in doc, key
+    assert doc["method"] == "grac" and doc["views"][0]["id"] == "near"
+    assert abs(doc["tilt_deg"]["sigma"] - 4.0) < 3 * doc["uncertainty"]["tilt_deg"]["sigma"] + 1e-9
+    # OpenCV reproduces the reported RMS with its own projection
+    k = np.array(doc["opencv"]["camera_matrix"])
+    d = np.array(doc["opencv"]["dist_coeffs"])
+    assert d.size == 14
+    v = doc["views"][0]
+    pts = read_points_csv(path)  # the values the calibration saw
+    proj, _ = cv2.projectPoints(pts.points_w, np.array(v["rvec"]), np.array(v["tvec_mm"]), k, d)
+    rms = np.sqrt(np.mean(np.sum((proj[:, 0] - pts.pixels) ** 2, axis=1)))
+    assert abs(rms - doc["rms_px"]) < 1e-9
+    assert abs(rms - v["rms_px"]) < 1e-9
+
+
+def test_rac_method_and_subprocess_entry_point(points_csv, tmp_path):
+    path, _ = points_csv
+    out = tmp_path / "rac.json"
+    proc = subprocess.run([sys.executable, "-m", "tiltcal.cli", "calibrate", str(path), "--pixel-size", "0.01", "0.01",
+                           "--image-size", "640", "480", "--method", "rac", "--output", str(out)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc["method"] == "rac" and doc["tilt_deg"] == {"rho": 0.0, "sigma": 0.0}
+
+
+def _good_rows(n=40):
+    data = paper_dataset(noise_px=0.1, seed=1)
+    lines = ["view,X,Y,Z,u,v"]
+    for pw, px in zip(data.points_w[:n], data.pixels[:n]):
+        lines.append(f"a,{pw[0]},{pw[1]},{pw[2]},{px[0]},{px[1]}")
+    return lines
+
+
+BAD_CSV = {
+    "empty": "",
+    "header only": "view,X,Y,Z,u,v\n",
+    "wrong columns": "view,X,Y,Z,x,y\na,1,2,3,4,5\n",
+    "nan": "\n".join(_good_rows()[:5] + ["a,1,2,nan,4,5"]) + "\n",
+    "inf": "\n".join(_good_rows()[:5] + ["a,1,2,3,inf,5"]) + "\n",
+    "text in a number": "\n".join(_good_rows()[:5] + ["a,1,two,3,4,5"]) + "\n",
+    "short row": "\n".join(_good_rows()[:5] + ["a,1,2,3,4"]) + "\n",
+    "identical points": "view,X,Y,Z,u,v\n" + "a,1,2,3,4,5\n" * 50,
+    "too few points": "\n".join(_good_rows(6)) + "\n",
+    "coplanar view": "\n".join(["view,X,Y,Z,u,v"] + [f"a,{i % 7},{i // 7},0,{10 + 3 * (i % 7) + 0.01 * i},{20 + 4 * (i // 7)}"
+                                                      for i in range(49)]) + "\n",
+    "binary": "\x00\x01\x02\xff",
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CSV))
+def test_bad_csv_one_line_exit_2_no_output(case, tmp_path):
+    path = tmp_path / "bad.csv"
+    path.write_bytes(BAD_CSV[case].encode("latin-1"))
+    out = tmp_path / "out.json"
+    proc = subprocess.run([sys.executable, "-m", "tiltcal.cli", "calibrate", str(path), "--pixel-size", "0.01",
+                           "0.01", "--image-size", "640", "480", "-o", str(out)], capture_output=True, text=True)
+    assert proc.returncode == 2, (case, proc.stdout, proc.stderr)
+    assert proc.stderr.startswith("tiltcal: error: ") and proc.stderr.count("\n") == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not out.exists() and list(tmp_path.iterdir()) == [path]
+
+
+@pytest.mark.parametrize("args", [
+    ["--pixel-size", "0", "0.01", "--image-size", "640", "480"],
+    ["--pixel-size", "-1", "0.01", "--image-size", "640", "480"],
+    ["--pixel-size", "0.01", "0.01", "--image-size", "0", "480"],
+    ["--pixel-size", "0.01", "abc", "--image-size", "640", "480"],
+    ["--pixel-size", "0.01", "0.01"],
+])
+def test_bad_arguments(points_csv, args, capsys):
+    path, _ = points_csv
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", str(path), *args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tiltcal: error: ") and err.count("\n") == 1
+
+
+def test_missing_file(tmp_path, capsys):
+    assert main(["calibrate", str(tmp_path / "nope.csv"), "--pixel-size", "0.01", "0.01",
+                 "--image-size", "640", "480"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot read" in err and err.count("\n") == 1
+
+
+def test_demo_runs_and_shows_both_methods(capsys):
+    assert main(["demo"]) == 0
+    out = capsys.readouterr().out
+    assert "grac refined" in out and "rac refined" in out and "truth" in out
+
+
+def test_simulate_writes_a_csv_that_calibrates(tmp_path, capsys):
+    csv_path, truth = tmp_path / "sim.csv", tmp_path / "truth.json"
+    assert main(["simulate", "-o", str(csv_path), "--truth", str(truth), "--views", "3", "--corners", "9",
+                 "--tilt", "2", "-3", "--noise", "0.05"]) == 0
+    assert main(["calibrate", str(csv_path), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480",
+                 "-o", str(tmp_path / "c.json")]) == 0
+    doc, t = json.loads((tmp_path / "c.json").read_text()), json.loads(truth.read_text())
+    assert abs(doc["tilt_deg"]["rho"] - t["tilt_deg"]["rho"]) < 4 * doc["uncertainty"]["tilt_deg"]["rho"]
+    assert abs(doc["tilt_deg"]["sigma"] - t["tilt_deg"]["sigma"]) < 4 * doc["uncertainty"]["tilt_deg"]["sigma"]
