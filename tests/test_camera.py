@@ -22,9 +22,15 @@ def _random_case(rng, strong=True):
     # strong distortion: up to ~15 % at the image corner
     k1 = rng.uniform(-1, 1) * (6e-3 if strong else 1e-3)
     k2 = rng.uniform(-1, 1) * (4e-5 if strong else 1e-6)
-    intr = Intrinsics(lam, tuple(rng.uniform([250, 180], [390, 300])), k1, k2,
-                      np.radians(rng.uniform(-15, 15)), np.radians(rng.uniform(-15, 15)),
-                      tuple(rng.uniform(0.004, 0.012, 2)))
+    intr = Intrinsics(
+        lam,
+        tuple(rng.uniform([250, 180], [390, 300])),
+        k1,
+        k2,
+        np.radians(rng.uniform(-15, 15)),
+        np.radians(rng.uniform(-15, 15)),
+        tuple(rng.uniform(0.004, 0.012, 2)),
+    )
     pose = Pose.from_arrays(rng.normal(size=3) * 0.5, [rng.normal() * 20, rng.normal() * 20, rng.uniform(150, 300)])
     pw = rng.uniform(-60, 60, size=(200, 3))
     return intr, pose, pw
@@ -84,15 +90,19 @@ def test_jacobians_match_central_differences(seed):
         a, b = v.copy(), v.copy()
         a[k] += h
         b[k] -= h
-        fd = (project(Intrinsics.from_vector(a, intr.pixel_size_mm), pose, pw)
-              - project(Intrinsics.from_vector(b, intr.pixel_size_mm), pose, pw)) / (2 * h)
+        fd = (
+            project(Intrinsics.from_vector(a, intr.pixel_size_mm), pose, pw)
+            - project(Intrinsics.from_vector(b, intr.pixel_size_mm), pose, pw)
+        ) / (2 * h)
         assert np.abs(fd - d_int[:, :, k]).max() <= 1e-6 * np.abs(d_int[:, :, k]).max() + 1e-9, k
     pv = pose.vector()
     for k in range(6):
         a, b = pv.copy(), pv.copy()
         a[k] += 1e-6
         b[k] -= 1e-6
-        fd = (project(intr, Pose.from_arrays(a[:3], a[3:]), pw) - project(intr, Pose.from_arrays(b[:3], b[3:]), pw)) / 2e-6
+        fd = (
+            project(intr, Pose.from_arrays(a[:3], a[3:]), pw) - project(intr, Pose.from_arrays(b[:3], b[3:]), pw)
+        ) / 2e-6
         assert np.abs(fd - d_pose[:, :, k]).max() <= 1e-6 * np.abs(d_pose[:, :, k]).max(), k
 
 

@@ -29,8 +29,20 @@ def test_calibrate_end_to_end_and_opencv_block(points_csv, tmp_path, capsys):
     stdout = capsys.readouterr().out
     assert "focal length" in stdout and "rms" in stdout
     doc = json.loads(out.read_text())
-    for key in ["method", "image_size", "pixel_size_mm", "focal_length_mm", "center_of_distortion_px", "radial_mm",
-                "tilt_deg", "rms_px", "views", "opencv", "analytic", "uncertainty"]:
+    for key in [
+        "method",
+        "image_size",
+        "pixel_size_mm",
+        "focal_length_mm",
+        "center_of_distortion_px",
+        "radial_mm",
+        "tilt_deg",
+        "rms_px",
+        "views",
+        "opencv",
+        "analytic",
+        "uncertainty",
+    ]:
         assert key in doc, key
     assert doc["method"] == "grac" and doc["views"][0]["id"] == "near"
     assert abs(doc["tilt_deg"]["sigma"] - 4.0) < 3 * doc["uncertainty"]["tilt_deg"]["sigma"] + 1e-9
@@ -49,9 +61,27 @@ def test_calibrate_end_to_end_and_opencv_block(points_csv, tmp_path, capsys):
 def test_rac_method_and_subprocess_entry_point(points_csv, tmp_path):
     path, _ = points_csv
     out = tmp_path / "rac.json"
-    proc = subprocess.run([sys.executable, "-m", "tiltcal.cli", "calibrate", str(path), "--pixel-size", "0.01", "0.01",
-                           "--image-size", "640", "480", "--method", "rac", "--output", str(out)],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tiltcal.cli",
+            "calibrate",
+            str(path),
+            "--pixel-size",
+            "0.01",
+            "0.01",
+            "--image-size",
+            "640",
+            "480",
+            "--method",
+            "rac",
+            "--output",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(out.read_text())
     assert doc["method"] == "rac" and doc["tilt_deg"] == {"rho": 0.0, "sigma": 0.0}
@@ -75,8 +105,11 @@ BAD_CSV = {
     "short row": "\n".join(_good_rows()[:5] + ["a,1,2,3,4"]) + "\n",
     "identical points": "view,X,Y,Z,u,v\n" + "a,1,2,3,4,5\n" * 50,
     "too few points": "\n".join(_good_rows(6)) + "\n",
-    "coplanar view": "\n".join(["view,X,Y,Z,u,v"] + [f"a,{i % 7},{i // 7},0,{10 + 3 * (i % 7) + 0.01 * i},{20 + 4 * (i // 7)}"
-                                                      for i in range(49)]) + "\n",
+    "coplanar view": "\n".join(
+        ["view,X,Y,Z,u,v"]
+        + [f"a,{i % 7},{i // 7},0,{10 + 3 * (i % 7) + 0.01 * i},{20 + 4 * (i // 7)}" for i in range(49)]
+    )
+    + "\n",
     "binary": "\x00\x01\x02\xff",
 }
 
@@ -86,21 +119,41 @@ def test_bad_csv_one_line_exit_2_no_output(case, tmp_path):
     path = tmp_path / "bad.csv"
     path.write_bytes(BAD_CSV[case].encode("latin-1"))
     out = tmp_path / "out.json"
-    proc = subprocess.run([sys.executable, "-m", "tiltcal.cli", "calibrate", str(path), "--pixel-size", "0.01",
-                           "0.01", "--image-size", "640", "480", "-o", str(out)], capture_output=True, text=True)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tiltcal.cli",
+            "calibrate",
+            str(path),
+            "--pixel-size",
+            "0.01",
+            "0.01",
+            "--image-size",
+            "640",
+            "480",
+            "-o",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2, (case, proc.stdout, proc.stderr)
     assert proc.stderr.startswith("tiltcal: error: ") and proc.stderr.count("\n") == 1, proc.stderr
     assert "Traceback" not in proc.stderr
     assert not out.exists() and list(tmp_path.iterdir()) == [path]
 
 
-@pytest.mark.parametrize("args", [
-    ["--pixel-size", "0", "0.01", "--image-size", "640", "480"],
-    ["--pixel-size", "-1", "0.01", "--image-size", "640", "480"],
-    ["--pixel-size", "0.01", "0.01", "--image-size", "0", "480"],
-    ["--pixel-size", "0.01", "abc", "--image-size", "640", "480"],
-    ["--pixel-size", "0.01", "0.01"],
-])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--pixel-size", "0", "0.01", "--image-size", "640", "480"],
+        ["--pixel-size", "-1", "0.01", "--image-size", "640", "480"],
+        ["--pixel-size", "0.01", "0.01", "--image-size", "0", "480"],
+        ["--pixel-size", "0.01", "abc", "--image-size", "640", "480"],
+        ["--pixel-size", "0.01", "0.01"],
+    ],
+)
 def test_bad_arguments(points_csv, args, capsys):
     path, _ = points_csv
     with pytest.raises(SystemExit) as exc:
@@ -111,8 +164,10 @@ def test_bad_arguments(points_csv, args, capsys):
 
 
 def test_missing_file(tmp_path, capsys):
-    assert main(["calibrate", str(tmp_path / "nope.csv"), "--pixel-size", "0.01", "0.01",
-                 "--image-size", "640", "480"]) == 2
+    assert (
+        main(["calibrate", str(tmp_path / "nope.csv"), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480"])
+        == 2
+    )
     err = capsys.readouterr().err
     assert "cannot read" in err and err.count("\n") == 1
 
@@ -125,10 +180,44 @@ def test_demo_runs_and_shows_both_methods(capsys):
 
 def test_simulate_writes_a_csv_that_calibrates(tmp_path, capsys):
     csv_path, truth = tmp_path / "sim.csv", tmp_path / "truth.json"
-    assert main(["simulate", "-o", str(csv_path), "--truth", str(truth), "--views", "3", "--corners", "9",
-                 "--tilt", "2", "-3", "--noise", "0.05"]) == 0
-    assert main(["calibrate", str(csv_path), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480",
-                 "-o", str(tmp_path / "c.json")]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "-o",
+                str(csv_path),
+                "--truth",
+                str(truth),
+                "--views",
+                "3",
+                "--corners",
+                "9",
+                "--tilt",
+                "2",
+                "-3",
+                "--noise",
+                "0.05",
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "calibrate",
+                str(csv_path),
+                "--pixel-size",
+                "0.01",
+                "0.01",
+                "--image-size",
+                "640",
+                "480",
+                "-o",
+                str(tmp_path / "c.json"),
+            ]
+        )
+        == 0
+    )
     doc, t = json.loads((tmp_path / "c.json").read_text()), json.loads(truth.read_text())
     assert abs(doc["tilt_deg"]["rho"] - t["tilt_deg"]["rho"]) < 4 * doc["uncertainty"]["tilt_deg"]["rho"]
     assert abs(doc["tilt_deg"]["sigma"] - t["tilt_deg"]["sigma"]) < 4 * doc["uncertainty"]["tilt_deg"]["sigma"]

@@ -4,8 +4,8 @@ import itertools
 
 import numpy as np
 import pytest
-from conftest import random_view
 
+from conftest import random_view
 from tiltcal.calibrate import solve_view
 from tiltcal.camera import Intrinsics, Pose
 from tiltcal.cod import search_cod
@@ -42,10 +42,15 @@ SIGNS = list(itertools.product([1, -1], [1, -1], [1, -1]))
 def test_grac_closed_form_exact_every_sign(seed, s_rho, s_sigma, s_tx):
     rng = np.random.default_rng(1000 + seed)
     base = paper_camera()
-    intr = Intrinsics(rng.uniform(6, 12), (320 + rng.uniform(-15, 15), 240 + rng.uniform(-15, 15)),
-                      rng.uniform(1e-3, 3e-3) * rng.choice([-1, 1]), rng.uniform(5e-6, 2e-5) * rng.choice([-1, 1]),
-                      s_rho * np.radians(rng.uniform(2, 12)), s_sigma * np.radians(rng.uniform(2, 12)),
-                      base.pixel_size_mm)
+    intr = Intrinsics(
+        rng.uniform(6, 12),
+        (320 + rng.uniform(-15, 15), 240 + rng.uniform(-15, 15)),
+        rng.uniform(1e-3, 3e-3) * rng.choice([-1, 1]),
+        rng.uniform(5e-6, 2e-5) * rng.choice([-1, 1]),
+        s_rho * np.radians(rng.uniform(2, 12)),
+        s_sigma * np.radians(rng.uniform(2, 12)),
+        base.pixel_size_mm,
+    )
     intr, pose, pw, pix = random_view(rng, intr)
     pose, pw = _with_tx(pose, pw, s_tx * rng.uniform(20, 80))
     assert np.sign(pose.tvec_mm[0]) == s_tx
@@ -87,13 +92,23 @@ def test_tilt_from_ratios_inverts_eq_27_28(rng):
 @pytest.mark.parametrize("seed", range(5))
 def test_rac_exact_on_frontal_cameras(seed):
     rng = np.random.default_rng(50 + seed)
-    cam = Intrinsics(rng.uniform(6, 12), (320 + rng.uniform(-15, 15), 240 + rng.uniform(-15, 15)),
-                     rng.uniform(1e-3, 3e-3), -rng.uniform(5e-6, 2e-5), 0.0, 0.0, (0.01, 0.01))
+    cam = Intrinsics(
+        rng.uniform(6, 12),
+        (320 + rng.uniform(-15, 15), 240 + rng.uniform(-15, 15)),
+        rng.uniform(1e-3, 3e-3),
+        -rng.uniform(5e-6, 2e-5),
+        0.0,
+        0.0,
+        (0.01, 0.01),
+    )
     intr, pose, pw, pix = random_view(rng, cam)
     sol = solve_view(pw, pix, intr.cod_px, intr.pixel_size_mm, tilted=False)
     assert sol.intrinsics.rho == 0 and sol.intrinsics.sigma == 0
-    for a, b in [(sol.intrinsics.focal_length_mm, intr.focal_length_mm), (sol.intrinsics.k1, intr.k1),
-                 (sol.intrinsics.k2, intr.k2)]:
+    for a, b in [
+        (sol.intrinsics.focal_length_mm, intr.focal_length_mm),
+        (sol.intrinsics.k1, intr.k1),
+        (sol.intrinsics.k2, intr.k2),
+    ]:
         assert abs(a - b) <= 1e-6 * abs(b)
     assert np.abs(sol.poses[0].matrix - pose.matrix).max() < 1e-6
     assert np.allclose(sol.poses[0].tvec_mm, pose.tvec_mm, rtol=1e-6)

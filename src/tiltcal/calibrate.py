@@ -68,9 +68,16 @@ def _small_solve(pw, pix, hyp, max_points: int = 800) -> Refinement:
     pw, pix = pw[::step], pix[::step]
     free_pose = np.zeros((1, 6), bool)
     free_pose[0, 5] = True
-    return refine(pw, pix, np.zeros(len(pw), int), hyp.intrinsics, [hyp.pose],
-                  free_intrinsics=(True, False, False, True, True, False, False), free_poses=free_pose,
-                  max_iterations=15)
+    return refine(
+        pw,
+        pix,
+        np.zeros(len(pw), int),
+        hyp.intrinsics,
+        [hyp.pose],
+        free_intrinsics=(True, False, False, True, True, False, False),
+        free_poses=free_pose,
+        max_iterations=15,
+    )
 
 
 def solve_view(
@@ -150,8 +157,9 @@ def calibrate(
     ref = refine(pw, pix, view, analytic, poses, free_intrinsics=free)
     if not np.isfinite(ref.rms_px):
         raise CalibrationError("the refinement diverged")
-    return Calibration(method, (int(image_size[0]), int(image_size[1])), ref.intrinsics, ref.poses, analytic, ref, cod,
-                       ref.view_rms_px)
+    return Calibration(
+        method, (int(image_size[0]), int(image_size[1])), ref.intrinsics, ref.poses, analytic, ref, cod, ref.view_rms_px
+    )
 
 
 def intrinsic_table(cal: Calibration) -> list[tuple[str, float, float]]:

@@ -70,16 +70,19 @@ class Intrinsics:
 
     def vector(self) -> np.ndarray:
         """The 7 estimated parameters in ``INTRINSIC_NAMES`` order."""
-        return np.array(
-            [self.focal_length_mm, self.cod_px[0], self.cod_px[1], self.k1, self.k2, self.rho, self.sigma]
-        )
+        return np.array([self.focal_length_mm, self.cod_px[0], self.cod_px[1], self.k1, self.k2, self.rho, self.sigma])
 
     @classmethod
     def from_vector(cls, p: np.ndarray, pixel_size_mm: tuple[float, float]) -> Intrinsics:
         """Inverse of :meth:`vector`."""
         p = np.asarray(p, dtype=float)
         return cls(
-            float(p[0]), (float(p[1]), float(p[2])), float(p[3]), float(p[4]), float(p[5]), float(p[6]),
+            float(p[0]),
+            (float(p[1]), float(p[2])),
+            float(p[3]),
+            float(p[4]),
+            float(p[5]),
+            float(p[6]),
             (float(pixel_size_mm[0]), float(pixel_size_mm[1])),
         )
 

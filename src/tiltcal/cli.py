@@ -44,10 +44,12 @@ def _build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("calibrate", help="calibrate from a CSV of 3-D points and pixels")
     c.add_argument("points", help="CSV with the header view,X,Y,Z,u,v (mm, px)")
-    c.add_argument("--pixel-size", nargs=2, type=_positive(float), required=True, metavar=("SX", "SY"),
-                   help="pixel pitch in mm")
-    c.add_argument("--image-size", nargs=2, type=_positive(int), required=True, metavar=("W", "H"),
-                   help="image size in pixels")
+    c.add_argument(
+        "--pixel-size", nargs=2, type=_positive(float), required=True, metavar=("SX", "SY"), help="pixel pitch in mm"
+    )
+    c.add_argument(
+        "--image-size", nargs=2, type=_positive(int), required=True, metavar=("W", "H"), help="image size in pixels"
+    )
     c.add_argument("--method", choices=METHODS, default="grac", help="grac (tilted sensor, default) or rac (frontal)")
     c.add_argument("--cod-method", choices=COD_METHODS, default="residual", help="centre-of-distortion search")
     c.add_argument("--selection", choices=SELECTIONS, default="reprojection", help="gRAC hypothesis selection")
@@ -60,8 +62,12 @@ def _build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="write a simulated points CSV and its truth")
     s.add_argument("--output", "-o", required=True, help="points CSV to write")
     s.add_argument("--truth", help="write the true intrinsics and poses as JSON here")
-    s.add_argument("--views", type=_positive(int), default=1,
-                   help="1: the paper's single 2.5-D view; more: camera placements around a 2.5-D board")
+    s.add_argument(
+        "--views",
+        type=_positive(int),
+        default=1,
+        help="1: the paper's single 2.5-D view; more: camera placements around a 2.5-D board",
+    )
     s.add_argument("--corners", type=_positive(int), default=21, help="board corners per side")
     s.add_argument("--noise", type=float, default=0.1, help="pixel noise, px")
     s.add_argument("--tilt", nargs=2, type=float, metavar=("RHO", "SIGMA"), help="sensor tilt in degrees")
@@ -76,8 +82,16 @@ def _calibrate(args) -> int:
 
     pts = read_points_csv(args.points)
     t0 = time.perf_counter()
-    cal = calibrate(pts.points_w, pts.pixels, pts.view, tuple(args.pixel_size), tuple(args.image_size),
-                    method=args.method, cod_method=args.cod_method, selection=args.selection)
+    cal = calibrate(
+        pts.points_w,
+        pts.pixels,
+        pts.view,
+        tuple(args.pixel_size),
+        tuple(args.image_size),
+        method=args.method,
+        cod_method=args.cod_method,
+        selection=args.selection,
+    )
     elapsed = time.perf_counter() - t0
     counts = np.bincount(pts.view, minlength=len(pts.view_ids))
     doc = calibration_to_dict(cal, pts.view_ids, counts, args.cod_method)
@@ -96,8 +110,10 @@ def _demo(args) -> int:
     from .simulate import paper_dataset
 
     data = paper_dataset(noise_px=args.noise, seed=args.seed)
-    print(f"The paper's camera (SPEC.md section 7): one 2.5-D view, {len(data.pixels)} points, "
-          f"{args.noise} px noise, seed {args.seed}.")
+    print(
+        f"The paper's camera (SPEC.md section 7): one 2.5-D view, {len(data.pixels)} points, "
+        f"{args.noise} px noise, seed {args.seed}."
+    )
     cols = {"truth": intrinsics_dict(data.intrinsics)}
     for method in ("rac", "grac"):
         t0 = time.perf_counter()
@@ -105,12 +121,15 @@ def _demo(args) -> int:
         dt = time.perf_counter() - t0
         doc = calibration_to_dict(cal, ["0"], [len(data.pixels)], "residual")
         cols[f"{method} analytic"] = doc["analytic"]
-        cols[f"{method} refined"] = {k: doc[k] for k in ("focal_length_mm", "center_of_distortion_px", "radial_mm",
-                                                         "tilt_deg", "rms_px")}
+        cols[f"{method} refined"] = {
+            k: doc[k] for k in ("focal_length_mm", "center_of_distortion_px", "radial_mm", "tilt_deg", "rms_px")
+        }
         print(f"  {method}: {dt * 1000:.0f} ms")
     print(format_comparison(cols))
-    print("RAC assumes a frontal sensor: its refined centre of distortion absorbs the 4 degree tilt and its RMS is "
-          "higher; gRAC recovers the tilt and reaches the noise floor (RMS ~ noise * sqrt(2)).")
+    print(
+        "RAC assumes a frontal sensor: its refined centre of distortion absorbs the 4 degree tilt and its RMS is "
+        "higher; gRAC recovers the tilt and reaches the noise floor (RMS ~ noise * sqrt(2))."
+    )
     return 0
 
 
@@ -122,8 +141,15 @@ def _simulate(args) -> int:
 
     cam = paper_camera()
     if args.tilt:
-        cam = Intrinsics(cam.focal_length_mm, cam.cod_px, cam.k1, cam.k2, float(np.radians(args.tilt[0])),
-                         float(np.radians(args.tilt[1])), cam.pixel_size_mm)
+        cam = Intrinsics(
+            cam.focal_length_mm,
+            cam.cod_px,
+            cam.k1,
+            cam.k2,
+            float(np.radians(args.tilt[0])),
+            float(np.radians(args.tilt[1])),
+            cam.pixel_size_mm,
+        )
     if args.views == 1:
         data = paper_dataset(args.noise, args.seed, cam)
     else:
@@ -132,9 +158,14 @@ def _simulate(args) -> int:
     write_points_csv(args.output, ids, data.view, data.points_w, data.pixels)
     if args.truth:
         truth = intrinsics_dict(data.intrinsics)
-        truth.update({"pixel_size_mm": list(cam.pixel_size_mm), "image_size": list(data.image_size),
-                      "noise_px": args.noise,
-                      "views": [{"id": i, "rvec": list(p.rvec), "tvec_mm": list(p.tvec_mm)} for i, p in zip(ids, data.poses)]})
+        truth.update(
+            {
+                "pixel_size_mm": list(cam.pixel_size_mm),
+                "image_size": list(data.image_size),
+                "noise_px": args.noise,
+                "views": [{"id": i, "rvec": list(p.rvec), "tvec_mm": list(p.tvec_mm)} for i, p in zip(ids, data.poses)],
+            }
+        )
         write_json_atomic(args.truth, truth)
     print(f"wrote {args.output}: {len(data.pixels)} points in {len(data.poses)} view(s)")
     return 0

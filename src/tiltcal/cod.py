@@ -159,7 +159,7 @@ def _search_paper(views, sxy, start, half_px, tol_px, rounds):
     path = []
     e_best = np.inf
     it = 0
-    for it in range(1, rounds + 1):
+    for it in range(1, rounds + 1):  # noqa: B007 (the count is returned)
         cand = _grid(centre, half, 7)
         e = paper_score(views, sxy, cand)
         i = int(np.argmin(e))

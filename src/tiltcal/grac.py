@@ -279,12 +279,21 @@ def closed_form(
     for i in order[: int(batch.valid[0].sum())]:
         s, t = frame.pose_to_world(batch.rotation[0, i], batch.t_norm[0, i])
         intr = Intrinsics(
-            float(batch.focal_length_mm[0, i]), (float(cod_px[0]), float(cod_px[1])),
-            float(batch.k[0, i, 0]), float(batch.k[0, i, 1]), float(batch.rho[0, i]), float(batch.sigma[0, i]),
+            float(batch.focal_length_mm[0, i]),
+            (float(cod_px[0]), float(cod_px[1])),
+            float(batch.k[0, i, 0]),
+            float(batch.k[0, i, 1]),
+            float(batch.rho[0, i]),
+            float(batch.sigma[0, i]),
             (float(pixel_size_mm[0]), float(pixel_size_mm[1])),
         )
         out.append(
-            ClosedForm(intr, Pose.from_arrays(matrix_to_rodrigues(s), t), int(batch.valid[0].sum()), float(batch.radial_residual_mm[0, i]))
+            ClosedForm(
+                intr,
+                Pose.from_arrays(matrix_to_rodrigues(s), t),
+                int(batch.valid[0].sum()),
+                float(batch.radial_residual_mm[0, i]),
+            )
         )
     if not out:
         raise ValueError("the closed form found no solution with a positive focal length")

@@ -17,7 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["InputError", "PointSet", "read_points_csv", "write_points_csv", "write_atomic", "write_json_atomic", "COLUMNS"]
+__all__ = [
+    "InputError",
+    "PointSet",
+    "read_points_csv",
+    "write_points_csv",
+    "write_atomic",
+    "write_json_atomic",
+    "COLUMNS",
+]
 
 COLUMNS = ("view", "X", "Y", "Z", "u", "v")
 
@@ -81,7 +89,9 @@ def read_points_csv(path: str | os.PathLike) -> PointSet:
     arr = np.array(values, float)
     if np.all(arr == arr[0]):
         raise InputError(f"{p}: all points are identical")
-    return PointSet(tuple(labels), np.array(view_idx, int), np.ascontiguousarray(arr[:, :3]), np.ascontiguousarray(arr[:, 3:]))
+    return PointSet(
+        tuple(labels), np.array(view_idx, int), np.ascontiguousarray(arr[:, :3]), np.ascontiguousarray(arr[:, 3:])
+    )
 
 
 def _is_float(s: str) -> bool:

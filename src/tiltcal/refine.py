@@ -97,7 +97,7 @@ def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-10, xtol
     mu = 1e-3
     converged = False
     it = 0
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007 (the count is returned)
         a = jtj[np.ix_(idx, idx)]
         g = jtr[idx]
         d = np.diag(a).copy()
@@ -170,7 +170,10 @@ def refine(
     n_views = len(poses)
     x0 = np.concatenate([intrinsics.vector()] + [p.vector() for p in poses])
     free = np.concatenate(
-        [np.asarray(free_intrinsics, bool), np.ones(6 * n_views, bool) if free_poses is None else np.asarray(free_poses, bool).ravel()]
+        [
+            np.asarray(free_intrinsics, bool),
+            np.ones(6 * n_views, bool) if free_poses is None else np.asarray(free_poses, bool).ravel(),
+        ]
     )
     size = intrinsics.pixel_size_mm
 

@@ -60,7 +60,11 @@ def calibration_to_dict(cal: Calibration, view_ids, n_points_per_view, cod_metho
                 "rms_px": float(rms),
             }
         )
-    out = {"method": cal.method, "image_size": list(cal.image_size), "pixel_size_mm": list(cal.intrinsics.pixel_size_mm)}
+    out = {
+        "method": cal.method,
+        "image_size": list(cal.image_size),
+        "pixel_size_mm": list(cal.intrinsics.pixel_size_mm),
+    }
     out.update(intrinsics_dict(cal.intrinsics))
     out.update(
         {
@@ -117,7 +121,8 @@ def format_comparison(columns: dict[str, dict]) -> str:
         lines.append(f"  {name:<14}" + "".join(f"{get(columns[t]):>16.7g}" for t in titles) + f"  {unit}")
     if any("rms_px" in columns[t] for t in titles):
         lines.append(
-            f"  {'rms':<14}" + "".join(f"{columns[t]['rms_px']:>16.5f}" if "rms_px" in columns[t] else f"{'':>16}" for t in titles)
+            f"  {'rms':<14}"
+            + "".join(f"{columns[t]['rms_px']:>16.5f}" if "rms_px" in columns[t] else f"{'':>16}" for t in titles)
             + "  px"
         )
     return "\n".join(lines)
