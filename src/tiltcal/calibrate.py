@@ -26,6 +26,7 @@ __all__ = ["Calibration", "calibrate", "solve_view", "METHODS", "SELECTIONS", "C
 
 METHODS = ("grac", "rac")
 SELECTIONS = ("reprojection", "radial-fit")
+RADIAL_FIT_MARGIN = 4.0
 
 
 class CalibrationError(ValueError):
@@ -90,13 +91,16 @@ def solve_view(
 ) -> Refinement:
     """Closed form of one view for a known centre, then the small ``(lambda, tz, k1, k2)`` solve.
 
-    Every hypothesis with ``lambda > 0`` is solved and the lowest reprojection error wins
-    (``selection="reprojection"``), or only the Eq. 36 choice is solved (``"radial-fit"``).
+    Every hypothesis with ``lambda > 0`` whose Eq. 36 residual is within ``RADIAL_FIT_MARGIN``
+    of the best is solved and the lowest reprojection error wins (``selection="reprojection"``),
+    or only the Eq. 36 choice is solved (``"radial-fit"``).
     Raises ``ValueError`` for a view the closed form cannot solve.
     """
     hyps = closed_form(points_w, pixels, cod_px, pixel_size_mm, tilted=tilted)
     if selection == "radial-fit":
         hyps = hyps[:1]
+    else:  # a hypothesis that fits Eq. 36 four times worse than the best never won (bench_selection.py)
+        hyps = [h for h in hyps if h.radial_residual_mm <= RADIAL_FIT_MARGIN * hyps[0].radial_residual_mm]
     solved = [_small_solve(points_w, pixels, h) for h in hyps]
     return min(solved, key=lambda s: s.rms_px if np.isfinite(s.rms_px) else np.inf)
 

@@ -61,36 +61,43 @@ def read_points_csv(path: str | os.PathLike) -> PointSet:
             if sorted(names) != sorted(COLUMNS):
                 raise InputError(f"{p}: header must name the columns {','.join(COLUMNS)}, got {','.join(names)}")
             col = [names.index(c) for c in COLUMNS]
-            labels: dict[str, int] = {}
-            view_idx: list[int] = []
-            values: list[tuple[float, ...]] = []
-            for row in rows:
-                line = rows.line_num + 1
-                if len(row) != 6:
-                    raise InputError(f"{p}: row {len(values) + 1} (line {line}) has {len(row)} fields, expected 6")
-                label = row[col[0]].strip()
-                if not label:
-                    raise InputError(f"{p}: row {len(values) + 1} has an empty view label")
-                try:
-                    nums = tuple(float(row[c]) for c in col[1:])
-                except ValueError:
-                    bad = next(row[c] for c in col[1:] if not _is_float(row[c]))
-                    raise InputError(f"{p}: row {len(values) + 1}: {bad.strip()!r} is not a number") from None
-                if not all(np.isfinite(nums)):
-                    raise InputError(f"{p}: row {len(values) + 1}: NaN or infinite value")
-                view_idx.append(labels.setdefault(label, len(labels)))
-                values.append(nums)
+            table = list(rows)
         except UnicodeDecodeError:
             raise InputError(f"{p}: not a UTF-8 text file") from None
         except csv.Error as exc:
             raise InputError(f"{p}: malformed CSV: {exc}") from None
-    if not values:
+    if not table:
         raise InputError(f"{p}: no data rows after the header")
-    arr = np.array(values, float)
+    lengths = np.fromiter(map(len, table), int, len(table))
+    if np.any(lengths != 6):
+        i = int(np.flatnonzero(lengths != 6)[0])
+        raise InputError(f"{p}: data row {i + 1} has {lengths[i]} fields, expected 6")
+    fields = list(zip(*table))
+    try:
+        arr = np.column_stack([np.array(fields[c], dtype=float) for c in col[1:]])
+    except ValueError:
+        for i, row in enumerate(table):
+            bad = [row[c] for c in col[1:] if not _is_float(row[c])]
+            if bad:
+                raise InputError(f"{p}: data row {i + 1}: {bad[0].strip()!r} is not a number") from None
+        raise
+    finite = np.isfinite(arr).all(axis=1)
+    if not finite.all():
+        raise InputError(f"{p}: data row {int(np.flatnonzero(~finite)[0]) + 1}: NaN or infinite value")
+    labels_raw = np.char.strip(np.array(fields[col[0]], dtype=str))
+    if np.any(labels_raw == ""):
+        raise InputError(f"{p}: data row {int(np.flatnonzero(labels_raw == '')[0]) + 1} has an empty view label")
+    uniq, first, inverse = np.unique(labels_raw, return_index=True, return_inverse=True)
+    order = np.argsort(first)  # views numbered in the order of first appearance
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
     if np.all(arr == arr[0]):
         raise InputError(f"{p}: all points are identical")
     return PointSet(
-        tuple(labels), np.array(view_idx, int), np.ascontiguousarray(arr[:, :3]), np.ascontiguousarray(arr[:, 3:])
+        tuple(str(u) for u in uniq[order]),
+        rank[inverse.ravel()],
+        np.ascontiguousarray(arr[:, :3]),
+        np.ascontiguousarray(arr[:, 3:]),
     )
 
 

@@ -1,0 +1,32 @@
+"""Run every benchmark and write benchmarks/RESULTS.md (``make bench``)."""
+
+import platform
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).parent
+sys.path.insert(0, str(HERE))
+
+import bench_accuracy  # noqa: E402
+import bench_cod  # noqa: E402
+import bench_selection  # noqa: E402
+import bench_speed  # noqa: E402
+
+
+def main():
+    parts = [
+        f"# Benchmark results\n\n{time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, "
+        f"Python {platform.python_version()}; `make bench`.\n"
+    ]
+    parts.append("## Accuracy against the Cramér-Rao bound\n\n" + bench_accuracy.report(bench_accuracy.main()))
+    parts.append("## Speed against OpenCV\n\n" + bench_speed.report(bench_speed.main()))
+    parts.append("## Centre-of-distortion search\n\n" + bench_cod.report(bench_cod.main()))
+    parts.append("## Hypothesis selection\n\n" + bench_selection.report(bench_selection.main()))
+    text = "\n\n".join(parts) + "\n"
+    (HERE / "RESULTS.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
