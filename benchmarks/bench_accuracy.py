@@ -16,7 +16,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from opencv_calibrate import opencv_calibrate  # noqa: E402
-
 from tiltcal.calibrate import calibrate  # noqa: E402
 from tiltcal.camera import INTRINSIC_NAMES, from_opencv  # noqa: E402
 from tiltcal.refine import cramer_rao  # noqa: E402

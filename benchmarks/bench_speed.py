@@ -9,7 +9,6 @@ the number of points: 1k, 4k, 16k, 64k.
 
 from __future__ import annotations
 
-import resource
 import statistics
 import subprocess
 import sys
@@ -17,11 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).parent))
 from opencv_calibrate import opencv_calibrate  # noqa: E402
-
 from tiltcal.calibrate import calibrate  # noqa: E402
 from tiltcal.io import write_points_csv  # noqa: E402
 from tiltcal.simulate import multiview_dataset, paper_camera  # noqa: E402
