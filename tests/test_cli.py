@@ -13,6 +13,12 @@ from tiltcal.io import read_points_csv, write_points_csv
 from tiltcal.simulate import paper_dataset
 
 
+def _run_cli(path, *extra):
+    """``tiltcal calibrate PATH`` for the paper's camera, as a separate process."""
+    cmd = [sys.executable, "-m", "tiltcal.cli", "calibrate", str(path), "--pixel-size", "0.01", "0.01"]
+    return subprocess.run([*cmd, "--image-size", "640", "480", *extra], capture_output=True, text=True)
+
+
 @pytest.fixture(scope="module")
 def points_csv(tmp_path_factory):
     data = paper_dataset(noise_px=0.1, seed=4)
@@ -61,27 +67,7 @@ def test_calibrate_end_to_end_and_opencv_block(points_csv, tmp_path, capsys):
 def test_rac_method_and_subprocess_entry_point(points_csv, tmp_path):
     path, _ = points_csv
     out = tmp_path / "rac.json"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "tiltcal.cli",
-            "calibrate",
-            str(path),
-            "--pixel-size",
-            "0.01",
-            "0.01",
-            "--image-size",
-            "640",
-            "480",
-            "--method",
-            "rac",
-            "--output",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-    )
+    proc = _run_cli(path, "--method", "rac", "--output", str(out))
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(out.read_text())
     assert doc["method"] == "rac" and doc["tilt_deg"] == {"rho": 0.0, "sigma": 0.0}
@@ -119,25 +105,7 @@ def test_bad_csv_one_line_exit_2_no_output(case, tmp_path):
     path = tmp_path / "bad.csv"
     path.write_bytes(BAD_CSV[case].encode("latin-1"))
     out = tmp_path / "out.json"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "tiltcal.cli",
-            "calibrate",
-            str(path),
-            "--pixel-size",
-            "0.01",
-            "0.01",
-            "--image-size",
-            "640",
-            "480",
-            "-o",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-    )
+    proc = _run_cli(path, "-o", str(out))
     assert proc.returncode == 2, (case, proc.stdout, proc.stderr)
     assert proc.stderr.startswith("tiltcal: error: ") and proc.stderr.count("\n") == 1, proc.stderr
     assert "Traceback" not in proc.stderr

@@ -63,10 +63,12 @@ def _view_segments(view: np.ndarray) -> list[np.ndarray]:
 def _small_solve(pw, pix, hyp, max_points: int = 800) -> Refinement:
     """``(lambda, tz, k1, k2)`` with the tilt, CoD and the rest of the pose fixed.
 
-    Only an initialiser, so a view is thinned to at most ``max_points`` evenly spread points.
+    Only an initialiser, so a view is thinned to at most ``max_points`` points, drawn by a fixed
+    seed (deterministic, and never aligned with the rows of a grid as a stride could be).
     """
-    step = max(1, len(pw) // max_points)
-    pw, pix = pw[::step], pix[::step]
+    if len(pw) > max_points:
+        keep = np.sort(np.random.default_rng(0).choice(len(pw), max_points, replace=False))
+        pw, pix = pw[keep], pix[keep]
     free_pose = np.zeros((1, 6), bool)
     free_pose[0, 5] = True
     return refine(
