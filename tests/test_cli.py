@@ -189,3 +189,15 @@ def test_simulate_writes_a_csv_that_calibrates(tmp_path, capsys):
     doc, t = json.loads((tmp_path / "c.json").read_text()), json.loads(truth.read_text())
     assert abs(doc["tilt_deg"]["rho"] - t["tilt_deg"]["rho"]) < 4 * doc["uncertainty"]["tilt_deg"]["rho"]
     assert abs(doc["tilt_deg"]["sigma"] - t["tilt_deg"]["sigma"]) < 4 * doc["uncertainty"]["tilt_deg"]["sigma"]
+
+
+def test_unwritable_output_and_negative_noise(points_csv, tmp_path, capsys):
+    path, _ = points_csv
+    target = tmp_path / "missing" / "cam.json"
+    args = ["calibrate", str(path), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "-o", str(target)]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("tiltcal: error: ") and str(target) in err and err.count("\n") == 1
+    with pytest.raises(SystemExit) as exc:
+        main(["demo", "--noise", "-1"])
+    assert exc.value.code == 2

@@ -34,6 +34,16 @@ def _positive(kind):
     return parse
 
 
+def _nonnegative(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not a number") from None
+    if not np.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"{s!r} must be zero or positive")
+    return v
+
+
 def _build_parser() -> argparse.ArgumentParser:
     from .calibrate import METHODS, SELECTIONS
     from .cod import COD_METHODS
@@ -56,7 +66,7 @@ def _build_parser() -> argparse.ArgumentParser:
     c.add_argument("--output", "-o", help="write the calibration JSON here")
 
     d = sub.add_parser("demo", help="simulate the paper's camera and calibrate it with RAC and gRAC")
-    d.add_argument("--noise", type=float, default=0.1, help="pixel noise, px (default 0.1)")
+    d.add_argument("--noise", type=_nonnegative, default=0.1, help="pixel noise, px (default 0.1)")
     d.add_argument("--seed", type=int, default=0)
 
     s = sub.add_parser("simulate", help="write a simulated points CSV and its truth")
@@ -69,7 +79,7 @@ def _build_parser() -> argparse.ArgumentParser:
         help="1: the paper's single 2.5-D view; more: camera placements around a 2.5-D board",
     )
     s.add_argument("--corners", type=_positive(int), default=21, help="board corners per side")
-    s.add_argument("--noise", type=float, default=0.1, help="pixel noise, px")
+    s.add_argument("--noise", type=_nonnegative, default=0.1, help="pixel noise, px")
     s.add_argument("--tilt", nargs=2, type=float, metavar=("RHO", "SIGMA"), help="sensor tilt in degrees")
     s.add_argument("--seed", type=int, default=0)
     return p

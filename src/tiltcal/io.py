@@ -9,6 +9,7 @@ camera pose, numbered in the order of first appearance. ``X, Y, Z`` are world mm
 from __future__ import annotations
 
 import csv
+import errno
 import json
 import os
 import tempfile
@@ -120,6 +121,8 @@ def write_points_csv(path: str | os.PathLike, view_ids, view, points_w, pixels) 
 def write_atomic(path: str | os.PathLike, text: str) -> None:
     """Write ``text`` to a temporary file beside ``path``, then rename it over ``path``."""
     p = Path(path)
+    if not p.parent.is_dir():
+        raise FileNotFoundError(errno.ENOENT, "the output directory does not exist", str(p))
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent if str(p.parent) else ".")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
