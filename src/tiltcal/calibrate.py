@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import INTRINSIC_NAMES, Intrinsics, Pose
+from .camera import Intrinsics, Pose
 from .cod import CodResult, search_cod
 from .grac import closed_form
 from .refine import Refinement, refine
@@ -166,14 +166,3 @@ def calibrate(
     return Calibration(
         method, (int(image_size[0]), int(image_size[1])), ref.intrinsics, ref.poses, analytic, ref, cod, ref.view_rms_px
     )
-
-
-def intrinsic_table(cal: Calibration) -> list[tuple[str, float, float]]:
-    """(name, value, one-sigma) of every intrinsic, angles in degrees."""
-    vals = cal.intrinsics.vector()
-    sig = cal.intrinsic_sigma
-    out = []
-    for i, name in enumerate(INTRINSIC_NAMES):
-        f = np.degrees(1.0) if name in ("rho", "sigma") else 1.0
-        out.append((name, float(vals[i] * f), float(sig[i] * f)))
-    return out
