@@ -13,10 +13,16 @@ from tiltcal.io import read_points_csv, write_points_csv
 from tiltcal.simulate import paper_dataset
 
 
+def _calibrate_args(path, *extra):
+    """Arguments of ``tiltcal calibrate PATH`` for a 640x480 camera with 0.01 mm pixels."""
+    return ["calibrate", str(path), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", *map(str, extra)]
+
+
 def _run_cli(path, *extra):
-    """``tiltcal calibrate PATH`` for the paper's camera, as a separate process."""
-    cmd = [sys.executable, "-m", "tiltcal.cli", "calibrate", str(path), "--pixel-size", "0.01", "0.01"]
-    return subprocess.run([*cmd, "--image-size", "640", "480", *extra], capture_output=True, text=True)
+    """``tiltcal calibrate PATH`` as a separate process."""
+    return subprocess.run(
+        [sys.executable, "-m", "tiltcal.cli", *_calibrate_args(path, *extra)], capture_output=True, text=True
+    )
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +36,7 @@ def points_csv(tmp_path_factory):
 def test_calibrate_end_to_end_and_opencv_block(points_csv, tmp_path, capsys):
     path, data = points_csv
     out = tmp_path / "cam.json"
-    rc = main(["calibrate", str(path), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "-o", str(out)])
+    rc = main(_calibrate_args(path, "-o", out))
     assert rc == 0
     stdout = capsys.readouterr().out
     assert "focal length" in stdout and "rms" in stdout
@@ -132,10 +138,7 @@ def test_bad_arguments(points_csv, args, capsys):
 
 
 def test_missing_file(tmp_path, capsys):
-    assert (
-        main(["calibrate", str(tmp_path / "nope.csv"), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480"])
-        == 2
-    )
+    assert main(_calibrate_args(tmp_path / "nope.csv")) == 2
     err = capsys.readouterr().err
     assert "cannot read" in err and err.count("\n") == 1
 
@@ -169,23 +172,7 @@ def test_simulate_writes_a_csv_that_calibrates(tmp_path, capsys):
         )
         == 0
     )
-    assert (
-        main(
-            [
-                "calibrate",
-                str(csv_path),
-                "--pixel-size",
-                "0.01",
-                "0.01",
-                "--image-size",
-                "640",
-                "480",
-                "-o",
-                str(tmp_path / "c.json"),
-            ]
-        )
-        == 0
-    )
+    assert main(_calibrate_args(csv_path, "-o", tmp_path / "c.json")) == 0
     doc, t = json.loads((tmp_path / "c.json").read_text()), json.loads(truth.read_text())
     assert abs(doc["tilt_deg"]["rho"] - t["tilt_deg"]["rho"]) < 4 * doc["uncertainty"]["tilt_deg"]["rho"]
     assert abs(doc["tilt_deg"]["sigma"] - t["tilt_deg"]["sigma"]) < 4 * doc["uncertainty"]["tilt_deg"]["sigma"]
@@ -194,7 +181,7 @@ def test_simulate_writes_a_csv_that_calibrates(tmp_path, capsys):
 def test_unwritable_output_and_negative_noise(points_csv, tmp_path, capsys):
     path, _ = points_csv
     target = tmp_path / "missing" / "cam.json"
-    args = ["calibrate", str(path), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "-o", str(target)]
+    args = _calibrate_args(path, "-o", target)
     assert main(args) == 2
     err = capsys.readouterr().err
     assert err.startswith("tiltcal: error: ") and str(target) in err and err.count("\n") == 1
