@@ -16,8 +16,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from opencv_calibrate import opencv_calibrate  # noqa: E402
-from tiltcal.calibrate import calibrate  # noqa: E402
 from tiltcal.camera import INTRINSIC_NAMES, from_opencv  # noqa: E402
+from tiltcal.pipeline import calibrate  # noqa: E402
 from tiltcal.refine import cramer_rao  # noqa: E402
 from tiltcal.simulate import paper_camera, paper_dataset  # noqa: E402
 

@@ -7,8 +7,8 @@ hypothesis' Eq. 36 residual to the best one's (how decisive Eq. 36 is).
 
 import numpy as np
 
-from tiltcal.calibrate import _small_solve
 from tiltcal.grac import closed_form
+from tiltcal.pipeline import small_solve
 from tiltcal.simulate import paper_dataset
 
 
@@ -20,7 +20,8 @@ def main(trials: int = 40, levels=(0.1, 0.5, 1.0, 2.0)):
         for seed in range(trials):
             d = paper_dataset(noise, seed=seed)
             hyps = closed_form(d.points_w, d.pixels, d.intrinsics.cod_px, d.intrinsics.pixel_size_mm)
-            rms = [_small_solve(d.points_w, d.pixels, h).rms_px for h in hyps]
+            one = np.zeros(len(d.points_w), int)
+            rms = [small_solve(d.points_w, d.pixels, one, h.intrinsics, [h.pose]).rms_px for h in hyps]
             truth = int(np.argmin([abs(h.intrinsics.sigma - d.intrinsics.sigma) for h in hyps]))
             wrong_rf += truth != 0
             wrong_rp += truth != int(np.argmin(rms))

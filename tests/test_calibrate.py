@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tiltcal.calibrate import CalibrationError, calibrate
+from tiltcal.pipeline import CalibrationError, calibrate
 from tiltcal.refine import cramer_rao
 from tiltcal.simulate import multiview_dataset, paper_camera, paper_dataset, random_camera
 

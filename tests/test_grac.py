@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from conftest import random_view
-from tiltcal.calibrate import solve_view
 from tiltcal.camera import Intrinsics, Pose
 from tiltcal.cod import search_cod
 from tiltcal.grac import closed_form, tilt_from_ratios
+from tiltcal.pipeline import solve_view
 from tiltcal.simulate import paper_camera, paper_dataset
 
 

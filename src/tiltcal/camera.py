@@ -162,6 +162,8 @@ def project_lens_jacobian(intr: Intrinsics, points_lens: np.ndarray, jacobian: b
         Derivatives with respect to ``INTRINSIC_NAMES``.
     d_points : (N, 2, 3) array or None
         Derivatives with respect to the lens-frame point.
+
+    With ``jacobian="parameter-major"`` the Jacobians come as (7, 2, N) and (3, 2, N) arrays.
     """
     p = np.asarray(points_lens, float)
     lam = intr.focal_length_mm
@@ -199,36 +201,39 @@ def project_lens_jacobian(intr: Intrinsics, points_lens: np.ndarray, jacobian: b
     ey0, ey1 = dist * dy0 + dq_y * qx, dist * dy1 + dq_y * qy
 
     npts = p.shape[0]
-    d_int = np.empty((npts, 2, 7))
+    # parameter-major storage (contiguous writes); returned as (N, 2, k) views
+    d_int = np.empty((7, 2, npts))
     # lambda: through Q (= lambda n), through m's third component, and the leading factor
-    d_int[:, 0, 0] = (ex0 * nx + ex1 * ny + c * (r[0, 2] - rx * r[2, 2]) + x / lam) / sx
-    d_int[:, 1, 0] = (ey0 * nx + ey1 * ny + c * (r[1, 2] - ry * r[2, 2]) + y / lam) / sy
-    d_int[:, 0, 1] = 1.0
-    d_int[:, 1, 1] = 0.0
-    d_int[:, 0, 2] = 0.0
-    d_int[:, 1, 2] = 1.0
+    d_int[0, 0] = (ex0 * nx + ex1 * ny + c * (r[0, 2] - rx * r[2, 2]) + x / lam) / sx
+    d_int[0, 1] = (ey0 * nx + ey1 * ny + c * (r[1, 2] - ry * r[2, 2]) + y / lam) / sy
+    d_int[1, 0] = 1.0
+    d_int[1, 1] = 0.0
+    d_int[2, 0] = 0.0
+    d_int[2, 1] = 1.0
     a1x, a1y = qx * r2, qy * r2
-    d_int[:, 0, 3] = (dx0 * a1x + dx1 * a1y) / sx
-    d_int[:, 1, 3] = (dy0 * a1x + dy1 * a1y) / sy
-    d_int[:, 0, 4] = (dx0 * a1x + dx1 * a1y) * r2 / sx
-    d_int[:, 1, 4] = (dy0 * a1x + dy1 * a1y) * r2 / sy
+    d_int[3, 0] = (dx0 * a1x + dx1 * a1y) / sx
+    d_int[3, 1] = (dy0 * a1x + dy1 * a1y) / sy
+    d_int[4, 0] = (dx0 * a1x + dx1 * a1y) * r2 / sx
+    d_int[4, 1] = (dy0 * a1x + dy1 * a1y) * r2 / sy
     for k, dr in enumerate(tilt_matrix_derivatives(intr.rho, intr.sigma)):
         e0 = dr[0, 0] * pfx + dr[0, 1] * pfy + dr[0, 2] * lam
         e1 = dr[1, 0] * pfx + dr[1, 1] * pfy + dr[1, 2] * lam
         e2 = dr[2, 0] * pfx + dr[2, 1] * pfy + dr[2, 2] * lam
-        d_int[:, 0, 5 + k] = (c * (e0 - rx * e2) + lam * (dr[2, 2] * rx - dr[0, 2])) / sx
-        d_int[:, 1, 5 + k] = (c * (e1 - ry * e2) + lam * (dr[2, 2] * ry - dr[1, 2])) / sy
+        d_int[5 + k, 0] = (c * (e0 - rx * e2) + lam * (dr[2, 2] * rx - dr[0, 2])) / sx
+        d_int[5 + k, 1] = (c * (e1 - ry * e2) + lam * (dr[2, 2] * ry - dr[1, 2])) / sy
 
     # d(x, y) / d P_l = E dQ/dP_l with dQ/dP_l = (lambda / z) [[1, 0, -nx], [0, 1, -ny]]
     li = lam * iz
-    d_pts = np.empty((npts, 2, 3))
-    d_pts[:, 0, 0] = ex0 * li / sx
-    d_pts[:, 0, 1] = ex1 * li / sx
-    d_pts[:, 0, 2] = -(ex0 * nx + ex1 * ny) * li / sx
-    d_pts[:, 1, 0] = ey0 * li / sy
-    d_pts[:, 1, 1] = ey1 * li / sy
-    d_pts[:, 1, 2] = -(ey0 * nx + ey1 * ny) * li / sy
-    return pixels, d_int, d_pts
+    d_pts = np.empty((3, 2, npts))
+    d_pts[0, 0] = ex0 * li / sx
+    d_pts[1, 0] = ex1 * li / sx
+    d_pts[2, 0] = -(ex0 * nx + ex1 * ny) * li / sx
+    d_pts[0, 1] = ey0 * li / sy
+    d_pts[1, 1] = ey1 * li / sy
+    d_pts[2, 1] = -(ey0 * nx + ey1 * ny) * li / sy
+    if jacobian == "parameter-major":
+        return pixels, d_int, d_pts
+    return pixels, d_int.transpose(2, 1, 0), d_pts.transpose(2, 1, 0)
 
 
 def project_jacobian(intr: Intrinsics, pose: Pose, points_w: np.ndarray):

@@ -45,8 +45,8 @@ def _nonnegative(s: str) -> float:
 
 
 def _build_parser() -> argparse.ArgumentParser:
-    from .calibrate import METHODS, SELECTIONS
     from .cod import COD_METHODS
+    from .pipeline import METHODS, SELECTIONS
 
     p = _Parser(prog="tiltcal", description="Calibrate cameras with a tilted sensor (generalized RAC).")
     p.add_argument("--version", action="version", version=f"tiltcal {__version__}")
@@ -86,8 +86,8 @@ def _build_parser() -> argparse.ArgumentParser:
 
 
 def _calibrate(args) -> int:
-    from .calibrate import calibrate
     from .io import read_points_csv, write_json_atomic
+    from .pipeline import calibrate
     from .report import calibration_to_dict, format_table
 
     pts = read_points_csv(args.points)
@@ -115,7 +115,7 @@ def _calibrate(args) -> int:
 
 
 def _demo(args) -> int:
-    from .calibrate import calibrate
+    from .pipeline import calibrate
     from .report import calibration_to_dict, format_comparison, intrinsics_dict
     from .simulate import paper_dataset
 
@@ -182,8 +182,8 @@ def _simulate(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .calibrate import CalibrationError
     from .io import InputError
+    from .pipeline import CalibrationError
 
     args = _build_parser().parse_args(argv)
     handlers = {"calibrate": _calibrate, "demo": _demo, "simulate": _simulate}

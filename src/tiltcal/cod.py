@@ -48,8 +48,12 @@ def _grid(centre: np.ndarray, half: np.ndarray, n: int) -> np.ndarray:
     return centre[..., None, :] + offs * half[..., None, :]
 
 
-def _residual_minimum(grams: np.ndarray, centre: np.ndarray, half: np.ndarray, rounds: int, n: int = 7):
+def _residual_minimum(
+    grams: np.ndarray, centre: np.ndarray, half: np.ndarray, rounds: int, n: int = 5, n_first: int = 9
+):
     """Minimise ``sum_v lambda_min(M(c)^T G_bv M(c))`` over ``c`` for every batch item ``b``.
+
+    A shrinking grid: ``n_first x n_first`` candidates, then ``n x n`` at half the width each round.
 
     ``grams`` (B, V, 12, 12); ``centre``, ``half`` (B, 2) in the units of the features.
     Returns the centre (B, 2), the residual (B,) and the path (rounds, B, 2).
@@ -59,8 +63,8 @@ def _residual_minimum(grams: np.ndarray, centre: np.ndarray, half: np.ndarray, r
     half = np.array(half, float)
     path = []
     best = np.zeros(bsz)
-    for _ in range(rounds):
-        cand = _grid(centre, half, n)  # (B, K, 2)
+    for it in range(rounds):
+        cand = _grid(centre, half, n_first if it == 0 else n)  # (B, K, 2)
         k = cand.shape[1]
         c_flat = np.broadcast_to(cand[:, None], (bsz, nv, k, 2)).reshape(-1, 2)
         g_flat = np.broadcast_to(grams[:, :, None], (bsz, nv, k, 12, 12)).reshape(-1, 12, 12)
@@ -76,7 +80,7 @@ def _residual_minimum(grams: np.ndarray, centre: np.ndarray, half: np.ndarray, r
 
 def _view_data(points_w, pixels, view, pixel_size_mm):
     out = []
-    for v in np.unique(view):
+    for v in range(int(view.max()) + 1):  # (np.unique would import numpy.ma: 9 ms)
         m = view == v
         frame = normalise_world(points_w[m])
         pn = frame.apply(points_w[m])
@@ -144,7 +148,7 @@ def paper_score(views, sxy: np.ndarray, cand_px: np.ndarray) -> np.ndarray:
         ff = design_features(pf, pn)
         gf = np.swapaxes(ff, 1, 2) @ ff
         half = np.abs(pf).max(axis=1) * 0.25
-        c, _, _ = _residual_minimum(gf[:, None], np.zeros((k, 2)), half, rounds=18, n=5)
+        c, _, _ = _residual_minimum(gf[:, None], np.zeros((k, 2)), half, rounds=18, n=5, n_first=5)
         # the frontal centre back on the sensor (no distortion in this map), then to pixels
         m = np.einsum("kij,kj->ki", r, np.column_stack([c, lam]))
         back = lam[:, None] * (r[:, 2, 2, None] * m[:, :2] / m[:, 2:3] - r[:, :2, 2])

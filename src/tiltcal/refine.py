@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera import INTRINSIC_NAMES, Intrinsics, Pose, project_lens_jacobian
-from .rotations import rodrigues, rodrigues_jacobian
+from .rotations import left_jacobian, rodrigues
 
 __all__ = ["Refinement", "refine", "normal_equations", "cramer_rao", "levenberg_marquardt", "N_INTRINSICS"]
 
@@ -55,31 +55,39 @@ def normal_equations(x, points_w, pixels, view, segments, pixel_size_mm, jacobia
     """Residual ``r = pixels - projection`` (N, 2), and ``J^T J``, ``J^T r`` of the projection.
 
     ``segments`` are the ``(start, stop)`` rows of each view in the (view-sorted) arrays.
+    The rotation columns are first taken in the local form ``d(S P)/dw = -[S P]x`` for
+    ``S <- exp([w]x) S``, then mapped to the Rodrigues vector by the left Jacobian of each view
+    (``dw = J_l(v) dv``), so no per-point 3 x 3 products are needed.
     """
     n_views = len(segments)
     intr, poses = _unpack(x, pixel_size_mm, n_views)
-    rots = np.stack([rodrigues(p[:3]) for p in poses])
-    p_lens = np.einsum("nij,nj->ni", rots[view], points_w) + poses[view, 3:]
-    pix, d_int, d_pts = project_lens_jacobian(intr, p_lens, jacobian)
+    q = np.empty_like(points_w)  # S P_w, view by view
+    for v, (a, b) in enumerate(segments):
+        q[a:b] = points_w[a:b] @ rodrigues(poses[v, :3]).T
+    pix, d_int, d_pts = project_lens_jacobian(intr, q + poses[view, 3:], "parameter-major" if jacobian else False)
     r = pixels - pix
     if not jacobian:
         return r, None, None
+    n13 = N_INTRINSICS + 6
+    jac = np.empty((n13, 2, len(q)))  # parameter-major: row k is d(u, v)/d p_k of every point
+    jac[:N_INTRINSICS] = d_int
+    # row a of d_pts times -[q]x is (q x a): the local rotation columns, for every point at once
+    qx, qy, qz = q[:, 0], q[:, 1], q[:, 2]
+    ax, ay, az = d_pts
+    jac[N_INTRINSICS] = qy * az - qz * ay
+    jac[N_INTRINSICS + 1] = qz * ax - qx * az
+    jac[N_INTRINSICS + 2] = qx * ay - qy * ax
+    jac[N_INTRINSICS + 3 :] = d_pts
     npar = N_INTRINSICS + 6 * n_views
     jtj = np.zeros((npar, npar))
     jtr = np.zeros(npar)
+    t = np.eye(n13)
     for v, (a, b) in enumerate(segments):
-        drot = rodrigues_jacobian(poses[v, :3])
-        dp = d_pts[a:b]
-        jv = np.empty((b - a, 2, N_INTRINSICS + 6))
-        jv[:, :, :N_INTRINSICS] = d_int[a:b]
-        for k in range(3):  # d P_l / d rvec_k = (dS/dv_k) P_w
-            jv[:, :, N_INTRINSICS + k] = np.einsum("nij,nj->ni", dp, points_w[a:b] @ drot[k].T)
-        jv[:, :, N_INTRINSICS + 3 :] = dp
-        jv = jv.reshape(-1, N_INTRINSICS + 6)
-        rv = r[a:b].reshape(-1)
+        jv = jac[:, :, a:b].reshape(n13, -1)
+        t[N_INTRINSICS : N_INTRINSICS + 3, N_INTRINSICS : N_INTRINSICS + 3] = left_jacobian(poses[v, :3])
         idx = np.r_[0:N_INTRINSICS, N_INTRINSICS + 6 * v : N_INTRINSICS + 6 * v + 6]
-        jtj[np.ix_(idx, idx)] += jv.T @ jv
-        jtr[idx] += jv.T @ rv
+        jtj[np.ix_(idx, idx)] += t.T @ (jv @ jv.T) @ t
+        jtr[idx] += t.T @ (jv @ r[a:b].T.reshape(-1))
     return r, jtj, jtr
 
 

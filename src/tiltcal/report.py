@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .calibrate import Calibration
 from .camera import Intrinsics, to_opencv
+from .pipeline import Calibration
 from .rotations import matrix_to_euler
 
 __all__ = ["intrinsics_dict", "calibration_to_dict", "format_table", "format_comparison"]

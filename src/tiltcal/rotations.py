@@ -26,6 +26,7 @@ __all__ = [
     "skew",
     "rodrigues",
     "rodrigues_jacobian",
+    "left_jacobian",
     "matrix_to_rodrigues",
     "euler_to_matrix",
     "matrix_to_euler",
@@ -102,6 +103,20 @@ def rodrigues_jacobian(rvec: np.ndarray) -> np.ndarray:
     for i in range(3):
         out[i] = (v[i] * kv + skew(c[:, i])) @ r / theta2
     return out
+
+
+def left_jacobian(rvec: np.ndarray) -> np.ndarray:
+    """Left Jacobian ``J_l`` of SO(3): ``rodrigues(v + dv) = exp([J_l(v) dv]x) rodrigues(v)`` to first order.
+
+    ``J_l = I + (1 - cos t) / t^2 [v]x + (t - sin t) / t^3 [v]x^2`` with ``t = |v|``.
+    """
+    v = np.asarray(rvec, dtype=float).reshape(3)
+    theta2 = float(v @ v)
+    k = skew(v)
+    if theta2 < 1e-12:
+        return np.eye(3) + 0.5 * k + (k @ k) / 6.0
+    theta = math.sqrt(theta2)
+    return np.eye(3) + ((1.0 - math.cos(theta)) / theta2) * k + ((theta - math.sin(theta)) / (theta2 * theta)) * (k @ k)
 
 
 def matrix_to_rodrigues(r: np.ndarray) -> np.ndarray:

@@ -3,12 +3,13 @@
 ``method="grac"`` (default): the paper's pipeline, tilt estimated. ``method="rac"``: Tsai's
 RAC with the Lenz-Tsai centre, the frontal model (tilt fixed at 0): the baseline.
 
-Per view, every closed-form hypothesis that survives ``lambda > 0`` is followed by the small
-nonlinear solve of ``(lambda, tz, k1, k2)`` with the rest fixed (SPEC.md section 3 step 5) and
-the hypothesis with the lower reprojection error is kept (``selection="reprojection"``);
-``selection="radial-fit"`` keeps the paper's Eq. 36 choice instead. The views' closed forms are
-combined by the median of each intrinsic (the ``analytic`` result), which initialises the joint
-refinement of all intrinsics and every view's pose.
+Per view, the closed form gives up to two hypotheses with ``lambda > 0``; when Eq. 36 does not
+settle it (``selection="reprojection"``), each gets the small nonlinear solve of
+``(lambda, tz, k1, k2)`` with the rest fixed (SPEC.md section 3 step 5) and the lower reprojection
+error wins; ``selection="radial-fit"`` keeps the paper's Eq. 36 choice. The views' chosen closed
+forms are combined by the median of each intrinsic, then one small solve over all views (shared
+``lambda, k1, k2``, every view's ``tz``) gives the ``analytic`` result, which initialises the
+joint refinement of all intrinsics and every view's pose.
 """
 
 from __future__ import annotations
@@ -19,10 +20,19 @@ import numpy as np
 
 from .camera import Intrinsics, Pose
 from .cod import CodResult, search_cod
-from .grac import closed_form
+from .grac import ClosedForm, closed_form
 from .refine import Refinement, refine
 
-__all__ = ["Calibration", "calibrate", "solve_view", "METHODS", "SELECTIONS", "CalibrationError"]
+__all__ = [
+    "Calibration",
+    "calibrate",
+    "solve_view",
+    "select_hypothesis",
+    "small_solve",
+    "METHODS",
+    "SELECTIONS",
+    "CalibrationError",
+]
 
 METHODS = ("grac", "rac")
 SELECTIONS = ("reprojection", "radial-fit")
@@ -60,27 +70,71 @@ def _view_segments(view: np.ndarray) -> list[np.ndarray]:
     return [np.flatnonzero(view == v) for v in range(int(view.max()) + 1)]
 
 
-def _small_solve(pw, pix, hyp, max_points: int = 800) -> Refinement:
-    """``(lambda, tz, k1, k2)`` with the tilt, CoD and the rest of the pose fixed.
+def _thin(view: np.ndarray, max_points: int) -> np.ndarray:
+    """Indices of at most ``max_points`` points of every view, spread over the view.
 
-    Only an initialiser, so a view is thinned to at most ``max_points`` points, drawn by a fixed
-    seed (deterministic, and never aligned with the rows of a grid as a stride could be).
+    Deterministic: the points whose golden-ratio sequence ``frac(i * 0.618...)`` is smallest, a
+    subset that never aligns with the rows of a grid as a stride could.
     """
-    if len(pw) > max_points:
-        keep = np.sort(np.random.default_rng(0).choice(len(pw), max_points, replace=False))
-        pw, pix = pw[keep], pix[keep]
-    free_pose = np.zeros((1, 6), bool)
-    free_pose[0, 5] = True
+    keep = []
+    for v in range(int(view.max()) + 1):
+        idx = np.flatnonzero(view == v)
+        if len(idx) > max_points:
+            idx = np.sort(idx[np.argsort((np.arange(len(idx)) * 0.6180339887498949) % 1.0)[:max_points]])
+        keep.append(idx)
+    return np.concatenate(keep)
+
+
+def small_solve(
+    points_w: np.ndarray,
+    pixels: np.ndarray,
+    view: np.ndarray,
+    intrinsics: Intrinsics,
+    poses,
+    max_points: int = 150,
+) -> Refinement:
+    """``(lambda, k1, k2)`` shared and every view's ``tz``; tilt, CoD and the rest fixed (SPEC.md 3.5).
+
+    Only an initialiser of the full refinement, so each view is thinned to ``max_points`` points.
+    """
+    keep = _thin(np.asarray(view), max_points)
+    free_pose = np.zeros((len(poses), 6), bool)
+    free_pose[:, 5] = True
     return refine(
-        pw,
-        pix,
-        np.zeros(len(pw), int),
-        hyp.intrinsics,
-        [hyp.pose],
+        points_w[keep],
+        pixels[keep],
+        view[keep],
+        intrinsics,
+        poses,
         free_intrinsics=(True, False, False, True, True, False, False),
         free_poses=free_pose,
         max_iterations=15,
     )
+
+
+def select_hypothesis(
+    points_w: np.ndarray,
+    pixels: np.ndarray,
+    cod_px: tuple[float, float],
+    pixel_size_mm: tuple[float, float],
+    tilted: bool = True,
+    selection: str = "reprojection",
+) -> ClosedForm:
+    """The closed form of one view for a known centre, with the hypothesis to keep.
+
+    With ``selection="reprojection"`` every hypothesis with ``lambda > 0`` whose Eq. 36 residual is
+    within ``RADIAL_FIT_MARGIN`` of the best gets the small solve and the lowest reprojection
+    error wins; ``"radial-fit"`` keeps the Eq. 36 choice. Raises ``ValueError`` for a view the
+    closed form cannot solve.
+    """
+    hyps = closed_form(points_w, pixels, cod_px, pixel_size_mm, tilted=tilted)
+    if selection == "reprojection":  # a hypothesis 4x worse by Eq. 36 never won (bench_selection.py)
+        hyps = [h for h in hyps if h.radial_residual_mm <= RADIAL_FIT_MARGIN * hyps[0].radial_residual_mm]
+    if selection == "radial-fit" or len(hyps) == 1:
+        return hyps[0]
+    one = np.zeros(len(points_w), int)
+    rms = [small_solve(points_w, pixels, one, h.intrinsics, [h.pose]).rms_px for h in hyps]
+    return hyps[int(np.argmin(np.where(np.isfinite(rms), rms, np.inf)))]
 
 
 def solve_view(
@@ -91,20 +145,9 @@ def solve_view(
     tilted: bool = True,
     selection: str = "reprojection",
 ) -> Refinement:
-    """Closed form of one view for a known centre, then the small ``(lambda, tz, k1, k2)`` solve.
-
-    Every hypothesis with ``lambda > 0`` whose Eq. 36 residual is within ``RADIAL_FIT_MARGIN``
-    of the best is solved and the lowest reprojection error wins (``selection="reprojection"``),
-    or only the Eq. 36 choice is solved (``"radial-fit"``).
-    Raises ``ValueError`` for a view the closed form cannot solve.
-    """
-    hyps = closed_form(points_w, pixels, cod_px, pixel_size_mm, tilted=tilted)
-    if selection == "radial-fit":
-        hyps = hyps[:1]
-    else:  # a hypothesis that fits Eq. 36 four times worse than the best never won (bench_selection.py)
-        hyps = [h for h in hyps if h.radial_residual_mm <= RADIAL_FIT_MARGIN * hyps[0].radial_residual_mm]
-    solved = [_small_solve(points_w, pixels, h) for h in hyps]
-    return min(solved, key=lambda s: s.rms_px if np.isfinite(s.rms_px) else np.inf)
+    """One view: :func:`select_hypothesis`, then :func:`small_solve`."""
+    h = select_hypothesis(points_w, pixels, cod_px, pixel_size_mm, tilted, selection)
+    return small_solve(points_w, pixels, np.zeros(len(points_w), int), h.intrinsics, [h.pose])
 
 
 def calibrate(
@@ -148,17 +191,18 @@ def calibrate(
             raise CalibrationError(f"view {v}: all points are identical along an axis; nothing to calibrate")
 
     cod = search_cod(pw, pix, view, pixel_size_mm, image_size, method=cod_method if tilted else "residual")
-    per_view = []
+    chosen = []
     for v, idx in enumerate(segments):
         try:
-            per_view.append(solve_view(pw[idx], pix[idx], cod.cod_px, pixel_size_mm, tilted, selection))
+            chosen.append(select_hypothesis(pw[idx], pix[idx], cod.cod_px, pixel_size_mm, tilted, selection))
         except ValueError as exc:
             raise CalibrationError(f"view {v}: {exc}") from None
-
-    vec = np.median(np.stack([s.intrinsics.vector() for s in per_view]), axis=0)
+    # the views' closed forms combined: median of each intrinsic, then the shared small solve
+    vec = np.median(np.stack([h.intrinsics.vector() for h in chosen]), axis=0)
     vec[1:3] = cod.cod_px
-    analytic = Intrinsics.from_vector(vec, pixel_size_mm)
-    poses = [s.poses[0] for s in per_view]
+    init = small_solve(pw, pix, view, Intrinsics.from_vector(vec, pixel_size_mm), [h.pose for h in chosen])
+    analytic = init.intrinsics
+    poses = list(init.poses)
     free = (True,) * 5 + ((True, True) if tilted else (False, False))
     ref = refine(pw, pix, view, analytic, poses, free_intrinsics=free)
     if not np.isfinite(ref.rms_px):
