@@ -1,0 +1,35 @@
+"""Miniature runs of the benchmarks, so that they keep working with the library (not timings)."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+
+import bench_accuracy  # noqa: E402
+import bench_cod  # noqa: E402
+import bench_selection  # noqa: E402
+import bench_speed  # noqa: E402
+
+
+def test_accuracy_benchmark_runs_and_is_near_the_bound():
+    res = bench_accuracy.main(trials=4, levels=(0.2,))
+    r = res[0.2]
+    assert np.all(r["tiltcal"] < 2.5) and np.all(np.abs(r["sigma_over_crlb"] - 1) < 0.05)
+    assert "| sigma |" in bench_accuracy.report(res)
+
+
+def test_cod_and_selection_benchmarks_run():
+    rows = bench_cod.main(trials=1, levels=(0.1,))
+    assert [r[1] for r in rows] == ["residual", "paper"] and all(r[3] < 10 for r in rows)
+    sel = bench_selection.main(trials=2, levels=(0.5,))
+    assert sel[0][2] == 0 and sel[0][3] == 0
+    assert "Eq. 36" in bench_selection.report(sel)
+
+
+def test_speed_benchmark_dataset_and_report():
+    d = bench_speed.dataset(5)
+    assert len(d.poses) == 11 and 900 < len(d.pixels) < 1200
+    text = bench_speed.report({"process": (10, 1.0, 2.0), "library": (10, 0.5, 1.0), "scaling": [(10, 0.1, 30.0)]})
+    assert "0.50" in text
