@@ -91,8 +91,13 @@ def normal_equations(x, points_w, pixels, view, segments, pixel_size_mm, jacobia
     return r, jtj, jtr
 
 
-def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-10, xtol=1e-10):
+def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=1e-10):
     """Minimise ``|r(x)|^2`` over ``x[free]`` with Marquardt's diagonal damping.
+
+    Stops when a step lowers the cost by less than ``ftol`` times the residual variance
+    ``|r|^2 / (m - n)``: the step then moved the parameters by about ``sqrt(ftol)`` (0.001) of
+    their standard deviation or less. Also stops on a relative step below ``xtol`` or when no
+    step lowers the cost (converged to machine precision, e.g. on noise-free data).
 
     ``evaluate(x, jacobian)`` returns ``(r, JtJ, Jtr)`` where ``J = dr/dx`` of the model
     *prediction* (so the Gauss-Newton step is ``+(JtJ)^-1 Jtr`` for ``r = data - prediction``).
@@ -102,7 +107,7 @@ def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-10, xtol
     idx = np.flatnonzero(free)
     r, jtj, jtr = evaluate(x, True)
     cost = float(np.sum(r**2))
-    mu = 1e-3
+    mu = 1e-6
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):  # noqa: B007 (the count is returned)
@@ -129,7 +134,7 @@ def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-10, xtol
             converged = True  # no descent direction left at machine precision
             break
         small_step = np.all(np.abs(step) <= xtol * (np.abs(x[idx]) + xtol))
-        small_cost = cost - cost_new <= ftol * max(cost, 1e-300)
+        small_cost = cost - cost_new <= ftol * cost_new / max(r.size - idx.size, 1)
         x = x_new
         r, jtj, jtr = evaluate(x, True)
         cost = float(np.sum(r**2))
