@@ -91,7 +91,7 @@ def small_solve(
     view: np.ndarray,
     intrinsics: Intrinsics,
     poses,
-    max_points: int = 150,
+    max_points: int = 400,
 ) -> Refinement:
     """``(lambda, k1, k2)`` shared and every view's ``tz``; tilt, CoD and the rest fixed (SPEC.md 3.5).
 
