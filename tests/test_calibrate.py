@@ -70,8 +70,5 @@ def test_errors_are_calibration_errors():
     data = paper_dataset(noise_px=0.1)
     with pytest.raises(CalibrationError, match="at least 8"):
         calibrate(data.points_w[:5], data.pixels[:5], data.view[:5], (0.01, 0.01), (640, 480))
-    planar = data.points_w[:, 2] == 0
-    with pytest.raises(CalibrationError, match="coplanar"):
-        calibrate(data.points_w[planar], data.pixels[planar], data.view[planar], (0.01, 0.01), (640, 480))
     with pytest.raises(CalibrationError, match="unknown method"):
         calibrate(data.points_w, data.pixels, data.view, (0.01, 0.01), (640, 480), method="zhang")

@@ -97,9 +97,8 @@ BAD_CSV = {
     "short row": "\n".join(_good_rows()[:5] + ["a,1,2,3,4"]) + "\n",
     "identical points": "view,X,Y,Z,u,v\n" + "a,1,2,3,4,5\n" * 50,
     "too few points": "\n".join(_good_rows(6)) + "\n",
-    "coplanar view": "\n".join(
-        ["view,X,Y,Z,u,v"]
-        + [f"a,{i % 7},{i // 7},0,{10 + 3 * (i % 7) + 0.01 * i},{20 + 4 * (i // 7)}" for i in range(49)]
+    "collinear view": "\n".join(
+        ["view,X,Y,Z,u,v"] + [f"a,{i},{2 * i},{3 * i},{10 + i},{20 + 2 * i}" for i in range(30)]
     )
     + "\n",
     "binary": "\x00\x01\x02\xff",

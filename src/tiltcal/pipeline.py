@@ -22,6 +22,7 @@ from .camera import Intrinsics, Pose
 from .cod import CodResult, search_cod
 from .grac import ClosedForm, closed_form
 from .refine import Refinement, refine
+from .zhang import is_planar, planar_init
 
 __all__ = [
     "Calibration",
@@ -53,8 +54,16 @@ class Calibration:
     poses: tuple[Pose, ...]
     analytic: Intrinsics
     refinement: Refinement
-    cod_search: CodResult
+    cod_search: CodResult | None  # None when every view is planar (no closed form ran)
     view_rms_px: np.ndarray
+    analytic_poses: tuple[Pose, ...] = ()
+    view_init: tuple[str, ...] = ()  # per view: "grac-closed-form", "rac-closed-form" or "zhang-homography"
+
+    @property
+    def init(self) -> str:
+        """The initialisation that ran: one of ``view_init``'s values, or ``"mixed"``."""
+        kinds = sorted(set(self.view_init))
+        return kinds[0] if len(kinds) == 1 else "mixed"
 
     @property
     def rms_px(self) -> float:
@@ -189,24 +198,75 @@ def calibrate(
             raise CalibrationError(f"view {v} has {len(idx)} points; the closed form needs at least 8")
         if np.ptp(pix[idx], axis=0).min() == 0 or np.ptp(pw[idx], axis=0).max() == 0:
             raise CalibrationError(f"view {v}: all points are identical along an axis; nothing to calibrate")
+        spread = np.linalg.svd(pw[idx] - pw[idx].mean(axis=0), compute_uv=False)
+        if spread[1] <= 1e-9 * spread[0]:
+            raise CalibrationError(f"view {v}: the points are collinear; a view needs a plane or a volume of points")
 
-    cod = search_cod(pw, pix, view, pixel_size_mm, image_size, method=cod_method if tilted else "residual")
-    chosen = []
-    for v, idx in enumerate(segments):
-        try:
-            chosen.append(select_hypothesis(pw[idx], pix[idx], cod.cod_px, pixel_size_mm, tilted, selection))
-        except ValueError as exc:
-            raise CalibrationError(f"view {v}: {exc}") from None
-    # the views' closed forms combined: median of each intrinsic, then the shared small solve
-    vec = np.median(np.stack([h.intrinsics.vector() for h in chosen]), axis=0)
-    vec[1:3] = cod.cod_px
-    init = small_solve(pw, pix, view, Intrinsics.from_vector(vec, pixel_size_mm), [h.pose for h in chosen])
-    analytic = init.intrinsics
-    poses = list(init.poses)
+    analytic, poses, cod, view_init = _initialise(
+        pw, pix, view, segments, pixel_size_mm, image_size, tilted, cod_method, selection
+    )
     free = (True,) * 5 + ((True, True) if tilted else (False, False))
     ref = refine(pw, pix, view, analytic, poses, free_intrinsics=free)
     if not np.isfinite(ref.rms_px):
         raise CalibrationError("the refinement diverged")
     return Calibration(
-        method, (int(image_size[0]), int(image_size[1])), ref.intrinsics, ref.poses, analytic, ref, cod, ref.view_rms_px
+        method,
+        (int(image_size[0]), int(image_size[1])),
+        ref.intrinsics,
+        ref.poses,
+        analytic,
+        ref,
+        cod,
+        ref.view_rms_px,
+        tuple(poses),
+        tuple(view_init),
     )
+
+
+def _initialise(pw, pix, view, segments, pixel_size_mm, image_size, tilted, cod_method, selection):
+    """Closed forms for the 2.5-D views, Zhang's method for the planar ones (SPEC.md section 6).
+
+    The intrinsics come from the 2.5-D views when there are any (their closed form has the
+    tilt and the centre), from the planar views otherwise. Returns
+    ``(intrinsics, poses, cod_result or None, per-view init labels)``.
+    """
+    n_views = len(segments)
+    planar = [is_planar(pw[idx]) for idx in segments]
+    poses: list[Pose | None] = [None] * n_views
+    labels = ["zhang-homography" if p else ("grac" if tilted else "rac") + "-closed-form" for p in planar]
+    deep = [v for v in range(n_views) if not planar[v]]
+    analytic = cod = None
+    if deep:
+        m = np.isin(view, deep)
+        sub_view = np.searchsorted(deep, view[m])
+        cod = search_cod(
+            pw[m], pix[m], sub_view, pixel_size_mm, image_size, method=cod_method if tilted else "residual"
+        )
+        chosen = []
+        for v in deep:
+            idx = segments[v]
+            try:
+                chosen.append(select_hypothesis(pw[idx], pix[idx], cod.cod_px, pixel_size_mm, tilted, selection))
+            except ValueError as exc:
+                raise CalibrationError(f"view {v}: {exc}") from None
+        # the views' closed forms combined: median of each intrinsic, then the shared small solve
+        vec = np.median(np.stack([h.intrinsics.vector() for h in chosen]), axis=0)
+        vec[1:3] = cod.cod_px
+        init = small_solve(
+            pw[m], pix[m], sub_view, Intrinsics.from_vector(vec, pixel_size_mm), [h.pose for h in chosen]
+        )
+        analytic = init.intrinsics
+        for v, p in zip(deep, init.poses):
+            poses[v] = p
+    flat = [v for v in range(n_views) if planar[v]]
+    if flat:
+        try:
+            intr_p, poses_p = planar_init(
+                [(pw[segments[v]], pix[segments[v]]) for v in flat], pixel_size_mm, image_size
+            )
+        except ValueError as exc:
+            raise CalibrationError(str(exc)) from None
+        analytic = analytic or intr_p
+        for v, p in zip(flat, poses_p):
+            poses[v] = p
+    return analytic, poses, cod, labels

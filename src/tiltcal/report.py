@@ -8,7 +8,8 @@ JSON keys (angles in degrees, lengths in mm, pixels in px)::
     opencv {camera_matrix, dist_coeffs (14), image_size},
     analytic {the intrinsic keys, from the closed form before refinement},
     uncertainty {the intrinsic keys: one-sigma}, uncertainty_3sigma {three-sigma},
-    cod_search {method, cod_px, score, rounds}, refinement {iterations, converged}
+    init ("grac-closed-form", "rac-closed-form", "zhang-homography" or "mixed"; also per view),
+    cod_search {method, cod_px, score, rounds} or null (all views planar), refinement {iterations, converged}
 
 ``rms_px`` is the root mean square of the 2-D residual norm over all points; a parameter held
 fixed (the tilt, for ``rac``) has uncertainty 0.
@@ -49,7 +50,7 @@ def calibration_to_dict(cal: Calibration, view_ids, n_points_per_view, cod_metho
     """The JSON document of a calibration (see the module docstring)."""
     k, d = to_opencv(cal.intrinsics)
     views = []
-    for vid, pose, rms, n in zip(view_ids, cal.poses, cal.view_rms_px, n_points_per_view):
+    for vid, pose, rms, n, init in zip(view_ids, cal.poses, cal.view_rms_px, n_points_per_view, cal.view_init):
         views.append(
             {
                 "id": str(vid),
@@ -58,6 +59,7 @@ def calibration_to_dict(cal: Calibration, view_ids, n_points_per_view, cod_metho
                 "tvec_mm": [float(t) for t in pose.tvec_mm],
                 "euler_deg": [float(t) for t in np.degrees(matrix_to_euler(pose.matrix))],
                 "rms_px": float(rms),
+                "init": init,
             }
         )
     out = {
@@ -80,7 +82,10 @@ def calibration_to_dict(cal: Calibration, view_ids, n_points_per_view, cod_metho
             "analytic": intrinsics_dict(cal.analytic),
             "uncertainty": _sigma_dict(cal.intrinsic_sigma),
             "uncertainty_3sigma": _sigma_dict(cal.intrinsic_sigma, 3.0),
-            "cod_search": {
+            "init": cal.init,
+            "cod_search": None
+            if cal.cod_search is None
+            else {
                 "method": cod_method if cal.method == "grac" else "residual",
                 "cod_px": list(cal.cod_search.cod_px),
                 "score": float(cal.cod_search.score),
