@@ -82,7 +82,112 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise", type=_nonnegative, default=0.1, help="pixel noise, px")
     s.add_argument("--tilt", nargs=2, type=float, metavar=("RHO", "SIGMA"), help="sensor tilt in degrees")
     s.add_argument("--seed", type=int, default=0)
+    e = sub.add_parser("experiment", help="reproduce the paper's experiments (figures and tables)")
+    esub = e.add_subparsers(dest="experiment", required=True, parser_class=_Parser)
+    ns = esub.add_parser("noise-sweep", help="the paper's Fig. 5: error against pixel noise")
+    ns.add_argument("--output", "-o", required=True, help="folder for noise_sweep.csv and noise_sweep.png")
+    ns.add_argument("--trials", type=_positive(int), default=100)
+    ns.add_argument("--levels", default="0.05:1.0:0.05", help="START:STOP:STEP or a list, px (default 0.05:1.0:0.05)")
+    ns.add_argument("--seed", type=int, default=0)
+    _cluster_args(ns)
+    rv = esub.add_parser("rac-vs-grac", help="the paper's Table I, simulated and on Zhang's real points")
+    rv.add_argument("--output", "-o", required=True, help="folder for table.md and table.csv")
+    rv.add_argument("--data", help="the shared data folder (default: $TILTCAL_DATA or shared/data beside the repo)")
+    rv.add_argument("--seed", type=int, default=0)
+    cs = esub.add_parser("cod", help="centre-of-distortion study: score maps, search paths, comparison")
+    cs.add_argument("--output", "-o", required=True, help="folder for cod.png, cod_comparison.csv and .md")
+    cs.add_argument("--trials", type=_positive(int), default=10)
+    cs.add_argument("--seed", type=int, default=0)
+    _cluster_args(cs)
+
+    b = sub.add_parser("batch", help="calibrate many cameras (one points CSV each) in parallel")
+    b.add_argument("inputs", nargs="*", help="points CSV files")
+    b.add_argument("--pixel-size", nargs=2, type=_positive(float), metavar=("SX", "SY"), help="shared pixel pitch, mm")
+    b.add_argument("--image-size", nargs=2, type=_positive(int), metavar=("W", "H"), help="shared image size, px")
+    b.add_argument("--manifest", help="CSV file,sx,sy,width,height: per-file sizes")
+    b.add_argument("--method", choices=METHODS, default="grac")
+    b.add_argument("--output", "-o", required=True, help="folder for one JSON per camera and summary.csv")
+    _cluster_args(b)
     return p
+
+
+def _cluster_args(p) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=_positive(int), help="start a local dask cluster of N worker processes")
+    g.add_argument("--scheduler", metavar="ADDRESS", help="submit to an existing dask scheduler, tcp://HOST:PORT")
+
+
+def _experiment(args) -> int:
+    from pathlib import Path
+
+    from . import experiments as ex
+    from . import figures
+    from .io import InputError, write_atomic
+
+    out = Path(args.output)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{out}: cannot create the output folder: {exc.strerror or exc}") from None
+    if args.experiment == "noise-sweep":
+        try:
+            levels = ex.parse_levels(args.levels)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+        rows = ex.noise_sweep(levels, args.trials, args.seed, args.workers, args.scheduler)
+        write_atomic(out / "noise_sweep.csv", _csv(rows))
+        figures.plot_noise_sweep(rows, out / "noise_sweep.png")
+        print(f"wrote {out / 'noise_sweep.csv'} and noise_sweep.png: {len(levels)} levels x {args.trials} trials")
+    elif args.experiment == "rac-vs-grac":
+        md, csv_text = ex.table1_report(args.data, args.seed)
+        write_atomic(out / "table.md", md)
+        write_atomic(out / "table.csv", csv_text)
+        print(md)
+    else:
+        study = ex.cod_study(trials=args.trials, seed=args.seed, workers=args.workers, scheduler=args.scheduler)
+        figures.plot_cod_study(study, out / "cod.png")
+        write_atomic(out / "cod_comparison.csv", _csv(study["comparison"]))
+        md = _markdown(study["comparison"])
+        write_atomic(out / "cod_comparison.md", md + "\n")
+        print(md)
+        print(f"wrote {out / 'cod.png'}")
+    return 0
+
+
+def _csv(rows: list[dict]) -> str:
+    import csv
+    import io
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def _markdown(rows: list[dict]) -> str:
+    keys = list(rows[0])
+    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    lines += ["| " + " | ".join(fmt(r[k]) for k in keys) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _batch(args) -> int:
+    from .batch import plan_batch, run_batch
+    from .io import InputError
+
+    if not args.inputs and not args.manifest:
+        raise InputError("no input files (give CSV files or --manifest)")
+    cams = plan_batch(args.inputs, args.pixel_size, args.image_size, args.manifest)
+    rows = run_batch(cams, args.output, args.method, args.workers, args.scheduler)
+    ok = sum(r["status"] == "ok" for r in rows)
+    for r in rows:
+        if r["status"] != "ok":
+            where = "" if r["error"].startswith(r["file"]) else f"{r['file']}: "
+            print(f"tiltcal: {where}{r['error']}", file=sys.stderr)
+    print(f"{ok} of {len(rows)} cameras calibrated; wrote {args.output}/summary.csv")
+    return 0 if ok == len(rows) else 1
 
 
 def _calibrate(args) -> int:
@@ -183,13 +288,20 @@ def _simulate(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     from .io import InputError
+    from .parallel import ClusterError
     from .pipeline import CalibrationError
 
     args = _build_parser().parse_args(argv)
-    handlers = {"calibrate": _calibrate, "demo": _demo, "simulate": _simulate}
+    handlers = {
+        "calibrate": _calibrate,
+        "demo": _demo,
+        "simulate": _simulate,
+        "experiment": _experiment,
+        "batch": _batch,
+    }
     try:
         return handlers[args.command](args)
-    except (InputError, CalibrationError) as exc:
+    except (InputError, CalibrationError, ClusterError) as exc:
         print(f"tiltcal: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as exc:

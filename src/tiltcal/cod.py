@@ -27,7 +27,7 @@ import numpy as np
 
 from .grac import _tilt_matrices, closed_form_batch, design_features, normal_matrices, normalise_world, null_vectors
 
-__all__ = ["CodResult", "search_cod", "COD_METHODS"]
+__all__ = ["CodResult", "search_cod", "score_grid", "paper_score", "COD_METHODS"]
 
 COD_METHODS = ("residual", "paper")
 
@@ -124,6 +124,23 @@ def search_cod(
         c, score, path = _residual_minimum(grams, (start * sxy)[None], (half_px * sxy)[None], rounds)
         return CodResult(tuple(float(t) for t in c[0] / sxy), float(score[0]), rounds, path[:, 0] / sxy)
     return _search_paper(views, sxy, start, half_px, tol_px, rounds)
+
+
+def score_grid(points_w, pixels, view, pixel_size_mm, cand_px: np.ndarray, method: str = "residual") -> np.ndarray:
+    """The search criterion at candidate centres ``cand_px`` (K, 2): what :func:`search_cod` minimises.
+
+    ``"residual"``: the summed smallest eigenvalues (mm^2, scale of the normalised system);
+    ``"paper"``: the paper's ``E`` in pixels.
+    """
+    sxy = np.asarray(pixel_size_mm, float)
+    views = _view_data(np.asarray(points_w, float), np.asarray(pixels, float), np.asarray(view), pixel_size_mm)
+    cand = np.asarray(cand_px, float)
+    if method == "paper":
+        return paper_score(views, sxy, cand)
+    grams = np.stack([(f.T @ f) for f in (design_features(s, p) for p, s in views)])
+    c_mm = np.broadcast_to((cand * sxy)[None], (len(views), len(cand), 2)).reshape(-1, 2)
+    g = np.broadcast_to(grams[:, None], (len(views), len(cand), 12, 12)).reshape(-1, 12, 12)
+    return np.linalg.eigvalsh(normal_matrices(g, c_mm))[:, 0].reshape(len(views), len(cand)).sum(axis=0)
 
 
 def paper_score(views, sxy: np.ndarray, cand_px: np.ndarray) -> np.ndarray:

@@ -1,0 +1,145 @@
+"""Figures of the experiments (matplotlib, Agg backend, imported only here)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["plot_noise_sweep", "plot_cod_study"]
+
+_PANELS = (
+    ("R: sensor tilt", ("rho", "sigma")),
+    ("S: rotation", ("theta", "phi", "psi")),
+    ("T: translation", ("tx", "ty", "tz")),
+    ("lambda: focal length", ("lambda",)),
+)
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path) -> None:
+    """Save to a temporary file beside ``path``, then rename (never a half-written figure)."""
+    p = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=p.suffix, dir=p.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110)
+        os.replace(tmp, p)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
+
+
+def plot_noise_sweep(rows: list[dict], path) -> None:
+    """The paper's Fig. 5 layout: four panels (R, S, T, lambda), mean relative error with
+    one-standard-deviation bars for the analytic and the refined estimates, and the Cramér-Rao
+    bound as a band of +-1 sigma (relative) around 0 beside the refined ones. ``rho = 0`` has no
+    relative error: its panel shows it in degrees on the right axis."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8.5), sharex=True)
+    levels = sorted({r["level_px"] for r in rows})
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    get = {(r["parameter"], r["stage"], r["level_px"]): r for r in rows}
+    for ax, (title, names) in zip(axes.ravel(), _PANELS):
+        ax.axhline(0.0, color="0.6", lw=0.8)
+        for i, name in enumerate(names):
+            col = colours[i % len(colours)]
+            if name == "rho":
+                ax2 = ax.twinx()
+                for stage, off, mk in (("analytic", -0.25, "s"), ("refined", 0.25, "o")):
+                    x = np.array(levels) + off * 0.01
+                    m = [get[(name, stage, lv)]["mean_error"] for lv in levels]
+                    s = [get[(name, stage, lv)]["std_error"] for lv in levels]
+                    ax2.errorbar(
+                        x,
+                        m,
+                        yerr=s,
+                        fmt=mk + ":",
+                        color="0.35",
+                        ms=4,
+                        capsize=2,
+                        label=f"rho {stage} (deg, right axis)",
+                        mfc="none" if stage == "analytic" else "0.35",
+                    )
+                crlb = [get[(name, "refined", lv)]["crlb_sigma"] for lv in levels]
+                ax2.fill_between(levels, -np.array(crlb), crlb, color="0.35", alpha=0.12)
+                ax2.set_ylabel("rho error (deg)")
+                ax2.legend(loc="lower left", fontsize=7)
+                continue
+            truth = abs(get[(name, "refined", levels[0])]["truth"])
+            for stage, off, mk in (("analytic", -1, "s"), ("refined", 1, "o")):
+                x = np.array(levels) + off * 0.004 + (i - 1) * 0.002
+                m = [get[(name, stage, lv)]["mean_rel_error_pct"] for lv in levels]
+                s = [get[(name, stage, lv)]["std_rel_error_pct"] for lv in levels]
+                ax.errorbar(
+                    x,
+                    m,
+                    yerr=s,
+                    fmt=mk + ("--" if stage == "analytic" else "-"),
+                    color=col,
+                    ms=4,
+                    capsize=2,
+                    mfc="none" if stage == "analytic" else col,
+                    label=f"{name} {stage}",
+                )
+            crlb = np.array([get[(name, "refined", lv)]["crlb_sigma"] for lv in levels]) / truth * 100.0
+            ax.fill_between(levels, -crlb, crlb, color=col, alpha=0.12, label=f"{name} Cramér-Rao +-1 sigma")
+        ax.set_title(title)
+        ax.set_ylabel("relative error (%)")
+        ax.legend(fontsize=7, ncol=2, loc="upper left")
+        ax.grid(alpha=0.3)
+    for ax in axes[1]:
+        ax.set_xlabel("pixel noise, standard deviation (px)")
+    fig.suptitle("Relative error against pixel noise: the paper's camera (mean, error bars = 1 std. dev.)")
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def plot_cod_study(study: dict, path) -> None:
+    """Heat maps of both centre criteria around the truth with each search's path."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5.2))
+    u, v = study["u"], study["v"]
+    for ax, (name, label) in zip(
+        axes,
+        (
+            ("paper", "paper's E = |u0 - u0*| + |v0 - v0*| (px)"),
+            ("residual", "log10 gRAC residual (smallest eigenvalue)"),
+        ),
+    ):
+        z = study[name] if name == "paper" else np.log10(np.maximum(study[name], 1e-300))
+        im = ax.pcolormesh(u, v, z, shading="nearest", cmap="viridis")
+        fig.colorbar(im, ax=ax, label=label)
+        path_px = np.asarray(study["paths"][name])
+        inside = (path_px[:, 0] >= u[0]) & (path_px[:, 0] <= u[-1]) & (path_px[:, 1] >= v[0]) & (path_px[:, 1] <= v[-1])
+        ax.plot(
+            path_px[inside, 0],
+            path_px[inside, 1],
+            "w.-",
+            ms=5,
+            lw=1,
+            label="search path (start, then best of each round)",
+        )
+        ax.plot(*path_px[0], "wo", ms=7, mfc="none", mew=1.5, label="search start")
+        ax.plot(*study["truth"], "r+", ms=14, mew=2, label="true centre")
+        ax.plot(*path_px[-1], "wx", ms=10, mew=2, label="search result")
+        ax.set_xlabel("u0 (px)")
+        ax.set_ylabel("v0 (px)")
+        ax.set_title(f"{name} criterion")
+        ax.invert_yaxis()
+        ax.set_aspect("equal")
+        ax.legend(fontsize=7, loc="lower right")
+    fig.suptitle("Centre-of-distortion scores around the truth (the paper's camera, one 2.5-D view)")
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
