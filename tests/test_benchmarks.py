@@ -9,6 +9,7 @@ sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
 
 import bench_accuracy  # noqa: E402
 import bench_cod  # noqa: E402
+import bench_experiments  # noqa: E402
 import bench_selection  # noqa: E402
 import bench_speed  # noqa: E402
 
@@ -33,3 +34,9 @@ def test_speed_benchmark_dataset_and_report():
     assert len(d.poses) == 11 and 900 < len(d.pixels) < 1200
     text = bench_speed.report({"process": (10, 1.0, 2.0), "library": (10, 0.5, 1.0), "scaling": [(10, 0.1, 30.0)]})
     assert "0.50" in text
+
+
+def test_experiments_benchmark_runs_on_local_workers():
+    res = bench_experiments.main(trials=2, levels="0.1,0.2", cameras=3)
+    assert [r[0] for r in res["sweep"]] == [1, 2] and all(r[4] == 3 for r in res["batch"])
+    assert "cameras per second" in bench_experiments.report(res)

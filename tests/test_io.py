@@ -40,3 +40,13 @@ def test_write_atomic_leaves_no_partial_file(tmp_path):
         write_atomic(target, 12345)  # not text: the write fails half-way
     assert target.read_text() == "first"
     assert [f.name for f in tmp_path.iterdir()] == ["out.json"]
+
+
+def test_written_files_have_the_usual_permissions(tmp_path):
+    import os
+
+    target = tmp_path / "x.json"
+    write_atomic(target, "{}")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert (target.stat().st_mode & 0o777) == (0o666 & ~mask)

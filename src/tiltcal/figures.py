@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .io import file_mode
+
 __all__ = ["plot_noise_sweep", "plot_cod_study"]
 
 _PANELS = (
@@ -34,16 +36,40 @@ def _save(fig, path) -> None:
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=110)
+        os.chmod(tmp, file_mode())
         os.replace(tmp, p)
     finally:
         Path(tmp).unlink(missing_ok=True)
 
 
+# parameters whose truth is (near) zero: a relative error means nothing, they are drawn in degrees
+_ABSOLUTE = {"rho": "0", "theta": "0.10", "psi": "0.02"}
+
+
+def _series(ax, levels, get, name, key_mean, key_std, colour, style, shift, label_unit=""):
+    for stage, off, mk in (("analytic", -1, "s"), ("refined", 1, "o")):
+        x = np.array(levels) + off * 0.004 + shift
+        m = [get[(name, stage, lv)][key_mean] for lv in levels]
+        sd = [get[(name, stage, lv)][key_std] for lv in levels]
+        ax.errorbar(
+            x,
+            m,
+            yerr=sd,
+            fmt=mk + (style if stage == "refined" else "--"),
+            color=colour,
+            ms=4,
+            capsize=2,
+            mfc="none" if stage == "analytic" else colour,
+            label=f"{name} {stage}{label_unit}",
+        )
+
+
 def plot_noise_sweep(rows: list[dict], path) -> None:
     """The paper's Fig. 5 layout: four panels (R, S, T, lambda), mean relative error with
-    one-standard-deviation bars for the analytic and the refined estimates, and the Cramér-Rao
-    bound as a band of +-1 sigma (relative) around 0 beside the refined ones. ``rho = 0`` has no
-    relative error: its panel shows it in degrees on the right axis."""
+    one-standard-deviation error bars for the analytic and the refined estimates, and the
+    Cramér-Rao bound as a +-1 sigma band around 0. Parameters whose truth is 0 or nearly so
+    (``rho = 0``, ``theta = 0.10``, ``psi = 0.02`` deg) have no meaningful relative error: they are
+    drawn as absolute errors in degrees on the right axis, dotted."""
     plt = _pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(12, 8.5), sharex=True)
     levels = sorted({r["level_px"] for r in rows})
@@ -51,55 +77,41 @@ def plot_noise_sweep(rows: list[dict], path) -> None:
     get = {(r["parameter"], r["stage"], r["level_px"]): r for r in rows}
     for ax, (title, names) in zip(axes.ravel(), _PANELS):
         ax.axhline(0.0, color="0.6", lw=0.8)
-        for i, name in enumerate(names):
+        rel = [n for n in names if n not in _ABSOLUTE]
+        absolute = [n for n in names if n in _ABSOLUTE]
+        for i, name in enumerate(rel):
             col = colours[i % len(colours)]
-            if name == "rho":
-                ax2 = ax.twinx()
-                for stage, off, mk in (("analytic", -0.25, "s"), ("refined", 0.25, "o")):
-                    x = np.array(levels) + off * 0.01
-                    m = [get[(name, stage, lv)]["mean_error"] for lv in levels]
-                    s = [get[(name, stage, lv)]["std_error"] for lv in levels]
-                    ax2.errorbar(
-                        x,
-                        m,
-                        yerr=s,
-                        fmt=mk + ":",
-                        color="0.35",
-                        ms=4,
-                        capsize=2,
-                        label=f"rho {stage} (deg, right axis)",
-                        mfc="none" if stage == "analytic" else "0.35",
-                    )
-                crlb = [get[(name, "refined", lv)]["crlb_sigma"] for lv in levels]
-                ax2.fill_between(levels, -np.array(crlb), crlb, color="0.35", alpha=0.12)
-                ax2.set_ylabel("rho error (deg)")
-                ax2.legend(loc="lower left", fontsize=7)
-                continue
+            _series(ax, levels, get, name, "mean_rel_error_pct", "std_rel_error_pct", col, "-", (i - 1) * 0.002)
             truth = abs(get[(name, "refined", levels[0])]["truth"])
-            for stage, off, mk in (("analytic", -1, "s"), ("refined", 1, "o")):
-                x = np.array(levels) + off * 0.004 + (i - 1) * 0.002
-                m = [get[(name, stage, lv)]["mean_rel_error_pct"] for lv in levels]
-                s = [get[(name, stage, lv)]["std_rel_error_pct"] for lv in levels]
-                ax.errorbar(
-                    x,
-                    m,
-                    yerr=s,
-                    fmt=mk + ("--" if stage == "analytic" else "-"),
-                    color=col,
-                    ms=4,
-                    capsize=2,
-                    mfc="none" if stage == "analytic" else col,
-                    label=f"{name} {stage}",
-                )
             crlb = np.array([get[(name, "refined", lv)]["crlb_sigma"] for lv in levels]) / truth * 100.0
             ax.fill_between(levels, -crlb, crlb, color=col, alpha=0.12, label=f"{name} Cramér-Rao +-1 sigma")
+        if absolute:
+            ax2 = ax.twinx()
+            for j, name in enumerate(absolute):
+                col = ("0.3", "tab:purple", "tab:brown")[j]
+                _series(
+                    ax2,
+                    levels,
+                    get,
+                    name,
+                    "mean_error",
+                    "std_error",
+                    col,
+                    ":",
+                    0.002 * j,
+                    f" (truth {_ABSOLUTE[name]} deg)",
+                )
+                crlb = np.array([get[(name, "refined", lv)]["crlb_sigma"] for lv in levels])
+                ax2.fill_between(levels, -crlb, crlb, color=col, alpha=0.08)
+            ax2.set_ylabel("absolute error (deg), dotted")
+            ax2.legend(loc="lower left", fontsize=7)
         ax.set_title(title)
         ax.set_ylabel("relative error (%)")
         ax.legend(fontsize=7, ncol=2, loc="upper left")
         ax.grid(alpha=0.3)
     for ax in axes[1]:
         ax.set_xlabel("pixel noise, standard deviation (px)")
-    fig.suptitle("Relative error against pixel noise: the paper's camera (mean, error bars = 1 std. dev.)")
+    fig.suptitle("Error against pixel noise: the paper's camera (mean, error bars = 1 std. dev., bands = Cramér-Rao)")
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)
