@@ -56,7 +56,7 @@ def _client(workers: int | None, scheduler: str | None):
             n_workers=int(workers),
             threads_per_worker=1,
             processes=True,
-            dashboard_address=":0",  # None still serves on 8787 and clashes with a running cluster
+            dashboard_address="127.0.0.1:0",  # None still serves on 8787 and clashes with a running cluster
             worker_dashboard_address=None,
             host="127.0.0.1",
         )
