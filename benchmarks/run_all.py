@@ -10,6 +10,7 @@ sys.path.insert(0, str(HERE))
 
 import bench_accuracy  # noqa: E402
 import bench_cod  # noqa: E402
+import bench_detect  # noqa: E402
 import bench_experiments  # noqa: E402
 import bench_selection  # noqa: E402
 import bench_speed  # noqa: E402
@@ -23,6 +24,7 @@ def main():
     parts.append("## Accuracy against the Cramér-Rao bound\n\n" + bench_accuracy.report(bench_accuracy.main()))
     parts.append("## Speed against OpenCV\n\n" + bench_speed.report(bench_speed.main()))
     parts.append("## Centre-of-distortion search\n\n" + bench_cod.report(bench_cod.main()))
+    parts.append("## Corner detectors on rendered images\n\n" + bench_detect.report(bench_detect.main()))
     parts.append("## Hypothesis selection\n\n" + bench_selection.report(bench_selection.main()))
     parts.append("## Experiments and fleets (1 and 2 workers)\n\n" + bench_experiments.report(bench_experiments.main()))
     text = "\n\n".join(parts) + "\n"

@@ -9,6 +9,7 @@ sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
 
 import bench_accuracy  # noqa: E402
 import bench_cod  # noqa: E402
+import bench_detect  # noqa: E402
 import bench_experiments  # noqa: E402
 import bench_selection  # noqa: E402
 import bench_speed  # noqa: E402
@@ -40,3 +41,8 @@ def test_experiments_benchmark_runs_on_local_workers():
     res = bench_experiments.main(trials=2, levels="0.1,0.2", cameras=3)
     assert [r[0] for r in res["sweep"]] == [1, 2] and all(r[4] == 3 for r in res["batch"])
     assert "cameras per second" in bench_experiments.report(res)
+
+
+def test_detector_benchmark_runs():
+    rows = bench_detect.main(blurs=(0.8,), n_views=2)
+    assert [r[1] for r in rows] == ["sb", "classic"] and all(r[3] == 0 and r[2] < 0.1 for r in rows)

@@ -286,7 +286,7 @@ def undistort_radius(r_distorted: np.ndarray, k1: float, k2: float, tol: float =
         der = 1.0 + r * r * (3.0 * k1 + 5.0 * k2 * r * r)
         with np.errstate(divide="ignore", invalid="ignore"):
             step = r - val / der
-        bisect = ~((step > lo) & (step < hi)) | (der <= 0)
+        bisect = ~((step >= lo) & (step <= hi)) | (der <= 0)  # inclusive: a converged step may land on a bound
         new = np.where(bisect, 0.5 * (lo + hi), step)
         done = np.abs(new - r) <= tol * np.maximum(new, 1e-300)
         r = new

@@ -69,19 +69,51 @@ def _build_parser() -> argparse.ArgumentParser:
     d.add_argument("--noise", type=_nonnegative, default=0.1, help="pixel noise, px (default 0.1)")
     d.add_argument("--seed", type=int, default=0)
 
-    s = sub.add_parser("simulate", help="write a simulated points CSV and its truth")
-    s.add_argument("--output", "-o", required=True, help="points CSV to write")
+    s = sub.add_parser("simulate", help="write a simulated points CSV (or checkerboard images) and its truth")
+    s.add_argument("--output", "-o", required=True, help="points CSV to write (with --images: a folder)")
+    s.add_argument("--images", action="store_true", help="render checkerboard images instead of points")
+    s.add_argument(
+        "--manifest",
+        action="store_true",
+        help="with --images: a 2.5-D capture (board moved along its normal) and its manifest.csv",
+    )
+    s.add_argument("--board", default="9x6", help="with --images: inner corners COLSxROWS (default 9x6)")
+    s.add_argument("--square-mm", type=_positive(float), default=10.0, help="with --images: square size, mm")
+    s.add_argument("--noise-gray", type=_nonnegative, default=1.5, help="with --images: sensor noise, grey levels")
     s.add_argument("--truth", help="write the true intrinsics and poses as JSON here")
     s.add_argument(
         "--views",
         type=_positive(int),
-        default=1,
-        help="1: the paper's single 2.5-D view; more: camera placements around a 2.5-D board",
+        help="points: 1 (default) the paper's single 2.5-D view, more: camera placements around a 2.5-D board; "
+        "images: board poses (default 8) or, with --manifest, camera placements (default 3)",
     )
     s.add_argument("--corners", type=_positive(int), default=21, help="board corners per side")
     s.add_argument("--noise", type=_nonnegative, default=0.1, help="pixel noise, px")
     s.add_argument("--tilt", nargs=2, type=float, metavar=("RHO", "SIGMA"), help="sensor tilt in degrees")
     s.add_argument("--seed", type=int, default=0)
+    dt = sub.add_parser("detect", help="find checkerboard corners in images; write the points CSV")
+    dt.add_argument("images", nargs="*", help="image files (with --manifest, optional)")
+    dt.add_argument("--board", required=True, help="inner corners COLSxROWS, e.g. 9x6")
+    dt.add_argument("--square-mm", type=_positive(float), required=True, help="square size, mm")
+    dt.add_argument("--manifest", help="CSV image,view,z_mm: a 2.5-D capture (images of one view share a pose)")
+    dt.add_argument("--detector", choices=("sb", "classic"), default="sb", help="OpenCV detector (default sb)")
+    dt.add_argument("--output", "-o", required=True, help="points CSV to write (and OUTPUT.detect.json beside it)")
+
+    x = sub.add_parser("export", help="export a calibration for other tools")
+    x.add_argument("camera", help="calibration JSON from tiltcal calibrate")
+    x.add_argument("--format", choices=("opencv-yaml",), default="opencv-yaml")
+    x.add_argument("--output", "-o", required=True)
+
+    u = sub.add_parser("undistort", help="write frontal, distortion-free images")
+    u.add_argument("camera", help="calibration JSON from tiltcal calibrate")
+    u.add_argument("images", nargs="+")
+    u.add_argument("--output", "-o", required=True, help="folder for the undistorted images (same names)")
+
+    r = sub.add_parser("report", help="figures and an HTML page of a calibration")
+    r.add_argument("camera", help="calibration JSON from tiltcal calibrate")
+    r.add_argument("points", help="the points CSV it was calibrated from")
+    r.add_argument("--output", "-o", required=True, help="folder for the PNGs and index.html")
+
     e = sub.add_parser("experiment", help="reproduce the paper's experiments (figures and tables)")
     esub = e.add_subparsers(dest="experiment", required=True, parser_class=_Parser)
     ns = esub.add_parser("noise-sweep", help="the paper's Fig. 5: error against pixel noise")
@@ -265,7 +297,9 @@ def _simulate(args) -> int:
             float(np.radians(args.tilt[1])),
             cam.pixel_size_mm,
         )
-    if args.views == 1:
+    if args.images:
+        return _simulate_images(args, cam)
+    if (args.views or 1) == 1:
         data = paper_dataset(args.noise, args.seed, cam)
     else:
         data = multiview_dataset(cam, args.views, args.noise, args.seed, corners=args.corners)
@@ -286,6 +320,146 @@ def _simulate(args) -> int:
     return 0
 
 
+def _detect(args) -> int:
+    from pathlib import Path
+
+    from .detect import detect_images, parse_board
+    from .io import InputError, write_json_atomic, write_points_csv
+    from .render import board_corners_xy
+
+    board = parse_board(args.board)
+    if not args.images and not args.manifest:
+        raise InputError("no images (give image files or --manifest)")
+    results = detect_images(args.images, board, args.detector, args.manifest)
+    found = [r for r in results if r.status == "found"]
+    for r in results:
+        if r.status != "found":
+            print(f"tiltcal: {r.image}: board {r.status}", file=sys.stderr)
+    if not found:
+        raise InputError(f"the {board[0]}x{board[1]} board was found in none of the {len(results)} images")
+    ids = list(dict.fromkeys(r.view for r in found))
+    xy = board_corners_xy(board, args.square_mm)
+    pw = np.vstack([np.column_stack([xy, np.full(len(xy), r.z_mm)]) for r in found])
+    pix = np.vstack([r.corners for r in found])
+    view = np.concatenate([np.full(len(xy), ids.index(r.view)) for r in found])
+    out = Path(args.output)
+    sidecar = out.with_name(out.name + ".detect.json")
+    write_json_atomic(
+        sidecar,
+        {
+            "board": list(board),
+            "square_mm": args.square_mm,
+            "detector": args.detector,
+            "images": [{"image": r.image, "view": r.view, "z_mm": r.z_mm, "status": r.status} for r in results],
+        },
+    )
+    write_points_csv(out, ids, view, pw, pix)
+    print(f"{len(found)} of {len(results)} images: {len(pix)} corners in {len(ids)} view(s); wrote {out} and {sidecar}")
+    return 0
+
+
+def _export(args) -> int:
+    from .export import read_calibration_json, write_opencv_yaml
+
+    write_opencv_yaml(read_calibration_json(args.camera), args.output)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def _undistort(args) -> int:
+    from pathlib import Path
+
+    from .detect import quiet_cv2
+    from .export import read_calibration_json
+    from .io import InputError
+    from .render import write_image
+    from .undistort import undistort_image, undistortion_maps
+
+    cam = read_calibration_json(args.camera)
+    out = Path(args.output)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{out}: cannot create the output folder: {exc.strerror or exc}") from None
+    cv2 = quiet_cv2()
+    maps: dict[tuple[int, int], tuple] = {}
+    failed = 0
+    for name in args.images:
+        img = cv2.imread(name, cv2.IMREAD_UNCHANGED)
+        if img is None:
+            print(f"tiltcal: {name}: not a readable image", file=sys.stderr)
+            failed += 1
+            continue
+        size = (img.shape[1], img.shape[0])
+        if size != tuple(cam.image_size):
+            print(
+                f"tiltcal: {name}: {size[0]}x{size[1]}, but the camera is {cam.image_size[0]}x{cam.image_size[1]}",
+                file=sys.stderr,
+            )
+            failed += 1
+            continue
+        if size not in maps:
+            maps[size] = undistortion_maps(cam.intrinsics, size)
+        write_image(out / Path(name).name, undistort_image(img, maps[size]))
+    print(f"undistorted {len(args.images) - failed} of {len(args.images)} images into {out}")
+    return 0 if failed == 0 else 1
+
+
+def _report(args) -> int:
+    from .export import read_calibration_json
+    from .io import read_points_csv
+    from .report_html import write_report
+
+    index = write_report(read_calibration_json(args.camera), read_points_csv(args.points), args.output)
+    print(f"wrote {index}")
+    return 0
+
+
+def _simulate_images(args, cam) -> int:
+    from pathlib import Path
+
+    from .detect import parse_board
+    from .io import write_atomic, write_json_atomic
+    from .render import Board, capture, write_image
+    from .report import intrinsics_dict
+
+    cols, rows = parse_board(args.board)
+    board = Board(cols, rows, args.square_mm)
+    kind = "2.5d" if args.manifest else "planar"
+    n_views = args.views or (3 if args.manifest else 8)
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    shots = capture(cam, board, kind=kind, n_views=n_views, seed=args.seed, noise_gray=args.noise_gray)
+    for shot in shots:
+        write_image(out / shot.name, shot.image)
+    truth = intrinsics_dict(cam)
+    truth.update(
+        {
+            "pixel_size_mm": list(cam.pixel_size_mm),
+            "image_size": [640, 480],
+            "board": {"cols": cols, "rows": rows, "square_mm": args.square_mm},
+            "kind": kind,
+            "images": [
+                {
+                    "image": s.name,
+                    "view": s.view,
+                    "z_mm": s.z_mm,
+                    "rvec": list(s.pose.rvec),
+                    "tvec_mm": list(s.pose.tvec_mm),
+                }
+                for s in shots
+            ],
+        }
+    )
+    write_json_atomic(out / "truth.json", truth)
+    if args.manifest:
+        write_atomic(
+            out / "manifest.csv", "image,view,z_mm\n" + "".join(f"{s.name},{s.view},{s.z_mm}\n" for s in shots)
+        )
+    print(f"wrote {len(shots)} images, truth.json{' and manifest.csv' if args.manifest else ''} to {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     from .io import InputError
     from .parallel import ClusterError
@@ -298,6 +472,10 @@ def main(argv: list[str] | None = None) -> int:
         "simulate": _simulate,
         "experiment": _experiment,
         "batch": _batch,
+        "detect": _detect,
+        "export": _export,
+        "undistort": _undistort,
+        "report": _report,
     }
     try:
         return handlers[args.command](args)
