@@ -50,7 +50,7 @@ def write_report(cam: CameraFile, pts: PointSet, out_dir) -> Path:
         raise InputError(f"{out}: cannot create the output folder: {exc.strerror or exc}") from None
     res = residuals(cam, pts)
     plt = _pyplot()
-    colours = plt.get_cmap("tab20")
+    colours = plt.get_cmap("tab10" if len(cam.poses) <= 10 else "tab20")
     n_views = len(cam.poses)
     w, h = cam.image_size
     rms = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
@@ -59,7 +59,12 @@ def write_report(cam: CameraFile, pts: PointSet, out_dir) -> Path:
     for v in range(n_views):
         m = pts.view == v
         ax.plot(
-            res[m, 0], res[m, 1], ".", ms=2.5, color=colours(v % 20), label=cam.view_ids[v] if n_views <= 12 else None
+            res[m, 0],
+            res[m, 1],
+            ".",
+            ms=2.5,
+            color=colours(v % colours.N),
+            label=cam.view_ids[v] if n_views <= 12 else None,
         )
     t = np.linspace(0, 2 * np.pi, 200)
     ax.plot(rms * np.cos(t), rms * np.sin(t), "k--", lw=1, label=f"RMS {rms:.3f} px")
@@ -75,6 +80,7 @@ def write_report(cam: CameraFile, pts: PointSet, out_dir) -> Path:
     ax.axhline(0, color="0.7", lw=0.5)
     ax.axvline(0, color="0.7", lw=0.5)
     ax.legend(fontsize=7, loc="upper right", markerscale=3)
+    fig.tight_layout()
     _save(fig, out / FIGURES[0][0])
     plt.close(fig)
 
@@ -103,12 +109,13 @@ def write_report(cam: CameraFile, pts: PointSet, out_dir) -> Path:
         title="Residual vectors over the image (systematic patterns mean a model error)",
     )
     ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
     _save(fig, out / FIGURES[1][0])
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(max(5, 0.5 * n_views + 2), 4))
     view_rms = [np.sqrt(np.mean(np.sum(res[pts.view == v] ** 2, axis=1))) for v in range(n_views)]
-    ax.bar(range(n_views), view_rms, color=[colours(v % 20) for v in range(n_views)])
+    ax.bar(range(n_views), view_rms, color=[colours(v % colours.N) for v in range(n_views)])
     ax.axhline(rms, color="k", ls="--", lw=1, label=f"all points: {rms:.3f} px")
     ax.set_xticks(range(n_views), cam.view_ids, rotation=45 if n_views > 6 else 0, fontsize=8)
     ax.set(xlabel="view", ylabel="RMS reprojection error (px)", title="Per-view RMS")
@@ -156,8 +163,8 @@ def write_report(cam: CameraFile, pts: PointSet, out_dir) -> Path:
         everything.append(c[None])
         # the optic axis, drawn from the camera to the depth of the target's centroid
         axis = s_mat.T @ np.array([0, 0, 0.9 * float(s_mat[2] @ (centroid - c))])
-        ax.scatter(*c, color=colours(v % 20), s=25)
-        ax.plot(*np.column_stack([c, c + axis]), color=colours(v % 20), lw=1.5)
+        ax.scatter(*c, color=colours(v % colours.N), s=25)
+        ax.plot(*np.column_stack([c, c + axis]), color=colours(v % colours.N), lw=1.5)
         ax.text(*c, f" {cam.view_ids[v]}", fontsize=7)
     ax.set(xlabel="X (mm)", ylabel="Y (mm)", zlabel="Z (mm)", title="Camera centres and optic axes")
     ax.set_box_aspect(np.maximum(np.ptp(np.vstack(everything), axis=0), 1e-9))  # true proportions
