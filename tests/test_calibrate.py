@@ -72,3 +72,13 @@ def test_errors_are_calibration_errors():
         calibrate(data.points_w[:5], data.pixels[:5], data.view[:5], (0.01, 0.01), (640, 480))
     with pytest.raises(CalibrationError, match="unknown method"):
         calibrate(data.points_w, data.pixels, data.view, (0.01, 0.01), (640, 480), method="zhang")
+
+
+def test_mixed_planar_and_25d_views():
+    cam = random_camera(np.random.default_rng(11), max_tilt_deg=6)
+    d = multiview_dataset(cam, n_views=5, noise_px=0.1, seed=4, corners=13)
+    keep = (d.view >= 2) | (d.points_w[:, 2] == 0)  # views 0 and 1 become planar boards
+    cal = calibrate(d.points_w[keep], d.pixels[keep], d.view[keep], cam.pixel_size_mm, d.image_size)
+    assert cal.init == "mixed"
+    assert cal.view_init[:2] == ("zhang-homography",) * 2 and cal.view_init[2] == "grac-closed-form"
+    assert np.all(np.abs(_z(cal, cam)) <= 4)
