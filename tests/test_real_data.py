@@ -20,6 +20,7 @@ def zhang():
 def test_zhang_rac_matches_opencv_no_skew_fit(zhang):
     """Same model as OpenCV's k1, k2 fit but fx = fy: agreement well inside one reported sigma."""
     cal = calibrate(zhang.points_w, zhang.pixels, zhang.view, (1.0, 1.0), (640, 480), method="rac")
+    assert len(cal.outliers) == 0  # no corner of Zhang's is beyond 5 robust sigmas
     assert cal.init == "zhang-homography"
     k, d = to_opencv(cal.intrinsics)
     ref = ZHANG_OPENCV_NO_SKEW
@@ -91,7 +92,15 @@ def _opencv_fit(pts, flags, n_coeffs):
 
 def test_opencv_left_images_rac_equals_opencv_on_the_same_corners(left_points):
     assert len(left_points.view_ids) >= 12  # the sector detector misses left05 (README)
-    cal = calibrate(left_points.points_w, left_points.pixels, left_points.view, (1.0, 1.0), (640, 480), "rac")
+    cal = calibrate(
+        left_points.points_w,
+        left_points.pixels,
+        left_points.view,
+        (1.0, 1.0),
+        (640, 480),
+        "rac",
+        outlier_rejection=False,
+    )  # the same points as OpenCV's fit
     rms, k, d, *_ = _opencv_fit(left_points, cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3, 5)
     sig = cal.intrinsic_sigma
     kc, dc = to_opencv(cal.intrinsics)
@@ -115,7 +124,9 @@ def test_opencv_left_images_against_the_published_calibrations(left_points):
 
 
 def test_opencv_left_grac_tilt_is_opencvs_tilted_fit(left_points):
-    cal = calibrate(left_points.points_w, left_points.pixels, left_points.view, (1.0, 1.0), (640, 480))
+    cal = calibrate(
+        left_points.points_w, left_points.pixels, left_points.view, (1.0, 1.0), (640, 480), outlier_rejection=False
+    )
     flags = (
         cv2.CALIB_TILTED_MODEL
         | cv2.CALIB_ZERO_TANGENT_DIST

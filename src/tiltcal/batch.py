@@ -36,6 +36,8 @@ SUMMARY_COLUMNS = (
     "rms_px",
     "n_points",
     "n_views",
+    "n_outliers",
+    "warnings",
     "error",
 )
 
@@ -85,11 +87,13 @@ def plan_batch(inputs, pixel_size_mm=None, image_size=None, manifest=None) -> li
 
 def calibrate_arrays(points_w, pixels, view, view_ids, pixel_size_mm, image_size, method: str) -> dict:
     """One camera, on a worker: the calibration JSON document (raises on failure)."""
+    from .identifiability import diagnose
     from .pipeline import calibrate
     from .report import calibration_to_dict
 
     cal = calibrate(points_w, pixels, view, pixel_size_mm, image_size, method=method)
-    return calibration_to_dict(cal, view_ids, np.bincount(view, minlength=len(view_ids)), "residual")
+    warnings = diagnose(cal, points_w, pixels, view, view_ids)
+    return calibration_to_dict(cal, view_ids, np.bincount(view, minlength=len(view_ids)), "residual", warnings)
 
 
 def _json_names(cams: list[Camera]) -> list[str]:
@@ -144,6 +148,8 @@ def run_batch(cams: list[Camera], out_dir, method="grac", workers=None, schedule
             "rms_px": res["rms_px"],
             "n_points": res["n_points"],
             "n_views": len(res["views"]),
+            "n_outliers": res["n_outliers"],
+            "warnings": " | ".join(w["code"] for w in res["warnings"]),
             "error": "",
         }
     buf = _io.StringIO()

@@ -63,6 +63,13 @@ def _build_parser() -> argparse.ArgumentParser:
     c.add_argument("--method", choices=METHODS, default="grac", help="grac (tilted sensor, default) or rac (frontal)")
     c.add_argument("--cod-method", choices=COD_METHODS, default="residual", help="centre-of-distortion search")
     c.add_argument("--selection", choices=SELECTIONS, default="reprojection", help="gRAC hypothesis selection")
+    c.add_argument("--no-outlier-rejection", action="store_true", help="use every point (plain least squares)")
+    c.add_argument(
+        "--outlier-sigma",
+        type=_positive(float),
+        default=5.0,
+        help="reject points beyond this many robust sigmas (default 5)",
+    )
     c.add_argument("--output", "-o", help="write the calibration JSON here")
 
     d = sub.add_parser("demo", help="simulate the paper's camera and calibrate it with RAC and gRAC")
@@ -223,6 +230,7 @@ def _batch(args) -> int:
 
 
 def _calibrate(args) -> int:
+    from .identifiability import diagnose
     from .io import read_points_csv, write_json_atomic
     from .pipeline import calibrate
     from .report import calibration_to_dict, format_table
@@ -238,10 +246,15 @@ def _calibrate(args) -> int:
         method=args.method,
         cod_method=args.cod_method,
         selection=args.selection,
+        outlier_rejection=not args.no_outlier_rejection,
+        outlier_sigma=args.outlier_sigma,
     )
     elapsed = time.perf_counter() - t0
     counts = np.bincount(pts.view, minlength=len(pts.view_ids))
-    doc = calibration_to_dict(cal, pts.view_ids, counts, args.cod_method)
+    warnings = diagnose(cal, pts.points_w, pts.pixels, pts.view, pts.view_ids)
+    for w in warnings:
+        print(f"tiltcal: warning: {w['message']}", file=sys.stderr)
+    doc = calibration_to_dict(cal, pts.view_ids, counts, args.cod_method, warnings)
     doc["elapsed_s"] = elapsed
     if args.output:
         write_json_atomic(args.output, doc)

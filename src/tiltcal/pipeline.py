@@ -22,7 +22,8 @@ from .camera import Intrinsics, Pose
 from .cod import CodResult, search_cod
 from .grac import ClosedForm, closed_form
 from .refine import Refinement, refine
-from .zhang import is_planar, planar_init
+from .robust import ransac_view, refit_inliers, robust_refine
+from .zhang import is_planar, planar_init, plane_frame
 
 __all__ = [
     "Calibration",
@@ -58,6 +59,13 @@ class Calibration:
     view_rms_px: np.ndarray
     analytic_poses: tuple[Pose, ...] = ()
     view_init: tuple[str, ...] = ()  # per view: "grac-closed-form", "rac-closed-form" or "zhang-homography"
+    inliers: np.ndarray | None = None  # (N,) bool: the points the final fit used (None: all)
+    view_of_point: np.ndarray | None = None  # (N,) view index of every input point
+
+    @property
+    def outliers(self) -> np.ndarray:
+        """Indices (input order) of the points rejected as outliers."""
+        return np.zeros(0, int) if self.inliers is None else np.flatnonzero(~self.inliers)
 
     @property
     def init(self) -> str:
@@ -168,8 +176,16 @@ def calibrate(
     method: str = "grac",
     cod_method: str = "residual",
     selection: str = "reprojection",
+    outlier_rejection: bool = True,
+    outlier_sigma: float = 5.0,
 ) -> Calibration:
     """Calibrate from 3-D target points and their pixels; no initial guess.
+
+    With ``outlier_rejection`` (default) the closed form runs on the consensus of random samples
+    and the refinement is robust, then rejects points beyond ``outlier_sigma`` robust sigmas
+    (:mod:`tiltcal.robust`);
+    ``Calibration.outliers`` lists them. On clean data the cost is small (a short cut in
+    :func:`tiltcal.robust.robust_refine`).
 
     Parameters
     ----------
@@ -202,11 +218,23 @@ def calibrate(
         if spread[1] <= 1e-9 * spread[0]:
             raise CalibrationError(f"view {v}: the points are collinear; a view needs a plane or a volume of points")
 
-    analytic, poses, cod, view_init = _initialise(
-        pw, pix, view, segments, pixel_size_mm, image_size, tilted, cod_method, selection
-    )
+    if outlier_rejection:
+        keep, cod0 = _initial_inliers(
+            pw, pix, view, segments, pixel_size_mm, image_size, cod_method if tilted else "residual"
+        )
+        sub = [np.flatnonzero(view[keep] == v) for v in range(len(segments))]
+        analytic, poses, cod, view_init = _initialise(
+            pw[keep], pix[keep], view[keep], sub, pixel_size_mm, image_size, tilted, cod_method, selection, cod0
+        )
+    else:
+        analytic, poses, cod, view_init = _initialise(
+            pw, pix, view, segments, pixel_size_mm, image_size, tilted, cod_method, selection
+        )
     free = (True,) * 5 + ((True, True) if tilted else (False, False))
-    ref = refine(pw, pix, view, analytic, poses, free_intrinsics=free)
+    if outlier_rejection:
+        ref, inliers = robust_refine(pw, pix, view, analytic, poses, free, outlier_sigma, init_inliers=keep)
+    else:
+        ref, inliers = refine(pw, pix, view, analytic, poses, free_intrinsics=free), None
     if not np.isfinite(ref.rms_px):
         raise CalibrationError("the refinement diverged")
     return Calibration(
@@ -220,10 +248,55 @@ def calibrate(
         ref.view_rms_px,
         tuple(poses),
         tuple(view_init),
+        inliers,
+        view,
     )
 
 
-def _initialise(pw, pix, view, segments, pixel_size_mm, image_size, tilted, cod_method, selection):
+def _initial_inliers(pw, pix, view, segments, pixel_size_mm, image_size, cod_method="residual"):
+    """Points the closed forms may use: random-sampling consensus per view (:mod:`tiltcal.robust`).
+
+    2.5-D views: the (g)RAC radial-line distance, first at the image centre with a 5 px threshold,
+    then at the centre searched on those inliers with 4 robust sigmas. Planar views: OpenCV's
+    RANSAC homography, 10 px (the homography ignores distortion). A view left with fewer than 8
+    inliers keeps all its points. The final inliers are decided after the refinement.
+    Returns ``(mask, centre search on the inliers or None)``.
+    """
+    keep = np.ones(len(pw), bool)
+    planar = [is_planar(pw[idx]) for idx in segments]
+    centre = ((image_size[0] - 1) / 2.0, (image_size[1] - 1) / 2.0)
+    deep = [v for v in range(len(segments)) if not planar[v]]
+    for v in deep:
+        idx = segments[v]
+        m = ransac_view(pw[idx], pix[idx], centre, pixel_size_mm, threshold_px=5.0)
+        keep[idx] = m if m.sum() >= 8 else True
+    cod = None
+    if deep:
+        sel = keep & np.isin(view, deep)
+        cod = search_cod(pw[sel], pix[sel], np.searchsorted(deep, view[sel]), pixel_size_mm, image_size, cod_method)
+        for v in deep:
+            idx = segments[v]
+            m = refit_inliers(pw[idx], pix[idx], cod.cod_px, pixel_size_mm, keep[idx])
+            keep[idx] = m if m.sum() >= 8 else True
+    for v in range(len(segments)):
+        if planar[v]:
+            idx = segments[v]
+            keep[idx] = _homography_inliers(pw[idx], pix[idx])
+    return keep, cod
+
+
+def _homography_inliers(pw, pix, threshold_px: float = 10.0) -> np.ndarray:
+    import cv2
+
+    b, o = plane_frame(pw)
+    xy = ((pw - o) @ b.T)[:, :2]
+    _, mask = cv2.findHomography(xy, pix, cv2.RANSAC, threshold_px, maxIters=2000, confidence=0.999)
+    if mask is None or mask.sum() < 8:
+        return np.ones(len(pw), bool)
+    return mask.ravel().astype(bool)
+
+
+def _initialise(pw, pix, view, segments, pixel_size_mm, image_size, tilted, cod_method, selection, cod=None):
     """Closed forms for the 2.5-D views, Zhang's method for the planar ones (SPEC.md section 6).
 
     The intrinsics come from the 2.5-D views when there are any (their closed form has the

@@ -18,7 +18,15 @@ import numpy as np
 from .camera import INTRINSIC_NAMES, Intrinsics, Pose, project_lens_jacobian
 from .rotations import left_jacobian, rodrigues
 
-__all__ = ["Refinement", "refine", "normal_equations", "cramer_rao", "levenberg_marquardt", "N_INTRINSICS"]
+__all__ = [
+    "Refinement",
+    "refine",
+    "reprojection_residuals",
+    "normal_equations",
+    "cramer_rao",
+    "levenberg_marquardt",
+    "N_INTRINSICS",
+]
 
 N_INTRINSICS = len(INTRINSIC_NAMES)
 
@@ -51,8 +59,11 @@ def _unpack(x, pixel_size_mm, n_views):
     return intr, poses
 
 
-def normal_equations(x, points_w, pixels, view, segments, pixel_size_mm, jacobian=True):
+def normal_equations(x, points_w, pixels, view, segments, pixel_size_mm, jacobian=True, weights=None):
     """Residual ``r = pixels - projection`` (N, 2), and ``J^T J``, ``J^T r`` of the projection.
+
+    With ``weights`` (N,) the residual and the Jacobian rows of point ``i`` are scaled by
+    ``sqrt(w_i)`` (iteratively reweighted least squares for a robust loss).
 
     ``segments`` are the ``(start, stop)`` rows of each view in the (view-sorted) arrays.
     The rotation columns are first taken in the local form ``d(S P)/dw = -[S P]x`` for
@@ -66,6 +77,9 @@ def normal_equations(x, points_w, pixels, view, segments, pixel_size_mm, jacobia
         q[a:b] = points_w[a:b] @ rodrigues(poses[v, :3]).T
     pix, d_int, d_pts = project_lens_jacobian(intr, q + poses[view, 3:], "parameter-major" if jacobian else False)
     r = pixels - pix
+    sw = None if weights is None else np.sqrt(weights)
+    if sw is not None:
+        r = r * sw[:, None]
     if not jacobian:
         return r, None, None
     n13 = N_INTRINSICS + 6
@@ -78,6 +92,8 @@ def normal_equations(x, points_w, pixels, view, segments, pixel_size_mm, jacobia
     jac[N_INTRINSICS + 1] = qz * ax - qx * az
     jac[N_INTRINSICS + 2] = qx * ay - qy * ax
     jac[N_INTRINSICS + 3 :] = d_pts
+    if sw is not None:
+        jac *= sw
     npar = N_INTRINSICS + 6 * n_views
     jtj = np.zeros((npar, npar))
     jtr = np.zeros(npar)
@@ -162,6 +178,8 @@ def refine(
     free_intrinsics: tuple[bool, ...] | np.ndarray = (True,) * 7,
     free_poses: np.ndarray | None = None,
     max_iterations: int = 100,
+    weights: np.ndarray | None = None,
+    ftol: float = 1e-6,
 ) -> Refinement:
     """Refine intrinsics and poses by minimising the pixel reprojection error.
 
@@ -173,6 +191,12 @@ def refine(
         Which of ``INTRINSIC_NAMES`` are estimated (RAC fixes ``rho, sigma`` at their value).
     free_poses : (V, 6) bool array, optional
         Which pose parameters are estimated (default: all).
+    weights : (N,) array, optional
+        Per-point weights of the squared residual (a robust loss by reweighting). The returned
+        residuals are unweighted; the covariance is that of the weighted problem.
+    ftol : float
+        Stop when a step lowers the cost by less than ``ftol`` residual variances (see
+        :func:`levenberg_marquardt`): 1e-6 moves the parameters by 0.001 sigma at most.
     """
     pw = np.asarray(points_w, float)
     pix = np.asarray(pixels, float)
@@ -190,10 +214,14 @@ def refine(
     )
     size = intrinsics.pixel_size_mm
 
-    def evaluate(x, jac):
-        return normal_equations(x, pw_s, pix_s, vs, segments, size, jac)
+    w_s = None if weights is None else np.asarray(weights, float)[order]
 
-    x, jtj, r, it, ok = levenberg_marquardt(evaluate, x0, free, max_iterations)
+    def evaluate(x, jac):
+        return normal_equations(x, pw_s, pix_s, vs, segments, size, jac, w_s)
+
+    x, jtj, r, it, ok = levenberg_marquardt(evaluate, x0, free, max_iterations, ftol=ftol)
+    if w_s is not None:
+        r = normal_equations(x, pw_s, pix_s, vs, segments, size, False)[0]
     idx = np.flatnonzero(free)
     dof = max(r.size - idx.size, 1)
     s2 = float(np.sum(r**2)) / dof
@@ -216,6 +244,19 @@ def refine(
         it,
         ok,
     )
+
+
+def reprojection_residuals(points_w, pixels, view, intrinsics: Intrinsics, poses) -> np.ndarray:
+    """Measured minus projected pixels ``(N, 2)``, in the input order."""
+    pw = np.asarray(points_w, float)
+    order, vs, segments = _sorted_views(np.asarray(view))
+    x = np.concatenate([intrinsics.vector()] + [p.vector() for p in poses])
+    r = normal_equations(x, pw[order], np.asarray(pixels, float)[order], vs, segments, intrinsics.pixel_size_mm, False)[
+        0
+    ]
+    out = np.empty_like(r)
+    out[order] = r
+    return out
 
 
 def _inverse(a: np.ndarray) -> np.ndarray:

@@ -4,7 +4,9 @@ JSON keys (angles in degrees, lengths in mm, pixels in px)::
 
     method, image_size [W, H], pixel_size_mm [sx, sy], focal_length_mm,
     center_of_distortion_px [u0, v0], radial_mm [k1 (mm^-2), k2 (mm^-4)], tilt_deg {rho, sigma},
-    rms_px, n_points, views [{id, n_points, rvec, tvec_mm, euler_deg [theta, phi, psi], rms_px}],
+    rms_px (over the points used), n_points, views [{id, n_points, rvec, tvec_mm, euler_deg
+    [theta, phi, psi], rms_px}], outlier_rejection, n_outliers, outliers [{view, row, residual_px}],
+    warnings [{code, message, parameters}], unidentifiable [intrinsic names],
     opencv {camera_matrix, dist_coeffs (14), image_size},
     analytic {the intrinsic keys, from the closed form before refinement},
     uncertainty {the intrinsic keys: one-sigma}, uncertainty_3sigma {three-sigma},
@@ -46,8 +48,12 @@ def _sigma_dict(sig: np.ndarray, factor: float = 1.0) -> dict:
     }
 
 
-def calibration_to_dict(cal: Calibration, view_ids, n_points_per_view, cod_method: str) -> dict:
-    """The JSON document of a calibration (see the module docstring)."""
+def calibration_to_dict(cal: Calibration, view_ids, n_points_per_view, cod_method: str, warnings=None) -> dict:
+    """The JSON document of a calibration (see the module docstring).
+
+    ``warnings``: the list of :func:`tiltcal.identifiability.diagnose`; the intrinsics they name
+    are listed under ``unidentifiable``.
+    """
     k, d = to_opencv(cal.intrinsics)
     views = []
     for vid, pose, rms, n, init in zip(view_ids, cal.poses, cal.view_rms_px, n_points_per_view, cal.view_init):
@@ -92,9 +98,25 @@ def calibration_to_dict(cal: Calibration, view_ids, n_points_per_view, cod_metho
                 "rounds": int(cal.cod_search.rounds),
             },
             "refinement": {"iterations": int(cal.refinement.iterations), "converged": bool(cal.refinement.converged)},
+            "outlier_rejection": cal.inliers is not None,
+            "n_outliers": int(len(cal.outliers)),
+            "outliers": _outliers(cal, view_ids),
+            "warnings": list(warnings or []),
+            "unidentifiable": sorted({p for w in warnings or [] for p in w["parameters"] if "[" not in p}),
         }
     )
     return out
+
+
+def _outliers(cal: Calibration, view_ids) -> list[dict]:
+    """Rejected points: ``view`` label, ``row`` (0-based data row of the input), ``residual_px``."""
+    if cal.view_of_point is None:
+        return []
+    res = cal.refinement.residuals_px
+    return [
+        {"view": str(view_ids[cal.view_of_point[i]]), "row": int(i), "residual_px": float(np.hypot(*res[i]))}
+        for i in cal.outliers
+    ]
 
 
 _ROWS = (
@@ -115,6 +137,8 @@ def format_table(doc: dict) -> str:
     for name, unit, get in _ROWS:
         lines.append(f"  {name:<14}{get(doc):>16.8g}  {get(doc['uncertainty']):>12.3g}  {unit}")
     lines.append(f"  {'rms':<14}{doc['rms_px']:>16.5f}  {'':>12}  px")
+    if doc.get("outlier_rejection"):
+        lines.append(f"  outliers rejected: {doc['n_outliers']} of {doc['n_points']} points")
     return "\n".join(lines)
 
 

@@ -1,0 +1,110 @@
+"""What the data cannot determine (SPEC.md section 6), said plainly.
+
+:func:`diagnose` returns warnings, each ``{code, message, parameters}``:
+
+``no-distortion``
+    Neither ``k1`` nor ``k2`` differs from 0 by 3 of its sigmas: without radial distortion a tilted
+    sensor is a frontal camera with a rotated pose, so the tilt and the centre are not identifiable.
+``little-depth``
+    A 2.5-D view whose points span less than 5 % of their width along their thinnest direction: its
+    closed form (which needs depth) is ill-conditioned.
+``single-planar-view``
+    One planar view: the centre, the tilt and the focal length trade against the pose.
+``near-singular``
+    The normal matrix ``J^T J`` (each parameter scaled to unit curvature) has an eigenvalue below
+    ``1e-9`` of its largest: the data leave a combination of parameters free. The message names the
+    combination (the null-space eigenvector, its largest components); its parameters are marked.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import INTRINSIC_NAMES
+from .refine import _sorted_views, normal_equations
+from .zhang import is_planar
+
+__all__ = ["diagnose", "parameter_names", "NEAR_SINGULAR"]
+
+NEAR_SINGULAR = 1e-9
+_POSE = ("rx", "ry", "rz", "tx", "ty", "tz")
+
+
+def parameter_names(view_ids) -> list[str]:
+    """Names of the parameter vector: the intrinsics, then ``rx[view] ... tz[view]`` per view."""
+    return list(INTRINSIC_NAMES) + [f"{p}[{v}]" for v in view_ids for p in _POSE]
+
+
+def diagnose(cal, points_w, pixels, view, view_ids=None) -> list[dict]:
+    """Identifiability warnings for a :class:`~tiltcal.pipeline.Calibration` and its data."""
+    pw, pix, view = np.asarray(points_w, float), np.asarray(pixels, float), np.asarray(view)
+    ids = [str(v) for v in (view_ids if view_ids is not None else range(len(cal.poses)))]
+    out = []
+    free = cal.refinement.free
+    sig = cal.intrinsic_sigma
+    vec = cal.intrinsics.vector()
+    if free[3] and free[4]:
+        z1, z2 = abs(vec[3]) / max(sig[3], 1e-300), abs(vec[4]) / max(sig[4], 1e-300)
+        if z1 < 3 and z2 < 3:
+            params = ["u0", "v0"] + (["rho", "sigma"] if free[5] else [])
+            out.append(
+                {
+                    "code": "no-distortion",
+                    "message": f"no measurable radial distortion (k1 {z1:.1f} sigma, k2 {z2:.1f} sigma from 0): "
+                    f"{', '.join(params)} are not identifiable (a tilt is a homography of the frontal image)",
+                    "parameters": params,
+                }
+            )
+    planar = []
+    for v in range(int(view.max()) + 1):
+        p = pw[view == v]
+        s = np.linalg.svd(p - p.mean(axis=0), compute_uv=False)
+        flat = is_planar(p)
+        planar.append(flat)
+        if not flat and s[2] < 0.05 * s[0]:
+            out.append(
+                {
+                    "code": "little-depth",
+                    "message": f"view {ids[v]}: its points span {100 * s[2] / s[0]:.1f} % of their width in depth; "
+                    "the closed form needs depth (SPEC.md section 6)",
+                    "parameters": [],
+                }
+            )
+    if len(planar) == 1 and planar[0]:
+        out.append(
+            {
+                "code": "single-planar-view",
+                "message": "a single planar view: the centre of distortion, the tilt and the focal length are poorly "
+                "determined; add views of the board in other orientations, or a 2.5-D view",
+                "parameters": ["lambda", "u0", "v0", "rho", "sigma"],
+            }
+        )
+    out += _null_space(cal, pw, pix, view, ids)
+    return out
+
+
+def _null_space(cal, pw, pix, view, ids) -> list[dict]:
+    keep = np.ones(len(pw), bool) if cal.inliers is None else cal.inliers
+    pw, pix, view = pw[keep], pix[keep], view[keep]
+    order, vs, segments = _sorted_views(view)
+    x = np.concatenate([cal.intrinsics.vector()] + [p.vector() for p in cal.poses])
+    _, jtj, _ = normal_equations(x, pw[order], pix[order], vs, segments, cal.intrinsics.pixel_size_mm)
+    idx = np.flatnonzero(cal.refinement.free)
+    a = jtj[np.ix_(idx, idx)]
+    d = np.sqrt(np.maximum(np.diag(a), 1e-300))
+    w, vec = np.linalg.eigh(a / np.outer(d, d))
+    names = [parameter_names(ids)[i] for i in idx]
+    out = []
+    for k in np.flatnonzero(w < NEAR_SINGULAR * w[-1]):
+        comp = vec[:, k]
+        big = [i for i in np.argsort(-np.abs(comp)) if abs(comp[i]) >= 0.2][:5]
+        combo = " ".join(f"{'+' if comp[i] >= 0 else '-'} {abs(comp[i]):.2f} {names[i]}" for i in big).lstrip("+ ")
+        out.append(
+            {
+                "code": "near-singular",
+                "message": f"the data leave a combination of parameters free (normal matrix eigenvalue "
+                f"{w[k] / w[-1]:.1e} of the largest): {combo} (each scaled to unit curvature)",
+                "parameters": [names[i] for i in big],
+            }
+        )
+    return out
