@@ -474,7 +474,7 @@ def _simulate_images(args, cam) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .io import InputError
+    from .io import InputError, one_line
     from .parallel import ClusterError
     from .pipeline import CalibrationError
 
@@ -493,13 +493,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return handlers[args.command](args)
     except (InputError, CalibrationError, ClusterError) as exc:
-        print(f"tiltcal: error: {exc}", file=sys.stderr)
+        print(f"tiltcal: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as exc:
-        print(f"tiltcal: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        print(f"tiltcal: error: {one_line(f'{exc.filename or ''}: {exc.strerror or exc}')}", file=sys.stderr)
         return EXIT_USAGE
     except np.linalg.LinAlgError as exc:
-        print(f"tiltcal: error: the data is degenerate ({exc})", file=sys.stderr)
+        print(f"tiltcal: error: the data is degenerate ({one_line(exc)})", file=sys.stderr)
         return EXIT_USAGE
 
 

@@ -6,8 +6,8 @@
     Neither ``k1`` nor ``k2`` differs from 0 by 3 of its sigmas: without radial distortion a tilted
     sensor is a frontal camera with a rotated pose, so the tilt and the centre are not identifiable.
 ``little-depth``
-    A 2.5-D view whose points span less than 5 % of their width along their thinnest direction: its
-    closed form (which needs depth) is ill-conditioned.
+    A 2.5-D view whose depth range (along its thinnest principal direction) is under 5 % of its
+    width: its closed form (which needs depth) is ill-conditioned.
 ``single-planar-view``
     One planar view: the centre, the tilt and the focal length trade against the pose.
 ``near-singular``
@@ -58,14 +58,16 @@ def diagnose(cal, points_w, pixels, view, view_ids=None) -> list[dict]:
     planar = []
     for v in range(int(view.max()) + 1):
         p = pw[view == v]
-        s = np.linalg.svd(p - p.mean(axis=0), compute_uv=False)
+        c = p - p.mean(axis=0)
+        extent = np.ptp(c @ np.linalg.svd(c, full_matrices=False)[2].T, axis=0)  # along the principal axes
         flat = is_planar(p)
         planar.append(flat)
-        if not flat and s[2] < 0.05 * s[0]:
+        if not flat and extent[2] < 0.05 * extent[0]:
+            pct = 100 * extent[2] / extent[0]
             out.append(
                 {
                     "code": "little-depth",
-                    "message": f"view {ids[v]}: its points span {100 * s[2] / s[0]:.1f} % of their width in depth; "
+                    "message": f"view {ids[v]}: its depth range is {pct:.1f} % of its width; "
                     "the closed form needs depth (SPEC.md section 6)",
                     "parameters": [],
                 }

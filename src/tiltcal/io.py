@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import errno
+import itertools
 import json
 import os
 import tempfile
@@ -31,8 +32,16 @@ __all__ = [
 COLUMNS = ("view", "X", "Y", "Z", "u", "v")
 
 
+def one_line(message: str) -> str:
+    """The message with control characters escaped: a reason is always one line."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(message))
+
+
 class InputError(ValueError):
-    """Bad input, with a one-line reason fit for the user."""
+    """Bad input, with a one-line reason fit for the user (user text in it is escaped)."""
+
+    def __init__(self, message: str):
+        super().__init__(one_line(message))
 
 
 @dataclass(frozen=True)
@@ -45,13 +54,22 @@ class PointSet:
     pixels: np.ndarray
 
 
+CHUNK_ROWS = 65_536
+
+
 def read_points_csv(path: str | os.PathLike) -> PointSet:
-    """Read and validate a points CSV. Raises :class:`InputError` with the file and line."""
+    """Read and validate a points CSV. Raises :class:`InputError` with the file and the data row.
+
+    The file is parsed in chunks of ``CHUNK_ROWS`` rows straight into arrays, so a large file is
+    never held as text and as numbers at once (a 1,000,000-row file peaks near the size of its
+    arrays; ``benchmarks/bench_io.py``).
+    """
     p = Path(path)
     try:
         fh = open(p, newline="", encoding="utf-8")
     except OSError as exc:
         raise InputError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    numbers, labels = [], []
     with fh:
         try:
             rows = csv.reader(line for line in fh if line.strip() and not line.lstrip().startswith("#"))
@@ -62,32 +80,20 @@ def read_points_csv(path: str | os.PathLike) -> PointSet:
             if sorted(names) != sorted(COLUMNS):
                 raise InputError(f"{p}: header must name the columns {','.join(COLUMNS)}, got {','.join(names)}")
             col = [names.index(c) for c in COLUMNS]
-            table = list(rows)
+            done = 0
+            while chunk := list(itertools.islice(rows, CHUNK_ROWS)):
+                arr, lab = _parse_chunk(p, chunk, col, done)
+                numbers.append(arr)
+                labels.append(lab)
+                done += len(chunk)
         except UnicodeDecodeError:
             raise InputError(f"{p}: not a UTF-8 text file") from None
         except csv.Error as exc:
             raise InputError(f"{p}: malformed CSV: {exc}") from None
-    if not table:
+    if not numbers:
         raise InputError(f"{p}: no data rows after the header")
-    lengths = np.fromiter(map(len, table), int, len(table))
-    if np.any(lengths != 6):
-        i = int(np.flatnonzero(lengths != 6)[0])
-        raise InputError(f"{p}: data row {i + 1} has {lengths[i]} fields, expected 6")
-    fields = list(zip(*table))
-    try:
-        arr = np.column_stack([np.array(fields[c], dtype=float) for c in col[1:]])
-    except ValueError:
-        for i, row in enumerate(table):
-            bad = [row[c] for c in col[1:] if not _is_float(row[c])]
-            if bad:
-                raise InputError(f"{p}: data row {i + 1}: {bad[0].strip()!r} is not a number") from None
-        raise
-    finite = np.isfinite(arr).all(axis=1)
-    if not finite.all():
-        raise InputError(f"{p}: data row {int(np.flatnonzero(~finite)[0]) + 1}: NaN or infinite value")
-    labels_raw = np.char.strip(np.array(fields[col[0]], dtype=str))
-    if np.any(labels_raw == ""):
-        raise InputError(f"{p}: data row {int(np.flatnonzero(labels_raw == '')[0]) + 1} has an empty view label")
+    arr = np.concatenate(numbers) if len(numbers) > 1 else numbers[0]
+    labels_raw = np.concatenate(labels) if len(labels) > 1 else labels[0]
     uniq, first, inverse = np.unique(labels_raw, return_index=True, return_inverse=True)
     order = np.argsort(first)  # views numbered in the order of first appearance
     rank = np.empty_like(order)
@@ -100,6 +106,30 @@ def read_points_csv(path: str | os.PathLike) -> PointSet:
         np.ascontiguousarray(arr[:, :3]),
         np.ascontiguousarray(arr[:, 3:]),
     )
+
+
+def _parse_chunk(p: Path, chunk: list[list[str]], col: list[int], offset: int):
+    """Numbers (n, 5) and stripped labels (n,) of a chunk of rows; errors name the data row."""
+    lengths = np.fromiter(map(len, chunk), int, len(chunk))
+    if np.any(lengths != 6):
+        i = int(np.flatnonzero(lengths != 6)[0])
+        raise InputError(f"{p}: data row {offset + i + 1} has {lengths[i]} fields, expected 6")
+    fields = list(zip(*chunk))
+    try:
+        arr = np.column_stack([np.array(fields[c], dtype=float) for c in col[1:]])
+    except ValueError:
+        for i, row in enumerate(chunk):
+            bad = [row[c] for c in col[1:] if not _is_float(row[c])]
+            if bad:
+                raise InputError(f"{p}: data row {offset + i + 1}: {bad[0].strip()!r} is not a number") from None
+        raise InputError(f"{p}: data row {offset + 1}...: a value is not a number") from None
+    finite = np.isfinite(arr).all(axis=1)
+    if not finite.all():
+        raise InputError(f"{p}: data row {offset + int(np.flatnonzero(~finite)[0]) + 1}: NaN or infinite value")
+    lab = np.char.strip(np.array(fields[col[0]], dtype=str))
+    if np.any(lab == ""):
+        raise InputError(f"{p}: data row {offset + int(np.flatnonzero(lab == '')[0]) + 1} has an empty view label")
+    return arr, lab
 
 
 def _is_float(s: str) -> bool:

@@ -1,0 +1,120 @@
+"""Outliers, uncertainty and identifiability (issue 5)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tiltcal.camera import Intrinsics
+from tiltcal.cli import main
+from tiltcal.identifiability import diagnose
+from tiltcal.io import write_points_csv
+from tiltcal.pipeline import calibrate
+from tiltcal.refine import cramer_rao
+from tiltcal.robust import ransac_view
+from tiltcal.simulate import multiview_dataset, paper_camera, paper_dataset, random_camera
+
+
+def _contaminate(pixels, fraction, seed):
+    rng = np.random.default_rng(seed)
+    pix = pixels.copy()
+    idx = np.sort(rng.choice(len(pix), int(round(fraction * len(pix))), replace=False))
+    ang = rng.uniform(0, 2 * np.pi, len(idx))
+    pix[idx] += rng.uniform(5, 30, len(idx))[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+    return pix, idx
+
+
+@pytest.mark.parametrize("fraction", [0.03, 0.10, 0.20])
+def test_outliers_are_found_and_the_truth_stays_within_3_sigma(fraction):
+    truth = paper_camera()
+    d = paper_dataset(noise_px=0.1, seed=7)
+    pix, idx = _contaminate(d.pixels, fraction, seed=1)
+    cal = calibrate(d.points_w, pix, d.view, truth.pixel_size_mm, d.image_size)
+    assert set(cal.outliers) == set(idx)
+    crlb = np.sqrt(np.diag(cramer_rao(d.points_w, d.view, truth, d.poses, 0.1))[:7])
+    assert np.all(np.abs(cal.intrinsics.vector() - truth.vector()) / crlb < 3.0)
+    plain = calibrate(d.points_w, pix, d.view, truth.pixel_size_mm, d.image_size, outlier_rejection=False)
+    assert np.max(np.abs(plain.intrinsics.vector() - truth.vector()) / crlb) > 10  # what a plain fit does
+
+
+def test_outliers_on_many_views_and_clean_data_loses_nothing():
+    cam = random_camera(np.random.default_rng(3), max_tilt_deg=6)
+    d = multiview_dataset(cam, n_views=5, noise_px=0.2, seed=3, corners=13)
+    assert len(calibrate(d.points_w, d.pixels, d.view, cam.pixel_size_mm, d.image_size).outliers) == 0
+    pix, idx = _contaminate(d.pixels, 0.05, seed=2)
+    cal = calibrate(d.points_w, pix, d.view, cam.pixel_size_mm, d.image_size)
+    assert set(cal.outliers) == set(idx)
+    assert abs(cal.rms_px - 0.2 * np.sqrt(2)) < 0.03
+
+
+def test_ransac_consensus_separates_gross_outliers():
+    d = paper_dataset(noise_px=0.2, seed=2)
+    pix, idx = _contaminate(d.pixels, 0.25, seed=4)
+    inl = ransac_view(d.points_w, pix, d.intrinsics.cod_px, d.intrinsics.pixel_size_mm, threshold_px=2.0)
+    bad = np.zeros(len(pix), bool)
+    bad[idx] = True
+    assert np.mean(inl[~bad]) > 0.99 and np.mean(inl[bad]) < 0.15  # a 5-30 px move along a radial line stays
+
+
+def test_cli_lists_outliers_and_can_turn_them_off(tmp_path, capsys):
+    d = paper_dataset(noise_px=0.1, seed=9)
+    pix, idx = _contaminate(d.pixels, 0.02, seed=5)
+    csv = tmp_path / "p.csv"
+    write_points_csv(csv, ["cam"], d.view, d.points_w, pix)
+    args = ["calibrate", str(csv), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "-o"]
+    assert main([*args, str(tmp_path / "a.json")]) == 0
+    assert f"outliers rejected: {len(idx)} of {len(pix)}" in capsys.readouterr().out
+    doc = json.loads((tmp_path / "a.json").read_text())
+    assert [o["row"] for o in doc["outliers"]] == idx.tolist() and doc["outliers"][0]["view"] == "cam"
+    assert all(o["residual_px"] > 4 for o in doc["outliers"])
+    assert main([*args, str(tmp_path / "b.json"), "--no-outlier-rejection"]) == 0
+    doc = json.loads((tmp_path / "b.json").read_text())
+    assert doc["n_outliers"] == 0 and not doc["outlier_rejection"] and doc["rms_px"] > 1
+
+
+def test_three_sigma_is_reported():
+    d = paper_dataset(noise_px=0.1, seed=1)
+    cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
+    from tiltcal.report import calibration_to_dict
+
+    doc = calibration_to_dict(cal, ["0"], [len(d.pixels)], "residual")
+    assert doc["uncertainty_3sigma"]["focal_length_mm"] == pytest.approx(3 * doc["uncertainty"]["focal_length_mm"])
+
+
+def test_no_distortion_makes_tilt_and_centre_unidentifiable():
+    cam = Intrinsics(8.4, (320.0, 240.0), 0.0, 0.0, 0.0, np.radians(4.0), (0.01, 0.01))
+    d = paper_dataset(noise_px=0.1, seed=1, intrinsics=cam)
+    cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
+    codes = {w["code"]: w for w in diagnose(cal, d.points_w, d.pixels, d.view)}
+    assert "no-distortion" in codes and set(codes["no-distortion"]["parameters"]) == {"u0", "v0", "rho", "sigma"}
+    assert "near-singular" in codes and "u0" in codes["near-singular"]["parameters"]
+    # with the paper's distortion: no warning
+    d = paper_dataset(noise_px=0.1, seed=1)
+    cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
+    assert diagnose(cal, d.points_w, d.pixels, d.view) == []
+
+
+def test_little_depth_and_single_planar_view():
+    cam = paper_camera()
+    d = multiview_dataset(cam, n_views=3, noise_px=0.1, seed=5, corners=13, depths_mm=(0.0, 2.0))
+    cal = calibrate(d.points_w, d.pixels, d.view, cam.pixel_size_mm, d.image_size)
+    assert sum(w["code"] == "little-depth" for w in diagnose(cal, d.points_w, d.pixels, d.view)) == 3
+    flat = d.points_w[:, 2] == 0
+    one = flat & (d.view == 0)
+    cal = calibrate(d.points_w[one], d.pixels[one], d.view[one], cam.pixel_size_mm, d.image_size)
+    codes = [w["code"] for w in diagnose(cal, d.points_w[one], d.pixels[one], d.view[one])]
+    assert "single-planar-view" in codes
+
+
+def test_warnings_reach_the_json_and_stderr(tmp_path, capsys):
+    cam = Intrinsics(8.4, (320.0, 240.0), 0.0, 0.0, 0.0, np.radians(4.0), (0.01, 0.01))
+    d = paper_dataset(noise_px=0.1, seed=2, intrinsics=cam)
+    csv = tmp_path / "p.csv"
+    write_points_csv(csv, ["0"], d.view, d.points_w, d.pixels)
+    out = tmp_path / "c.json"
+    assert (
+        main(["calibrate", str(csv), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "-o", str(out)]) == 0
+    )
+    assert "tiltcal: warning: no measurable radial distortion" in capsys.readouterr().err
+    doc = json.loads(out.read_text())
+    assert {"u0", "v0", "rho", "sigma"} <= set(doc["unidentifiable"])
