@@ -496,7 +496,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tiltcal: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as exc:
-        print(f"tiltcal: error: {one_line(f'{exc.filename or ''}: {exc.strerror or exc}')}", file=sys.stderr)
+        reason = f"{exc.filename or ''}: {exc.strerror or exc}"
+        print(f"tiltcal: error: {one_line(reason)}", file=sys.stderr)
         return EXIT_USAGE
     except np.linalg.LinAlgError as exc:
         print(f"tiltcal: error: the data is degenerate ({one_line(exc)})", file=sys.stderr)
