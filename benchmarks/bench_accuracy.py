@@ -44,6 +44,7 @@ def main(trials: int = 100, levels=(0.1, 0.5)) -> dict:
             "tiltcal": np.sqrt(np.mean(np.square(ours), axis=0)) / crlb,
             "opencv": np.sqrt(np.mean(np.square(ref), axis=0)) / crlb,
             "sigma_over_crlb": np.mean(sig, axis=0) / crlb,
+            "spread_over_sigma": np.std(ours, axis=0) / np.mean(sig, axis=0),
             "trials": trials,
         }
     return out
@@ -55,15 +56,16 @@ def report(res: dict) -> str:
         lines += [
             f"Noise {noise} px, {r['trials']} trials: RMS error / Cramér-Rao bound (target <= 1.1)",
             "",
-            "| intrinsic | CRLB (1 sigma) | tiltcal | OpenCV | tiltcal reported sigma / CRLB |",
-            "|---|---|---|---|---|",
+            "| intrinsic | CRLB (1 sigma) | tiltcal | OpenCV | tiltcal reported sigma / CRLB "
+            "| empirical spread / reported sigma (target 0.85-1.15) |",
+            "|---|---|---|---|---|---|",
         ]
         for i, name in enumerate(INTRINSIC_NAMES):
             f = np.degrees(1) if name in ("rho", "sigma") else 1.0
             unit = {"lambda": " mm", "u0": " px", "v0": " px", "k1": " mm^-2", "k2": " mm^-4"}.get(name, " deg")
             lines.append(
                 f"| {name} | {r['crlb'][i] * f:.3g}{unit} | {r['tiltcal'][i]:.3f} | {r['opencv'][i]:.3f} | "
-                f"{r['sigma_over_crlb'][i]:.3f} |"
+                f"{r['sigma_over_crlb'][i]:.3f} | {r['spread_over_sigma'][i]:.3f} |"
             )
         lines.append("")
     return "\n".join(lines)

@@ -12,6 +12,8 @@ import bench_accuracy  # noqa: E402
 import bench_cod  # noqa: E402
 import bench_detect  # noqa: E402
 import bench_experiments  # noqa: E402
+import bench_io  # noqa: E402
+import bench_outliers  # noqa: E402
 import bench_selection  # noqa: E402
 import bench_speed  # noqa: E402
 
@@ -26,6 +28,10 @@ def main():
     parts.append("## Centre-of-distortion search\n\n" + bench_cod.report(bench_cod.main()))
     parts.append("## Corner detectors on rendered images\n\n" + bench_detect.report(bench_detect.main()))
     parts.append("## Hypothesis selection\n\n" + bench_selection.report(bench_selection.main()))
+    outliers = bench_outliers.main()
+    bench_outliers.plot(outliers, HERE.parent / "docs" / "figures" / "outliers.png")
+    parts.append("## Gross outliers against OpenCV\n\n" + bench_outliers.report(outliers))
+    parts.append("## Reading a 1,000,000-row CSV\n\n" + bench_io.report(bench_io.main()))
     parts.append("## Experiments and fleets (1 and 2 workers)\n\n" + bench_experiments.report(bench_experiments.main()))
     text = "\n\n".join(parts) + "\n"
     (HERE / "RESULTS.md").write_text(text)

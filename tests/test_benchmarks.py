@@ -11,6 +11,8 @@ import bench_accuracy  # noqa: E402
 import bench_cod  # noqa: E402
 import bench_detect  # noqa: E402
 import bench_experiments  # noqa: E402
+import bench_io  # noqa: E402
+import bench_outliers  # noqa: E402
 import bench_selection  # noqa: E402
 import bench_speed  # noqa: E402
 
@@ -46,3 +48,13 @@ def test_experiments_benchmark_runs_on_local_workers():
 def test_detector_benchmark_runs():
     rows = bench_detect.main(blurs=(0.8,), n_views=2)
     assert [r[1] for r in rows] == ["sb", "classic"] and all(r[3] == 0 and r[2] < 0.1 for r in rows)
+
+
+def test_outlier_and_io_benchmarks_run(tmp_path):
+    rows = bench_outliers.main(trials=2, fractions=(0.0, 0.05))
+    assert rows[1]["outliers_found"] == rows[1]["outliers_planted"] > 0
+    assert rows[1]["tiltcal_z"] < 3 < rows[1]["opencv_z"]
+    bench_outliers.plot(rows, tmp_path / "o.png")
+    assert "OpenCV" in bench_outliers.report(rows) and (tmp_path / "o.png").exists()
+    io = bench_io.main(rows=20_000)
+    assert io["rows"] == 20_000 and io["peak_mb"] > 0

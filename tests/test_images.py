@@ -101,7 +101,15 @@ def test_25d_capture_from_images_end_to_end(tmp_path, capsys):
     # report, export, undistort from the same files
     assert main(["report", str(cam), str(pts), "-o", str(tmp_path / "rep")]) == 0
     html = (tmp_path / "rep" / "index.html").read_text()
-    for name in ("residual_scatter.png", "residual_vectors.png", "view_rms.png", "distortion.png", "poses.png"):
+    names = (
+        "residual_scatter.png",
+        "residual_vectors.png",
+        "view_rms.png",
+        "distortion.png",
+        "poses.png",
+        "projection_uncertainty.png",
+    )
+    for name in names:
         assert f'src="{name}"' in html and (tmp_path / "rep" / name).stat().st_size > 10_000
     assert main(["export", str(cam), "--format", "opencv-yaml", "-o", str(tmp_path / "cam.yml")]) == 0
     assert main(["undistort", str(cam), images[0], str(imgs / "broken.png"), "-o", str(tmp_path / "und")]) == 1

@@ -118,3 +118,22 @@ def test_warnings_reach_the_json_and_stderr(tmp_path, capsys):
     assert "tiltcal: warning: no measurable radial distortion" in capsys.readouterr().err
     doc = json.loads(out.read_text())
     assert {"u0", "v0", "rho", "sigma"} <= set(doc["unidentifiable"])
+
+
+def test_projection_uncertainty_matches_monte_carlo():
+    """The predicted spread of a fixed ray's pixel against the spread over repeated calibrations."""
+    from tiltcal.camera import project_lens
+    from tiltcal.uncertainty import projection_at, projection_uncertainty
+
+    truth = paper_camera()
+    rays = np.array([[0.0, 0.0, 1.0], [0.25, 0.15, 1.0]])  # near the centre and off axis
+    pixels = []
+    for seed in range(40):
+        d = paper_dataset(noise_px=0.3, seed=600 + seed)
+        cal = calibrate(d.points_w, d.pixels, d.view, truth.pixel_size_mm, d.image_size)
+        pixels.append(project_lens(cal.intrinsics, rays))
+    spread = np.array([np.sqrt(np.linalg.eigvalsh(np.cov(np.array(pixels)[:, k].T))[-1]) for k in range(2)])
+    predicted = projection_at(cal.intrinsics, cal.refinement.covariance[:7, :7], project_lens(truth, rays))
+    assert np.all(np.abs(spread / predicted - 1) < 0.3), (spread, predicted)
+    pu = projection_uncertainty(cal.intrinsics, cal.refinement.covariance[:7, :7], d.image_size)
+    assert pu["max_px"] >= pu["median_px"] > 0 and len(pu["sigma_px"]) == 13

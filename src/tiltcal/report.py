@@ -7,6 +7,7 @@ JSON keys (angles in degrees, lengths in mm, pixels in px)::
     rms_px (over the points used), n_points, views [{id, n_points, rvec, tvec_mm, euler_deg
     [theta, phi, psi], rms_px}], outlier_rejection, n_outliers, outliers [{view, row, residual_px}],
     warnings [{code, message, parameters}], unidentifiable [intrinsic names],
+    projection_uncertainty {u, v, sigma_px (grid), max_px, median_px, at_centre_px},
     opencv {camera_matrix, dist_coeffs (14), image_size},
     analytic {the intrinsic keys, from the closed form before refinement},
     uncertainty {the intrinsic keys: one-sigma}, uncertainty_3sigma {three-sigma},
@@ -24,6 +25,7 @@ import numpy as np
 from .camera import Intrinsics, to_opencv
 from .pipeline import Calibration
 from .rotations import matrix_to_euler
+from .uncertainty import projection_uncertainty
 
 __all__ = ["intrinsics_dict", "calibration_to_dict", "format_table", "format_comparison"]
 
@@ -101,6 +103,9 @@ def calibration_to_dict(cal: Calibration, view_ids, n_points_per_view, cod_metho
             "outlier_rejection": cal.inliers is not None,
             "n_outliers": int(len(cal.outliers)),
             "outliers": _outliers(cal, view_ids),
+            "projection_uncertainty": projection_uncertainty(
+                cal.intrinsics, cal.refinement.covariance[:7, :7], cal.image_size
+            ),
             "warnings": list(warnings or []),
             "unidentifiable": sorted({p for w in warnings or [] for p in w["parameters"] if "[" not in p}),
         }
@@ -137,6 +142,11 @@ def format_table(doc: dict) -> str:
     for name, unit, get in _ROWS:
         lines.append(f"  {name:<14}{get(doc):>16.8g}  {get(doc['uncertainty']):>12.3g}  {unit}")
     lines.append(f"  {'rms':<14}{doc['rms_px']:>16.5f}  {'':>12}  px")
+    if "projection_uncertainty" in doc:
+        pu = doc["projection_uncertainty"]
+        lines.append(
+            f"  projection uncertainty: {pu['at_centre_px']:.3f} px at the centre, {pu['max_px']:.3f} px at worst"
+        )
     if doc.get("outlier_rejection"):
         lines.append(f"  outliers rejected: {doc['n_outliers']} of {doc['n_points']} points")
     return "\n".join(lines)

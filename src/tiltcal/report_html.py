@@ -25,6 +25,7 @@ FIGURES = (
     ("view_rms.png", "RMS reprojection error of each view"),
     ("distortion.png", "Distortion field: where the lens and tilt move each pixel of a frontal pinhole image"),
     ("poses.png", "The target and the camera placements (world frame, mm)"),
+    ("projection_uncertainty.png", "Projection uncertainty: how far each pixel's ray may move (1 sigma, px)"),
 )
 
 
@@ -170,6 +171,23 @@ def write_report(cam: CameraFile, pts: PointSet, out_dir) -> Path:
     ax.set_box_aspect(np.maximum(np.ptp(np.vstack(everything), axis=0), 1e-9))  # true proportions
     ax.legend(fontsize=8, loc="upper left")
     _save(fig, out / FIGURES[4][0])
+    plt.close(fig)
+
+    pu = cam.doc.get("projection_uncertainty")
+    fig, ax = plt.subplots(figsize=(8, 6.3))
+    if pu:
+        z = np.array([[np.nan if x is None else x for x in row] for row in pu["sigma_px"]])
+        cs = ax.contourf(pu["u"], pu["v"], z, levels=12, cmap="magma")
+        fig.colorbar(cs, ax=ax, label="1-sigma, major axis (px)")
+        ax.plot(pts.pixels[:, 0], pts.pixels[:, 1], ",", color="c", alpha=0.5)
+        ax.set_title(
+            f"Projection uncertainty: {pu['at_centre_px']:.3f} px at the centre, {pu['max_px']:.3f} px at worst"
+        )
+    else:
+        ax.text(0.5, 0.5, "no projection_uncertainty in this calibration file", ha="center", transform=ax.transAxes)
+    ax.set(xlim=(0, w - 1), ylim=(h - 1, 0), xlabel="u (px)", ylabel="v (px)", aspect="equal")
+    fig.tight_layout()
+    _save(fig, out / FIGURES[5][0])
     plt.close(fig)
 
     write_atomic(out / "index.html", _html(cam, rms, len(res)))
