@@ -9,13 +9,15 @@ from pathlib import Path
 
 import numpy as np
 
+# VmHWM (this process's own peak), not ru_maxrss, which Linux carries over exec from the parent
 CODE = """
-import resource, sys, time
+import sys, time
 from tiltcal.io import read_points_csv
 t0 = time.perf_counter()
 p = read_points_csv(sys.argv[1]) if len(sys.argv) > 1 else None
 dt = time.perf_counter() - t0
-print(dt, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+hwm = next(line for line in open("/proc/self/status") if line.startswith("VmHWM"))
+print(dt, int(hwm.split()[1]) / 1024.0)
 """
 
 

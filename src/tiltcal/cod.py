@@ -98,7 +98,7 @@ def search_cod(
     method: str = "residual",
     start_px: tuple[float, float] | None = None,
     span: float = 0.25,
-    tol_px: float = 0.01,
+    tol_px: float = 0.05,
     max_rounds: int = 30,
 ) -> CodResult:
     """Search the centre of distortion.

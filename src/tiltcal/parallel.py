@@ -11,6 +11,7 @@ dask.distributed is imported only when a cluster is asked for (the ``cluster`` e
 
 from __future__ import annotations
 
+import logging
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -59,6 +60,7 @@ def _client(workers: int | None, scheduler: str | None):
             dashboard_address="127.0.0.1:0",  # None still serves on 8787 and clashes with a running cluster
             worker_dashboard_address=None,
             host="127.0.0.1",
+            silence_logs=logging.CRITICAL,  # no tracebacks from shutting-down workers on the user's terminal
         )
         return Client(cluster), cluster
     except (OSError, TimeoutError) as exc:
@@ -89,6 +91,7 @@ def run_tasks(
             bar.advance()
         return out
     client, cluster = _client(workers, scheduler)
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)
     try:
         from distributed import as_completed
 

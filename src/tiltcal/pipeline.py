@@ -257,7 +257,7 @@ def _initial_inliers(pw, pix, view, segments, pixel_size_mm, image_size, cod_met
     """Points the closed forms may use: random-sampling consensus per view (:mod:`tiltcal.robust`).
 
     2.5-D views: the (g)RAC radial-line distance, first at the image centre with a 5 px threshold,
-    then at the centre searched on those inliers with 4 robust sigmas. Planar views: OpenCV's
+    then at the centre searched on those inliers with 5 robust sigmas. Planar views: OpenCV's
     RANSAC homography, 10 px (the homography ignores distortion). A view left with fewer than 8
     inliers keeps all its points. The final inliers are decided after the refinement.
     Returns ``(mask, centre search on the inliers or None)``.

@@ -132,7 +132,7 @@ def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=
         d = np.diag(a).copy()
         d[d <= 0] = 1.0
         improved = False
-        for _ in range(30):
+        for trial in range(30):
             try:
                 step = np.linalg.solve(a + mu * np.diag(d), g)
             except np.linalg.LinAlgError:
@@ -140,7 +140,8 @@ def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=
                 continue
             x_new = x.copy()
             x_new[idx] += step
-            r_new, _, _ = evaluate(x_new, False)
+            # the first trial usually succeeds: evaluate its Jacobian with it (one projection saved)
+            r_new, jtj_new, jtr_new = evaluate(x_new, trial == 0)
             cost_new = float(np.sum(r_new**2)) if np.all(np.isfinite(r_new)) else np.inf
             if cost_new <= cost:
                 improved = True
@@ -152,7 +153,7 @@ def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=
         small_step = np.all(np.abs(step) <= xtol * (np.abs(x[idx]) + xtol))
         small_cost = cost - cost_new <= ftol * cost_new / max(r.size - idx.size, 1)
         x = x_new
-        r, jtj, jtr = evaluate(x, True)
+        r, jtj, jtr = (r_new, jtj_new, jtr_new) if jtj_new is not None else evaluate(x, True)
         cost = float(np.sum(r**2))
         mu = max(mu / 10.0, 1e-12)
         if small_step or small_cost:

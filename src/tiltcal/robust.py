@@ -83,14 +83,15 @@ def ransac_view(
 def refit_inliers(points_w, pixels, cod_px, pixel_size_mm, inliers, threshold_px: float | None = None) -> np.ndarray:
     """Least-squares (g)RAC solution on ``inliers``, then the points within the threshold of it.
 
-    ``threshold_px`` None: 4 robust sigmas (median absolute distance) of the inliers, at least 0.3 px.
+    ``threshold_px`` None: 5 robust sigmas (median absolute distance) of the inliers, at least 0.3 px
+    (the refinement's threshold too).
     """
     pn, sensor, a = _design(points_w, pixels, cod_px, pixel_size_mm)
     if inliers.sum() < 8:
         return np.ones(len(a), bool)
     _, vecs = np.linalg.eigh(a[inliers].T @ a[inliers])
     d = radial_line_distances(vecs[None, :, 0], pn, sensor)[0] / float(np.mean(pixel_size_mm))
-    t = threshold_px if threshold_px is not None else max(4.0 * 1.4826 * float(np.median(d[inliers])), 0.3)
+    t = threshold_px if threshold_px is not None else max(5.0 * 1.4826 * float(np.median(d[inliers])), 0.3)
     return d < t
 
 
