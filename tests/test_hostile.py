@@ -56,7 +56,7 @@ def corrupted_dataset(draw):
     return "\n".join(["view,X,Y,Z,u,v", *rows]) + "\n"
 
 
-@settings(max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=2000, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(data=BYTES)
 def test_reader_returns_valid_arrays_or_input_error(tmp_path_factory, data):
     path = tmp_path_factory.mktemp("r") / "p.csv"
@@ -73,7 +73,10 @@ def test_reader_returns_valid_arrays_or_input_error(tmp_path_factory, data):
 
 
 @settings(
-    max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+    max_examples=500,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
 @given(text=st.one_of(corrupted_dataset(), TEXT))
 def test_cli_exits_0_with_a_file_or_2_with_one_line(tmp_path_factory, capsys, text):

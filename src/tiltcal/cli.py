@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 
 import numpy as np
 
@@ -491,7 +492,10 @@ def main(argv: list[str] | None = None) -> int:
         "report": _report,
     }
     try:
-        return handlers[args.command](args)
+        # numeric warnings of degenerate data are not for the user's terminal: errors are reported
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return handlers[args.command](args)
     except (InputError, CalibrationError, ClusterError) as exc:
         print(f"tiltcal: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE

@@ -171,5 +171,17 @@ def file_mode() -> int:
     return 0o666 & ~mask
 
 
+def finite_or_null(obj):
+    """``obj`` with every non-finite float replaced by None (JSON ``null``): JSON has no NaN."""
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [finite_or_null(v) for v in obj]
+    return obj
+
+
 def write_json_atomic(path: str | os.PathLike, obj) -> None:
-    write_atomic(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")
+    """Write ``obj`` as JSON, atomically; NaN and infinities become ``null`` (strict JSON)."""
+    write_atomic(path, json.dumps(finite_or_null(obj), indent=2, allow_nan=False) + "\n")

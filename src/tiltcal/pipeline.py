@@ -235,8 +235,10 @@ def calibrate(
         ref, inliers = robust_refine(pw, pix, view, analytic, poses, free, outlier_sigma, init_inliers=keep)
     else:
         ref, inliers = refine(pw, pix, view, analytic, poses, free_intrinsics=free), None
-    if not np.isfinite(ref.rms_px):
-        raise CalibrationError("the refinement diverged")
+    if not (np.isfinite(ref.rms_px) and np.all(np.isfinite(ref.intrinsics.vector()))):
+        raise CalibrationError("the refinement diverged (degenerate data)")
+    if ref.intrinsics.focal_length_mm <= 0:
+        raise CalibrationError("the refinement found a non-positive focal length (degenerate data)")
     return Calibration(
         method,
         (int(image_size[0]), int(image_size[1])),

@@ -99,7 +99,8 @@ def planar_init(
         h1, h2 = h[:, 0], h[:, 1]
         f2_a = -(h1[0] * h2[0] / a**2 + h1[1] * h2[1]) / (h1[2] * h2[2]) if abs(h1[2] * h2[2]) > 1e-15 else np.nan
         f2_b = -((h1[0] ** 2 - h2[0] ** 2) / a**2 + h1[1] ** 2 - h2[1] ** 2) / (h1[2] ** 2 - h2[2] ** 2)
-        f2 = np.nanmean([v for v in (f2_a, f2_b) if np.isfinite(v) and v > 0] or [np.nan])
+        good = [v for v in (f2_a, f2_b) if np.isfinite(v) and v > 0]
+        f2 = float(np.mean(good)) if good else np.nan
     if not np.isfinite(f2) or f2 <= 0:
         raise ValueError("the planar views do not determine a focal length (too little perspective: tilt the board)")
     fy = np.sqrt(f2)
