@@ -3,7 +3,7 @@
 Points CSV: a header naming the six columns ``view,X,Y,Z,u,v`` (in any order, nothing else),
 then one row per point. ``view`` is any label (text or number): rows with the same label share one
 camera pose, numbered in the order of first appearance. ``X, Y, Z`` are world mm, ``u, v`` pixels
-(SPEC.md section 2). Blank lines and lines starting with ``#`` are skipped.
+(SPEC.md section 2). Blank lines and lines whose first character is ``#`` are skipped.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def read_points_csv(path: str | os.PathLike) -> PointSet:
     numbers, labels = [], []
     with fh:
         try:
-            rows = csv.reader(line for line in fh if line.strip() and not line.lstrip().startswith("#"))
+            rows = csv.reader(line for line in fh if line[:1] != "#" and not line.isspace())
             header = next(rows, None)
             if header is None:
                 raise InputError(f"{p}: empty file (expected the header {','.join(COLUMNS)})")

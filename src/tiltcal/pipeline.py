@@ -310,13 +310,14 @@ def _initialise(pw, pix, view, segments, pixel_size_mm, image_size, tilted, cod_
     poses: list[Pose | None] = [None] * n_views
     labels = ["zhang-homography" if p else ("grac" if tilted else "rac") + "-closed-form" for p in planar]
     deep = [v for v in range(n_views) if not planar[v]]
-    analytic = cod = None
+    analytic = None
     if deep:
         m = np.isin(view, deep)
         sub_view = np.searchsorted(deep, view[m])
-        cod = search_cod(
-            pw[m], pix[m], sub_view, pixel_size_mm, image_size, method=cod_method if tilted else "residual"
-        )
+        if cod is None:  # (the outlier pass has searched it already, on its inliers)
+            cod = search_cod(
+                pw[m], pix[m], sub_view, pixel_size_mm, image_size, method=cod_method if tilted else "residual"
+            )
         chosen = []
         for v in deep:
             idx = segments[v]

@@ -50,6 +50,16 @@ def _design(points_w, pixels, cod_px, pixel_size_mm):
     return pn, sensor, design_features(sensor, pn) @ _shift_matrices(np.zeros(2))[0]  # (N, 8)
 
 
+def _spread_indices(n: int, count: int, seed: int = 0) -> np.ndarray:
+    """``count`` pseudo-random indices below ``n`` from the additive golden-ratio sequence.
+
+    Deterministic and cheap (no random generator to import); consecutive draws are far apart, so
+    the 8 points of a sample spread over the view.
+    """
+    k = np.arange(count, dtype=float) + 1.0 + seed * 7919.0
+    return np.minimum((np.modf(k * 0.6180339887498949)[0] * n).astype(int), n - 1)
+
+
 def ransac_view(
     points_w: np.ndarray,
     pixels: np.ndarray,
@@ -65,14 +75,13 @@ def ransac_view(
     ``n_samples`` samples of 8 points (all inliers in at least one with probability 0.997 at 30 %
     outliers) are scored on ``n_score`` random points (MSAC, truncated at ``threshold_px``); the
     best one is refitted on its inliers and the view's inliers are those within ``threshold_px``.
-    Deterministic (seeded).
+    Deterministic: the samples come from a low-discrepancy sequence (``seed`` shifts it).
     """
     pn, sensor, a = _design(points_w, pixels, cod_px, pixel_size_mm)
     n = len(a)
-    rng = np.random.default_rng(seed)
-    sub = a[rng.integers(0, n, (n_samples, 8))]  # (B, 8, 8); a repeated point only makes a poor sample
+    sub = a[_spread_indices(n, n_samples * 8, seed).reshape(n_samples, 8)]  # a repeated point: a poor sample
     _, vecs = np.linalg.eigh(np.swapaxes(sub, 1, 2) @ sub)
-    probe = rng.choice(n, min(n, n_score), replace=False)
+    probe = np.unique(np.linspace(0, n - 1, min(n, n_score)).astype(int))
     scale = float(np.mean(pixel_size_mm))
     d = radial_line_distances(vecs[:, :, 0], pn[probe], sensor[probe]) / scale
     best = vecs[int(np.argmin(np.minimum(d, threshold_px).sum(axis=1))), :, 0]
