@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import InputError, read_points_csv, write_atomic, write_json_atomic
+from .io import InputError, read_manifest_rows, read_points_csv, write_atomic, write_json_atomic
 from .parallel import run_tasks
 
 __all__ = ["Camera", "read_manifest", "plan_batch", "calibrate_arrays", "run_batch", "SUMMARY_COLUMNS"]
@@ -52,17 +52,9 @@ class Camera:
 def read_manifest(path) -> dict[Path, tuple[tuple[float, float], tuple[int, int]]]:
     """``{resolved file: ((sx, sy), (width, height))}``; raises :class:`InputError` on a bad manifest."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{p}: cannot read the manifest: {exc}") from None
-    reader = csv.DictReader(_io.StringIO(text))
-    need = ["file", "sx", "sy", "width", "height"]
-    if reader.fieldnames is None or sorted(h.strip() for h in reader.fieldnames) != sorted(need):
-        raise InputError(f"{p}: the manifest header must be {','.join(need)}")
+    rows = read_manifest_rows(p, ("file", "sx", "sy", "width", "height"))
     out = {}
-    for i, row in enumerate(reader, start=1):
-        row = {k.strip(): (v or "").strip() for k, v in row.items() if k}
+    for i, row in enumerate(rows, start=1):
         try:
             sx, sy, w, h = float(row["sx"]), float(row["sy"]), int(row["width"]), int(row["height"])
         except ValueError:

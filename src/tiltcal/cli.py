@@ -158,17 +158,11 @@ def _cluster_args(p) -> None:
 
 
 def _experiment(args) -> int:
-    from pathlib import Path
-
     from . import experiments as ex
     from . import figures
-    from .io import InputError, write_atomic
+    from .io import InputError, make_output_dir, write_atomic
 
-    out = Path(args.output)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{out}: cannot create the output folder: {exc.strerror or exc}") from None
+    out = make_output_dir(args.output)
     if args.experiment == "noise-sweep":
         try:
             levels = ex.parse_levels(args.levels)
@@ -385,16 +379,12 @@ def _undistort(args) -> int:
 
     from .detect import quiet_cv2
     from .export import read_calibration_json
-    from .io import InputError
+    from .io import make_output_dir
     from .render import write_image
     from .undistort import undistort_image, undistortion_maps
 
     cam = read_calibration_json(args.camera)
-    out = Path(args.output)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{out}: cannot create the output folder: {exc.strerror or exc}") from None
+    out = make_output_dir(args.output)
     cv2 = quiet_cv2()
     maps: dict[tuple[int, int], tuple] = {}
     failed = 0

@@ -13,14 +13,12 @@ view must agree. Corner ``(i, j)`` is the world point ``(i s, j s, z)`` (``z`` f
 
 from __future__ import annotations
 
-import csv
-import io as _io
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .io import InputError
+from .io import InputError, read_manifest_rows
 
 __all__ = ["DETECTORS", "parse_board", "detect_corners", "ImageResult", "detect_images", "read_detect_manifest"]
 
@@ -77,16 +75,9 @@ class ImageResult:
 def read_detect_manifest(path) -> list[tuple[Path, str, float]]:
     """Manifest ``image,view,z_mm`` (paths relative to the manifest) -> ``[(image, view, z)]``."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{p}: cannot read the manifest: {exc}") from None
-    reader = csv.DictReader(_io.StringIO(text))
-    if reader.fieldnames is None or sorted(h.strip() for h in reader.fieldnames) != ["image", "view", "z_mm"]:
-        raise InputError(f"{p}: the manifest header must be image,view,z_mm")
+    rows = read_manifest_rows(p, ("image", "view", "z_mm"))
     out = []
-    for i, row in enumerate(reader, start=1):
-        row = {k.strip(): (v or "").strip() for k, v in row.items() if k}
+    for i, row in enumerate(rows, start=1):
         try:
             z = float(row["z_mm"])
         except ValueError:

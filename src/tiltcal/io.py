@@ -164,6 +164,32 @@ def write_atomic(path: str | os.PathLike, text: str) -> None:
         raise
 
 
+def read_manifest_rows(path, columns: tuple[str, ...]) -> list[dict[str, str]]:
+    """Rows of a CSV manifest whose header names exactly ``columns`` (any order), values stripped."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{p}: cannot read the manifest: {exc}") from None
+    reader = csv.DictReader(text.splitlines())
+    if reader.fieldnames is None or sorted(h.strip() for h in reader.fieldnames) != sorted(columns):
+        raise InputError(f"{p}: the manifest header must be {','.join(columns)}")
+    try:
+        return [{k.strip(): (v or "").strip() for k, v in row.items() if k} for row in reader]
+    except csv.Error as exc:
+        raise InputError(f"{p}: malformed manifest: {exc}") from None
+
+
+def make_output_dir(path) -> Path:
+    """Create an output folder (and its parents); a one-line :class:`InputError` if it cannot be."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{out}: cannot create the output folder: {exc.strerror or exc}") from None
+    return out
+
+
 def file_mode() -> int:
     """``0666`` less the process umask: the mode ``open()`` would give a new file."""
     mask = os.umask(0)

@@ -14,7 +14,7 @@ JSON keys (angles in degrees, lengths in mm, pixels in px)::
     init ("grac-closed-form", "rac-closed-form", "zhang-homography" or "mixed"; also per view),
     cod_search {method, cod_px, score, rounds} or null (all views planar), refinement {iterations, converged}
 
-``rms_px`` is the root mean square of the 2-D residual norm over all points; a parameter held
+``rms_px`` is the root mean square of the 2-D residual norm over the points used (outliers excluded); a parameter held
 fixed (the tilt, for ``rac``) has uncertainty 0.
 """
 

@@ -14,7 +14,7 @@ import numpy as np
 from .camera import project
 from .export import CameraFile
 from .figures import _pyplot, _save
-from .io import InputError, PointSet, write_atomic
+from .io import InputError, PointSet, make_output_dir, write_atomic
 from .undistort import distort_points
 
 __all__ = ["FIGURES", "residuals", "write_report"]
@@ -44,11 +44,7 @@ def residuals(cam: CameraFile, pts: PointSet) -> np.ndarray:
 
 def write_report(cam: CameraFile, pts: PointSet, out_dir) -> Path:
     """Write the figures and ``index.html`` into ``out_dir``; return the HTML's path."""
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{out}: cannot create the output folder: {exc.strerror or exc}") from None
+    out = make_output_dir(out_dir)
     res = residuals(cam, pts)
     plt = _pyplot()
     colours = plt.get_cmap("tab10" if len(cam.poses) <= 10 else "tab20")
