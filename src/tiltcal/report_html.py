@@ -44,8 +44,8 @@ def residuals(cam: CameraFile, pts: PointSet) -> np.ndarray:
 
 def write_report(cam: CameraFile, pts: PointSet, out_dir) -> Path:
     """Write the figures and ``index.html`` into ``out_dir``; return the HTML's path."""
+    res = residuals(cam, pts)  # validates the pair before anything is written
     out = make_output_dir(out_dir)
-    res = residuals(cam, pts)
     plt = _pyplot()
     colours = plt.get_cmap("tab10" if len(cam.poses) <= 10 else "tab20")
     n_views = len(cam.poses)
