@@ -261,9 +261,20 @@ def reprojection_residuals(points_w, pixels, view, intrinsics: Intrinsics, poses
 
 
 def _inverse(a: np.ndarray) -> np.ndarray:
-    """Inverse of a symmetric positive (semi-)definite matrix, scaled for conditioning."""
+    """Inverse of a symmetric positive (semi-)definite matrix, scaled for conditioning.
+
+    Directions the matrix does not constrain at all (eigenvalue below 1e-15 of the largest after
+    scaling) give an infinite variance to every parameter they involve, never a false zero.
+    """
     d = np.sqrt(np.maximum(np.diag(a), 1e-300))
-    return np.linalg.pinv(a / np.outer(d, d), rcond=1e-15, hermitian=True) / np.outer(d, d)
+    w, v = np.linalg.eigh(a / np.outer(d, d))
+    small = w <= 1e-15 * max(w[-1], 1e-300)
+    inv = (v[:, ~small] / w[~small]) @ v[:, ~small].T / np.outer(d, d)
+    free = np.sum(v[:, small] ** 2, axis=1) > 1e-6
+    inv[free, :] = np.nan
+    inv[:, free] = np.nan
+    inv[free, free] = np.inf
+    return inv
 
 
 def cramer_rao(
