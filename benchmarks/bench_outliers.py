@@ -80,9 +80,9 @@ def report(rows) -> str:
 
 
 def plot(rows, path) -> None:
-    from tiltcal.figures import _pyplot, _save
+    from tiltcal.figures import pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     x = [100 * r["fraction"] for r in rows]
     ax.semilogy(x, [max(r["tiltcal_z"], 1e-2) for r in rows], "o-", label="tiltcal (default: outliers rejected)")
@@ -96,7 +96,7 @@ def plot(rows, path) -> None:
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
     plt.close(fig)
 
 

@@ -85,24 +85,24 @@ def test_no_distortion_makes_tilt_and_centre_unidentifiable():
     cam = Intrinsics(8.4, (320.0, 240.0), 0.0, 0.0, 0.0, np.radians(4.0), (0.01, 0.01))
     d = paper_dataset(noise_px=0.1, seed=1, intrinsics=cam)
     cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
-    codes = {w["code"]: w for w in diagnose(cal, d.points_w, d.pixels, d.view)}
+    codes = {w["code"]: w for w in diagnose(cal, d.points_w)}
     assert "no-distortion" in codes and set(codes["no-distortion"]["parameters"]) == {"u0", "v0", "rho", "sigma"}
     assert "near-singular" in codes and "u0" in codes["near-singular"]["parameters"]
     # with the paper's distortion: no warning
     d = paper_dataset(noise_px=0.1, seed=1)
     cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
-    assert diagnose(cal, d.points_w, d.pixels, d.view) == []
+    assert diagnose(cal, d.points_w) == []
 
 
 def test_little_depth_and_single_planar_view():
     cam = paper_camera()
     d = multiview_dataset(cam, n_views=3, noise_px=0.1, seed=5, corners=13, depths_mm=(0.0, 2.0))
     cal = calibrate(d.points_w, d.pixels, d.view, cam.pixel_size_mm, d.image_size)
-    assert sum(w["code"] == "little-depth" for w in diagnose(cal, d.points_w, d.pixels, d.view)) == 3
+    assert sum(w["code"] == "little-depth" for w in diagnose(cal, d.points_w)) == 3
     flat = d.points_w[:, 2] == 0
     one = flat & (d.view == 0)
     cal = calibrate(d.points_w[one], d.pixels[one], d.view[one], cam.pixel_size_mm, d.image_size)
-    codes = [w["code"] for w in diagnose(cal, d.points_w[one], d.pixels[one], d.view[one])]
+    codes = [w["code"] for w in diagnose(cal, d.points_w[one])]
     assert "single-planar-view" in codes
 
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from .camera import Intrinsics, Pose, project
 from .parallel import run_tasks
+from .parameters import FOCAL_LENGTH, N_INTRINSICS, POSE_SIZE, TILT
 from .pipeline import calibrate
 from .refine import cramer_rao
 from .rotations import matrix_to_euler, rodrigues
@@ -85,8 +86,8 @@ def sweep_crlb(level: float) -> np.ndarray:
     """Cramér-Rao sigma of ``SWEEP_PARAMETERS`` at the truth (Euler angles by the delta method)."""
     d = paper_dataset(noise_px=0.0)
     cov = cramer_rao(d.points_w, d.view, d.intrinsics, d.poses, max(level, 1e-12))
-    # rho, sigma (rad), rvec (3), tvec (3), lambda
-    idx = [5, 6, 7, 8, 9, 10, 11, 12, 0]
+    # the order of SWEEP_PARAMETERS: rho, sigma (rad), the pose of the view (rvec, tvec), lambda
+    idx = np.r_[list(TILT), N_INTRINSICS : N_INTRINSICS + POSE_SIZE, list(FOCAL_LENGTH)]
     c = cov[np.ix_(idx, idx)]
     rvec = np.asarray(d.poses[0].rvec)
     jac = np.zeros((9, 9))
@@ -210,7 +211,7 @@ def rac_vs_grac(
         ]
         vals.append(_column(cal.analytic, cal.analytic_poses, points_w, pixels, view))
         vals.append(_column(cal.intrinsics, cal.poses, points_w, pixels, view))
-    sig = {m: c.intrinsic_sigma for m, c in cals.items()}
+    sig = {m: c.uncertainty for m, c in cals.items()}
     return {
         "columns": cols,
         "rows": TABLE_ROWS,
@@ -279,8 +280,8 @@ def table1_report(data_dir=None, seed: int = 0) -> tuple[str, str]:
         note = (
             "Planar views: the analytic columns are Zhang's homography initialisation (tilt 0, no distortion), "
             "not the (g)RAC closed form. A frontal camera: gRAC finds "
-            f"rho = {zv[6, 3]:.3f} +- {np.degrees(sig[5]):.3f} deg, sigma = {zv[7, 3]:.3f} +- "
-            f"{np.degrees(sig[6]):.3f} deg, and lowers the RMS from {zv[8, 1]:.4f} to {zv[8, 3]:.4f} px. "
+            f"rho = {zv[6, 3]:.3f} +- {np.degrees(sig['rho']):.3f} deg, sigma = {zv[7, 3]:.3f} +- "
+            f"{np.degrees(sig['sigma']):.3f} deg, and lowers the RMS from {zv[8, 1]:.4f} to {zv[8, 3]:.4f} px. "
             f"OpenCV's tilted model on the same points: rho = {ref['rho_deg']:.3f}, sigma = {ref['sigma_deg']:.3f} "
             f"deg, RMS {ref['rms_tilted']:.4f} px. OpenCV with tangential terms instead: p1 = {ref['p1']:.5f} +- "
             f"{ref['p1_sigma']:.5f}, p2 = {ref['p2']:.5f} +- {ref['p2_sigma']:.5f}, RMS {ref['rms_tangential']:.4f} "

@@ -2,15 +2,11 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
-from pathlib import Path
-
 import numpy as np
 
-from .io import file_mode
+from .atomic import write_with
 
-__all__ = ["plot_noise_sweep", "plot_cod_study"]
+__all__ = ["pyplot", "save_figure", "plot_noise_sweep", "plot_cod_study"]
 
 _PANELS = (
     ("R: sensor tilt", ("rho", "sigma")),
@@ -20,7 +16,8 @@ _PANELS = (
 )
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (no screen needed), imported on first use."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -29,17 +26,9 @@ def _pyplot():
     return plt
 
 
-def _save(fig, path) -> None:
-    """Save to a temporary file beside ``path``, then rename (never a half-written figure)."""
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=p.suffix, dir=p.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110)
-        os.chmod(tmp, file_mode())
-        os.replace(tmp, p)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+def save_figure(fig, path, dpi: int = 110) -> None:
+    """Save ``fig`` atomically (never a half-written figure); the format follows ``path``'s extension."""
+    write_with(path, lambda tmp: fig.savefig(tmp, dpi=dpi))
 
 
 # parameters whose truth is (near) zero: a relative error means nothing, they are drawn in degrees
@@ -70,7 +59,7 @@ def plot_noise_sweep(rows: list[dict], path) -> None:
     Cramér-Rao bound as a +-1 sigma band around 0. Parameters whose truth is 0 or nearly so
     (``rho = 0``, ``theta = 0.10``, ``psi = 0.02`` deg) have no meaningful relative error: they are
     drawn as absolute errors in degrees on the right axis, dotted."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 2, figsize=(12, 8.5), sharex=True)
     levels = sorted({r["level_px"] for r in rows})
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -113,13 +102,13 @@ def plot_noise_sweep(rows: list[dict], path) -> None:
         ax.set_xlabel("pixel noise, standard deviation (px)")
     fig.suptitle("Error against pixel noise: the paper's camera (mean, error bars = 1 std. dev., bands = Cramér-Rao)")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
     plt.close(fig)
 
 
 def plot_cod_study(study: dict, path) -> None:
     """Heat maps of both centre criteria around the truth with each search's path."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 5.2))
     u, v = study["u"], study["v"]
     for ax, (name, label) in zip(
@@ -153,5 +142,5 @@ def plot_cod_study(study: dict, path) -> None:
         ax.legend(fontsize=7, loc="lower right")
     fig.suptitle("Centre-of-distortion scores around the truth (the paper's camera, one 2.5-D view)")
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path)
     plt.close(fig)

@@ -20,33 +20,30 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import INTRINSIC_NAMES
-from .refine import _sorted_views, normal_equations
+from .parameters import RADIAL, TILT, parameter_names
 from .zhang import is_planar
 
-__all__ = ["diagnose", "parameter_names", "NEAR_SINGULAR"]
+__all__ = ["diagnose", "NEAR_SINGULAR"]
 
 NEAR_SINGULAR = 1e-9
-_POSE = ("rx", "ry", "rz", "tx", "ty", "tz")
 
 
-def parameter_names(view_ids) -> list[str]:
-    """Names of the parameter vector: the intrinsics, then ``rx[view] ... tz[view]`` per view."""
-    return list(INTRINSIC_NAMES) + [f"{p}[{v}]" for v in view_ids for p in _POSE]
+def diagnose(cal, points_w) -> list[dict]:
+    """Identifiability warnings for a :class:`~tiltcal.pipeline.Calibration` of the world points ``points_w``.
 
+    ``calibrate`` stores them as ``Calibration.warnings``; views are named by their labels.
+    """
+    from .pipeline import view_rows
 
-def diagnose(cal, points_w, pixels, view, view_ids=None) -> list[dict]:
-    """Identifiability warnings for a :class:`~tiltcal.pipeline.Calibration` and its data."""
-    pw, pix, view = np.asarray(points_w, float), np.asarray(pixels, float), np.asarray(view)
-    ids = [str(v) for v in (view_ids if view_ids is not None else range(len(cal.poses)))]
+    pw = np.asarray(points_w, float)
+    ids = cal.view_ids
     out = []
     free = cal.refinement.free
-    sig = cal.intrinsic_sigma
-    vec = cal.intrinsics.vector()
-    if free[3] and free[4]:
-        z1, z2 = abs(vec[3]) / max(sig[3], 1e-300), abs(vec[4]) / max(sig[4], 1e-300)
+    radial = list(RADIAL)
+    if free[radial].all():
+        z1, z2 = np.abs(cal.intrinsics.vector()[radial]) / np.maximum(cal.intrinsic_sigma[radial], 1e-300)
         if z1 < 3 and z2 < 3:
-            params = ["u0", "v0"] + (["rho", "sigma"] if free[5] else [])
+            params = ["u0", "v0"] + (["rho", "sigma"] if free[list(TILT)].all() else [])
             out.append(
                 {
                     "code": "no-distortion",
@@ -56,8 +53,8 @@ def diagnose(cal, points_w, pixels, view, view_ids=None) -> list[dict]:
                 }
             )
     planar = []
-    for v in range(int(view.max()) + 1):
-        p = pw[view == v]
+    for v, rows in enumerate(view_rows(cal.view_of_point, len(ids))):
+        p = pw[rows]
         c = p - p.mean(axis=0)
         extent = np.ptp(c @ np.linalg.svd(c, full_matrices=False)[2].T, axis=0)  # along the principal axes
         flat = is_planar(p)
@@ -68,7 +65,7 @@ def diagnose(cal, points_w, pixels, view, view_ids=None) -> list[dict]:
                 {
                     "code": "little-depth",
                     "message": f"view {ids[v]}: its depth range is {pct:.1f} % of its width; "
-                    "the closed form needs depth (SPEC.md section 6)",
+                    "the closed form needs depth (docs/model.md section 6)",
                     "parameters": [],
                 }
             )
@@ -81,18 +78,14 @@ def diagnose(cal, points_w, pixels, view, view_ids=None) -> list[dict]:
                 "parameters": ["lambda", "u0", "v0", "rho", "sigma"],
             }
         )
-    out += _null_space(cal, pw, pix, view, ids)
+    out += _null_space(cal.refinement, ids)
     return out
 
 
-def _null_space(cal, pw, pix, view, ids) -> list[dict]:
-    keep = np.ones(len(pw), bool) if cal.inliers is None else cal.inliers
-    pw, pix, view = pw[keep], pix[keep], view[keep]
-    order, vs, segments = _sorted_views(view)
-    x = np.concatenate([cal.intrinsics.vector()] + [p.vector() for p in cal.poses])
-    _, jtj, _ = normal_equations(x, pw[order], pix[order], vs, segments, cal.intrinsics.pixel_size_mm)
-    idx = np.flatnonzero(cal.refinement.free)
-    a = jtj[np.ix_(idx, idx)]
+def _null_space(ref, ids) -> list[dict]:
+    """Near-singular directions of the final refinement's normal matrix (on the inliers)."""
+    idx = np.flatnonzero(ref.free)
+    a = ref.normal_matrix[np.ix_(idx, idx)]
     d = np.sqrt(np.maximum(np.diag(a), 1e-300))
     w, vec = np.linalg.eigh(a / np.outer(d, d))
     names = [parameter_names(ids)[i] for i in idx]

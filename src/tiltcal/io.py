@@ -1,4 +1,4 @@
-"""File formats: the points CSV (input) and atomic file writing (output).
+"""File formats: the points CSV and the CSV manifests (atomic writing is :mod:`tiltcal.atomic`).
 
 Points CSV: a header naming the six columns ``view,X,Y,Z,u,v`` (in any order, nothing else),
 then one row per point. ``view`` is any label (text or number): rows with the same label share one
@@ -9,23 +9,25 @@ camera pose, numbered in the order of first appearance. ``X, Y, Z`` are world mm
 from __future__ import annotations
 
 import csv
-import errno
+import io
 import itertools
-import json
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from .atomic import write_text
 
 __all__ = [
     "InputError",
     "PointSet",
     "read_points_csv",
     "write_points_csv",
-    "write_atomic",
-    "write_json_atomic",
+    "rows_to_csv",
+    "label_indices",
+    "read_manifest_rows",
+    "make_output_dir",
     "COLUMNS",
 ]
 
@@ -93,19 +95,27 @@ def read_points_csv(path: str | os.PathLike) -> PointSet:
     if not numbers:
         raise InputError(f"{p}: no data rows after the header")
     arr = np.concatenate(numbers) if len(numbers) > 1 else numbers[0]
-    labels_raw = np.concatenate(labels) if len(labels) > 1 else labels[0]
-    uniq, first, inverse = np.unique(labels_raw, return_index=True, return_inverse=True)
-    order = np.argsort(first)  # views numbered in the order of first appearance
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
+    view, view_ids = label_indices(np.concatenate(labels) if len(labels) > 1 else labels[0])
     if np.all(arr == arr[0]):
         raise InputError(f"{p}: all points are identical")
-    return PointSet(
-        tuple(str(u) for u in uniq[order]),
-        rank[inverse.ravel()],
-        np.ascontiguousarray(arr[:, :3]),
-        np.ascontiguousarray(arr[:, 3:]),
-    )
+    return PointSet(view_ids, view, np.ascontiguousarray(arr[:, :3]), np.ascontiguousarray(arr[:, 3:]))
+
+
+def label_indices(labels) -> tuple[np.ndarray, tuple[str, ...]]:
+    """View labels (any values, (N,)) to indices ``0..V-1`` in order of first appearance, and the labels.
+
+    Integers already numbered ``0..V-1`` (every number used) keep their numbers.
+    """
+    v = np.asarray(labels)
+    if v.ndim != 1:
+        raise ValueError(f"view labels must be a 1-D array, got shape {v.shape}")
+    if v.dtype.kind in "iu" and len(v) and v.min() >= 0 and np.all(np.bincount(v) > 0):
+        return v.astype(int), tuple(str(i) for i in range(int(v.max()) + 1))
+    uniq, first, inverse = np.unique(v, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return rank[inverse.ravel()], tuple(str(u) for u in uniq[order])
 
 
 def _parse_chunk(p: Path, chunk: list[list[str]], col: list[int], offset: int):
@@ -145,23 +155,19 @@ def write_points_csv(path: str | os.PathLike, view_ids, view, points_w, pixels) 
     lines = [",".join(COLUMNS)]
     for v, pw, px in zip(view, np.asarray(points_w), np.asarray(pixels)):
         lines.append(f"{view_ids[v]},{pw[0]:.10g},{pw[1]:.10g},{pw[2]:.10g},{px[0]:.12g},{px[1]:.12g}")
-    write_atomic(path, "\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")
 
 
-def write_atomic(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to a temporary file beside ``path``, then rename it over ``path``."""
-    p = Path(path)
-    if not p.parent.is_dir():
-        raise FileNotFoundError(errno.ENOENT, "the output directory does not exist", str(p))
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent if str(p.parent) else ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.chmod(tmp, file_mode())  # mkstemp makes 0600; a result file is as readable as any other
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def rows_to_csv(rows: list[dict], columns=None) -> str:
+    """CSV text of ``rows`` (dicts) with the header ``columns`` (default: the first row's keys).
+
+    Keys a row lacks are written empty; the one CSV writer of tables (summaries, experiment tables).
+    """
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(columns or rows[0]), restval="", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
 
 
 def read_manifest_rows(path, columns: tuple[str, ...]) -> list[dict[str, str]]:
@@ -188,26 +194,3 @@ def make_output_dir(path) -> Path:
     except OSError as exc:
         raise InputError(f"{out}: cannot create the output folder: {exc.strerror or exc}") from None
     return out
-
-
-def file_mode() -> int:
-    """``0666`` less the process umask: the mode ``open()`` would give a new file."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
-def finite_or_null(obj):
-    """``obj`` with every non-finite float replaced by None (JSON ``null``): JSON has no NaN."""
-    if isinstance(obj, float):
-        return obj if np.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: finite_or_null(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [finite_or_null(v) for v in obj]
-    return obj
-
-
-def write_json_atomic(path: str | os.PathLike, obj) -> None:
-    """Write ``obj`` as JSON, atomically; NaN and infinities become ``null`` (strict JSON)."""
-    write_atomic(path, json.dumps(finite_or_null(obj), indent=2, allow_nan=False) + "\n")

@@ -14,13 +14,15 @@ joint refinement of all intrinsics and every view's pose.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .camera import Intrinsics, Pose
 from .cod import CodResult, search_cod
 from .grac import ClosedForm, closed_form
+from .parameters import COD, INTRINSIC_NAMES, MIN_VIEW_POINTS, TZ, intrinsic_mask
 from .refine import Refinement, refine
 from .robust import ransac_view, refit_inliers, robust_refine
 from .zhang import is_planar, planar_init, plane_frame
@@ -47,7 +49,28 @@ class CalibrationError(ValueError):
 
 @dataclass(frozen=True)
 class Calibration:
-    """A complete calibration. Angles in radians; see :mod:`tiltcal.report` for the JSON."""
+    """A complete calibration, as :func:`calibrate` returns it.
+
+    Angles are radians (``intrinsics.rho``, ``intrinsics.sigma``); the files and tables use
+    degrees. :meth:`save` writes the calibration JSON (:mod:`tiltcal.calibration_file`).
+
+    Attributes
+    ----------
+    method : ``"grac"`` or ``"rac"``.
+    image_size : ``(width, height)``, px.
+    intrinsics : the refined :class:`~tiltcal.camera.Intrinsics`.
+    poses : one :class:`~tiltcal.camera.Pose` per view, in ``view_ids`` order.
+    analytic : the closed-form intrinsics before the refinement (``analytic_poses`` their poses).
+    refinement : the final least-squares pass (covariance, residuals of every point, iterations).
+    cod_search : the centre search, None when every view is planar (no closed form ran).
+    cod_method : the centre criterion that ran (``"residual"`` for ``rac``, whatever was asked).
+    view_rms_px : (V,) RMS of each view over its inliers.
+    view_init : per view ``"grac-closed-form"``, ``"rac-closed-form"`` or ``"zhang-homography"``.
+    inliers : (N,) bool, the points the final fit used (None: outlier rejection was off).
+    view_of_point : (N,) view index (into ``view_ids``) of every input point.
+    view_ids : the view labels, in order of first appearance.
+    warnings : what the data cannot determine (:func:`tiltcal.identifiability.diagnose`).
+    """
 
     method: str
     image_size: tuple[int, int]
@@ -55,12 +78,15 @@ class Calibration:
     poses: tuple[Pose, ...]
     analytic: Intrinsics
     refinement: Refinement
-    cod_search: CodResult | None  # None when every view is planar (no closed form ran)
+    cod_search: CodResult | None
     view_rms_px: np.ndarray
-    analytic_poses: tuple[Pose, ...] = ()
-    view_init: tuple[str, ...] = ()  # per view: "grac-closed-form", "rac-closed-form" or "zhang-homography"
-    inliers: np.ndarray | None = None  # (N,) bool: the points the final fit used (None: all)
-    view_of_point: np.ndarray | None = None  # (N,) view index of every input point
+    analytic_poses: tuple[Pose, ...]
+    view_init: tuple[str, ...]
+    inliers: np.ndarray | None
+    view_of_point: np.ndarray
+    view_ids: tuple[str, ...]
+    cod_method: str = "residual"
+    warnings: tuple[dict, ...] = ()
 
     @property
     def outliers(self) -> np.ndarray:
@@ -79,12 +105,36 @@ class Calibration:
 
     @property
     def intrinsic_sigma(self) -> np.ndarray:
-        """One-sigma of ``INTRINSIC_NAMES`` (0 for a parameter held fixed)."""
+        """One-sigma of ``INTRINSIC_NAMES`` (0 for a parameter held fixed), an array (7,)."""
         return self.refinement.intrinsic_sigma
 
+    @property
+    def uncertainty(self) -> dict[str, float]:
+        """One-sigma of each intrinsic by name: ``{"lambda": mm, "u0": px, ..., "sigma": rad}``."""
+        return dict(zip(INTRINSIC_NAMES, (float(s) for s in self.intrinsic_sigma)))
 
-def _view_segments(view: np.ndarray) -> list[np.ndarray]:
-    return [np.flatnonzero(view == v) for v in range(int(view.max()) + 1)]
+    def to_file(self, elapsed_s: float | None = None):
+        """The :class:`~tiltcal.calibration_file.CalibrationFile` of this calibration."""
+        from .calibration_file import CalibrationFile
+
+        return CalibrationFile.from_calibration(self, elapsed_s)
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the calibration JSON (atomically); read it back with :meth:`load`."""
+        self.to_file().save(path)
+
+    @staticmethod
+    def load(path: str | os.PathLike):
+        """Read a calibration JSON: a :class:`~tiltcal.calibration_file.CalibrationFile` (what the file holds)."""
+        from .calibration_file import CalibrationFile
+
+        return CalibrationFile.load(path)
+
+
+def view_rows(view: np.ndarray, n_views: int) -> list[np.ndarray]:
+    """The input rows of each view, ``[rows of view 0, rows of view 1, ...]`` (index arrays)."""
+    order = np.argsort(view, kind="stable")
+    return np.split(order, np.cumsum(np.bincount(view, minlength=n_views))[:-1])
 
 
 def _thin(view: np.ndarray, max_points: int) -> np.ndarray:
@@ -94,8 +144,7 @@ def _thin(view: np.ndarray, max_points: int) -> np.ndarray:
     subset that never aligns with the rows of a grid as a stride could.
     """
     keep = []
-    for v in range(int(view.max()) + 1):
-        idx = np.flatnonzero(view == v)
+    for idx in view_rows(view, int(view.max()) + 1):
         if len(idx) > max_points:
             idx = np.sort(idx[np.argsort((np.arange(len(idx)) * 0.6180339887498949) % 1.0)[:max_points]])
         keep.append(idx)
@@ -116,14 +165,14 @@ def small_solve(
     """
     keep = _thin(np.asarray(view), max_points)
     free_pose = np.zeros((len(poses), 6), bool)
-    free_pose[:, 5] = True
+    free_pose[:, TZ] = True
     return refine(
         points_w[keep],
         pixels[keep],
         view[keep],
         intrinsics,
         poses,
-        free_intrinsics=(True, False, False, True, True, False, False),
+        free_intrinsics=intrinsic_mask("lambda", "k1", "k2"),
         free_poses=free_pose,
         max_iterations=15,
     )
@@ -181,56 +230,74 @@ def calibrate(
 ) -> Calibration:
     """Calibrate from 3-D target points and their pixels; no initial guess.
 
-    With ``outlier_rejection`` (default) the closed form runs on the consensus of random samples
-    and the refinement is robust, then rejects points beyond ``outlier_sigma`` robust sigmas
-    (:mod:`tiltcal.robust`);
-    ``Calibration.outliers`` lists them. On clean data the cost is small (a short cut in
-    :func:`tiltcal.robust.robust_refine`).
+    The pipeline (docs/model.md sections 3-6): the centre of distortion is searched, each 2.5-D
+    view gets the (g)RAC closed form and each planar view Zhang's homography method, and a
+    Levenberg-Marquardt refinement estimates every intrinsic and every pose; then the
+    identifiability diagnosis (:func:`tiltcal.identifiability.diagnose`) is stored as ``warnings``.
 
     Parameters
     ----------
-    points_w : (N, 3) world points, mm.
-    pixels : (N, 2) measured pixels ``(u, v)``.
-    view : (N,) int, ``0..V-1``: points with one index share a camera pose (one 2.5-D view).
-    pixel_size_mm : ``(sx, sy)``, known pixel pitches.
-    image_size : ``(width, height)`` in pixels.
+    points_w : (N, 3) array
+        World points, mm.
+    pixels : (N, 2) array
+        Measured pixels ``(u, v)``: column, row, origin at the centre of the top-left pixel.
+    view : (N,) array
+        The view of each point: integers ``0..V-1`` or any labels (numbered in the order of first
+        appearance; ``Calibration.view_ids`` keeps them). Points of one view share a camera pose.
+    pixel_size_mm : (sx, sy)
+        Known pixel pitches, mm per pixel. ``(1, 1)`` for an unknown pitch: lengths then come out in px.
+    image_size : (width, height)
+        Pixels.
+    method : ``"grac"`` (default; the tilt is estimated) or ``"rac"`` (frontal sensor, tilt fixed at 0).
+    cod_method : ``"residual"`` (default) or ``"paper"``: the centre-of-distortion criterion
+        (:mod:`tiltcal.cod`); ``rac`` always uses ``"residual"`` (Lenz-Tsai).
+    selection : ``"reprojection"`` (default) or ``"radial-fit"``: how a view's gRAC hypothesis is
+        chosen (:func:`select_hypothesis`).
+    outlier_rejection : bool
+        Default True: the closed form runs on the consensus of random samples and the refinement
+        is robust, then rejects points beyond ``outlier_sigma`` robust sigmas (:mod:`tiltcal.robust`);
+        ``Calibration.outliers`` lists them. False: plain least squares on every point.
+    outlier_sigma : float
+        The rejection threshold in robust sigmas (default 5).
+
+    Returns
+    -------
+    Calibration
+        The refined intrinsics and poses with their covariance, the closed-form start, the
+        outliers and the warnings; ``Calibration.save(path)`` writes the JSON.
 
     Raises
     ------
     CalibrationError
         With a one-line reason, for data the method cannot calibrate.
     """
+    from .identifiability import diagnose
+    from .io import label_indices
+
     if method not in METHODS:
         raise CalibrationError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
     if selection not in SELECTIONS:
         raise CalibrationError(f"unknown selection {selection!r}; choose from {', '.join(SELECTIONS)}")
     pw = np.asarray(points_w, float)
     pix = np.asarray(pixels, float)
-    view = np.asarray(view, int)
+    try:
+        view, view_ids = label_indices(view)
+    except ValueError as exc:
+        raise CalibrationError(str(exc)) from None
     tilted = method == "grac"
-    segments = _view_segments(view)
-    for v, idx in enumerate(segments):
-        if len(idx) < 8:
-            raise CalibrationError(f"view {v} has {len(idx)} points; the closed form needs at least 8")
-        if np.ptp(pix[idx], axis=0).min() == 0 or np.ptp(pw[idx], axis=0).max() == 0:
-            raise CalibrationError(f"view {v}: all points are identical along an axis; nothing to calibrate")
-        spread = np.linalg.svd(pw[idx] - pw[idx].mean(axis=0), compute_uv=False)
-        if spread[1] <= 1e-9 * spread[0]:
-            raise CalibrationError(f"view {v}: the points are collinear; a view needs a plane or a volume of points")
+    centre_method = cod_method if tilted else "residual"
+    rows = view_rows(view, len(view_ids))
+    for label, idx in zip(view_ids, rows):
+        _check_view(label, pw[idx], pix[idx])
 
+    keep, cod = None, None
     if outlier_rejection:
-        keep, cod0 = _initial_inliers(
-            pw, pix, view, segments, pixel_size_mm, image_size, cod_method if tilted else "residual"
-        )
-        sub = [np.flatnonzero(view[keep] == v) for v in range(len(segments))]
-        analytic, poses, cod, view_init = _initialise(
-            pw[keep], pix[keep], view[keep], sub, pixel_size_mm, image_size, tilted, cod_method, selection, cod0
-        )
-    else:
-        analytic, poses, cod, view_init = _initialise(
-            pw, pix, view, segments, pixel_size_mm, image_size, tilted, cod_method, selection
-        )
-    free = (True,) * 5 + ((True, True) if tilted else (False, False))
+        keep, cod = _initial_inliers(pw, pix, view, rows, pixel_size_mm, image_size, centre_method)
+    fit = slice(None) if keep is None else keep
+    analytic, poses, cod, view_init = _initialise(
+        pw[fit], pix[fit], view[fit], view_ids, pixel_size_mm, image_size, tilted, centre_method, selection, cod
+    )
+    free = intrinsic_mask(*(n for n in INTRINSIC_NAMES if tilted or n not in ("rho", "sigma")))
     if outlier_rejection:
         ref, inliers = robust_refine(pw, pix, view, analytic, poses, free, outlier_sigma, init_inliers=keep)
     else:
@@ -239,7 +306,7 @@ def calibrate(
         raise CalibrationError("the refinement diverged (degenerate data)")
     if ref.intrinsics.focal_length_mm <= 0:
         raise CalibrationError("the refinement found a non-positive focal length (degenerate data)")
-    return Calibration(
+    cal = Calibration(
         method,
         (int(image_size[0]), int(image_size[1])),
         ref.intrinsics,
@@ -252,10 +319,24 @@ def calibrate(
         tuple(view_init),
         inliers,
         view,
+        view_ids,
+        centre_method,
     )
+    return replace(cal, warnings=tuple(diagnose(cal, pw)))
 
 
-def _initial_inliers(pw, pix, view, segments, pixel_size_mm, image_size, cod_method="residual"):
+def _check_view(label: str, pw: np.ndarray, pix: np.ndarray) -> None:
+    """A view the closed forms and the refinement can use, or :class:`CalibrationError` naming it."""
+    if len(pw) < MIN_VIEW_POINTS:
+        raise CalibrationError(f"view {label}: {len(pw)} points; the closed form needs at least {MIN_VIEW_POINTS}")
+    if np.ptp(pix, axis=0).min() == 0 or np.ptp(pw, axis=0).max() == 0:
+        raise CalibrationError(f"view {label}: all points are identical along an axis; nothing to calibrate")
+    spread = np.linalg.svd(pw - pw.mean(axis=0), compute_uv=False)
+    if spread[1] <= 1e-9 * spread[0]:
+        raise CalibrationError(f"view {label}: the points are collinear; a view needs a plane or a volume of points")
+
+
+def _initial_inliers(pw, pix, view, rows, pixel_size_mm, image_size, cod_method="residual"):
     """Points the closed forms may use: random-sampling consensus per view (:mod:`tiltcal.robust`).
 
     2.5-D views: the (g)RAC radial-line distance, first at the image centre with a 5 px threshold,
@@ -265,25 +346,24 @@ def _initial_inliers(pw, pix, view, segments, pixel_size_mm, image_size, cod_met
     Returns ``(mask, centre search on the inliers or None)``.
     """
     keep = np.ones(len(pw), bool)
-    planar = [is_planar(pw[idx]) for idx in segments]
+    planar = [is_planar(pw[idx]) for idx in rows]
     centre = ((image_size[0] - 1) / 2.0, (image_size[1] - 1) / 2.0)
-    deep = [v for v in range(len(segments)) if not planar[v]]
+    deep = [v for v in range(len(rows)) if not planar[v]]
     for v in deep:
-        idx = segments[v]
+        idx = rows[v]
         m = ransac_view(pw[idx], pix[idx], centre, pixel_size_mm, threshold_px=5.0)
-        keep[idx] = m if m.sum() >= 8 else True
+        keep[idx] = m if m.sum() >= MIN_VIEW_POINTS else True
     cod = None
     if deep:
         sel = keep & np.isin(view, deep)
         cod = search_cod(pw[sel], pix[sel], np.searchsorted(deep, view[sel]), pixel_size_mm, image_size, cod_method)
         for v in deep:
-            idx = segments[v]
+            idx = rows[v]
             m = refit_inliers(pw[idx], pix[idx], cod.cod_px, pixel_size_mm, keep[idx])
-            keep[idx] = m if m.sum() >= 8 else True
-    for v in range(len(segments)):
+            keep[idx] = m if m.sum() >= MIN_VIEW_POINTS else True
+    for v in range(len(rows)):
         if planar[v]:
-            idx = segments[v]
-            keep[idx] = _homography_inliers(pw[idx], pix[idx])
+            keep[rows[v]] = _homography_inliers(pw[rows[v]], pix[rows[v]])
     return keep, cod
 
 
@@ -293,20 +373,22 @@ def _homography_inliers(pw, pix, threshold_px: float = 10.0) -> np.ndarray:
     b, o = plane_frame(pw)
     xy = ((pw - o) @ b.T)[:, :2]
     _, mask = cv2.findHomography(xy, pix, cv2.RANSAC, threshold_px, maxIters=2000, confidence=0.999)
-    if mask is None or mask.sum() < 8:
+    if mask is None or mask.sum() < MIN_VIEW_POINTS:
         return np.ones(len(pw), bool)
     return mask.ravel().astype(bool)
 
 
-def _initialise(pw, pix, view, segments, pixel_size_mm, image_size, tilted, cod_method, selection, cod=None):
-    """Closed forms for the 2.5-D views, Zhang's method for the planar ones (SPEC.md section 6).
+def _initialise(pw, pix, view, view_ids, pixel_size_mm, image_size, tilted, cod_method, selection, cod=None):
+    """Closed forms for the 2.5-D views, Zhang's method for the planar ones (docs/model.md section 6).
 
     The intrinsics come from the 2.5-D views when there are any (their closed form has the
-    tilt and the centre), from the planar views otherwise. Returns
+    tilt and the centre), from the planar views otherwise; ``cod`` is a centre already searched
+    (on the consensus of the outlier pass). Returns
     ``(intrinsics, poses, cod_result or None, per-view init labels)``.
     """
-    n_views = len(segments)
-    planar = [is_planar(pw[idx]) for idx in segments]
+    n_views = len(view_ids)
+    rows = view_rows(view, n_views)
+    planar = [is_planar(pw[idx]) for idx in rows]
     poses: list[Pose | None] = [None] * n_views
     labels = ["zhang-homography" if p else ("grac" if tilted else "rac") + "-closed-form" for p in planar]
     deep = [v for v in range(n_views) if not planar[v]]
@@ -314,20 +396,18 @@ def _initialise(pw, pix, view, segments, pixel_size_mm, image_size, tilted, cod_
     if deep:
         m = np.isin(view, deep)
         sub_view = np.searchsorted(deep, view[m])
-        if cod is None:  # (the outlier pass has searched it already, on its inliers)
-            cod = search_cod(
-                pw[m], pix[m], sub_view, pixel_size_mm, image_size, method=cod_method if tilted else "residual"
-            )
+        if cod is None:
+            cod = search_cod(pw[m], pix[m], sub_view, pixel_size_mm, image_size, method=cod_method)
         chosen = []
         for v in deep:
-            idx = segments[v]
+            idx = rows[v]
             try:
                 chosen.append(select_hypothesis(pw[idx], pix[idx], cod.cod_px, pixel_size_mm, tilted, selection))
             except ValueError as exc:
-                raise CalibrationError(f"view {v}: {exc}") from None
+                raise CalibrationError(f"view {view_ids[v]}: {exc}") from None
         # the views' closed forms combined: median of each intrinsic, then the shared small solve
         vec = np.median(np.stack([h.intrinsics.vector() for h in chosen]), axis=0)
-        vec[1:3] = cod.cod_px
+        vec[list(COD)] = cod.cod_px
         init = small_solve(
             pw[m], pix[m], sub_view, Intrinsics.from_vector(vec, pixel_size_mm), [h.pose for h in chosen]
         )
@@ -338,7 +418,7 @@ def _initialise(pw, pix, view, segments, pixel_size_mm, image_size, tilted, cod_
     if flat:
         try:
             intr_p, poses_p = planar_init(
-                [(pw[segments[v]], pix[segments[v]]) for v in flat], pixel_size_mm, image_size
+                [(pw[rows[v]], pix[rows[v]]) for v in flat], pixel_size_mm, image_size
             )
         except ValueError as exc:
             raise CalibrationError(str(exc)) from None

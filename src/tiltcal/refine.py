@@ -1,9 +1,12 @@
-"""Nonlinear refinement (SPEC.md section 5): Levenberg-Marquardt with the analytic Jacobian.
+"""Nonlinear refinement (docs/model.md section 5): Levenberg-Marquardt with the analytic Jacobian.
 
-The parameter vector is ``[intrinsics (7, INTRINSIC_NAMES order) | pose of view 0 (rvec, tvec) |
-pose of view 1 | ...]``; every view shares the intrinsics. The normal matrix ``J^T J`` is built
-view by view (each view touches only the intrinsics and its own pose), so memory grows with the
-number of points only through the residual and the per-point Jacobian.
+:class:`ReprojectionProblem` owns one reprojection problem: the points sorted by view, each view's
+``segments`` (``(start, stop)`` rows of the sorted arrays), the parameter vector's layout
+(:mod:`tiltcal.parameters`: intrinsics, then one pose block per view) with its pack and unpack, the
+evaluation of residuals and normal equations, and the way back to the caller's point order. Every
+view shares the intrinsics. The normal matrix ``J^T J`` is built view by view (each view touches
+only the intrinsics and its own pose), so memory grows with the number of points only through the
+residual and the per-point Jacobian.
 
 The covariance of the free parameters is ``s^2 (J^T J)^-1`` with ``s^2 = |r|^2 / (2N - p)``;
 :func:`cramer_rao` evaluates the same ``(J^T J)^-1`` at given (true) parameters with a known noise.
@@ -15,27 +18,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import INTRINSIC_NAMES, Intrinsics, Pose, project_lens_jacobian
+from .camera import Intrinsics, Pose, project_lens_jacobian
+from .parameters import N_INTRINSICS, POSE_SIZE, ROTATION
 from .rotations import left_jacobian, rodrigues
 
 __all__ = [
     "Refinement",
+    "ReprojectionProblem",
     "refine",
     "reprojection_residuals",
-    "normal_equations",
     "cramer_rao",
     "levenberg_marquardt",
-    "N_INTRINSICS",
 ]
-
-N_INTRINSICS = len(INTRINSIC_NAMES)
 
 
 @dataclass(frozen=True)
 class Refinement:
     """Result of :func:`refine`.
 
-    ``covariance`` is over the full parameter vector; rows and columns of fixed parameters are 0.
+    ``covariance`` is over the full parameter vector (rows and columns of fixed parameters are 0),
+    ``normal_matrix`` the ``J^T J`` it came from (same layout, every parameter).
     """
 
     intrinsics: Intrinsics
@@ -47,64 +49,144 @@ class Refinement:
     free: np.ndarray
     iterations: int
     converged: bool
+    normal_matrix: np.ndarray | None = None
+
+    @property
+    def intrinsic_covariance(self) -> np.ndarray:
+        """The intrinsics' block of ``covariance``, (7, 7) in ``INTRINSIC_NAMES`` order."""
+        return self.covariance[:N_INTRINSICS, :N_INTRINSICS]
 
     @property
     def intrinsic_sigma(self) -> np.ndarray:
-        return np.sqrt(np.diag(self.covariance)[:N_INTRINSICS])
+        return np.sqrt(np.diag(self.intrinsic_covariance))
 
 
-def _unpack(x, pixel_size_mm, n_views):
-    intr = Intrinsics.from_vector(x[:N_INTRINSICS], pixel_size_mm)
-    poses = x[N_INTRINSICS:].reshape(n_views, 6)
-    return intr, poses
+@dataclass(frozen=True)
+class ReprojectionProblem:
+    """Points, pixels and views of one refinement, sorted by view once.
 
-
-def normal_equations(x, points_w, pixels, view, segments, pixel_size_mm, jacobian=True, weights=None):
-    """Residual ``r = pixels - projection`` (N, 2), and ``J^T J``, ``J^T r`` of the projection.
-
-    With ``weights`` (N,) the residual and the Jacobian rows of point ``i`` are scaled by
-    ``sqrt(w_i)`` (iteratively reweighted least squares for a robust loss).
-
-    ``segments`` are the ``(start, stop)`` rows of each view in the (view-sorted) arrays.
-    The rotation columns are first taken in the local form ``d(S P)/dw = -[S P]x`` for
-    ``S <- exp([w]x) S``, then mapped to the Rodrigues vector by the left Jacobian of each view
-    (``dw = J_l(v) dv``), so no per-point 3 x 3 products are needed.
+    Build it with :meth:`from_points`; ``order`` maps the sorted rows to the caller's rows
+    (``sorted = input[order]``), ``segments`` are the ``(start, stop)`` rows of each view in the
+    sorted arrays, ``view`` the view index of every sorted row.
     """
-    n_views = len(segments)
-    intr, poses = _unpack(x, pixel_size_mm, n_views)
-    q = np.empty_like(points_w)  # S P_w, view by view
-    for v, (a, b) in enumerate(segments):
-        q[a:b] = points_w[a:b] @ rodrigues(poses[v, :3]).T
-    pix, d_int, d_pts = project_lens_jacobian(intr, q + poses[view, 3:], "parameter-major" if jacobian else False)
-    r = pixels - pix
-    sw = None if weights is None else np.sqrt(weights)
-    if sw is not None:
-        r = r * sw[:, None]
-    if not jacobian:
-        return r, None, None
-    n13 = N_INTRINSICS + 6
-    jac = np.empty((n13, 2, len(q)))  # parameter-major: row k is d(u, v)/d p_k of every point
-    jac[:N_INTRINSICS] = d_int
-    # row a of d_pts times -[q]x is (q x a): the local rotation columns, for every point at once
-    qx, qy, qz = q[:, 0], q[:, 1], q[:, 2]
-    ax, ay, az = d_pts
-    jac[N_INTRINSICS] = qy * az - qz * ay
-    jac[N_INTRINSICS + 1] = qz * ax - qx * az
-    jac[N_INTRINSICS + 2] = qx * ay - qy * ax
-    jac[N_INTRINSICS + 3 :] = d_pts
-    if sw is not None:
-        jac *= sw
-    npar = N_INTRINSICS + 6 * n_views
-    jtj = np.zeros((npar, npar))
-    jtr = np.zeros(npar)
-    t = np.eye(n13)
-    for v, (a, b) in enumerate(segments):
-        jv = jac[:, :, a:b].reshape(n13, -1)
-        t[N_INTRINSICS : N_INTRINSICS + 3, N_INTRINSICS : N_INTRINSICS + 3] = left_jacobian(poses[v, :3])
-        idx = np.r_[0:N_INTRINSICS, N_INTRINSICS + 6 * v : N_INTRINSICS + 6 * v + 6]
-        jtj[np.ix_(idx, idx)] += t.T @ (jv @ jv.T) @ t
-        jtr[idx] += t.T @ (jv @ r[a:b].T.reshape(-1))
-    return r, jtj, jtr
+
+    points_w: np.ndarray  # (N, 3), sorted by view
+    pixels: np.ndarray  # (N, 2), sorted by view
+    view: np.ndarray  # (N,), sorted
+    order: np.ndarray  # (N,): sorted row i is input row order[i]
+    segments: tuple[tuple[int, int], ...]
+    pixel_size_mm: tuple[float, float]
+
+    @classmethod
+    def from_points(cls, points_w, pixels, view, pixel_size_mm) -> ReprojectionProblem:
+        """``view`` (N,) holds ``0..V-1``; every index must have points."""
+        view = np.asarray(view)
+        order = np.argsort(view, kind="stable")
+        v_sorted = view[order]
+        starts = np.flatnonzero(np.r_[True, v_sorted[1:] != v_sorted[:-1]])
+        stops = np.r_[starts[1:], len(v_sorted)]
+        pix = np.zeros((len(view), 2)) if pixels is None else np.asarray(pixels, float)[order]
+        return cls(
+            np.asarray(points_w, float)[order],
+            pix,
+            np.repeat(np.arange(len(starts)), stops - starts),
+            order,
+            tuple((int(a), int(b)) for a, b in zip(starts, stops)),
+            (float(pixel_size_mm[0]), float(pixel_size_mm[1])),
+        )
+
+    @property
+    def n_views(self) -> int:
+        return len(self.segments)
+
+    @property
+    def n_parameters(self) -> int:
+        return N_INTRINSICS + POSE_SIZE * self.n_views
+
+    def pack(self, intrinsics: Intrinsics, poses) -> np.ndarray:
+        """The parameter vector of ``intrinsics`` and one pose per view."""
+        if len(poses) != self.n_views:
+            raise ValueError(f"{len(poses)} poses for {self.n_views} views: every pose must have points")
+        return np.concatenate([intrinsics.vector()] + [p.vector() for p in poses])
+
+    def unpack(self, x: np.ndarray) -> tuple[Intrinsics, tuple[Pose, ...]]:
+        """Inverse of :meth:`pack`."""
+        blocks = self.pose_blocks(x)
+        return Intrinsics.from_vector(x[:N_INTRINSICS], self.pixel_size_mm), tuple(
+            Pose.from_arrays(b[:3], b[3:]) for b in blocks
+        )
+
+    def pose_blocks(self, x: np.ndarray) -> np.ndarray:
+        """The poses of ``x`` as a (V, 6) array (a view, no copy)."""
+        return x[N_INTRINSICS:].reshape(self.n_views, POSE_SIZE)
+
+    def free_mask(self, free_intrinsics, free_poses=None) -> np.ndarray:
+        """The mask of estimated parameters: ``free_intrinsics`` (7,), ``free_poses`` (V, 6) or all."""
+        poses = np.ones(POSE_SIZE * self.n_views, bool) if free_poses is None else np.asarray(free_poses, bool).ravel()
+        return np.concatenate([np.asarray(free_intrinsics, bool), poses])
+
+    def to_input_order(self, rows: np.ndarray) -> np.ndarray:
+        """Per-point rows of the sorted problem back in the caller's order."""
+        out = np.empty_like(rows)
+        out[self.order] = rows
+        return out
+
+    def view_rms(self, residuals_sorted: np.ndarray) -> np.ndarray:
+        """RMS of the 2-D residual norm of each view, (V,)."""
+        starts, stops = np.array(self.segments).T
+        return np.sqrt(np.add.reduceat(np.sum(residuals_sorted**2, axis=1), starts) / (stops - starts))
+
+    def evaluate(self, x: np.ndarray, jacobian: bool = True, weights: np.ndarray | None = None):
+        """Residual ``r = pixels - projection`` (N, 2, sorted), and ``J^T J``, ``J^T r`` of the projection.
+
+        With ``weights`` (N, sorted) the residual and the Jacobian rows of point ``i`` are scaled by
+        ``sqrt(w_i)`` (iteratively reweighted least squares for a robust loss).
+
+        The rotation columns are first taken in the local form ``d(S P)/dw = -[S P]x`` for
+        ``S <- exp([w]x) S``, then mapped to the Rodrigues vector by the left Jacobian of each view
+        (``dw = J_l(v) dv``), so no per-point 3 x 3 products are needed.
+        """
+        intr = Intrinsics.from_vector(x[:N_INTRINSICS], self.pixel_size_mm)
+        poses = self.pose_blocks(x)
+        q = np.empty_like(self.points_w)  # S P_w, view by view
+        for v, (a, b) in enumerate(self.segments):
+            q[a:b] = self.points_w[a:b] @ rodrigues(poses[v, :3]).T
+        mode = "parameter-major" if jacobian else False
+        pix, d_int, d_pts = project_lens_jacobian(intr, q + poses[self.view, 3:], mode)
+        r = self.pixels - pix
+        sw = None if weights is None else np.sqrt(weights)
+        if sw is not None:
+            r = r * sw[:, None]
+        if not jacobian:
+            return r, None, None
+        n_block = N_INTRINSICS + POSE_SIZE
+        rot = N_INTRINSICS + np.array(ROTATION)
+        jac = np.empty((n_block, 2, len(q)))  # parameter-major: row k is d(u, v)/d p_k of every point
+        jac[:N_INTRINSICS] = d_int
+        # row a of d_pts times -[q]x is (q x a): the local rotation columns, for every point at once
+        qx, qy, qz = q[:, 0], q[:, 1], q[:, 2]
+        ax, ay, az = d_pts
+        jac[rot[0]] = qy * az - qz * ay
+        jac[rot[1]] = qz * ax - qx * az
+        jac[rot[2]] = qx * ay - qy * ax
+        jac[N_INTRINSICS + 3 :] = d_pts
+        if sw is not None:
+            jac *= sw
+        jtj = np.zeros((self.n_parameters, self.n_parameters))
+        jtr = np.zeros(self.n_parameters)
+        t = np.eye(n_block)
+        for v, (a, b) in enumerate(self.segments):
+            jv = jac[:, :, a:b].reshape(n_block, -1)
+            t[rot[0] : rot[-1] + 1, rot[0] : rot[-1] + 1] = left_jacobian(poses[v, :3])
+            start = N_INTRINSICS + POSE_SIZE * v
+            idx = np.r_[0:N_INTRINSICS, start : start + POSE_SIZE]
+            jtj[np.ix_(idx, idx)] += t.T @ (jv @ jv.T) @ t
+            jtr[idx] += t.T @ (jv @ r[a:b].T.reshape(-1))
+        return r, jtj, jtr
+
+    def residuals(self, intrinsics: Intrinsics, poses) -> np.ndarray:
+        """Measured minus projected pixels ``(N, 2)`` in the caller's order."""
+        return self.to_input_order(self.evaluate(self.pack(intrinsics, poses), False)[0])
 
 
 def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=1e-10):
@@ -162,21 +244,13 @@ def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=
     return x, jtj, r, it, converged
 
 
-def _sorted_views(view):
-    order = np.argsort(view, kind="stable")
-    v_sorted = view[order]
-    starts = np.flatnonzero(np.r_[True, v_sorted[1:] != v_sorted[:-1]])
-    stops = np.r_[starts[1:], len(v_sorted)]
-    return order, np.repeat(np.arange(len(starts)), stops - starts), list(zip(starts, stops))
-
-
 def refine(
     points_w: np.ndarray,
     pixels: np.ndarray,
     view: np.ndarray,
     intrinsics: Intrinsics,
     poses: tuple[Pose, ...] | list[Pose],
-    free_intrinsics: tuple[bool, ...] | np.ndarray = (True,) * 7,
+    free_intrinsics: tuple[bool, ...] | np.ndarray = (True,) * N_INTRINSICS,
     free_poses: np.ndarray | None = None,
     max_iterations: int = 100,
     weights: np.ndarray | None = None,
@@ -199,65 +273,37 @@ def refine(
         Stop when a step lowers the cost by less than ``ftol`` residual variances (see
         :func:`levenberg_marquardt`): 1e-6 moves the parameters by 0.001 sigma at most.
     """
-    pw = np.asarray(points_w, float)
-    pix = np.asarray(pixels, float)
-    order, vs, segments = _sorted_views(np.asarray(view))
-    if len(segments) != len(poses):
-        raise ValueError("every pose must have points")
-    pw_s, pix_s = pw[order], pix[order]
-    n_views = len(poses)
-    x0 = np.concatenate([intrinsics.vector()] + [p.vector() for p in poses])
-    free = np.concatenate(
-        [
-            np.asarray(free_intrinsics, bool),
-            np.ones(6 * n_views, bool) if free_poses is None else np.asarray(free_poses, bool).ravel(),
-        ]
-    )
-    size = intrinsics.pixel_size_mm
-
-    w_s = None if weights is None else np.asarray(weights, float)[order]
-
-    def evaluate(x, jac):
-        return normal_equations(x, pw_s, pix_s, vs, segments, size, jac, w_s)
-
-    x, jtj, r, it, ok = levenberg_marquardt(evaluate, x0, free, max_iterations, ftol=ftol)
+    problem = ReprojectionProblem.from_points(points_w, pixels, view, intrinsics.pixel_size_mm)
+    x0 = problem.pack(intrinsics, poses)
+    free = problem.free_mask(free_intrinsics, free_poses)
+    w_s = None if weights is None else np.asarray(weights, float)[problem.order]
+    evaluate = lambda x, jac: problem.evaluate(x, jac, w_s)  # noqa: E731
+    x, jtj, r, it, ok = levenberg_marquardt(evaluate, x0, free, max_iterations, ftol)
     if w_s is not None:
-        r = normal_equations(x, pw_s, pix_s, vs, segments, size, False)[0]
+        r = problem.evaluate(x, False)[0]
     idx = np.flatnonzero(free)
-    dof = max(r.size - idx.size, 1)
-    s2 = float(np.sum(r**2)) / dof
+    s2 = float(np.sum(r**2)) / max(r.size - idx.size, 1)
     cov = np.zeros((x.size, x.size))
-    a = jtj[np.ix_(idx, idx)]
-    cov[np.ix_(idx, idx)] = s2 * _inverse(a)
-    intr, pose_arr = _unpack(x, size, n_views)
-    res = np.empty_like(r)
-    res[order] = r
-    sq = np.sum(r**2, axis=1)
-    view_rms = np.array([np.sqrt(sq[a:b].mean()) for a, b in segments])
+    cov[np.ix_(idx, idx)] = s2 * _inverse(jtj[np.ix_(idx, idx)])
+    intr, pose_tuple = problem.unpack(x)
     return Refinement(
         intr,
-        tuple(Pose.from_arrays(p[:3], p[3:]) for p in pose_arr),
-        res,
-        float(np.sqrt(sq.mean())),
-        view_rms,
+        pose_tuple,
+        problem.to_input_order(r),
+        float(np.sqrt(np.mean(np.sum(r**2, axis=1)))),
+        problem.view_rms(r),
         cov,
         free,
         it,
         ok,
+        jtj,
     )
 
 
 def reprojection_residuals(points_w, pixels, view, intrinsics: Intrinsics, poses) -> np.ndarray:
     """Measured minus projected pixels ``(N, 2)``, in the input order."""
-    pw = np.asarray(points_w, float)
-    order, vs, segments = _sorted_views(np.asarray(view))
-    x = np.concatenate([intrinsics.vector()] + [p.vector() for p in poses])
-    r = normal_equations(x, pw[order], np.asarray(pixels, float)[order], vs, segments, intrinsics.pixel_size_mm, False)[
-        0
-    ]
-    out = np.empty_like(r)
-    out[order] = r
-    return out
+    problem = ReprojectionProblem.from_points(points_w, pixels, view, intrinsics.pixel_size_mm)
+    return problem.residuals(intrinsics, poses)
 
 
 def _inverse(a: np.ndarray) -> np.ndarray:
@@ -278,15 +324,12 @@ def _inverse(a: np.ndarray) -> np.ndarray:
 
 
 def cramer_rao(
-    points_w, view, intrinsics: Intrinsics, poses, noise_px: float, free_intrinsics=(True,) * 7
+    points_w, view, intrinsics: Intrinsics, poses, noise_px: float, free_intrinsics=(True,) * N_INTRINSICS
 ) -> np.ndarray:
     """Cramér-Rao covariance ``noise^2 (J^T J)^-1`` of the free parameters at the given truth."""
-    pw = np.asarray(points_w, float)
-    order, vs, segments = _sorted_views(np.asarray(view))
-    x = np.concatenate([intrinsics.vector()] + [p.vector() for p in poses])
-    _, jtj, _ = normal_equations(x, pw[order], np.zeros((len(pw), 2)), vs, segments, intrinsics.pixel_size_mm)
-    free = np.concatenate([np.asarray(free_intrinsics, bool), np.ones(6 * len(poses), bool)])
-    idx = np.flatnonzero(free)
+    problem = ReprojectionProblem.from_points(points_w, None, view, intrinsics.pixel_size_mm)
+    _, jtj, _ = problem.evaluate(problem.pack(intrinsics, poses))
+    idx = np.flatnonzero(problem.free_mask(free_intrinsics))
     cov = np.zeros_like(jtj)
     cov[np.ix_(idx, idx)] = noise_px**2 * _inverse(jtj[np.ix_(idx, idx)])
     return cov

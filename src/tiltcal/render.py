@@ -134,22 +134,18 @@ def capture(
 
 
 def write_image(path, image: np.ndarray) -> None:
-    """Write an image atomically (a temporary file with the same extension, renamed)."""
-    import os
-    import tempfile
+    """Write an image atomically; the format follows ``path``'s extension (``cv2.imwrite``)."""
+    import errno
     from pathlib import Path
 
     import cv2
 
-    from .io import file_mode
+    from .atomic import write_with
 
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.stem}.", suffix=p.suffix or ".png", dir=p.parent)
-    os.close(fd)
-    try:
+    def write(tmp: str) -> None:
         if not cv2.imwrite(tmp, image):
-            raise OSError(f"cannot write the image {p}")
-        os.chmod(tmp, file_mode())
-        os.replace(tmp, p)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+            raise OSError(errno.EIO, "cannot write the image")
+
+    if not Path(path).suffix:
+        raise OSError(errno.EINVAL, "an image file name needs an extension (.png, .jpg, ...)", str(path))
+    write_with(path, write)
