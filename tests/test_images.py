@@ -130,10 +130,7 @@ def test_detect_without_any_board_is_an_error(tmp_path, capsys):
 def test_opencv_yaml_export_reads_back_and_projects(tmp_path):
     data = paper_dataset(noise_px=0.1, seed=5)
     cal = calibrate(data.points_w, data.pixels, data.view, (0.01, 0.01), data.image_size)
-    from tiltcal.io import write_json_atomic
-    from tiltcal.report import calibration_to_dict
-
-    write_json_atomic(tmp_path / "c.json", calibration_to_dict(cal, ["0"], [len(data.pixels)], "residual"))
+    cal.save(tmp_path / "c.json")
     assert main(["export", str(tmp_path / "c.json"), "-o", str(tmp_path / "c.yml")]) == 0
     fs = cv2.FileStorage(str(tmp_path / "c.yml"), cv2.FILE_STORAGE_READ)
     k, d = fs.getNode("camera_matrix").mat(), fs.getNode("distortion_coefficients").mat()

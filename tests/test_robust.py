@@ -75,9 +75,7 @@ def test_cli_lists_outliers_and_can_turn_them_off(tmp_path, capsys):
 def test_three_sigma_is_reported():
     d = paper_dataset(noise_px=0.1, seed=1)
     cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
-    from tiltcal.report import calibration_to_dict
-
-    doc = calibration_to_dict(cal, ["0"], [len(d.pixels)], "residual")
+    doc = cal.to_file().to_dict()
     assert doc["uncertainty_3sigma"]["focal_length_mm"] == pytest.approx(3 * doc["uncertainty"]["focal_length_mm"])
 
 

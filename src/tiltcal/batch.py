@@ -5,22 +5,32 @@ a remote cluster needs no access to this machine's files. One camera's failure n
 batch: it becomes a row with ``status = error`` and its message in ``summary.csv``.
 
 Manifest ``file,sx,sy,width,height``: per-file pixel pitch (mm) and image size (px); paths are
-relative to the manifest's folder. Files not in the manifest use ``--pixel-size`` / ``--image-size``.
+relative to the manifest's folder. Files not in the manifest use the batch's default sizes.
 """
 
 from __future__ import annotations
 
-import csv
-import io as _io
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .io import InputError, read_manifest_rows, read_points_csv, write_atomic, write_json_atomic
+from .atomic import write_json, write_text
+from .calibration_file import CalibrationFile
+from .io import InputError, make_output_dir, read_manifest_rows, read_points_csv, rows_to_csv
 from .parallel import run_tasks
+from .pipeline import CalibrationOptions
 
-__all__ = ["Camera", "read_manifest", "plan_batch", "calibrate_arrays", "run_batch", "SUMMARY_COLUMNS"]
+__all__ = [
+    "Camera",
+    "read_manifest",
+    "plan_batch",
+    "calibrate_arrays",
+    "json_names",
+    "summary_row",
+    "run_batch",
+    "SUMMARY_COLUMNS",
+]
 
 SUMMARY_COLUMNS = (
     "file",
@@ -77,76 +87,85 @@ def plan_batch(inputs, pixel_size_mm=None, image_size=None, manifest=None) -> li
     return cams
 
 
-def calibrate_arrays(points_w, pixels, view, view_ids, pixel_size_mm, image_size, method: str) -> dict:
-    """One camera, on a worker: the calibration JSON document (raises on failure)."""
-    from .identifiability import diagnose
+def calibrate_arrays(
+    points_w, pixels, view, view_ids, pixel_size_mm, image_size, options: CalibrationOptions
+) -> CalibrationFile:
+    """One camera, on a worker: what its calibration JSON holds (raises on failure)."""
     from .pipeline import calibrate
-    from .report import calibration_to_dict
 
-    cal = calibrate(points_w, pixels, view, pixel_size_mm, image_size, method=method)
-    warnings = diagnose(cal, points_w, pixels, view, view_ids)
-    return calibration_to_dict(cal, view_ids, np.bincount(view, minlength=len(view_ids)), "residual", warnings)
+    cal = calibrate(points_w, pixels, view, pixel_size_mm, image_size, view_ids=view_ids, **asdict(options))
+    return cal.to_file()
 
 
-def _json_names(cams: list[Camera]) -> list[str]:
-    """``stem.json``, made unique when two inputs share a stem."""
-    names, seen = [], {}
+def json_names(cams: list[Camera]) -> list[str]:
+    """``stem.json`` per camera, unique within the batch (``stem-2.json``... when names collide)."""
+    names: list[str] = []
+    taken: set[str] = set()
     for c in cams:
-        n = seen.get(c.path.stem, 0)
-        seen[c.path.stem] = n + 1
-        names.append(f"{c.path.stem}.json" if n == 0 else f"{c.path.stem}-{n + 1}.json")
+        name, n = f"{c.path.stem}.json", 1
+        while name in taken:
+            n += 1
+            name = f"{c.path.stem}-{n}.json"
+        taken.add(name)
+        names.append(name)
     return names
 
 
-def run_batch(cams: list[Camera], out_dir, method="grac", workers=None, scheduler=None, progress=None) -> list[dict]:
-    """Calibrate every camera, write ``DIR/<stem>.json`` for each success and ``DIR/summary.csv``."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    names = _json_names(cams)
-    rows: list[dict] = [{} for _ in cams]
+def summary_row(cf: CalibrationFile) -> dict:
+    """The ``summary.csv`` columns of a calibrated camera (angles in degrees)."""
+    intr = cf.intrinsics
+    return {
+        "status": "ok",
+        "focal_length_mm": intr.focal_length_mm,
+        "u0_px": intr.cod_px[0],
+        "v0_px": intr.cod_px[1],
+        "k1": intr.k1,
+        "k2": intr.k2,
+        "rho_deg": float(np.degrees(intr.rho)),
+        "sigma_deg": float(np.degrees(intr.sigma)),
+        "rms_px": cf.rms_px,
+        "n_points": cf.n_points,
+        "n_views": len(cf.views),
+        "n_outliers": len(cf.outliers),
+        "warnings": " | ".join(w["code"] for w in cf.warnings),
+        "error": "",
+    }
+
+
+def run_batch(
+    cams: list[Camera],
+    out_dir,
+    options: CalibrationOptions | None = None,
+    workers=None,
+    scheduler=None,
+    progress=None,
+) -> list[dict]:
+    """Calibrate every camera, write ``DIR/<stem>.json`` for each success and ``DIR/summary.csv``.
+
+    ``options`` are :func:`~tiltcal.pipeline.calibrate`'s choices, the same for every camera (default:
+    its defaults). Returns the summary rows (``SUMMARY_COLUMNS``), in the order of ``cams``.
+    """
+    options = options or CalibrationOptions()
+    out = make_output_dir(out_dir)
+    names = json_names(cams)
+    rows: list[dict] = [{"file": str(c.path), "status": "error", "json": ""} for c in cams]
     tasks, where = [], []
     for i, cam in enumerate(cams):
-        base = {"file": str(cam.path), "status": "error", "json": ""}
         try:
             if cam.pixel_size_mm is None or cam.image_size is None:
-                raise InputError("no pixel size or image size (give --pixel-size/--image-size or a manifest row)")
+                raise InputError(f"{cam.path}: no pixel size or image size (neither in the manifest nor a default)")
             pts = read_points_csv(cam.path)
         except InputError as exc:
-            rows[i] = {**base, "error": str(exc)}
+            rows[i]["error"] = str(exc)
             continue
-        tasks.append(
-            (pts.points_w, pts.pixels, pts.view, list(pts.view_ids), cam.pixel_size_mm, cam.image_size, method)
-        )
+        tasks.append((pts.points_w, pts.pixels, pts.view, pts.view_ids, cam.pixel_size_mm, cam.image_size, options))
         where.append(i)
     results = run_tasks(calibrate_arrays, tasks, workers, scheduler, "batch", progress)
     for i, res in zip(where, results):
-        base = {"file": str(cams[i].path), "status": "error", "json": ""}
         if isinstance(res, Exception):
-            msg = str(res).splitlines()[0] if str(res) else type(res).__name__
-            rows[i] = {**base, "error": msg}
+            rows[i]["error"] = str(res).splitlines()[0] if str(res) else type(res).__name__
             continue
-        write_json_atomic(out / names[i], res)
-        rows[i] = {
-            **base,
-            "status": "ok",
-            "json": names[i],
-            "focal_length_mm": res["focal_length_mm"],
-            "u0_px": res["center_of_distortion_px"][0],
-            "v0_px": res["center_of_distortion_px"][1],
-            "k1": res["radial_mm"][0],
-            "k2": res["radial_mm"][1],
-            "rho_deg": res["tilt_deg"]["rho"],
-            "sigma_deg": res["tilt_deg"]["sigma"],
-            "rms_px": res["rms_px"],
-            "n_points": res["n_points"],
-            "n_views": len(res["views"]),
-            "n_outliers": res["n_outliers"],
-            "warnings": " | ".join(w["code"] for w in res["warnings"]),
-            "error": "",
-        }
-    buf = _io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=SUMMARY_COLUMNS, restval="", lineterminator="\n")
-    w.writeheader()
-    w.writerows(rows)
-    write_atomic(out / "summary.csv", buf.getvalue())
+        write_json(out / names[i], res.to_dict())
+        rows[i].update(summary_row(res), json=names[i])
+    write_text(out / "summary.csv", rows_to_csv(rows, SUMMARY_COLUMNS))
     return rows

@@ -15,7 +15,7 @@ The model equals OpenCV's ``CALIB_TILTED_MODEL``; see :func:`to_opencv`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -86,9 +86,6 @@ class Intrinsics:
             (float(pixel_size_mm[0]), float(pixel_size_mm[1])),
         )
 
-    def with_tilt(self, rho: float, sigma: float) -> Intrinsics:
-        return replace(self, rho=float(rho), sigma=float(sigma))
-
     @property
     def tilt(self) -> np.ndarray:
         return tilt_matrix(self.rho, self.sigma)
@@ -132,11 +129,16 @@ def sensor_to_frontal(sensor_mm: np.ndarray, r: np.ndarray, focal_length_mm: flo
     return focal_length_mm * abc[:, :2] / (abc[:, 2:3] + focal_length_mm)
 
 
-def frontal_to_sensor(frontal_mm: np.ndarray, r: np.ndarray, focal_length_mm: float) -> np.ndarray:
-    """Frontal-plane point to the tilted sensor: inverse of :func:`sensor_to_frontal`."""
+def frontal_to_sensor(frontal_mm: np.ndarray, r: np.ndarray, focal_length_mm) -> np.ndarray:
+    """Frontal-plane point to the tilted sensor: inverse of :func:`sensor_to_frontal` (docs/model.md section 2).
+
+    ``m = R (P_f, lambda)``, ``x = lambda (r33 m1 / m3 - r13)``, ``y = lambda (r33 m2 / m3 - r23)``.
+    Broadcasts: ``frontal_mm`` (..., 2), ``r`` (..., 3, 3), ``focal_length_mm`` scalar or (...).
+    """
     f = np.asarray(frontal_mm, float)
-    m = f @ r[:, :2].T + focal_length_mm * r[:, 2]
-    return focal_length_mm * (r[2, 2] * m[:, :2] / m[:, 2:3] - r[:2, 2])
+    lam = np.asarray(focal_length_mm, float)[..., None]
+    m = np.einsum("...ij,...j->...i", r, np.concatenate([f, np.broadcast_to(lam, f.shape[:-1] + (1,))], axis=-1))
+    return lam * (r[..., 2, 2, None] * m[..., :2] / m[..., 2:3] - r[..., :2, 2])
 
 
 # --- forward projection --------------------------------------------------------------------

@@ -47,6 +47,8 @@ def _nonnegative(s: str) -> float:
 
 def _build_parser() -> argparse.ArgumentParser:
     from .cod import COD_METHODS
+    from .detect import DETECTORS
+    from .export import EXPORT_FORMATS
     from .pipeline import METHODS, SELECTIONS
 
     p = _Parser(prog="tiltcal", description="Calibrate cameras with a tilted sensor (generalized RAC).")
@@ -61,16 +63,7 @@ def _build_parser() -> argparse.ArgumentParser:
     c.add_argument(
         "--image-size", nargs=2, type=_positive(int), required=True, metavar=("W", "H"), help="image size in pixels"
     )
-    c.add_argument("--method", choices=METHODS, default="grac", help="grac (tilted sensor, default) or rac (frontal)")
-    c.add_argument("--cod-method", choices=COD_METHODS, default="residual", help="centre-of-distortion search")
-    c.add_argument("--selection", choices=SELECTIONS, default="reprojection", help="gRAC hypothesis selection")
-    c.add_argument("--no-outlier-rejection", action="store_true", help="use every point (plain least squares)")
-    c.add_argument(
-        "--outlier-sigma",
-        type=_positive(float),
-        default=5.0,
-        help="reject points beyond this many robust sigmas (default 5)",
-    )
+    _calibration_options(c, METHODS, COD_METHODS, SELECTIONS)
     c.add_argument("--output", "-o", help="write the calibration JSON here")
 
     d = sub.add_parser("demo", help="simulate the paper's camera and calibrate it with RAC and gRAC")
@@ -104,12 +97,12 @@ def _build_parser() -> argparse.ArgumentParser:
     dt.add_argument("--board", required=True, help="inner corners COLSxROWS, e.g. 9x6")
     dt.add_argument("--square-mm", type=_positive(float), required=True, help="square size, mm")
     dt.add_argument("--manifest", help="CSV image,view,z_mm: a 2.5-D capture (images of one view share a pose)")
-    dt.add_argument("--detector", choices=("sb", "classic"), default="sb", help="OpenCV detector (default sb)")
+    dt.add_argument("--detector", choices=DETECTORS, default=DETECTORS[0], help="OpenCV detector (default sb)")
     dt.add_argument("--output", "-o", required=True, help="points CSV to write (and OUTPUT.detect.json beside it)")
 
     x = sub.add_parser("export", help="export a calibration for other tools")
     x.add_argument("camera", help="calibration JSON from tiltcal calibrate")
-    x.add_argument("--format", choices=("opencv-yaml",), default="opencv-yaml")
+    x.add_argument("--format", choices=EXPORT_FORMATS, default=EXPORT_FORMATS[0])
     x.add_argument("--output", "-o", required=True)
 
     u = sub.add_parser("undistort", help="write frontal, distortion-free images")
@@ -132,7 +125,7 @@ def _build_parser() -> argparse.ArgumentParser:
     _cluster_args(ns)
     rv = esub.add_parser("rac-vs-grac", help="the paper's Table I, simulated and on Zhang's real points")
     rv.add_argument("--output", "-o", required=True, help="folder for table.md and table.csv")
-    rv.add_argument("--data", help="the shared data folder (default: $TILTCAL_DATA or shared/data beside the repo)")
+    rv.add_argument("--data", help="a folder holding zhang_msr/ (default: the copy shipped with tiltcal)")
     rv.add_argument("--seed", type=int, default=0)
     cs = esub.add_parser("cod", help="centre-of-distortion study: score maps, search paths, comparison")
     cs.add_argument("--output", "-o", required=True, help="folder for cod.png, cod_comparison.csv and .md")
@@ -145,10 +138,36 @@ def _build_parser() -> argparse.ArgumentParser:
     b.add_argument("--pixel-size", nargs=2, type=_positive(float), metavar=("SX", "SY"), help="shared pixel pitch, mm")
     b.add_argument("--image-size", nargs=2, type=_positive(int), metavar=("W", "H"), help="shared image size, px")
     b.add_argument("--manifest", help="CSV file,sx,sy,width,height: per-file sizes")
-    b.add_argument("--method", choices=METHODS, default="grac")
+    _calibration_options(b, METHODS, COD_METHODS, SELECTIONS)
     b.add_argument("--output", "-o", required=True, help="folder for one JSON per camera and summary.csv")
     _cluster_args(b)
     return p
+
+
+def _calibration_options(p, methods, cod_methods, selections) -> None:
+    """The options of ``calibrate`` that ``batch`` shares (:class:`tiltcal.pipeline.CalibrationOptions`)."""
+    p.add_argument("--method", choices=methods, default="grac", help="grac (tilted sensor, default) or rac (frontal)")
+    p.add_argument("--cod-method", choices=cod_methods, default="residual", help="centre-of-distortion search")
+    p.add_argument("--selection", choices=selections, default="reprojection", help="gRAC hypothesis selection")
+    p.add_argument("--no-outlier-rejection", action="store_true", help="use every point (plain least squares)")
+    p.add_argument(
+        "--outlier-sigma",
+        type=_positive(float),
+        default=5.0,
+        help="reject points beyond this many robust sigmas (default 5)",
+    )
+
+
+def _options(args):
+    from .pipeline import CalibrationOptions
+
+    return CalibrationOptions(
+        method=args.method,
+        cod_method=args.cod_method,
+        selection=args.selection,
+        outlier_rejection=not args.no_outlier_rejection,
+        outlier_sigma=args.outlier_sigma,
+    )
 
 
 def _cluster_args(p) -> None:
@@ -160,51 +179,35 @@ def _cluster_args(p) -> None:
 def _experiment(args) -> int:
     from . import experiments as ex
     from . import figures
-    from .io import InputError, make_output_dir, write_atomic
+    from .atomic import write_text
+    from .io import InputError, make_output_dir, rows_to_csv, rows_to_markdown
 
-    out = make_output_dir(args.output)
     if args.experiment == "noise-sweep":
         try:
             levels = ex.parse_levels(args.levels)
         except ValueError as exc:
             raise InputError(str(exc)) from None
+        out = make_output_dir(args.output)
         rows = ex.noise_sweep(levels, args.trials, args.seed, args.workers, args.scheduler)
-        write_atomic(out / "noise_sweep.csv", _csv(rows))
+        write_text(out / "noise_sweep.csv", rows_to_csv(rows))
         figures.plot_noise_sweep(rows, out / "noise_sweep.png")
         print(f"wrote {out / 'noise_sweep.csv'} and noise_sweep.png: {len(levels)} levels x {args.trials} trials")
     elif args.experiment == "rac-vs-grac":
+        out = make_output_dir(args.output)
         md, csv_text = ex.table1_report(args.data, args.seed)
-        write_atomic(out / "table.md", md)
-        write_atomic(out / "table.csv", csv_text)
+        write_text(out / "table.md", md)
+        write_text(out / "table.csv", csv_text)
         print(md)
     else:
+        out = make_output_dir(args.output)
         study = ex.cod_study(trials=args.trials, seed=args.seed, workers=args.workers, scheduler=args.scheduler)
         figures.plot_cod_study(study, out / "cod.png")
-        write_atomic(out / "cod_comparison.csv", _csv(study["comparison"]))
-        md = _markdown(study["comparison"])
-        write_atomic(out / "cod_comparison.md", md + "\n")
+        write_text(out / "cod_comparison.csv", rows_to_csv(study["comparison"]))
+        md = rows_to_markdown(study["comparison"])
+        write_text(out / "cod_comparison.md", md + "\n")
         print(md)
         print(f"wrote {out / 'cod.png'}")
     return 0
-
-
-def _csv(rows: list[dict]) -> str:
-    import csv
-    import io
-
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
-    w.writeheader()
-    w.writerows(rows)
-    return buf.getvalue()
-
-
-def _markdown(rows: list[dict]) -> str:
-    keys = list(rows[0])
-    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
-    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    lines += ["| " + " | ".join(fmt(r[k]) for k in keys) + " |" for r in rows]
-    return "\n".join(lines)
 
 
 def _batch(args) -> int:
@@ -214,7 +217,7 @@ def _batch(args) -> int:
     if not args.inputs and not args.manifest:
         raise InputError("no input files (give CSV files or --manifest)")
     cams = plan_batch(args.inputs, args.pixel_size, args.image_size, args.manifest)
-    rows = run_batch(cams, args.output, args.method, args.workers, args.scheduler)
+    rows = run_batch(cams, args.output, _options(args), args.workers, args.scheduler)
     ok = sum(r["status"] == "ok" for r in rows)
     for r in rows:
         if r["status"] != "ok":
@@ -225,10 +228,9 @@ def _batch(args) -> int:
 
 
 def _calibrate(args) -> int:
-    from .identifiability import diagnose
-    from .io import read_points_csv, write_json_atomic
+    from .io import read_points_csv
     from .pipeline import calibrate
-    from .report import calibration_to_dict, format_table
+    from .report import format_table
 
     pts = read_points_csv(args.points)
     t0 = time.perf_counter()
@@ -238,22 +240,15 @@ def _calibrate(args) -> int:
         pts.view,
         tuple(args.pixel_size),
         tuple(args.image_size),
-        method=args.method,
-        cod_method=args.cod_method,
-        selection=args.selection,
-        outlier_rejection=not args.no_outlier_rejection,
-        outlier_sigma=args.outlier_sigma,
+        view_ids=pts.view_ids,
+        **vars(_options(args)),
     )
-    elapsed = time.perf_counter() - t0
-    counts = np.bincount(pts.view, minlength=len(pts.view_ids))
-    warnings = diagnose(cal, pts.points_w, pts.pixels, pts.view, pts.view_ids)
-    for w in warnings:
+    cf = cal.to_file(elapsed_s=time.perf_counter() - t0)
+    for w in cf.warnings:
         print(f"tiltcal: warning: {w['message']}", file=sys.stderr)
-    doc = calibration_to_dict(cal, pts.view_ids, counts, args.cod_method, warnings)
-    doc["elapsed_s"] = elapsed
     if args.output:
-        write_json_atomic(args.output, doc)
-    print(format_table(doc))
+        cf.save(args.output)
+    print(format_table(cf))
     if args.output:
         print(f"wrote {args.output}")
     return 0
@@ -261,24 +256,21 @@ def _calibrate(args) -> int:
 
 def _demo(args) -> int:
     from .pipeline import calibrate
-    from .report import calibration_to_dict, format_comparison, intrinsics_dict
+    from .report import format_comparison
     from .simulate import paper_dataset
 
     data = paper_dataset(noise_px=args.noise, seed=args.seed)
     print(
-        f"The paper's camera (SPEC.md section 7): one 2.5-D view, {len(data.pixels)} points, "
+        f"The paper's camera (docs/model.md section 7): one 2.5-D view, {len(data.pixels)} points, "
         f"{args.noise} px noise, seed {args.seed}."
     )
-    cols = {"truth": intrinsics_dict(data.intrinsics)}
+    cols = {"truth": (data.intrinsics, None)}
     for method in ("rac", "grac"):
         t0 = time.perf_counter()
         cal = calibrate(data.points_w, data.pixels, data.view, data.intrinsics.pixel_size_mm, data.image_size, method)
         dt = time.perf_counter() - t0
-        doc = calibration_to_dict(cal, ["0"], [len(data.pixels)], "residual")
-        cols[f"{method} analytic"] = doc["analytic"]
-        cols[f"{method} refined"] = {
-            k: doc[k] for k in ("focal_length_mm", "center_of_distortion_px", "radial_mm", "tilt_deg", "rms_px")
-        }
+        cols[f"{method} analytic"] = (cal.analytic, None)
+        cols[f"{method} refined"] = (cal.intrinsics, cal.rms_px)
         print(f"  {method}: {dt * 1000:.0f} ms")
     print(format_comparison(cols))
     print(
@@ -289,22 +281,15 @@ def _demo(args) -> int:
 
 
 def _simulate(args) -> int:
-    from .camera import Intrinsics
-    from .io import write_json_atomic, write_points_csv
-    from .report import intrinsics_dict
-    from .simulate import multiview_dataset, paper_camera, paper_dataset
+    from dataclasses import replace
+
+    from .atomic import write_json
+    from .io import write_points_csv
+    from .simulate import multiview_dataset, paper_camera, paper_dataset, truth_dict
 
     cam = paper_camera()
     if args.tilt:
-        cam = Intrinsics(
-            cam.focal_length_mm,
-            cam.cod_px,
-            cam.k1,
-            cam.k2,
-            float(np.radians(args.tilt[0])),
-            float(np.radians(args.tilt[1])),
-            cam.pixel_size_mm,
-        )
+        cam = replace(cam, rho=float(np.radians(args.tilt[0])), sigma=float(np.radians(args.tilt[1])))
     if args.images:
         return _simulate_images(args, cam)
     if (args.views or 1) == 1:
@@ -314,16 +299,7 @@ def _simulate(args) -> int:
     ids = [str(v) for v in range(len(data.poses))]
     write_points_csv(args.output, ids, data.view, data.points_w, data.pixels)
     if args.truth:
-        truth = intrinsics_dict(data.intrinsics)
-        truth.update(
-            {
-                "pixel_size_mm": list(cam.pixel_size_mm),
-                "image_size": list(data.image_size),
-                "noise_px": args.noise,
-                "views": [{"id": i, "rvec": list(p.rvec), "tvec_mm": list(p.tvec_mm)} for i, p in zip(ids, data.poses)],
-            }
-        )
-        write_json_atomic(args.truth, truth)
+        write_json(args.truth, truth_dict(data.intrinsics, data.image_size, data.poses, ids, noise_px=args.noise))
     print(f"wrote {args.output}: {len(data.pixels)} points in {len(data.poses)} view(s)")
     return 0
 
@@ -331,28 +307,24 @@ def _simulate(args) -> int:
 def _detect(args) -> int:
     from pathlib import Path
 
-    from .detect import detect_images, parse_board
-    from .io import InputError, write_json_atomic, write_points_csv
-    from .render import board_corners_xy
+    from .atomic import write_json
+    from .detect import detect_images, detection_points, no_board_error, parse_board
+    from .io import InputError, write_points_csv
 
     board = parse_board(args.board)
     if not args.images and not args.manifest:
         raise InputError("no images (give image files or --manifest)")
     results = detect_images(args.images, board, args.detector, args.manifest)
-    found = [r for r in results if r.status == "found"]
     for r in results:
         if r.status != "found":
-            print(f"tiltcal: {r.image}: board {r.status}", file=sys.stderr)
-    if not found:
-        raise InputError(f"the {board[0]}x{board[1]} board was found in none of the {len(results)} images")
-    ids = list(dict.fromkeys(r.view for r in found))
-    xy = board_corners_xy(board, args.square_mm)
-    pw = np.vstack([np.column_stack([xy, np.full(len(xy), r.z_mm)]) for r in found])
-    pix = np.vstack([r.corners for r in found])
-    view = np.concatenate([np.full(len(xy), ids.index(r.view)) for r in found])
+            print(f"tiltcal: {r.message}", file=sys.stderr)
+    reason = no_board_error(results, board)
+    if reason:
+        raise InputError(reason)
+    pts = detection_points(results, board, args.square_mm)
     out = Path(args.output)
     sidecar = out.with_name(out.name + ".detect.json")
-    write_json_atomic(
+    write_json(
         sidecar,
         {
             "board": list(board),
@@ -361,15 +333,20 @@ def _detect(args) -> int:
             "images": [{"image": r.image, "view": r.view, "z_mm": r.z_mm, "status": r.status} for r in results],
         },
     )
-    write_points_csv(out, ids, view, pw, pix)
-    print(f"{len(found)} of {len(results)} images: {len(pix)} corners in {len(ids)} view(s); wrote {out} and {sidecar}")
+    write_points_csv(out, pts.view_ids, pts.view, pts.points_w, pts.pixels)
+    n_found = sum(r.status == "found" for r in results)
+    print(
+        f"{n_found} of {len(results)} images: {len(pts.pixels)} corners in {len(pts.view_ids)} view(s); "
+        f"wrote {out} and {sidecar}"
+    )
     return 0
 
 
 def _export(args) -> int:
-    from .export import read_calibration_json, write_opencv_yaml
+    from .calibration_file import CalibrationFile
+    from .export import export
 
-    write_opencv_yaml(read_calibration_json(args.camera), args.output)
+    export(CalibrationFile.load(args.camera), args.output, args.format)
     print(f"wrote {args.output}")
     return 0
 
@@ -377,13 +354,13 @@ def _export(args) -> int:
 def _undistort(args) -> int:
     from pathlib import Path
 
+    from .calibration_file import CalibrationFile
     from .detect import quiet_cv2
-    from .export import read_calibration_json
     from .io import make_output_dir
     from .render import write_image
     from .undistort import undistort_image, undistortion_maps
 
-    cam = read_calibration_json(args.camera)
+    cam = CalibrationFile.load(args.camera)
     out = make_output_dir(args.output)
     cv2 = quiet_cv2()
     maps: dict[tuple[int, int], tuple] = {}
@@ -410,56 +387,41 @@ def _undistort(args) -> int:
 
 
 def _report(args) -> int:
-    from .export import read_calibration_json
+    from .calibration_file import CalibrationFile
     from .io import read_points_csv
     from .report_html import write_report
 
-    index = write_report(read_calibration_json(args.camera), read_points_csv(args.points), args.output)
+    index = write_report(CalibrationFile.load(args.camera), read_points_csv(args.points), args.output)
     print(f"wrote {index}")
     return 0
 
 
 def _simulate_images(args, cam) -> int:
-    from pathlib import Path
-
+    from .atomic import write_json, write_text
     from .detect import parse_board
-    from .io import write_atomic, write_json_atomic
+    from .io import make_output_dir, rows_to_csv
     from .render import Board, capture, write_image
-    from .report import intrinsics_dict
+    from .simulate import PAPER_IMAGE_SIZE, truth_dict
 
     cols, rows = parse_board(args.board)
     board = Board(cols, rows, args.square_mm)
     kind = "2.5d" if args.manifest else "planar"
     n_views = args.views or (3 if args.manifest else 8)
-    out = Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
-    shots = capture(cam, board, kind=kind, n_views=n_views, seed=args.seed, noise_gray=args.noise_gray)
+    out = make_output_dir(args.output)
+    shots = capture(
+        cam, board, PAPER_IMAGE_SIZE, kind=kind, n_views=n_views, seed=args.seed, noise_gray=args.noise_gray
+    )
     for shot in shots:
         write_image(out / shot.name, shot.image)
-    truth = intrinsics_dict(cam)
-    truth.update(
-        {
-            "pixel_size_mm": list(cam.pixel_size_mm),
-            "image_size": [640, 480],
-            "board": {"cols": cols, "rows": rows, "square_mm": args.square_mm},
-            "kind": kind,
-            "images": [
-                {
-                    "image": s.name,
-                    "view": s.view,
-                    "z_mm": s.z_mm,
-                    "rvec": list(s.pose.rvec),
-                    "tvec_mm": list(s.pose.tvec_mm),
-                }
-                for s in shots
-            ],
-        }
-    )
-    write_json_atomic(out / "truth.json", truth)
+    images = [
+        {"image": s.name, "view": s.view, "z_mm": s.z_mm, "rvec": list(s.pose.rvec), "tvec_mm": list(s.pose.tvec_mm)}
+        for s in shots
+    ]
+    board_doc = {"cols": cols, "rows": rows, "square_mm": args.square_mm}
+    write_json(out / "truth.json", truth_dict(cam, PAPER_IMAGE_SIZE, board=board_doc, kind=kind, images=images))
     if args.manifest:
-        write_atomic(
-            out / "manifest.csv", "image,view,z_mm\n" + "".join(f"{s.name},{s.view},{s.z_mm}\n" for s in shots)
-        )
+        manifest = [{"image": s.name, "view": s.view, "z_mm": s.z_mm} for s in shots]
+        write_text(out / "manifest.csv", rows_to_csv(manifest))
     print(f"wrote {len(shots)} images, truth.json{' and manifest.csv' if args.manifest else ''} to {out}")
     return 0
 

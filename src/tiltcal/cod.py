@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .grac import _tilt_matrices, closed_form_batch, design_features, normal_matrices, normalise_world, null_vectors
+from .camera import frontal_to_sensor
+from .grac import closed_form_batch, design_features, normal_matrices, normalise_world, null_vectors, tilt_matrices
 
 __all__ = ["CodResult", "search_cod", "score_grid", "paper_score", "COD_METHODS"]
 
@@ -157,7 +158,7 @@ def paper_score(views, sxy: np.ndarray, cand_px: np.ndarray) -> np.ndarray:
         best = batch.best()
         ar = np.arange(k)
         lam = batch.focal_length_mm[ar, best]
-        r = _tilt_matrices(batch.rho[ar, best], batch.sigma[ar, best])
+        r = tilt_matrices(batch.rho[ar, best], batch.sigma[ar, best])
         ok = np.isfinite(lam) & batch.valid[ar, best]
         lam = np.where(ok, lam, 1.0)
         abc = np.einsum("kni,kij->knj", s, r[:, :2, :])
@@ -167,9 +168,7 @@ def paper_score(views, sxy: np.ndarray, cand_px: np.ndarray) -> np.ndarray:
         half = np.abs(pf).max(axis=1) * 0.25
         c, _, _ = _residual_minimum(gf[:, None], np.zeros((k, 2)), half, rounds=18, n=5, n_first=5)
         # the frontal centre back on the sensor (no distortion in this map), then to pixels
-        m = np.einsum("kij,kj->ki", r, np.column_stack([c, lam]))
-        back = lam[:, None] * (r[:, 2, 2, None] * m[:, :2] / m[:, 2:3] - r[:, :2, 2])
-        e = np.abs(back / sxy).sum(axis=1)
+        e = np.abs(frontal_to_sensor(c, r, lam) / sxy).sum(axis=1)
         score += np.where(ok, e, np.inf)
     return score / len(views)
 

@@ -245,10 +245,24 @@ def _table_md(title: str, table: dict, note: str) -> str:
 
 
 def table1_report(data_dir=None, seed: int = 0) -> tuple[str, str]:
-    """``table.md`` and ``table.csv``: Table I on the simulated camera and on Zhang's real points."""
+    """``table.md`` and ``table.csv``: Table I on the simulated camera and on Zhang's real points.
+
+    Parameters
+    ----------
+    data_dir : path, optional
+        A data folder holding a ``zhang_msr`` folder. Default: Zhang's points shipped with tiltcal
+        (:func:`tiltcal.datasets.zhang_msr_dir`).
+    seed : int
+        Seed of the simulated table.
+
+    Raises
+    ------
+    InputError
+        When ``data_dir`` holds no readable Zhang points.
+    """
     from pathlib import Path
 
-    from .datasets import load_zhang_msr, shared_data_dir
+    from .datasets import load_zhang_msr
 
     sim = simulated_table1(seed=seed)
     g, r = sim["values"][:, 4], sim["values"][:, 2]
@@ -270,32 +284,28 @@ def table1_report(data_dir=None, seed: int = 0) -> tuple[str, str]:
         for j, c in enumerate(sim["columns"])
         for name, v in zip(sim["rows"], sim["values"][:, j])
     ]
-    root = Path(data_dir) if data_dir else shared_data_dir()
-    if root is not None and (root / "zhang_msr").is_dir():
-        pts = load_zhang_msr(root / "zhang_msr")
-        z = rac_vs_grac(pts.points_w, pts.pixels, pts.view, (1.0, 1.0), (640, 480))
-        sig = z["sigma"]["grac"]
-        zv = z["values"]
-        ref = _opencv_zhang_reference(pts)
-        note = (
-            "Planar views: the analytic columns are Zhang's homography initialisation (tilt 0, no distortion), "
-            "not the (g)RAC closed form. A frontal camera: gRAC finds "
-            f"rho = {zv[6, 3]:.3f} +- {np.degrees(sig['rho']):.3f} deg, sigma = {zv[7, 3]:.3f} +- "
-            f"{np.degrees(sig['sigma']):.3f} deg, and lowers the RMS from {zv[8, 1]:.4f} to {zv[8, 3]:.4f} px. "
-            f"OpenCV's tilted model on the same points: rho = {ref['rho_deg']:.3f}, sigma = {ref['sigma_deg']:.3f} "
-            f"deg, RMS {ref['rms_tilted']:.4f} px. OpenCV with tangential terms instead: p1 = {ref['p1']:.5f} +- "
-            f"{ref['p1_sigma']:.5f}, p2 = {ref['p2']:.5f} +- {ref['p2_sigma']:.5f}, RMS {ref['rms_tangential']:.4f} "
-            "px: the tilt absorbs the lens' decentering distortion, so it is not zero within its uncertainty. "
-            "RAC refined agrees with OpenCV's frontal fit quoted in shared/data/README.md "
-            "(fx 832.21, cx 304.07, cy 206.37, RMS 0.337)."
-        )
-        title = "Real: Zhang's 1998 points (5 planar views; pixel size unknown, 1 px = 1 unit: k1, k2 in px^-2, px^-4)"
-        md.append(_table_md(title, z, note))
-        rows += [
-            ("zhang_msr", c, name, float(v)) for j, c in enumerate(z["columns"]) for name, v in zip(z["rows"], zv[:, j])
-        ]
-    else:
-        md.append("Zhang's points were not found (give --data or set TILTCAL_DATA): no real-data table.\n")
+    pts = load_zhang_msr(Path(data_dir) / "zhang_msr" if data_dir else None)
+    z = rac_vs_grac(pts.points_w, pts.pixels, pts.view, (1.0, 1.0), (640, 480))
+    sig = z["sigma"]["grac"]
+    zv = z["values"]
+    ref = _opencv_zhang_reference(pts)
+    note = (
+        "Planar views: the analytic columns are Zhang's homography initialisation (tilt 0, no distortion), "
+        "not the (g)RAC closed form. A frontal camera: gRAC finds "
+        f"rho = {zv[6, 3]:.3f} +- {np.degrees(sig['rho']):.3f} deg, sigma = {zv[7, 3]:.3f} +- "
+        f"{np.degrees(sig['sigma']):.3f} deg, and lowers the RMS from {zv[8, 1]:.4f} to {zv[8, 3]:.4f} px. "
+        f"OpenCV's tilted model on the same points: rho = {ref['rho_deg']:.3f}, sigma = {ref['sigma_deg']:.3f} "
+        f"deg, RMS {ref['rms_tilted']:.4f} px. OpenCV with tangential terms instead: p1 = {ref['p1']:.5f} +- "
+        f"{ref['p1_sigma']:.5f}, p2 = {ref['p2']:.5f} +- {ref['p2_sigma']:.5f}, RMS {ref['rms_tangential']:.4f} "
+        "px: the tilt absorbs the lens' decentering distortion, so it is not zero within its uncertainty. "
+        "RAC refined agrees with OpenCV's frontal fit (k1, k2, no skew) quoted in tiltcal/data/README.md "
+        "(fx 832.21, cx 304.07, cy 206.37, RMS 0.337)."
+    )
+    title = "Real: Zhang's 1998 points (5 planar views; pixel size unknown, 1 px = 1 unit: k1, k2 in px^-2, px^-4)"
+    md.append(_table_md(title, z, note))
+    rows += [
+        ("zhang_msr", c, name, float(v)) for j, c in enumerate(z["columns"]) for name, v in zip(z["rows"], zv[:, j])
+    ]
     csv_text = "dataset,column,row,value\n" + "".join(f"{a},{b},{c},{d:.10g}\n" for a, b, c, d in rows)
     return "\n".join(md), csv_text
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from .atomic import write_with
 
-__all__ = ["pyplot", "save_figure", "plot_noise_sweep", "plot_cod_study"]
+__all__ = ["pyplot", "save_figure", "view_styles", "plot_noise_sweep", "plot_cod_study"]
 
 _PANELS = (
     ("R: sensor tilt", ("rho", "sigma")),
@@ -29,6 +29,22 @@ def pyplot():
 def save_figure(fig, path, dpi: int = 110) -> None:
     """Save ``fig`` atomically (never a half-written figure); the format follows ``path``'s extension."""
     write_with(path, lambda tmp: fig.savefig(tmp, dpi=dpi))
+
+
+# distinct (not paired, not pastel) colours; the markers change once every colour is used
+_QUALITATIVE = "tab10"
+_MARKERS = ("o", "s", "^", "D", "v", "P", "<", ">", "h", "*")
+
+
+def view_styles(n: int) -> list[tuple[tuple[float, float, float, float], str]]:
+    """``(colour RGBA, marker)`` of ``n`` series, every pair distinct for up to 100 series.
+
+    The colours are the qualitative map ``tab10`` (ten distinct hues), in order; the marker is the
+    same for the first ten series and changes with every further ten, so series 0 and 10 share a
+    colour but not a marker.
+    """
+    cmap = pyplot().get_cmap(_QUALITATIVE)
+    return [(tuple(float(c) for c in cmap(i % cmap.N)), _MARKERS[(i // cmap.N) % len(_MARKERS)]) for i in range(n)]
 
 
 # parameters whose truth is (near) zero: a relative error means nothing, they are drawn in degrees

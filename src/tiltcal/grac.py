@@ -36,6 +36,8 @@ __all__ = [
     "normal_matrices",
     "null_vectors",
     "tilt_from_ratios",
+    "tilt_matrices",
+    "shift_matrices",
     "ClosedFormBatch",
     "closed_form_batch",
     "ClosedForm",
@@ -77,8 +79,8 @@ def design_features(sensor_mm: np.ndarray, pw_norm: np.ndarray) -> np.ndarray:
     return np.concatenate([x * w, y * w, np.broadcast_to(w, x.shape[:-1] + (4,))], axis=-1)
 
 
-def _shift_matrices(c_mm: np.ndarray) -> np.ndarray:
-    """``M(c)`` (B, 12, 8): the design rows of centre ``c`` are ``F @ M(c)``."""
+def shift_matrices(c_mm: np.ndarray) -> np.ndarray:
+    """``M(c)`` (B, 12, 8) for centres ``c_mm`` (B, 2): the design rows of centre ``c`` are ``F @ M(c)``."""
     c = np.atleast_2d(c_mm)
     m = np.zeros((c.shape[0], 12, 8))
     eye = np.eye(4)
@@ -94,7 +96,7 @@ def normal_matrices(gram: np.ndarray, c_mm: np.ndarray) -> np.ndarray:
 
     ``gram`` is (12, 12), or (B, 12, 12) for one Gram matrix per candidate.
     """
-    m = _shift_matrices(c_mm)
+    m = shift_matrices(c_mm)
     return np.swapaxes(m, 1, 2) @ gram @ m
 
 
@@ -117,7 +119,8 @@ def tilt_from_ratios(ell: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.nda
     return rho, np.where(ell < 0, -sigma, sigma)
 
 
-def _tilt_matrices(rho: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+def tilt_matrices(rho: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """``R = Ry(sigma) Rx(rho)`` for arrays of angles (rad): shape ``rho.shape + (3, 3)``."""
     cr, sr, cs, ss = np.cos(rho), np.sin(rho), np.cos(sigma), np.sin(sigma)
     z = np.zeros_like(rho)
     return np.stack(
@@ -187,7 +190,7 @@ def closed_form_batch(
         sigma = np.zeros((bsz, 2))
     s3 = np.cross(s1, s2)
     rot = np.stack([s1, s2, s3], axis=-2)  # (B, H, 3, 3)
-    r = _tilt_matrices(rho, sigma)  # (B, H, 3, 3)
+    r = tilt_matrices(rho, sigma)  # (B, H, 3, 3)
 
     # lens coordinates without tz, and (a, b, c) of the backward projection
     x_l = np.einsum("bhj,nj->bhn", s1, pw_norm) + tx[..., None]
@@ -240,7 +243,6 @@ class ClosedForm:
 
     intrinsics: Intrinsics
     pose: Pose
-    hypotheses: int  # how many hypotheses survived lambda > 0
     radial_residual_mm: float
 
 
@@ -271,7 +273,7 @@ def closed_form(
         raise ValueError("the points of a view are coplanar: the (g)RAC closed form needs depth (a 2.5-D view)")
     sensor = (np.asarray(pixels, float) - np.asarray(cod_px)) * np.asarray(pixel_size_mm)
     feats = design_features(sensor, pn)
-    a = feats @ _shift_matrices(np.zeros(2))[0]
+    a = feats @ shift_matrices(np.zeros(2))[0]
     _, h = null_vectors((a.T @ a)[None])
     batch = closed_form_batch(h, sensor[None], pn, tilted=tilted)
     order = np.argsort(np.where(batch.valid[0], batch.radial_residual_mm[0], np.inf))
@@ -291,7 +293,6 @@ def closed_form(
             ClosedForm(
                 intr,
                 Pose.from_arrays(matrix_to_rodrigues(s), t),
-                int(batch.valid[0].sum()),
                 float(batch.radial_residual_mm[0, i]),
             )
         )

@@ -36,6 +36,8 @@ __all__ = [
     "METHODS",
     "SELECTIONS",
     "CalibrationError",
+    "CalibrationOptions",
+    "view_rows",
 ]
 
 METHODS = ("grac", "rac")
@@ -45,6 +47,17 @@ RADIAL_FIT_MARGIN = 4.0
 
 class CalibrationError(ValueError):
     """The data cannot be calibrated (too few points, coplanar views, no solution...)."""
+
+
+@dataclass(frozen=True)
+class CalibrationOptions:
+    """The choices of :func:`calibrate` beyond the data, as one value (``batch`` ships it to workers)."""
+
+    method: str = "grac"
+    cod_method: str = "residual"
+    selection: str = "reprojection"
+    outlier_rejection: bool = True
+    outlier_sigma: float = 5.0
 
 
 @dataclass(frozen=True)
@@ -227,6 +240,7 @@ def calibrate(
     selection: str = "reprojection",
     outlier_rejection: bool = True,
     outlier_sigma: float = 5.0,
+    view_ids=None,
 ) -> Calibration:
     """Calibrate from 3-D target points and their pixels; no initial guess.
 
@@ -259,6 +273,9 @@ def calibrate(
         ``Calibration.outliers`` lists them. False: plain least squares on every point.
     outlier_sigma : float
         The rejection threshold in robust sigmas (default 5).
+    view_ids : sequence of str, optional
+        The labels of views ``0..V-1`` when ``view`` holds indices (as :func:`tiltcal.io.read_points_csv`
+        returns them): ``calibrate(pts.points_w, pts.pixels, pts.view, ..., view_ids=pts.view_ids)``.
 
     Returns
     -------
@@ -281,9 +298,14 @@ def calibrate(
     pw = np.asarray(points_w, float)
     pix = np.asarray(pixels, float)
     try:
-        view, view_ids = label_indices(view)
+        view, labels = label_indices(view)
     except ValueError as exc:
         raise CalibrationError(str(exc)) from None
+    if view_ids is None:
+        view_ids = labels
+    elif len(view_ids) != len(labels) or labels != tuple(str(i) for i in range(len(labels))):
+        raise CalibrationError(f"view_ids names {len(view_ids)} views, but view holds {len(labels)} (or not 0..V-1)")
+    view_ids = tuple(str(v) for v in view_ids)
     tilted = method == "grac"
     centre_method = cod_method if tilted else "residual"
     rows = view_rows(view, len(view_ids))

@@ -20,10 +20,11 @@ error), and at 4 sigma 1.4 % of Zhang's points and 4.6 % of OpenCV's sample corn
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
-from .grac import _shift_matrices, design_features, normalise_world
+from .grac import design_features, normalise_world, shift_matrices
 from .refine import Refinement, refine, reprojection_residuals
 
 __all__ = ["radial_line_distances", "ransac_view", "refit_inliers", "robust_scale", "robust_refine"]
@@ -47,7 +48,7 @@ def _design(points_w, pixels, cod_px, pixel_size_mm):
     pw = np.asarray(points_w, float)
     pn = normalise_world(pw).apply(pw)
     sensor = (np.asarray(pixels, float) - np.asarray(cod_px)) * np.asarray(pixel_size_mm)
-    return pn, sensor, design_features(sensor, pn) @ _shift_matrices(np.zeros(2))[0]  # (N, 8)
+    return pn, sensor, design_features(sensor, pn) @ shift_matrices(np.zeros(2))[0]  # (N, 8)
 
 
 def _spread_indices(n: int, count: int, seed: int = 0) -> np.ndarray:
@@ -162,14 +163,4 @@ def robust_refine(
             inliers[view == v] = True
     final = refine(pw[inliers], pix[inliers], view[inliers], intr, pz, free_intrinsics=free_intrinsics)
     every = reprojection_residuals(pw, pix, view, final.intrinsics, final.poses)
-    return Refinement(
-        final.intrinsics,
-        final.poses,
-        every,
-        final.rms_px,
-        final.view_rms_px,
-        final.covariance,
-        final.free,
-        final.iterations,
-        final.converged,
-    ), inliers
+    return replace(final, residuals_px=every), inliers

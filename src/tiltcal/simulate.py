@@ -33,6 +33,7 @@ __all__ = [
     "look_at_pose",
     "multiview_dataset",
     "random_camera",
+    "truth_dict",
 ]
 
 PAPER_IMAGE_SIZE = (640, 480)
@@ -160,3 +161,23 @@ def random_camera(rng: np.random.Generator, max_tilt_deg: float = 15.0, pixel_si
         np.radians(rng.uniform(-max_tilt_deg, max_tilt_deg)),
         pixel_size_mm,
     )
+
+
+def truth_dict(intrinsics: Intrinsics, image_size, poses=(), view_ids=(), **extra) -> dict:
+    """The true camera in the calibration JSON's key names (``simulate --truth``, ``truth.json``).
+
+    The intrinsic keys, ``pixel_size_mm``, ``image_size``, ``views`` (``id``, ``rvec``, ``tvec_mm`` of
+    each pose, when ``poses`` are given), then ``extra`` keys as given (the noise, the board...).
+    """
+    from .calibration_file import intrinsics_to_dict
+
+    doc = intrinsics_to_dict(intrinsics)
+    doc["pixel_size_mm"] = [float(s) for s in intrinsics.pixel_size_mm]
+    doc["image_size"] = [int(s) for s in image_size]
+    if poses:
+        doc["views"] = [
+            {"id": str(i), "rvec": [float(t) for t in p.rvec], "tvec_mm": [float(t) for t in p.tvec_mm]}
+            for i, p in zip(view_ids, poses)
+        ]
+    doc.update(extra)
+    return doc
