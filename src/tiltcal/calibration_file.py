@@ -276,7 +276,9 @@ class CalibrationFile:
             method=str(doc.get("method", "grac")),
             image_size=size,
             intrinsics=intr,
-            intrinsic_sigma=_values_from_dict(doc["uncertainty"]) if doc.get("uncertainty") else np.full(N_INTRINSICS, np.nan),
+            intrinsic_sigma=_values_from_dict(doc["uncertainty"])
+            if doc.get("uncertainty")
+            else np.full(N_INTRINSICS, np.nan),
             rms_px=_float(doc.get("rms_px")),
             n_points=int(doc.get("n_points", sum(v.n_points for v in views))),
             views=views,

@@ -10,11 +10,10 @@ import numpy as np
 
 from .calibration_file import CalibrationFile, length_unit
 from .camera import Intrinsics
-from .parameters import INTRINSIC_NAMES
 
 __all__ = ["format_table", "format_comparison", "intrinsic_rows"]
 
-# (label, unit with L for the length unit, factor from the library's unit) in INTRINSIC_NAMES order
+# (label, unit with L for the length unit, factor from the library's unit), in INTRINSIC_NAMES order
 _ROWS = (
     ("focal length", "L", 1.0),
     ("u0", "px", 1.0),
