@@ -1,6 +1,6 @@
 """Accuracy against the Cramér-Rao bound (issue 2, item 7), OpenCV side by side.
 
-Monte Carlo on the paper's camera (one 2.5-D view, SPEC.md section 7): for each noise level,
+Monte Carlo on the paper's camera (one 2.5-D view, docs/model.md section 7): for each noise level,
 ``trials`` seeded noise draws; RMS error of every intrinsic divided by its Cramér-Rao bound
 (``noise^2 (J^T J)^-1`` with the Jacobian at the truth, all poses free). OpenCV's calibrateCamera
 (CALIB_TILTED_MODEL, same parameters, from a nominal guess) runs on the same draws. Also the mean

@@ -1,4 +1,4 @@
-"""Hypothesis selection (SPEC.md section 3, step 5): Eq. 36 alone against reprojection after the
+"""Hypothesis selection (docs/model.md section 3, step 5): Eq. 36 alone against reprojection after the
 small ``(lambda, tz, k1, k2)`` solve, on the paper's camera, 40 seeded trials per noise level.
 
 Counts how often each rule keeps the wrong tilt sign, and the smallest ratio of the second

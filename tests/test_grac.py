@@ -68,7 +68,7 @@ def test_grac_closed_form_exact_when_tx_is_small(tx):
 
 
 def test_grac_linear_stage_recovers_pose_and_tilt_exactly():
-    """Before any nonlinear step: S, tx, ty, rho, sigma are exact; lambda is biased (SPEC 3.5)."""
+    """Before any nonlinear step: S, tx, ty, rho, sigma are exact; lambda is biased (docs/model.md section 3 step 5)."""
     data = paper_dataset(noise_px=0.0)
     best = closed_form(data.points_w, data.pixels, data.intrinsics.cod_px, data.intrinsics.pixel_size_mm)[0]
     assert abs(best.intrinsics.sigma - data.intrinsics.sigma) < 1e-9

@@ -87,7 +87,7 @@ def test_25d_capture_from_images_end_to_end(tmp_path, capsys):
         == 0
     )
     err = capsys.readouterr().err
-    assert "broken.png: board unreadable" in err
+    assert "broken.png: not a readable image" in err
     sidecar = json.loads((tmp_path / "points.csv.detect.json").read_text())
     assert sum(i["status"] == "found" for i in sidecar["images"]) == 16
     assert (

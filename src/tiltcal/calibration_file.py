@@ -90,6 +90,8 @@ class OutlierRecord:
 
 @dataclass(frozen=True)
 class CodSearchRecord:
+    """How the centre search went: its criterion, result (px), final score and number of rounds."""
+
     method: str
     cod_px: tuple[float, float]
     score: float

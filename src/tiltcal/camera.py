@@ -1,10 +1,10 @@
-"""The tilted-sensor camera model (SPEC.md section 2): projection, back-projection, Jacobians.
+"""The tilted-sensor camera model (docs/model.md section 2): projection, back-projection, Jacobians.
 
 Parameter order of the intrinsic vector (``INTRINSIC_NAMES``), units in brackets::
 
     lambda [mm], u0 [px], v0 [px], k1 [mm^-2], k2 [mm^-4], rho [rad], sigma [rad]
 
-The pixel pitches ``sx, sy`` [mm/px] are inputs, never estimated (SPEC.md section 6).
+The pixel pitches ``sx, sy`` [mm/px] are inputs, never estimated (docs/model.md section 6).
 A pose is a Rodrigues vector ``rvec`` [rad] and a translation ``tvec`` [mm]: ``P_l = S @ P_w + T``.
 
 Forward model: lens point -> ideal frontal point ``Q_f = lambda (x_l, y_l) / z_l`` ->
@@ -118,7 +118,7 @@ class Pose:
 
 
 def pixels_to_sensor(pixels: np.ndarray, cod_px, pixel_size_mm) -> np.ndarray:
-    """Pixels ``(N, 2)`` to metric sensor coordinates ``x = (u - u0) sx`` (SPEC.md section 2)."""
+    """Pixels ``(N, 2)`` to metric sensor coordinates ``x = (u - u0) sx`` (docs/model.md section 2)."""
     pix = np.asarray(pixels, float)
     return (pix - np.asarray(cod_px, float)) * np.asarray(pixel_size_mm, float)
 
@@ -319,7 +319,7 @@ def to_opencv(intr: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
     """The same camera as OpenCV's tilted model: ``(camera_matrix 3x3, dist_coeffs 14)``.
 
     ``fx = lambda/sx``, ``fy = lambda/sy``, ``(cx, cy) = (u0, v0)``, ``k1_cv = k1 lambda^2``,
-    ``k2_cv = k2 lambda^4``, ``tauX = -rho``, ``tauY = -sigma`` (SPEC.md section 2); OpenCV's
+    ``k2_cv = k2 lambda^4``, ``tauX = -rho``, ``tauY = -sigma`` (docs/model.md section 2); OpenCV's
     coefficient order is ``k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4 tauX tauY``.
     """
     lam = intr.focal_length_mm

@@ -308,7 +308,7 @@ def _detect(args) -> int:
     from pathlib import Path
 
     from .atomic import write_json
-    from .detect import detect_images, detection_points, no_board_error, parse_board
+    from .detect import detect_images, detection_points, parse_board, summarise_failures
     from .io import InputError, write_points_csv
 
     board = parse_board(args.board)
@@ -318,7 +318,7 @@ def _detect(args) -> int:
     for r in results:
         if r.status != "found":
             print(f"tiltcal: {r.message}", file=sys.stderr)
-    reason = no_board_error(results, board)
+    reason = summarise_failures(results)
     if reason:
         raise InputError(reason)
     pts = detection_points(results, board, args.square_mm)

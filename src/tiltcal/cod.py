@@ -1,4 +1,4 @@
-"""Centre-of-distortion search (paper Sec. V-C; SPEC.md section 4).
+"""Centre-of-distortion search (paper Sec. V-C; docs/model.md section 4).
 
 Two estimators, both searched by a shrinking grid that is vectorised over candidates:
 
@@ -91,16 +91,8 @@ def _view_data(points_w, pixels, view, pixel_size_mm):
 
 
 def search_cod(
-    points_w: np.ndarray,
-    pixels: np.ndarray,
-    view: np.ndarray,
-    pixel_size_mm: tuple[float, float],
-    image_size: tuple[int, int],
-    method: str = "residual",
-    start_px: tuple[float, float] | None = None,
-    span: float = 0.25,
-    tol_px: float = 0.05,
-    max_rounds: int = 30,
+    points_w: np.ndarray, pixels: np.ndarray, view: np.ndarray, pixel_size_mm, image_size, method: str = "residual",
+    start_px: tuple[float, float] | None = None, span: float = 0.25, tol_px: float = 0.05, max_rounds: int = 30,
 ) -> CodResult:
     """Search the centre of distortion.
 

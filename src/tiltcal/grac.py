@@ -1,6 +1,6 @@
 """Closed forms: the generalized radial alignment constraint (gRAC) and Tsai's RAC.
 
-Both solve the same homogeneous linear system (paper Eq. 7; SPEC.md section 3), one row per
+Both solve the same homogeneous linear system (paper Eq. 7; docs/model.md section 3), one row per
 point, with sensor coordinates ``(x, y)`` in mm and world points ``(X, Y, Z)``::
 
     [x X, x Y, x Z, x, y X, y Y, y Z, y] . h = 0,
@@ -109,7 +109,7 @@ def null_vectors(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def tilt_from_ratios(ell: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(|rho|, sign(L) |sigma|)`` from ``L = tan(rho) sin(sigma)``, ``P = cos(sigma)/cos(rho)``.
 
-    SPEC.md section 3 step 3 (the paper's Eq. 29 without its missing square root).
+    docs/model.md section 3 step 3 (the paper's Eq. 29 without its missing square root).
     """
     a = ell**2 + p**2 + 1.0
     disc = np.sqrt(np.maximum(a**2 - 4.0 * p**2, 0.0))
@@ -158,7 +158,7 @@ def closed_form_batch(
     """Decompose null vectors ``h`` (B, 8) into poses and tilts, then solve ``(lambda, tz)``.
 
     ``sensor_mm`` (B, N, 2) are the sensor coordinates about each candidate centre.
-    With ``tilted`` the four gRAC hypotheses are formed (SPEC.md section 3 step 4);
+    With ``tilted`` the four gRAC hypotheses are formed (docs/model.md section 3 step 4);
     without, Tsai's RAC (``R = I``), two hypotheses (the sign of ``tx``).
     """
     bsz = h.shape[0]
@@ -247,11 +247,7 @@ class ClosedForm:
 
 
 def closed_form(
-    points_w: np.ndarray,
-    pixels: np.ndarray,
-    cod_px: tuple[float, float],
-    pixel_size_mm: tuple[float, float],
-    tilted: bool = True,
+    points_w: np.ndarray, pixels: np.ndarray, cod_px, pixel_size_mm, tilted: bool = True
 ) -> list[ClosedForm]:
     """gRAC (``tilted``) or RAC closed form of one view for a known centre of distortion.
 
@@ -261,7 +257,7 @@ def closed_form(
     Raises
     ------
     ValueError
-        Fewer than 8 points, coplanar points (gRAC/RAC need depth: SPEC.md section 6), or no
+        Fewer than 8 points, coplanar points (gRAC/RAC need depth: docs/model.md section 6), or no
         hypothesis with a positive focal length.
     """
     pw = np.asarray(points_w, float)

@@ -1,4 +1,4 @@
-"""What the data cannot determine (SPEC.md section 6), said plainly.
+"""What the data cannot determine (docs/model.md section 6), said plainly.
 
 :func:`diagnose` returns warnings, each ``{code, message, parameters}``:
 

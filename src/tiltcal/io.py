@@ -1,9 +1,12 @@
 """File formats: the points CSV and the CSV manifests (atomic writing is :mod:`tiltcal.atomic`).
 
-Points CSV: a header naming the six columns ``view,X,Y,Z,u,v`` (in any order, nothing else),
-then one row per point. ``view`` is any label (text or number): rows with the same label share one
-camera pose, numbered in the order of first appearance. ``X, Y, Z`` are world mm, ``u, v`` pixels
-(SPEC.md section 2). Blank lines and lines whose first character is ``#`` are skipped.
+Points CSV: comma-separated, UTF-8 (a byte-order mark, as Excel writes, is accepted). A header
+names the six columns ``view,X,Y,Z,u,v``, each exactly once and in any order; other columns are
+ignored (their values are never read), then one row per point with as many fields as the header.
+``view`` is any label (text or number): rows with the same label share one camera pose, numbered in
+the order of first appearance. ``X, Y, Z`` are world mm, ``u, v`` pixels (SPEC.md section 2).
+Blank lines and lines whose first character is ``#`` are skipped. A header separated by ``;`` or
+tabs is refused with a hint (such a file is not misread as one column).
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import csv
 import io
 import itertools
+import operator
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +29,7 @@ __all__ = [
     "read_points_csv",
     "write_points_csv",
     "rows_to_csv",
+    "rows_to_markdown",
     "label_indices",
     "read_manifest_rows",
     "make_output_dir",
@@ -62,13 +67,28 @@ CHUNK_ROWS = 65_536
 def read_points_csv(path: str | os.PathLike) -> PointSet:
     """Read and validate a points CSV. Raises :class:`InputError` with the file and the data row.
 
+    The header must name each of ``view,X,Y,Z,u,v`` exactly once, in any order; further columns
+    are allowed and ignored (a duplicated name among the six is an error naming it), and every data
+    row must have as many fields as the header. A UTF-8 byte-order mark is skipped. A header
+    separated by ``;`` or tabs is refused with a one-line hint to save the file with commas.
+
     The file is parsed in chunks of ``CHUNK_ROWS`` rows straight into arrays, so a large file is
     never held as text and as numbers at once (a 1,000,000-row file peaks near the size of its
     arrays; ``benchmarks/bench_io.py``).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The points CSV.
+
+    Returns
+    -------
+    PointSet
+        The view labels, view indices, world points (mm) and pixels, in file order.
     """
     p = Path(path)
     try:
-        fh = open(p, newline="", encoding="utf-8")
+        fh = open(p, newline="", encoding="utf-8-sig")
     except OSError as exc:
         raise InputError(f"{p}: cannot read: {exc.strerror or exc}") from None
     numbers, labels = [], []
@@ -78,13 +98,10 @@ def read_points_csv(path: str | os.PathLike) -> PointSet:
             header = next(rows, None)
             if header is None:
                 raise InputError(f"{p}: empty file (expected the header {','.join(COLUMNS)})")
-            names = [h.strip() for h in header]
-            if sorted(names) != sorted(COLUMNS):
-                raise InputError(f"{p}: header must name the columns {','.join(COLUMNS)}, got {','.join(names)}")
-            col = [names.index(c) for c in COLUMNS]
+            col = _header_columns(p, header)
             done = 0
             while chunk := list(itertools.islice(rows, CHUNK_ROWS)):
-                arr, lab = _parse_chunk(p, chunk, col, done)
+                arr, lab = _parse_chunk(p, chunk, col, len(header), done)
                 numbers.append(arr)
                 labels.append(lab)
                 done += len(chunk)
@@ -99,6 +116,26 @@ def read_points_csv(path: str | os.PathLike) -> PointSet:
     if np.all(arr == arr[0]):
         raise InputError(f"{p}: all points are identical")
     return PointSet(view_ids, view, np.ascontiguousarray(arr[:, :3]), np.ascontiguousarray(arr[:, 3:]))
+
+
+def _header_columns(p: Path, header: list[str]) -> list[int]:
+    """Field index of each of ``COLUMNS`` in the header row; other columns are ignored."""
+    names = [h.strip() for h in header]
+    missing = [c for c in COLUMNS if c not in names]
+    if missing:
+        text = ",".join(header)
+        seps = [(text.count(sep), name) for sep, name in ((";", "';'"), ("\t", "tabs")) if sep in text]
+        if seps:
+            raise InputError(
+                f"{p}: the header is separated by {max(seps)[1]} - tiltcal reads comma-separated files "
+                f"({','.join(COLUMNS)}); save it as CSV with commas"
+            )
+        got, lack = ",".join(names), ",".join(missing)
+        raise InputError(f"{p}: header must name the columns {','.join(COLUMNS)}, got {got} (missing {lack})")
+    for c in COLUMNS:
+        if names.count(c) > 1:
+            raise InputError(f"{p}: the column {c!r} appears {names.count(c)} times in the header")
+    return [names.index(c) for c in COLUMNS]
 
 
 def label_indices(labels) -> tuple[np.ndarray, tuple[str, ...]]:
@@ -118,15 +155,19 @@ def label_indices(labels) -> tuple[np.ndarray, tuple[str, ...]]:
     return rank[inverse.ravel()], tuple(str(u) for u in uniq[order])
 
 
-def _parse_chunk(p: Path, chunk: list[list[str]], col: list[int], offset: int):
-    """Numbers (n, 5) and stripped labels (n,) of a chunk of rows; errors name the data row."""
+def _parse_chunk(p: Path, chunk: list[list[str]], col: list[int], width: int, offset: int):
+    """Numbers (n, 5) and stripped labels (n,) of a chunk of rows; errors name the data row.
+
+    ``col`` are the field indices of ``COLUMNS``, ``width`` the header's number of fields (every
+    row must have it) and ``offset`` the number of data rows before the chunk.
+    """
     lengths = np.fromiter(map(len, chunk), int, len(chunk))
-    if np.any(lengths != 6):
-        i = int(np.flatnonzero(lengths != 6)[0])
-        raise InputError(f"{p}: data row {offset + i + 1} has {lengths[i]} fields, expected 6")
-    fields = list(zip(*chunk))
+    if np.any(lengths != width):
+        i = int(np.flatnonzero(lengths != width)[0])
+        raise InputError(f"{p}: data row {offset + i + 1} has {lengths[i]} fields, expected {width}")
+    fields = [list(map(operator.itemgetter(c), chunk)) for c in col]  # columns in the order of COLUMNS
     try:
-        arr = np.column_stack([np.array(fields[c], dtype=float) for c in col[1:]])
+        arr = np.column_stack([np.array(f, dtype=float) for f in fields[1:]])
     except ValueError:
         for i, row in enumerate(chunk):
             bad = [row[c] for c in col[1:] if not _is_float(row[c])]
@@ -136,7 +177,7 @@ def _parse_chunk(p: Path, chunk: list[list[str]], col: list[int], offset: int):
     finite = np.isfinite(arr).all(axis=1)
     if not finite.all():
         raise InputError(f"{p}: data row {offset + int(np.flatnonzero(~finite)[0]) + 1}: NaN or infinite value")
-    lab = np.char.strip(np.array(fields[col[0]], dtype=str))
+    lab = np.char.strip(np.array(fields[0], dtype=str))
     if np.any(lab == ""):
         raise InputError(f"{p}: data row {offset + int(np.flatnonzero(lab == '')[0]) + 1} has an empty view label")
     return arr, lab
@@ -170,11 +211,22 @@ def rows_to_csv(rows: list[dict], columns=None) -> str:
     return buf.getvalue()
 
 
+def rows_to_markdown(rows: list[dict]) -> str:
+    """A Markdown table of ``rows`` (dicts with the same keys); floats to 4 significant digits."""
+    keys = list(rows[0])
+    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
+    lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    return "\n".join(lines + ["| " + " | ".join(fmt(r[k]) for k in keys) + " |" for r in rows])
+
+
 def read_manifest_rows(path, columns: tuple[str, ...]) -> list[dict[str, str]]:
-    """Rows of a CSV manifest whose header names exactly ``columns`` (any order), values stripped."""
+    """Rows of a CSV manifest whose header names exactly ``columns`` (any order), values stripped.
+
+    The file is UTF-8; a byte-order mark (as Excel writes) is skipped.
+    """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{p}: cannot read the manifest: {exc}") from None
     reader = csv.DictReader(text.splitlines())

@@ -5,7 +5,7 @@ RAC with the Lenz-Tsai centre, the frontal model (tilt fixed at 0): the baseline
 
 Per view, the closed form gives up to two hypotheses with ``lambda > 0``; when Eq. 36 does not
 settle it (``selection="reprojection"``), each gets the small nonlinear solve of
-``(lambda, tz, k1, k2)`` with the rest fixed (SPEC.md section 3 step 5) and the lower reprojection
+``(lambda, tz, k1, k2)`` with the rest fixed (docs/model.md section 3 step 5) and the lower reprojection
 error wins; ``selection="radial-fit"`` keeps the paper's Eq. 36 choice. The views' chosen closed
 forms are combined by the median of each intrinsic, then one small solve over all views (shared
 ``lambda, k1, k2``, every view's ``tz``) gives the ``analytic`` result, which initialises the
@@ -172,7 +172,7 @@ def small_solve(
     poses,
     max_points: int = 400,
 ) -> Refinement:
-    """``(lambda, k1, k2)`` shared and every view's ``tz``; tilt, CoD and the rest fixed (SPEC.md 3.5).
+    """``(lambda, k1, k2)`` shared and every view's ``tz``; the rest fixed (docs/model.md section 3 step 5).
 
     Only an initialiser of the full refinement, so each view is thinned to ``max_points`` points.
     """
@@ -192,12 +192,7 @@ def small_solve(
 
 
 def select_hypothesis(
-    points_w: np.ndarray,
-    pixels: np.ndarray,
-    cod_px: tuple[float, float],
-    pixel_size_mm: tuple[float, float],
-    tilted: bool = True,
-    selection: str = "reprojection",
+    points_w: np.ndarray, pixels: np.ndarray, cod_px, pixel_size_mm, tilted: bool = True, selection="reprojection"
 ) -> ClosedForm:
     """The closed form of one view for a known centre, with the hypothesis to keep.
 
@@ -216,16 +211,9 @@ def select_hypothesis(
     return hyps[int(np.argmin(np.where(np.isfinite(rms), rms, np.inf)))]
 
 
-def solve_view(
-    points_w: np.ndarray,
-    pixels: np.ndarray,
-    cod_px: tuple[float, float],
-    pixel_size_mm: tuple[float, float],
-    tilted: bool = True,
-    selection: str = "reprojection",
-) -> Refinement:
-    """One view: :func:`select_hypothesis`, then :func:`small_solve`."""
-    h = select_hypothesis(points_w, pixels, cod_px, pixel_size_mm, tilted, selection)
+def solve_view(points_w: np.ndarray, pixels: np.ndarray, cod_px, pixel_size_mm, **choices) -> Refinement:
+    """One view: :func:`select_hypothesis` (``choices``: its ``tilted``, ``selection``), then :func:`small_solve`."""
+    h = select_hypothesis(points_w, pixels, cod_px, pixel_size_mm, **choices)
     return small_solve(points_w, pixels, np.zeros(len(points_w), int), h.intrinsics, [h.pose])
 
 

@@ -1,6 +1,6 @@
 """Rotations: elementary axes, the sensor tilt, Rodrigues vectors and Euler angles.
 
-Conventions are those of SPEC.md section 2:
+Conventions are those of docs/model.md section 2:
 
 * ``Rx(a) = [[1,0,0],[0,cos a,-sin a],[0,sin a,cos a]]``,
   ``Ry(a) = [[cos a,0,sin a],[0,1,0],[-sin a,0,cos a]]``, ``Rz`` likewise.
@@ -147,7 +147,7 @@ def matrix_to_rodrigues(r: np.ndarray) -> np.ndarray:
 
 
 def euler_to_matrix(theta: float, phi: float, psi: float) -> np.ndarray:
-    """``S = Rz(psi) @ Ry(phi) @ Rx(theta)`` (SPEC.md section 2), radians."""
+    """``S = Rz(psi) @ Ry(phi) @ Rx(theta)`` (docs/model.md section 2), radians."""
     return rot_z(psi) @ rot_y(phi) @ rot_x(theta)
 
 

@@ -1,10 +1,10 @@
-"""Synthetic cameras and 2.5-D targets: the paper's experiment (SPEC.md section 7) and more.
+"""Synthetic cameras and 2.5-D targets: the paper's experiment (docs/model.md section 7) and more.
 
 The paper's camera: ``lambda = 8.4 mm``, ``rho = 0``, ``sigma = 4 deg``, ``sx = sy = 0.01 mm``,
 CoD ``(320, 240)``, 640x480, ``k1 = 0.0021966``, ``k2 = -1.3001e-05``. Its extrinsics are
 ``theta = 0.10, phi = 43.31, psi = 0.02 deg``, ``T = (-65.09, -41.04, 102.2) mm``; with the
 convention ``S = Rz(psi) Ry(phi) Rx(theta)`` they would leave the target 30-64 mm from the lens,
-so, as SPEC.md suggests, tiltcal uses ``phi = -43.31 deg`` (target 120-250 mm away).
+so, as docs/model.md section 7 explains, tiltcal uses ``phi = -43.31 deg`` (target 120-250 mm away).
 
 The target (our choice; the paper states none): a board of 21 x 21 corners, 5 mm pitch, moved
 along its normal to the five depths ``Z = -20, -10, 0, 10, 20 mm``, its centre on the optic axis
@@ -92,7 +92,7 @@ def simulate_view(intr, pose, points_w, image_size, noise_px, rng):
 
 
 def paper_dataset(noise_px: float = 0.1, seed: int = 0, intrinsics: Intrinsics | None = None) -> Dataset:
-    """The paper's single 2.5-D view (SPEC.md section 7) with Gaussian noise of ``noise_px``."""
+    """The paper's single 2.5-D view (docs/model.md section 7) with Gaussian noise of ``noise_px``."""
     rng = np.random.default_rng(seed)
     intr = intrinsics or paper_camera()
     pose = paper_pose()

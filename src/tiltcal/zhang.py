@@ -1,6 +1,6 @@
 """Initialisation for planar views: Zhang's homography method, frontal and distortion-free.
 
-A planar view makes the gRAC system lose its ``Z`` columns (SPEC.md section 6), so views whose
+A planar view makes the gRAC system lose its ``Z`` columns (docs/model.md section 6), so views whose
 points are coplanar are initialised the usual way: a homography per view (normalised DLT), the
 image of the absolute conic from all of them with zero skew and the aspect ratio fixed by the known
 pixel pitches (``fx / fy = sy / sx``), then each pose from its homography. Tilt and distortion start
