@@ -1,20 +1,22 @@
-"""Real data (shared/data): Zhang's 1998 points against OpenCV's published-style fit."""
+"""Real data shipped in the repository: Zhang's 1998 points (package data, tiltcal/data/README.md)
+and OpenCV's left-camera sample images (tests/data/opencv_left/README.md), against OpenCV's fits."""
+
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
 from tiltcal.camera import to_opencv
-from tiltcal.datasets import ZHANG_OPENCV_NO_SKEW, load_zhang_msr, shared_data_dir
+from tiltcal.datasets import ZHANG_OPENCV_NO_SKEW, load_zhang_msr
 from tiltcal.pipeline import calibrate
 
-DATA = shared_data_dir()
-pytestmark = pytest.mark.skipif(DATA is None, reason="shared/data not found (set TILTCAL_DATA)")
+OPENCV_LEFT = Path(__file__).resolve().parent / "data" / "opencv_left"
 
 
 @pytest.fixture(scope="module")
 def zhang():
-    return load_zhang_msr(DATA / "zhang_msr")
+    return load_zhang_msr()
 
 
 def test_zhang_rac_matches_opencv_no_skew_fit(zhang):
@@ -61,8 +63,8 @@ def test_zhang_grac_agrees_with_opencv_tilted_model(zhang):
     assert cal.rms_px < 0.337  # the tilt explains part of what the frontal model leaves
 
 
-LEFT_REF = {"f": 535.9157, "cx": 342.2832, "cy": 235.5708}  # reference/left_intrinsics.yml
-BOUGUET = {"f": 533.075, "cx": 341.59, "cy": 234.26}  # shared/data/README.md, fc and cc
+LEFT_REF = {"f": 535.9157, "cx": 342.2832, "cy": 235.5708}  # tests/data/opencv_left/reference/left_intrinsics.yml
+BOUGUET = {"f": 533.075, "cx": 341.59, "cy": 234.26}  # tests/data/opencv_left/README.md, fc and cc
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +73,8 @@ def left_points(tmp_path_factory):
     from tiltcal.io import read_points_csv
 
     out = tmp_path_factory.mktemp("left") / "left.csv"
-    images = sorted(str(p) for p in (DATA / "opencv_left" / "images").glob("*.jpg"))
+    images = sorted(str(p) for p in (OPENCV_LEFT / "images").glob("*.jpg"))
+    assert len(images) == 13
     assert main(["detect", *images, "--board", "9x6", "--square-mm", "30", "-o", str(out)]) == 0
     return read_points_csv(out)
 

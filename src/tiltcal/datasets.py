@@ -1,7 +1,9 @@
-"""Readers for the real calibration data the project tests on (``shared/data``, see its README).
+"""Real calibration data shipped with tiltcal, and its reader.
 
-``zhang_msr``: Zhang's 1998 points, five planar views of a model plane in inches, pixel size unknown
-(use ``pixel_size_mm = (1, 1)``: lengths then come out in pixels).
+``zhang_msr``: Zhang's 1998 points (Z. Zhang, "A Flexible New Technique for Camera Calibration",
+MSR-TR-98-71), five planar views of a model plane in inches. The pixel size is unknown: use
+``pixel_size_mm = (1, 1)``, lengths then come out in pixels. The files are package data under
+``tiltcal/data/zhang_msr``; ``tiltcal/data/README.md`` says where they come from and under which licence.
 """
 
 from __future__ import annotations
@@ -13,9 +15,11 @@ import numpy as np
 
 from .io import InputError, PointSet
 
-__all__ = ["shared_data_dir", "load_zhang_msr", "ZHANG_OPENCV_NO_SKEW"]
+__all__ = ["zhang_msr_dir", "load_zhang_msr", "ZHANG_OPENCV_NO_SKEW"]
 
-# OpenCV calibrateCamera (k1, k2, no tangential, no skew) on Zhang's points: shared/data/README.md
+_DATA_DIR = Path(__file__).resolve().parent / "data"
+
+# OpenCV calibrateCamera (k1, k2, no tangential, no skew) on Zhang's points: tiltcal/data/README.md
 ZHANG_OPENCV_NO_SKEW = {
     "fx": 832.21,
     "fy": 832.24,
@@ -27,19 +31,39 @@ ZHANG_OPENCV_NO_SKEW = {
 }
 
 
-def shared_data_dir() -> Path | None:
-    """``$TILTCAL_DATA``, else ``shared/data`` beside the repository (as laid out for CI), else None."""
-    env = os.environ.get("TILTCAL_DATA")
-    candidates = [Path(env)] if env else []
-    here = Path(__file__).resolve()
-    candidates += [p / "shared" / "data" for p in here.parents]
-    candidates.append(Path.cwd().parent / "shared" / "data")
-    return next((c for c in candidates if (c / "zhang_msr").is_dir()), None)
+def zhang_msr_dir() -> Path:
+    """The folder of Zhang's data shipped with tiltcal.
+
+    Returns
+    -------
+    pathlib.Path
+        ``tiltcal/data/zhang_msr``: ``points/Model.txt``, ``points/data1.txt`` .. ``data5.txt``,
+        ``reference/*.txt`` (Zhang's own results) and the licence file.
+    """
+    return _DATA_DIR / "zhang_msr"
 
 
-def load_zhang_msr(root: str | os.PathLike) -> PointSet:
-    """The five views of ``zhang_msr/points`` as a :class:`PointSet` (world in inches, Z = 0)."""
-    d = Path(root) / "points"
+def load_zhang_msr(root: str | os.PathLike | None = None) -> PointSet:
+    """Zhang's five views as a :class:`~tiltcal.io.PointSet`.
+
+    Parameters
+    ----------
+    root : path, optional
+        A folder laid out as ``zhang_msr`` (with a ``points`` subfolder). Default: the copy shipped
+        with tiltcal (:func:`zhang_msr_dir`).
+
+    Returns
+    -------
+    PointSet
+        256 points per view, views ``data1`` .. ``data5``; world points in inches with ``Z = 0``,
+        pixels ``(u, v)``.
+
+    Raises
+    ------
+    InputError
+        When the files are missing or malformed.
+    """
+    d = Path(root if root is not None else zhang_msr_dir()) / "points"
     try:
         model = np.loadtxt(d / "Model.txt").reshape(-1, 2)
         views = [np.loadtxt(d / f"data{i}.txt").reshape(-1, 2) for i in range(1, 6)]
