@@ -1,4 +1,4 @@
-"""The paper's experiments (Sec. VI; SPEC.md section 7) as functions returning tables.
+"""The paper's experiments (Sec. VI; docs/model.md section 7) as functions returning tables.
 
 * :func:`noise_sweep`: Fig. 5, relative error of the closed form ("analytic": the gRAC closed form
   with its small ``(lambda, tz, k1, k2)`` solve) and of the refined calibration against pixel noise,

@@ -4,7 +4,7 @@ Points CSV: comma-separated, UTF-8 (a byte-order mark, as Excel writes, is accep
 names the six columns ``view,X,Y,Z,u,v``, each exactly once and in any order; other columns are
 ignored (their values are never read), then one row per point with as many fields as the header.
 ``view`` is any label (text or number): rows with the same label share one camera pose, numbered in
-the order of first appearance. ``X, Y, Z`` are world mm, ``u, v`` pixels (SPEC.md section 2).
+the order of first appearance. ``X, Y, Z`` are world mm, ``u, v`` pixels (docs/model.md section 2).
 Blank lines and lines whose first character is ``#`` are skipped. A header separated by ``;`` or
 tabs is refused with a hint (such a file is not misread as one column).
 """
