@@ -64,8 +64,9 @@ def _address(sched_file: Path) -> str | None:
         return None
 
 
-@pytest.fixture
-def scheduler_address(tmp_path):
+@pytest.fixture(scope="module")
+def scheduler_address(tmp_path_factory):
+    tmp_path = tmp_path_factory.mktemp("cluster")
     dask = _dask()
     sched_file = tmp_path / "scheduler.json"
     procs: list[subprocess.Popen] = []
@@ -132,3 +133,21 @@ def test_run_tasks_on_a_real_cluster_equals_in_process(scheduler_address):
     remote = _bounded(run_tasks, math.hypot, hyp, None, scheduler_address, timeout=TASKS_S)
     assert remote[0] == 5.0 and remote[2] == 13.0
     assert isinstance(remote[1], TypeError) and type(run_tasks(math.hypot, hyp)[1]) is TypeError
+
+
+def test_batch_cli_on_a_real_cluster_equals_in_process(scheduler_address, tmp_path):
+    from tiltcal.cli import main
+    from tiltcal.io import write_points_csv
+    from tiltcal.simulate import multiview_dataset
+
+    files = []
+    for seed in (1, 2):
+        d = multiview_dataset(paper_camera(), n_views=3, noise_px=0.1, seed=seed, corners=9)
+        files.append(tmp_path / f"cam{seed}.csv")
+        write_points_csv(files[-1], ["a", "b", "c"], d.view, d.points_w, d.pixels)
+    common = [*map(str, files), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480"]
+    assert main(["batch", *common, "-o", str(tmp_path / "local")]) == 0
+    remote = ["batch", *common, "-o", str(tmp_path / "remote"), "--scheduler", scheduler_address]
+    assert _bounded(main, remote, timeout=TASKS_S) == 0
+    for name in ("cam1.json", "cam2.json", "summary.csv"):
+        assert (tmp_path / "remote" / name).read_text() == (tmp_path / "local" / name).read_text()
