@@ -49,6 +49,7 @@ SUMMARY_COLUMNS = (
     "n_outliers",
     "warnings",
     "error",
+    "length_unit",
 )
 
 
@@ -129,6 +130,7 @@ def summary_row(cf: CalibrationFile) -> dict:
         "n_outliers": len(cf.outliers),
         "warnings": " | ".join(w["code"] for w in cf.warnings),
         "error": "",
+        "length_unit": cf.length_unit,
     }
 
 

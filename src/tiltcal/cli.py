@@ -368,7 +368,8 @@ def _undistort(args) -> int:
     for name in args.images:
         img = cv2.imread(name, cv2.IMREAD_UNCHANGED)
         if img is None:
-            print(f"tiltcal: {name}: not a readable image", file=sys.stderr)
+            reason = "not a readable image" if Path(name).exists() else "no such file"
+            print(f"tiltcal: {name}: {reason}", file=sys.stderr)
             failed += 1
             continue
         size = (img.shape[1], img.shape[0])

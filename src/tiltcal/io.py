@@ -228,7 +228,8 @@ def read_manifest_rows(path, columns: tuple[str, ...]) -> list[dict[str, str]]:
     try:
         text = p.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{p}: cannot read the manifest: {exc}") from None
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else "not a UTF-8 text file"
+        raise InputError(f"{p}: cannot read the manifest: {reason}") from None
     reader = csv.DictReader(text.splitlines())
     if reader.fieldnames is None or sorted(h.strip() for h in reader.fieldnames) != sorted(columns):
         raise InputError(f"{p}: the manifest header must be {','.join(columns)}")
