@@ -98,6 +98,12 @@ def test_rac_names_the_centre_criterion_that_ran():
         (lambda d: d.update(focal_length_mm="8.4"), "is not a number"),
         (lambda d: d["views"][0].update(rvec=[0, 0]), "expected 3 numbers"),
         (lambda d: d.update(pixel_size_mm=[0, 0.01]), "must be positive"),
+        (lambda d: d.update(image_size=[float("inf"), 480]), "whole numbers"),
+        (lambda d: d.update(focal_length_mm=1e300), "below 1e6"),
+        (lambda d: d["refinement"].update(iterations=1e999), "not a count"),
+        (lambda d: d.update(projection_uncertainty="x"), "not an object"),
+        (lambda d: d["projection_uncertainty"].pop("sigma_px"), "missing key"),
+        (lambda d: d["projection_uncertainty"].update(sigma_px=[[1.0]]), "rows of"),
     ],
 )
 def test_a_bad_document_is_one_line_naming_the_file(labelled, tmp_path, edit, reason):

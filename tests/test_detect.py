@@ -88,3 +88,18 @@ def test_detection_points_refuse_corners_of_another_board():
     found = ImageResult("a.png", "a", 0.0, "found", np.zeros((54, 2)), SIZE)
     with pytest.raises(ValueError, match="7x6 board"):
         detection_points([found], (7, 6), 10.0)
+
+
+def test_images_with_one_name_in_two_folders_are_two_views(tmp_path):
+    from tiltcal.render import Board, capture, write_image
+    from tiltcal.simulate import paper_camera
+
+    shots = capture(paper_camera(), Board(9, 6, 10.0), n_views=2, seed=0, supersample=2)
+    paths = []
+    for folder, shot in zip(("a", "b"), shots):
+        (tmp_path / folder).mkdir()
+        paths.append(tmp_path / folder / "img.png")
+        write_image(paths[-1], shot.image)
+    results = detect_images([str(p) for p in paths], SIZE)
+    pts = detection_points(results, SIZE, 10.0)
+    assert pts.view_ids == tuple(str(p) for p in paths) and len(pts.pixels) == 2 * 54

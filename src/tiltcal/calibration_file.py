@@ -260,6 +260,8 @@ class CalibrationFile:
         size = _pair(doc["image_size"], int)
         if not (intr.focal_length_mm > 0 and min(intr.pixel_size_mm) > 0 and min(size) > 0):
             raise ValueError("focal length, pixel size and image size must be positive")
+        if not (intr.focal_length_mm < 1e6 and max(intr.pixel_size_mm) < 1e6):
+            raise ValueError("focal length and pixel size must be below 1e6 (mm, or px for an unknown pitch)")
         if not np.all(np.isfinite(intr.vector())):
             raise ValueError("non-finite intrinsics")
         views = tuple(
@@ -287,14 +289,14 @@ class CalibrationFile:
             analytic=intrinsics_from_dict(doc["analytic"], intr.pixel_size_mm) if doc.get("analytic") else None,
             init=str(doc.get("init", "")),
             cod_search=None if not cod else _cod_from_dict(cod),
-            iterations=int(ref.get("iterations", 0)),
+            iterations=_count(ref.get("iterations", 0)),
             converged=bool(ref.get("converged", True)),
             outlier_rejection=bool(doc.get("outlier_rejection", False)),
             outliers=tuple(
                 OutlierRecord(str(o["view"]), int(o["row"]), _float(o["residual_px"])) for o in doc.get("outliers", [])
             ),
             warnings=tuple(dict(w) for w in doc.get("warnings", [])),
-            projection_uncertainty=doc.get("projection_uncertainty"),
+            projection_uncertainty=_uncertainty_map(doc.get("projection_uncertainty")),
             elapsed_s=None if doc.get("elapsed_s") is None else _float(doc["elapsed_s"]),
         )
 
@@ -322,8 +324,35 @@ class CalibrationFile:
             raise InputError(f"{p}: not a tiltcal calibration ({exc})") from None
 
 
+def _uncertainty_map(pu) -> dict | None:
+    """The ``projection_uncertainty`` block, checked: grid axes, a rows x cols grid of numbers or nulls."""
+    if pu is None:
+        return None
+    if not isinstance(pu, dict):
+        raise TypeError("projection_uncertainty is not an object")
+    u, v, grid = pu["u"], pu["v"], pu["sigma_px"]
+    if not (isinstance(u, list) and isinstance(v, list) and isinstance(grid, list) and len(u) >= 2 and len(v) >= 2):
+        raise ValueError("projection_uncertainty: u, v and sigma_px must be lists (a grid of at least 2 x 2)")
+    _floats(u, len(u))
+    _floats(v, len(v))
+    if len(grid) != len(v) or any(not isinstance(row, list) or len(row) != len(u) for row in grid):
+        raise ValueError(f"projection_uncertainty: sigma_px must be {len(v)} rows of {len(u)} values")
+    for row in grid:
+        _floats(row, len(u))
+    for key in ("max_px", "median_px", "at_centre_px"):
+        _float(pu[key])
+    return pu
+
+
 def _cod_from_dict(cod: dict) -> CodSearchRecord:
-    return CodSearchRecord(str(cod["method"]), _pair(cod["cod_px"], float), _float(cod["score"]), int(cod["rounds"]))
+    return CodSearchRecord(str(cod["method"]), _pair(cod["cod_px"], float), _float(cod["score"]), _count(cod["rounds"]))
+
+
+def _count(x) -> int:
+    """A non-negative whole JSON number."""
+    if isinstance(x, bool) or not isinstance(x, int | float) or not (0 <= x < 2**31) or x != int(x):
+        raise ValueError(f"{x!r} is not a count")
+    return int(x)
 
 
 # --- the intrinsic keys ---------------------------------------------------------------------------
@@ -382,7 +411,7 @@ def _floats(values, n: int) -> list[float]:
 def _pair(values, kind) -> tuple:
     a, b = _floats(values, 2)
     if kind is int:
-        if a != int(a) or b != int(b):
+        if not (np.isfinite([a, b]).all() and abs(a) < 2**31 and abs(b) < 2**31) or a != int(a) or b != int(b):
             raise ValueError(f"expected two whole numbers, got {values!r}")
         return int(a), int(b)
     return a, b

@@ -247,7 +247,9 @@ def detect_images(
         extra = [Path(i).resolve() for i in images if Path(i).resolve() not in listed]
         plan += [(p, p.stem, 0.0) for p in extra]
     else:
-        plan = [(Path(i), Path(i).stem, 0.0) for i in images]
+        # each image is its own view, labelled by its stem; by its path where two stems collide
+        stems = [Path(i).stem for i in images]
+        plan = [(Path(i), stem if stems.count(stem) == 1 else str(i), 0.0) for i, stem in zip(images, stems)]
     bar = Progress(len(plan), "detect", enabled=progress)
     out = []
     for path, view, z in plan:
