@@ -29,6 +29,7 @@ def contaminate(pixels: np.ndarray, fraction: float, rng) -> tuple[np.ndarray, n
     idx = rng.choice(len(pix), int(round(fraction * len(pix))), replace=False)
     ang = rng.uniform(0, 2 * np.pi, len(idx))
     pix[idx] += rng.uniform(5, 30, len(idx))[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+    np.clip(pix, 0, [639, 479], out=pix)  # a pixel outside the image is an input error, not an outlier
     return pix, idx
 
 

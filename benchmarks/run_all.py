@@ -15,6 +15,7 @@ import bench_experiments  # noqa: E402
 import bench_io  # noqa: E402
 import bench_outliers  # noqa: E402
 import bench_selection  # noqa: E402
+import bench_sigma  # noqa: E402
 import bench_speed  # noqa: E402
 
 
@@ -24,6 +25,7 @@ def main():
         f"Python {platform.python_version()}; `make bench`.\n"
     ]
     parts.append("## Accuracy against the Cramér-Rao bound\n\n" + bench_accuracy.report(bench_accuracy.main()))
+    parts.append("## Are the sigmas true?\n\n" + bench_sigma.report(bench_sigma.main(300)))
     parts.append("## Speed against OpenCV\n\n" + bench_speed.report(bench_speed.main()))
     parts.append("## Centre-of-distortion search\n\n" + bench_cod.report(bench_cod.main()))
     parts.append("## Corner detectors on rendered images\n\n" + bench_detect.report(bench_detect.main()))

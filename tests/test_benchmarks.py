@@ -58,3 +58,11 @@ def test_outlier_and_io_benchmarks_run(tmp_path):
     assert "OpenCV" in bench_outliers.report(rows) and (tmp_path / "o.png").exists()
     io = bench_io.main(rows=20_000)
     assert io["rows"] == 20_000 and io["peak_mb"] > 0
+
+
+def test_sigma_benchmark_runs():
+    import bench_sigma
+
+    rows = bench_sigma.main(trials=3, views=(1,), levels=(1.0,))
+    assert rows[0]["refused"] == 0 and 0.1 < rows[0]["lambda"] < 3.0
+    assert "| views |" in bench_sigma.report(rows)

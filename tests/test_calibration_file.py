@@ -2,6 +2,7 @@
 reprojection problem and the exports: each checked against an independent reference."""
 
 import json
+import re
 
 import cv2
 import numpy as np
@@ -98,12 +99,36 @@ def test_rac_names_the_centre_criterion_that_ran():
         (lambda d: d.update(focal_length_mm="8.4"), "is not a number"),
         (lambda d: d["views"][0].update(rvec=[0, 0]), "expected 3 numbers"),
         (lambda d: d.update(pixel_size_mm=[0, 0.01]), "must be positive"),
-        (lambda d: d.update(image_size=[float("inf"), 480]), "whole numbers"),
+        (lambda d: d.update(image_size=[float("inf"), 480]), "image_size: inf is not a finite number"),
+        (lambda d: d.update(image_size=[640.5, 480]), "image_size: expected two whole numbers"),
         (lambda d: d.update(focal_length_mm=1e300), "below 1e6"),
         (lambda d: d["refinement"].update(iterations=1e999), "not a count"),
         (lambda d: d.update(projection_uncertainty="x"), "not an object"),
         (lambda d: d["projection_uncertainty"].pop("sigma_px"), "missing key"),
         (lambda d: d["projection_uncertainty"].update(sigma_px=[[1.0]]), "rows of"),
+        (lambda d: d["views"][1].update(rvec=[1e308, 0, 0]), r"views\[1\]\.rvec: expected a rotation of at most 4 pi"),
+        (lambda d: d["views"][0].update(tvec_mm=[0, 0, 2e9]), r"views\[0\]\.tvec_mm: expected known values"),
+        (lambda d: d["views"][0].update(tvec_mm=[0, None, 1]), r"views\[0\]\.tvec_mm: expected known values"),
+        (lambda d: d["views"][0].update(id="v" * 300), r"views\[0\]\.id: a label of 300 characters, at most 256"),
+        (lambda d: d["views"][0].update(id=["a"]), r"views\[0\]\.id: \['a'\] is not a label"),
+        (lambda d: d["views"][2].pop("tvec_mm"), r"missing key 'views\[2\]\.tvec_mm'"),
+        (lambda d: d.update(views={"id": "a"}), "views is not a list"),
+        (lambda d: d.update(n_points=float("inf")), "n_points: inf is not a count"),
+        (lambda d: d.update(n_points=10**400), r"n_points: 1000+\.\.\.0+ is not a count"),
+        (lambda d: d.update(rms_px=10**400), r"rms_px: 1000+\.\.\.0+ is not a finite number"),
+        (lambda d: d.update(rms_px=-1.0), "rms_px: -1.0 is negative"),
+        (lambda d: d.update(center_of_distortion_px=[1e300, 240]), "center_of_distortion_px: expected known values"),
+        (lambda d: d["tilt_deg"].update(rho=float("-inf")), "tilt_deg.rho: -inf is not a finite number"),
+        (lambda d: d["tilt_deg"].update(sigma=None), "tilt_deg.sigma: null, expected a number"),
+        (lambda d: d["analytic"].pop("radial_mm"), "missing key 'analytic.radial_mm'"),
+        (lambda d: d["uncertainty"].update(focal_length_mm=-1.0), "uncertainty: a negative sigma"),
+        (lambda d: d["refinement"].update(converged="yes"), "refinement.converged: 'yes' is not true or false"),
+        (lambda d: d.update(warnings=[[["code", 1]]]), r"warnings\[0\] is not an object"),
+        (lambda d: d.update(warnings=[{"code": "x", "message": "m", "parameters": [1]}]), "parameters: 1 is not a str"),
+        (lambda d: d.update(outliers=[{"view": "left", "row": -1, "residual_px": 1.0}]), r"outliers\[0\]\.row"),
+        (lambda d: d["cod_search"].update(cod_px=[float("nan"), 1]), "cod_search.cod_px: expected known values"),
+        (lambda d: d.update(method=7), "method: 7 is not a string"),
+        (lambda d: d["projection_uncertainty"].pop("u"), "missing key 'projection_uncertainty.u'"),
     ],
 )
 def test_a_bad_document_is_one_line_naming_the_file(labelled, tmp_path, edit, reason):
@@ -115,6 +140,56 @@ def test_a_bad_document_is_one_line_naming_the_file(labelled, tmp_path, edit, re
     with pytest.raises(InputError, match=reason) as err:
         CalibrationFile.load(path)
     assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_what_calibrate_writes_is_read_and_nulls_stay_unknown(labelled, tmp_path):
+    *_, cal = labelled
+    doc = cal.to_file().to_dict()
+    doc["uncertainty"]["radial_mm"] = [None, None]  # an unconstrained sigma is written as null
+    doc["views"][0]["rms_px"] = None
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(doc))
+    cf = CalibrationFile.load(path)
+    assert np.isnan(cf.uncertainty["k1"]) and np.isnan(cf.views[0].rms_px) and cf.view_ids == cal.view_ids
+
+
+@pytest.mark.parametrize(
+    ("text", "reason"),
+    [
+        ("[" * 100_000 + "]" * 100_000, r"not a JSON file \(nested too deeply\)$"),
+        ('{"n_points": ' + "9" * 5000 + "}", r"not a JSON file \(Exceeds the limit \(4300 digits\)"),
+        (b"\xff\xfe{}", "not a JSON file"),
+        ("[1, 2]", r"not a tiltcal calibration \(the document is not an object\)$"),
+    ],
+)
+def test_a_file_that_is_not_a_calibration_is_one_line(tmp_path, text, reason):
+    path = tmp_path / "bad.json"
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    with pytest.raises(InputError, match=f"^{re.escape(str(path))}: {reason}") as err:
+        CalibrationFile.load(path)
+    assert "\n" not in str(err.value) and len(str(err.value)) < len(str(path)) + 300
+
+
+def test_a_device_a_pipe_or_a_huge_file_is_refused_without_reading_it(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    fifo, big = tmp_path / "c.fifo", tmp_path / "big.json"
+    os.mkfifo(fifo)
+    with big.open("w") as fh:
+        fh.truncate(65 * 2**20)  # sparse
+    cases = [
+        ("/dev/zero", "cannot read: a character device, not a file"),
+        (fifo, "cannot read: a pipe, not a file"),  # refused unopened: opening it would wait for a writer
+        (tmp_path, "cannot read: a folder, not a file"),
+        (big, "larger than 64 MiB, too large for a calibration file"),
+    ]
+    code = "import sys\nfrom tiltcal.calibration_file import CalibrationFile\nfor path in sys.argv[1:]:\n"
+    code += " try:\n  CalibrationFile.load(path)\n except ValueError as e:\n  print(e)"
+    args = [sys.executable, "-c", code, *(str(path) for path, _ in cases)]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=60)  # a process: a hang is a failure
+    assert proc.stdout.splitlines() == [f"{path}: {reason}" for path, reason in cases], proc.stderr
 
 
 def test_unknown_pixel_pitch_is_labelled_px():
@@ -185,10 +260,27 @@ def test_export_error_names_the_output_not_a_temporary_file(labelled, tmp_path, 
     assert rc == 2 and str(tmp_path / "no" / "such" / "c.yml") in err and ".tmp" not in err
 
 
+def test_export_writes_any_path_and_fails_in_one_line(labelled, tmp_path, capfd):
+    import os
+
+    *_, cal = labelled
+    cal.save(tmp_path / "c.json")
+    odd = tmp_path / os.fsdecode(b"not-utf8-\xff")  # OpenCV crashed on such a path (it wrote the file itself)
+    odd.mkdir()
+    assert main(["export", str(tmp_path / "c.json"), "-o", str(odd / "c.yml")]) == 0
+    text = (odd / "c.yml").read_text()
+    fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
+    assert fs.getNode("camera_matrix").mat().shape == (3, 3) and int(fs.getNode("nr_of_frames").real()) == 3
+    capfd.readouterr()
+    assert main(["export", str(tmp_path / "c.json"), "-o", str(tmp_path)]) == 2  # a folder: cannot be replaced
+    err = capfd.readouterr().err
+    assert err.startswith(f"tiltcal: error: {tmp_path}") and err.count("\n") == 1, err  # no OpenCV log line
+
+
 def test_batch_takes_calibrates_options(labelled, tmp_path):
     d, pix, labels, _ = labelled
-    path = tmp_path / "cam.csv"
-    write_points_csv(path, ["left", "mid", "right"], d.view, d.points_w, pix)
+    path = tmp_path / "cam.csv"  # clean: without outlier rejection the gate refuses planted outliers
+    write_points_csv(path, ["left", "mid", "right"], d.view, d.points_w, d.pixels)
     common = ["--pixel-size", "0.01", "0.01", "--image-size", "640", "480"]
     assert main(["batch", str(path), *common, "-o", str(tmp_path / "a"), "--no-outlier-rejection"]) == 0
     assert main(["batch", str(path), *common, "-o", str(tmp_path / "b"), "--method", "rac"]) == 0

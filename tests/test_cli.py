@@ -65,7 +65,9 @@ def test_calibrate_end_to_end_and_opencv_block(points_csv, tmp_path, capsys):
     v = doc["views"][0]
     pts = read_points_csv(path)  # the values the calibration saw
     proj, _ = cv2.projectPoints(pts.points_w, np.array(v["rvec"]), np.array(v["tvec_mm"]), k, d)
-    rms = np.sqrt(np.mean(np.sum((proj[:, 0] - pts.pixels) ** 2, axis=1)))
+    inliers = np.ones(len(proj), bool)
+    inliers[[o["row"] for o in doc["outliers"]]] = False  # seed 4 has one noise draw beyond 5 sigma
+    rms = np.sqrt(np.mean(np.sum((proj[inliers, 0] - pts.pixels[inliers]) ** 2, axis=1)))
     assert abs(rms - doc["rms_px"]) < 1e-9
     assert abs(rms - v["rms_px"]) < 1e-9
 

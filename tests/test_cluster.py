@@ -2,8 +2,12 @@
 
 The cluster is started with the ``dask`` command line beside this interpreter, on the loopback
 interface only, and always torn down (its process groups terminated, then killed) by the fixture.
+A batch whose workers die (a local cluster) or whose scheduler is lost (its own small cluster)
+still writes every finished JSON and its summary. The tasks defined here are closures, which travel
+by value (cloudpickle), so neither the scheduler nor the workers import this file.
 """
 
+import csv
 import json
 import math
 import os
@@ -19,9 +23,14 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
-from tiltcal.camera import project  # noqa: E402 (after the skip)
+from tiltcal import batch  # noqa: E402 (after the skip)
+from tiltcal.camera import project  # noqa: E402
+from tiltcal.cli import main  # noqa: E402
+from tiltcal.io import write_points_csv  # noqa: E402
 from tiltcal.parallel import run_tasks  # noqa: E402
-from tiltcal.simulate import paper_camera, paper_pose  # noqa: E402
+from tiltcal.simulate import multiview_dataset, paper_camera, paper_pose  # noqa: E402
+
+SIZES = ["--pixel-size", "0.01", "0.01", "--image-size", "640", "480"]
 
 STARTUP_S = 20.0  # a bound for the scheduler and the workers to come up
 TASKS_S = 30.0  # a bound for the tasks themselves
@@ -64,35 +73,39 @@ def _address(sched_file: Path) -> str | None:
         return None
 
 
-@pytest.fixture(scope="module")
-def scheduler_address(tmp_path_factory):
-    tmp_path = tmp_path_factory.mktemp("cluster")
+def _cluster(tmp_path: Path, n_workers: int, procs: list[subprocess.Popen]) -> str:
+    """Start a scheduler and ``n_workers`` workers (appended to ``procs``, to stop); the scheduler's address."""
     dask = _dask()
     sched_file = tmp_path / "scheduler.json"
+    loopback = ["--host", "127.0.0.1", "--no-dashboard"]
+    cmd = [dask, "scheduler", *loopback, "--port", "0", "--scheduler-file", str(sched_file)]
+    procs.append(scheduler := _start(cmd, tmp_path / "scheduler.log"))
+    deadline = time.monotonic() + STARTUP_S
+    while (address := _address(sched_file)) is None:
+        if scheduler.poll() is not None or time.monotonic() > deadline:
+            pytest.fail("the dask scheduler did not start:\n" + (tmp_path / "scheduler.log").read_text())
+        time.sleep(0.1)
+    assert address.startswith("tcp://127.0.0.1:"), address
+    for k in range(n_workers):
+        cmd = [dask, "worker", *loopback, "--scheduler-file", str(sched_file), "--nthreads", "1"]
+        cmd += ["--local-directory", str(tmp_path / f"w{k}"), "--death-timeout", "30"]
+        procs.append(_start(cmd, tmp_path / f"worker{k}.log"))
+    with distributed.Client(address, timeout="10s") as client:
+        try:
+            client.wait_for_workers(n_workers, timeout=max(deadline - time.monotonic(), 1.0))
+        except TimeoutError:
+            logs = "\n".join((tmp_path / f"worker{k}.log").read_text() for k in range(n_workers))
+            pytest.fail("the dask workers did not start:\n" + logs)
+        workers = client.scheduler_info()["workers"]
+    assert len(workers) == n_workers and all(w.startswith("tcp://127.0.0.1:") for w in workers), workers
+    return address
+
+
+@pytest.fixture(scope="module")
+def scheduler_address(tmp_path_factory):
     procs: list[subprocess.Popen] = []
     try:
-        loopback = ["--host", "127.0.0.1", "--no-dashboard"]
-        cmd = [dask, "scheduler", *loopback, "--port", "0", "--scheduler-file", str(sched_file)]
-        procs.append(_start(cmd, tmp_path / "scheduler.log"))
-        deadline = time.monotonic() + STARTUP_S
-        while (address := _address(sched_file)) is None:
-            if procs[0].poll() is not None or time.monotonic() > deadline:
-                pytest.fail("the dask scheduler did not start:\n" + (tmp_path / "scheduler.log").read_text())
-            time.sleep(0.1)
-        assert address.startswith("tcp://127.0.0.1:"), address
-        for k in range(2):
-            cmd = [dask, "worker", *loopback, "--scheduler-file", str(sched_file), "--nthreads", "1"]
-            cmd += ["--local-directory", str(tmp_path / f"w{k}"), "--death-timeout", "30"]
-            procs.append(_start(cmd, tmp_path / f"worker{k}.log"))
-        with distributed.Client(address, timeout="10s") as client:
-            try:
-                client.wait_for_workers(2, timeout=max(deadline - time.monotonic(), 1.0))
-            except TimeoutError:
-                logs = "\n".join((tmp_path / f"worker{k}.log").read_text() for k in range(2))
-                pytest.fail("the dask workers did not start:\n" + logs)
-            workers = client.scheduler_info()["workers"]
-        assert len(workers) == 2 and all(w.startswith("tcp://127.0.0.1:") for w in workers), workers
-        yield address
+        yield _cluster(tmp_path_factory.mktemp("cluster"), 2, procs)
     finally:
         for proc in reversed(procs):
             _stop(proc)
@@ -151,3 +164,88 @@ def test_batch_cli_on_a_real_cluster_equals_in_process(scheduler_address, tmp_pa
     assert _bounded(main, remote, timeout=TASKS_S) == 0
     for name in ("cam1.json", "cam2.json", "summary.csv"):
         assert (tmp_path / "remote" / name).read_text() == (tmp_path / "local" / name).read_text()
+
+
+def _cameras(tmp_path: Path, first_views) -> list[Path]:
+    """A small points CSV per camera, named cam<k>.csv; a camera's first view is named ``first_views[k]``."""
+    files = []
+    for k, first in enumerate(first_views):
+        d = multiview_dataset(paper_camera(), n_views=3, noise_px=0.1, seed=k + 1, corners=9)
+        files.append(tmp_path / f"cam{k}.csv")
+        write_points_csv(files[-1], [first, "b", "c"], d.view, d.points_w, d.pixels)
+    return files
+
+
+def _task(before):
+    """:func:`tiltcal.batch.calibrate_arrays` that first calls ``before(name of the camera's first view)``."""
+
+    def task(points_w, pixels, view, view_ids, pixel_size_mm, image_size, options):
+        from dataclasses import asdict
+
+        from tiltcal.pipeline import calibrate
+
+        before(view_ids[0])
+        cal = calibrate(points_w, pixels, view, pixel_size_mm, image_size, view_ids=view_ids, **asdict(options))
+        return cal.to_file()
+
+    return task
+
+
+def _worker_dies(marker: Path):
+    """Kill the worker on a camera whose first view is ``die``, or ``die-once`` the first time only."""
+
+    def before(first: str) -> None:
+        if first == "die" or (first == "die-once" and not marker.exists()):
+            marker.touch()
+            os._exit(1)
+
+    return before
+
+
+def _scheduler_dies(scheduler_pid: int):
+    """Kill the scheduler on a camera whose first view is ``kill-scheduler``."""
+
+    def before(first: str) -> None:
+        if first == "kill-scheduler":
+            os.kill(scheduler_pid, signal.SIGKILL)
+
+    return before
+
+
+def _statuses(out: Path) -> list[str]:
+    return [r["status"] for r in csv.DictReader((out / "summary.csv").open(encoding="utf-8"))]
+
+
+def test_batch_survives_workers_that_die(tmp_path, monkeypatch, capfd):
+    files = _cameras(tmp_path, ["a", "die", "die-once", "a"])
+    monkeypatch.setattr(batch, "calibrate_arrays", _task(_worker_dies(tmp_path / "died-once")))
+    out = tmp_path / "out"
+    cmd = ["batch", *map(str, files), *SIZES, "-o", str(out), "--workers", "2"]
+    assert _bounded(main, cmd, timeout=TASKS_S) == 1
+    # the camera that killed its worker once was run again; the one that always does is an error
+    assert _statuses(out) == ["ok", "error", "ok", "ok"]
+    assert sorted(p.name for p in out.iterdir()) == ["cam0.json", "cam2.json", "cam3.json", "summary.csv"]
+    captured = capfd.readouterr()  # the workers' output too: no tracebacks, no dask logs
+    reason = "its worker process died while running it, on all 2 attempts (dask KilledWorker)"
+    assert captured.err == f"tiltcal: {files[1]}: {reason}\n"
+    assert captured.out == f"3 of 4 cameras calibrated; wrote {out}/summary.csv\n"
+
+
+def test_batch_writes_its_summary_when_the_scheduler_is_lost(tmp_path, monkeypatch, capfd):
+    procs: list[subprocess.Popen] = []
+    try:
+        address = _cluster(tmp_path, 1, procs)
+        files = [*_cameras(tmp_path, ["a", "a", "kill-scheduler", "a"]), tmp_path / "missing.csv"]
+        monkeypatch.setattr(batch, "calibrate_arrays", _task(_scheduler_dies(procs[0].pid)))
+        out = tmp_path / "out"
+        cmd = ["batch", *map(str, files), *SIZES, "-o", str(out), "--scheduler", address]
+        assert _bounded(main, cmd, timeout=TASKS_S) == 2
+    finally:
+        for proc in reversed(procs):
+            _stop(proc)
+    # one worker thread: the cameras run in order, and the third one's task killed the scheduler
+    assert _statuses(out) == ["ok", "ok", "unfinished", "unfinished", "error"]
+    assert sorted(p.name for p in out.iterdir()) == ["cam0.json", "cam1.json", "summary.csv"]
+    err = capfd.readouterr().err.splitlines()
+    assert len(err) == 2 and err[0].startswith(f"tiltcal: {files[4]}: ")
+    assert err[1].startswith("tiltcal: error: 2 of 5 cameras unfinished: the dask cluster failed mid-run: ")

@@ -1,5 +1,7 @@
 """The points CSV reader and the atomic writer."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -149,7 +151,169 @@ def test_row_numbers_count_across_chunks(tmp_path, monkeypatch):
         read_points_csv(p)
 
 
+@pytest.mark.parametrize(("cap", "value"), [("CHUNK_ROWS", 2), ("CHUNK_CHARS", 10)])
+def test_labels_and_rows_are_the_same_across_chunks(tmp_path, monkeypatch, cap, value):
+    import tiltcal.io
+
+    p = tmp_path / "p.csv"
+    rows = ["zeta,0,0,0,1,2", "# c", "alpha,1,0,0,3,4", "zeta,0,1,0,5,6", "beta,0,0,1,7,8", "alpha,1,1,1,9,9"]
+    p.write_text("\n".join(["view,X,Y,Z,u,v", *rows]) + "\n")
+    whole = read_points_csv(p)
+    monkeypatch.setattr(tiltcal.io, cap, value)
+    _same(read_points_csv(p), whole)
+    assert whole.view_ids == ("zeta", "alpha", "beta") and whole.view.tolist() == [0, 1, 0, 2, 1]
+    p.write_text(p.read_text() + 'gamma,1,2,3,4,"5\n')
+    with pytest.raises(InputError, match="data row 6: a quoted field is not closed on its line$"):
+        read_points_csv(p)
+
+
 def test_manifest_accepts_a_byte_order_mark(tmp_path):
     p = tmp_path / "m.csv"
     p.write_text("image,view,z_mm\na.png, v0 ,0\n", encoding="utf-8-sig")
     assert read_manifest_rows(p, ("image", "view", "z_mm")) == [{"image": "a.png", "view": "v0", "z_mm": "0"}]
+
+
+# --- hostile input: bounded memory, one-line messages (issue 9) ---------------------------------
+
+LIMITED_READ = """
+import resource, sys
+from tiltcal.io import InputError, read_points_csv
+size = int(next(line for line in open("/proc/self/status") if line.startswith("VmSize")).split()[1]) * 1024
+limit = size + int(sys.argv[2]) * 2**20
+resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+try:
+    print("read", len(read_points_csv(sys.argv[1]).view))
+except InputError as exc:
+    print(exc)
+"""
+
+
+def _read_with_memory_limit(path, extra_mb: int) -> str:
+    """``read_points_csv`` in a fresh process allowed ``extra_mb`` MB beyond its address space after import."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    proc = subprocess.run(
+        [sys.executable, "-c", LIMITED_READ, str(path), str(extra_mb)], capture_output=True, text=True, env=env
+    )
+    assert proc.returncode == 0 and not proc.stderr, proc.stderr[-2000:]
+    return proc.stdout.strip()
+
+
+def test_a_line_without_end_is_refused_without_reading_it(tmp_path):
+    p = tmp_path / "p.csv"
+    with p.open("w") as fh:  # 256 MB of NULs without a newline (sparse: no disk space)
+        fh.write("view,X,Y,Z,u,v\n")
+        fh.truncate(2**28)
+    assert _read_with_memory_limit(p, 150) == f"{p}: line 2 is longer than 65536 characters"
+    p.write_text("view,X,Y,Z,u,v\n# a comment\n" + "1" * 70_000)
+    with pytest.raises(InputError, match="line 3 is longer than 65536 characters$"):
+        read_points_csv(p)
+
+
+def test_a_huge_label_is_refused_and_labels_cost_no_fixed_width_array(tmp_path):
+    # a 130,000-character label once made numpy allocate 19 GiB (a <U130000 array of every row)
+    p = tmp_path / "p.csv"
+    p.write_text(
+        "view,X,Y,Z,u,v\n" + "L" * 130_000 + ",0,0,0,1,2\n" + "".join(f"a,{i},1,2,3,4\n" for i in range(40_000))
+    )
+    assert _read_with_memory_limit(p, 150) == f"{p}: line 2 is longer than 65536 characters"
+    p.write_text("view,X,Y,Z,u,v\na,1,2,3,4,5\n" + "L" * 300 + ",0,0,0,1,2\n")
+    with pytest.raises(InputError, match="data row 2: the view label has 300 characters, at most 256$"):
+        read_points_csv(p)
+    # the longest label allowed and 100,000 rows: a <U256 array of them alone would be 100 MB
+    p.write_text("view,X,Y,Z,u,v\n" + "L" * 256 + ",0,0,0,1,2\n" + "".join(f"a,{i},1,2,3,4\n" for i in range(100_000)))
+    assert _read_with_memory_limit(p, 80) == "read 100001"
+
+
+@pytest.mark.parametrize("value", ["1_0", "infinity", "Infinity", "nan", "१२", "0x10", "1e", "--1", "\u20031"])
+def test_numbers_are_plain_ascii_decimals(tmp_path, value):
+    p = tmp_path / "p.csv"
+    p.write_text(f"view,X,Y,Z,u,v\na,1,2,3,4,5\na,1,{value},3,4,5\n", encoding="utf-8")
+    with pytest.raises(InputError, match=r"data row 2: '.*' is not a number$"):
+        read_points_csv(p)
+
+
+def test_decimal_forms_and_spaces_around_numbers_are_read(tmp_path):
+    p = tmp_path / "p.csv"
+    p.write_text("view,X,Y,Z,u,v\na, 1 ,+.5,5.,-2E+2,\t7\t\nb,0,0,0,1e-3,0\n")
+    pts = read_points_csv(p)
+    assert pts.points_w[0].tolist() == [1, 0.5, 5] and pts.pixels.tolist() == [[-200, 7], [0.001, 0]]
+
+
+def test_a_trailing_comma_on_data_rows_is_an_empty_field(tmp_path):
+    plain, trailing = tmp_path / "plain.csv", tmp_path / "trailing.csv"
+    plain.write_text(_csv(("view", "X", "Y", "Z", "u", "v")))
+    trailing.write_text(_csv(("view", "X", "Y", "Z", "u", "v"), [(*r, "") for r in ROWS[:2]] + [(*ROWS[2], " ")]))
+    _same(read_points_csv(trailing), read_points_csv(plain))
+    trailing.write_text("view,X,Y,Z,u,v\na,1,2,3,4,5,x\n")
+    with pytest.raises(InputError, match="data row 1 has 7 fields, expected 6$"):
+        read_points_csv(trailing)
+
+
+@pytest.mark.parametrize(
+    ("text", "row"),
+    [
+        ('view,X,Y,Z,u,v\na,1,2,3,4,5\n"b\n# c\n",1,2,3,4,5\n', "data row 2"),
+        ('view,X,Y,Z,u,v\na,1,2,3,4,5\na,1,2,3,4,"5', "data row 2"),  # the last line of the file
+        ('"view,X,Y,Z,u,v\na,1,2,3,4,5\n', "the header"),
+    ],
+)
+def test_a_quoted_field_may_not_run_on_to_the_next_line(tmp_path, text, row):
+    p = tmp_path / "p.csv"
+    p.write_text(text)
+    with pytest.raises(InputError, match=f"{row}: a quoted field is not closed on its line$"):
+        read_points_csv(p)
+
+
+def test_a_folder_or_device_is_refused_unopened_and_a_pipe_is_read(tmp_path):
+    import os
+    import threading
+
+    for path, kind in ((tmp_path, "a folder"), (Path("/dev/zero"), "a character device")):
+        with pytest.raises(InputError, match=f"^{path}: cannot read: {kind}, not a file$"):
+            read_points_csv(path)
+    fifo = tmp_path / "points.fifo"
+    os.mkfifo(fifo)
+    writer = threading.Thread(target=lambda: fifo.write_text(_csv(("view", "X", "Y", "Z", "u", "v"))))
+    writer.start()
+    pts = read_points_csv(fifo)
+    writer.join()
+    assert pts.view_ids == ("a", "b") and len(pts.pixels) == 3
+
+
+def test_a_long_header_is_shortened_in_the_message(tmp_path):
+    p = tmp_path / "p.csv"
+    p.write_text("view,X,Y,Z,u," + "w" * 60_000 + "\na,1,2,3,4,5\n")
+    with pytest.raises(InputError, match="header must name") as err:
+        read_points_csv(p)
+    assert len(str(err.value)) < len(str(p)) + 200 and "…" in str(err.value)
+
+
+def test_labels_that_need_quoting_are_written_to_read_back(tmp_path):
+    from tiltcal.io import write_points_csv
+
+    labels = ("#1", "a,b", 'say "x"', "plain")
+    p = tmp_path / "p.csv"
+    write_points_csv(p, labels, [0, 1, 2, 3, 0], np.arange(15.0).reshape(5, 3), np.ones((5, 2)))
+    assert read_points_csv(p).view_ids == labels
+
+
+def test_a_manifest_listing_a_file_twice_names_both_rows(tmp_path):
+    p = tmp_path / "m.csv"
+    p.write_text("image,view,z_mm\na.png,v0,0\nb.png,v0,0\n\n./a.png,v1,5\n")
+    with pytest.raises(InputError, match=r"manifest rows 1 and 3 both list '\./a\.png'$"):
+        read_manifest_rows(p, ("image", "view", "z_mm"))
+
+
+def test_a_manifest_is_bounded_and_a_device_refused(tmp_path):
+    p = tmp_path / "m.csv"
+    with p.open("w") as fh:
+        fh.write("image,view,z_mm\n")
+        fh.truncate(17 * 2**20)
+    with pytest.raises(InputError, match="larger than 16 MiB, too large for a manifest$"):
+        read_manifest_rows(p, ("image", "view", "z_mm"))
+    with pytest.raises(InputError, match="^/dev/zero: cannot read: a character device, not a file$"):
+        read_manifest_rows("/dev/zero", ("image", "view", "z_mm"))

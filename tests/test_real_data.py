@@ -21,9 +21,11 @@ def zhang():
 
 def test_zhang_rac_matches_opencv_no_skew_fit(zhang):
     """Same model as OpenCV's k1, k2 fit but fx = fy: agreement well inside one reported sigma."""
-    cal = calibrate(zhang.points_w, zhang.pixels, zhang.view, (1.0, 1.0), (640, 480), method="rac")
-    assert len(cal.outliers) == 0  # no corner of Zhang's is beyond 5 robust sigmas
+    robust = calibrate(zhang.points_w, zhang.pixels, zhang.view, (1.0, 1.0), (640, 480), method="rac")
+    assert robust.outliers.tolist() == [738]  # the one corner of Zhang's beyond 5 robust sigmas (5.4)
+    cal = calibrate(zhang.points_w, zhang.pixels, zhang.view, (1.0, 1.0), (640, 480), "rac", outlier_rejection=False)
     assert cal.init == "zhang-homography"
+    assert np.all(np.abs(robust.intrinsics.vector() - cal.intrinsics.vector()) <= 0.5 * cal.intrinsic_sigma)
     k, d = to_opencv(cal.intrinsics)
     ref = ZHANG_OPENCV_NO_SKEW
     sig = cal.intrinsic_sigma
@@ -40,7 +42,7 @@ def test_zhang_grac_agrees_with_opencv_tilted_model(zhang):
     The tilt is 6 sigma from 0 on these points: it absorbs the lens' decentering distortion, which
     OpenCV measures as p1 = 0.00105 +- 0.00017 with tangential terms free (see docs/experiments.md).
     """
-    cal = calibrate(zhang.points_w, zhang.pixels, zhang.view, (1.0, 1.0), (640, 480), method="grac")
+    cal = calibrate(zhang.points_w, zhang.pixels, zhang.view, (1.0, 1.0), (640, 480), outlier_rejection=False)
     obj = [zhang.points_w[zhang.view == v].astype(np.float32) for v in range(5)]
     img = [zhang.pixels[zhang.view == v].astype(np.float32) for v in range(5)]
     flags = (

@@ -128,7 +128,7 @@ def _view_rms_swapped(case):
     [
         (_relabelled, "labels differ"),
         (_row_dropped, "'bottom' has"),
-        (_other_noise, "not the one calibrated"),
+        (_other_noise, "the RMS over the points used is"),
         (_outlier_in_another_view, "outlier row"),
         (_view_rms_swapped, "view 'left': RMS"),
     ],
@@ -295,3 +295,15 @@ def test_view_styles_are_distinct_and_not_paired_pastels():
     assert len({m for _, m in styles[:10]}) == 1 and styles[10][1] != styles[0][1]
     gaps = np.linalg.norm(first[:, None, :3] - first[None, :, :3], axis=2)
     assert gaps[~np.eye(10, dtype=bool)].min() > 0.2  # no light/dark pairs of one hue
+
+
+def test_a_mismatched_pair_names_both_files(case, tmp_path, capsys):
+    from tiltcal.cli import main
+
+    cf, pts = _other_noise(case)
+    cam, csv = tmp_path / "cam.json", tmp_path / "pts.csv"
+    cf.save(cam)
+    write_points_csv(csv, pts.view_ids, pts.view, pts.points_w, pts.pixels)
+    assert main(["report", str(cam), str(csv), "-o", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"tiltcal: error: {csv} is not the points CSV of {cam}: the RMS") and err.count("\n") == 1

@@ -9,7 +9,7 @@ from tiltcal.camera import Intrinsics
 from tiltcal.cli import main
 from tiltcal.identifiability import diagnose
 from tiltcal.io import write_points_csv
-from tiltcal.pipeline import calibrate
+from tiltcal.pipeline import CalibrationError, calibrate
 from tiltcal.refine import cramer_rao
 from tiltcal.robust import ransac_view
 from tiltcal.simulate import multiview_dataset, paper_camera, paper_dataset, random_camera
@@ -21,6 +21,7 @@ def _contaminate(pixels, fraction, seed):
     idx = np.sort(rng.choice(len(pix), int(round(fraction * len(pix))), replace=False))
     ang = rng.uniform(0, 2 * np.pi, len(idx))
     pix[idx] += rng.uniform(5, 30, len(idx))[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+    np.clip(pix, 0, [639, 479], out=pix)  # a pixel outside the image is an input error, not an outlier
     return pix, idx
 
 
@@ -33,8 +34,8 @@ def test_outliers_are_found_and_the_truth_stays_within_3_sigma(fraction):
     assert set(cal.outliers) == set(idx)
     crlb = np.sqrt(np.diag(cramer_rao(d.points_w, d.view, truth, d.poses, 0.1))[:7])
     assert np.all(np.abs(cal.intrinsics.vector() - truth.vector()) / crlb < 3.0)
-    plain = calibrate(d.points_w, pix, d.view, truth.pixel_size_mm, d.image_size, outlier_rejection=False)
-    assert np.max(np.abs(plain.intrinsics.vector() - truth.vector()) / crlb) > 10  # what a plain fit does
+    with pytest.raises(CalibrationError, match="disagree with their robust noise"):  # a plain fit is refused
+        calibrate(d.points_w, pix, d.view, truth.pixel_size_mm, d.image_size, outlier_rejection=False)
 
 
 def test_outliers_on_many_views_and_clean_data_loses_nothing():
@@ -67,9 +68,9 @@ def test_cli_lists_outliers_and_can_turn_them_off(tmp_path, capsys):
     doc = json.loads((tmp_path / "a.json").read_text())
     assert [o["row"] for o in doc["outliers"]] == idx.tolist() and doc["outliers"][0]["view"] == "cam"
     assert all(o["residual_px"] > 4 for o in doc["outliers"])
-    assert main([*args, str(tmp_path / "b.json"), "--no-outlier-rejection"]) == 0
-    doc = json.loads((tmp_path / "b.json").read_text())
-    assert doc["n_outliers"] == 0 and not doc["outlier_rejection"] and doc["rms_px"] > 1
+    # without rejection the outliers ruin the fit: the gate refuses it and writes nothing
+    assert main([*args, str(tmp_path / "b.json"), "--no-outlier-rejection"]) == 2
+    assert "robust noise estimate" in capsys.readouterr().err and not (tmp_path / "b.json").exists()
 
 
 def test_three_sigma_is_reported():
@@ -82,10 +83,12 @@ def test_three_sigma_is_reported():
 def test_no_distortion_makes_tilt_and_centre_unidentifiable():
     cam = Intrinsics(8.4, (320.0, 240.0), 0.0, 0.0, 0.0, np.radians(4.0), (0.01, 0.01))
     d = paper_dataset(noise_px=0.1, seed=1, intrinsics=cam)
-    cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
-    codes = {w["code"]: w for w in diagnose(cal, d.points_w)}
-    assert "no-distortion" in codes and set(codes["no-distortion"]["parameters"]) == {"u0", "v0", "rho", "sigma"}
-    assert "near-singular" in codes and "u0" in codes["near-singular"]["parameters"]
+    # the refinement wanders along the free directions: refused, with the diagnosis as the reason
+    with pytest.raises(CalibrationError, match="did not converge.*no measurable radial distortion.*u0, v0, rho, sig"):
+        calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
+    d = paper_dataset(noise_px=0.0, seed=1, intrinsics=cam)  # noise-free: an exact fit anywhere on the valley
+    with pytest.raises(CalibrationError, match="do not determine .*u0, v0.*leave a combination of parameters free"):
+        calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
     # with the paper's distortion: no warning
     d = paper_dataset(noise_px=0.1, seed=1)
     cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
@@ -99,23 +102,21 @@ def test_little_depth_and_single_planar_view():
     assert sum(w["code"] == "little-depth" for w in diagnose(cal, d.points_w)) == 3
     flat = d.points_w[:, 2] == 0
     one = flat & (d.view == 0)
-    cal = calibrate(d.points_w[one], d.pixels[one], d.view[one], cam.pixel_size_mm, d.image_size)
-    codes = [w["code"] for w in diagnose(cal, d.points_w[one])]
-    assert "single-planar-view" in codes
+    with pytest.raises(CalibrationError, match="lambda.*refused: add views in other orientations"):
+        calibrate(d.points_w[one], d.pixels[one], d.view[one], cam.pixel_size_mm, d.image_size)  # f trades with tz
 
 
 def test_warnings_reach_the_json_and_stderr(tmp_path, capsys):
-    cam = Intrinsics(8.4, (320.0, 240.0), 0.0, 0.0, 0.0, np.radians(4.0), (0.01, 0.01))
-    d = paper_dataset(noise_px=0.1, seed=2, intrinsics=cam)
+    d = multiview_dataset(paper_camera(), n_views=3, noise_px=0.1, seed=5, corners=13, depths_mm=(0.0, 2.0))
     csv = tmp_path / "p.csv"
-    write_points_csv(csv, ["0"], d.view, d.points_w, d.pixels)
+    write_points_csv(csv, ["a", "b", "c"], d.view, d.points_w, d.pixels)
     out = tmp_path / "c.json"
     assert (
         main(["calibrate", str(csv), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "-o", str(out)]) == 0
     )
-    assert "tiltcal: warning: no measurable radial distortion" in capsys.readouterr().err
+    assert "tiltcal: warning: view a: its depth range is" in capsys.readouterr().err
     doc = json.loads(out.read_text())
-    assert {"u0", "v0", "rho", "sigma"} <= set(doc["unidentifiable"])
+    assert [w["code"] for w in doc["warnings"]] == ["little-depth"] * 3
 
 
 def test_projection_uncertainty_matches_monte_carlo():

@@ -1,8 +1,23 @@
 """Atomic file writing: every output file of tiltcal is written here and nowhere else.
 
 A file is written to a temporary file beside its destination and renamed over it, so a reader (or
-a kill, or a full disk) never sees half a file, and the temporary file is removed on every error.
-The result gets the mode ``open()`` would give a new file (``0666`` less the umask).
+a kill, or a full disk) never sees half a file, and the temporary file is removed on every error
+(``KeyboardInterrupt`` and the CLI's signal exceptions included). The result gets the mode
+``open()`` would give a new file (``0666`` less the umask).
+
+Nothing is destroyed:
+
+* :func:`check_outputs` refuses, before a command does any work, an output that is one of its
+  inputs (or another of its outputs), a folder, or an empty path;
+* a destination that exists must be a regular file: a device, a FIFO or a socket is never replaced,
+  and a symbolic link is followed (the file it points to is replaced, the link is kept);
+* :func:`output_dir` creates an output folder and removes it again if the command fails and the
+  folder is still empty;
+* :func:`output_files` writes the files of one folder so that they appear together, in the order
+  given, once all are written: a failure or a kill leaves the previous files as they were.
+
+Every error is an ``OSError`` naming the user's path, never a temporary one; :func:`os_error_text`
+is its one-line text.
 """
 
 from __future__ import annotations
@@ -10,14 +25,40 @@ from __future__ import annotations
 import errno
 import json
 import os
+import shutil
+import stat
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_path", "write_text", "write_json", "write_with", "finite_or_null", "file_mode"]
+__all__ = [
+    "UnsafeOutputError",
+    "check_outputs",
+    "destination",
+    "create_folder",
+    "output_dir",
+    "output_files",
+    "atomic_path",
+    "write_text",
+    "write_json",
+    "write_with",
+    "finite_or_null",
+    "file_mode",
+    "os_error_text",
+]
+
+
+class UnsafeOutputError(OSError):
+    """An output path refused because writing it would destroy data or is not a file name."""
+
+
+def os_error_text(exc: OSError) -> str:
+    """``"<file>: <reason>"`` of an ``OSError``, or the reason alone when it names no file."""
+    reason = exc.strerror or str(exc)
+    return f"{exc.filename}: {reason}" if exc.filename else reason
 
 
 def file_mode() -> int:
@@ -27,31 +68,186 @@ def file_mode() -> int:
     return 0o666 & ~mask
 
 
+def destination(path: str | os.PathLike) -> Path:
+    """The file that writing ``path`` replaces: ``path``, or the file a symbolic link ``path`` points to.
+
+    Raises
+    ------
+    UnsafeOutputError
+        When ``path`` is empty, names a folder (``.``, ``..``, a trailing separator, an existing
+        folder), or exists and is not a regular file (a device, a FIFO, a socket).
+    """
+    name = os.fspath(path)
+    if not name:
+        raise UnsafeOutputError(errno.EINVAL, "the output path is empty")
+    if os.path.basename(name) in ("", ".", ".."):
+        raise UnsafeOutputError(errno.EISDIR, "names a folder: give a file name", name)
+    target = Path(os.path.realpath(name)) if os.path.islink(name) else Path(name)
+    try:
+        mode = target.stat().st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return target  # a new file (a missing folder is reported when the file is written)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, name) from None
+    if stat.S_ISDIR(mode):
+        raise UnsafeOutputError(errno.EISDIR, "is a folder: give a file name", name)
+    if not stat.S_ISREG(mode):
+        raise UnsafeOutputError(
+            errno.EEXIST, "exists and is not a regular file (a device, pipe or socket): refusing to replace it", name
+        )
+    return target
+
+
+def _identities(path: str) -> list[tuple]:
+    """What makes two paths one file: the resolved path, and ``(device, inode)`` when it exists (links)."""
+    keys = [("path", os.path.realpath(path))]
+    try:
+        st = os.stat(path)
+        keys.append(("inode", st.st_dev, st.st_ino))
+    except OSError:
+        pass
+    return keys
+
+
+def check_outputs(outputs: Iterable[str | os.PathLike], inputs: Iterable[str | os.PathLike] = ()) -> None:
+    """Refuse output paths that would destroy data; call it before a command does any work.
+
+    Linear in the number of paths (one ``stat`` each), so a command with thousands of files can use it.
+
+    Parameters
+    ----------
+    outputs : paths
+        Every file the command will write (for a folder output, the files it writes in it).
+    inputs : paths
+        Every file the command reads.
+
+    Raises
+    ------
+    UnsafeOutputError
+        Naming the first output that :func:`destination` refuses, that is one of ``inputs`` or an
+        earlier output: the same resolved path, or the same device and inode when both exist (a
+        symbolic or hard link, another spelling of the path).
+    """
+    seen_in: dict[tuple, str] = {}
+    for src in map(os.fspath, inputs):
+        for key in _identities(src):
+            seen_in.setdefault(key, src)
+    seen_out: dict[tuple, str] = {}
+    for out in map(os.fspath, outputs):
+        destination(out)
+        keys = _identities(out)
+        src = next((seen_in[k] for k in keys if k in seen_in), None)
+        if src is not None:
+            what = "is also an input" if src == out else f"is the input {src} (the same file)"
+            raise UnsafeOutputError(errno.EEXIST, f"{what}: refusing to overwrite it", out)
+        other = next((seen_out[k] for k in keys if k in seen_out), None)
+        if other is not None:
+            what = "is given twice" if other == out else f"is the same file as {other}"
+            raise UnsafeOutputError(errno.EEXIST, f"{what}: give different output files", out)
+        seen_out.update(dict.fromkeys(keys, out))
+
+
+def create_folder(path: str | os.PathLike) -> list[Path]:
+    """Create the folder ``path`` and its parents; the folders created, outermost first.
+
+    Raises
+    ------
+    OSError
+        Naming ``path``: it is empty, or it cannot be created (a file of that name, permissions...).
+    """
+    out = Path(path)
+    if not os.fspath(path):
+        raise UnsafeOutputError(errno.EINVAL, "the output path is empty")
+    missing = [p for p in (out, *out.parents) if not os.path.lexists(p)]
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OSError(exc.errno, f"cannot create the output folder: {exc.strerror or exc}", str(out)) from None
+    return missing[::-1]
+
+
+@contextmanager
+def output_dir(path: str | os.PathLike) -> Iterator[Path]:
+    """The output folder ``path``, created (with its parents) for the block.
+
+    When the block fails (any exception, ``KeyboardInterrupt`` included), the folders created here
+    are removed again, innermost first, as long as they are empty: a failed command leaves no
+    empty folder behind. Raises ``OSError`` as :func:`create_folder`.
+    """
+    created = create_folder(path)
+    try:
+        yield Path(path)
+    except BaseException:
+        for folder in reversed(created):
+            try:
+                folder.rmdir()
+            except OSError:  # not empty (or gone): keep it and its parents
+                break
+        raise
+
+
+@contextmanager
+def output_files(folder: str | os.PathLike, names: Sequence[str]) -> Iterator[Path]:
+    """A hidden staging folder for the files ``names`` of the output folder ``folder``.
+
+    The block writes each ``stage / name``. When it succeeds, each replaces ``folder / name``
+    atomically, in the order of ``names`` (put an index page last: it never shows files that are
+    not there yet); when it fails, nothing in ``folder`` has changed. ``folder`` is created as by
+    :func:`output_dir` (and removed again on failure if it was created and is empty); the staging
+    folder is removed on every exit. Errors name ``folder / name``, never the staging folder.
+    """
+    with output_dir(folder) as out:
+        try:
+            stage = Path(tempfile.mkdtemp(prefix=".tiltcal.", suffix=".tmp", dir=out))
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, str(out)) from None
+        try:
+            yield stage
+            for name in names:  # every destination is checked before the first is replaced
+                destination(out / name)
+            for name in names:
+                with atomic_path(out / name) as tmp:
+                    shutil.move(stage / name, tmp)  # a rename (a copy when a link leads elsewhere)
+        except OSError as exc:
+            if exc.filename and Path(exc.filename).parent != stage:
+                raise
+            where = out / Path(exc.filename).name if exc.filename else out
+            raise OSError(exc.errno, exc.strerror or str(exc), str(where)) from None
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[str]:
-    """A temporary path beside ``path`` (same suffix) that becomes ``path`` when the block succeeds.
+    """A temporary path beside ``path``'s :func:`destination` (same suffix) that replaces it when the block succeeds.
 
     The block writes the temporary file by name (``cv2.imwrite``, ``savefig``, ``cv2.FileStorage``...).
-    On any exception, ``KeyboardInterrupt`` included, the temporary file is removed and ``path`` is
-    untouched. Raises ``FileNotFoundError`` naming ``path`` when its folder does not exist.
+    On any exception, ``KeyboardInterrupt`` included, the temporary file is removed and the
+    destination is untouched. A symbolic link is kept and the file it points to replaced.
+
+    Raises
+    ------
+    UnsafeOutputError
+        When :func:`destination` refuses ``path`` (nothing is written).
+    OSError
+        Naming ``path`` (``FileNotFoundError`` when its folder does not exist), never the temporary file.
     """
-    p = Path(path)
-    folder = p.parent if str(p.parent) else Path(".")
-    if not folder.is_dir():
-        raise FileNotFoundError(errno.ENOENT, "the output folder does not exist", str(p))
+    dest = destination(path)
+    if not dest.parent.is_dir():
+        raise FileNotFoundError(errno.ENOENT, "the output folder does not exist", str(dest))
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=f".tmp{p.suffix}", dir=folder)
+        fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=f".tmp{dest.suffix}", dir=dest.parent)
     except OSError as exc:
-        raise OSError(exc.errno, exc.strerror, str(p)) from None
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
     os.close(fd)
     try:
         yield tmp
         os.chmod(tmp, file_mode())  # mkstemp makes 0600; a result is as readable as any other file
-        os.replace(tmp, p)
+        os.replace(tmp, dest)
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
         # name the destination, never the temporary file, in the message the user sees
-        raise OSError(exc.errno, exc.strerror or str(exc), str(p)) from None
+        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -2,7 +2,23 @@
 
 The client reads every CSV, ships the arrays to the workers and writes every result itself, so
 a remote cluster needs no access to this machine's files. One camera's failure never stops the
-batch: it becomes a row with ``status = error`` and its message in ``summary.csv``.
+batch, and nothing that finished is lost:
+
+- each camera's JSON is written the moment its result arrives;
+- ``summary.csv`` is written (atomically) before the first task, rewritten at most every
+  ``SUMMARY_EVERY_S`` seconds as results arrive, and once more at the end, whatever ended the run
+  (a failed cluster, Ctrl-C), so even a killed client leaves a summary at most that far behind
+  its JSON files.
+
+Every camera's row has one ``status`` (``STATUSES``):
+
+- ``ok``: calibrated; ``json`` names its file;
+- ``error``: this camera failed, ``error`` says why: an unreadable CSV, no sizes, a failed
+  calibration (:class:`~tiltcal.pipeline.CalibrationError` or any other exception of the task),
+  a worker that died on every attempt (:class:`~tiltcal.parallel.WorkerLost`), or a JSON that
+  could not be written (its path is a folder, the disk is full...);
+- ``unfinished``: no result, because the run stopped first: the cluster failed (``error`` holds
+  its reason, the same for every such row) or the client was stopped (``error`` empty).
 
 Manifest ``file,sx,sy,width,height``: per-file pixel pitch (mm) and image size (px); paths are
 relative to the manifest's folder. Files not in the manifest use the batch's default sizes.
@@ -10,6 +26,9 @@ relative to the manifest's folder. Files not in the manifest use the batch's def
 
 from __future__ import annotations
 
+import os
+import time
+import unicodedata
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -18,7 +37,7 @@ import numpy as np
 from .atomic import write_json, write_text
 from .calibration_file import CalibrationFile
 from .io import InputError, make_output_dir, read_manifest_rows, read_points_csv, rows_to_csv
-from .parallel import run_tasks
+from .parallel import ClusterError, run_tasks
 from .pipeline import CalibrationOptions
 
 __all__ = [
@@ -30,7 +49,11 @@ __all__ = [
     "summary_row",
     "run_batch",
     "SUMMARY_COLUMNS",
+    "STATUSES",
 ]
+
+STATUSES = ("ok", "error", "unfinished")
+SUMMARY_EVERY_S = 1.0  # summary.csv rewrites while results arrive: at most this often
 
 SUMMARY_COLUMNS = (
     "file",
@@ -98,16 +121,29 @@ def calibrate_arrays(
     return cal.to_file()
 
 
+def _name_key(name: str) -> str:
+    """What a case-insensitive, normalising file system (macOS, Windows) compares."""
+    return unicodedata.normalize("NFC", name).casefold()
+
+
 def json_names(cams: list[Camera]) -> list[str]:
-    """``stem.json`` per camera, unique within the batch (``stem-2.json``... when names collide)."""
-    names: list[str] = []
-    taken: set[str] = set()
-    for c in cams:
-        name, n = f"{c.path.stem}.json", 1
-        while name in taken:
-            n += 1
-            name = f"{c.path.stem}-{n}.json"
-        taken.add(name)
+    """A JSON file name per camera, unique within the batch even compared casefolded.
+
+    A camera gets ``<stem>.json`` unless an earlier camera has the same stem; then the first free
+    ``<stem>-2.json``, ``<stem>-3.json``... that no camera's own ``<stem>.json`` takes.
+    """
+    own = [f"{c.path.stem}.json" for c in cams]
+    first: dict[str, int] = {}
+    for i, name in enumerate(own):
+        first.setdefault(_name_key(name), i)
+    taken = set(first)
+    names = []
+    for i, c in enumerate(cams):
+        name, n = own[i], 2
+        if first[_name_key(name)] != i:
+            while _name_key(name := f"{c.path.stem}-{n}.json") in taken:
+                n += 1
+            taken.add(_name_key(name))
         names.append(name)
     return names
 
@@ -134,6 +170,60 @@ def summary_row(cf: CalibrationFile) -> dict:
     }
 
 
+def _task(cam: Camera, options: CalibrationOptions) -> tuple:
+    """The arguments of :func:`calibrate_arrays` for one camera; raises :class:`InputError`."""
+    if cam.pixel_size_mm is None or cam.image_size is None:
+        raise InputError(f"{cam.path}: no pixel size or image size (neither in the manifest nor a default)")
+    pts = read_points_csv(cam.path)
+    return pts.points_w, pts.pixels, pts.view, pts.view_ids, cam.pixel_size_mm, cam.image_size, options
+
+
+def _finish(result, path: Path) -> dict:
+    """The summary fields of a camera whose task ended; writes its JSON to ``path`` on success."""
+    if isinstance(result, Exception):
+        text = str(result).strip()
+        return {"status": "error", "error": text.splitlines()[0] if text else type(result).__name__}
+    try:
+        write_json(path, result.to_dict())
+    except OSError as exc:
+        return {"status": "error", "error": f"cannot write {path}: {exc.strerror or exc}"}
+    return {**summary_row(result), "json": path.name}
+
+
+class _Summary:
+    """``summary.csv`` of ``rows`` (updated in place), rewritten atomically, at most every ``SUMMARY_EVERY_S``."""
+
+    def __init__(self, path: Path, rows: list[dict]):
+        self.path, self.rows = path, rows
+        self.write()
+
+    def write(self) -> None:
+        write_text(self.path, rows_to_csv(self.rows, SUMMARY_COLUMNS))
+        self.written = time.monotonic()
+
+    def refresh(self) -> None:
+        if time.monotonic() - self.written >= SUMMARY_EVERY_S:
+            self.write()
+
+
+def _refuse_overwriting_inputs(cams: list[Camera], outputs: list[Path]) -> None:
+    """:class:`InputError` when an output file is one of the input CSVs (same inode: links count too)."""
+    inputs = {}
+    for c in cams:
+        try:
+            st = os.stat(c.path)
+            inputs[(st.st_dev, st.st_ino)] = c.path
+        except OSError:
+            continue  # an unreadable input becomes its camera's error row
+    for out in outputs:
+        try:
+            st = os.stat(out)
+        except OSError:
+            continue
+        if (st.st_dev, st.st_ino) in inputs:
+            raise InputError(f"{out}: is the input {inputs[(st.st_dev, st.st_ino)]}: refusing to overwrite it")
+
+
 def run_batch(
     cams: list[Camera],
     out_dir,
@@ -142,32 +232,38 @@ def run_batch(
     scheduler=None,
     progress=None,
 ) -> list[dict]:
-    """Calibrate every camera, write ``DIR/<stem>.json`` for each success and ``DIR/summary.csv``.
+    """Calibrate every camera, write ``DIR/<name>.json`` as each succeeds and ``DIR/summary.csv``.
 
     ``options`` are :func:`~tiltcal.pipeline.calibrate`'s choices, the same for every camera (default:
-    its defaults). Returns the summary rows (``SUMMARY_COLUMNS``), in the order of ``cams``.
+    its defaults). Returns the summary rows (``SUMMARY_COLUMNS``), in the order of ``cams``; a
+    cluster that fails leaves its cameras ``unfinished`` (never raises for it). Raises
+    :class:`InputError` or ``OSError`` only when ``DIR`` or ``DIR/summary.csv`` cannot be written.
     """
     options = options or CalibrationOptions()
-    out = make_output_dir(out_dir)
     names = json_names(cams)
-    rows: list[dict] = [{"file": str(c.path), "status": "error", "json": ""} for c in cams]
+    _refuse_overwriting_inputs(cams, [Path(out_dir) / n for n in [*names, "summary.csv"]])
+    out = make_output_dir(out_dir)
+    rows: list[dict] = [{"file": str(c.path), "status": "unfinished", "json": "", "error": ""} for c in cams]
     tasks, where = [], []
     for i, cam in enumerate(cams):
         try:
-            if cam.pixel_size_mm is None or cam.image_size is None:
-                raise InputError(f"{cam.path}: no pixel size or image size (neither in the manifest nor a default)")
-            pts = read_points_csv(cam.path)
+            tasks.append(_task(cam, options))
+            where.append(i)
         except InputError as exc:
-            rows[i]["error"] = str(exc)
-            continue
-        tasks.append((pts.points_w, pts.pixels, pts.view, pts.view_ids, cam.pixel_size_mm, cam.image_size, options))
-        where.append(i)
-    results = run_tasks(calibrate_arrays, tasks, workers, scheduler, "batch", progress)
-    for i, res in zip(where, results):
-        if isinstance(res, Exception):
-            rows[i]["error"] = str(res).splitlines()[0] if str(res) else type(res).__name__
-            continue
-        write_json(out / names[i], res.to_dict())
-        rows[i].update(summary_row(res), json=names[i])
-    write_text(out / "summary.csv", rows_to_csv(rows, SUMMARY_COLUMNS))
+            rows[i].update(status="error", error=str(exc))
+    summary = _Summary(out / "summary.csv", rows)
+
+    def arrived(k: int, result) -> None:
+        i = where[k]
+        rows[i].update(_finish(result, out / names[i]))
+        summary.refresh()
+
+    try:
+        run_tasks(calibrate_arrays, tasks, workers, scheduler, "batch", progress, on_result=arrived)
+    except ClusterError as exc:
+        for row in rows:
+            if row["status"] == "unfinished":
+                row["error"] = str(exc)
+    finally:
+        summary.write()
     return rows

@@ -36,12 +36,21 @@ pixel and ``k1, k2`` are in px^-2, px^-4; the key names stay, as scripts rely on
     elapsed_s                wall time of the calibration (optional)
 
 Non-finite numbers are written as ``null`` (strict JSON) and read back as NaN.
+
+Reading (:meth:`CalibrationFile.load`) takes a regular file of at most ``MAX_FILE_BYTES`` (64 MiB; a
+pipe or a device is refused unopened) and checks every key it reads (:meth:`CalibrationFile.from_dict`):
+numbers finite (``null`` where the writer puts it), counts whole, labels at most
+``tiltcal.io.MAX_LABEL_CHARS`` characters, a view's ``rvec`` at most ``MAX_ROTATION_RAD`` (4 pi) long,
+its ``tvec_mm`` and the centre of distortion within ``MAX_COORDINATE`` (1e9 mm or px). A bad file is one
+line naming the file and the key (``views[2].rvec: ...``).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
+import reprlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -50,7 +59,7 @@ import numpy as np
 
 from .atomic import write_json
 from .camera import Intrinsics, Pose, to_opencv
-from .io import InputError
+from .io import MAX_LABEL_CHARS, InputError, read_input_bytes, shorten
 from .parameters import INTRINSIC_NAMES, N_INTRINSICS
 from .rotations import matrix_to_euler
 
@@ -60,6 +69,11 @@ if TYPE_CHECKING:
 __all__ = ["SCHEMA", "ViewRecord", "OutlierRecord", "CodSearchRecord", "CalibrationFile", "length_unit"]
 
 SCHEMA = "tiltcal-calibration/1"
+MAX_FILE_BYTES = 64 << 20
+MAX_ROTATION_RAD = 4 * math.pi
+MAX_COORDINATE = 1e9
+_COD, _RADIAL = "center_of_distortion_px", "radial_mm"
+_INTRINSIC_KEYS = ("focal_length_mm", _COD, _COD, _RADIAL, _RADIAL, "tilt_deg.rho", "tilt_deg.sigma")  # INTRINSIC_NAMES
 OPENCV_MODEL = "CALIB_TILTED_MODEL: k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4 tauX tauY"
 
 
@@ -252,52 +266,48 @@ class CalibrationFile:
         """Inverse of :meth:`to_dict`. Raises ``KeyError``, ``TypeError`` or ``ValueError`` on a bad document.
 
         The intrinsics, ``pixel_size_mm`` and ``image_size`` are required; every other key is optional
-        (files of older versions lack some), but a key that is present must be well formed.
+        (files of older versions lack some), but a key that is present must be well formed: numbers
+        finite (``null``, read as NaN, where the writer puts it for an unknown value: a sigma, an
+        RMS), counts whole, labels strings of at most ``MAX_LABEL_CHARS`` characters, and a view's
+        ``rvec`` at most ``MAX_ROTATION_RAD`` long, its ``tvec_mm`` and the centre within
+        ``MAX_COORDINATE``. Each message starts with the key path (``views[2].rvec: ...``).
         """
-        if not isinstance(doc, dict):
-            raise TypeError("the document is not a JSON object")
-        intr = intrinsics_from_dict(doc, _pair(doc["pixel_size_mm"], float))
-        size = _pair(doc["image_size"], int)
+        doc = _object(doc, "the document")
+        intr = intrinsics_from_dict(doc, _pair(_key(doc, "pixel_size_mm"), float, "pixel_size_mm"))
+        size = _pair(_key(doc, "image_size"), int, "image_size")
+        unknown = np.flatnonzero(np.isnan(intr.vector()))
+        if len(unknown):
+            raise ValueError(f"{_INTRINSIC_KEYS[unknown[0]]}: null, expected a number")
         if not (intr.focal_length_mm > 0 and min(intr.pixel_size_mm) > 0 and min(size) > 0):
-            raise ValueError("focal length, pixel size and image size must be positive")
+            raise ValueError("focal_length_mm, pixel_size_mm and image_size must be positive")
         if not (intr.focal_length_mm < 1e6 and max(intr.pixel_size_mm) < 1e6):
-            raise ValueError("focal length and pixel size must be below 1e6 (mm, or px for an unknown pitch)")
-        if not np.all(np.isfinite(intr.vector())):
-            raise ValueError("non-finite intrinsics")
-        views = tuple(
-            ViewRecord(
-                str(v["id"]),
-                int(v.get("n_points", 0)),
-                Pose.from_arrays(_floats(v["rvec"], 3), _floats(v["tvec_mm"], 3)),
-                _float(v.get("rms_px")),
-                str(v.get("init", "")),
-            )
-            for v in doc.get("views", [])
-        )
+            raise ValueError("focal_length_mm and pixel_size_mm must be below 1e6 (mm, or px for an unknown pitch)")
+        _within(intr.cod_px, MAX_COORDINATE, "center_of_distortion_px")
+        views = tuple(_view(v, f"views[{i}]") for i, v in enumerate(_list(doc.get("views", []), "views")))
+        outliers = _list(doc.get("outliers", []), "outliers")
+        warnings = _list(doc.get("warnings", []), "warnings")
         cod = doc.get("cod_search")
-        ref = doc.get("refinement") or {}
+        ref = _object(doc.get("refinement") or {}, "refinement")
         return cls(
-            method=str(doc.get("method", "grac")),
+            method=_text(doc.get("method", "grac"), "method"),
             image_size=size,
             intrinsics=intr,
-            intrinsic_sigma=_values_from_dict(doc["uncertainty"])
-            if doc.get("uncertainty")
-            else np.full(N_INTRINSICS, np.nan),
-            rms_px=_float(doc.get("rms_px")),
-            n_points=int(doc.get("n_points", sum(v.n_points for v in views))),
+            intrinsic_sigma=_sigmas(doc["uncertainty"]) if doc.get("uncertainty") else np.full(N_INTRINSICS, np.nan),
+            rms_px=_nonnegative(doc.get("rms_px"), "rms_px"),
+            n_points=_count(doc["n_points"], "n_points") if "n_points" in doc else sum(v.n_points for v in views),
             views=views,
-            analytic=intrinsics_from_dict(doc["analytic"], intr.pixel_size_mm) if doc.get("analytic") else None,
-            init=str(doc.get("init", "")),
+            analytic=intrinsics_from_dict(doc["analytic"], intr.pixel_size_mm, "analytic")
+            if doc.get("analytic")
+            else None,
+            init=_text(doc.get("init", ""), "init"),
             cod_search=None if not cod else _cod_from_dict(cod),
-            iterations=_count(ref.get("iterations", 0)),
-            converged=bool(ref.get("converged", True)),
-            outlier_rejection=bool(doc.get("outlier_rejection", False)),
-            outliers=tuple(
-                OutlierRecord(str(o["view"]), int(o["row"]), _float(o["residual_px"])) for o in doc.get("outliers", [])
-            ),
-            warnings=tuple(dict(w) for w in doc.get("warnings", [])),
+            iterations=_count(ref.get("iterations", 0), "refinement.iterations"),
+            converged=_flag(ref.get("converged", True), "refinement.converged"),
+            outlier_rejection=_flag(doc.get("outlier_rejection", False), "outlier_rejection"),
+            outliers=tuple(_outlier(o, f"outliers[{i}]") for i, o in enumerate(outliers)),
+            warnings=tuple(_warning(w, f"warnings[{i}]") for i, w in enumerate(warnings)),
             projection_uncertainty=_uncertainty_map(doc.get("projection_uncertainty")),
-            elapsed_s=None if doc.get("elapsed_s") is None else _float(doc["elapsed_s"]),
+            elapsed_s=None if doc.get("elapsed_s") is None else _nonnegative(doc["elapsed_s"], "elapsed_s"),
         )
 
     # --- files ------------------------------------------------------------------------------
@@ -308,51 +318,202 @@ class CalibrationFile:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> CalibrationFile:
-        """Read a calibration JSON. Raises :class:`~tiltcal.io.InputError` naming the file and the reason."""
+        """Read a calibration JSON. Raises :class:`~tiltcal.io.InputError` naming the file and the reason.
+
+        The file must be a regular file (a pipe or a device is refused before it is opened, so
+        neither blocks) of at most ``MAX_FILE_BYTES``; its document is checked by :meth:`from_dict`.
+        """
         p = Path(path)
+        data = read_input_bytes(p, MAX_FILE_BYTES, "a calibration file")
         try:
-            doc = json.loads(p.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise InputError(f"{p}: cannot read: {exc.strerror or exc}") from None
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise InputError(f"{p}: not a JSON file ({exc})") from None
+            doc = json.loads(data.decode("utf-8"))
+        except RecursionError:
+            raise InputError(f"{p}: not a JSON file (nested too deeply)") from None
+        except ValueError as exc:  # not UTF-8, not JSON, or an integer of more than 4300 digits
+            raise InputError(f"{p}: not a JSON file ({shorten(exc, 200)})") from None
         try:
             return cls.from_dict(doc)
         except KeyError as exc:
             raise InputError(f"{p}: not a tiltcal calibration (missing key {exc})") from None
-        except (TypeError, ValueError, IndexError, AttributeError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise InputError(f"{p}: not a tiltcal calibration ({exc})") from None
+
+
+# --- reading: each helper checks one kind of value; ``key`` is its path in the document ----------
+
+_REPR = reprlib.Repr()
+_REPR.maxstring = _REPR.maxother = _REPR.maxlong = 40
+
+
+def _shown(x) -> str:
+    """A JSON value for a message: its ``repr``, cut short (a huge number, a deep or long list)."""
+    return _REPR.repr(x)
+
+
+def _key(doc: dict, name: str, where: str = ""):
+    """``doc[name]``; a missing key is a ``KeyError`` naming its whole path."""
+    try:
+        return doc[name]
+    except KeyError:
+        raise KeyError(f"{where}.{name}" if where else name) from None
+
+
+def _object(x, key: str) -> dict:
+    if not isinstance(x, dict):
+        raise TypeError(f"{key} is not an object")
+    return x
+
+
+def _list(x, key: str) -> list:
+    if not isinstance(x, list):
+        raise TypeError(f"{key} is not a list")
+    return x
+
+
+def _text(x, key: str) -> str:
+    if not isinstance(x, str):
+        raise TypeError(f"{key}: {_shown(x)} is not a string")
+    return x
+
+
+def _flag(x, key: str) -> bool:
+    if not isinstance(x, bool):
+        raise TypeError(f"{key}: {_shown(x)} is not true or false")
+    return x
+
+
+def _label(x, key: str) -> str:
+    """A view label: a string (or a whole number) of at most ``MAX_LABEL_CHARS`` characters."""
+    if isinstance(x, bool) or not isinstance(x, str | int):
+        raise TypeError(f"{key}: {_shown(x)} is not a label")
+    s = str(x)
+    if len(s) > MAX_LABEL_CHARS:
+        raise ValueError(f"{key}: a label of {len(s)} characters, at most {MAX_LABEL_CHARS}")
+    return s
+
+
+def _count(x, key: str) -> int:
+    """A non-negative whole JSON number."""
+    if isinstance(x, bool) or not isinstance(x, int | float) or not (0 <= x < 2**31) or x != int(x):
+        raise ValueError(f"{key}: {_shown(x)} is not a count")
+    return int(x)
+
+
+def _float(x, key: str) -> float:
+    """A JSON number, not infinite; ``null`` (or ``NaN``) is NaN; anything else is a ``TypeError``."""
+    if x is None:
+        return math.nan
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        raise TypeError(f"{key}: {_shown(x)} is not a number")
+    v = float(x) if isinstance(x, float) or abs(x) < 1e300 else math.inf
+    if math.isinf(v):
+        raise ValueError(f"{key}: {_shown(x)} is not a finite number")
+    return v
+
+
+def _floats(values, n: int, key: str) -> list[float]:
+    if not isinstance(values, list | tuple) or len(values) != n:
+        raise ValueError(f"{key}: expected {n} numbers, got {_shown(values)}")
+    return [_float(x, key) for x in values]
+
+
+def _nonnegative(x, key: str) -> float:
+    """A number >= 0, or ``null`` (NaN)."""
+    v = _float(x, key)
+    if v < 0:
+        raise ValueError(f"{key}: {v!r} is negative")
+    return v
+
+
+def _within(values, bound: float, key: str) -> None:
+    """Every value known (not ``null``) and of magnitude below ``bound``."""
+    if not all(abs(v) < bound for v in values):
+        raise ValueError(f"{key}: expected known values within +-{bound:g}, got {_shown(list(values))}")
+
+
+def _pair(values, kind, key: str) -> tuple:
+    a, b = _floats(values, 2, key)
+    if kind is int:
+        if not (np.isfinite([a, b]).all() and abs(a) < 2**31 and abs(b) < 2**31) or a != int(a) or b != int(b):
+            raise ValueError(f"{key}: expected two whole numbers, got {_shown(values)}")
+        return int(a), int(b)
+    return a, b
+
+
+def _view(v, key: str) -> ViewRecord:
+    v = _object(v, key)
+    rvec, tvec = _floats(_key(v, "rvec", key), 3, f"{key}.rvec"), _floats(_key(v, "tvec_mm", key), 3, f"{key}.tvec_mm")
+    if not math.hypot(*rvec) <= MAX_ROTATION_RAD:
+        raise ValueError(f"{key}.rvec: expected a rotation of at most 4 pi rad, got {_shown(rvec)}")
+    _within(tvec, MAX_COORDINATE, f"{key}.tvec_mm")
+    return ViewRecord(
+        _label(_key(v, "id", key), f"{key}.id"),
+        _count(v.get("n_points", 0), f"{key}.n_points"),
+        Pose.from_arrays(rvec, tvec),
+        _nonnegative(v.get("rms_px"), f"{key}.rms_px"),
+        _text(v.get("init", ""), f"{key}.init"),
+    )
+
+
+def _outlier(o, key: str) -> OutlierRecord:
+    o = _object(o, key)
+    return OutlierRecord(
+        _label(_key(o, "view", key), f"{key}.view"),
+        _count(_key(o, "row", key), f"{key}.row"),
+        _nonnegative(_key(o, "residual_px", key), f"{key}.residual_px"),
+    )
+
+
+def _warning(w, key: str) -> dict:
+    """A warning ``{code, message, parameters}`` (parameters: names; optional), kept as it is."""
+    w = _object(w, key)
+    _text(_key(w, "code", key), f"{key}.code")
+    _text(_key(w, "message", key), f"{key}.message")
+    names = _list(w.get("parameters", []), f"{key}.parameters")
+    for name in names:
+        _text(name, f"{key}.parameters")
+    return dict(w)
+
+
+def _sigmas(doc) -> np.ndarray:
+    """The ``uncertainty`` block: (7,) one-sigma in ``INTRINSIC_NAMES`` order, none negative."""
+    sig = _values_from_dict(doc, "uncertainty")
+    if np.any(sig < 0):
+        raise ValueError("uncertainty: a negative sigma")
+    return sig
 
 
 def _uncertainty_map(pu) -> dict | None:
     """The ``projection_uncertainty`` block, checked: grid axes, a rows x cols grid of numbers or nulls."""
     if pu is None:
         return None
-    if not isinstance(pu, dict):
-        raise TypeError("projection_uncertainty is not an object")
-    u, v, grid = pu["u"], pu["v"], pu["sigma_px"]
+    key = "projection_uncertainty"
+    pu = _object(pu, key)
+    u, v, grid = _key(pu, "u", key), _key(pu, "v", key), _key(pu, "sigma_px", key)
     if not (isinstance(u, list) and isinstance(v, list) and isinstance(grid, list) and len(u) >= 2 and len(v) >= 2):
-        raise ValueError("projection_uncertainty: u, v and sigma_px must be lists (a grid of at least 2 x 2)")
-    _floats(u, len(u))
-    _floats(v, len(v))
+        raise ValueError(f"{key}: u, v and sigma_px must be lists (a grid of at least 2 x 2)")
+    _floats(u, len(u), f"{key}.u")
+    _floats(v, len(v), f"{key}.v")
     if len(grid) != len(v) or any(not isinstance(row, list) or len(row) != len(u) for row in grid):
-        raise ValueError(f"projection_uncertainty: sigma_px must be {len(v)} rows of {len(u)} values")
+        raise ValueError(f"{key}: sigma_px must be {len(v)} rows of {len(u)} values")
     for row in grid:
-        _floats(row, len(u))
-    for key in ("max_px", "median_px", "at_centre_px"):
-        _float(pu[key])
+        _floats(row, len(u), f"{key}.sigma_px")
+    for name in ("max_px", "median_px", "at_centre_px"):
+        _float(_key(pu, name, key), f"{key}.{name}")
     return pu
 
 
-def _cod_from_dict(cod: dict) -> CodSearchRecord:
-    return CodSearchRecord(str(cod["method"]), _pair(cod["cod_px"], float), _float(cod["score"]), _count(cod["rounds"]))
-
-
-def _count(x) -> int:
-    """A non-negative whole JSON number."""
-    if isinstance(x, bool) or not isinstance(x, int | float) or not (0 <= x < 2**31) or x != int(x):
-        raise ValueError(f"{x!r} is not a count")
-    return int(x)
+def _cod_from_dict(cod) -> CodSearchRecord:
+    key = "cod_search"
+    cod = _object(cod, key)
+    cod_px = _pair(_key(cod, "cod_px", key), float, f"{key}.cod_px")
+    _within(cod_px, MAX_COORDINATE, f"{key}.cod_px")
+    return CodSearchRecord(
+        _text(_key(cod, "method", key), f"{key}.method"),
+        cod_px,
+        _float(_key(cod, "score", key), f"{key}.score"),
+        _count(_key(cod, "rounds", key), f"{key}.rounds"),
+    )
 
 
 # --- the intrinsic keys ---------------------------------------------------------------------------
@@ -368,9 +529,9 @@ def intrinsics_to_dict(intr: Intrinsics) -> dict:
     }
 
 
-def intrinsics_from_dict(doc: dict, pixel_size_mm) -> Intrinsics:
-    """Inverse of :func:`intrinsics_to_dict`."""
-    return Intrinsics.from_vector(_values_from_dict(doc), pixel_size_mm)
+def intrinsics_from_dict(doc: dict, pixel_size_mm, key: str = "") -> Intrinsics:
+    """Inverse of :func:`intrinsics_to_dict`; ``key`` is where ``doc`` sits in the document, for messages."""
+    return Intrinsics.from_vector(_values_from_dict(doc, key), pixel_size_mm)
 
 
 def _values_to_dict(values: np.ndarray) -> dict:
@@ -379,39 +540,18 @@ def _values_to_dict(values: np.ndarray) -> dict:
     return intrinsics_to_dict(Intrinsics.from_vector(v, (1.0, 1.0)))
 
 
-def _values_from_dict(doc: dict) -> np.ndarray:
+def _values_from_dict(doc: dict, key: str = "") -> np.ndarray:
     """Inverse of :func:`_values_to_dict`: (7,) in ``INTRINSIC_NAMES`` order, radians for the tilt."""
-    cod, radial, tilt = doc["center_of_distortion_px"], doc["radial_mm"], doc["tilt_deg"]
+    doc = _object(doc, key or "the document")
+    at = f"{key}." if key else ""
+    cod, radial = _key(doc, "center_of_distortion_px", key), _key(doc, "radial_mm", key)
+    tilt = _object(_key(doc, "tilt_deg", key), f"{at}tilt_deg")
     return np.array(
         [
-            _float(doc["focal_length_mm"]),
-            *_pair(cod, float),
-            *_pair(radial, float),
-            np.radians(_float(tilt["rho"])),
-            np.radians(_float(tilt["sigma"])),
+            _float(_key(doc, "focal_length_mm", key), f"{at}focal_length_mm"),
+            *_pair(cod, float, f"{at}center_of_distortion_px"),
+            *_pair(radial, float, f"{at}radial_mm"),
+            np.radians(_float(_key(tilt, "rho", f"{at}tilt_deg"), f"{at}tilt_deg.rho")),
+            np.radians(_float(_key(tilt, "sigma", f"{at}tilt_deg"), f"{at}tilt_deg.sigma")),
         ]
     )
-
-
-def _float(x) -> float:
-    """A JSON number, ``null`` read as NaN; anything else is a ``TypeError``."""
-    if x is None:
-        return float("nan")
-    if isinstance(x, bool) or not isinstance(x, int | float):
-        raise TypeError(f"{x!r} is not a number")
-    return float(x)
-
-
-def _floats(values, n: int) -> list[float]:
-    if not isinstance(values, list | tuple) or len(values) != n:
-        raise ValueError(f"expected {n} numbers, got {values!r}")
-    return [_float(x) for x in values]
-
-
-def _pair(values, kind) -> tuple:
-    a, b = _floats(values, 2)
-    if kind is int:
-        if not (np.isfinite([a, b]).all() and abs(a) < 2**31 and abs(b) < 2**31) or a != int(a) or b != int(b):
-            raise ValueError(f"expected two whole numbers, got {values!r}")
-        return int(a), int(b)
-    return a, b

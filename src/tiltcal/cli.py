@@ -1,14 +1,19 @@
 """Command-line interface: parses arguments and calls the library; nothing else.
 
-Every failure the user can cause prints one line ``tiltcal: error: ...`` on stderr and exits 2.
+Every failure the user can cause prints one line ``tiltcal: error: ...`` on stderr and exits 2;
+Ctrl-C and SIGTERM print one line and exit 130 and 143 (:func:`main`).
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import time
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -156,6 +161,12 @@ def _calibration_options(p, methods, cod_methods, selections) -> None:
         default=5.0,
         help="reject points beyond this many robust sigmas (default 5)",
     )
+    p.add_argument(
+        "--max-tilt-deg",
+        type=_positive(float),
+        default=45.0,
+        help="refuse a sensor tilt beyond this many degrees (default 45, at most 90)",
+    )
 
 
 def _options(args):
@@ -167,6 +178,7 @@ def _options(args):
         selection=args.selection,
         outlier_rejection=not args.no_outlier_rejection,
         outlier_sigma=args.outlier_sigma,
+        max_tilt_deg=args.max_tilt_deg,
     )
 
 
@@ -176,37 +188,51 @@ def _cluster_args(p) -> None:
     g.add_argument("--scheduler", metavar="ADDRESS", help="submit to an existing dask scheduler, tcp://HOST:PORT")
 
 
+_EXPERIMENT_FILES = {
+    "noise-sweep": ("noise_sweep.csv", "noise_sweep.png"),
+    "rac-vs-grac": ("table.md", "table.csv"),
+    "cod": ("cod.png", "cod_comparison.csv", "cod_comparison.md"),
+}
+
+
 def _experiment(args) -> int:
+    from pathlib import Path
+
     from . import experiments as ex
     from . import figures
-    from .atomic import write_text
-    from .io import InputError, make_output_dir, rows_to_csv, rows_to_markdown
+    from .atomic import check_outputs, output_files, write_text
+    from .io import InputError, rows_to_csv, rows_to_markdown
 
+    names = _EXPERIMENT_FILES[args.experiment]
+    data = args.experiment == "rac-vs-grac" and args.data is not None
+    inputs = sorted((Path(args.data) / "zhang_msr").rglob("*")) if data else []
+    check_outputs([Path(args.output) / n for n in names], inputs)
     if args.experiment == "noise-sweep":
         try:
             levels = ex.parse_levels(args.levels)
         except ValueError as exc:
             raise InputError(str(exc)) from None
-        out = make_output_dir(args.output)
-        rows = ex.noise_sweep(levels, args.trials, args.seed, args.workers, args.scheduler)
-        write_text(out / "noise_sweep.csv", rows_to_csv(rows))
-        figures.plot_noise_sweep(rows, out / "noise_sweep.png")
-        print(f"wrote {out / 'noise_sweep.csv'} and noise_sweep.png: {len(levels)} levels x {args.trials} trials")
-    elif args.experiment == "rac-vs-grac":
-        out = make_output_dir(args.output)
-        md, csv_text = ex.table1_report(args.data, args.seed)
-        write_text(out / "table.md", md)
-        write_text(out / "table.csv", csv_text)
-        print(md)
-    else:
-        out = make_output_dir(args.output)
-        study = ex.cod_study(trials=args.trials, seed=args.seed, workers=args.workers, scheduler=args.scheduler)
-        figures.plot_cod_study(study, out / "cod.png")
-        write_text(out / "cod_comparison.csv", rows_to_csv(study["comparison"]))
-        md = rows_to_markdown(study["comparison"])
-        write_text(out / "cod_comparison.md", md + "\n")
-        print(md)
-        print(f"wrote {out / 'cod.png'}")
+    # the folder exists during the run (it cannot be made: an error now, not after the run) and
+    # the files appear together at its end: an interrupted run leaves the folder as it was
+    with output_files(args.output, names) as stage:
+        if args.experiment == "noise-sweep":
+            rows = ex.noise_sweep(levels, args.trials, args.seed, args.workers, args.scheduler)
+            write_text(stage / "noise_sweep.csv", rows_to_csv(rows))
+            figures.plot_noise_sweep(rows, stage / "noise_sweep.png")
+            summary = f"wrote {Path(args.output) / 'noise_sweep.csv'} and noise_sweep.png: "
+            summary += f"{len(levels)} levels x {args.trials} trials"
+        elif args.experiment == "rac-vs-grac":
+            summary, csv_text = ex.table1_report(args.data, args.seed)
+            write_text(stage / "table.md", summary)
+            write_text(stage / "table.csv", csv_text)
+        else:
+            study = ex.cod_study(trials=args.trials, seed=args.seed, workers=args.workers, scheduler=args.scheduler)
+            figures.plot_cod_study(study, stage / "cod.png")
+            write_text(stage / "cod_comparison.csv", rows_to_csv(study["comparison"]))
+            md = rows_to_markdown(study["comparison"])
+            write_text(stage / "cod_comparison.md", md + "\n")
+            summary = f"{md}\nwrote {Path(args.output) / 'cod.png'}"
+    print(summary)
     return 0
 
 
@@ -220,36 +246,46 @@ def _batch(args) -> int:
     rows = run_batch(cams, args.output, _options(args), args.workers, args.scheduler)
     ok = sum(r["status"] == "ok" for r in rows)
     for r in rows:
-        if r["status"] != "ok":
+        if r["status"] == "error":
             where = "" if r["error"].startswith(r["file"]) else f"{r['file']}: "
             print(f"tiltcal: {where}{r['error']}", file=sys.stderr)
+    unfinished = [r for r in rows if r["status"] == "unfinished"]
+    if unfinished:  # the cluster failed: one line for all its cameras (their rows hold the reason)
+        reason = unfinished[0]["error"]
+        print(f"tiltcal: error: {len(unfinished)} of {len(rows)} cameras unfinished: {reason}", file=sys.stderr)
     print(f"{ok} of {len(rows)} cameras calibrated; wrote {args.output}/summary.csv")
-    return 0 if ok == len(rows) else 1
+    return EXIT_USAGE if unfinished else 0 if ok == len(rows) else 1
 
 
 def _calibrate(args) -> int:
+    from .atomic import check_outputs
     from .io import read_points_csv
-    from .pipeline import calibrate
+    from .pipeline import CalibrationError, calibrate
     from .report import format_table
 
+    if args.output is not None:
+        check_outputs([args.output], [args.points])
     pts = read_points_csv(args.points)
     t0 = time.perf_counter()
-    cal = calibrate(
-        pts.points_w,
-        pts.pixels,
-        pts.view,
-        tuple(args.pixel_size),
-        tuple(args.image_size),
-        view_ids=pts.view_ids,
-        **vars(_options(args)),
-    )
+    try:
+        cal = calibrate(
+            pts.points_w,
+            pts.pixels,
+            pts.view,
+            tuple(args.pixel_size),
+            tuple(args.image_size),
+            view_ids=pts.view_ids,
+            **vars(_options(args)),
+        )
+    except CalibrationError as exc:  # the library names the row or view; the file is the CLI's to add
+        raise CalibrationError(f"{args.points}: {exc}") from None
     cf = cal.to_file(elapsed_s=time.perf_counter() - t0)
     for w in cf.warnings:
         print(f"tiltcal: warning: {w['message']}", file=sys.stderr)
-    if args.output:
+    if args.output is not None:
         cf.save(args.output)
     print(format_table(cf))
-    if args.output:
+    if args.output is not None:
         print(f"wrote {args.output}")
     return 0
 
@@ -283,7 +319,7 @@ def _demo(args) -> int:
 def _simulate(args) -> int:
     from dataclasses import replace
 
-    from .atomic import write_json
+    from .atomic import check_outputs, write_json
     from .io import write_points_csv
     from .simulate import multiview_dataset, paper_camera, paper_dataset, truth_dict
 
@@ -292,48 +328,46 @@ def _simulate(args) -> int:
         cam = replace(cam, rho=float(np.radians(args.tilt[0])), sigma=float(np.radians(args.tilt[1])))
     if args.images:
         return _simulate_images(args, cam)
+    check_outputs([args.output] + ([args.truth] if args.truth is not None else []))
     if (args.views or 1) == 1:
         data = paper_dataset(args.noise, args.seed, cam)
     else:
         data = multiview_dataset(cam, args.views, args.noise, args.seed, corners=args.corners)
     ids = [str(v) for v in range(len(data.poses))]
     write_points_csv(args.output, ids, data.view, data.points_w, data.pixels)
-    if args.truth:
+    if args.truth is not None:
         write_json(args.truth, truth_dict(data.intrinsics, data.image_size, data.poses, ids, noise_px=args.noise))
     print(f"wrote {args.output}: {len(data.pixels)} points in {len(data.poses)} view(s)")
     return 0
 
 
 def _detect(args) -> int:
-    from pathlib import Path
-
-    from .atomic import write_json
-    from .detect import detect_images, detection_points, parse_board, summarise_failures
-    from .io import InputError, write_points_csv
+    from .atomic import atomic_path, write_json
+    from .detect import detect_images, detect_outputs, detection_points, parse_board, summarise_failures
+    from .io import InputError, one_line, write_points_csv
 
     board = parse_board(args.board)
     if not args.images and not args.manifest:
         raise InputError("no images (give image files or --manifest)")
+    out, sidecar = detect_outputs(args.output, args.images, args.manifest)
     results = detect_images(args.images, board, args.detector, args.manifest)
     for r in results:
         if r.status != "found":
-            print(f"tiltcal: {r.message}", file=sys.stderr)
+            print(f"tiltcal: {one_line(r.message)}", file=sys.stderr)
     reason = summarise_failures(results)
     if reason:
-        raise InputError(reason)
+        raise InputError(reason)  # the one error line, after the lines of the images
     pts = detection_points(results, board, args.square_mm)
-    out = Path(args.output)
-    sidecar = out.with_name(out.name + ".detect.json")
-    write_json(
-        sidecar,
-        {
-            "board": list(board),
-            "square_mm": args.square_mm,
-            "detector": args.detector,
-            "images": [{"image": r.image, "view": r.view, "z_mm": r.z_mm, "status": r.status} for r in results],
-        },
-    )
-    write_points_csv(out, pts.view_ids, pts.view, pts.points_w, pts.pixels)
+    doc = {
+        "board": list(board),
+        "square_mm": args.square_mm,
+        "detector": args.detector,
+        "images": [{"image": r.image, "view": r.view, "z_mm": r.z_mm, "status": r.status} for r in results],
+    }
+    # both files or neither: the CSV waits in its temporary file until the sidecar is written
+    with atomic_path(out) as csv_tmp:
+        write_points_csv(csv_tmp, pts.view_ids, pts.view, pts.points_w, pts.pixels)
+        write_json(sidecar, doc)
     n_found = sum(r.status == "found" for r in results)
     print(
         f"{n_found} of {len(results)} images: {len(pts.pixels)} corners in {len(pts.view_ids)} view(s); "
@@ -343,64 +377,70 @@ def _detect(args) -> int:
 
 
 def _export(args) -> int:
+    from .atomic import check_outputs
     from .calibration_file import CalibrationFile
     from .export import export
 
+    check_outputs([args.output], [args.camera])
     export(CalibrationFile.load(args.camera), args.output, args.format)
     print(f"wrote {args.output}")
     return 0
 
 
 def _undistort(args) -> int:
-    from pathlib import Path
-
     from .calibration_file import CalibrationFile
-    from .detect import quiet_cv2
-    from .io import make_output_dir
+    from .io import make_output_dir, one_line
     from .render import write_image
-    from .undistort import undistort_image, undistortion_maps
+    from .undistort import output_paths, read_source, undistort_image, undistortion_maps
 
     cam = CalibrationFile.load(args.camera)
+    targets = output_paths(args.images, args.output, args.camera)  # refused before the folder is made
     out = make_output_dir(args.output)
-    cv2 = quiet_cv2()
-    maps: dict[tuple[int, int], tuple] = {}
+    size = tuple(cam.image_size)
+    maps = None
     failed = 0
-    for name in args.images:
-        img = cv2.imread(name, cv2.IMREAD_UNCHANGED)
-        if img is None:
-            reason = "not a readable image" if Path(name).exists() else "no such file"
-            print(f"tiltcal: {name}: {reason}", file=sys.stderr)
+    for name, target in zip(args.images, targets):
+        img = read_source(name, size)
+        if isinstance(img, str):
+            print(f"tiltcal: {one_line(name)}: {img}", file=sys.stderr)
             failed += 1
             continue
-        size = (img.shape[1], img.shape[0])
-        if size != tuple(cam.image_size):
-            print(
-                f"tiltcal: {name}: {size[0]}x{size[1]}, but the camera is {cam.image_size[0]}x{cam.image_size[1]}",
-                file=sys.stderr,
-            )
+        if maps is None:
+            maps = undistortion_maps(cam.intrinsics, size)
+        try:
+            write_image(target, undistort_image(img, maps))
+        except OSError as exc:
+            print(f"tiltcal: {one_line(target)}: cannot write: {one_line(exc.strerror or exc)}", file=sys.stderr)
             failed += 1
-            continue
-        if size not in maps:
-            maps[size] = undistortion_maps(cam.intrinsics, size)
-        write_image(out / Path(name).name, undistort_image(img, maps[size]))
     print(f"undistorted {len(args.images) - failed} of {len(args.images)} images into {out}")
     return 0 if failed == 0 else 1
 
 
 def _report(args) -> int:
-    from .calibration_file import CalibrationFile
-    from .io import read_points_csv
-    from .report_html import write_report
+    from pathlib import Path
 
-    index = write_report(CalibrationFile.load(args.camera), read_points_csv(args.points), args.output)
+    from .atomic import check_outputs
+    from .calibration_file import CalibrationFile
+    from .io import InputError, read_points_csv
+    from .report_html import REPORT_FILES, check_pair, write_report
+
+    check_outputs([Path(args.output) / f for f in REPORT_FILES], [args.camera, args.points])
+    cf, pts = CalibrationFile.load(args.camera), read_points_csv(args.points)
+    try:
+        check_pair(cf, pts)
+    except InputError as exc:
+        raise InputError(f"{args.points} is not the points CSV of {args.camera}: {exc}") from None
+    index = write_report(cf, pts, args.output)
     print(f"wrote {index}")
     return 0
 
 
 def _simulate_images(args, cam) -> int:
-    from .atomic import write_json, write_text
+    from pathlib import Path
+
+    from .atomic import check_outputs, output_files, write_json, write_text
     from .detect import parse_board
-    from .io import make_output_dir, rows_to_csv
+    from .io import rows_to_csv
     from .render import Board, capture, write_image
     from .simulate import PAPER_IMAGE_SIZE, truth_dict
 
@@ -408,26 +448,112 @@ def _simulate_images(args, cam) -> int:
     board = Board(cols, rows, args.square_mm)
     kind = "2.5d" if args.manifest else "planar"
     n_views = args.views or (3 if args.manifest else 8)
-    out = make_output_dir(args.output)
     shots = capture(
         cam, board, PAPER_IMAGE_SIZE, kind=kind, n_views=n_views, seed=args.seed, noise_gray=args.noise_gray
     )
-    for shot in shots:
-        write_image(out / shot.name, shot.image)
     images = [
         {"image": s.name, "view": s.view, "z_mm": s.z_mm, "rvec": list(s.pose.rvec), "tvec_mm": list(s.pose.tvec_mm)}
         for s in shots
     ]
     board_doc = {"cols": cols, "rows": rows, "square_mm": args.square_mm}
-    write_json(out / "truth.json", truth_dict(cam, PAPER_IMAGE_SIZE, board=board_doc, kind=kind, images=images))
-    if args.manifest:
-        manifest = [{"image": s.name, "view": s.view, "z_mm": s.z_mm} for s in shots]
-        write_text(out / "manifest.csv", rows_to_csv(manifest))
-    print(f"wrote {len(shots)} images, truth.json{' and manifest.csv' if args.manifest else ''} to {out}")
+    truth = truth_dict(cam, PAPER_IMAGE_SIZE, board=board_doc, kind=kind, images=images)
+    manifest = [{"image": s.name, "view": s.view, "z_mm": s.z_mm} for s in shots]
+    names = [s.name for s in shots] + ["truth.json"] + (["manifest.csv"] if args.manifest else [])
+    check_outputs([Path(args.output) / n for n in names])
+    with output_files(args.output, names) as stage:
+        for shot in shots:
+            write_image(stage / shot.name, shot.image)
+        write_json(stage / "truth.json", truth)
+        if args.manifest:
+            write_text(stage / "manifest.csv", rows_to_csv(manifest))
+    extra = " and manifest.csv" if args.manifest else ""
+    print(f"wrote {len(shots)} images, truth.json{extra} to {args.output}")
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+class _Terminated(BaseException):
+    """A terminating signal, raised in the main thread so that every ``finally`` runs.
+
+    Not an ``Exception``: no ``except Exception`` of the library (or of dask) swallows it.
+    """
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _raise_terminated(signum, frame):
+    raise _Terminated(signum)
+
+
+_TERMINATING = tuple(getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n))
+
+
+@contextmanager
+def _signals_raise() -> Iterator[None]:
+    """SIGTERM and SIGHUP raise :class:`_Terminated` during the block (SIGINT raises KeyboardInterrupt).
+
+    Only where their action is the default (an ignored signal stays ignored, as under ``nohup``),
+    and only in the main thread, the one that runs signal handlers.
+    """
+    default = []
+    if threading.current_thread() is threading.main_thread():
+        default = [s for s in _TERMINATING if signal.getsignal(s) == signal.SIG_DFL]
+    for s in default:
+        signal.signal(s, _raise_terminated)
+    try:
+        yield
+    finally:
+        for s in default:
+            signal.signal(s, signal.SIG_DFL)
+
+
+def _stopped(signum: int) -> int:
+    """One line on stderr (if it is still there) and the exit code ``128 + signum``."""
+    what = "interrupted" if signum == signal.SIGINT else "terminated"
+    try:
+        print(f"tiltcal: {what} ({signal.Signals(signum).name})", file=sys.stderr)
+    except OSError:  # the terminal is gone (SIGHUP)
+        pass
+    return 128 + signum
+
+
+class _NamedStdout:
+    """``sys.stdout`` whose write errors (a full disk, a closed pipe) name it, as every OSError names its file."""
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def _call(self, method: str, *args):
+        try:
+            return getattr(self._stream, method)(*args)
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, "standard output") from None
+
+    def write(self, text: str) -> int:
+        return self._call("write", text)
+
+    def flush(self) -> None:
+        self._call("flush")
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
+
+
+@contextmanager
+def _named_stdout() -> Iterator[None]:
+    """``sys.stdout`` is a :class:`_NamedStdout` during the block, flushed at its end."""
+    saved = sys.stdout
+    sys.stdout = _NamedStdout(saved)
+    try:
+        yield
+        sys.stdout.flush()
+    finally:
+        sys.stdout = saved
+
+
+def _run(argv: list[str] | None) -> int:
+    from .atomic import os_error_text
     from .io import InputError, one_line
     from .parallel import ClusterError
     from .pipeline import CalibrationError
@@ -446,19 +572,35 @@ def main(argv: list[str] | None = None) -> int:
     }
     try:
         # numeric warnings of degenerate data are not for the user's terminal: errors are reported
-        with warnings.catch_warnings(), np.errstate(all="ignore"):
+        with warnings.catch_warnings(), np.errstate(all="ignore"), _named_stdout():
             warnings.simplefilter("ignore", RuntimeWarning)
             return handlers[args.command](args)
     except (InputError, CalibrationError, ClusterError) as exc:
         print(f"tiltcal: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as exc:
-        reason = f"{exc.filename or ''}: {exc.strerror or exc}"
-        print(f"tiltcal: error: {one_line(reason)}", file=sys.stderr)
+        print(f"tiltcal: error: {one_line(os_error_text(exc))}", file=sys.stderr)
         return EXIT_USAGE
     except np.linalg.LinAlgError as exc:
         print(f"tiltcal: error: the data is degenerate ({one_line(exc)})", file=sys.stderr)
         return EXIT_USAGE
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one command; its exit code.
+
+    0 success, 1 some items failed (batch, undistort), 2 an error (one line on stderr), 128 + N
+    when stopped by signal N: 130 for Ctrl-C (SIGINT), 143 for SIGTERM, 129 for SIGHUP, after one
+    line on stderr. Errors and signals unwind the command, so its temporary files are removed and
+    an output folder it created and left empty is removed again (:mod:`tiltcal.atomic`).
+    """
+    try:
+        with _signals_raise():
+            return _run(argv)
+    except KeyboardInterrupt:
+        return _stopped(signal.SIGINT)
+    except _Terminated as exc:
+        return _stopped(exc.signum)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -376,7 +376,8 @@ def cod_study(
     res = run_tasks(_cod_trial, args, workers, scheduler, "cod trials", progress)
     comparison = []
     for m in ("residual", "paper"):
-        r = np.array([x for a, x in zip(args, res) if a[0] == m and not isinstance(x, Exception)])
+        # (error px, time s) of the trials that ran; none (every task failed): NaN, not an IndexError
+        r = np.array([x for a, x in zip(args, res) if a[0] == m and not isinstance(x, Exception)]).reshape(-1, 2)
         comparison.append(
             {
                 "method": m,

@@ -10,47 +10,47 @@ tauX tauY``), ``avg_reprojection_error`` (px, RMS over the points used), ``per_v
 
 from __future__ import annotations
 
-import errno
 import os
 
 import numpy as np
 
-from .atomic import write_with
+from .atomic import write_text
 from .calibration_file import CalibrationFile
 from .camera import to_opencv
 
-__all__ = ["EXPORT_FORMATS", "write_opencv_yaml", "export"]
+__all__ = ["EXPORT_FORMATS", "opencv_yaml", "write_opencv_yaml", "export"]
 
 EXPORT_FORMATS = ("opencv-yaml",)
 
 
 def write_opencv_yaml(cf: CalibrationFile, path: str | os.PathLike) -> None:
-    """Write ``cf`` for ``cv2.FileStorage`` (atomically: a temporary file beside ``path``, renamed)."""
+    """Write ``cf`` for ``cv2.FileStorage`` (atomically: a temporary file beside ``path``, renamed).
+
+    OpenCV formats the document in memory and tiltcal writes the file: OpenCV never opens a path, so
+    none can crash it (a path that is not UTF-8) or make it log to stderr (a file it cannot open),
+    and a write error is the one-line ``OSError`` of :func:`tiltcal.atomic.write_text` naming ``path``.
+    """
+    write_text(path, opencv_yaml(cf))
+
+
+def opencv_yaml(cf: CalibrationFile) -> str:
+    """The text of the ``opencv-yaml`` export of ``cf`` (the module docstring lists its keys)."""
     import cv2
 
     k, d = to_opencv(cf.intrinsics)
-
-    def write(tmp: str) -> None:
-        try:
-            fs = cv2.FileStorage(tmp, cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
-        except cv2.error:
-            fs = None
-        if fs is None or not fs.isOpened():
-            raise OSError(errno.EIO, "OpenCV cannot write the file")
-        fs.write("nr_of_frames", len(cf.views))
-        fs.write("image_width", int(cf.image_size[0]))
-        fs.write("image_height", int(cf.image_size[1]))
-        fs.write("camera_matrix", k)
-        fs.write("distortion_coefficients", d.reshape(1, 14))
-        fs.write("avg_reprojection_error", float(cf.rms_px))
-        if cf.views:
-            fs.write("per_view_reprojection_errors", np.array([[v.rms_px] for v in cf.views], float))
-            fs.write("extrinsic_parameters", np.array([[*v.pose.rvec, *v.pose.tvec_mm] for v in cf.views], float))
-        fs.write("pixel_size_mm", np.array(cf.intrinsics.pixel_size_mm, float).reshape(1, 2))
-        fs.write("rms_px", float(cf.rms_px))
-        fs.release()
-
-    write_with(path, write)
+    fs = cv2.FileStorage(".yml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY | cv2.FILE_STORAGE_FORMAT_YAML)
+    fs.write("nr_of_frames", len(cf.views))
+    fs.write("image_width", int(cf.image_size[0]))
+    fs.write("image_height", int(cf.image_size[1]))
+    fs.write("camera_matrix", k)
+    fs.write("distortion_coefficients", d.reshape(1, 14))
+    fs.write("avg_reprojection_error", float(cf.rms_px))
+    if cf.views:
+        fs.write("per_view_reprojection_errors", np.array([[v.rms_px] for v in cf.views], float))
+        fs.write("extrinsic_parameters", np.array([[*v.pose.rvec, *v.pose.tvec_mm] for v in cf.views], float))
+    fs.write("pixel_size_mm", np.array(cf.intrinsics.pixel_size_mm, float).reshape(1, 2))
+    fs.write("rms_px", float(cf.rms_px))
+    return fs.releaseAndGetString()
 
 
 def export(cf: CalibrationFile, path: str | os.PathLike, fmt: str = "opencv-yaml") -> None:

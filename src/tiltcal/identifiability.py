@@ -3,8 +3,17 @@
 :func:`diagnose` returns warnings, each ``{code, message, parameters}``:
 
 ``no-distortion``
-    Neither ``k1`` nor ``k2`` differs from 0 by 3 of its sigmas: without radial distortion a tilted
-    sensor is a frontal camera with a rotated pose, so the tilt and the centre are not identifiable.
+    ``(k1, k2)`` is not significantly different from 0: its Mahalanobis distance from 0 (with their
+    2 x 2 covariance) is below ``NO_DISTORTION_Z`` (3.44, the 99.73 % point of a chi with 2 degrees of
+    freedom: "3 sigma" in two dimensions). Without radial distortion a tilted sensor is a frontal
+    camera with a rotated pose, so the tilt and the centre are not identifiable. When the tilt is
+    estimated the acceptance gate refuses the result (:mod:`tiltcal.acceptance`).
+``weak-distortion``
+    The distance is below ``WEAK_DISTORTION_Z`` (20): the centre and the tilt are identified only
+    through a distortion the data barely measure, where the model is far from linear, so their
+    linearised sigmas are too small: by about 1.2 at a distance of 14 (11 views at 5 px noise) and
+    1.7 at 7 (one view at 5 px), ``benchmarks/bench_sigma.py``; at 36 and more (one view at 1 px)
+    they hold within the benchmark's 5 %.
 ``little-depth``
     A 2.5-D view whose depth range (along its thinnest principal direction) is under 5 % of its
     width: its closed form (which needs depth) is ill-conditioned.
@@ -20,12 +29,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from .io import shorten
 from .parameters import RADIAL, TILT, parameter_names
 from .zhang import is_planar
 
-__all__ = ["diagnose", "NEAR_SINGULAR"]
+__all__ = ["diagnose", "NEAR_SINGULAR", "NO_DISTORTION_Z", "WEAK_DISTORTION_Z"]
 
 NEAR_SINGULAR = 1e-9
+NO_DISTORTION_Z = 3.44  # sqrt of the 99.73 % point of chi-square with 2 degrees of freedom (11.83)
+WEAK_DISTORTION_Z = 20.0
 
 
 def diagnose(cal, points_w) -> list[dict]:
@@ -41,17 +53,7 @@ def diagnose(cal, points_w) -> list[dict]:
     free = cal.refinement.free
     radial = list(RADIAL)
     if free[radial].all():
-        z1, z2 = np.abs(cal.intrinsics.vector()[radial]) / np.maximum(cal.intrinsic_sigma[radial], 1e-300)
-        if z1 < 3 and z2 < 3:
-            params = ["u0", "v0"] + (["rho", "sigma"] if free[list(TILT)].all() else [])
-            out.append(
-                {
-                    "code": "no-distortion",
-                    "message": f"no measurable radial distortion (k1 {z1:.1f} sigma, k2 {z2:.1f} sigma from 0): "
-                    f"{', '.join(params)} are not identifiable (a tilt is a homography of the frontal image)",
-                    "parameters": params,
-                }
-            )
+        out += _distortion_significance(cal, radial, free[list(TILT)].all())
     planar = []
     for v, rows in enumerate(view_rows(cal.view_of_point, len(ids))):
         p = pw[rows]
@@ -64,7 +66,7 @@ def diagnose(cal, points_w) -> list[dict]:
             out.append(
                 {
                     "code": "little-depth",
-                    "message": f"view {ids[v]}: its depth range is {pct:.1f} % of its width; "
+                    "message": f"view {shorten(ids[v])}: its depth range is {pct:.1f} % of its width; "
                     "the closed form needs depth (docs/model.md section 6)",
                     "parameters": [],
                 }
@@ -80,6 +82,32 @@ def diagnose(cal, points_w) -> list[dict]:
         )
     out += _null_space(cal.refinement, ids)
     return out
+
+
+def _distortion_significance(cal, radial, tilt_free: bool) -> list[dict]:
+    """``no-distortion`` or ``weak-distortion`` from the Mahalanobis distance of ``(k1, k2)`` from 0."""
+    k = cal.intrinsics.vector()[radial]
+    cov = cal.refinement.intrinsic_covariance[np.ix_(radial, radial)]
+    try:
+        z = float(np.sqrt(max(k @ np.linalg.solve(cov, k), 0.0)))
+    except np.linalg.LinAlgError:
+        z = 0.0
+    if not np.isfinite(z):
+        z = 0.0
+    params = ["u0", "v0"] + (["rho", "sigma"] if tilt_free else [])
+    if z < NO_DISTORTION_Z:
+        message = (
+            f"no measurable radial distortion (k1, k2 jointly {z:.1f} sigma from 0): {', '.join(params)} are not "
+            "identifiable (a tilt is a homography of the frontal image)"
+        )
+        return [{"code": "no-distortion", "message": message, "parameters": params}]
+    if z < WEAK_DISTORTION_Z:
+        message = (
+            f"weak radial distortion (k1, k2 jointly {z:.1f} sigma from 0): {', '.join(params)} rest on it, and "
+            "their sigmas may be too small (by 1.2x at 14 sigma, 1.7x at 7; more views or less noise help)"
+        )
+        return [{"code": "weak-distortion", "message": message, "parameters": []}]  # determined, if loosely
+    return []
 
 
 def _null_space(ref, ids) -> list[dict]:

@@ -19,9 +19,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .acceptance import MAX_TILT_DEG, check_pixels, check_result
 from .camera import Intrinsics, Pose
-from .cod import CodResult, search_cod
+from .cod import COD_METHODS, CodResult, search_cod
+from .errors import CalibrationError
 from .grac import ClosedForm, closed_form
+from .io import shorten
 from .parameters import COD, INTRINSIC_NAMES, MIN_VIEW_POINTS, TZ, intrinsic_mask
 from .refine import Refinement, refine
 from .robust import ransac_view, refit_inliers, robust_refine
@@ -38,15 +41,12 @@ __all__ = [
     "CalibrationError",
     "CalibrationOptions",
     "view_rows",
+    "distinct_rows",
 ]
 
 METHODS = ("grac", "rac")
 SELECTIONS = ("reprojection", "radial-fit")
 RADIAL_FIT_MARGIN = 4.0
-
-
-class CalibrationError(ValueError):
-    """The data cannot be calibrated (too few points, coplanar views, no solution...)."""
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,7 @@ class CalibrationOptions:
     selection: str = "reprojection"
     outlier_rejection: bool = True
     outlier_sigma: float = 5.0
+    max_tilt_deg: float = MAX_TILT_DEG
 
 
 @dataclass(frozen=True)
@@ -229,6 +230,7 @@ def calibrate(
     outlier_rejection: bool = True,
     outlier_sigma: float = 5.0,
     view_ids=None,
+    max_tilt_deg: float = MAX_TILT_DEG,
 ) -> Calibration:
     """Calibrate from 3-D target points and their pixels; no initial guess.
 
@@ -236,6 +238,11 @@ def calibrate(
     view gets the (g)RAC closed form and each planar view Zhang's homography method, and a
     Levenberg-Marquardt refinement estimates every intrinsic and every pose; then the
     identifiability diagnosis (:func:`tiltcal.identifiability.diagnose`) is stored as ``warnings``.
+    A result is returned only when it passes the acceptance gate (:mod:`tiltcal.acceptance`).
+
+    Exact duplicate rows (same view, world point and pixel) are counted once: the fit, its sigmas
+    and its residual statistics see each point once; the copies share their original's residual
+    and inlier flag, and a ``duplicate-rows`` warning names them.
 
     Parameters
     ----------
@@ -249,7 +256,7 @@ def calibrate(
     pixel_size_mm : (sx, sy)
         Known pixel pitches, mm per pixel. ``(1, 1)`` for an unknown pitch: lengths then come out in px.
     image_size : (width, height)
-        Pixels.
+        Pixels. Every pixel must lie in the image (``acceptance.PIXEL_MARGIN_PX`` of slack).
     method : ``"grac"`` (default; the tilt is estimated) or ``"rac"`` (frontal sensor, tilt fixed at 0).
     cod_method : ``"residual"`` (default) or ``"paper"``: the centre-of-distortion criterion
         (:mod:`tiltcal.cod`); ``rac`` always uses ``"residual"`` (Lenz-Tsai).
@@ -258,12 +265,15 @@ def calibrate(
     outlier_rejection : bool
         Default True: the closed form runs on the consensus of random samples and the refinement
         is robust, then rejects points beyond ``outlier_sigma`` robust sigmas (:mod:`tiltcal.robust`);
-        ``Calibration.outliers`` lists them. False: plain least squares on every point.
+        ``Calibration.outliers`` lists them. False: plain least squares on every point (the gate
+        then refuses data with outliers).
     outlier_sigma : float
-        The rejection threshold in robust sigmas (default 5).
+        The rejection threshold in robust sigmas (default 5), positive.
     view_ids : sequence of str, optional
         The labels of views ``0..V-1`` when ``view`` holds indices (as :func:`tiltcal.io.read_points_csv`
         returns them): ``calibrate(pts.points_w, pts.pixels, pts.view, ..., view_ids=pts.view_ids)``.
+    max_tilt_deg : float
+        The largest sensor tilt accepted (default 45 deg): a larger one raises ``CalibrationError``.
 
     Returns
     -------
@@ -274,26 +284,117 @@ def calibrate(
     Raises
     ------
     CalibrationError
-        With a one-line reason, for data the method cannot calibrate.
+        With a one-line reason naming the view label or the data row (numbered from 1 in input
+        order), for input the method cannot use and for a result that fails the gate.
     """
     from .identifiability import diagnose
+
+    pw, pix, view, view_ids = _checked_input(
+        points_w, pixels, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection, outlier_sigma
+    )
+    if not 0 < max_tilt_deg <= 90:
+        raise CalibrationError(f"max_tilt_deg {max_tilt_deg!r} must lie in (0, 90] degrees")
+    image_size = (int(image_size[0]), int(image_size[1]))
+    pixel_size_mm = (float(pixel_size_mm[0]), float(pixel_size_mm[1]))
+    check_pixels(pix, view, view_ids, image_size)
+    kept, to_kept, repeats = _unique_rows(view, pw, pix)
+    try:
+        cal = _calibrate_points(
+            pw[kept], pix[kept], view[kept], view_ids, pixel_size_mm, image_size, method, cod_method, selection,
+            outlier_rejection, outlier_sigma,
+        )
+    except np.linalg.LinAlgError as exc:
+        raise CalibrationError(f"the data are degenerate ({exc})") from None
+    diagnosis = diagnose(cal, pw[kept])
+    used = np.ones(len(kept), bool) if cal.inliers is None else cal.inliers
+    ref = cal.refinement
+    check_result(
+        ref.intrinsics, ref.poses, ref, pw[kept], view[kept], used, image_size, max_tilt_deg,
+        diagnosis=diagnosis,
+    )
+    if repeats:
+        ref = replace(ref, residuals_px=ref.residuals_px[to_kept])
+        inliers = None if cal.inliers is None else cal.inliers[to_kept]
+        cal = replace(cal, refinement=ref, inliers=inliers, view_of_point=view)
+    return replace(cal, warnings=tuple(repeats + diagnosis))
+
+
+def _checked_input(points_w, pixels, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection, k):
+    """The arrays of :func:`calibrate` (``view`` as indices) and the labels, or :class:`CalibrationError`."""
     from .io import label_indices
 
-    if method not in METHODS:
-        raise CalibrationError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
-    if selection not in SELECTIONS:
-        raise CalibrationError(f"unknown selection {selection!r}; choose from {', '.join(SELECTIONS)}")
-    pw = np.asarray(points_w, float)
-    pix = np.asarray(pixels, float)
+    for name, value, choices in (("method", method, METHODS), ("cod_method", cod_method, COD_METHODS),
+                                 ("selection", selection, SELECTIONS)):
+        if value not in choices:
+            raise CalibrationError(f"unknown {name} {value!r}; choose from {', '.join(choices)}")
+    try:
+        pw = np.asarray(points_w, float)
+        pix = np.asarray(pixels, float)
+        sizes = np.asarray(pixel_size_mm, float), np.asarray(image_size, float)
+        k = float(k)
+    except (TypeError, ValueError) as exc:
+        raise CalibrationError(f"the inputs are not numbers: {exc}") from None
+    if pw.ndim != 2 or pw.shape[1] != 3 or pix.shape != (len(pw), 2) or np.shape(view) != (len(pw),):
+        raise CalibrationError(
+            f"points_w must be (N, 3), pixels (N, 2) and view (N,): got {pw.shape}, {pix.shape}, {np.shape(view)}"
+        )
+    bad = np.flatnonzero(~np.all(np.isfinite(np.column_stack([pw, pix])), axis=1))
+    if len(bad):
+        raise CalibrationError(f"data row {bad[0] + 1}: a coordinate is not a finite number ({len(bad)} such rows)")
+    if sizes[0].shape != (2,) or not np.all(np.isfinite(sizes[0]) & (sizes[0] > 0)):
+        raise CalibrationError(f"pixel_size_mm must be two positive numbers, got {pixel_size_mm!r}")
+    if sizes[1].shape != (2,) or not np.all((sizes[1] >= 1) & (sizes[1] < 2**31) & (sizes[1] == np.round(sizes[1]))):
+        raise CalibrationError(f"image_size must be two positive integers, got {image_size!r}")
+    if not (np.isfinite(k) and k > 0):
+        raise CalibrationError(f"outlier_sigma must be a positive number, got {k!r}")
     try:
         view, labels = label_indices(view)
-    except ValueError as exc:
+    except (TypeError, ValueError) as exc:
         raise CalibrationError(str(exc)) from None
     if view_ids is None:
         view_ids = labels
-    elif len(view_ids) != len(labels) or labels != tuple(str(i) for i in range(len(labels))):
-        raise CalibrationError(f"view_ids names {len(view_ids)} views, but view holds {len(labels)} (or not 0..V-1)")
+    elif isinstance(view_ids, str) or len(view_ids) != len(labels) or labels != tuple(map(str, range(len(labels)))):
+        raise CalibrationError(
+            f"view_ids must name each of the {len(labels)} views 0..V-1 that view holds, got {view_ids!r:.60}"
+        )
     view_ids = tuple(str(v) for v in view_ids)
+    if len(set(view_ids)) != len(view_ids):
+        raise CalibrationError("view_ids holds the same label twice")
+    return pw, pix, view, view_ids
+
+
+def distinct_rows(view, points_w, pixels) -> tuple[np.ndarray, np.ndarray]:
+    """The rows a calibration fits: each distinct ``(view, X, Y, Z, u, v)`` once, in input order.
+
+    Returns ``(kept, to_kept)``: the indices of the first occurrences (sorted) and, for every input
+    row, the index into ``kept`` of the row it repeats (itself for a first occurrence).
+    """
+    key = np.column_stack([view, points_w, pixels])
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return first[order], rank[inverse.ravel()]
+
+
+def _unique_rows(view, pw, pix) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+    """:func:`distinct_rows` and the ``duplicate-rows`` warning (``[]`` when every row is distinct)."""
+    kept, to_kept = distinct_rows(view, pw, pix)
+    n_copies = len(to_kept) - len(kept)
+    if not n_copies:
+        return kept, to_kept, []
+    copy = int(np.flatnonzero(kept[to_kept] != np.arange(len(to_kept)))[0])
+    message = (
+        f"{n_copies} rows repeat another row exactly (e.g. data row {copy + 1} = data row {kept[to_kept[copy]] + 1}); "
+        "each point is counted once"
+    )
+    return kept, to_kept, [{"code": "duplicate-rows", "message": message, "parameters": []}]
+
+
+def _calibrate_points(
+    pw, pix, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection, outlier_rejection, outlier_sigma
+) -> Calibration:
+    """:func:`calibrate` on checked, distinct rows, before the gate (no warnings yet)."""
     tilted = method == "grac"
     centre_method = cod_method if tilted else "residual"
     rows = view_rows(view, len(view_ids))
@@ -309,16 +410,14 @@ def calibrate(
     )
     free = intrinsic_mask(*(n for n in INTRINSIC_NAMES if tilted or n not in ("rho", "sigma")))
     if outlier_rejection:
-        ref, inliers = robust_refine(pw, pix, view, analytic, poses, free, outlier_sigma, init_inliers=keep)
+        ref, inliers = robust_refine(
+            pw, pix, view, analytic, poses, free, outlier_sigma, init_inliers=keep, view_ids=view_ids
+        )
     else:
         ref, inliers = refine(pw, pix, view, analytic, poses, free_intrinsics=free), None
-    if not (np.isfinite(ref.rms_px) and np.all(np.isfinite(ref.intrinsics.vector()))):
-        raise CalibrationError("the refinement diverged (degenerate data)")
-    if ref.intrinsics.focal_length_mm <= 0:
-        raise CalibrationError("the refinement found a non-positive focal length (degenerate data)")
-    cal = Calibration(
+    return Calibration(
         method,
-        (int(image_size[0]), int(image_size[1])),
+        image_size,
         ref.intrinsics,
         ref.poses,
         analytic,
@@ -332,18 +431,18 @@ def calibrate(
         view_ids,
         centre_method,
     )
-    return replace(cal, warnings=tuple(diagnose(cal, pw)))
 
 
 def _check_view(label: str, pw: np.ndarray, pix: np.ndarray) -> None:
     """A view the closed forms and the refinement can use, or :class:`CalibrationError` naming it."""
+    name = shorten(label)
     if len(pw) < MIN_VIEW_POINTS:
-        raise CalibrationError(f"view {label}: {len(pw)} points; the closed form needs at least {MIN_VIEW_POINTS}")
+        raise CalibrationError(f"view {name}: {len(pw)} points; the closed form needs at least {MIN_VIEW_POINTS}")
     if np.ptp(pix, axis=0).min() == 0 or np.ptp(pw, axis=0).max() == 0:
-        raise CalibrationError(f"view {label}: all points are identical along an axis; nothing to calibrate")
+        raise CalibrationError(f"view {name}: all points are identical along an axis; nothing to calibrate")
     spread = np.linalg.svd(pw - pw.mean(axis=0), compute_uv=False)
     if spread[1] <= 1e-9 * spread[0]:
-        raise CalibrationError(f"view {label}: the points are collinear; a view needs a plane or a volume of points")
+        raise CalibrationError(f"view {name}: the points are collinear; a view needs a plane or a volume of points")
 
 
 def _initial_inliers(pw, pix, view, rows, pixel_size_mm, image_size, cod_method="residual"):
@@ -414,7 +513,7 @@ def _initialise(pw, pix, view, view_ids, pixel_size_mm, image_size, tilted, cod_
             try:
                 chosen.append(select_hypothesis(pw[idx], pix[idx], cod.cod_px, pixel_size_mm, tilted, selection))
             except ValueError as exc:
-                raise CalibrationError(f"view {view_ids[v]}: {exc}") from None
+                raise CalibrationError(f"view {shorten(view_ids[v])}: {exc}") from None
         # the views' closed forms combined: median of each intrinsic, then the shared small solve
         vec = np.median(np.stack([h.intrinsics.vector() for h in chosen]), axis=0)
         vec[list(COD)] = cod.cod_px

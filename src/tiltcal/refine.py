@@ -220,6 +220,9 @@ def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=
             except np.linalg.LinAlgError:
                 mu *= 10.0
                 continue
+            if not np.all(np.isfinite(step)):  # degenerate data: damp harder, never evaluate a non-finite x
+                mu *= 10.0
+                continue
             x_new = x.copy()
             x_new[idx] += step
             # the first trial usually succeeds: evaluate its Jacobian with it (one projection saved)

@@ -134,18 +134,36 @@ def capture(
 
 
 def write_image(path, image: np.ndarray) -> None:
-    """Write an image atomically; the format follows ``path``'s extension (``cv2.imwrite``)."""
+    """Write an image atomically; the format follows ``path``'s extension (``cv2.imwrite``).
+
+    Nothing reaches stderr but tiltcal's own messages (OpenCV's log and libpng's warnings are muted).
+
+    Raises
+    ------
+    OSError
+        Naming ``path``: it has no extension, OpenCV writes no images of that extension, or the
+        writer failed (a depth or channel count the format does not hold, a full disk...).
+    """
     import errno
     from pathlib import Path
 
-    import cv2
-
     from .atomic import write_with
+    from .detect import muted_stderr, quiet_cv2
+
+    cv2 = quiet_cv2()
+    suffix = Path(path).suffix
+    if not suffix:
+        raise OSError(errno.EINVAL, "an image file name needs an extension (.png, .jpg, ...)", str(path))
+    if not cv2.haveImageWriter(f"image{suffix}"):
+        raise OSError(errno.EINVAL, f"OpenCV writes no {suffix} images", str(path))
 
     def write(tmp: str) -> None:
-        if not cv2.imwrite(tmp, image):
+        try:
+            with muted_stderr():
+                ok = cv2.imwrite(tmp, image)
+        except cv2.error:
+            ok = False
+        if not ok:
             raise OSError(errno.EIO, "cannot write the image")
 
-    if not Path(path).suffix:
-        raise OSError(errno.EINVAL, "an image file name needs an extension (.png, .jpg, ...)", str(path))
     write_with(path, write)

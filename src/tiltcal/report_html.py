@@ -12,7 +12,10 @@ each view's RMS (the file's, outliers excluded). Rejected points are drawn apart
 "outlier (rejected)"; a figure that does not show every point says how many lie beyond its axes.
 
 Each figure has its own function (typed inputs and the output path); :func:`write_report` checks
-the pair, then calls them and writes the page (:func:`html_page`).
+the pair, then calls them and writes the page (:func:`html_page`). The files (``REPORT_FILES``) are
+written into a staging folder and replace those of the output folder together, ``index.html``
+last (:func:`tiltcal.atomic.output_files`): a failure or a kill leaves the previous report (or no
+folder) as it was, never a page showing figures that are missing or of another calibration.
 """
 
 from __future__ import annotations
@@ -27,16 +30,18 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_text
+from .atomic import output_files, write_text
 from .calibration_file import CalibrationFile
 from .camera import Intrinsics, Pose, pixels_to_normalized, project
 from .figures import pyplot, save_figure, view_styles
-from .io import InputError, PointSet, make_output_dir
+from .io import InputError, PointSet, shorten
+from .pipeline import distinct_rows
 from .report import intrinsic_rows
 from .undistort import distort_points
 
 __all__ = [
     "FIGURES",
+    "REPORT_FILES",
     "OUTLIER_LABEL",
     "RMS_RTOL",
     "CheckedResiduals",
@@ -62,6 +67,7 @@ FIGURES = (
     ("poses.png", "The target and the cameras (frustums along each optic axis; world frame, mm)"),
     ("projection_uncertainty.png", "Projection uncertainty: how far each pixel's ray may move (1 sigma, px)"),
 )
+REPORT_FILES = (*(name for name, _ in FIGURES), "index.html")  # every file of a report, in the order they appear
 
 OUTLIER_LABEL = "outlier (rejected)"
 # the one style of a rejected point in every figure: visible on white and on the dark colour maps
@@ -113,7 +119,7 @@ def residuals(cf: CalibrationFile, pts: PointSet) -> np.ndarray:
     counts = np.bincount(pts.view, minlength=len(cf.views))
     for rec, n in zip(cf.views, counts):
         if rec.n_points != n:
-            raise InputError(f"view {rec.id!r} has {n} points in the CSV, {rec.n_points} in the calibration")
+            raise InputError(f"view {shorten(rec.id)!r} has {n} points in the CSV, {rec.n_points} in the calibration")
     res = np.empty_like(pts.pixels)
     for v, pose in enumerate(cf.poses):
         m = pts.view == v
@@ -146,21 +152,24 @@ def check_pair(cf: CalibrationFile, pts: PointSet) -> CheckedResiduals:
     inlier = np.ones(len(res), bool)
     for o in cf.outliers:
         if not 0 <= o.row < len(res) or pts.view_ids[pts.view[o.row]] != o.view:
-            raise InputError(f"outlier row {o.row} of view {o.view!r} is not a row of that view in the points CSV")
+            raise InputError(
+                f"outlier row {o.row} of view {shorten(o.view)!r} is not a row of that view in the points CSV"
+            )
         inlier[o.row] = False
+    distinct = np.zeros(len(res), bool)
+    distinct[distinct_rows(pts.view, pts.points_w, pts.pixels)[0]] = True  # calibrate counts a repeated row once
+    inlier &= distinct
     rms = _rms(res[inlier])
     if not _agrees(rms, cf.rms_px):
         raise InputError(
-            f"the RMS over the points used is {rms:.6g} px with this CSV, the calibration says {cf.rms_px:.6g} px:"
-            " the points CSV is not the one calibrated"
+            f"the RMS over the points used is {rms:.6g} px with this CSV, the calibration says {cf.rms_px:.6g} px"
         )
     view_rms = np.array([v.rms_px for v in cf.views], float)
     for v, rec in enumerate(cf.views):
         r = _rms(res[inlier & (pts.view == v)])
         if not _agrees(r, rec.rms_px):
             raise InputError(
-                f"view {rec.id!r}: RMS {r:.6g} px with this CSV, the calibration says {rec.rms_px:.6g} px:"
-                " the points CSV is not the one calibrated"
+                f"view {shorten(rec.id)!r}: RMS {r:.6g} px with this CSV, the calibration says {rec.rms_px:.6g} px"
             )
     return CheckedResiduals(res, inlier, float(cf.rms_px), view_rms)
 
@@ -642,6 +651,9 @@ image {cf.image_size[0]} x {cf.image_size[1]} px, pixel pitch {pitch}.</p>
 def write_report(cf: CalibrationFile, pts: PointSet, out_dir: str | os.PathLike) -> Path:
     """Check the pair (:func:`check_pair`), then write the six figures and ``index.html`` into ``out_dir``.
 
+    The files of ``REPORT_FILES`` appear together once all are written, ``index.html`` last; on any
+    failure (a kill included) ``out_dir`` is as it was, and removed again if it was created here.
+
     Parameters
     ----------
     cf : the calibration file.
@@ -656,20 +668,21 @@ def write_report(cf: CalibrationFile, pts: PointSet, out_dir: str | os.PathLike)
     Raises
     ------
     InputError
-        If ``pts`` is not the CSV of ``cf`` (nothing is created), or the folder cannot be made.
+        If ``pts`` is not the CSV of ``cf`` (nothing is created).
+    OSError
+        Naming the folder or file that cannot be written (:mod:`tiltcal.atomic`).
     """
     checked = check_pair(cf, pts)
-    out = make_output_dir(out_dir)
-    scatter, vectors, bars, distortion, poses, uncertainty = (out / f for f, _ in FIGURES)
-    n_outliers = np.bincount(pts.view[~checked.inlier], minlength=len(cf.views))
-    plot_residual_scatter(checked.px, pts.view, cf.view_ids, checked.inlier, checked.rms_px, scatter)
-    plot_residual_vectors(
-        pts.pixels, checked.px, checked.inlier, checked.rms_px, cf.intrinsics.cod_px, cf.image_size, vectors
-    )
-    plot_view_rms(cf.view_ids, checked.view_rms_px, n_outliers, checked.rms_px, int(checked.inlier.sum()), bars)
-    plot_distortion(cf.intrinsics, cf.image_size, distortion)
-    plot_poses(cf.poses, cf.view_ids, pts.points_w, cf.intrinsics, cf.image_size, poses)
-    plot_projection_uncertainty(cf.projection_uncertainty, pts.pixels, checked.inlier, cf.image_size, uncertainty)
-    index = out / "index.html"
-    write_text(index, html_page(cf))
-    return index
+    with output_files(out_dir, REPORT_FILES) as stage:
+        scatter, vectors, bars, distortion, poses, uncertainty, index = (stage / f for f in REPORT_FILES)
+        n_outliers = np.bincount(pts.view[~checked.inlier], minlength=len(cf.views))
+        plot_residual_scatter(checked.px, pts.view, cf.view_ids, checked.inlier, checked.rms_px, scatter)
+        plot_residual_vectors(
+            pts.pixels, checked.px, checked.inlier, checked.rms_px, cf.intrinsics.cod_px, cf.image_size, vectors
+        )
+        plot_view_rms(cf.view_ids, checked.view_rms_px, n_outliers, checked.rms_px, int(checked.inlier.sum()), bars)
+        plot_distortion(cf.intrinsics, cf.image_size, distortion)
+        plot_poses(cf.poses, cf.view_ids, pts.points_w, cf.intrinsics, cf.image_size, poses)
+        plot_projection_uncertainty(cf.projection_uncertainty, pts.pixels, checked.inlier, cf.image_size, uncertainty)
+        write_text(index, html_page(cf))
+    return Path(out_dir) / "index.html"

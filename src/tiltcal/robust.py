@@ -9,28 +9,30 @@ the reprojection error that radial distortion cannot produce, so it needs neithe
 distortion, and it is in pixels. The sample with the lowest truncated score (MSAC) decides the
 inliers the closed form is then solved on.
 
-**Refinement.** Iteratively reweighted least squares with Cauchy weights
-``w = 1 / (1 + (|r| / c)^2)``, ``c = 2.385 s``, ``s`` a robust (median) estimate of the residual
-scale; then every point whose residual exceeds ``k_sigma`` (default 5) times that scale (2-D
-norm, per-axis sigma) is rejected and a plain least-squares pass on the rest gives the result and
-its covariance. Five, not three or four: real residuals have heavier tails than a Gaussian (model
-error), and at 4 sigma 1.4 % of Zhang's points and 4.6 % of OpenCV's sample corners would go.
+**Refinement** (:func:`robust_refine`). Least squares on the consensus first, so that no point the
+closed form rejected is fitted before a fit says it agrees; Cauchy-reweighted rounds
+(``w = 1 / (1 + (|r| / c)^2)``, ``c = 2.385 s``, ``s`` a robust (median) estimate of the residual
+scale) only when that fit shows outliers the consensus missed; then every point whose residual
+exceeds ``k_sigma`` (default 5) times that scale (2-D norm, per-axis sigma) is rejected and a plain
+least-squares pass on the rest gives the result and its covariance. Five, not three or four: real
+residuals have heavier tails than a Gaussian (model error), and at 4 sigma 1.4 % of Zhang's points
+and 4.6 % of OpenCV's sample corners would go.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np
 
+from .errors import CalibrationError
 from .grac import design_features, normalise_world, shift_matrices
+from .io import shorten
+from .parameters import MIN_VIEW_POINTS
 from .refine import Refinement, refine, reprojection_residuals
 
 __all__ = ["radial_line_distances", "ransac_view", "refit_inliers", "robust_scale", "robust_refine"]
 
-# a 2-D Gaussian residual exceeds 6 sigma with probability exp(-18) = 1.5e-8: beyond that, an outlier
-CLEAN_SIGMA = 6.0
 # E[|r|] for a 2-D isotropic Gaussian residual is sigma sqrt(pi/2); the median of |r| is sigma sqrt(2 ln 2)
 _MEDIAN_2D = np.sqrt(2.0 * np.log(2.0))
 
@@ -118,49 +120,75 @@ def robust_refine(
     poses,
     free_intrinsics,
     k_sigma: float = 5.0,
-    max_rounds: int = 3,
+    max_rounds: int = 5,
     init_inliers: np.ndarray | None = None,
+    view_ids=None,
 ) -> tuple[Refinement, np.ndarray]:
-    """Cauchy-reweighted refinement, then ``k_sigma`` rejection and a final least-squares pass.
+    """Least squares on the consensus, robust reweighting if it hid outliers, then ``k_sigma`` rejection.
 
-    Clean data take a short cut: when the closed form's consensus (``init_inliers``) rejected no
-    more points than Gaussian noise puts beyond ``k_sigma``, a least-squares pass on every point is
-    tried first; if no residual exceeds ``CLEAN_SIGMA`` (6) sigmas and no more lie beyond
-    ``k_sigma`` than a Gaussian's tail explains (three times ``N exp(-k^2/2)``, plus 3), it is the
-    result and nothing is rejected. Otherwise the reweighting runs until the set of points beyond
-    ``k_sigma`` robust sigmas stops changing. Returns the final refinement (fitted on the inliers;
-    its residuals are for every point, in the input order) and the inlier mask. A view left with
-    fewer than 4 inliers keeps all its points.
+    1. A least-squares pass on the closed form's consensus (``init_inliers``; every point when None),
+       from the closed form (``intrinsics``, ``poses``). A point the consensus rejected is never fitted
+       before a fit on the consensus says it agrees.
+    2. If some consensus points lie beyond ``k_sigma`` robust sigmas of that fit, they pulled it:
+       Cauchy-reweighted rounds on the consensus (``w = 1 / (1 + (|r| / c)^2)``, ``c = 2.385 s``),
+       again from the closed form.
+    3. Then, until the set stops changing (``max_rounds``): the inliers are every point within ``k_sigma``
+       robust sigmas (of the points the last fit used) and a least-squares pass fits them, from the
+       last fit.
+
+    A pass that does not converge or gives non-finite values is never continued from: the next pass
+    starts again from the closed form. Returns the final refinement (fitted on the inliers; its
+    residuals are for every point, in the input order) and the inlier mask. Raises
+    :class:`~tiltcal.errors.CalibrationError` when a view keeps fewer than ``MIN_VIEW_POINTS`` inliers.
     """
     pw, pix, view = np.asarray(points_w, float), np.asarray(pixels, float), np.asarray(view)
-    n = len(pw)
-    intr, pz = intrinsics, poses
-    tail_1d = 3.0 * n * math.erfc(k_sigma / math.sqrt(2.0)) + 3  # what Gaussian noise puts beyond k sigma
-    if init_inliers is None or np.sum(~np.asarray(init_inliers)) <= tail_1d:
-        ref = refine(pw, pix, view, intr, pz, free_intrinsics=free_intrinsics)
-        rn = np.hypot(ref.residuals_px[:, 0], ref.residuals_px[:, 1])
-        s = robust_scale(ref.residuals_px)
-        n_beyond = int(np.sum(rn > k_sigma * s))
-        if rn.max() <= CLEAN_SIGMA * s and n_beyond <= 3.0 * n * np.exp(-0.5 * k_sigma**2) + 3:
-            return ref, np.ones(n, bool)  # no outlier: what lies beyond k sigma is the Gaussian tail
-        intr, pz = ref.intrinsics, ref.poses
-    r = reprojection_residuals(pw, pix, view, intr, pz)
-    previous = None
+    n_views = int(view.max()) + 1
+    view_ids = tuple(str(v) for v in range(n_views)) if view_ids is None else tuple(view_ids)
+    closed = (intrinsics, poses)
+    inl = np.ones(len(pw), bool) if init_inliers is None else np.array(init_inliers, bool)
+
+    def fit(mask, start, **kw) -> Refinement:
+        ref = refine(pw[mask], pix[mask], view[mask], *start, free_intrinsics=free_intrinsics, **kw)
+        if start is not closed and not _usable(ref):
+            ref = refine(pw[mask], pix[mask], view[mask], *closed, free_intrinsics=free_intrinsics, **kw)
+        return ref
+
+    ref = fit(inl, closed)
+    r = reprojection_residuals(pw, pix, view, ref.intrinsics, ref.poses)
+    if not _usable(ref) or np.any(_norm(r[inl]) > k_sigma * robust_scale(r[inl])):
+        start, w = closed, np.ones(int(inl.sum()))
+        for _ in range(3):  # intermediate rounds need only 0.1 sigma (ftol): the passes below polish
+            ref = fit(inl, start, max_iterations=15, weights=w, ftol=1e-2)
+            start = (ref.intrinsics, ref.poses) if _usable(ref) else closed
+            rn = _norm(ref.residuals_px)
+            w = 1.0 / (1.0 + (rn / (2.385 * max(robust_scale(ref.residuals_px), 1e-12))) ** 2)
+        ref = fit(inl, start)
+        r = reprojection_residuals(pw, pix, view, ref.intrinsics, ref.poses)
     for _ in range(max_rounds):
-        s = max(robust_scale(r), 1e-12)
-        w = 1.0 / (1.0 + (np.hypot(r[:, 0], r[:, 1]) / (2.385 * s)) ** 2)
-        # intermediate rounds need only 0.1 sigma: the final pass polishes
-        ref = refine(pw, pix, view, intr, pz, free_intrinsics=free_intrinsics, max_iterations=15, weights=w, ftol=1e-2)
-        intr, pz, r = ref.intrinsics, ref.poses, ref.residuals_px
-        beyond = np.flatnonzero(np.hypot(r[:, 0], r[:, 1]) > k_sigma * robust_scale(r))
-        if previous is not None and np.array_equal(beyond, previous):
-            break  # the points beyond k sigma no longer change
-        previous = beyond
-    rn = np.hypot(r[:, 0], r[:, 1])
-    inliers = rn <= k_sigma * max(robust_scale(r), 1e-12)
-    for v in range(int(view.max()) + 1):
-        if np.sum(inliers & (view == v)) < 4:
-            inliers[view == v] = True
-    final = refine(pw[inliers], pix[inliers], view[inliers], intr, pz, free_intrinsics=free_intrinsics)
-    every = reprojection_residuals(pw, pix, view, final.intrinsics, final.poses)
-    return replace(final, residuals_px=every), inliers
+        new = _norm(r) <= k_sigma * max(robust_scale(r[inl]), 1e-12)
+        if np.array_equal(new, inl):
+            break
+        _check_counts(new, view, n_views, view_ids)
+        inl = new
+        ref = fit(inl, (ref.intrinsics, ref.poses) if _usable(ref) else closed)
+        r = reprojection_residuals(pw, pix, view, ref.intrinsics, ref.poses)
+    return replace(ref, residuals_px=r), inl
+
+
+def _norm(r: np.ndarray) -> np.ndarray:
+    return np.hypot(r[:, 0], r[:, 1])
+
+
+def _usable(ref: Refinement) -> bool:
+    """A pass to continue from: converged, finite."""
+    return bool(ref.converged and np.isfinite(ref.rms_px) and np.all(np.isfinite(ref.intrinsics.vector())))
+
+
+def _check_counts(inliers: np.ndarray, view: np.ndarray, n_views: int, view_ids) -> None:
+    counts = np.bincount(view[inliers], minlength=n_views)
+    for v in np.flatnonzero(counts < MIN_VIEW_POINTS):
+        total = int(np.sum(view == v))
+        raise CalibrationError(
+            f"view {shorten(view_ids[v])}: only {counts[v]} of its {total} points fit the calibration "
+            f"(at least {MIN_VIEW_POINTS} needed): most of the view is outliers"
+        )

@@ -82,13 +82,19 @@ def _board_centred_on_axis(pose: Pose, corners: int, pitch_mm: float, depth_mm: 
 
 
 def simulate_view(intr, pose, points_w, image_size, noise_px, rng):
-    """Project, add Gaussian pixel noise, keep the points inside the image."""
+    """Project, add Gaussian pixel noise, keep the points a detector would report.
+
+    A point is kept when its true pixel lies at least ``4 noise_px`` inside the image, so that the
+    noise is not truncated by the border (a detector needs a margin around a corner too), and its
+    noisy pixel lies in the image (``calibrate`` refuses a pixel outside as an input error).
+    """
     pix = project(intr, pose, points_w)
     w, h = image_size
-    inside = (pix[:, 0] >= 0) & (pix[:, 0] <= w - 1) & (pix[:, 1] >= 0) & (pix[:, 1] <= h - 1)
-    inside &= pose.to_lens(points_w)[:, 2] > 0
-    pix = pix[inside] + rng.normal(0.0, noise_px, size=(int(inside.sum()), 2)) if noise_px else pix[inside]
-    return points_w[inside], pix
+    inside = lambda p, m: (p[:, 0] >= m) & (p[:, 0] <= w - 1 - m) & (p[:, 1] >= m) & (p[:, 1] <= h - 1 - m)  # noqa: E731
+    keep = inside(pix, 4.0 * noise_px) & (pose.to_lens(points_w)[:, 2] > 0)
+    pix = pix[keep] + rng.normal(0.0, noise_px, size=(int(keep.sum()), 2)) if noise_px else pix[keep]
+    seen = inside(pix, 0.0)
+    return points_w[keep][seen], pix[seen]
 
 
 def paper_dataset(noise_px: float = 0.1, seed: int = 0, intrinsics: Intrinsics | None = None) -> Dataset:

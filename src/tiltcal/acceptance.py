@@ -1,0 +1,190 @@
+"""The acceptance gate: a calibration is returned only when it is what the data allow.
+
+:func:`calibrate <tiltcal.pipeline.calibrate>` calls :func:`check_pixels` on its input and
+:func:`check_result` on its final refinement; either raises :class:`~tiltcal.errors.CalibrationError`
+with a one-line reason (the CLI exits 2 and writes nothing, ``batch`` marks the camera ``error``).
+The limits, and why:
+
+- every pixel lies in the stated image, within ``PIXEL_MARGIN_PX`` of its border (pixel centres
+  run from 0 to ``W - 1``; a point outside is a wrong image size or a wrong row);
+- the last least-squares pass converged, and it determines every intrinsic it estimated (a finite
+  sigma, and no warning of :func:`~tiltcal.identifiability.diagnose` that the data leave one free:
+  ``near-singular`` naming an intrinsic, or ``no-distortion`` when the tilt is estimated, where the
+  linearised sigmas are not to be trusted);
+- the residuals of the points kept agree with the robust noise estimate of those points: their RMS
+  (per axis) is at most ``MAX_RMS_OVER_ROBUST`` times the median-based sigma (Gaussian noise gives 1;
+  a fit pulled by unrejected outliers, or a model that does not describe the data, gives more);
+- the RMS is below ``MAX_RMS_FRACTION`` of the image diagonal (a fit 2 % of the image off is not a
+  calibration, whatever the noise), and at least ``MIN_INLIER_FRACTION`` of the points were kept;
+- the parameters are physically possible: a focal length between ``FOCAL_RANGE`` times the sensor
+  diagonal (a 157 deg to 0.6 deg field of view), the centre of distortion inside the image grown by
+  ``COD_MARGIN`` of its size on every side, a sensor tilt below ``max_tilt_deg`` (default 45 deg;
+  the tilt angle is ``arccos(cos rho cos sigma)``, the angle between the sensor normal and the optic
+  axis), every point in front of the camera and a radial distortion that does not fold back within
+  the field of view of the data (``d r_d / d r = 1 + 3 k1 r^2 + 5 k2 r^4 > 0``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import Intrinsics
+from .errors import CalibrationError
+from .io import shorten
+from .parameters import INTRINSIC_NAMES
+
+__all__ = [
+    "check_pixels",
+    "check_result",
+    "tilt_angle_deg",
+    "MAX_TILT_DEG",
+    "PIXEL_MARGIN_PX",
+    "MAX_RMS_OVER_ROBUST",
+    "MAX_RMS_FRACTION",
+    "MIN_INLIER_FRACTION",
+    "FOCAL_RANGE",
+    "COD_MARGIN",
+]
+
+MAX_TILT_DEG = 45.0
+PIXEL_MARGIN_PX = 2.0
+MAX_RMS_OVER_ROBUST = 1.5
+MAX_RMS_FRACTION = 0.02
+MIN_INLIER_FRACTION = 0.5
+FOCAL_RANGE = (0.1, 100.0)
+COD_MARGIN = 0.5
+# the median of the 2-D norm of an isotropic Gaussian residual is sigma sqrt(2 ln 2)
+_MEDIAN_2D = np.sqrt(2.0 * np.log(2.0))
+
+
+def tilt_angle_deg(rho: float, sigma: float) -> float:
+    """Angle between the sensor normal and the optic axis, degrees: ``arccos(cos rho cos sigma)``."""
+    return float(np.degrees(np.arccos(np.clip(np.cos(rho) * np.cos(sigma), -1.0, 1.0))))
+
+
+def check_pixels(pixels: np.ndarray, view: np.ndarray, view_ids, image_size) -> None:
+    """Raise :class:`CalibrationError` naming the first data row whose pixel lies outside the image.
+
+    Rows are numbered from 1 in input order (as :func:`tiltcal.io.read_points_csv` numbers data rows).
+    """
+    pix = np.asarray(pixels, float)
+    w, h = image_size
+    lo, hi = -PIXEL_MARGIN_PX, np.array([w - 1.0, h - 1.0]) + PIXEL_MARGIN_PX
+    outside = np.flatnonzero(np.any((pix < lo) | (pix > hi), axis=1))
+    if len(outside):
+        i = int(outside[0])
+        raise CalibrationError(
+            f"data row {i + 1} (view {shorten(view_ids[view[i]])}): pixel ({pix[i, 0]:.6g}, {pix[i, 1]:.6g}) lies "
+            f"outside the {w}x{h} image ({len(outside)} such rows); check the image size and the row"
+        )
+
+
+def _robust_sigma(residuals_px: np.ndarray) -> float:
+    return float(np.median(np.hypot(residuals_px[:, 0], residuals_px[:, 1]))) / _MEDIAN_2D
+
+
+def check_result(
+    intrinsics: Intrinsics,
+    poses,
+    refinement,
+    points_w: np.ndarray,
+    view: np.ndarray,
+    inliers: np.ndarray,
+    image_size,
+    max_tilt_deg: float = MAX_TILT_DEG,
+    diagnosis=(),
+) -> None:
+    """Raise :class:`CalibrationError` unless the final refinement is an acceptable calibration.
+
+    Parameters
+    ----------
+    intrinsics, poses : the refined parameters (one pose per view).
+    refinement : the final :class:`~tiltcal.refine.Refinement`; ``residuals_px`` (N, 2) for every point.
+    points_w : (N, 3) world points, mm; ``view`` (N,) their view indices.
+    inliers : (N,) bool, the points the final pass used (the only ones the checks look at).
+    image_size : ``(width, height)``, px.
+    max_tilt_deg : the largest sensor tilt accepted, degrees.
+    diagnosis : the warnings of :func:`tiltcal.identifiability.diagnose`: one that finds an estimated
+        intrinsic undetermined (``no-distortion`` with the tilt free, ``near-singular``) refuses the
+        result, and the first warning explains a fit that did not converge.
+    """
+    because = [w["message"] for w in diagnosis]
+    w, h = image_size
+    diagonal_px = float(np.hypot(w, h))
+    r = np.asarray(refinement.residuals_px)[inliers]
+    rms = float(np.sqrt(np.mean(r**2)))  # per axis
+    if not (refinement.converged and np.isfinite(rms) and np.all(np.isfinite(intrinsics.vector()))):
+        why = because[0] if because else "the data do not determine a calibration (too little depth, or views?)"
+        raise CalibrationError(f"the refinement did not converge ({refinement.iterations} iterations): {why}")
+    sigma = np.sqrt(np.diag(refinement.intrinsic_covariance))
+    free = np.asarray(refinement.free)[: len(sigma)]
+    if not np.all(np.isfinite(sigma[free])):
+        names = ", ".join(n for n, s, f in zip(INTRINSIC_NAMES, sigma, free) if f and not np.isfinite(s))
+        free_combination = [w["message"] for w in diagnosis if w["code"] == "near-singular"] + because
+        why = f": {free_combination[0]}" if free_combination else ""
+        raise CalibrationError(f"the data do not determine {names}{why}")
+    names = [n for n, f in zip(INTRINSIC_NAMES, free) if f]
+    hints = {
+        "near-singular": "add views in other orientations, or a 2.5-D view",
+        "no-distortion": "cover more of the image with the target, or use method rac (frontal sensor)",
+    }
+    for w in diagnosis:
+        unknown = [p for p in w["parameters"] if p in names]
+        if w["code"] == "near-singular" and unknown or w["code"] == "no-distortion" and {"rho", "sigma"} & set(unknown):
+            raise CalibrationError(f"{w['message']}; refused: {hints[w['code']]}")
+    kept = float(np.mean(inliers))
+    if kept < MIN_INLIER_FRACTION:
+        raise CalibrationError(
+            f"only {100 * kept:.0f} % of the points agree with the fit (at least {100 * MIN_INLIER_FRACTION:.0f} % "
+            "needed): the data hold more outliers than signal, or the model does not describe them"
+        )
+    if rms > MAX_RMS_FRACTION * diagonal_px:
+        raise CalibrationError(
+            f"reprojection RMS {rms:.3g} px per axis, {100 * rms / diagonal_px:.1f} % of the image diagonal: "
+            "the model does not describe these data (wrong image size, pixel size or view labels?)"
+        )
+    robust = _robust_sigma(r)
+    if rms > MAX_RMS_OVER_ROBUST * max(robust, 1e-12) and rms > 1e-9 * diagonal_px:
+        raise CalibrationError(
+            f"the residuals ({rms:.3g} px RMS per axis) disagree with their robust noise estimate ({robust:.3g} px): "
+            "outliers the fit kept, or a lens the model does not describe"
+        )
+    kept_w, kept_view = np.asarray(points_w, float)[inliers], np.asarray(view)[inliers]
+    _check_physical(intrinsics, poses, kept_w, kept_view, image_size, max_tilt_deg)
+
+
+def _check_physical(intrinsics: Intrinsics, poses, points_w, view, image_size, max_tilt_deg) -> None:
+    w, h = image_size
+    sx, sy = intrinsics.pixel_size_mm
+    diagonal = float(np.hypot(w * sx, h * sy))  # sensor diagonal, in the unit of the focal length
+    f = intrinsics.focal_length_mm
+    if not FOCAL_RANGE[0] * diagonal <= f <= FOCAL_RANGE[1] * diagonal:
+        raise CalibrationError(
+            f"focal length {f:.4g} is {f / diagonal:.3g} times the sensor diagonal ({diagonal:.4g}); a lens gives "
+            f"{FOCAL_RANGE[0]:g} to {FOCAL_RANGE[1]:g}: wrong pixel size or image size, or degenerate data"
+        )
+    u0, v0 = intrinsics.cod_px
+    if not (-COD_MARGIN * w <= u0 <= (1 + COD_MARGIN) * w and -COD_MARGIN * h <= v0 <= (1 + COD_MARGIN) * h):
+        raise CalibrationError(
+            f"centre of distortion ({u0:.1f}, {v0:.1f}) px is far outside the {w}x{h} image: degenerate data "
+            "or a wrong image size"
+        )
+    tilt = tilt_angle_deg(intrinsics.rho, intrinsics.sigma)
+    if tilt >= max_tilt_deg:
+        raise CalibrationError(
+            f"sensor tilt {tilt:.1f} deg is beyond {max_tilt_deg:g} deg (raise the limit with max_tilt_deg if the "
+            "sensor really is tilted that much)"
+        )
+    lens = np.empty_like(points_w)
+    for v, pose in enumerate(poses):
+        rows = view == v
+        lens[rows] = points_w[rows] @ pose.matrix.T + np.asarray(pose.tvec_mm)
+    if np.any(lens[:, 2] <= 0):
+        raise CalibrationError("the fit puts points behind the camera: degenerate data")
+    r2 = float(np.max(np.sum(lens[:, :2] ** 2, axis=1) / lens[:, 2] ** 2)) * f**2  # ideal frontal radius^2, mm^2
+    s = np.linspace(0.0, r2, 65)  # the slope is a quadratic in s = r^2: checked over the data's radii
+    if np.any(1.0 + 3.0 * intrinsics.k1 * s + 5.0 * intrinsics.k2 * s**2 <= 0):
+        raise CalibrationError(
+            f"the radial distortion (k1 {intrinsics.k1:.3g}, k2 {intrinsics.k2:.3g}) folds back within the field "
+            "of view of the data: not a lens; degenerate data"
+        )

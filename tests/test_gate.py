@@ -1,0 +1,160 @@
+"""Never confidently wrong (issue 9): every result is right, honestly uncertain, or refused.
+
+Each case the hostile review found is a regression test; the property test corrupts one cell of a
+simulated single 2.5-D view hundreds of times and checks the *answer*: a CalibrationError, or every
+intrinsic within 4 Cramér-Rao sigmas of the true camera.
+"""
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tiltcal.acceptance import tilt_angle_deg
+from tiltcal.cli import main
+from tiltcal.io import write_points_csv
+from tiltcal.pipeline import CalibrationError, calibrate
+from tiltcal.refine import cramer_rao
+from tiltcal.simulate import multiview_dataset, paper_camera, paper_dataset
+
+TRUTH = paper_camera()
+BASE = paper_dataset(noise_px=0.1, seed=0)
+CLEAN = paper_dataset(noise_px=0.0, seed=0)
+CRLB = np.sqrt(np.diag(cramer_rao(CLEAN.points_w, CLEAN.view, TRUTH, CLEAN.poses, 0.1))[:7])
+ARGS = ["--pixel-size", "0.01", "0.01", "--image-size", "640", "480"]
+
+
+def _calibrate(pw, pix, view=BASE.view, **kw):
+    return calibrate(pw, pix, view, TRUTH.pixel_size_mm, BASE.image_size, **kw)
+
+
+def _within_4_sigma(cal) -> bool:
+    return bool(np.all(np.abs(cal.intrinsics.vector() - TRUTH.vector()) <= 4 * CRLB))
+
+
+@pytest.mark.parametrize("value", [0.0, 1.0, 10.0, 1e3, -50.0])
+def test_one_mistyped_world_coordinate_is_rejected_not_fitted(value):
+    pw = BASE.points_w.copy()
+    pw[100, 0] = value
+    cal = _calibrate(pw, BASE.pixels)
+    assert cal.refinement.converged and 100 in cal.outliers.tolist() and len(cal.outliers) <= 2
+    assert _within_4_sigma(cal)
+
+
+@settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    row=st.integers(0, len(BASE.pixels) - 1),
+    column=st.integers(0, 4),
+    kind=st.sampled_from(["zero", "one", "ten", "thousand", "minus50", "x10", "/10", "negate", "+1", "+0.2", "swap"]),
+)
+def test_every_single_cell_corruption_is_refused_or_harmless(row, column, kind):
+    cells = np.column_stack([BASE.points_w, BASE.pixels])
+    x = cells[row, column]
+    wrong = {
+        "zero": 0.0, "one": 1.0, "ten": 10.0, "thousand": 1e3, "minus50": -50.0, "x10": 10 * x, "/10": x / 10,
+        "negate": -x, "+1": x + 1.0, "+0.2": x + 0.2, "swap": cells[(row + 7) % len(cells), column],
+    }[kind]  # fmt: skip
+    cells[row, column] = wrong
+    try:
+        cal = _calibrate(cells[:, :3], cells[:, 3:])
+    except CalibrationError:
+        return  # refused: exit 2, nothing written
+    assert _within_4_sigma(cal), (row, column, kind, cal.intrinsics)
+
+
+def test_plainly_failed_fits_are_refused_or_right():
+    # 100 views x 8 points: once an RMS of 185 px with exit 0
+    d = multiview_dataset(TRUTH, n_views=100, noise_px=0.1, seed=1, corners=11)
+    rng = np.random.default_rng(0)
+    sel = np.concatenate([rng.choice(np.flatnonzero(d.view == v), 8, replace=False) for v in range(100)])
+    cal = calibrate(d.points_w[sel], d.pixels[sel], d.view[sel], TRUTH.pixel_size_mm, d.image_size)
+    assert cal.rms_px < 0.3 and abs(cal.intrinsics.focal_length_mm - 8.4) < 4 * cal.intrinsic_sigma[0]
+    # a target 0.1 mm deep: honestly uncertain (warned), never confidently wrong
+    d = multiview_dataset(TRUTH, n_views=1, noise_px=0.1, seed=1, depths_mm=(0.0, 0.1))
+    cal = calibrate(d.points_w, d.pixels, d.view, TRUTH.pixel_size_mm, d.image_size)
+    assert "little-depth" in [w["code"] for w in cal.warnings]
+    assert np.all(np.abs(cal.intrinsics.vector() - TRUTH.vector()) < 4 * cal.intrinsic_sigma)
+    # 640 x 480 data with --image-size 100000 100000: once a tilt of 88 deg with exit 0
+    with pytest.raises(CalibrationError):
+        calibrate(BASE.points_w, BASE.pixels, BASE.view, TRUTH.pixel_size_mm, (100000, 100000))
+
+
+def test_the_tilt_limit_and_the_image_border():
+    with pytest.raises(CalibrationError, match="sensor tilt 4.0 deg is beyond 3 deg"):
+        _calibrate(BASE.points_w, BASE.pixels, max_tilt_deg=3.0)
+    assert tilt_angle_deg(0.0, np.radians(4.0)) == pytest.approx(4.0)
+    pix = BASE.pixels.copy()
+    pix[41] = (700.0, 10.0)
+    with pytest.raises(CalibrationError, match=r"data row 42 \(view 0\): pixel \(700, 10\) lies outside the 640x480"):
+        _calibrate(BASE.points_w, pix)
+
+
+def test_data_in_one_corner_is_refused_without_a_traceback():
+    corner = (BASE.pixels[:, 0] < 128) & (BASE.pixels[:, 1] < 96)
+    with pytest.raises(CalibrationError, match="no measurable radial distortion.*refused"):
+        _calibrate(BASE.points_w[corner], BASE.pixels[corner], BASE.view[corner])
+
+
+def test_duplicate_rows_are_counted_once_and_reported():
+    one = _calibrate(BASE.points_w, BASE.pixels)
+    two = _calibrate(np.vstack([BASE.points_w] * 2), np.vstack([BASE.pixels] * 2), np.r_[BASE.view, BASE.view])
+    assert np.array_equal(one.intrinsic_sigma, two.intrinsic_sigma)
+    assert np.array_equal(one.intrinsics.vector(), two.intrinsics.vector())
+    assert len(two.refinement.residuals_px) == 2 * len(BASE.pixels) and len(two.inliers) == 2 * len(BASE.pixels)
+    (w,) = [w for w in two.warnings if w["code"] == "duplicate-rows"]
+    assert w["message"].startswith(f"{len(BASE.pixels)} rows repeat another row exactly (e.g. data row")
+
+
+def test_sigmas_hold_on_a_small_monte_carlo():
+    """A seeded 40-trial version of benchmarks/bench_sigma.py (1 view, 1 px)."""
+    z = []
+    for seed in range(40):
+        d = paper_dataset(1.0, seed=500 + seed)
+        cal = calibrate(d.points_w, d.pixels, d.view, TRUTH.pixel_size_mm, d.image_size)
+        z.append((cal.intrinsics.vector() - TRUTH.vector()) / cal.intrinsic_sigma)
+    rms = np.sqrt(np.mean(np.square(z), axis=0))
+    assert np.all((rms > 0.7) & (rms < 1.3)), rms  # 40 trials: the RMS of a unit normal is within 0.75-1.25
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"outlier_sigma": 0}, "outlier_sigma must be a positive number"),
+        ({"outlier_sigma": float("nan")}, "outlier_sigma"),
+        ({"cod_method": "best"}, "unknown cod_method 'best'"),
+        ({"view_ids": "abc"}, "view_ids must name each of the 1 views"),
+        ({"max_tilt_deg": 0}, "max_tilt_deg"),
+    ],
+)
+def test_bad_api_arguments_are_calibration_errors(kwargs, match):
+    with pytest.raises(CalibrationError, match=match):
+        _calibrate(BASE.points_w, BASE.pixels, **kwargs)
+
+
+def test_bad_api_arrays_are_calibration_errors():
+    with pytest.raises(CalibrationError, match=r"points_w must be \(N, 3\)"):
+        _calibrate(BASE.points_w[:-1], BASE.pixels)
+    pix = BASE.pixels.copy()
+    pix[3, 1] = np.nan
+    with pytest.raises(CalibrationError, match="data row 4: a coordinate is not a finite number"):
+        _calibrate(BASE.points_w, pix)
+    with pytest.raises(CalibrationError, match="image_size must be two positive integers"):
+        calibrate(BASE.points_w, BASE.pixels, BASE.view, (0.01, 0.01), (640.5, 480))
+    two = np.r_[BASE.view[:-100], np.ones(100, int)]
+    with pytest.raises(CalibrationError, match="the same label twice"):
+        _calibrate(BASE.points_w, BASE.pixels, two, view_ids=("a", "a"))
+
+
+def test_cli_refuses_a_failed_fit_and_writes_nothing(tmp_path, capsys):
+    csv = tmp_path / "p.csv"
+    pix = BASE.pixels.copy()
+    pix[7] += 40.0
+    write_points_csv(csv, ["cam"], BASE.view, BASE.points_w, pix)
+    out = tmp_path / "c.json"
+    assert main(["calibrate", str(csv), *ARGS, "--no-outlier-rejection", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("tiltcal: error: ") and not out.exists()
+    assert main(["calibrate", str(csv), *ARGS, "-o", str(out)]) == 0
+    assert json.loads(out.read_text())["n_outliers"] == 1
