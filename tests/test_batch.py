@@ -161,7 +161,6 @@ def test_statuses_are_documented():
 
 
 def test_batch_refuses_to_overwrite_an_input(tmp_path):
-    from tiltcal.io import InputError
     from tiltcal.simulate import paper_dataset
 
     d = paper_dataset(0.1, seed=3)
@@ -170,6 +169,19 @@ def test_batch_refuses_to_overwrite_an_input(tmp_path):
     csv = out / "summary.csv"  # the input is where the summary would go
     write_points_csv(csv, ["0"], d.view, d.points_w, d.pixels)
     before = csv.read_bytes()
-    with pytest.raises(InputError, match="summary.csv: is the input"):
+    with pytest.raises(OSError, match="is also an input"):
         run_batch(plan_batch([csv], (0.01, 0.01), (640, 480)), out)
-    assert csv.read_bytes() == before and sorted(p.name for p in out.iterdir()) == ["summary.csv"]
+    manifest = out / "m.json"  # a manifest where a camera's JSON would go
+    manifest.write_text("file,sx,sy,width,height\n")
+    (tmp_path / "m.csv").write_text("view,X,Y,Z,u,v\n")
+    with pytest.raises(OSError, match="is also an input.*m.json"):
+        run_batch(plan_batch([tmp_path / "m.csv"], (0.01, 0.01), (640, 480)), out, inputs=[str(manifest)])
+    assert csv.read_bytes() == before and sorted(p.name for p in out.iterdir()) == ["m.json", "summary.csv"]
+
+
+def test_batch_refuses_an_input_given_twice(tmp_path):
+    from tiltcal.io import InputError
+
+    (tmp_path / "cam1.csv").write_text("view,X,Y,Z,u,v\n")
+    with pytest.raises(InputError, match=r"given twice \(as .*cam1.csv too\)"):
+        plan_batch([tmp_path / "cam1.csv", tmp_path / "sub" / ".." / "cam1.csv"], (0.01, 0.01), (640, 480))

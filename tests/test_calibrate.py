@@ -38,7 +38,9 @@ def test_multiview_random_tilted_camera():
 def test_rac_baseline_is_biased_on_a_tilted_sensor():
     data = paper_dataset(noise_px=0.1, seed=3)
     grac = calibrate(data.points_w, data.pixels, data.view, (0.01, 0.01), data.image_size, "grac")
-    rac = calibrate(data.points_w, data.pixels, data.view, (0.01, 0.01), data.image_size, "rac")
+    with pytest.raises(CalibrationError, match="the residuals are systematic, not noise"):
+        calibrate(data.points_w, data.pixels, data.view, (0.01, 0.01), data.image_size, "rac")  # the gate sees it
+    rac = calibrate(data.points_w, data.pixels, data.view, (0.01, 0.01), data.image_size, "rac", acceptance=False)
     assert rac.rms_px > 1.3 * grac.rms_px
     bias = lambda c: np.hypot(*(np.array(c.intrinsics.cod_px) - data.intrinsics.cod_px))  # noqa: E731
     assert bias(rac) > 10 * bias(grac)

@@ -1,8 +1,10 @@
 """The calibration file (one owner), the self-describing Calibration, the parameter layout, the
 reprojection problem and the exports: each checked against an independent reference."""
 
+import csv
 import json
 import re
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -86,7 +88,8 @@ def test_document_describes_itself(labelled):
 
 
 def test_rac_names_the_centre_criterion_that_ran():
-    d = paper_dataset(noise_px=0.1, seed=2)
+    frontal = replace(paper_camera(), sigma=0.0)  # RAC's model: a tilted sensor is refused (test_calibrate)
+    d = paper_dataset(noise_px=0.1, seed=2, intrinsics=frontal)
     cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size, method="rac", cod_method="paper")
     assert cal.cod_method == "residual" and cal.to_file().cod_search.method == "residual"
 
@@ -283,11 +286,12 @@ def test_batch_takes_calibrates_options(labelled, tmp_path):
     write_points_csv(path, ["left", "mid", "right"], d.view, d.points_w, d.pixels)
     common = ["--pixel-size", "0.01", "0.01", "--image-size", "640", "480"]
     assert main(["batch", str(path), *common, "-o", str(tmp_path / "a"), "--no-outlier-rejection"]) == 0
-    assert main(["batch", str(path), *common, "-o", str(tmp_path / "b"), "--method", "rac"]) == 0
+    # rac reaches the worker: its frontal model cannot describe the tilted camera, and the gate says so
+    assert main(["batch", str(path), *common, "-o", str(tmp_path / "b"), "--method", "rac"]) == 1
     plain = json.loads((tmp_path / "a" / "cam.json").read_text())
-    rac = json.loads((tmp_path / "b" / "cam.json").read_text())
+    (row,) = list(csv.DictReader((tmp_path / "b" / "summary.csv").open()))
     assert plain["outlier_rejection"] is False and plain["n_outliers"] == 0
-    assert rac["method"] == "rac" and rac["tilt_deg"] == {"rho": 0.0, "sigma": 0.0}
+    assert row["status"] == "error" and "systematic" in row["error"] and not (tmp_path / "b" / "cam.json").exists()
     # the batch's JSON is exactly what calibrate writes for the same file and options
     assert main(["calibrate", str(path), *common, "--no-outlier-rejection", "-o", str(tmp_path / "c.json")]) == 0
     single = json.loads((tmp_path / "c.json").read_text())

@@ -75,10 +75,10 @@ def test_calibrate_end_to_end_and_opencv_block(points_csv, tmp_path, capsys):
 def test_rac_method_and_subprocess_entry_point(points_csv, tmp_path):
     path, _ = points_csv
     out = tmp_path / "rac.json"
-    proc = _run_cli(path, "--method", "rac", "--output", str(out))
-    assert proc.returncode == 0, proc.stderr
-    doc = json.loads(out.read_text())
-    assert doc["method"] == "rac" and doc["tilt_deg"] == {"rho": 0.0, "sigma": 0.0}
+    proc = _run_cli(path, "--method", "rac", "--output", str(out))  # a frontal model of a 4 deg tilt
+    assert proc.returncode == 2 and not out.exists()
+    assert proc.stderr.startswith("tiltcal: error: ") and "systematic, not noise" in proc.stderr
+    assert proc.stderr.count("\n") == 1
 
 
 def _good_rows(n=40):

@@ -356,3 +356,14 @@ def test_undistort_knows_a_wrong_size_from_the_header(tmp_path):
     cv2.imwrite(str(tmp_path / "rgba16.png"), np.full((480, 640, 4), 1000, np.uint16))
     img = read_source(tmp_path / "rgba16.png", (640, 480))
     assert img.shape == (480, 640, 4) and img.dtype == np.uint16
+
+
+def test_one_image_given_twice_is_refused(tmp_path, capsys):
+    from tiltcal.cli import main
+
+    img = tmp_path / "a.png"
+    img.write_bytes(b"x")
+    out = tmp_path / "p.csv"
+    args = ["detect", str(img), str(tmp_path / "." / "a.png"), "--board", "9x6", "--square-mm", "10", "-o", str(out)]
+    assert main(args) == 2
+    assert "given twice" in capsys.readouterr().err and not out.exists()

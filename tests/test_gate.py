@@ -121,7 +121,10 @@ def test_sigmas_hold_on_a_small_monte_carlo():
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        ({"outlier_sigma": 0}, "outlier_sigma must be a positive number"),
+        ({"outlier_sigma": 0}, "outlier_sigma must be a number of at least 3"),
+        ({"outlier_sigma": 2.0}, "outlier_sigma must be a number of at least 3"),
+        ({"view_ids": 5}, "view_ids must name each of the 1 views"),
+        ({"max_tilt_deg": "45x"}, "max_tilt_deg must be a number"),
         ({"outlier_sigma": float("nan")}, "outlier_sigma"),
         ({"cod_method": "best"}, "unknown cod_method 'best'"),
         ({"view_ids": "abc"}, "view_ids must name each of the 1 views"),
@@ -158,3 +161,52 @@ def test_cli_refuses_a_failed_fit_and_writes_nothing(tmp_path, capsys):
     assert err.count("\n") == 1 and err.startswith("tiltcal: error: ") and not out.exists()
     assert main(["calibrate", str(csv), *ARGS, "-o", str(out)]) == 0
     assert json.loads(out.read_text())["n_outliers"] == 1
+
+
+def test_rac_without_distortion_on_a_tilted_sensor_is_refused():
+    """A frontal model fits a tilted, distortion-free camera to the noise floor with u0 far off."""
+    from tiltcal.camera import Intrinsics
+
+    cam = Intrinsics(8.4, (320.0, 240.0), 0.0, 0.0, 0.0, np.radians(4.0), (0.01, 0.01))
+    d = multiview_dataset(cam, n_views=11, noise_px=0.1, seed=2, corners=13)
+    with pytest.raises(CalibrationError, match="no measurable radial distortion.*u0, v0 are not identifiable"):
+        calibrate(d.points_w, d.pixels, d.view, cam.pixel_size_mm, d.image_size, method="rac")
+
+
+def test_views_of_different_noise_are_each_judged_by_their_own():
+    d = multiview_dataset(TRUTH, n_views=6, noise_px=0.1, seed=4, corners=13)
+    pix = d.pixels + np.where(np.isin(d.view, [0, 1]), 1.0, 0.0)[:, None] * np.random.default_rng(1).normal(
+        size=d.pixels.shape
+    )  # two blurred views: 1 px more noise
+    pix = np.clip(pix, 0, [639, 479])
+    cal = calibrate(d.points_w, pix, d.view, TRUTH.pixel_size_mm, d.image_size)
+    assert len(cal.outliers) <= 3  # not the noisy views' points
+    plain = calibrate(d.points_w, pix, d.view, TRUTH.pixel_size_mm, d.image_size, outlier_rejection=False)
+    assert np.all(np.abs(plain.intrinsics.vector() - TRUTH.vector()) < 4 * plain.intrinsic_sigma)
+
+
+def test_a_rejected_outlier_does_not_make_a_depth_warning():
+    pw = BASE.points_w.copy()
+    pw[100, 0] = 1e3
+    cal = _calibrate(pw, BASE.pixels)
+    assert 100 in cal.outliers.tolist() and not [w for w in cal.warnings if w["code"] == "little-depth"]
+
+
+def test_cli_tilt_limit_is_checked_by_the_parser(tmp_path, capsys):
+    for bad in ("91", "nan", "0"):
+        with pytest.raises(SystemExit) as exc:
+            main(["calibrate", "never-read.csv", *ARGS, "--max-tilt-deg", bad])
+        assert exc.value.code == 2
+    assert "must lie in (0, 90] degrees" in capsys.readouterr().err
+
+
+def test_a_closed_pipe_only_stops_the_printing(tmp_path):
+    import subprocess
+    import sys
+
+    csv, out = tmp_path / "p.csv", tmp_path / "c.json"
+    write_points_csv(csv, ["0"], BASE.view, BASE.points_w, BASE.pixels)
+    cmd = [sys.executable, "-m", "tiltcal.cli", "calibrate", str(csv), *ARGS, "-o", str(out)]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()  # the reader is gone before the first line
+    assert p.wait(timeout=60) == 0 and p.stderr.read() == b"" and out.exists()

@@ -84,7 +84,7 @@ def test_25d_capture_from_images_end_to_end(tmp_path, capsys):
                 str(pts),
             ]
         )
-        == 0
+        == 1  # the points of the readable images are written; the unreadable one makes the exit code 1
     )
     err = capsys.readouterr().err
     assert "broken.png: not a readable image" in err

@@ -34,7 +34,7 @@ def test_outliers_are_found_and_the_truth_stays_within_3_sigma(fraction):
     assert set(cal.outliers) == set(idx)
     crlb = np.sqrt(np.diag(cramer_rao(d.points_w, d.view, truth, d.poses, 0.1))[:7])
     assert np.all(np.abs(cal.intrinsics.vector() - truth.vector()) / crlb < 3.0)
-    with pytest.raises(CalibrationError, match="disagree with their robust noise"):  # a plain fit is refused
+    with pytest.raises(CalibrationError, match="times their robust noise estimate"):  # a plain fit is refused
         calibrate(d.points_w, pix, d.view, truth.pixel_size_mm, d.image_size, outlier_rejection=False)
 
 
@@ -102,7 +102,7 @@ def test_little_depth_and_single_planar_view():
     assert sum(w["code"] == "little-depth" for w in diagnose(cal, d.points_w)) == 3
     flat = d.points_w[:, 2] == 0
     one = flat & (d.view == 0)
-    with pytest.raises(CalibrationError, match="lambda.*refused: add views in other orientations"):
+    with pytest.raises(CalibrationError, match="a single planar view.*add views of the board.*; refused$"):
         calibrate(d.points_w[one], d.pixels[one], d.view[one], cam.pixel_size_mm, d.image_size)  # f trades with tz
 
 

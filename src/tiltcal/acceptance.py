@@ -7,13 +7,18 @@ The limits, and why:
 
 - every pixel lies in the stated image, within ``PIXEL_MARGIN_PX`` of its border (pixel centres
   run from 0 to ``W - 1``; a point outside is a wrong image size or a wrong row);
-- the last least-squares pass converged, and it determines every intrinsic it estimated (a finite
-  sigma, and no warning of :func:`~tiltcal.identifiability.diagnose` that the data leave one free:
-  ``near-singular`` naming an intrinsic, or ``no-distortion`` when the tilt is estimated, where the
-  linearised sigmas are not to be trusted);
-- the residuals of the points kept agree with the robust noise estimate of those points: their RMS
-  (per axis) is at most ``MAX_RMS_OVER_ROBUST`` times the median-based sigma (Gaussian noise gives 1;
-  a fit pulled by unrejected outliers, or a model that does not describe the data, gives more);
+- the last least-squares pass converged, and it determines every intrinsic it estimated: a finite
+  sigma, and no warning of :func:`~tiltcal.identifiability.diagnose` marks one as unidentifiable
+  (``no-distortion``, ``single-planar-view``, ``near-singular`` naming an intrinsic: the linearised
+  sigmas are then not to be trusted, however small);
+- the residuals of the points kept agree with the robust noise estimate of those points: each
+  divided by the median-based sigma of its view (views may differ in noise), their RMS is at most
+  ``MAX_RMS_OVER_ROBUST`` times their median-based sigma (Gaussian noise gives 1; a fit pulled by
+  unrejected outliers, or a model that does not describe the data, gives more);
+- the residuals are noise, not a smooth misfit: :func:`systematic_z`, the excess of their means
+  over image cells, is at most ``MAX_SYSTEMATIC_Z`` (10). White noise gives about 0 +- 1, Zhang's
+  real points 2-5, OpenCV's sample corners 5; a pixel pitch 1 % wrong gives 260, a target 0.2 %
+  too large 28, a camera bumped 3 px between two depths 46 (one simulated view each);
 - the RMS is below ``MAX_RMS_FRACTION`` of the image diagonal (a fit 2 % of the image off is not a
   calibration, whatever the noise), and at least ``MIN_INLIER_FRACTION`` of the points were kept;
 - the parameters are physically possible: a focal length between ``FOCAL_RANGE`` times the sensor
@@ -32,6 +37,7 @@ from .camera import Intrinsics
 from .errors import CalibrationError
 from .io import shorten
 from .parameters import INTRINSIC_NAMES
+from .robust import robust_scale, view_scales
 
 __all__ = [
     "check_pixels",
@@ -40,6 +46,8 @@ __all__ = [
     "MAX_TILT_DEG",
     "PIXEL_MARGIN_PX",
     "MAX_RMS_OVER_ROBUST",
+    "MAX_SYSTEMATIC_Z",
+    "systematic_z",
     "MAX_RMS_FRACTION",
     "MIN_INLIER_FRACTION",
     "FOCAL_RANGE",
@@ -49,12 +57,12 @@ __all__ = [
 MAX_TILT_DEG = 45.0
 PIXEL_MARGIN_PX = 2.0
 MAX_RMS_OVER_ROBUST = 1.5
+MAX_SYSTEMATIC_Z = 10.0
+SYSTEMATIC_GRID = 6
 MAX_RMS_FRACTION = 0.02
 MIN_INLIER_FRACTION = 0.5
 FOCAL_RANGE = (0.1, 100.0)
 COD_MARGIN = 0.5
-# the median of the 2-D norm of an isotropic Gaussian residual is sigma sqrt(2 ln 2)
-_MEDIAN_2D = np.sqrt(2.0 * np.log(2.0))
 
 
 def tilt_angle_deg(rho: float, sigma: float) -> float:
@@ -79,8 +87,34 @@ def check_pixels(pixels: np.ndarray, view: np.ndarray, view_ids, image_size) -> 
         )
 
 
-def _robust_sigma(residuals_px: np.ndarray) -> float:
-    return float(np.median(np.hypot(residuals_px[:, 0], residuals_px[:, 1]))) / _MEDIAN_2D
+def systematic_z(residuals_px, pixels, view, n_views: int, image_size, grid: int = SYSTEMATIC_GRID) -> float:
+    """How far the residuals are from white noise: the normalised excess of their cell means.
+
+    Each view's image is cut into ``grid x grid`` cells; in every cell holding at least 8 points the
+    mean residual, in units of the view's robust sigma, gives ``n |mean|^2``, a chi-square with 2
+    degrees of freedom when the residuals are noise. Over the ``C`` cells the sum ``T`` is
+    ``chi^2(2C)``; returns ``(T - 2C) / sqrt(4C)``, about N(0, 1) for noise (less, as the fit absorbs
+    some), 0 when no cell has 8 points. A model error (wrong pixel size, target scale, a moved camera)
+    is smooth over the image and shows as a large value.
+
+    Parameters
+    ----------
+    residuals_px, pixels : (N, 2) arrays, px. view : (N,) view indices below ``n_views``.
+    image_size : ``(width, height)``, px.
+    """
+    w, h = image_size
+    s = np.maximum(view_scales(residuals_px, view, n_views), 1e-12)[view]
+    cx = np.clip((pixels[:, 0] * grid / w).astype(int), 0, grid - 1)
+    cy = np.clip((pixels[:, 1] * grid / h).astype(int), 0, grid - 1)
+    cell = (view * grid + cy) * grid + cx
+    n = np.bincount(cell, minlength=n_views * grid * grid)
+    sums = [np.bincount(cell, residuals_px[:, k] / s, minlength=len(n)) for k in (0, 1)]
+    full = n >= 8
+    cells = int(full.sum())
+    if not cells:
+        return 0.0
+    t = float(np.sum((sums[0][full] ** 2 + sums[1][full] ** 2) / n[full]))
+    return (t - 2 * cells) / np.sqrt(4 * cells)
 
 
 def check_result(
@@ -93,6 +127,7 @@ def check_result(
     image_size,
     max_tilt_deg: float = MAX_TILT_DEG,
     diagnosis=(),
+    pixels: np.ndarray | None = None,
 ) -> None:
     """Raise :class:`CalibrationError` unless the final refinement is an acceptable calibration.
 
@@ -104,9 +139,11 @@ def check_result(
     inliers : (N,) bool, the points the final pass used (the only ones the checks look at).
     image_size : ``(width, height)``, px.
     max_tilt_deg : the largest sensor tilt accepted, degrees.
-    diagnosis : the warnings of :func:`tiltcal.identifiability.diagnose`: one that finds an estimated
-        intrinsic undetermined (``no-distortion`` with the tilt free, ``near-singular``) refuses the
-        result, and the first warning explains a fit that did not converge.
+    diagnosis : the warnings of :func:`tiltcal.identifiability.diagnose`: one whose ``parameters`` name
+        an estimated intrinsic refuses the result, and the first warning explains a fit that did not
+        converge.
+    pixels : (N, 2) the measured pixels, for the test of systematic residuals (:func:`systematic_z`;
+        skipped when None).
     """
     because = [w["message"] for w in diagnosis]
     w, h = image_size
@@ -125,13 +162,14 @@ def check_result(
         raise CalibrationError(f"the data do not determine {names}{why}")
     names = [n for n, f in zip(INTRINSIC_NAMES, free) if f]
     hints = {
+        "no-distortion": "cover more of the image with the target (the distortion is what makes the centre "
+        "and the tilt measurable)",
         "near-singular": "add views in other orientations, or a 2.5-D view",
-        "no-distortion": "cover more of the image with the target, or use method rac (frontal sensor)",
     }
     for w in diagnosis:
-        unknown = [p for p in w["parameters"] if p in names]
-        if w["code"] == "near-singular" and unknown or w["code"] == "no-distortion" and {"rho", "sigma"} & set(unknown):
-            raise CalibrationError(f"{w['message']}; refused: {hints[w['code']]}")
+        if any(p in names for p in w["parameters"]):  # the data leave an estimated intrinsic free
+            hint = f": {hints[w['code']]}" if w["code"] in hints else ""  # single-planar-view says what to add
+            raise CalibrationError(f"{w['message']}; refused{hint}")
     kept = float(np.mean(inliers))
     if kept < MIN_INLIER_FRACTION:
         raise CalibrationError(
@@ -143,13 +181,24 @@ def check_result(
             f"reprojection RMS {rms:.3g} px per axis, {100 * rms / diagonal_px:.1f} % of the image diagonal: "
             "the model does not describe these data (wrong image size, pixel size or view labels?)"
         )
-    robust = _robust_sigma(r)
-    if rms > MAX_RMS_OVER_ROBUST * max(robust, 1e-12) and rms > 1e-9 * diagonal_px:
+    kept_view = np.asarray(view)[inliers]
+    n_views = int(kept_view.max()) + 1
+    z = r / np.maximum(view_scales(r, kept_view, n_views), 1e-12)[kept_view, None]  # each view by its own noise
+    ratio = float(np.sqrt(np.mean(z**2)) / max(robust_scale(z), 1e-12))
+    if ratio > MAX_RMS_OVER_ROBUST and rms > 1e-9 * diagonal_px:
         raise CalibrationError(
-            f"the residuals ({rms:.3g} px RMS per axis) disagree with their robust noise estimate ({robust:.3g} px): "
-            "outliers the fit kept, or a lens the model does not describe"
+            f"the residuals' RMS is {ratio:.2f} times their robust noise estimate (each view by its own; at most "
+            f"{MAX_RMS_OVER_ROBUST:g}): outliers the fit kept, or a lens the model does not describe"
         )
     kept_w, kept_view = np.asarray(points_w, float)[inliers], np.asarray(view)[inliers]
+    if pixels is not None:
+        z_sys = systematic_z(r, np.asarray(pixels, float)[inliers], kept_view, n_views, image_size)
+        if z_sys > MAX_SYSTEMATIC_Z:
+            raise CalibrationError(
+                f"the residuals are systematic, not noise: their means over image regions lie {z_sys:.0f} sigma "
+                f"beyond what noise gives (at most {MAX_SYSTEMATIC_Z:g}): wrong pixel size or target dimensions, "
+                "a camera that moved between the images of a view, or a lens the model does not describe"
+            )
     _check_physical(intrinsics, poses, kept_w, kept_view, image_size, max_tilt_deg)
 
 
@@ -172,8 +221,8 @@ def _check_physical(intrinsics: Intrinsics, poses, points_w, view, image_size, m
     tilt = tilt_angle_deg(intrinsics.rho, intrinsics.sigma)
     if tilt >= max_tilt_deg:
         raise CalibrationError(
-            f"sensor tilt {tilt:.1f} deg is beyond {max_tilt_deg:g} deg (raise the limit with max_tilt_deg if the "
-            "sensor really is tilted that much)"
+            f"sensor tilt {tilt:.1f} deg is beyond {max_tilt_deg:g} deg (if the sensor really is tilted that much, "
+            "raise the limit: --max-tilt-deg, or max_tilt_deg in the library)"
         )
     lens = np.empty_like(points_w)
     for v, pose in enumerate(poses):

@@ -26,7 +26,6 @@ relative to the manifest's folder. Files not in the manifest use the batch's def
 
 from __future__ import annotations
 
-import os
 import time
 import unicodedata
 from dataclasses import asdict, dataclass
@@ -34,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import write_json, write_text
+from .atomic import check_outputs, write_json, write_text
 from .calibration_file import CalibrationFile
 from .io import InputError, make_output_dir, read_manifest_rows, read_points_csv, rows_to_csv
 from .parallel import ClusterError, run_tasks
@@ -100,9 +99,17 @@ def read_manifest(path) -> dict[Path, tuple[tuple[float, float], tuple[int, int]
 
 
 def plan_batch(inputs, pixel_size_mm=None, image_size=None, manifest=None) -> list[Camera]:
-    """The cameras to calibrate: ``inputs`` plus every manifest file not among them."""
+    """The cameras to calibrate: ``inputs`` plus every manifest file not among them.
+
+    Raises :class:`InputError` when an input is given twice (by any spelling of its path).
+    """
     table = read_manifest(manifest) if manifest else {}
     paths = [Path(i).resolve() for i in inputs]
+    first: dict[Path, str] = {}
+    for given, path in zip(inputs, paths):
+        if path in first:
+            raise InputError(f"{given}: given twice (as {first[path]} too): each camera is calibrated once")
+        first[path] = str(given)
     paths += [f for f in table if f not in set(paths)]
     cams = []
     for path in paths:
@@ -206,24 +213,6 @@ class _Summary:
             self.write()
 
 
-def _refuse_overwriting_inputs(cams: list[Camera], outputs: list[Path]) -> None:
-    """:class:`InputError` when an output file is one of the input CSVs (same inode: links count too)."""
-    inputs = {}
-    for c in cams:
-        try:
-            st = os.stat(c.path)
-            inputs[(st.st_dev, st.st_ino)] = c.path
-        except OSError:
-            continue  # an unreadable input becomes its camera's error row
-    for out in outputs:
-        try:
-            st = os.stat(out)
-        except OSError:
-            continue
-        if (st.st_dev, st.st_ino) in inputs:
-            raise InputError(f"{out}: is the input {inputs[(st.st_dev, st.st_ino)]}: refusing to overwrite it")
-
-
 def run_batch(
     cams: list[Camera],
     out_dir,
@@ -231,17 +220,22 @@ def run_batch(
     workers=None,
     scheduler=None,
     progress=None,
+    inputs=(),
 ) -> list[dict]:
     """Calibrate every camera, write ``DIR/<name>.json`` as each succeeds and ``DIR/summary.csv``.
 
     ``options`` are :func:`~tiltcal.pipeline.calibrate`'s choices, the same for every camera (default:
     its defaults). Returns the summary rows (``SUMMARY_COLUMNS``), in the order of ``cams``; a
-    cluster that fails leaves its cameras ``unfinished`` (never raises for it). Raises
+    cluster that fails leaves its cameras ``unfinished`` (never raises for it). ``inputs`` are the
+    other files the batch read (its manifest): like the cameras' CSVs, no output may be one of them
+    (:func:`tiltcal.atomic.check_outputs`, raised before anything is written). Raises
     :class:`InputError` or ``OSError`` only when ``DIR`` or ``DIR/summary.csv`` cannot be written.
     """
     options = options or CalibrationOptions()
     names = json_names(cams)
-    _refuse_overwriting_inputs(cams, [Path(out_dir) / n for n in [*names, "summary.csv"]])
+    outputs = [Path(out_dir) / n for n in [*names, "summary.csv"]]
+    # never a camera's CSV or the manifest; a JSON path that is a folder is only that camera's error
+    check_outputs([o for o in outputs if not o.is_dir()], [*(c.path for c in cams), *inputs])
     out = make_output_dir(out_dir)
     rows: list[dict] = [{"file": str(c.path), "status": "unfinished", "json": "", "error": ""} for c in cams]
     tasks, where = [], []

@@ -7,6 +7,7 @@ Ctrl-C and SIGTERM print one line and exit 130 and 143 (:func:`main`).
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -27,27 +28,28 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"tiltcal: error: {message}\n")
 
 
-def _positive(kind):
+def _number(kind, low, high, low_open: bool = False, unit: str = ""):
+    """An argparse type: a ``kind`` number in ``[low, high]`` (``(low, high]`` when ``low_open``)."""
+
     def parse(s: str):
         try:
             v = kind(s)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{s!r} is not a number") from None
-        if not np.isfinite(v) or v <= 0:
-            raise argparse.ArgumentTypeError(f"{s!r} must be positive")
+            raise argparse.ArgumentTypeError(f"{s!r} is not {'an integer' if kind is int else 'a number'}") from None
+        if not ((low < v) if low_open else (low <= v)) or not v <= high:  # NaN fails too
+            span = f"{'(' if low_open else '['}{low:g}, {high:g}]{unit}"
+            raise argparse.ArgumentTypeError(f"{s!r} must lie in {span}")
         return v
 
     return parse
 
 
-def _nonnegative(s: str) -> float:
-    try:
-        v = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{s!r} is not a number") from None
-    if not np.isfinite(v) or v < 0:
-        raise argparse.ArgumentTypeError(f"{s!r} must be zero or positive")
-    return v
+SEED = _number(int, 0, 2**32 - 1)
+NOISE_PX = _number(float, 0.0, 100.0, unit=" px")
+PIXEL_MM = _number(float, 0.0, 1e3, low_open=True, unit=" mm")
+IMAGE_PX = _number(int, 1, 2**31 - 1)
+SQUARE_MM = _number(float, 0.0, 1e6, low_open=True, unit=" mm")
+COUNT = _number(int, 1, 1_000_000)
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -63,17 +65,17 @@ def _build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("calibrate", help="calibrate from a CSV of 3-D points and pixels")
     c.add_argument("points", help="CSV with the header view,X,Y,Z,u,v (mm, px)")
     c.add_argument(
-        "--pixel-size", nargs=2, type=_positive(float), required=True, metavar=("SX", "SY"), help="pixel pitch in mm"
+        "--pixel-size", nargs=2, type=PIXEL_MM, required=True, metavar=("SX", "SY"), help="pixel pitch in mm"
     )
     c.add_argument(
-        "--image-size", nargs=2, type=_positive(int), required=True, metavar=("W", "H"), help="image size in pixels"
+        "--image-size", nargs=2, type=IMAGE_PX, required=True, metavar=("W", "H"), help="image size in pixels"
     )
     _calibration_options(c, METHODS, COD_METHODS, SELECTIONS)
     c.add_argument("--output", "-o", help="write the calibration JSON here")
 
     d = sub.add_parser("demo", help="simulate the paper's camera and calibrate it with RAC and gRAC")
-    d.add_argument("--noise", type=_nonnegative, default=0.1, help="pixel noise, px (default 0.1)")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--noise", type=NOISE_PX, default=0.1, help="pixel noise, px (default 0.1)")
+    d.add_argument("--seed", type=SEED, default=0)
 
     s = sub.add_parser("simulate", help="write a simulated points CSV (or checkerboard images) and its truth")
     s.add_argument("--output", "-o", required=True, help="points CSV to write (with --images: a folder)")
@@ -84,23 +86,26 @@ def _build_parser() -> argparse.ArgumentParser:
         help="with --images: a 2.5-D capture (board moved along its normal) and its manifest.csv",
     )
     s.add_argument("--board", default="9x6", help="with --images: inner corners COLSxROWS (default 9x6)")
-    s.add_argument("--square-mm", type=_positive(float), default=10.0, help="with --images: square size, mm")
-    s.add_argument("--noise-gray", type=_nonnegative, default=1.5, help="with --images: sensor noise, grey levels")
+    s.add_argument("--square-mm", type=SQUARE_MM, default=10.0, help="with --images: square size, mm")
+    s.add_argument(
+        "--noise-gray", type=_number(float, 0.0, 255.0), default=1.5, help="with --images: sensor noise, grey levels"
+    )
     s.add_argument("--truth", help="write the true intrinsics and poses as JSON here")
     s.add_argument(
         "--views",
-        type=_positive(int),
+        type=_number(int, 1, 10_000),
         help="points: 1 (default) the paper's single 2.5-D view, more: camera placements around a 2.5-D board; "
         "images: board poses (default 8) or, with --manifest, camera placements (default 3)",
     )
-    s.add_argument("--corners", type=_positive(int), default=21, help="board corners per side")
-    s.add_argument("--noise", type=_nonnegative, default=0.1, help="pixel noise, px")
-    s.add_argument("--tilt", nargs=2, type=float, metavar=("RHO", "SIGMA"), help="sensor tilt in degrees")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--corners", type=_number(int, 2, 1000), default=21, help="board corners per side")
+    s.add_argument("--noise", type=NOISE_PX, default=0.1, help="pixel noise, px")
+    tilt = _number(float, -89.0, 89.0, unit=" deg")
+    s.add_argument("--tilt", nargs=2, type=tilt, metavar=("RHO", "SIGMA"), help="sensor tilt in degrees")
+    s.add_argument("--seed", type=SEED, default=0)
     dt = sub.add_parser("detect", help="find checkerboard corners in images; write the points CSV")
     dt.add_argument("images", nargs="*", help="image files (with --manifest, optional)")
     dt.add_argument("--board", required=True, help="inner corners COLSxROWS, e.g. 9x6")
-    dt.add_argument("--square-mm", type=_positive(float), required=True, help="square size, mm")
+    dt.add_argument("--square-mm", type=SQUARE_MM, required=True, help="square size, mm")
     dt.add_argument("--manifest", help="CSV image,view,z_mm: a 2.5-D capture (images of one view share a pose)")
     dt.add_argument("--detector", choices=DETECTORS, default=DETECTORS[0], help="OpenCV detector (default sb)")
     dt.add_argument("--output", "-o", required=True, help="points CSV to write (and OUTPUT.detect.json beside it)")
@@ -124,24 +129,24 @@ def _build_parser() -> argparse.ArgumentParser:
     esub = e.add_subparsers(dest="experiment", required=True, parser_class=_Parser)
     ns = esub.add_parser("noise-sweep", help="the paper's Fig. 5: error against pixel noise")
     ns.add_argument("--output", "-o", required=True, help="folder for noise_sweep.csv and noise_sweep.png")
-    ns.add_argument("--trials", type=_positive(int), default=100)
+    ns.add_argument("--trials", type=COUNT, default=100)
     ns.add_argument("--levels", default="0.05:1.0:0.05", help="START:STOP:STEP or a list, px (default 0.05:1.0:0.05)")
-    ns.add_argument("--seed", type=int, default=0)
+    ns.add_argument("--seed", type=SEED, default=0)
     _cluster_args(ns)
     rv = esub.add_parser("rac-vs-grac", help="the paper's Table I, simulated and on Zhang's real points")
     rv.add_argument("--output", "-o", required=True, help="folder for table.md and table.csv")
     rv.add_argument("--data", help="a folder holding zhang_msr/ (default: the copy shipped with tiltcal)")
-    rv.add_argument("--seed", type=int, default=0)
+    rv.add_argument("--seed", type=SEED, default=0)
     cs = esub.add_parser("cod", help="centre-of-distortion study: score maps, search paths, comparison")
     cs.add_argument("--output", "-o", required=True, help="folder for cod.png, cod_comparison.csv and .md")
-    cs.add_argument("--trials", type=_positive(int), default=10)
-    cs.add_argument("--seed", type=int, default=0)
+    cs.add_argument("--trials", type=COUNT, default=10)
+    cs.add_argument("--seed", type=SEED, default=0)
     _cluster_args(cs)
 
     b = sub.add_parser("batch", help="calibrate many cameras (one points CSV each) in parallel")
     b.add_argument("inputs", nargs="*", help="points CSV files")
-    b.add_argument("--pixel-size", nargs=2, type=_positive(float), metavar=("SX", "SY"), help="shared pixel pitch, mm")
-    b.add_argument("--image-size", nargs=2, type=_positive(int), metavar=("W", "H"), help="shared image size, px")
+    b.add_argument("--pixel-size", nargs=2, type=PIXEL_MM, metavar=("SX", "SY"), help="shared pixel pitch, mm")
+    b.add_argument("--image-size", nargs=2, type=IMAGE_PX, metavar=("W", "H"), help="shared image size, px")
     b.add_argument("--manifest", help="CSV file,sx,sy,width,height: per-file sizes")
     _calibration_options(b, METHODS, COD_METHODS, SELECTIONS)
     b.add_argument("--output", "-o", required=True, help="folder for one JSON per camera and summary.csv")
@@ -157,13 +162,13 @@ def _calibration_options(p, methods, cod_methods, selections) -> None:
     p.add_argument("--no-outlier-rejection", action="store_true", help="use every point (plain least squares)")
     p.add_argument(
         "--outlier-sigma",
-        type=_positive(float),
+        type=_number(float, 3.0, 1e6),
         default=5.0,
-        help="reject points beyond this many robust sigmas (default 5)",
+        help="reject points beyond this many robust sigmas (default 5, at least 3)",
     )
     p.add_argument(
         "--max-tilt-deg",
-        type=_positive(float),
+        type=_number(float, 0, 90, low_open=True, unit=" degrees"),
         default=45.0,
         help="refuse a sensor tilt beyond this many degrees (default 45, at most 90)",
     )
@@ -184,7 +189,7 @@ def _options(args):
 
 def _cluster_args(p) -> None:
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=_positive(int), help="start a local dask cluster of N worker processes")
+    g.add_argument("--workers", type=_number(int, 1, 256), help="start a local dask cluster of N worker processes")
     g.add_argument("--scheduler", metavar="ADDRESS", help="submit to an existing dask scheduler, tcp://HOST:PORT")
 
 
@@ -243,7 +248,8 @@ def _batch(args) -> int:
     if not args.inputs and not args.manifest:
         raise InputError("no input files (give CSV files or --manifest)")
     cams = plan_batch(args.inputs, args.pixel_size, args.image_size, args.manifest)
-    rows = run_batch(cams, args.output, _options(args), args.workers, args.scheduler)
+    manifest = [args.manifest] if args.manifest else []
+    rows = run_batch(cams, args.output, _options(args), args.workers, args.scheduler, inputs=manifest)
     ok = sum(r["status"] == "ok" for r in rows)
     for r in rows:
         if r["status"] == "error":
@@ -303,7 +309,11 @@ def _demo(args) -> int:
     cols = {"truth": (data.intrinsics, None)}
     for method in ("rac", "grac"):
         t0 = time.perf_counter()
-        cal = calibrate(data.points_w, data.pixels, data.view, data.intrinsics.pixel_size_mm, data.image_size, method)
+        # the RAC column shows what a frontal model does to a tilted sensor: the gate would refuse it
+        cal = calibrate(
+            data.points_w, data.pixels, data.view, data.intrinsics.pixel_size_mm, data.image_size, method,
+            acceptance=method == "grac",
+        )
         dt = time.perf_counter() - t0
         cols[f"{method} analytic"] = (cal.analytic, None)
         cols[f"{method} refined"] = (cal.intrinsics, cal.rms_px)
@@ -373,7 +383,8 @@ def _detect(args) -> int:
         f"{n_found} of {len(results)} images: {len(pts.pixels)} corners in {len(pts.view_ids)} view(s); "
         f"wrote {out} and {sidecar}"
     )
-    return 0
+    # a board not found is what calibration captures have; a file that cannot be used is a failure
+    return 1 if any(r.status not in ("found", "not found") for r in results) else 0
 
 
 def _export(args) -> int:
@@ -519,14 +530,28 @@ def _stopped(signum: int) -> int:
 
 
 class _NamedStdout:
-    """``sys.stdout`` whose write errors (a full disk, a closed pipe) name it, as every OSError names its file."""
+    """``sys.stdout`` whose write errors (a full disk) name it, as every OSError names its file.
+
+    A reader that closes the pipe early (``| head``) only stops the printing: the command goes on,
+    writes its files and exits with its own code, as the report it prints is not its output.
+    """
 
     def __init__(self, stream):
         self._stream = stream
+        self._closed_pipe = False
 
     def _call(self, method: str, *args):
+        if self._closed_pipe:
+            return len(args[0]) if args else None
         try:
             return getattr(self._stream, method)(*args)
+        except BrokenPipeError:
+            self._closed_pipe = True
+            try:  # the interpreter flushes stdout again at exit: point it where a write cannot fail
+                os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
+            except (OSError, ValueError):
+                pass
+            return len(args[0]) if args else None
         except OSError as exc:
             raise OSError(exc.errno, exc.strerror, "standard output") from None
 
@@ -583,6 +608,9 @@ def _run(argv: list[str] | None) -> int:
         return EXIT_USAGE
     except np.linalg.LinAlgError as exc:
         print(f"tiltcal: error: the data is degenerate ({one_line(exc)})", file=sys.stderr)
+        return EXIT_USAGE
+    except MemoryError:  # what a number of views the solver cannot hold asks for (issue 10 makes it linear)
+        print("tiltcal: error: out of memory: the input is too large for this machine", file=sys.stderr)
         return EXIT_USAGE
 
 

@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+from collections import Counter
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -475,6 +476,12 @@ def detect_images(
     """
     from .parallel import Progress
 
+    first: dict[Path, str] = {}
+    for i in images:  # one image twice would be two views of one pose: sigmas too small by sqrt(2)
+        key = Path(os.path.realpath(i))
+        if key in first:
+            raise InputError(f"{i}: given twice (as {first[key]} too): each image is one view")
+        first[key] = str(i)
     if manifest:
         plan = read_detect_manifest(manifest)
         listed = {p for p, _, _ in plan}
@@ -483,7 +490,8 @@ def detect_images(
     else:
         # each image is its own view, labelled by its stem; by its path where two stems collide
         stems = [Path(i).stem for i in images]
-        plan = [(Path(i), stem if stems.count(stem) == 1 else str(i), 0.0) for i, stem in zip(images, stems)]
+        count = Counter(stems)
+        plan = [(Path(i), stem if count[stem] == 1 else str(i), 0.0) for i, stem in zip(images, stems)]
     bar = Progress(len(plan), "detect", enabled=progress)
     out = []
     for path, view, z in plan:

@@ -45,20 +45,23 @@ SWEEP_PARAMETERS = ("rho", "sigma", "theta", "phi", "psi", "tx", "ty", "tz", "la
 SWEEP_UNITS = ("deg", "deg", "deg", "deg", "deg", "mm", "mm", "mm", "mm")
 
 
+MAX_LEVELS = 1000
+
+
 def parse_levels(spec: str) -> np.ndarray:
-    """``"0.05:1.0:0.05"`` (start:stop:step, stop included) or ``"0.1,0.5"`` to noise levels in px."""
+    """``"0.05:1.0:0.05"`` (start:stop:step, stop included, at most ``MAX_LEVELS``) or ``"0.1,0.5"``, px."""
     try:
         if ":" in spec:
             a, b, c = (float(t) for t in spec.split(":"))
-            if c <= 0 or b < a:
+            if c <= 0 or b < a or (b - a) / c > MAX_LEVELS:
                 raise ValueError
             levels = np.round(np.arange(a, b + 0.5 * c, c), 10)
         else:
             levels = np.array([float(t) for t in spec.split(",")])
     except ValueError:
         raise ValueError(f"noise levels {spec!r}: expected START:STOP:STEP or a comma-separated list") from None
-    if levels.size == 0 or np.any(levels < 0) or not np.all(np.isfinite(levels)):
-        raise ValueError(f"noise levels {spec!r}: need at least one level, all >= 0")
+    if levels.size == 0 or np.any(levels < 0) or not np.all(np.isfinite(levels)) or np.any(levels > 100):
+        raise ValueError(f"noise levels {spec!r}: need at least one level, all in [0, 100] px")
     return levels
 
 
@@ -203,7 +206,8 @@ def rac_vs_grac(
         vals.append(_column(truth, truth_poses, points_w, pixels, view))
     cals = {}
     for method in ("rac", "grac"):
-        cal = calibrate(points_w, pixels, view, pixel_size_mm, image_size, method)
+        # Table I shows what RAC does to a tilted sensor: the gate would refuse it (a frontal camera passes)
+        cal = calibrate(points_w, pixels, view, pixel_size_mm, image_size, method, acceptance=method == "grac")
         cals[method] = cal
         cols += [
             f"{method.upper() if method == 'rac' else 'gRAC'} analytic",

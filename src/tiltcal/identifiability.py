@@ -6,8 +6,8 @@
     ``(k1, k2)`` is not significantly different from 0: its Mahalanobis distance from 0 (with their
     2 x 2 covariance) is below ``NO_DISTORTION_Z`` (3.44, the 99.73 % point of a chi with 2 degrees of
     freedom: "3 sigma" in two dimensions). Without radial distortion a tilted sensor is a frontal
-    camera with a rotated pose, so the tilt and the centre are not identifiable. When the tilt is
-    estimated the acceptance gate refuses the result (:mod:`tiltcal.acceptance`).
+    camera with a rotated pose, so the tilt and the centre are not identifiable; the acceptance gate
+    refuses the result (:mod:`tiltcal.acceptance`).
 ``weak-distortion``
     The distance is below ``WEAK_DISTORTION_Z`` (20): the centre and the tilt are identified only
     through a distortion the data barely measure, where the model is far from linear, so their
@@ -56,7 +56,7 @@ def diagnose(cal, points_w) -> list[dict]:
         out += _distortion_significance(cal, radial, free[list(TILT)].all())
     planar = []
     for v, rows in enumerate(view_rows(cal.view_of_point, len(ids))):
-        p = pw[rows]
+        p = pw[rows] if cal.inliers is None else pw[rows[cal.inliers[rows]]]  # the outliers are not the target
         c = p - p.mean(axis=0)
         extent = np.ptp(c @ np.linalg.svd(c, full_matrices=False)[2].T, axis=0)  # along the principal axes
         flat = is_planar(p)

@@ -47,6 +47,7 @@ __all__ = [
 METHODS = ("grac", "rac")
 SELECTIONS = ("reprojection", "radial-fit")
 RADIAL_FIT_MARGIN = 4.0
+MIN_OUTLIER_SIGMA = 3.0
 
 
 @dataclass(frozen=True)
@@ -231,6 +232,7 @@ def calibrate(
     outlier_sigma: float = 5.0,
     view_ids=None,
     max_tilt_deg: float = MAX_TILT_DEG,
+    acceptance: bool = True,
 ) -> Calibration:
     """Calibrate from 3-D target points and their pixels; no initial guess.
 
@@ -268,12 +270,17 @@ def calibrate(
         ``Calibration.outliers`` lists them. False: plain least squares on every point (the gate
         then refuses data with outliers).
     outlier_sigma : float
-        The rejection threshold in robust sigmas (default 5), positive.
+        The rejection threshold in robust sigmas (default 5), at least 3: below, the rejection cuts
+        into the Gaussian noise itself and the sigmas of what is left would be too small.
     view_ids : sequence of str, optional
         The labels of views ``0..V-1`` when ``view`` holds indices (as :func:`tiltcal.io.read_points_csv`
         returns them): ``calibrate(pts.points_w, pts.pixels, pts.view, ..., view_ids=pts.view_ids)``.
     max_tilt_deg : float
         The largest sensor tilt accepted (default 45 deg): a larger one raises ``CalibrationError``.
+    acceptance : bool
+        Default True: the acceptance gate. False returns the fit however wrong: only for studies of
+        a method's failure (the RAC baseline of ``tiltcal demo`` and Table I on a tilted sensor),
+        never for a measurement; the input checks still run.
 
     Returns
     -------
@@ -292,6 +299,10 @@ def calibrate(
     pw, pix, view, view_ids = _checked_input(
         points_w, pixels, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection, outlier_sigma
     )
+    try:
+        max_tilt_deg = float(max_tilt_deg)
+    except (TypeError, ValueError):
+        raise CalibrationError(f"max_tilt_deg must be a number, got {max_tilt_deg!r:.40}") from None
     if not 0 < max_tilt_deg <= 90:
         raise CalibrationError(f"max_tilt_deg {max_tilt_deg!r} must lie in (0, 90] degrees")
     image_size = (int(image_size[0]), int(image_size[1]))
@@ -308,10 +319,12 @@ def calibrate(
     diagnosis = diagnose(cal, pw[kept])
     used = np.ones(len(kept), bool) if cal.inliers is None else cal.inliers
     ref = cal.refinement
-    check_result(
-        ref.intrinsics, ref.poses, ref, pw[kept], view[kept], used, image_size, max_tilt_deg,
-        diagnosis=diagnosis,
-    )
+    if acceptance:
+        check_result(
+            ref.intrinsics, ref.poses, ref, pw[kept], view[kept], used, image_size, max_tilt_deg,
+            diagnosis=diagnosis,
+            pixels=pix[kept],
+        )
     if repeats:
         ref = replace(ref, residuals_px=ref.residuals_px[to_kept])
         inliers = None if cal.inliers is None else cal.inliers[to_kept]
@@ -334,7 +347,7 @@ def _checked_input(points_w, pixels, view, view_ids, pixel_size_mm, image_size, 
         k = float(k)
     except (TypeError, ValueError) as exc:
         raise CalibrationError(f"the inputs are not numbers: {exc}") from None
-    if pw.ndim != 2 or pw.shape[1] != 3 or pix.shape != (len(pw), 2) or np.shape(view) != (len(pw),):
+    if pw.ndim != 2 or pw.shape[1] != 3 or pix.shape != (len(pw), 2) or np.shape(view) != (len(pw),) or not len(pw):
         raise CalibrationError(
             f"points_w must be (N, 3), pixels (N, 2) and view (N,): got {pw.shape}, {pix.shape}, {np.shape(view)}"
         )
@@ -345,15 +358,19 @@ def _checked_input(points_w, pixels, view, view_ids, pixel_size_mm, image_size, 
         raise CalibrationError(f"pixel_size_mm must be two positive numbers, got {pixel_size_mm!r}")
     if sizes[1].shape != (2,) or not np.all((sizes[1] >= 1) & (sizes[1] < 2**31) & (sizes[1] == np.round(sizes[1]))):
         raise CalibrationError(f"image_size must be two positive integers, got {image_size!r}")
-    if not (np.isfinite(k) and k > 0):
-        raise CalibrationError(f"outlier_sigma must be a positive number, got {k!r}")
+    if not (np.isfinite(k) and k >= MIN_OUTLIER_SIGMA):  # below 3 the rejection truncates the noise itself
+        raise CalibrationError(f"outlier_sigma must be a number of at least {MIN_OUTLIER_SIGMA:g}, got {k!r}")
     try:
         view, labels = label_indices(view)
     except (TypeError, ValueError) as exc:
         raise CalibrationError(str(exc)) from None
     if view_ids is None:
         view_ids = labels
-    elif isinstance(view_ids, str) or len(view_ids) != len(labels) or labels != tuple(map(str, range(len(labels)))):
+    elif (
+        not isinstance(view_ids, list | tuple | np.ndarray)
+        or len(view_ids) != len(labels)
+        or labels != tuple(map(str, range(len(labels))))
+    ):
         raise CalibrationError(
             f"view_ids must name each of the {len(labels)} views 0..V-1 that view holds, got {view_ids!r:.60}"
         )

@@ -31,7 +31,7 @@ from .io import shorten
 from .parameters import MIN_VIEW_POINTS
 from .refine import Refinement, refine, reprojection_residuals
 
-__all__ = ["radial_line_distances", "ransac_view", "refit_inliers", "robust_scale", "robust_refine"]
+__all__ = ["radial_line_distances", "ransac_view", "refit_inliers", "robust_scale", "view_scales", "robust_refine"]
 
 # E[|r|] for a 2-D isotropic Gaussian residual is sigma sqrt(pi/2); the median of |r| is sigma sqrt(2 ln 2)
 _MEDIAN_2D = np.sqrt(2.0 * np.log(2.0))
@@ -112,6 +112,17 @@ def robust_scale(residuals_px: np.ndarray) -> float:
     return float(np.median(np.hypot(residuals_px[:, 0], residuals_px[:, 1]))) / _MEDIAN_2D
 
 
+def view_scales(residuals_px: np.ndarray, view: np.ndarray, n_views: int) -> np.ndarray:
+    """:func:`robust_scale` of each view's residuals, (V,) px (0 for a view with none).
+
+    Views may differ in noise (a blurred image, a farther board): each is judged by its own.
+    """
+    norms = np.hypot(residuals_px[:, 0], residuals_px[:, 1])
+    order = np.argsort(view, kind="stable")
+    groups = np.split(norms[order], np.cumsum(np.bincount(view, minlength=n_views))[:-1])
+    return np.array([np.median(g) if len(g) else 0.0 for g in groups]) / _MEDIAN_2D
+
+
 def robust_refine(
     points_w,
     pixels,
@@ -133,8 +144,8 @@ def robust_refine(
        Cauchy-reweighted rounds on the consensus (``w = 1 / (1 + (|r| / c)^2)``, ``c = 2.385 s``),
        again from the closed form.
     3. Then, until the set stops changing (``max_rounds``): the inliers are every point within ``k_sigma``
-       robust sigmas (of the points the last fit used) and a least-squares pass fits them, from the
-       last fit.
+       robust sigmas of its own view (:func:`view_scales`, of the points the last fit used) and a
+       least-squares pass fits them, from the last fit.
 
     A pass that does not converge or gives non-finite values is never continued from: the next pass
     starts again from the closed form. Returns the final refinement (fitted on the inliers; its
@@ -153,9 +164,12 @@ def robust_refine(
             ref = refine(pw[mask], pix[mask], view[mask], *closed, free_intrinsics=free_intrinsics, **kw)
         return ref
 
+    def within(r, used) -> np.ndarray:  # k_sigma robust sigmas of the point's own view (of the points used)
+        return _norm(r) <= k_sigma * np.maximum(view_scales(r[used], view[used], n_views), 1e-12)[view]
+
     ref = fit(inl, closed)
     r = reprojection_residuals(pw, pix, view, ref.intrinsics, ref.poses)
-    if not _usable(ref) or np.any(_norm(r[inl]) > k_sigma * robust_scale(r[inl])):
+    if not _usable(ref) or not np.all(within(r, inl)[inl]):
         start, w = closed, np.ones(int(inl.sum()))
         for _ in range(3):  # intermediate rounds need only 0.1 sigma (ftol): the passes below polish
             ref = fit(inl, start, max_iterations=15, weights=w, ftol=1e-2)
@@ -165,7 +179,7 @@ def robust_refine(
         ref = fit(inl, start)
         r = reprojection_residuals(pw, pix, view, ref.intrinsics, ref.poses)
     for _ in range(max_rounds):
-        new = _norm(r) <= k_sigma * max(robust_scale(r[inl]), 1e-12)
+        new = within(r, inl)
         if np.array_equal(new, inl):
             break
         _check_counts(new, view, n_views, view_ids)
