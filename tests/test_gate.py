@@ -210,3 +210,46 @@ def test_a_closed_pipe_only_stops_the_printing(tmp_path):
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     p.stdout.close()  # the reader is gone before the first line
     assert p.wait(timeout=60) == 0 and p.stderr.read() == b"" and out.exists()
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["pitch 1 % wrong", "target 0.2 % too large", "depth step 1 % wrong", "camera bumped 3 px at one depth"],
+)
+def test_a_smooth_misfit_is_refused_not_fitted(case):
+    """Model errors the RMS-over-median test cannot see: the residuals' means over the image can."""
+    pw, pix, pitch = BASE.points_w.copy(), BASE.pixels.copy(), (0.01, 0.01)
+    if case == "pitch 1 % wrong":
+        pitch = (0.0101, 0.01)
+    elif case == "target 0.2 % too large":
+        pw[:, :2] *= 1.002
+    elif case == "depth step 1 % wrong":
+        pw[:, 2] *= 1.01
+    else:
+        pix[pw[:, 2] == 20, 0] += 3.0
+        keep = pix[:, 0] <= 639
+        pw, pix = pw[keep], pix[keep]
+    with pytest.raises(CalibrationError, match="the residuals are systematic, not noise"):
+        calibrate(pw, pix, np.zeros(len(pw), int), pitch, BASE.image_size)
+
+
+def test_clean_and_real_residuals_are_noise():
+    from tiltcal.acceptance import systematic_z
+    from tiltcal.datasets import load_zhang_msr
+
+    for cal, pix in [(_calibrate(BASE.points_w, BASE.pixels), BASE.pixels)]:
+        assert abs(systematic_z(cal.refinement.residuals_px, pix, cal.view_of_point, 1, (640, 480))) < 3
+    z = load_zhang_msr()
+    cal = calibrate(z.points_w, z.pixels, z.view, (1.0, 1.0), (640, 480))  # passes the gate
+    assert 0 < systematic_z(cal.refinement.residuals_px, z.pixels, cal.view_of_point, 5, (640, 480)) < 10
+
+
+def test_distinct_rows_against_numpy_unique():
+    from tiltcal.pipeline import distinct_rows
+
+    for seed in range(30):  # few distinct values: many copies, and projections that collide
+        rows = np.random.default_rng(seed).integers(0, 4, (300, 6)).astype(float)
+        kept, to_kept = distinct_rows(rows[:, 0], rows[:, 1:4], rows[:, 4:])
+        _, first = np.unique(rows, axis=0, return_index=True)
+        assert np.array_equal(kept, np.sort(first)) and np.array_equal(rows[kept][to_kept], rows)
+        assert np.all(kept[to_kept] <= np.arange(len(rows)))  # every row maps to its first occurrence

@@ -387,11 +387,21 @@ def distinct_rows(view, points_w, pixels) -> tuple[np.ndarray, np.ndarray]:
     row, the index into ``kept`` of the row it repeats (itself for a first occurrence).
     """
     key = np.column_stack([view, points_w, pixels])
-    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    order = np.argsort(first)
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    return first[order], rank[inverse.ravel()]
+    # sort by one number per row (equal rows give equal numbers), stable: equal rows keep their order
+    h = key @ np.array([1.0, 0.7548776662, 0.5698402910, 0.4301597090, 0.3247179572, 0.2451223338])
+    order = np.argsort(h, kind="stable")
+    ordered = key[order]
+    if np.any((h[order][1:] == h[order][:-1]) & np.any(ordered[1:] != ordered[:-1], axis=1)):
+        order = np.lexsort(key.T[::-1])  # distinct rows share the number: sort by every column
+        ordered = key[order]
+    starts = np.r_[True, np.any(ordered[1:] != ordered[:-1], axis=1)]
+    group = np.cumsum(starts) - 1  # of every sorted row
+    first = order[starts]  # each group's first input row
+    rank = np.empty(len(first), int)
+    rank[np.argsort(first)] = np.arange(len(first))  # groups numbered in input order
+    to_kept = np.empty(len(key), int)
+    to_kept[order] = rank[group]
+    return np.sort(first), to_kept
 
 
 def _unique_rows(view, pw, pix) -> tuple[np.ndarray, np.ndarray, list[dict]]:
