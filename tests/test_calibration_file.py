@@ -286,12 +286,14 @@ def test_batch_takes_calibrates_options(labelled, tmp_path):
     write_points_csv(path, ["left", "mid", "right"], d.view, d.points_w, d.pixels)
     common = ["--pixel-size", "0.01", "0.01", "--image-size", "640", "480"]
     assert main(["batch", str(path), *common, "-o", str(tmp_path / "a"), "--no-outlier-rejection"]) == 0
-    # rac reaches the worker: its frontal model cannot describe the tilted camera, and the gate says so
-    assert main(["batch", str(path), *common, "-o", str(tmp_path / "b"), "--method", "rac"]) == 1
+    # rac reaches the worker: its frontal model of the tilted camera leaves a smooth misfit, and says so
+    assert main(["batch", str(path), *common, "-o", str(tmp_path / "b"), "--method", "rac"]) == 0
     plain = json.loads((tmp_path / "a" / "cam.json").read_text())
+    rac = json.loads((tmp_path / "b" / "cam.json").read_text())
     (row,) = list(csv.DictReader((tmp_path / "b" / "summary.csv").open()))
     assert plain["outlier_rejection"] is False and plain["n_outliers"] == 0
-    assert row["status"] == "error" and "systematic" in row["error"] and not (tmp_path / "b" / "cam.json").exists()
+    assert rac["method"] == "rac" and rac["tilt_deg"] == {"rho": 0.0, "sigma": 0.0}
+    assert "systematic-residuals" in row["warnings"]
     # the batch's JSON is exactly what calibrate writes for the same file and options
     assert main(["calibrate", str(path), *common, "--no-outlier-rejection", "-o", str(tmp_path / "c.json")]) == 0
     single = json.loads((tmp_path / "c.json").read_text())

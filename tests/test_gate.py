@@ -253,3 +253,42 @@ def test_distinct_rows_against_numpy_unique():
         _, first = np.unique(rows, axis=0, return_index=True)
         assert np.array_equal(kept, np.sort(first)) and np.array_equal(rows[kept][to_kept], rows)
         assert np.all(kept[to_kept] <= np.arange(len(rows)))  # every row maps to its first occurrence
+
+
+def _planar_capture(intr, n_views=15, noise_px=0.1, seed=0, corners=10, pitch_mm=20.0):
+    """The usual checkerboard capture: one flat board seen from 5-40 deg off its normal."""
+    from tiltcal.simulate import board_points, look_at_pose, simulate_view
+
+    rng = np.random.default_rng(seed)
+    board = board_points(corners, pitch_mm, (0.0,))
+    half = 0.5 * (corners - 1) * pitch_mm
+    distance = intr.focal_length_mm * 2 * half / (0.7 * 6.4)  # the board fills 70 % of the width
+    pts, pixs, views = [], [], []
+    for v in range(n_views):
+        a, az = np.radians(rng.uniform(5, 40)), rng.uniform(0, 2 * np.pi)
+        direction = np.array([np.sin(a) * np.cos(az), np.sin(a) * np.sin(az), -np.cos(a)])
+        target = np.array([half, half, 0.0])
+        pose = look_at_pose(target + distance * direction, target, rng.uniform(-0.5, 0.5))
+        pw, pix = simulate_view(intr, pose, board, (640, 480), noise_px, rng)
+        pts.append(pw)
+        pixs.append(pix)
+        views.append(np.full(len(pw), v))
+    return np.vstack(pts), np.vstack(pixs), np.concatenate(views)
+
+
+def test_a_board_printed_wider_than_declared_is_refused_on_a_sparse_planar_capture():
+    pw, pix, view = _planar_capture(TRUTH)
+    cal = calibrate(pw, pix, view, TRUTH.pixel_size_mm, (640, 480))  # 10 x 10 corners a view
+    assert np.all(np.abs(cal.intrinsics.vector() - TRUTH.vector()) < 4 * cal.intrinsic_sigma)
+    pw[:, 0] /= 1.005  # the printer made it 0.5 % wider: once 35 sigma of tilt, exit 0
+    with pytest.raises(CalibrationError, match="the residuals are systematic, not noise"):
+        calibrate(pw, pix, view, TRUTH.pixel_size_mm, (640, 480))
+
+
+def test_a_strongly_tilted_sensor_on_a_planar_capture_converges():
+    from dataclasses import replace
+
+    cam = replace(TRUTH, sigma=np.radians(40.0))  # needed more than 100 iterations: once refused
+    pw, pix, view = _planar_capture(cam, noise_px=0.2)
+    cal = calibrate(pw, pix, view, cam.pixel_size_mm, (640, 480))
+    assert np.all(np.abs(cal.intrinsics.vector() - cam.vector()) < 4 * cal.intrinsic_sigma)

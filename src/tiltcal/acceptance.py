@@ -16,9 +16,13 @@ The limits, and why:
   ``MAX_RMS_OVER_ROBUST`` times their median-based sigma (Gaussian noise gives 1; a fit pulled by
   unrejected outliers, or a model that does not describe the data, gives more);
 - the residuals are noise, not a smooth misfit: :func:`systematic_z`, the excess of their means
-  over image cells, is at most ``MAX_SYSTEMATIC_Z`` (10). White noise gives about 0 +- 1, Zhang's
-  real points 2-5, OpenCV's sample corners 5; a pixel pitch 1 % wrong gives 260, a target 0.2 %
-  too large 28, a camera bumped 3 px between two depths 46 (one simulated view each);
+  over cells of each view, is at most ``MAX_SYSTEMATIC_Z`` (15). White noise gives 0 +- 1 on dense
+  2.5-D views and -2 to -5 on 15 planar 10 x 10 boards (the poses absorb part of it), Zhang's real
+  points 3.5-5.5, OpenCV's sample corners 9-12 (the k1 k2 model misses their lens at the edge). One
+  simulated 2.5-D view: a pixel pitch 1 % wrong gives 263, a target 0.2 % too large 27, a camera
+  bumped 3 px between two depths 45; 15 planar 10 x 10 views of a board 0.2 % wider than declared
+  22-33. Between ``WARN_SYSTEMATIC_Z`` (5) and 15 the result is returned with a
+  ``systematic-residuals`` warning (:func:`systematic_warning`): its sigmas do not include that misfit;
 - the RMS is below ``MAX_RMS_FRACTION`` of the image diagonal (a fit 2 % of the image off is not a
   calibration, whatever the noise), and at least ``MIN_INLIER_FRACTION`` of the points were kept;
 - the parameters are physically possible: a focal length between ``FOCAL_RANGE`` times the sensor
@@ -47,6 +51,8 @@ __all__ = [
     "PIXEL_MARGIN_PX",
     "MAX_RMS_OVER_ROBUST",
     "MAX_SYSTEMATIC_Z",
+    "WARN_SYSTEMATIC_Z",
+    "systematic_warning",
     "systematic_z",
     "MAX_RMS_FRACTION",
     "MIN_INLIER_FRACTION",
@@ -57,8 +63,10 @@ __all__ = [
 MAX_TILT_DEG = 45.0
 PIXEL_MARGIN_PX = 2.0
 MAX_RMS_OVER_ROBUST = 1.5
-MAX_SYSTEMATIC_Z = 10.0
+MAX_SYSTEMATIC_Z = 15.0
+WARN_SYSTEMATIC_Z = 5.0
 SYSTEMATIC_GRID = 6
+SYSTEMATIC_CELL_POINTS = 10
 MAX_RMS_FRACTION = 0.02
 MIN_INLIER_FRACTION = 0.5
 FOCAL_RANGE = (0.1, 100.0)
@@ -87,34 +95,51 @@ def check_pixels(pixels: np.ndarray, view: np.ndarray, view_ids, image_size) -> 
         )
 
 
-def systematic_z(residuals_px, pixels, view, n_views: int, image_size, grid: int = SYSTEMATIC_GRID) -> float:
+def systematic_z(residuals_px, pixels, view, n_views: int, image_size=None) -> float:
     """How far the residuals are from white noise: the normalised excess of their cell means.
 
-    Each view's image is cut into ``grid x grid`` cells; in every cell holding at least 8 points the
-    mean residual, in units of the view's robust sigma, gives ``n |mean|^2``, a chi-square with 2
-    degrees of freedom when the residuals are noise. Over the ``C`` cells the sum ``T`` is
-    ``chi^2(2C)``; returns ``(T - 2C) / sqrt(4C)``, about N(0, 1) for noise (less, as the fit absorbs
-    some), 0 when no cell has 8 points. A model error (wrong pixel size, target scale, a moved camera)
-    is smooth over the image and shows as a large value.
+    Each view's points are cut into up to ``SYSTEMATIC_GRID x SYSTEMATIC_GRID`` cells over their own
+    bounding box, as many as give about ``SYSTEMATIC_CELL_POINTS`` points a cell (a 10 x 10 board: 3 x 3
+    cells); in every cell the mean residual, in units of the view's robust sigma, gives ``n |mean|^2``,
+    a chi-square with 2 degrees of freedom when the residuals are noise. Over the ``C`` cells holding
+    at least 3 points the sum ``T`` is ``chi^2(2C)``; returns ``(T - 2C) / sqrt(4C)``, about N(0, 1) for
+    noise (less, as the fit absorbs some), 0 when no cell qualifies. A model error (wrong pixel size,
+    target scale, a moved camera) is smooth over the image and shows as a large value.
 
     Parameters
     ----------
     residuals_px, pixels : (N, 2) arrays, px. view : (N,) view indices below ``n_views``.
-    image_size : ``(width, height)``, px.
+    image_size : unused; kept for callers that pass it.
     """
-    w, h = image_size
     s = np.maximum(view_scales(residuals_px, view, n_views), 1e-12)[view]
-    cx = np.clip((pixels[:, 0] * grid / w).astype(int), 0, grid - 1)
-    cy = np.clip((pixels[:, 1] * grid / h).astype(int), 0, grid - 1)
-    cell = (view * grid + cy) * grid + cx
-    n = np.bincount(cell, minlength=n_views * grid * grid)
+    counts = np.bincount(view, minlength=n_views)
+    grid = np.clip(np.floor(np.sqrt(counts / SYSTEMATIC_CELL_POINTS)), 1, SYSTEMATIC_GRID).astype(int)[view]
+    lo = np.full((n_views, 2), np.inf)
+    hi = np.full((n_views, 2), -np.inf)
+    np.minimum.at(lo, view, pixels)
+    np.maximum.at(hi, view, pixels)
+    frac = (pixels - lo[view]) / np.maximum(hi[view] - lo[view], 1e-9)
+    cx, cy = (np.minimum((frac[:, k] * grid).astype(int), grid - 1) for k in (0, 1))
+    cell = (view * SYSTEMATIC_GRID + cy) * SYSTEMATIC_GRID + cx
+    n = np.bincount(cell, minlength=n_views * SYSTEMATIC_GRID**2)
     sums = [np.bincount(cell, residuals_px[:, k] / s, minlength=len(n)) for k in (0, 1)]
-    full = n >= 8
+    full = n >= 3
     cells = int(full.sum())
     if not cells:
         return 0.0
     t = float(np.sum((sums[0][full] ** 2 + sums[1][full] ** 2) / n[full]))
     return (t - 2 * cells) / np.sqrt(4 * cells)
+
+
+def systematic_warning(z: float) -> list[dict]:
+    """The ``systematic-residuals`` warning for a :func:`systematic_z` between the two limits, else ``[]``."""
+    if not WARN_SYSTEMATIC_Z < z <= MAX_SYSTEMATIC_Z:
+        return []
+    message = (
+        f"the residuals have a smooth pattern ({z:.0f} sigma beyond noise over the image): the model misses part "
+        "of the lens or the target geometry, and the sigmas do not include it"
+    )
+    return [{"code": "systematic-residuals", "message": message, "parameters": []}]
 
 
 def check_result(

@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .acceptance import MAX_TILT_DEG, check_pixels, check_result
+from .acceptance import MAX_TILT_DEG, check_pixels, check_result, systematic_warning, systematic_z
 from .camera import Intrinsics, Pose
 from .cod import COD_METHODS, CodResult, search_cod
 from .errors import CalibrationError
@@ -325,6 +325,8 @@ def calibrate(
             diagnosis=diagnosis,
             pixels=pix[kept],
         )
+    z_sys = systematic_z(ref.residuals_px[used], pix[kept][used], view[kept][used], len(view_ids))
+    diagnosis += systematic_warning(z_sys)
     if repeats:
         ref = replace(ref, residuals_px=ref.residuals_px[to_kept])
         inliers = None if cal.inliers is None else cal.inliers[to_kept]

@@ -255,7 +255,7 @@ def refine(
     poses: tuple[Pose, ...] | list[Pose],
     free_intrinsics: tuple[bool, ...] | np.ndarray = (True,) * N_INTRINSICS,
     free_poses: np.ndarray | None = None,
-    max_iterations: int = 100,
+    max_iterations: int = 300,
     weights: np.ndarray | None = None,
     ftol: float = 1e-6,
 ) -> Refinement:
