@@ -238,10 +238,10 @@ def test_clean_and_real_residuals_are_noise():
     from tiltcal.datasets import load_zhang_msr
 
     for cal, pix in [(_calibrate(BASE.points_w, BASE.pixels), BASE.pixels)]:
-        assert abs(systematic_z(cal.refinement.residuals_px, pix, cal.view_of_point, 1, (640, 480))) < 3
+        assert abs(systematic_z(cal.refinement.residuals_px, pix, cal.view_of_point, 1)) < 3
     z = load_zhang_msr()
     cal = calibrate(z.points_w, z.pixels, z.view, (1.0, 1.0), (640, 480))  # passes the gate
-    assert 0 < systematic_z(cal.refinement.residuals_px, z.pixels, cal.view_of_point, 5, (640, 480)) < 10
+    assert 0 < systematic_z(cal.refinement.residuals_px, z.pixels, cal.view_of_point, 5) < 10
 
 
 def test_distinct_rows_against_numpy_unique():

@@ -95,7 +95,7 @@ def check_pixels(pixels: np.ndarray, view: np.ndarray, view_ids, image_size) -> 
         )
 
 
-def systematic_z(residuals_px, pixels, view, n_views: int, image_size=None) -> float:
+def systematic_z(residuals_px: np.ndarray, pixels: np.ndarray, view: np.ndarray, n_views: int) -> float:
     """How far the residuals are from white noise: the normalised excess of their cell means.
 
     Each view's points are cut into up to ``SYSTEMATIC_GRID x SYSTEMATIC_GRID`` cells over their own
@@ -109,7 +109,6 @@ def systematic_z(residuals_px, pixels, view, n_views: int, image_size=None) -> f
     Parameters
     ----------
     residuals_px, pixels : (N, 2) arrays, px. view : (N,) view indices below ``n_views``.
-    image_size : unused; kept for callers that pass it.
     """
     s = np.maximum(view_scales(residuals_px, view, n_views), 1e-12)[view]
     counts = np.bincount(view, minlength=n_views)
@@ -217,7 +216,7 @@ def check_result(
         )
     kept_w, kept_view = np.asarray(points_w, float)[inliers], np.asarray(view)[inliers]
     if pixels is not None:
-        z_sys = systematic_z(r, np.asarray(pixels, float)[inliers], kept_view, n_views, image_size)
+        z_sys = systematic_z(r, np.asarray(pixels, float)[inliers], kept_view, n_views)
         if z_sys > MAX_SYSTEMATIC_Z:
             raise CalibrationError(
                 f"the residuals are systematic, not noise: their means over image regions lie {z_sys:.0f} sigma "
