@@ -292,3 +292,10 @@ def test_a_strongly_tilted_sensor_on_a_planar_capture_converges():
     pw, pix, view = _planar_capture(cam, noise_px=0.2)
     cal = calibrate(pw, pix, view, cam.pixel_size_mm, (640, 480))
     assert np.all(np.abs(cal.intrinsics.vector() - cam.vector()) < 4 * cal.intrinsic_sigma)
+
+
+def test_a_missing_output_folder_is_refused_before_the_work(tmp_path, capsys):
+    out = tmp_path / "missing" / "c.json"
+    assert main(["calibrate", str(tmp_path / "never-read.csv"), *ARGS, "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "the output folder does not exist" in err and "never-read" not in err

@@ -93,7 +93,7 @@ def test_check_outputs_compares_files_not_spellings(tmp_path):
     a.write_text("a")
     check_outputs([tmp_path / "b.csv"], [a])  # a new file beside an input
     with pytest.raises(UnsafeOutputError, match="the same file"):
-        check_outputs([tmp_path / "sub" / ".." / "a.csv"], [a])  # neither exists as spelled: resolved
+        check_outputs([tmp_path / "sub" / ".." / "a.csv"], [a], folders="created")  # not as spelled: resolved
     with pytest.raises(UnsafeOutputError, match="given twice"):
         check_outputs([tmp_path / "b.csv", tmp_path / "b.csv"])
 

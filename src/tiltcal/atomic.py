@@ -109,7 +109,9 @@ def _identities(path: str) -> list[tuple]:
     return keys
 
 
-def check_outputs(outputs: Iterable[str | os.PathLike], inputs: Iterable[str | os.PathLike] = ()) -> None:
+def check_outputs(
+    outputs: Iterable[str | os.PathLike], inputs: Iterable[str | os.PathLike] = (), folders: str = "exist"
+) -> None:
     """Refuse output paths that would destroy data; call it before a command does any work.
 
     Linear in the number of paths (one ``stat`` each), so a command with thousands of files can use it.
@@ -120,6 +122,8 @@ def check_outputs(outputs: Iterable[str | os.PathLike], inputs: Iterable[str | o
         Every file the command will write (for a folder output, the files it writes in it).
     inputs : paths
         Every file the command reads.
+    folders : ``"exist"`` (default: each output's folder must exist, so a long run never ends in
+        "no such folder") or ``"created"`` (the command creates them: a folder output).
 
     Raises
     ------
@@ -135,6 +139,9 @@ def check_outputs(outputs: Iterable[str | os.PathLike], inputs: Iterable[str | o
     seen_out: dict[tuple, str] = {}
     for out in map(os.fspath, outputs):
         destination(out)
+        parent = os.path.dirname(out) or "."
+        if folders == "exist" and not os.path.isdir(parent):
+            raise FileNotFoundError(errno.ENOENT, "the output folder does not exist", out)
         keys = _identities(out)
         src = next((seen_in[k] for k in keys if k in seen_in), None)
         if src is not None:

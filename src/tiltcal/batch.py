@@ -235,7 +235,7 @@ def run_batch(
     names = json_names(cams)
     outputs = [Path(out_dir) / n for n in [*names, "summary.csv"]]
     # never a camera's CSV or the manifest; a JSON path that is a folder is only that camera's error
-    check_outputs([o for o in outputs if not o.is_dir()], [*(c.path for c in cams), *inputs])
+    check_outputs([o for o in outputs if not o.is_dir()], [*(c.path for c in cams), *inputs], folders="created")
     out = make_output_dir(out_dir)
     rows: list[dict] = [{"file": str(c.path), "status": "unfinished", "json": "", "error": ""} for c in cams]
     tasks, where = [], []

@@ -211,7 +211,7 @@ def _experiment(args) -> int:
     names = _EXPERIMENT_FILES[args.experiment]
     data = args.experiment == "rac-vs-grac" and args.data is not None
     inputs = sorted((Path(args.data) / "zhang_msr").rglob("*")) if data else []
-    check_outputs([Path(args.output) / n for n in names], inputs)
+    check_outputs([Path(args.output) / n for n in names], inputs, folders="created")
     if args.experiment == "noise-sweep":
         try:
             levels = ex.parse_levels(args.levels)
@@ -435,7 +435,7 @@ def _report(args) -> int:
     from .io import InputError, read_points_csv
     from .report_html import REPORT_FILES, check_pair, write_report
 
-    check_outputs([Path(args.output) / f for f in REPORT_FILES], [args.camera, args.points])
+    check_outputs([Path(args.output) / f for f in REPORT_FILES], [args.camera, args.points], folders="created")
     cf, pts = CalibrationFile.load(args.camera), read_points_csv(args.points)
     try:
         check_pair(cf, pts)
@@ -470,7 +470,7 @@ def _simulate_images(args, cam) -> int:
     truth = truth_dict(cam, PAPER_IMAGE_SIZE, board=board_doc, kind=kind, images=images)
     manifest = [{"image": s.name, "view": s.view, "z_mm": s.z_mm} for s in shots]
     names = [s.name for s in shots] + ["truth.json"] + (["manifest.csv"] if args.manifest else [])
-    check_outputs([Path(args.output) / n for n in names])
+    check_outputs([Path(args.output) / n for n in names], folders="created")
     with output_files(args.output, names) as stage:
         for shot in shots:
             write_image(stage / shot.name, shot.image)
