@@ -169,9 +169,8 @@ def check_result(
     pixels : (N, 2) the measured pixels, for the test of systematic residuals (:func:`systematic_z`;
         skipped when None).
     """
-    because = [w["message"] for w in diagnosis]
-    w, h = image_size
-    diagonal_px = float(np.hypot(w, h))
+    because = [d["message"] for d in diagnosis]
+    diagonal_px = float(np.hypot(*image_size))
     r = np.asarray(refinement.residuals_px)[inliers]
     rms = float(np.sqrt(np.mean(r**2)))  # per axis
     if not (refinement.converged and np.isfinite(rms) and np.all(np.isfinite(intrinsics.vector()))):
@@ -181,7 +180,7 @@ def check_result(
     free = np.asarray(refinement.free)[: len(sigma)]
     if not np.all(np.isfinite(sigma[free])):
         names = ", ".join(n for n, s, f in zip(INTRINSIC_NAMES, sigma, free) if f and not np.isfinite(s))
-        free_combination = [w["message"] for w in diagnosis if w["code"] == "near-singular"] + because
+        free_combination = [d["message"] for d in diagnosis if d["code"] == "near-singular"] + because
         why = f": {free_combination[0]}" if free_combination else ""
         raise CalibrationError(f"the data do not determine {names}{why}")
     names = [n for n, f in zip(INTRINSIC_NAMES, free) if f]
@@ -190,10 +189,11 @@ def check_result(
         "and the tilt measurable)",
         "near-singular": "add views in other orientations, or a 2.5-D view",
     }
-    for w in diagnosis:
-        if any(p in names for p in w["parameters"]):  # the data leave an estimated intrinsic free
-            hint = f": {hints[w['code']]}" if w["code"] in hints else ""  # single-planar-view says what to add
-            raise CalibrationError(f"{w['message']}; refused{hint}")
+    for warning in diagnosis:
+        if any(p in names for p in warning["parameters"]):  # the data leave an estimated intrinsic free
+            code = warning["code"]
+            hint = f": {hints[code]}" if code in hints else ""  # single-planar-view says what to add
+            raise CalibrationError(f"{warning['message']}; refused{hint}")
     kept = float(np.mean(inliers))
     if kept < MIN_INLIER_FRACTION:
         raise CalibrationError(
@@ -205,8 +205,8 @@ def check_result(
             f"reprojection RMS {rms:.3g} px per axis, {100 * rms / diagonal_px:.1f} % of the image diagonal: "
             "the model does not describe these data (wrong image size, pixel size or view labels?)"
         )
-    kept_view = np.asarray(view)[inliers]
-    n_views = int(kept_view.max()) + 1
+    kept_w, kept_view = np.asarray(points_w, float)[inliers], np.asarray(view)[inliers]
+    n_views = len(poses)
     z = r / np.maximum(view_scales(r, kept_view, n_views), 1e-12)[kept_view, None]  # each view by its own noise
     ratio = float(np.sqrt(np.mean(z**2)) / max(robust_scale(z), 1e-12))
     if ratio > MAX_RMS_OVER_ROBUST and rms > 1e-9 * diagonal_px:
@@ -214,7 +214,6 @@ def check_result(
             f"the residuals' RMS is {ratio:.2f} times their robust noise estimate (each view by its own; at most "
             f"{MAX_RMS_OVER_ROBUST:g}): outliers the fit kept, or a lens the model does not describe"
         )
-    kept_w, kept_view = np.asarray(points_w, float)[inliers], np.asarray(view)[inliers]
     if pixels is not None:
         z_sys = systematic_z(r, np.asarray(pixels, float)[inliers], kept_view, n_views)
         if z_sys > MAX_SYSTEMATIC_Z:
