@@ -237,8 +237,8 @@ def test_clean_and_real_residuals_are_noise():
     from tiltcal.acceptance import systematic_z
     from tiltcal.datasets import load_zhang_msr
 
-    for cal, pix in [(_calibrate(BASE.points_w, BASE.pixels), BASE.pixels)]:
-        assert abs(systematic_z(cal.refinement.residuals_px, pix, cal.view_of_point, 1)) < 3
+    cal = _calibrate(BASE.points_w, BASE.pixels)
+    assert abs(systematic_z(cal.refinement.residuals_px, BASE.pixels, cal.view_of_point, 1)) < 3
     z = load_zhang_msr()
     cal = calibrate(z.points_w, z.pixels, z.view, (1.0, 1.0), (640, 480))  # passes the gate
     assert 0 < systematic_z(cal.refinement.residuals_px, z.pixels, cal.view_of_point, 5) < 10
@@ -299,3 +299,14 @@ def test_a_missing_output_folder_is_refused_before_the_work(tmp_path, capsys):
     assert main(["calibrate", str(tmp_path / "never-read.csv"), *ARGS, "-o", str(out)]) == 2
     err = capsys.readouterr().err
     assert "the output folder does not exist" in err and "never-read" not in err
+
+
+def test_view_scales_is_each_views_robust_scale():
+    from tiltcal.robust import robust_scale, view_scales
+
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 3, 10, 101):  # odd and even counts; views 1 and 4 hold no point
+        r = rng.normal(size=(3 * n, 2)) * np.repeat([0.5, 1.0, 3.0], n)[:, None]
+        view = np.repeat([0, 2, 3], n)
+        expected = [robust_scale(r[view == v]) if np.any(view == v) else 0.0 for v in range(5)]
+        assert np.allclose(view_scales(r, view, 5), expected, rtol=1e-12, atol=0)

@@ -151,7 +151,7 @@ def check_result(
     image_size,
     max_tilt_deg: float = MAX_TILT_DEG,
     diagnosis=(),
-    pixels: np.ndarray | None = None,
+    systematic: float = 0.0,
 ) -> None:
     """Raise :class:`CalibrationError` unless the final refinement is an acceptable calibration.
 
@@ -166,8 +166,7 @@ def check_result(
     diagnosis : the warnings of :func:`tiltcal.identifiability.diagnose`: one whose ``parameters`` name
         an estimated intrinsic refuses the result, and the first warning explains a fit that did not
         converge.
-    pixels : (N, 2) the measured pixels, for the test of systematic residuals (:func:`systematic_z`;
-        skipped when None).
+    systematic : :func:`systematic_z` of the inliers' residuals (the caller has it for the warning too).
     """
     because = [d["message"] for d in diagnosis]
     diagonal_px = float(np.hypot(*image_size))
@@ -214,14 +213,12 @@ def check_result(
             f"the residuals' RMS is {ratio:.2f} times their robust noise estimate (each view by its own; at most "
             f"{MAX_RMS_OVER_ROBUST:g}): outliers the fit kept, or a lens the model does not describe"
         )
-    if pixels is not None:
-        z_sys = systematic_z(r, np.asarray(pixels, float)[inliers], kept_view, n_views)
-        if z_sys > MAX_SYSTEMATIC_Z:
-            raise CalibrationError(
-                f"the residuals are systematic, not noise: their means over image regions lie {z_sys:.0f} sigma "
-                f"beyond what noise gives (at most {MAX_SYSTEMATIC_Z:g}): wrong pixel size or target dimensions, "
-                "a camera that moved between the images of a view, or a lens the model does not describe"
-            )
+    if systematic > MAX_SYSTEMATIC_Z:
+        raise CalibrationError(
+            f"the residuals are systematic, not noise: their means over image regions lie {systematic:.0f} sigma "
+            f"beyond what noise gives (at most {MAX_SYSTEMATIC_Z:g}): wrong pixel size or target dimensions, "
+            "a camera that moved between the images of a view, or a lens the model does not describe"
+        )
     _check_physical(intrinsics, poses, kept_w, kept_view, image_size, max_tilt_deg)
 
 

@@ -319,13 +319,13 @@ def calibrate(
     diagnosis = diagnose(cal, pw[kept])
     used = np.ones(len(kept), bool) if cal.inliers is None else cal.inliers
     ref = cal.refinement
+    z_sys = systematic_z(ref.residuals_px[used], pix[kept][used], view[kept][used], len(view_ids))
     if acceptance:
         check_result(
             ref.intrinsics, ref.poses, ref, pw[kept], view[kept], used, image_size, max_tilt_deg,
             diagnosis=diagnosis,
-            pixels=pix[kept],
+            systematic=z_sys,
         )
-    z_sys = systematic_z(ref.residuals_px[used], pix[kept][used], view[kept][used], len(view_ids))
     diagnosis += systematic_warning(z_sys)
     if repeats:
         ref = replace(ref, residuals_px=ref.residuals_px[to_kept])

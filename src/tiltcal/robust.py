@@ -118,9 +118,13 @@ def view_scales(residuals_px: np.ndarray, view: np.ndarray, n_views: int) -> np.
     Views may differ in noise (a blurred image, a farther board): each is judged by its own.
     """
     norms = np.hypot(residuals_px[:, 0], residuals_px[:, 1])
-    order = np.argsort(view, kind="stable")
-    groups = np.split(norms[order], np.cumsum(np.bincount(view, minlength=n_views))[:-1])
-    return np.array([np.median(g) if len(g) else 0.0 for g in groups]) / _MEDIAN_2D
+    ordered = norms[np.lexsort((norms, view))]  # by view, then by norm
+    counts = np.bincount(view, minlength=n_views)
+    start = np.cumsum(counts) - counts
+    lo = start + np.maximum(counts - 1, 0) // 2  # the two middle elements (one when the count is odd)
+    hi = start + counts // 2
+    med = 0.5 * (ordered[np.minimum(lo, len(ordered) - 1)] + ordered[np.minimum(hi, len(ordered) - 1)])
+    return np.where(counts > 0, med, 0.0) / _MEDIAN_2D
 
 
 def robust_refine(
