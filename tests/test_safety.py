@@ -255,3 +255,21 @@ def test_signal_handlers_are_restored(capsys, tmp_path):
     before = signal.getsignal(signal.SIGTERM)
     assert main(["simulate", "-o", str(tmp_path / "p.csv")]) == 0
     assert signal.getsignal(signal.SIGTERM) == before
+
+
+@posix
+def test_a_signal_dropped_inside_a_finaliser_is_raised_again():
+    """Python drops an exception raised in ``__del__``: the CLI raises it again (once flaky in CI)."""
+    import threading
+
+    from tiltcal import cli
+
+    class Slow:
+        def __del__(self):
+            time.sleep(0.2)  # the signal arrives here, where Python would drop its exception
+
+    threading.Timer(0.05, lambda: os.kill(os.getpid(), signal.SIGTERM)).start()
+    with pytest.raises(cli._Terminated), cli._signals_raise():
+        for _ in range(100):  # 25 s if the exception stayed dropped
+            Slow()
+            time.sleep(0.05)

@@ -493,30 +493,64 @@ class _Terminated(BaseException):
         self.signum = signum
 
 
-def _raise_terminated(signum, frame):
-    raise _Terminated(signum)
-
-
 _TERMINATING = tuple(getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n))
+# a signal's exception raised inside a finaliser is printed and dropped by Python (sys.unraisablehook):
+# it is raised again at once; and a command still running GIVE_UP_S after the signal exits there
+GIVE_UP_S = 15.0
 
 
 @contextmanager
 def _signals_raise() -> Iterator[None]:
-    """SIGTERM and SIGHUP raise :class:`_Terminated` during the block (SIGINT raises KeyboardInterrupt).
+    """SIGINT raises KeyboardInterrupt, SIGTERM and SIGHUP :class:`_Terminated`, during the block.
 
-    Only where their action is the default (an ignored signal stays ignored, as under ``nohup``),
-    and only in the main thread, the one that runs signal handlers.
+    Only where their action is Python's default (an ignored signal stays ignored, as under ``nohup``),
+    and only in the main thread, the one that runs signal handlers. An exception Python drops (raised
+    inside a finaliser) is raised again; ``GIVE_UP_S`` after the signal the process exits regardless.
     """
-    default = []
-    if threading.current_thread() is threading.main_thread():
-        default = [s for s in _TERMINATING if signal.getsignal(s) == signal.SIG_DFL]
-    for s in default:
-        signal.signal(s, _raise_terminated)
+    caught: list = []  # [signum, time of the signal]
+
+    def exception(signum: int) -> BaseException:
+        return KeyboardInterrupt() if signum == signal.SIGINT else _Terminated(signum)
+
+    def deliver(signum, frame):
+        if not caught:
+            caught[:] = [signum, time.monotonic()]
+            signal.setitimer(signal.ITIMER_REAL, GIVE_UP_S)
+        raise exception(signum)
+
+    def again(_signum, frame):
+        left = GIVE_UP_S - (time.monotonic() - caught[1])
+        if left <= 0:
+            os._exit(_stopped(caught[0]))
+        signal.setitimer(signal.ITIMER_REAL, left)
+        raise exception(caught[0])
+
+    def dropped(unraisable):
+        if caught and isinstance(unraisable.exc_value, KeyboardInterrupt | _Terminated):
+            signal.setitimer(signal.ITIMER_REAL, 0.001)  # raise it again, where it can unwind the command
+        else:
+            hook(unraisable)
+
+    names = [signal.SIGINT, *_TERMINATING]
+    defaults = {signal.SIGINT: signal.default_int_handler}
+    installed = []
+    if threading.current_thread() is threading.main_thread() and hasattr(signal, "setitimer"):
+        installed = [s for s in names if signal.getsignal(s) == defaults.get(s, signal.SIG_DFL)]
+    saved = {s: signal.getsignal(s) for s in [*installed, *([signal.SIGALRM] if installed else [])]}
+    hook = sys.unraisablehook
+    for s in installed:
+        signal.signal(s, deliver)
+    if installed:
+        signal.signal(signal.SIGALRM, again)
+        sys.unraisablehook = dropped
     try:
         yield
     finally:
-        for s in default:
-            signal.signal(s, signal.SIG_DFL)
+        if installed:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            sys.unraisablehook = hook
+        for s, handler in saved.items():
+            signal.signal(s, handler)
 
 
 def _stopped(signum: int) -> int:
