@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from opencv_calibrate import opencv_calibrate  # noqa: E402
 from tiltcal.camera import INTRINSIC_NAMES, from_opencv  # noqa: E402
 from tiltcal.pipeline import calibrate  # noqa: E402
-from tiltcal.refine import cramer_rao  # noqa: E402
+from tiltcal.refine import cramer_rao_bound  # noqa: E402
 from tiltcal.simulate import paper_camera, paper_dataset  # noqa: E402
 
 
@@ -27,7 +27,7 @@ def main(trials: int = 100, levels=(0.1, 0.5)) -> dict:
     clean = paper_dataset(noise_px=0.0)
     out = {}
     for noise in levels:
-        crlb = np.sqrt(np.diag(cramer_rao(clean.points_w, clean.view, truth, clean.poses, noise))[:7])
+        crlb = np.sqrt(np.diag(cramer_rao_bound(clean.points_w, clean.view, truth, clean.poses, noise).intrinsic))
         ours, ref, sig = [], [], []
         for seed in range(trials):
             d = paper_dataset(noise_px=noise, seed=10_000 + seed)

@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from opencv_calibrate import opencv_calibrate  # noqa: E402
 from tiltcal.camera import from_opencv  # noqa: E402
 from tiltcal.pipeline import calibrate  # noqa: E402
-from tiltcal.refine import cramer_rao  # noqa: E402
+from tiltcal.refine import cramer_rao_bound  # noqa: E402
 from tiltcal.simulate import paper_camera, paper_dataset  # noqa: E402
 
 FRACTIONS = (0.0, 0.01, 0.03, 0.05, 0.10, 0.20)
@@ -36,7 +36,7 @@ def contaminate(pixels: np.ndarray, fraction: float, rng) -> tuple[np.ndarray, n
 def main(trials: int = 20, fractions=FRACTIONS, noise_px: float = 0.1) -> list[dict]:
     truth = paper_camera()
     clean = paper_dataset(0.0)
-    crlb = np.sqrt(np.diag(cramer_rao(clean.points_w, clean.view, truth, clean.poses, noise_px))[:7])
+    crlb = np.sqrt(np.diag(cramer_rao_bound(clean.points_w, clean.view, truth, clean.poses, noise_px).intrinsic))
     rows = []
     for f in fractions:
         z_ours, z_cv, found, true = [], [], [], []

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from tiltcal.pipeline import CalibrationError, calibrate
-from tiltcal.refine import cramer_rao
+from tiltcal.refine import cramer_rao_bound
 from tiltcal.simulate import multiview_dataset, paper_camera, paper_dataset, random_camera
 
 
@@ -56,7 +56,7 @@ def test_small_monte_carlo_against_cramer_rao():
         cal = calibrate(data.points_w, data.pixels, data.view, (0.01, 0.01), data.image_size)
         errs.append(cal.intrinsics.vector() - truth.vector())
     data = paper_dataset(noise_px=0.0)
-    crlb = np.sqrt(np.diag(cramer_rao(data.points_w, data.view, truth, data.poses, 0.5))[:7])
+    crlb = np.sqrt(np.diag(cramer_rao_bound(data.points_w, data.view, truth, data.poses, 0.5).intrinsic))
     ratio = np.sqrt(np.mean(np.square(errs), axis=0)) / crlb
     assert np.all(ratio < 1.6), ratio
 

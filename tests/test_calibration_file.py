@@ -65,7 +65,7 @@ def test_document_round_trip_is_exact(labelled, tmp_path):
     cal.save(tmp_path / "c.json")
     loaded = Calibration.load(tmp_path / "c.json")
     assert loaded.view_ids == ("left", "mid", "right")
-    assert np.array_equal(loaded.intrinsics.vector(), cal.intrinsics.vector())
+    assert np.allclose(loaded.intrinsics.vector(), cal.intrinsics.vector(), rtol=1e-15, atol=0)  # degrees in the file
     assert np.allclose(loaded.intrinsic_sigma, cal.intrinsic_sigma, rtol=1e-15)
     assert [(o.view, o.row) for o in loaded.outliers] == [("left", 5), ("left", 200)]
     assert loaded.uncertainty["rho"] == pytest.approx(cal.uncertainty["rho"])

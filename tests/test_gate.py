@@ -16,13 +16,13 @@ from tiltcal.acceptance import tilt_angle_deg
 from tiltcal.cli import main
 from tiltcal.io import write_points_csv
 from tiltcal.pipeline import CalibrationError, calibrate
-from tiltcal.refine import cramer_rao
+from tiltcal.refine import cramer_rao_bound
 from tiltcal.simulate import multiview_dataset, paper_camera, paper_dataset
 
 TRUTH = paper_camera()
 BASE = paper_dataset(noise_px=0.1, seed=0)
 CLEAN = paper_dataset(noise_px=0.0, seed=0)
-CRLB = np.sqrt(np.diag(cramer_rao(CLEAN.points_w, CLEAN.view, TRUTH, CLEAN.poses, 0.1))[:7])
+CRLB = np.sqrt(np.diag(cramer_rao_bound(CLEAN.points_w, CLEAN.view, TRUTH, CLEAN.poses, 0.1).intrinsic))
 ARGS = ["--pixel-size", "0.01", "0.01", "--image-size", "640", "480"]
 
 

@@ -10,7 +10,7 @@ from tiltcal.cli import main
 from tiltcal.identifiability import diagnose
 from tiltcal.io import write_points_csv
 from tiltcal.pipeline import CalibrationError, calibrate
-from tiltcal.refine import cramer_rao
+from tiltcal.refine import cramer_rao_bound
 from tiltcal.robust import ransac_view
 from tiltcal.simulate import multiview_dataset, paper_camera, paper_dataset, random_camera
 
@@ -32,7 +32,7 @@ def test_outliers_are_found_and_the_truth_stays_within_3_sigma(fraction):
     pix, idx = _contaminate(d.pixels, fraction, seed=1)
     cal = calibrate(d.points_w, pix, d.view, truth.pixel_size_mm, d.image_size)
     assert set(cal.outliers) == set(idx)
-    crlb = np.sqrt(np.diag(cramer_rao(d.points_w, d.view, truth, d.poses, 0.1))[:7])
+    crlb = np.sqrt(np.diag(cramer_rao_bound(d.points_w, d.view, truth, d.poses, 0.1).intrinsic))
     assert np.all(np.abs(cal.intrinsics.vector() - truth.vector()) / crlb < 3.0)
     with pytest.raises(CalibrationError, match="times their robust noise estimate"):  # a plain fit is refused
         calibrate(d.points_w, pix, d.view, truth.pixel_size_mm, d.image_size, outlier_rejection=False)
@@ -132,7 +132,7 @@ def test_projection_uncertainty_matches_monte_carlo():
         cal = calibrate(d.points_w, d.pixels, d.view, truth.pixel_size_mm, d.image_size)
         pixels.append(project_lens(cal.intrinsics, rays))
     spread = np.array([np.sqrt(np.linalg.eigvalsh(np.cov(np.array(pixels)[:, k].T))[-1]) for k in range(2)])
-    predicted = projection_at(cal.intrinsics, cal.refinement.covariance[:7, :7], project_lens(truth, rays))
+    predicted = projection_at(cal.intrinsics, cal.refinement.intrinsic_covariance, project_lens(truth, rays))
     assert np.all(np.abs(spread / predicted - 1) < 0.3), (spread, predicted)
-    pu = projection_uncertainty(cal.intrinsics, cal.refinement.covariance[:7, :7], d.image_size)
+    pu = projection_uncertainty(cal.intrinsics, cal.refinement.intrinsic_covariance, d.image_size)
     assert pu["max_px"] >= pu["median_px"] > 0 and len(pu["sigma_px"]) == 13

@@ -347,7 +347,7 @@ _REPR.maxstring = _REPR.maxother = _REPR.maxlong = 40
 
 def _shown(x) -> str:
     """A JSON value for a message: its ``repr``, cut short (a huge number, a deep or long list)."""
-    return _REPR.repr(x)
+    return shorten(_REPR.repr(x), 60)
 
 
 def _key(doc: dict, name: str, where: str = ""):

@@ -23,7 +23,7 @@ from .camera import Intrinsics, Pose, project
 from .parallel import run_tasks
 from .parameters import FOCAL_LENGTH, N_INTRINSICS, POSE_SIZE, TILT
 from .pipeline import calibrate
-from .refine import cramer_rao
+from .refine import cramer_rao_bound
 from .rotations import matrix_to_euler, rodrigues
 from .simulate import multiview_dataset, paper_camera, paper_dataset
 
@@ -88,7 +88,7 @@ def sweep_trials(level: float, seeds: tuple[int, ...]) -> np.ndarray:
 def sweep_crlb(level: float) -> np.ndarray:
     """Cramér-Rao sigma of ``SWEEP_PARAMETERS`` at the truth (Euler angles by the delta method)."""
     d = paper_dataset(noise_px=0.0)
-    cov = cramer_rao(d.points_w, d.view, d.intrinsics, d.poses, max(level, 1e-12))
+    cov = cramer_rao_bound(d.points_w, d.view, d.intrinsics, d.poses, max(level, 1e-12)).joint(0)
     # the order of SWEEP_PARAMETERS: rho, sigma (rad), the pose of the view (rvec, tvec), lambda
     idx = np.r_[list(TILT), N_INTRINSICS : N_INTRINSICS + POSE_SIZE, list(FOCAL_LENGTH)]
     c = cov[np.ix_(idx, idx)]

@@ -111,22 +111,23 @@ def _distortion_significance(cal, radial, tilt_free: bool) -> list[dict]:
 
 
 def _null_space(ref, ids) -> list[dict]:
-    """Near-singular directions of the final refinement's normal matrix (on the inliers)."""
-    idx = np.flatnonzero(ref.free)
-    a = ref.normal_matrix[np.ix_(idx, idx)]
-    d = np.sqrt(np.maximum(np.diag(a), 1e-300))
-    w, vec = np.linalg.eigh(a / np.outer(d, d))
-    names = [parameter_names(ids)[i] for i in idx]
+    """Near-singular directions of the final refinement's normal equations (on the inliers).
+
+    Found on the Schur complement over the poses and on each pose block
+    (:meth:`~tiltcal.normal_equations.FreeNormalEquations.null_directions`): linear in the views.
+    """
+    names = parameter_names(ids)
     out = []
-    for k in np.flatnonzero(w < NEAR_SINGULAR * w[-1]):
-        comp = vec[:, k]
-        big = [i for i in np.argsort(-np.abs(comp)) if abs(comp[i]) >= 0.2][:5]
+    for null in ref.normal_equations.free(ref.free).null_directions(NEAR_SINGULAR):
+        comp = np.concatenate([null.intrinsics, null.poses.ravel()])
+        big = np.argsort(-np.abs(comp))[:5]
+        big = [int(i) for i in big if abs(comp[i]) >= 0.2]
         combo = " ".join(f"{'+' if comp[i] >= 0 else '-'} {abs(comp[i]):.2f} {names[i]}" for i in big).lstrip("+ ")
         out.append(
             {
                 "code": "near-singular",
                 "message": f"the data leave a combination of parameters free (normal matrix eigenvalue "
-                f"{w[k] / w[-1]:.1e} of the largest): {combo} (each scaled to unit curvature)",
+                f"{null.eigenvalue:.1e} of the largest): {combo} (each scaled to unit curvature)",
                 "parameters": [names[i] for i in big],
             }
         )

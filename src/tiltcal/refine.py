@@ -4,21 +4,23 @@
 ``segments`` (``(start, stop)`` rows of the sorted arrays), the parameter vector's layout
 (:mod:`tiltcal.parameters`: intrinsics, then one pose block per view) with its pack and unpack, the
 evaluation of residuals and normal equations, and the way back to the caller's point order. Every
-view shares the intrinsics. The normal matrix ``J^T J`` is built view by view (each view touches
-only the intrinsics and its own pose), so memory grows with the number of points only through the
-residual and the per-point Jacobian.
+view shares the intrinsics, so the normal equations are an arrow matrix, kept in blocks and solved
+through the Schur complement over the poses (:mod:`tiltcal.normal_equations`): time and memory grow
+linearly with the number of points and of views.
 
 The covariance of the free parameters is ``s^2 (J^T J)^-1`` with ``s^2 = |r|^2 / (2N - p)``;
-:func:`cramer_rao` evaluates the same ``(J^T J)^-1`` at given (true) parameters with a known noise.
+:func:`cramer_rao_bound` evaluates the same ``(J^T J)^-1`` at given (true) parameters with a known noise.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from .camera import Intrinsics, Pose, project_lens_jacobian
+from .normal_equations import NormalEquations, ParameterCovariance
 from .parameters import N_INTRINSICS, POSE_SIZE, ROTATION
 from .rotations import left_jacobian, rodrigues
 
@@ -27,17 +29,23 @@ __all__ = [
     "ReprojectionProblem",
     "refine",
     "reprojection_residuals",
+    "cramer_rao_bound",
     "cramer_rao",
     "levenberg_marquardt",
 ]
+
+# a chunk of padding costs about as much as this many points of work (batched products, reductions)
+_CHUNK_COST_POINTS = 64
+_CHUNK_SIZES = (8, 16, 32, 64, 128, 256, 512)
 
 
 @dataclass(frozen=True)
 class Refinement:
     """Result of :func:`refine`.
 
-    ``covariance`` is over the full parameter vector (rows and columns of fixed parameters are 0),
-    ``normal_matrix`` the ``J^T J`` it came from (same layout, every parameter).
+    ``parameter_covariance`` holds the covariance of the intrinsics and, on demand, of the poses
+    (:class:`~tiltcal.normal_equations.ParameterCovariance`); ``normal_equations`` the blocks of
+    ``J^T J`` it came from; ``free`` (7 + 6V,) marks the estimated parameters.
     """
 
     intrinsics: Intrinsics
@@ -45,20 +53,46 @@ class Refinement:
     residuals_px: np.ndarray  # (N, 2), measured - projected, in the caller's point order
     rms_px: float
     view_rms_px: np.ndarray
-    covariance: np.ndarray
+    parameter_covariance: ParameterCovariance
     free: np.ndarray
     iterations: int
     converged: bool
-    normal_matrix: np.ndarray | None = None
+    normal_equations: NormalEquations
 
     @property
     def intrinsic_covariance(self) -> np.ndarray:
-        """The intrinsics' block of ``covariance``, (7, 7) in ``INTRINSIC_NAMES`` order."""
-        return self.covariance[:N_INTRINSICS, :N_INTRINSICS]
+        """Covariance of the intrinsics, (7, 7) in ``INTRINSIC_NAMES`` order (the poses marginalised)."""
+        return self.parameter_covariance.intrinsic
 
     @property
     def intrinsic_sigma(self) -> np.ndarray:
         return np.sqrt(np.diag(self.intrinsic_covariance))
+
+    @property
+    def pose_sigma(self) -> np.ndarray:
+        """One-sigma of every pose parameter, (V, 6) in ``POSE_NAMES`` order (rad, mm)."""
+        return self.parameter_covariance.sigma_poses()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Deprecated: the whole (7 + 6V)^2 covariance; use ``intrinsic_covariance`` or ``parameter_covariance``."""
+        warnings.warn(
+            "Refinement.covariance builds the whole (7 + 6V)^2 matrix and is deprecated; use intrinsic_covariance "
+            "or parameter_covariance.pose(v) / .cross(v)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return self.parameter_covariance.dense()
+
+    @property
+    def normal_matrix(self) -> np.ndarray:
+        """Deprecated: the whole ``J^T J``; use ``normal_equations`` (its blocks)."""
+        warnings.warn(
+            "Refinement.normal_matrix builds the whole (7 + 6V)^2 matrix and is deprecated; use normal_equations",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return self.normal_equations.dense()[0]
 
 
 @dataclass(frozen=True)
@@ -68,6 +102,11 @@ class ReprojectionProblem:
     Build it with :meth:`from_points`; ``order`` maps the sorted rows to the caller's rows
     (``sorted = input[order]``), ``segments`` are the ``(start, stop)`` rows of each view in the
     sorted arrays, ``view`` the view index of every sorted row.
+
+    For the normal equations each view's points are cut into chunks of ``chunk`` points, the last
+    one padded (``slot`` places the sorted row ``i`` at row ``slot[i]`` of the padded arrays; a pad
+    repeats its view's first point with weight 0), so that ``J^T J`` of every chunk is one product
+    of a batch and each view's block the sum of its chunks (``chunk_starts``).
     """
 
     points_w: np.ndarray  # (N, 3), sorted by view
@@ -76,6 +115,12 @@ class ReprojectionProblem:
     order: np.ndarray  # (N,): sorted row i is input row order[i]
     segments: tuple[tuple[int, int], ...]
     pixel_size_mm: tuple[float, float]
+    chunk: int
+    slot: np.ndarray  # (N,) row of each sorted point in the padded arrays
+    chunk_view: np.ndarray  # (K,) view of each chunk
+    chunk_starts: np.ndarray  # (V,) first chunk of each view
+    padded_points_w: np.ndarray  # (K * chunk, 3)
+    padded_pixels: np.ndarray  # (K * chunk, 2)
 
     @classmethod
     def from_points(cls, points_w, pixels, view, pixel_size_mm) -> ReprojectionProblem:
@@ -85,14 +130,30 @@ class ReprojectionProblem:
         v_sorted = view[order]
         starts = np.flatnonzero(np.r_[True, v_sorted[1:] != v_sorted[:-1]])
         stops = np.r_[starts[1:], len(v_sorted)]
+        counts = stops - starts
         pix = np.zeros((len(view), 2)) if pixels is None else np.asarray(pixels, float)[order]
+        pw = np.asarray(points_w, float)[order]
+        cost = [np.sum(-(-counts // c)) * (c + _CHUNK_COST_POINTS) for c in _CHUNK_SIZES]
+        chunk = _CHUNK_SIZES[int(np.argmin(cost))]
+        n_chunks = -(-counts // chunk)
+        chunk_starts = np.cumsum(n_chunks) - n_chunks
+        view_index = np.repeat(np.arange(len(starts)), counts)
+        slot = chunk_starts[view_index] * chunk + np.arange(len(view)) - starts[view_index]
+        source = np.repeat(starts, n_chunks * chunk)  # every padded row: its view's first point ...
+        source[slot] = np.arange(len(view))  # ... unless it holds a point
         return cls(
-            np.asarray(points_w, float)[order],
+            pw,
             pix,
-            np.repeat(np.arange(len(starts)), stops - starts),
+            view_index,
             order,
             tuple((int(a), int(b)) for a, b in zip(starts, stops)),
             (float(pixel_size_mm[0]), float(pixel_size_mm[1])),
+            chunk,
+            slot,
+            np.repeat(np.arange(len(starts)), n_chunks),
+            chunk_starts,
+            pw[source],
+            pix[source],
         )
 
     @property
@@ -137,52 +198,52 @@ class ReprojectionProblem:
         return np.sqrt(np.add.reduceat(np.sum(residuals_sorted**2, axis=1), starts) / (stops - starts))
 
     def evaluate(self, x: np.ndarray, jacobian: bool = True, weights: np.ndarray | None = None):
-        """Residual ``r = pixels - projection`` (N, 2, sorted), and ``J^T J``, ``J^T r`` of the projection.
+        """Residual ``r = pixels - projection`` (N, 2, sorted) and the :class:`NormalEquations` of the projection.
 
         With ``weights`` (N, sorted) the residual and the Jacobian rows of point ``i`` are scaled by
         ``sqrt(w_i)`` (iteratively reweighted least squares for a robust loss).
 
         The rotation columns are first taken in the local form ``d(S P)/dw = -[S P]x`` for
         ``S <- exp([w]x) S``, then mapped to the Rodrigues vector by the left Jacobian of each view
-        (``dw = J_l(v) dv``), so no per-point 3 x 3 products are needed.
+        (``dw = J_l(v) dv``) on the view's blocks, so no per-point 3 x 3 products are needed.
         """
         intr = Intrinsics.from_vector(x[:N_INTRINSICS], self.pixel_size_mm)
         poses = self.pose_blocks(x)
-        q = np.empty_like(self.points_w)  # S P_w, view by view
-        for v, (a, b) in enumerate(self.segments):
-            q[a:b] = self.points_w[a:b] @ rodrigues(poses[v, :3]).T
+        rot = rodrigues(poses[:, :3])[self.chunk_view]  # (K, 3, 3)
+        q = (self.padded_points_w.reshape(len(rot), self.chunk, 3) @ rot.transpose(0, 2, 1)).reshape(-1, 3)
+        lens = q + np.repeat(poses[self.chunk_view, 3:], self.chunk, axis=0)
         mode = "parameter-major" if jacobian else False
-        pix, d_int, d_pts = project_lens_jacobian(intr, q + poses[self.view, 3:], mode)
-        r = self.pixels - pix
-        sw = None if weights is None else np.sqrt(weights)
-        if sw is not None:
-            r = r * sw[:, None]
+        pix, d_int, d_pts = project_lens_jacobian(intr, lens, mode)
+        r_pad = self.padded_pixels - pix
+        sw = np.zeros(len(r_pad))
+        sw[self.slot] = 1.0 if weights is None else np.sqrt(weights)
+        r_pad *= sw[:, None]
+        r = r_pad[self.slot]
         if not jacobian:
-            return r, None, None
+            return r, None
         n_block = N_INTRINSICS + POSE_SIZE
-        rot = N_INTRINSICS + np.array(ROTATION)
+        rot_rows = N_INTRINSICS + np.array(ROTATION)
         jac = np.empty((n_block, 2, len(q)))  # parameter-major: row k is d(u, v)/d p_k of every point
         jac[:N_INTRINSICS] = d_int
         # row a of d_pts times -[q]x is (q x a): the local rotation columns, for every point at once
         qx, qy, qz = q[:, 0], q[:, 1], q[:, 2]
         ax, ay, az = d_pts
-        jac[rot[0]] = qy * az - qz * ay
-        jac[rot[1]] = qz * ax - qx * az
-        jac[rot[2]] = qx * ay - qy * ax
+        jac[rot_rows[0]] = qy * az - qz * ay
+        jac[rot_rows[1]] = qz * ax - qx * az
+        jac[rot_rows[2]] = qx * ay - qy * ax
         jac[N_INTRINSICS + 3 :] = d_pts
-        if sw is not None:
-            jac *= sw
-        jtj = np.zeros((self.n_parameters, self.n_parameters))
-        jtr = np.zeros(self.n_parameters)
-        t = np.eye(n_block)
-        for v, (a, b) in enumerate(self.segments):
-            jv = jac[:, :, a:b].reshape(n_block, -1)
-            t[rot[0] : rot[-1] + 1, rot[0] : rot[-1] + 1] = left_jacobian(poses[v, :3])
-            start = N_INTRINSICS + POSE_SIZE * v
-            idx = np.r_[0:N_INTRINSICS, start : start + POSE_SIZE]
-            jtj[np.ix_(idx, idx)] += t.T @ (jv @ jv.T) @ t
-            jtr[idx] += t.T @ (jv @ r[a:b].T.reshape(-1))
-        return r, jtj, jtr
+        jac *= sw
+        # one (2 chunk, 13) Jacobian per chunk: J^T J and J^T r of every chunk in one batched product
+        b = np.ascontiguousarray(jac.transpose(2, 1, 0)).reshape(-1, 2 * self.chunk, n_block)
+        bt = b.transpose(0, 2, 1)
+        blocks = np.add.reduceat(bt @ b, self.chunk_starts, axis=0)
+        grads = np.add.reduceat((bt @ r_pad.reshape(-1, 2 * self.chunk, 1))[..., 0], self.chunk_starts, axis=0)
+        # local rotation -> Rodrigues vector: columns and rows of each view's block times J_l
+        jl = left_jacobian(poses[:, :3])
+        blocks[:, :, rot_rows] = blocks[:, :, rot_rows] @ jl
+        blocks[:, rot_rows, :] = jl.transpose(0, 2, 1) @ blocks[:, rot_rows, :]
+        grads[:, rot_rows] = (jl.transpose(0, 2, 1) @ grads[:, rot_rows, None])[..., 0]
+        return r, NormalEquations.from_view_blocks(blocks, grads, N_INTRINSICS)
 
     def residuals(self, intrinsics: Intrinsics, poses) -> np.ndarray:
         """Measured minus projected pixels ``(N, 2)`` in the caller's order."""
@@ -197,36 +258,34 @@ def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=
     their standard deviation or less. Also stops on a relative step below ``xtol`` or when no
     step lowers the cost (converged to machine precision, e.g. on noise-free data).
 
-    ``evaluate(x, jacobian)`` returns ``(r, JtJ, Jtr)`` where ``J = dr/dx`` of the model
-    *prediction* (so the Gauss-Newton step is ``+(JtJ)^-1 Jtr`` for ``r = data - prediction``).
-    Returns ``(x, JtJ, r, iterations, converged)``.
+    ``evaluate(x, jacobian)`` returns ``(r, normal_equations)`` where the normal equations (an
+    object with ``.free(mask).step(mu)``, :class:`~tiltcal.normal_equations.NormalEquations`) are
+    those of ``J = dr/dx`` of the model *prediction* (so the Gauss-Newton step is ``+(JtJ)^-1 Jtr``
+    for ``r = data - prediction``). Returns ``(x, normal_equations, r, iterations, converged)``.
     """
     x = np.array(x0, float)
+    free = np.asarray(free, bool)
     idx = np.flatnonzero(free)
-    r, jtj, jtr = evaluate(x, True)
+    r, eq = evaluate(x, True)
     cost = float(np.sum(r**2))
     mu = 1e-6
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):  # noqa: B007 (the count is returned)
-        a = jtj[np.ix_(idx, idx)]
-        g = jtr[idx]
-        d = np.diag(a).copy()
-        d[d <= 0] = 1.0
+        system = eq.free(free)
         improved = False
         for trial in range(30):
             try:
-                step = np.linalg.solve(a + mu * np.diag(d), g)
+                step = system.step(mu)
             except np.linalg.LinAlgError:
                 mu *= 10.0
                 continue
             if not np.all(np.isfinite(step)):  # degenerate data: damp harder, never evaluate a non-finite x
                 mu *= 10.0
                 continue
-            x_new = x.copy()
-            x_new[idx] += step
+            x_new = x + step
             # the first trial usually succeeds: evaluate its Jacobian with it (one projection saved)
-            r_new, jtj_new, jtr_new = evaluate(x_new, trial == 0)
+            r_new, eq_new = evaluate(x_new, trial == 0)
             cost_new = float(np.sum(r_new**2)) if np.all(np.isfinite(r_new)) else np.inf
             if cost_new <= cost:
                 improved = True
@@ -235,16 +294,16 @@ def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=
         if not improved:
             converged = True  # no descent direction left at machine precision
             break
-        small_step = np.all(np.abs(step) <= xtol * (np.abs(x[idx]) + xtol))
+        small_step = np.all(np.abs(step[idx]) <= xtol * (np.abs(x[idx]) + xtol))
         small_cost = cost - cost_new <= ftol * cost_new / max(r.size - idx.size, 1)
         x = x_new
-        r, jtj, jtr = (r_new, jtj_new, jtr_new) if jtj_new is not None else evaluate(x, True)
+        r, eq = (r_new, eq_new) if eq_new is not None else evaluate(x, True)
         cost = float(np.sum(r**2))
         mu = max(mu / 10.0, 1e-12)
         if small_step or small_cost:
             converged = True
             break
-    return x, jtj, r, it, converged
+    return x, eq, r, it, converged
 
 
 def refine(
@@ -281,13 +340,10 @@ def refine(
     free = problem.free_mask(free_intrinsics, free_poses)
     w_s = None if weights is None else np.asarray(weights, float)[problem.order]
     evaluate = lambda x, jac: problem.evaluate(x, jac, w_s)  # noqa: E731
-    x, jtj, r, it, ok = levenberg_marquardt(evaluate, x0, free, max_iterations, ftol)
+    x, eq, r, it, ok = levenberg_marquardt(evaluate, x0, free, max_iterations, ftol)
     if w_s is not None:
         r = problem.evaluate(x, False)[0]
-    idx = np.flatnonzero(free)
-    s2 = float(np.sum(r**2)) / max(r.size - idx.size, 1)
-    cov = np.zeros((x.size, x.size))
-    cov[np.ix_(idx, idx)] = s2 * _inverse(jtj[np.ix_(idx, idx)])
+    s2 = float(np.sum(r**2)) / max(r.size - int(free.sum()), 1)
     intr, pose_tuple = problem.unpack(x)
     return Refinement(
         intr,
@@ -295,11 +351,11 @@ def refine(
         problem.to_input_order(r),
         float(np.sqrt(np.mean(np.sum(r**2, axis=1)))),
         problem.view_rms(r),
-        cov,
+        eq.free(free).covariance(s2),
         free,
         it,
         ok,
-        jtj,
+        eq,
     )
 
 
@@ -309,30 +365,26 @@ def reprojection_residuals(points_w, pixels, view, intrinsics: Intrinsics, poses
     return problem.residuals(intrinsics, poses)
 
 
-def _inverse(a: np.ndarray) -> np.ndarray:
-    """Inverse of a symmetric positive (semi-)definite matrix, scaled for conditioning.
+def cramer_rao_bound(
+    points_w, view, intrinsics: Intrinsics, poses, noise_px: float, free_intrinsics=(True,) * N_INTRINSICS
+) -> ParameterCovariance:
+    """Cramér-Rao covariance ``noise^2 (J^T J)^-1`` of the free parameters at the given truth.
 
-    Directions the matrix does not constrain at all (eigenvalue below 1e-15 of the largest after
-    scaling) give an infinite variance to every parameter they involve, never a false zero.
+    ``.intrinsic`` is the (7, 7) bound of the intrinsics (the poses unknown); ``.pose(v)``,
+    ``.joint(v)`` those of view ``v``.
     """
-    d = np.sqrt(np.maximum(np.diag(a), 1e-300))
-    w, v = np.linalg.eigh(a / np.outer(d, d))
-    small = w <= 1e-15 * max(w[-1], 1e-300)
-    inv = (v[:, ~small] / w[~small]) @ v[:, ~small].T / np.outer(d, d)
-    free = np.sum(v[:, small] ** 2, axis=1) > 1e-6
-    inv[free, :] = np.nan
-    inv[:, free] = np.nan
-    inv[free, free] = np.inf
-    return inv
+    problem = ReprojectionProblem.from_points(points_w, None, view, intrinsics.pixel_size_mm)
+    _, eq = problem.evaluate(problem.pack(intrinsics, poses))
+    return eq.free(problem.free_mask(free_intrinsics)).covariance(noise_px**2)
 
 
 def cramer_rao(
     points_w, view, intrinsics: Intrinsics, poses, noise_px: float, free_intrinsics=(True,) * N_INTRINSICS
 ) -> np.ndarray:
-    """Cramér-Rao covariance ``noise^2 (J^T J)^-1`` of the free parameters at the given truth."""
-    problem = ReprojectionProblem.from_points(points_w, None, view, intrinsics.pixel_size_mm)
-    _, jtj, _ = problem.evaluate(problem.pack(intrinsics, poses))
-    idx = np.flatnonzero(problem.free_mask(free_intrinsics))
-    cov = np.zeros_like(jtj)
-    cov[np.ix_(idx, idx)] = noise_px**2 * _inverse(jtj[np.ix_(idx, idx)])
-    return cov
+    """Deprecated: the whole (7 + 6V)^2 matrix of :func:`cramer_rao_bound` (use that)."""
+    warnings.warn(
+        "cramer_rao builds the whole (7 + 6V)^2 matrix and is deprecated; use cramer_rao_bound(...).intrinsic",
+        DeprecationWarning,
+        stacklevel=2,
+    )
+    return cramer_rao_bound(points_w, view, intrinsics, poses, noise_px, free_intrinsics).dense()

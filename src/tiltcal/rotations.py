@@ -13,8 +13,6 @@ All angles are in radians unless a name ends in ``_deg``.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 __all__ = [
@@ -71,15 +69,27 @@ def skew(w) -> np.ndarray:
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
+def _skew_stack(v: np.ndarray) -> np.ndarray:
+    """``[v]x`` of every vector of a ``(..., 3)`` array, ``(..., 3, 3)``."""
+    k = np.zeros(v.shape[:-1] + (3, 3))
+    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    k[..., 1, 0], k[..., 2, 0], k[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return k
+
+
 def rodrigues(rvec: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a Rodrigues vector (axis * angle, radians)."""
-    x, y, z = (float(t) for t in np.asarray(rvec, dtype=float).reshape(3))
-    theta2 = x * x + y * y + z * z
-    k = skew((x, y, z))
-    if theta2 < 1e-24:
-        return np.eye(3) + k
-    theta = math.sqrt(theta2)
-    return np.eye(3) + (math.sin(theta) / theta) * k + ((1.0 - math.cos(theta)) / theta2) * (k @ k)
+    """Rotation matrix of a Rodrigues vector (axis * angle, radians): ``(3,) -> (3, 3)``, ``(..., 3) -> (..., 3, 3)``.
+
+    ``R = I + sin t / t [v]x + (1 - cos t) / t^2 [v]x^2``, ``t = |v|``; the Taylor series below ``t = 1e-4``.
+    """
+    v = np.asarray(rvec, dtype=float)
+    t2 = np.sum(v * v, axis=-1)[..., None, None]
+    small = t2 < 1e-8
+    t = np.sqrt(np.where(small, 1.0, t2))
+    a = np.where(small, 1.0 - t2 / 6.0, np.sin(t) / t)
+    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(t)) / np.where(small, 1.0, t2))
+    k = _skew_stack(v)
+    return np.eye(3) + a * k + b * (k @ k)
 
 
 def rodrigues_jacobian(rvec: np.ndarray) -> np.ndarray:
@@ -108,15 +118,18 @@ def rodrigues_jacobian(rvec: np.ndarray) -> np.ndarray:
 def left_jacobian(rvec: np.ndarray) -> np.ndarray:
     """Left Jacobian ``J_l`` of SO(3): ``rodrigues(v + dv) = exp([J_l(v) dv]x) rodrigues(v)`` to first order.
 
-    ``J_l = I + (1 - cos t) / t^2 [v]x + (t - sin t) / t^3 [v]x^2`` with ``t = |v|``.
+    ``J_l = I + (1 - cos t) / t^2 [v]x + (t - sin t) / t^3 [v]x^2`` with ``t = |v|`` (the Taylor series
+    below ``t = 1e-3``); ``(3,) -> (3, 3)``, ``(..., 3) -> (..., 3, 3)``.
     """
-    v = np.asarray(rvec, dtype=float).reshape(3)
-    theta2 = float(v @ v)
-    k = skew(v)
-    if theta2 < 1e-12:
-        return np.eye(3) + 0.5 * k + (k @ k) / 6.0
-    theta = math.sqrt(theta2)
-    return np.eye(3) + ((1.0 - math.cos(theta)) / theta2) * k + ((theta - math.sin(theta)) / (theta2 * theta)) * (k @ k)
+    v = np.asarray(rvec, dtype=float)
+    t2 = np.sum(v * v, axis=-1)[..., None, None]
+    small = t2 < 1e-6
+    t2s = np.where(small, 1.0, t2)
+    t = np.sqrt(t2s)
+    a = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(t)) / t2s)
+    b = np.where(small, 1.0 / 6.0 - t2 / 120.0, (t - np.sin(t)) / (t2s * t))
+    k = _skew_stack(v)
+    return np.eye(3) + a * k + b * (k @ k)
 
 
 def matrix_to_rodrigues(r: np.ndarray) -> np.ndarray:

@@ -32,6 +32,7 @@ __all__ = [
     "paper_dataset",
     "look_at_pose",
     "multiview_dataset",
+    "planar_dataset",
     "random_camera",
     "truth_dict",
 ]
@@ -148,6 +149,42 @@ def multiview_dataset(
         direction = np.array([np.sin(ang) * np.cos(az), np.sin(ang) * np.sin(az), -np.cos(ang)])
         pose = look_at_pose(target + (distance_mm + target[2]) * direction, target, rng.uniform(-0.3, 0.3))
         pw, pix = simulate_view(intr, pose, pw_all, image_size, noise_px, rng)
+        pts.append(pw)
+        pixs.append(pix)
+        views.append(np.full(len(pw), v))
+        poses.append(pose)
+    return Dataset(np.vstack(pts), np.vstack(pixs), np.concatenate(views), intr, tuple(poses), tuple(image_size))
+
+
+def planar_dataset(
+    intr: Intrinsics,
+    n_views: int = 12,
+    noise_px: float = 0.1,
+    seed: int = 0,
+    corners: tuple[int, int] = (9, 6),
+    pitch_mm: float = 25.0,
+    image_size=(640, 480),
+    max_angle_deg: float = 40.0,
+) -> Dataset:
+    """The usual checkerboard capture: one flat board (``corners`` inner corners) in ``n_views`` poses.
+
+    Each camera looks at the board centre from a random direction 5 to ``max_angle_deg`` off its
+    normal, with a random roll, from the distance at which the board spans 70 % of the sensor width;
+    corners outside the image are dropped (:func:`simulate_view`).
+    """
+    rng = np.random.default_rng(seed)
+    nx, ny = corners
+    gx, gy = np.meshgrid(np.arange(nx) * pitch_mm, np.arange(ny) * pitch_mm)
+    board = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    centre = np.array([0.5 * (nx - 1) * pitch_mm, 0.5 * (ny - 1) * pitch_mm, 0.0])
+    width_mm = image_size[0] * intr.pixel_size_mm[0]
+    distance = intr.focal_length_mm * (nx - 1) * pitch_mm / (0.7 * width_mm)
+    pts, pixs, views, poses = [], [], [], []
+    for v in range(n_views):
+        a, az = np.radians(rng.uniform(5.0, max_angle_deg)), rng.uniform(0, 2 * np.pi)
+        direction = np.array([np.sin(a) * np.cos(az), np.sin(a) * np.sin(az), -np.cos(a)])
+        pose = look_at_pose(centre + distance * direction, centre, rng.uniform(-0.5, 0.5))
+        pw, pix = simulate_view(intr, pose, board, image_size, noise_px, rng)
         pts.append(pw)
         pixs.append(pix)
         views.append(np.full(len(pw), v))
