@@ -78,7 +78,11 @@ def test_a_damped_step_equals_the_dense_solve(mu):
     af = a[np.ix_(idx, idx)]
     want = np.zeros(a.shape[0])
     want[idx] = np.linalg.solve(af + mu * np.diag(np.diag(af)), g[idx])
-    got = eq.free(free).step(mu)
+    got, predicted = eq.free(free).step(mu)
+    r0 = problem.evaluate(_perturbed(problem, d))[0]
+    r1 = problem.evaluate(_perturbed(problem, d) + got, False)[0]
+    linear = np.sum(r0**2) - np.sum(r1**2)
+    assert predicted > 0 and abs(linear - predicted) <= 0.05 * predicted + 1e-9 * np.sum(r0**2)  # a small step
     assert np.max(np.abs(got - want)) <= RTOL * np.max(np.abs(want))
     assert np.all(got[~free] == 0)
 
@@ -122,8 +126,8 @@ def test_refine_reaches_the_same_answer_as_dense_levenberg_marquardt():
                 @staticmethod
                 def step(mu):
                     out = np.zeros(len(self.g))
-                    out[idx] = np.linalg.solve(af + mu * np.diag(np.diag(af)), gf)
-                    return out
+                    out[idx] = h = np.linalg.solve(af + mu * np.diag(np.diag(af)), gf)
+                    return out, 2 * h @ gf - h @ af @ h
 
             return Step
 
@@ -133,7 +137,7 @@ def test_refine_reaches_the_same_answer_as_dense_levenberg_marquardt():
 
     x_dense, _, _, it_dense, ok = levenberg_marquardt(dense_eval, x0, free, 100, 1e-12)
     x_schur, _, _, it_schur, ok2 = levenberg_marquardt(lambda x, j: problem.evaluate(x, j), x0, free, 100, 1e-12)
-    assert ok and ok2 and it_dense == it_schur
+    assert ok and ok2 and abs(it_dense - it_schur) <= 1  # the last step is at machine precision
     assert np.max(np.abs(x_schur - x_dense) / np.maximum(np.abs(x_dense), 1e-3)) < RTOL
 
 

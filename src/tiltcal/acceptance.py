@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import Intrinsics
+from .camera import Intrinsics, to_lens_views
 from .errors import CalibrationError
 from .io import shorten
 from .parameters import INTRINSIC_NAMES
@@ -244,10 +244,7 @@ def _check_physical(intrinsics: Intrinsics, poses, points_w, view, image_size, m
             f"sensor tilt {tilt:.1f} deg is beyond {max_tilt_deg:g} deg (if the sensor really is tilted that much, "
             "raise the limit: --max-tilt-deg, or max_tilt_deg in the library)"
         )
-    lens = np.empty_like(points_w)
-    for v, pose in enumerate(poses):
-        rows = view == v
-        lens[rows] = points_w[rows] @ pose.matrix.T + np.asarray(pose.tvec_mm)
+    lens = to_lens_views(points_w, view, poses)
     if np.any(lens[:, 2] <= 0):
         raise CalibrationError("the fit puts points behind the camera: degenerate data")
     r2 = float(np.max(np.sum(lens[:, :2] ** 2, axis=1) / lens[:, 2] ** 2)) * f**2  # ideal frontal radius^2, mm^2

@@ -29,6 +29,7 @@ __all__ = [
     "project_lens",
     "project_lens_jacobian",
     "project_jacobian",
+    "to_lens_views",
     "pixels_to_sensor",
     "sensor_to_frontal",
     "frontal_to_sensor",
@@ -112,6 +113,12 @@ class Pose:
 
     def to_lens(self, points_w: np.ndarray) -> np.ndarray:
         return np.asarray(points_w, float) @ self.matrix.T + np.asarray(self.tvec_mm)
+
+
+def to_lens_views(points_w: np.ndarray, view: np.ndarray, poses) -> np.ndarray:
+    """Lens-frame points ``S_v P + T_v`` (N, 3) of points ``(N, 3)`` seen from the pose of their view ``view`` (N,)."""
+    vec = np.array([[*p.rvec, *p.tvec_mm] for p in poses], float).reshape(-1, 6)
+    return np.einsum("nij,nj->ni", rodrigues(vec[:, :3])[view], np.asarray(points_w, float)) + vec[view, 3:]
 
 
 # --- sensor <-> frontal plane ------------------------------------------------------------

@@ -31,7 +31,7 @@ import numpy as np
 
 from .io import shorten
 from .parameters import RADIAL, TILT, parameter_names
-from .zhang import is_planar
+from .views import view_geometry
 
 __all__ = ["diagnose", "NEAR_SINGULAR", "NO_DISTORTION_Z", "WEAK_DISTORTION_Z"]
 
@@ -45,8 +45,6 @@ def diagnose(cal, points_w) -> list[dict]:
 
     ``calibrate`` stores them as ``Calibration.warnings``; views are named by their labels.
     """
-    from .pipeline import view_rows
-
     pw = np.asarray(points_w, float)
     ids = cal.view_ids
     out = []
@@ -54,23 +52,20 @@ def diagnose(cal, points_w) -> list[dict]:
     radial = list(RADIAL)
     if free[radial].all():
         out += _distortion_significance(cal, radial, free[list(TILT)].all())
-    planar = []
-    for v, rows in enumerate(view_rows(cal.view_of_point, len(ids))):
-        p = pw[rows] if cal.inliers is None else pw[rows[cal.inliers[rows]]]  # the outliers are not the target
-        c = p - p.mean(axis=0)
-        extent = np.ptp(c @ np.linalg.svd(c, full_matrices=False)[2].T, axis=0)  # along the principal axes
-        flat = is_planar(p)
-        planar.append(flat)
-        if not flat and extent[2] < 0.05 * extent[0]:
-            pct = 100 * extent[2] / extent[0]
-            out.append(
-                {
-                    "code": "little-depth",
-                    "message": f"view {shorten(ids[v])}: its depth range is {pct:.1f} % of its width; "
-                    "the closed form needs depth (docs/model.md section 6)",
-                    "parameters": [],
-                }
-            )
+    used = slice(None) if cal.inliers is None else cal.inliers  # the outliers are not the target
+    geometry = view_geometry(pw[used], None, cal.view_of_point[used], len(ids))
+    planar = geometry.planar
+    extent = geometry.extent_mm  # along the principal axes
+    for v in np.flatnonzero(~planar & (extent[:, 2] < 0.05 * extent[:, 0])):
+        pct = 100 * extent[v, 2] / extent[v, 0]
+        out.append(
+            {
+                "code": "little-depth",
+                "message": f"view {shorten(ids[v])}: its depth range is {pct:.1f} % of its width; "
+                "the closed form needs depth (docs/model.md section 6)",
+                "parameters": [],
+            }
+        )
     if len(planar) == 1 and planar[0]:
         out.append(
             {

@@ -121,18 +121,20 @@ class FreeNormalEquations:
     free_c: np.ndarray
     free_p: np.ndarray
 
-    def step(self, mu: float) -> np.ndarray:
+    def step(self, mu: float) -> tuple[np.ndarray, float]:
         """The damped Gauss-Newton step ``(A + mu diag A)^-1 J^T r`` over the whole vector (0 where fixed).
 
+        Also returns the decrease of ``|r|^2`` the linear model predicts for it,
+        ``2 h^T g - h^T A h = h'^T g' + mu |h'|^2`` in scaled units (``(A' + mu I) h' = g'``).
         Raises ``numpy.linalg.LinAlgError`` when the damped system is singular.
         """
-        eye6 = np.eye(POSE_SIZE)
-        v_inv = np.linalg.inv(self.v + mu * eye6)  # (V, 6, 6)
+        v_inv = np.linalg.inv(self.v + mu * np.eye(POSE_SIZE))  # (V, 6, 6)
         y = self.w @ v_inv  # W V^-1, (V, C, 6)
         s = self.u + mu * np.eye(len(self.u)) - np.einsum("vij,vkj->ik", y, self.w)
         dc = np.linalg.solve(s, self.g_c - np.einsum("vij,vj->i", y, self.g_p))
         dp = np.einsum("vij,vj->vi", v_inv, self.g_p - np.einsum("vij,i->vj", self.w, dc))
-        return np.concatenate([dc / self.d_c * self.free_c, (dp / self.d_p * self.free_p).ravel()])
+        predicted = float(dc @ self.g_c + np.sum(dp * self.g_p) + mu * (dc @ dc + np.sum(dp * dp)))
+        return np.concatenate([dc / self.d_c * self.free_c, (dp / self.d_p * self.free_p).ravel()]), predicted
 
     def spectrum(self) -> Spectrum:
         """The undamped system decomposed: each pose block, then the Schur complement on their pseudo-inverses.

@@ -28,7 +28,9 @@ from .io import shorten
 from .parameters import COD, INTRINSIC_NAMES, MIN_VIEW_POINTS, TZ, intrinsic_mask
 from .refine import Refinement, refine
 from .robust import ransac_view, refit_inliers, robust_refine
-from .zhang import is_planar, planar_init, plane_frame
+from .threads import single_threaded_blas
+from .views import ViewGeometry, view_geometry
+from .zhang import homographies, planar_init, plane_coordinates
 
 __all__ = [
     "Calibration",
@@ -309,23 +311,24 @@ def calibrate(
     pixel_size_mm = (float(pixel_size_mm[0]), float(pixel_size_mm[1]))
     check_pixels(pix, view, view_ids, image_size)
     kept, to_kept, repeats = _unique_rows(view, pw, pix)
-    try:
-        cal = _calibrate_points(
-            pw[kept], pix[kept], view[kept], view_ids, pixel_size_mm, image_size, method, cod_method, selection,
-            outlier_rejection, outlier_sigma,
-        )
-    except np.linalg.LinAlgError as exc:
-        raise CalibrationError(f"the data are degenerate ({exc})") from None
-    diagnosis = diagnose(cal, pw[kept])
-    used = np.ones(len(kept), bool) if cal.inliers is None else cal.inliers
-    ref = cal.refinement
-    z_sys = systematic_z(ref.residuals_px[used], pix[kept][used], view[kept][used], len(view_ids))
-    if acceptance:
-        check_result(
-            ref.intrinsics, ref.poses, ref, pw[kept], view[kept], used, image_size, max_tilt_deg,
-            diagnosis=diagnosis,
-            systematic=z_sys,
-        )
+    with single_threaded_blas():
+        try:
+            cal = _calibrate_points(
+                pw[kept], pix[kept], view[kept], view_ids, pixel_size_mm, image_size, method, cod_method, selection,
+                outlier_rejection, outlier_sigma,
+            )
+        except np.linalg.LinAlgError as exc:
+            raise CalibrationError(f"the data are degenerate ({exc})") from None
+        diagnosis = diagnose(cal, pw[kept])
+        used = np.ones(len(kept), bool) if cal.inliers is None else cal.inliers
+        ref = cal.refinement
+        z_sys = systematic_z(ref.residuals_px[used], pix[kept][used], view[kept][used], len(view_ids))
+        if acceptance:
+            check_result(
+                ref.intrinsics, ref.poses, ref, pw[kept], view[kept], used, image_size, max_tilt_deg,
+                diagnosis=diagnosis,
+                systematic=z_sys,
+            )
     diagnosis += systematic_warning(z_sys)
     if repeats:
         ref = replace(ref, residuals_px=ref.residuals_px[to_kept])
@@ -426,16 +429,16 @@ def _calibrate_points(
     """:func:`calibrate` on checked, distinct rows, before the gate (no warnings yet)."""
     tilted = method == "grac"
     centre_method = cod_method if tilted else "residual"
-    rows = view_rows(view, len(view_ids))
-    for label, idx in zip(view_ids, rows):
-        _check_view(label, pw[idx], pix[idx])
+    geometry = view_geometry(pw, pix, view, len(view_ids))
+    _check_views(view_ids, geometry)
 
     keep, cod = None, None
     if outlier_rejection:
-        keep, cod = _initial_inliers(pw, pix, view, rows, pixel_size_mm, image_size, centre_method)
+        keep, cod = _initial_inliers(pw, pix, view, geometry, pixel_size_mm, image_size, centre_method)
     fit = slice(None) if keep is None else keep
     analytic, poses, cod, view_init = _initialise(
-        pw[fit], pix[fit], view[fit], view_ids, pixel_size_mm, image_size, tilted, centre_method, selection, cod
+        pw[fit], pix[fit], view[fit], view_ids, pixel_size_mm, image_size, tilted, centre_method, selection, cod,
+        geometry.planar,
     )
     free = intrinsic_mask(*(n for n in INTRINSIC_NAMES if tilted or n not in ("rho", "sigma")))
     if outlier_rejection:
@@ -462,71 +465,91 @@ def _calibrate_points(
     )
 
 
-def _check_view(label: str, pw: np.ndarray, pix: np.ndarray) -> None:
-    """A view the closed forms and the refinement can use, or :class:`CalibrationError` naming it."""
-    name = shorten(label)
-    if len(pw) < MIN_VIEW_POINTS:
-        raise CalibrationError(f"view {name}: {len(pw)} points; the closed form needs at least {MIN_VIEW_POINTS}")
-    if np.ptp(pix, axis=0).min() == 0 or np.ptp(pw, axis=0).max() == 0:
+def _check_views(view_ids, geometry: ViewGeometry) -> None:
+    """Views the closed forms and the refinement can use, or :class:`CalibrationError` naming the first that is not."""
+    few = geometry.counts < MIN_VIEW_POINTS
+    flat = (geometry.pixel_extent_px.min(axis=1) == 0) | (geometry.spread_mm[:, 0] == 0)
+    line = geometry.collinear
+    bad = np.flatnonzero(few | flat | line)
+    if not len(bad):
+        return
+    v = int(bad[0])
+    name = shorten(view_ids[v])
+    if few[v]:
+        raise CalibrationError(
+            f"view {name}: {geometry.counts[v]} points; the closed form needs at least {MIN_VIEW_POINTS}"
+        )
+    if flat[v]:
         raise CalibrationError(f"view {name}: all points are identical along an axis; nothing to calibrate")
-    spread = np.linalg.svd(pw - pw.mean(axis=0), compute_uv=False)
-    if spread[1] <= 1e-9 * spread[0]:
-        raise CalibrationError(f"view {name}: the points are collinear; a view needs a plane or a volume of points")
+    raise CalibrationError(f"view {name}: the points are collinear; a view needs a plane or a volume of points")
 
 
-def _initial_inliers(pw, pix, view, rows, pixel_size_mm, image_size, cod_method="residual"):
+def _initial_inliers(pw, pix, view, geometry: ViewGeometry, pixel_size_mm, image_size, cod_method="residual"):
     """Points the closed forms may use: random-sampling consensus per view (:mod:`tiltcal.robust`).
 
     2.5-D views: the (g)RAC radial-line distance, first at the image centre with a 5 px threshold,
     then at the centre searched on those inliers with 5 robust sigmas. Planar views: OpenCV's
-    RANSAC homography, 10 px (the homography ignores distortion). A view left with fewer than 8
-    inliers keeps all its points. The final inliers are decided after the refinement.
-    Returns ``(mask, centre search on the inliers or None)``.
+    RANSAC homography, 10 px (the homography ignores distortion), run only on a view whose
+    least-squares homography misses a point by more than half that (else every point is an inlier).
+    A view left with fewer than 8 inliers keeps all its points. The final inliers are decided after
+    the refinement. Returns ``(mask, centre search on the inliers or None)``.
     """
     keep = np.ones(len(pw), bool)
-    planar = [is_planar(pw[idx]) for idx in rows]
+    planar = geometry.planar
+    rows = view_rows(view, len(planar))
     centre = ((image_size[0] - 1) / 2.0, (image_size[1] - 1) / 2.0)
-    deep = [v for v in range(len(rows)) if not planar[v]]
+    deep = np.flatnonzero(~planar)
     for v in deep:
         idx = rows[v]
         m = ransac_view(pw[idx], pix[idx], centre, pixel_size_mm, threshold_px=5.0)
         keep[idx] = m if m.sum() >= MIN_VIEW_POINTS else True
     cod = None
-    if deep:
+    if len(deep):
         sel = keep & np.isin(view, deep)
         cod = search_cod(pw[sel], pix[sel], np.searchsorted(deep, view[sel]), pixel_size_mm, image_size, cod_method)
         for v in deep:
             idx = rows[v]
             m = refit_inliers(pw[idx], pix[idx], cod.cod_px, pixel_size_mm, keep[idx])
             keep[idx] = m if m.sum() >= MIN_VIEW_POINTS else True
-    for v in range(len(rows)):
-        if planar[v]:
-            keep[rows[v]] = _homography_inliers(pw[rows[v]], pix[rows[v]])
+    if planar.any():
+        keep &= _homography_inliers(pw, pix, view, rows, geometry)
     return keep, cod
 
 
-def _homography_inliers(pw, pix, threshold_px: float = 10.0) -> np.ndarray:
+def _homography_inliers(pw, pix, view, rows, geometry: ViewGeometry, threshold_px: float = 10.0) -> np.ndarray:
+    """Inliers of the planar views (True for the points of the other views); see :func:`_initial_inliers`."""
     import cv2
 
-    b, o = plane_frame(pw)
-    xy = ((pw - o) @ b.T)[:, :2]
-    _, mask = cv2.findHomography(xy, pix, cv2.RANSAC, threshold_px, maxIters=2000, confidence=0.999)
-    if mask is None or mask.sum() < MIN_VIEW_POINTS:
-        return np.ones(len(pw), bool)
-    return mask.ravel().astype(bool)
+    n_views = len(geometry.planar)
+    keep = np.ones(len(pw), bool)
+    flat = geometry.planar[view]
+    xy = plane_coordinates(pw, view, geometry)
+    sub = np.cumsum(geometry.planar) - 1  # planar view index among the planar views
+    h = homographies(xy[flat], pix[flat], sub[view[flat]], int(geometry.planar.sum()))
+    x1 = np.column_stack([xy[flat], np.ones(int(flat.sum()))])
+    p = np.einsum("nij,nj->ni", h[sub[view[flat]]], x1)
+    miss = np.full(len(pw), 0.0)
+    miss[flat] = np.hypot(*(p[:, :2] / p[:, 2:] - pix[flat]).T)
+    worst = np.zeros(n_views)
+    np.maximum.at(worst, view, miss)
+    for v in np.flatnonzero(geometry.planar & (worst > 0.5 * threshold_px)):
+        idx = rows[v]
+        _, mask = cv2.findHomography(xy[idx], pix[idx], cv2.RANSAC, threshold_px, maxIters=2000, confidence=0.999)
+        if mask is not None and mask.sum() >= MIN_VIEW_POINTS:
+            keep[idx] = mask.ravel().astype(bool)
+    return keep
 
 
-def _initialise(pw, pix, view, view_ids, pixel_size_mm, image_size, tilted, cod_method, selection, cod=None):
+def _initialise(pw, pix, view, view_ids, pixel_size_mm, image_size, tilted, cod_method, selection, cod, planar):
     """Closed forms for the 2.5-D views, Zhang's method for the planar ones (docs/model.md section 6).
 
     The intrinsics come from the 2.5-D views when there are any (their closed form has the
     tilt and the centre), from the planar views otherwise; ``cod`` is a centre already searched
-    (on the consensus of the outlier pass). Returns
+    (on the consensus of the outlier pass), ``planar`` (V,) which views are planar. Returns
     ``(intrinsics, poses, cod_result or None, per-view init labels)``.
     """
     n_views = len(view_ids)
     rows = view_rows(view, n_views)
-    planar = [is_planar(pw[idx]) for idx in rows]
     poses: list[Pose | None] = [None] * n_views
     labels = ["zhang-homography" if p else ("grac" if tilted else "rac") + "-closed-form" for p in planar]
     deep = [v for v in range(n_views) if not planar[v]]
@@ -552,12 +575,11 @@ def _initialise(pw, pix, view, view_ids, pixel_size_mm, image_size, tilted, cod_
         analytic = init.intrinsics
         for v, p in zip(deep, init.poses):
             poses[v] = p
-    flat = [v for v in range(n_views) if planar[v]]
-    if flat:
+    flat = np.flatnonzero(planar)
+    if len(flat):
+        m = planar[view]
         try:
-            intr_p, poses_p = planar_init(
-                [(pw[rows[v]], pix[rows[v]]) for v in flat], pixel_size_mm, image_size
-            )
+            intr_p, poses_p = planar_init(pw[m], pix[m], np.searchsorted(flat, view[m]), pixel_size_mm, image_size)
         except ValueError as exc:
             raise CalibrationError(str(exc)) from None
         analytic = analytic or intr_p

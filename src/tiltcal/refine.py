@@ -251,7 +251,12 @@ class ReprojectionProblem:
 
 
 def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=1e-10):
-    """Minimise ``|r(x)|^2`` over ``x[free]`` with Marquardt's diagonal damping.
+    """Minimise ``|r(x)|^2`` over ``x[free]`` with Marquardt's diagonal damping and Nielsen's update.
+
+    The damping ``mu`` (relative to the diagonal, i.e. on the unit-curvature scale) starts at 1e-3.
+    After a step that lowers the cost, with ``rho`` the actual over the predicted decrease,
+    ``mu *= max(1/3, 1 - (2 rho - 1)^3)``; after one that does not, ``mu *= nu`` with ``nu`` doubling
+    from 2 (Nielsen 1999; Madsen, Nielsen & Tingleff, *Methods for non-linear least squares*, 2004).
 
     Stops when a step lowers the cost by less than ``ftol`` times the residual variance
     ``|r|^2 / (m - n)``: the step then moved the parameters by about ``sqrt(ftol)`` (0.001) of
@@ -259,29 +264,30 @@ def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=
     step lowers the cost (converged to machine precision, e.g. on noise-free data).
 
     ``evaluate(x, jacobian)`` returns ``(r, normal_equations)`` where the normal equations (an
-    object with ``.free(mask).step(mu)``, :class:`~tiltcal.normal_equations.NormalEquations`) are
-    those of ``J = dr/dx`` of the model *prediction* (so the Gauss-Newton step is ``+(JtJ)^-1 Jtr``
-    for ``r = data - prediction``). Returns ``(x, normal_equations, r, iterations, converged)``.
+    object with ``.free(mask).step(mu) -> (step, predicted decrease)``,
+    :class:`~tiltcal.normal_equations.NormalEquations`) are those of ``J = dr/dx`` of the model
+    *prediction* (so the Gauss-Newton step is ``+(JtJ)^-1 Jtr`` for ``r = data - prediction``).
+    Returns ``(x, normal_equations, r, iterations, converged)``.
     """
     x = np.array(x0, float)
     free = np.asarray(free, bool)
     idx = np.flatnonzero(free)
     r, eq = evaluate(x, True)
     cost = float(np.sum(r**2))
-    mu = 1e-6
+    mu, nu = 1e-3, 2.0
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):  # noqa: B007 (the count is returned)
         system = eq.free(free)
         improved = False
-        for trial in range(30):
+        for trial in range(40):
             try:
-                step = system.step(mu)
+                step, predicted = system.step(mu)
             except np.linalg.LinAlgError:
-                mu *= 10.0
+                mu, nu = mu * nu, nu * 2.0
                 continue
             if not np.all(np.isfinite(step)):  # degenerate data: damp harder, never evaluate a non-finite x
-                mu *= 10.0
+                mu, nu = mu * nu, nu * 2.0
                 continue
             x_new = x + step
             # the first trial usually succeeds: evaluate its Jacobian with it (one projection saved)
@@ -290,16 +296,17 @@ def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=
             if cost_new <= cost:
                 improved = True
                 break
-            mu *= 10.0
+            mu, nu = mu * nu, nu * 2.0
         if not improved:
             converged = True  # no descent direction left at machine precision
             break
+        rho = (cost - cost_new) / predicted if predicted > 0 else 1.0
+        mu, nu = max(mu * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-15), 2.0
         small_step = np.all(np.abs(step[idx]) <= xtol * (np.abs(x[idx]) + xtol))
         small_cost = cost - cost_new <= ftol * cost_new / max(r.size - idx.size, 1)
         x = x_new
         r, eq = (r_new, eq_new) if eq_new is not None else evaluate(x, True)
         cost = float(np.sum(r**2))
-        mu = max(mu / 10.0, 1e-12)
         if small_step or small_cost:
             converged = True
             break

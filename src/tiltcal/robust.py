@@ -12,7 +12,7 @@ inliers the closed form is then solved on.
 **Refinement** (:func:`robust_refine`). Least squares on the consensus first, so that no point the
 closed form rejected is fitted before a fit says it agrees; Cauchy-reweighted rounds
 (``w = 1 / (1 + (|r| / c)^2)``, ``c = 2.385 s``, ``s`` a robust (median) estimate of the residual
-scale) only when that fit shows outliers the consensus missed; then every point whose residual
+scale) only when that fit shows gross outliers the consensus missed (beyond ``2 k_sigma``); then every point whose residual
 exceeds ``k_sigma`` (default 5) times that scale (2-D norm, per-axis sigma) is rejected and a plain
 least-squares pass on the rest gives the result and its covariance. Five, not three or four: real
 residuals have heavier tails than a Gaussian (model error), and at 4 sigma 1.4 % of Zhang's points
@@ -33,6 +33,7 @@ from .refine import Refinement, refine, reprojection_residuals
 
 __all__ = ["radial_line_distances", "ransac_view", "refit_inliers", "robust_scale", "view_scales", "robust_refine"]
 
+PULL_SIGMAS = 2.0  # a consensus point beyond 2 k_sigma robust sigmas of the first fit: it pulled the fit
 # E[|r|] for a 2-D isotropic Gaussian residual is sigma sqrt(pi/2); the median of |r| is sigma sqrt(2 ln 2)
 _MEDIAN_2D = np.sqrt(2.0 * np.log(2.0))
 
@@ -144,9 +145,10 @@ def robust_refine(
     1. A least-squares pass on the closed form's consensus (``init_inliers``; every point when None),
        from the closed form (``intrinsics``, ``poses``). A point the consensus rejected is never fitted
        before a fit on the consensus says it agrees.
-    2. If some consensus points lie beyond ``k_sigma`` robust sigmas of that fit, they pulled it:
-       Cauchy-reweighted rounds on the consensus (``w = 1 / (1 + (|r| / c)^2)``, ``c = 2.385 s``),
-       again from the closed form.
+    2. If some consensus points lie beyond ``PULL_SIGMAS * k_sigma`` robust sigmas of that fit (10 by
+       default: no Gaussian point ever does, however many there are), they pulled it: Cauchy-reweighted
+       rounds on the consensus (``w = 1 / (1 + (|r| / c)^2)``, ``c = 2.385 s``), again from the closed
+       form. Points between ``k_sigma`` and that are left to step 3: they cannot pull the fit far.
     3. Then, until the set stops changing (``max_rounds``): the inliers are every point within ``k_sigma``
        robust sigmas of its own view (:func:`view_scales`, of the points the last fit used) and a
        least-squares pass fits them, from the last fit.
@@ -168,12 +170,12 @@ def robust_refine(
             ref = refine(pw[mask], pix[mask], view[mask], *closed, free_intrinsics=free_intrinsics, **kw)
         return ref
 
-    def within(r, used) -> np.ndarray:  # k_sigma robust sigmas of the point's own view (of the points used)
-        return _norm(r) <= k_sigma * np.maximum(view_scales(r[used], view[used], n_views), 1e-12)[view]
+    def within(r, used, k=k_sigma) -> np.ndarray:  # k robust sigmas of the point's own view (of the points used)
+        return _norm(r) <= k * np.maximum(view_scales(r[used], view[used], n_views), 1e-12)[view]
 
     ref = fit(inl, closed)
     r = reprojection_residuals(pw, pix, view, ref.intrinsics, ref.poses)
-    if not _usable(ref) or not np.all(within(r, inl)[inl]):
+    if not _usable(ref) or not np.all(within(r, inl, PULL_SIGMAS * k_sigma)[inl]):
         start, w = closed, np.ones(int(inl.sum()))
         for _ in range(3):  # intermediate rounds need only 0.1 sigma (ftol): the passes below polish
             ref = fit(inl, start, max_iterations=15, weights=w, ftol=1e-2)

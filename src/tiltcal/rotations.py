@@ -133,30 +133,29 @@ def left_jacobian(rvec: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_rodrigues(r: np.ndarray) -> np.ndarray:
-    """Rodrigues vector of a rotation matrix (via the quaternion, stable near 0 and pi)."""
+    """Rodrigues vector of a rotation matrix (via the quaternion, stable near 0 and pi).
+
+    Shepperd's method: of the four ways to the quaternion, the one through its largest component.
+    ``(3, 3) -> (3,)``, ``(..., 3, 3) -> (..., 3)``.
+    """
     r = np.asarray(r, dtype=float)
-    tr = np.trace(r)
-    # Shepperd's method: pick the largest of the four quaternion magnitudes.
-    cand = np.array([tr, r[0, 0], r[1, 1], r[2, 2]])
-    i = int(np.argmax(cand))
-    if i == 0:
-        w = 0.5 * np.sqrt(1.0 + tr)
-        q = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / (4.0 * w)
-    else:
-        a = i - 1
-        b, c = (a + 1) % 3, (a + 2) % 3
-        qa = 0.5 * np.sqrt(max(1.0 + 2.0 * r[a, a] - tr, 0.0))
-        w = (r[c, b] - r[b, c]) / (4.0 * qa)
-        q = np.empty(3)
-        q[a] = qa
-        q[b] = (r[b, a] + r[a, b]) / (4.0 * qa)
-        q[c] = (r[c, a] + r[a, c]) / (4.0 * qa)
-    if w < 0:
-        w, q = -w, -q
-    s = float(np.linalg.norm(q))
-    if s < 1e-15:
-        return 2.0 * q
-    return 2.0 * np.arctan2(s, w) * q / s
+    m = r.reshape(-1, 3, 3)
+    tr = np.trace(m, axis1=1, axis2=2)
+    d = np.diagonal(m, axis1=1, axis2=2)
+    big = 0.5 * np.sqrt(np.maximum(1.0 + np.column_stack([tr, 2.0 * d - tr[:, None]]), 1e-300))  # 2|w|, 2|x|...
+    i = np.argmax(np.column_stack([tr, d]), axis=1)
+    anti = np.stack([m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]], axis=1)
+    sym = np.stack([m[:, 1, 0] + m[:, 0, 1], m[:, 2, 0] + m[:, 0, 2], m[:, 2, 1] + m[:, 1, 2]], axis=1)  # xy xz yz
+    q = np.empty((len(m), 4))  # (w, x, y, z) times 4 * the chosen component
+    q[:, 0] = np.choose(i, [4 * big[:, 0] ** 2, anti[:, 0], anti[:, 1], anti[:, 2]])
+    q[:, 1] = np.choose(i, [anti[:, 0], 4 * big[:, 1] ** 2, sym[:, 0], sym[:, 1]])
+    q[:, 2] = np.choose(i, [anti[:, 1], sym[:, 0], 4 * big[:, 2] ** 2, sym[:, 2]])
+    q[:, 3] = np.choose(i, [anti[:, 2], sym[:, 1], sym[:, 2], 4 * big[:, 3] ** 2])
+    q /= 4.0 * big[np.arange(len(m)), i][:, None]
+    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
+    s = np.linalg.norm(q[:, 1:], axis=1)
+    angle = np.where(s < 1e-15, 2.0, 2.0 * np.arctan2(s, q[:, 0]) / np.where(s < 1e-15, 1.0, s))
+    return (q[:, 1:] * angle[:, None]).reshape(r.shape[:-2] + (3,))
 
 
 def euler_to_matrix(theta: float, phi: float, psi: float) -> np.ndarray:
@@ -173,7 +172,8 @@ def matrix_to_euler(s: np.ndarray) -> np.ndarray:
 
 
 def nearest_rotation(m: np.ndarray) -> np.ndarray:
-    """The rotation matrix closest to ``m`` in the Frobenius norm (SVD projection)."""
-    u, _, vt = np.linalg.svd(m)
-    d = np.sign(np.linalg.det(u @ vt))
-    return u @ np.diag([1.0, 1.0, d]) @ vt
+    """The rotation matrix closest to ``m`` in the Frobenius norm (SVD projection); ``(..., 3, 3)``."""
+    u, _, vt = np.linalg.svd(np.asarray(m, float))
+    u = u.copy()
+    u[..., :, 2] *= np.sign(np.linalg.det(u @ vt))[..., None]
+    return u @ vt

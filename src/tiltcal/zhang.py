@@ -16,8 +16,9 @@ import numpy as np
 
 from .camera import Intrinsics, Pose
 from .rotations import matrix_to_rodrigues, nearest_rotation
+from .views import ViewGeometry, segment_gram, view_geometry
 
-__all__ = ["plane_frame", "homography", "planar_init", "is_planar"]
+__all__ = ["plane_coordinates", "homographies", "planar_init", "is_planar"]
 
 
 def is_planar(points_w: np.ndarray, rtol: float = 1e-6) -> bool:
@@ -27,66 +28,84 @@ def is_planar(points_w: np.ndarray, rtol: float = 1e-6) -> bool:
     return bool(s[-1] <= rtol * s[0])
 
 
-def plane_frame(points_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation ``B`` and origin ``o`` with ``B @ (P - o)`` having ``z = 0`` for coplanar points."""
-    pw = np.asarray(points_w, float)
-    o = pw.mean(axis=0)
-    _, _, vt = np.linalg.svd(pw - o)
-    b = vt.copy()
-    if np.linalg.det(b) < 0:
-        b[2] = -b[2]
-    return b, o
+def plane_coordinates(points_w: np.ndarray, view: np.ndarray, geometry: ViewGeometry) -> np.ndarray:
+    """In-plane coordinates ``(x, y)`` (N, 2) of every point in its view's plane frame ``B (P - o)``.
+
+    ``B`` is the view's principal axes and ``o`` its centroid (:class:`~tiltcal.views.ViewGeometry`); for a
+    planar view the third coordinate is 0.
+    """
+    return np.einsum("nj,nkj->nk", np.asarray(points_w, float) - geometry.centroid_mm[view], geometry.axes[view, :2])
 
 
-def homography(xy: np.ndarray, pixels: np.ndarray) -> np.ndarray:
-    """Homography ``H`` with ``pixels ~ H (x, y, 1)``: normalised DLT (Hartley)."""
+def homographies(xy: np.ndarray, pixels: np.ndarray, view: np.ndarray, n_views: int) -> np.ndarray:
+    """Homography ``H_v`` of every view, ``pixels ~ H_v (x, y, 1)``: normalised DLT (Hartley), (V, 3, 3).
 
-    def norm(p):
-        m = p.mean(axis=0)
-        s = np.sqrt(2.0) / max(np.sqrt(((p - m) ** 2).sum(axis=1)).mean(), 1e-300)
-        return np.array([[s, 0, -s * m[0]], [0, s, -s * m[1]], [0, 0, 1.0]])
+    Each view's points are moved to their centroid and scaled to a mean distance of sqrt(2), in the
+    plane and in the image; the null vector of the 9 x 9 normal matrix of the DLT rows of each view
+    gives ``H``, brought back and scaled to ``H[2, 2] = 1``.
+    """
+    order = np.argsort(view, kind="stable")
+    counts = np.bincount(view, minlength=n_views)
+    starts = np.cumsum(counts) - counts
+    v = view[order]
 
-    ta, tb = norm(xy), norm(pixels)
-    a = np.column_stack([xy, np.ones(len(xy))]) @ ta.T
-    b = np.column_stack([pixels, np.ones(len(pixels))]) @ tb.T
+    def normaliser(p):  # (V, 3, 3) similarity of each view
+        m = np.add.reduceat(p, starts) / counts[:, None]
+        dist = np.add.reduceat(np.hypot(*(p - m[v]).T), starts) / counts
+        s = np.sqrt(2.0) / np.maximum(dist, 1e-300)
+        t = np.zeros((n_views, 3, 3))
+        t[:, 0, 0] = t[:, 1, 1] = s
+        t[:, :2, 2] = -s[:, None] * m
+        t[:, 2, 2] = 1.0
+        return t
+
+    p_xy, p_pix = np.asarray(xy, float)[order], np.asarray(pixels, float)[order]
+    ta, tb = normaliser(p_xy), normaliser(p_pix)
+    a = np.einsum("nij,nj->ni", ta[v], np.column_stack([p_xy, np.ones(len(v))]))
+    b = np.einsum("nij,nj->ni", tb[v], np.column_stack([p_pix, np.ones(len(v))]))
     z = np.zeros_like(a)
-    rows = np.vstack([np.hstack([a, z, -b[:, 0:1] * a]), np.hstack([z, a, -b[:, 1:2] * a])])
-    _, _, vt = np.linalg.svd(rows, full_matrices=False)
-    h = np.linalg.solve(tb, vt[-1].reshape(3, 3) @ ta)
-    return h / h[2, 2]
+    rows = np.empty((2 * len(v), 9))  # two DLT rows per point, interleaved: each view's rows stay together
+    rows[0::2] = np.hstack([a, z, -b[:, 0:1] * a])
+    rows[1::2] = np.hstack([z, a, -b[:, 1:2] * a])
+    _, vec = np.linalg.eigh(segment_gram(rows, 2 * starts))
+    h = np.linalg.solve(tb, vec[:, :, 0].reshape(n_views, 3, 3) @ ta)
+    return h / h[:, 2:, 2:]
 
 
 def _v(h: np.ndarray, i: int, j: int) -> np.ndarray:
-    """Zhang's constraint row: ``h_i^T W h_j`` in ``(w11, w13, w22, w23, w33)`` (w12 = 0)."""
-    a, b = h[:, i], h[:, j]
-    return np.array([a[0] * b[0], a[0] * b[2] + a[2] * b[0], a[1] * b[1], a[1] * b[2] + a[2] * b[1], a[2] * b[2]])
+    """Zhang's constraint rows of homographies (V, 3, 3): ``h_i^T W h_j`` in ``(w11, w13, w22, w23, w33)`` (w12 = 0)."""
+    a, b = h[:, :, i], h[:, :, j]
+    return np.stack(
+        [a[:, 0] * b[:, 0], a[:, 0] * b[:, 2] + a[:, 2] * b[:, 0], a[:, 1] * b[:, 1],
+         a[:, 1] * b[:, 2] + a[:, 2] * b[:, 1], a[:, 2] * b[:, 2]],
+        axis=1,
+    )
 
 
 def planar_init(
-    views: list[tuple[np.ndarray, np.ndarray]],
+    points_w: np.ndarray,
+    pixels: np.ndarray,
+    view: np.ndarray,
     pixel_size_mm: tuple[float, float],
     image_size: tuple[int, int],
+    geometry: ViewGeometry | None = None,
 ) -> tuple[Intrinsics, list[Pose]]:
     """Frontal, distortion-free intrinsics and every view's pose from planar views.
 
-    ``views`` are ``(points_w (N, 3), pixels (N, 2))`` pairs, each coplanar (any plane).
-    Raises ``ValueError`` when the homographies do not determine a camera.
+    ``view`` (N,) numbers the views ``0..V-1``, each coplanar (any plane); ``geometry`` is their
+    :func:`~tiltcal.views.view_geometry` when the caller has it. Raises ``ValueError`` when the
+    homographies do not determine a camera.
     """
+    n_views = int(view.max()) + 1
+    geometry = geometry or view_geometry(points_w, pixels, view, n_views)
     sx, sy = (float(s) for s in pixel_size_mm)
     a = sy / sx  # fx = a fy
-    frames, homs = [], []
-    for pw, pix in views:
-        b, o = plane_frame(pw)
-        xy = ((np.asarray(pw, float) - o) @ b.T)[:, :2]
-        frames.append((b, o))
-        homs.append(homography(xy, np.asarray(pix, float)))
-    if len(homs) >= 2:
+    homs = homographies(plane_coordinates(points_w, view, geometry), pixels, view, n_views)
+    if n_views >= 2:
         # W = K^-T K^-1 up to scale, with w12 = 0 and w11 = w22 / a^2: unknowns (w22, w13, w23, w33)
-        rows = []
-        for h in homs:
-            for v in (_v(h, 0, 1), _v(h, 0, 0) - _v(h, 1, 1)):
-                rows.append([v[0] / a**2 + v[2], v[1], v[3], v[4]])
-        _, _, vt = np.linalg.svd(np.array(rows))
+        v = np.concatenate([_v(homs, 0, 1), _v(homs, 0, 0) - _v(homs, 1, 1)])
+        rows = np.column_stack([v[:, 0] / a**2 + v[:, 2], v[:, 1], v[:, 3], v[:, 4]])
+        _, _, vt = np.linalg.svd(rows)
         w22, w13, w23, w33 = vt[-1] / vt[-1][0]
         w11 = 1.0 / a**2
         cx, cy = -w13 / w11, -w23
@@ -105,19 +124,14 @@ def planar_init(
         raise ValueError("the planar views do not determine a focal length (too little perspective: tilt the board)")
     fy = np.sqrt(f2)
     k = np.array([[a * fy, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    kinv = np.linalg.inv(k)
-    poses = []
-    for (b, o), h in zip(frames, homs):
-        m = kinv @ h
-        scale = 1.0 / np.linalg.norm(m[:, 0])
-        if (scale * m[:, 2])[2] < 0:
-            scale = -scale
-        r = nearest_rotation(
-            np.column_stack([scale * m[:, 0], scale * m[:, 1], np.cross(scale * m[:, 0], scale * m[:, 1])])
-        )
-        t = scale * m[:, 2]
-        # back to the user's world frame: P_plane = B (P - o) -> S = R B, T = t - R B o
-        s = r @ b
-        poses.append(Pose.from_arrays(matrix_to_rodrigues(s), t - s @ o))
+    m = np.linalg.inv(k) @ homs
+    scale = 1.0 / np.linalg.norm(m[:, :, 0], axis=1)
+    scale = np.where(scale * m[:, 2, 2] < 0, -scale, scale)[:, None]
+    r1, r2 = scale * m[:, :, 0], scale * m[:, :, 1]
+    r = nearest_rotation(np.stack([r1, r2, np.cross(r1, r2)], axis=2))
+    # back to the user's world frame: P_plane = B (P - o) -> S = R B, T = t - R B o
+    s = r @ geometry.axes
+    t = scale * m[:, :, 2] - np.einsum("vij,vj->vi", s, geometry.centroid_mm)
+    poses = [Pose.from_arrays(rv, tv) for rv, tv in zip(matrix_to_rodrigues(s), t)]
     intr = Intrinsics(float(fy * sy), (float(cx), float(cy)), 0.0, 0.0, 0.0, 0.0, (sx, sy))
     return intr, poses

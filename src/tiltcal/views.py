@@ -1,0 +1,90 @@
+"""Per-view statistics of a calibration's points, for every view at once (linear in points and views).
+
+:func:`view_geometry` gives each view's point count, centroid, principal axes and spreads of the
+world points, the ranges along those axes and of the pixels: what the input checks, the choice
+between the 2.5-D closed form and Zhang's method, and the identifiability diagnosis need.
+:func:`segment_gram` sums outer products per view (the normal matrices of per-view linear systems).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ViewGeometry", "view_geometry", "segment_gram", "PLANAR_RTOL", "COLLINEAR_RTOL"]
+
+PLANAR_RTOL = 1e-6  # smallest principal spread below this fraction of the largest: a plane
+COLLINEAR_RTOL = 1e-9  # middle spread below this fraction of the largest: a line
+_GRAM_ROWS = 8192  # rows per block of segment_gram: bounded memory for any number of points
+
+
+@dataclass(frozen=True)
+class ViewGeometry:
+    """What :func:`view_geometry` returns, one row per view.
+
+    ``counts`` (V,); ``centroid_mm`` (V, 3); ``axes`` (V, 3, 3), rows the principal directions of the
+    world points by decreasing spread (a right-handed frame); ``spread_mm`` (V, 3) the singular values
+    of the centred points; ``extent_mm`` (V, 3) their range along each axis; ``pixel_extent_px`` (V, 2).
+    """
+
+    counts: np.ndarray
+    centroid_mm: np.ndarray
+    axes: np.ndarray
+    spread_mm: np.ndarray
+    extent_mm: np.ndarray
+    pixel_extent_px: np.ndarray
+
+    @property
+    def planar(self) -> np.ndarray:
+        """(V,) bool: the view's world points lie on one plane (as :func:`tiltcal.zhang.is_planar`)."""
+        return self.spread_mm[:, 2] <= PLANAR_RTOL * self.spread_mm[:, 0]
+
+    @property
+    def collinear(self) -> np.ndarray:
+        """(V,) bool: the view's world points lie on one line (or one point)."""
+        return self.spread_mm[:, 1] <= COLLINEAR_RTOL * self.spread_mm[:, 0]
+
+
+def _sorted_segments(view: np.ndarray, n_views: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(order, starts, counts)``: the rows sorted by view and where each view starts (every view has rows)."""
+    order = np.argsort(view, kind="stable")
+    counts = np.bincount(view, minlength=n_views)
+    return order, np.cumsum(counts) - counts, counts
+
+
+def view_geometry(points_w: np.ndarray, pixels: np.ndarray | None, view: np.ndarray, n_views: int) -> ViewGeometry:
+    """:class:`ViewGeometry` of ``points_w`` (N, 3) mm and ``pixels`` (N, 2) px; ``view`` (N,) in ``0..V-1``.
+
+    Every view must have at least one point. ``pixels`` None: ``pixel_extent_px`` is 0.
+    """
+    order, starts, counts = _sorted_segments(view, n_views)
+    p = np.asarray(points_w, float)[order]
+    pix = np.zeros((len(order), 2)) if pixels is None else np.asarray(pixels, float)[order]
+    v = view[order]
+    centroid = np.add.reduceat(p, starts) / counts[:, None]
+    c = p - centroid[v]
+    scatter = segment_gram(c, starts)
+    w, vec = np.linalg.eigh(scatter)  # ascending
+    axes = vec[:, :, ::-1].transpose(0, 2, 1).copy()  # rows by decreasing spread
+    axes[:, 2] *= np.sign(np.linalg.det(axes))[:, None]  # right-handed
+    spread = np.sqrt(np.maximum(w[:, ::-1], 0.0))
+    along = np.einsum("nj,nkj->nk", c, axes[v])
+    extent = np.maximum.reduceat(along, starts) - np.minimum.reduceat(along, starts)
+    pixel_extent = np.maximum.reduceat(pix, starts) - np.minimum.reduceat(pix, starts)
+    return ViewGeometry(counts, centroid, axes, spread, extent, pixel_extent)
+
+
+def segment_gram(rows: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """``sum a a^T`` over the rows ``a`` of each segment: ``rows`` (M, k) sorted by segment, ``starts`` (S,).
+
+    Returns (S, k, k). Blocks of ``_GRAM_ROWS`` rows at a time keep the memory bounded.
+    """
+    m, k = rows.shape
+    seg = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, m]))
+    out = np.zeros((len(starts), k, k))
+    for lo in range(0, m, _GRAM_ROWS):
+        blk, sv = rows[lo : lo + _GRAM_ROWS], seg[lo : lo + _GRAM_ROWS]
+        first = np.flatnonzero(np.r_[True, sv[1:] != sv[:-1]])
+        out[sv[first]] += np.add.reduceat(blk[:, :, None] * blk[:, None, :], first)
+    return out
