@@ -32,11 +32,16 @@ def test_cod_and_selection_benchmarks_run():
     assert "Eq. 36" in bench_selection.report(sel)
 
 
-def test_speed_benchmark_dataset_and_report():
+def test_speed_benchmark_runs_side_by_side_and_plots(tmp_path):
     d = bench_speed.dataset(5)
     assert len(d.poses) == 11 and 900 < len(d.pixels) < 1200
-    text = bench_speed.report({"process": (10, 1.0, 2.0), "library": (10, 0.5, 1.0), "scaling": [(10, 0.1, 30.0)]})
-    assert "0.50" in text
+    res = bench_speed.main(views=(10,), corners=(5,), repeats=1, process_repeats=1, memory_views=12)
+    assert res["views"][0]["views"] == 10 and res["views"][0]["ours"] > 0 and res["views"][0]["ref"] > 0
+    assert all(r["exit"] == 0 and r["peak_mb"] > 0 for r in res["memory"].values())
+    text = bench_speed.report(res)
+    assert "| 10 |" in text and "12 planar views" in text and "peak memory" in text
+    bench_speed.plot(res, tmp_path / "speed.png")
+    assert (tmp_path / "speed.png").stat().st_size > 1000
 
 
 def test_experiments_benchmark_runs_on_local_workers():

@@ -161,8 +161,10 @@ def project(intr: Intrinsics, pose: Pose, points_w: np.ndarray) -> np.ndarray:
     return project_lens(intr, pose.to_lens(points_w))
 
 
-def project_lens_jacobian(intr: Intrinsics, points_lens: np.ndarray, jacobian: bool = True):
+def project_lens_jacobian(intr: Intrinsics, points_lens: np.ndarray, jacobian: bool = True, out=None):
     """Project lens-frame points and, optionally, the analytic Jacobians.
+
+    ``points_lens`` is (N, 3), or any (..., 3): the results then have the same leading shape.
 
     Returns
     -------
@@ -172,7 +174,8 @@ def project_lens_jacobian(intr: Intrinsics, points_lens: np.ndarray, jacobian: b
     d_points : (N, 2, 3) array or None
         Derivatives with respect to the lens-frame point.
 
-    With ``jacobian="parameter-major"`` the Jacobians come as (7, 2, N) and (3, 2, N) arrays.
+    With ``jacobian="parameter-major"`` the Jacobians come as (7, 2, N) and (3, 2, N) arrays, written
+    into ``out = (d_intrinsics, d_points)`` when given (any arrays of those shapes, views included).
     """
     p = np.asarray(points_lens, float)
     lam = intr.focal_length_mm
@@ -180,8 +183,8 @@ def project_lens_jacobian(intr: Intrinsics, points_lens: np.ndarray, jacobian: b
     k1, k2 = intr.k1, intr.k2
     r = intr.tilt
     # Component-wise arithmetic on (N,) arrays: much faster than stacks of tiny matrices.
-    iz = 1.0 / p[:, 2]
-    nx, ny = p[:, 0] * iz, p[:, 1] * iz  # normalised coordinates x_l / z_l
+    iz = 1.0 / p[..., 2]
+    nx, ny = p[..., 0] * iz, p[..., 1] * iz  # normalised coordinates x_l / z_l
     qx, qy = lam * nx, lam * ny  # ideal frontal point Q_f
     r2 = qx * qx + qy * qy
     dist = 1.0 + r2 * (k1 + k2 * r2)
@@ -194,7 +197,7 @@ def project_lens_jacobian(intr: Intrinsics, points_lens: np.ndarray, jacobian: b
     rx, ry = m0 * im2, m1 * im2
     x = lam * (r[2, 2] * rx - r[0, 2])
     y = lam * (r[2, 2] * ry - r[1, 2])
-    pixels = np.column_stack([x / sx + intr.cod_px[0], y / sy + intr.cod_px[1]])
+    pixels = np.stack([x / sx + intr.cod_px[0], y / sy + intr.cod_px[1]], axis=-1)
     if not jacobian:
         return pixels, None, None
 
@@ -209,9 +212,9 @@ def project_lens_jacobian(intr: Intrinsics, points_lens: np.ndarray, jacobian: b
     ex0, ex1 = dist * dx0 + dq_x * qx, dist * dx1 + dq_x * qy
     ey0, ey1 = dist * dy0 + dq_y * qx, dist * dy1 + dq_y * qy
 
-    npts = p.shape[0]
+    shape = p.shape[:-1]
     # parameter-major storage (contiguous writes); returned as (N, 2, k) views
-    d_int = np.empty((7, 2, npts))
+    d_int, d_pts = out if out is not None else (np.empty((7, 2) + shape), np.empty((3, 2) + shape))
     # lambda: through Q (= lambda n), through m's third component, and the leading factor
     d_int[0, 0] = (ex0 * nx + ex1 * ny + c * (r[0, 2] - rx * r[2, 2]) + x / lam) / sx
     d_int[0, 1] = (ey0 * nx + ey1 * ny + c * (r[1, 2] - ry * r[2, 2]) + y / lam) / sy
@@ -233,7 +236,6 @@ def project_lens_jacobian(intr: Intrinsics, points_lens: np.ndarray, jacobian: b
 
     # d(x, y) / d P_l = E dQ/dP_l with dQ/dP_l = (lambda / z) [[1, 0, -nx], [0, 1, -ny]]
     li = lam * iz
-    d_pts = np.empty((3, 2, npts))
     d_pts[0, 0] = ex0 * li / sx
     d_pts[1, 0] = ex1 * li / sx
     d_pts[2, 0] = -(ex0 * nx + ex1 * ny) * li / sx
@@ -242,7 +244,7 @@ def project_lens_jacobian(intr: Intrinsics, points_lens: np.ndarray, jacobian: b
     d_pts[2, 1] = -(ey0 * nx + ey1 * ny) * li / sy
     if jacobian == "parameter-major":
         return pixels, d_int, d_pts
-    return pixels, d_int.transpose(2, 1, 0), d_pts.transpose(2, 1, 0)
+    return pixels, np.moveaxis(d_int, (0, 1), (-1, -2)), np.moveaxis(d_pts, (0, 1), (-1, -2))
 
 
 def project_jacobian(intr: Intrinsics, pose: Pose, points_w: np.ndarray):

@@ -121,6 +121,7 @@ class ReprojectionProblem:
     chunk_starts: np.ndarray  # (V,) first chunk of each view
     padded_points_w: np.ndarray  # (K * chunk, 3)
     padded_pixels: np.ndarray  # (K * chunk, 2)
+    pad_slots: np.ndarray  # rows of the padded arrays that hold no point
 
     @classmethod
     def from_points(cls, points_w, pixels, view, pixel_size_mm) -> ReprojectionProblem:
@@ -154,6 +155,7 @@ class ReprojectionProblem:
             chunk_starts,
             pw[source],
             pix[source],
+            np.setdiff1d(np.arange(len(source)), slot, assume_unique=True),
         )
 
     @property
@@ -209,35 +211,40 @@ class ReprojectionProblem:
         """
         intr = Intrinsics.from_vector(x[:N_INTRINSICS], self.pixel_size_mm)
         poses = self.pose_blocks(x)
+        k, c = len(self.chunk_view), self.chunk
         rot = rodrigues(poses[:, :3])[self.chunk_view]  # (K, 3, 3)
-        q = (self.padded_points_w.reshape(len(rot), self.chunk, 3) @ rot.transpose(0, 2, 1)).reshape(-1, 3)
-        lens = q + np.repeat(poses[self.chunk_view, 3:], self.chunk, axis=0)
+        q = self.padded_points_w.reshape(k, c, 3) @ rot.transpose(0, 2, 1)  # S P_w of every chunk, (K, C, 3)
+        n_block = N_INTRINSICS + POSE_SIZE
+        # each chunk's Jacobian is one contiguous (13, 2 C) matrix; jac is its parameter-major view
+        chunks = np.empty((k, n_block, 2, c)) if jacobian else None
+        jac = None if chunks is None else chunks.transpose(1, 2, 0, 3)  # (13, 2, K, C)
         mode = "parameter-major" if jacobian else False
-        pix, d_int, d_pts = project_lens_jacobian(intr, lens, mode)
-        r_pad = self.padded_pixels - pix
-        sw = np.zeros(len(r_pad))
-        sw[self.slot] = 1.0 if weights is None else np.sqrt(weights)
-        r_pad *= sw[:, None]
+        out = None if jac is None else (jac[:N_INTRINSICS], jac[N_INTRINSICS + 3 :])
+        pix, _, d_pts = project_lens_jacobian(intr, q + poses[self.chunk_view, None, 3:], mode, out)
+        r_pad = (self.padded_pixels.reshape(k, c, 2) - pix).reshape(-1, 2)
+        if weights is not None:
+            sw = np.sqrt(np.asarray(weights, float))
+            r_pad[self.slot] *= sw[:, None]
+        r_pad[self.pad_slots] = 0.0
         r = r_pad[self.slot]
         if not jacobian:
             return r, None
-        n_block = N_INTRINSICS + POSE_SIZE
         rot_rows = N_INTRINSICS + np.array(ROTATION)
-        jac = np.empty((n_block, 2, len(q)))  # parameter-major: row k is d(u, v)/d p_k of every point
-        jac[:N_INTRINSICS] = d_int
         # row a of d_pts times -[q]x is (q x a): the local rotation columns, for every point at once
-        qx, qy, qz = q[:, 0], q[:, 1], q[:, 2]
+        qx, qy, qz = q[..., 0], q[..., 1], q[..., 2]
         ax, ay, az = d_pts
         jac[rot_rows[0]] = qy * az - qz * ay
         jac[rot_rows[1]] = qz * ax - qx * az
         jac[rot_rows[2]] = qx * ay - qy * ax
-        jac[N_INTRINSICS + 3 :] = d_pts
-        jac *= sw
-        # one (2 chunk, 13) Jacobian per chunk: J^T J and J^T r of every chunk in one batched product
-        b = np.ascontiguousarray(jac.transpose(2, 1, 0)).reshape(-1, 2 * self.chunk, n_block)
-        bt = b.transpose(0, 2, 1)
-        blocks = np.add.reduceat(bt @ b, self.chunk_starts, axis=0)
-        grads = np.add.reduceat((bt @ r_pad.reshape(-1, 2 * self.chunk, 1))[..., 0], self.chunk_starts, axis=0)
+        if weights is not None:
+            w_pad = np.zeros(k * c)
+            w_pad[self.slot] = sw
+            chunks *= w_pad.reshape(k, 1, 1, c)
+        chunks[self.pad_slots // c, :, :, self.pad_slots % c] = 0.0
+        b = chunks.reshape(k, n_block, 2 * c)
+        blocks = np.add.reduceat(b @ b.transpose(0, 2, 1), self.chunk_starts, axis=0)
+        r_cols = r_pad.reshape(k, c, 2).transpose(0, 2, 1).reshape(k, 2 * c, 1)  # columns in b's (axis, point) order
+        grads = np.add.reduceat((b @ r_cols)[..., 0], self.chunk_starts, axis=0)
         # local rotation -> Rodrigues vector: columns and rows of each view's block times J_l
         jl = left_jacobian(poses[:, :3])
         blocks[:, :, rot_rows] = blocks[:, :, rot_rows] @ jl

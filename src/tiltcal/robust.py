@@ -12,8 +12,9 @@ inliers the closed form is then solved on.
 **Refinement** (:func:`robust_refine`). Least squares on the consensus first, so that no point the
 closed form rejected is fitted before a fit says it agrees; Cauchy-reweighted rounds
 (``w = 1 / (1 + (|r| / c)^2)``, ``c = 2.385 s``, ``s`` a robust (median) estimate of the residual
-scale) only when that fit shows gross outliers the consensus missed (beyond ``2 k_sigma``); then every point whose residual
-exceeds ``k_sigma`` (default 5) times that scale (2-D norm, per-axis sigma) is rejected and a plain
+scale) only when that fit shows gross outliers the consensus missed (beyond ``2 k_sigma``); then
+every point whose residual exceeds ``k_sigma`` (default 5) times that scale (2-D norm, per-axis sigma) is
+rejected and a plain
 least-squares pass on the rest gives the result and its covariance. Five, not three or four: real
 residuals have heavier tails than a Gaussian (model error), and at 4 sigma 1.4 % of Zhang's points
 and 4.6 % of OpenCV's sample corners would go.
@@ -79,14 +80,19 @@ def ransac_view(
     ``n_samples`` samples of 8 points (all inliers in at least one with probability 0.997 at 30 %
     outliers) are scored on ``n_score`` random points (MSAC, truncated at ``threshold_px``); the
     best one is refitted on its inliers and the view's inliers are those within ``threshold_px``.
-    Deterministic: the samples come from a low-discrepancy sequence (``seed`` shifts it).
+    Deterministic: the samples come from a low-discrepancy sequence (``seed`` shifts it). When the
+    least-squares solution on every point misses none by half the threshold, no sample is drawn.
     """
     pn, sensor, a = _design(points_w, pixels, cod_px, pixel_size_mm)
+    scale = float(np.mean(pixel_size_mm))
+    everything = np.ones(len(a), bool)
+    _, vecs = np.linalg.eigh(a.T @ a)  # every point agrees with the least-squares solution: no sampling needed
+    if np.all(radial_line_distances(vecs[None, :, 0], pn, sensor)[0] / scale < 0.5 * threshold_px):
+        return refit_inliers(points_w, pixels, cod_px, pixel_size_mm, everything, threshold_px)
     n = len(a)
     sub = a[_spread_indices(n, n_samples * 8, seed).reshape(n_samples, 8)]  # a repeated point: a poor sample
     _, vecs = np.linalg.eigh(np.swapaxes(sub, 1, 2) @ sub)
     probe = np.unique(np.linspace(0, n - 1, min(n, n_score)).astype(int))
-    scale = float(np.mean(pixel_size_mm))
     d = radial_line_distances(vecs[:, :, 0], pn[probe], sensor[probe]) / scale
     best = vecs[int(np.argmin(np.minimum(d, threshold_px).sum(axis=1))), :, 0]
     inl = radial_line_distances(best[None], pn, sensor)[0] / scale < threshold_px
@@ -119,7 +125,9 @@ def view_scales(residuals_px: np.ndarray, view: np.ndarray, n_views: int) -> np.
     Views may differ in noise (a blurred image, a farther board): each is judged by its own.
     """
     norms = np.hypot(residuals_px[:, 0], residuals_px[:, 1])
-    ordered = norms[np.lexsort((norms, view))]  # by view, then by norm
+    top = float(norms.max(initial=0.0))
+    key = view + norms / (2.0 * top) if top > 0 else view.astype(float)  # by view, then by norm: one sort
+    ordered = norms[np.argsort(key, kind="stable")]
     counts = np.bincount(view, minlength=n_views)
     start = np.cumsum(counts) - counts
     lo = start + np.maximum(counts - 1, 0) // 2  # the two middle elements (one when the count is odd)
