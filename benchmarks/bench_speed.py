@@ -89,6 +89,10 @@ def _commands(csv: Path, out: Path):
     return ours, ref
 
 
+def _run(cmd) -> None:
+    subprocess.run(cmd, check=True, capture_output=True)
+
+
 def peak_mb(cmd) -> tuple[float, int]:
     """Peak resident memory (MB) and exit code of a command, sampled from /proc."""
     out = subprocess.run([sys.executable, "-c", PEAK, *cmd], check=True, capture_output=True, text=True)
@@ -109,8 +113,7 @@ def main(views=VIEWS, corners=CORNERS, repeats: int = 5, process_repeats: int = 
     with tempfile.TemporaryDirectory() as tmp:
         for name, d in (("11-view 2.5-D", dataset(19)), ("12 planar views", planar(12))):
             ours, ref = _commands(_write(d, Path(tmp) / "p.csv"), Path(tmp) / "c.json")
-            run = lambda cmd: subprocess.run(cmd, check=True, capture_output=True)  # noqa: E731
-            r = side_by_side(lambda: run(ours), lambda: run(ref), process_repeats)
+            r = side_by_side(lambda ours=ours: _run(ours), lambda ref=ref: _run(ref), process_repeats)
             res["process"][name] = {"points": len(d.pixels), **r}
         for name, d in ((f"{memory_views} planar views", planar(memory_views)),
                         (f"{memory_views} 2.5-D views", dataset(19, n_views=memory_views))):
