@@ -206,3 +206,21 @@ def test_a_calibration_of_many_views_never_builds_the_dense_matrix():
     assert peak < 60e6, peak / 1e6
     assert np.all(np.abs(cal.intrinsics.vector() - d.intrinsics.vector()) < 4 * cal.intrinsic_sigma)
     assert cal.refinement.pose_sigma.shape == (600, 6) and np.all(np.isfinite(cal.refinement.pose_sigma))
+
+
+def test_pose_sigmas_are_the_spread_of_repeated_calibrations(tmp_path):
+    import json
+
+    from tiltcal.pipeline import calibrate
+
+    z = []
+    for seed in range(40):
+        d = multiview_dataset(paper_camera(), 3, 0.2, seed=100 + seed, corners=9, pitch_mm=11.0)
+        cal = calibrate(d.points_w, d.pixels, d.view, d.intrinsics.pixel_size_mm, d.image_size)
+        est = np.array([p.vector() for p in cal.poses])
+        z.append((est - np.array([p.vector() for p in d.poses])) / cal.refinement.pose_sigma)
+    rms = np.sqrt(np.mean(np.square(z), axis=0))  # (3 views, 6) over 40 trials
+    assert 0.7 < np.sqrt(np.mean(rms**2)) < 1.3 and rms.max() < 1.7, rms
+    cal.save(tmp_path / "c.json")
+    views = json.loads((tmp_path / "c.json").read_text())["views"]
+    assert np.allclose([v["rvec_sigma"] + v["tvec_sigma_mm"] for v in views], cal.refinement.pose_sigma, rtol=1e-12)

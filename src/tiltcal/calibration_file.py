@@ -20,7 +20,8 @@ pixel and ``k1, k2`` are in px^-2, px^-4; the key names stay, as scripts rely on
     tilt_deg                 {rho, sigma}: R = Ry(sigma) Rx(rho)
     rms_px                   RMS of the 2-D residual norm over the points used (outliers excluded)
     n_points                 points read (outliers included)
-    views                    [{id, n_points, rvec, tvec_mm, euler_deg [theta, phi, psi], rms_px, init}]
+    views                    [{id, n_points, rvec, tvec_mm, euler_deg [theta, phi, psi], rms_px, init,
+                              rvec_sigma (rad), tvec_sigma_mm: one-sigma of the pose, intrinsics marginalised}]
     opencv                   {camera_matrix 3x3, dist_coeffs (14), image_size, model}
     analytic                 the four intrinsic keys above, from the closed form before refinement
     uncertainty              one-sigma of the four intrinsic keys (0 for a parameter held fixed)
@@ -84,13 +85,17 @@ def length_unit(pixel_size_mm) -> str:
 
 @dataclass(frozen=True)
 class ViewRecord:
-    """One view of the file: its label, point count, pose, RMS (inliers) and initialisation."""
+    """One view of the file: its label, point count, pose, RMS (inliers), initialisation, pose sigmas.
+
+    ``pose_sigma`` is the one-sigma of ``(rvec, tvec_mm)`` (6,), NaN when not known (older files).
+    """
 
     id: str
     n_points: int
     pose: Pose
     rms_px: float
     init: str = ""
+    pose_sigma: tuple[float, ...] = (math.nan,) * 6
 
 
 @dataclass(frozen=True)
@@ -166,9 +171,12 @@ class CalibrationFile:
         from .uncertainty import projection_uncertainty
 
         counts = np.bincount(cal.view_of_point, minlength=len(cal.poses))
+        pose_sigma = cal.refinement.pose_sigma  # (V, 6), every view at once
         views = tuple(
-            ViewRecord(str(vid), int(n), pose, float(rms), init)
-            for vid, n, pose, rms, init in zip(cal.view_ids, counts, cal.poses, cal.view_rms_px, cal.view_init)
+            ViewRecord(str(vid), int(n), pose, float(rms), init, tuple(float(t) for t in sig))
+            for vid, n, pose, rms, init, sig in zip(
+                cal.view_ids, counts, cal.poses, cal.view_rms_px, cal.view_init, pose_sigma
+            )
         )
         res = cal.refinement.residuals_px
         outliers = tuple(
@@ -226,6 +234,8 @@ class CalibrationFile:
                     "euler_deg": [float(t) for t in np.degrees(matrix_to_euler(v.pose.matrix))],
                     "rms_px": float(v.rms_px),
                     "init": v.init,
+                    "rvec_sigma": [float(t) for t in v.pose_sigma[:3]],
+                    "tvec_sigma_mm": [float(t) for t in v.pose_sigma[3:]],
                 }
                 for v in self.views
             ],
@@ -452,6 +462,11 @@ def _view(v, key: str) -> ViewRecord:
         Pose.from_arrays(rvec, tvec),
         _nonnegative(v.get("rms_px"), f"{key}.rms_px"),
         _text(v.get("init", ""), f"{key}.init"),
+        tuple(
+            _nonnegative(x, f"{key}.{name}")
+            for name in ("rvec_sigma", "tvec_sigma_mm")
+            for x in _floats(v.get(name, [None] * 3), 3, f"{key}.{name}")
+        ),
     )
 
 
