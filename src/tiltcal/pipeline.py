@@ -27,7 +27,7 @@ from .grac import ClosedForm, closed_form
 from .io import shorten
 from .parameters import COD, INTRINSIC_NAMES, MIN_VIEW_POINTS, TZ, intrinsic_mask
 from .refine import Refinement, refine
-from .robust import ransac_view, refit_inliers, robust_refine
+from .robust import median, ransac_view, refit_inliers, robust_refine
 from .threads import single_threaded_blas
 from .views import ViewGeometry, view_geometry
 from .zhang import homographies, planar_init, plane_coordinates
@@ -567,7 +567,7 @@ def _initialise(pw, pix, view, view_ids, pixel_size_mm, image_size, tilted, cod_
             except ValueError as exc:
                 raise CalibrationError(f"view {shorten(view_ids[v])}: {exc}") from None
         # the views' closed forms combined: median of each intrinsic, then the shared small solve
-        vec = np.median(np.stack([h.intrinsics.vector() for h in chosen]), axis=0)
+        vec = median(np.stack([h.intrinsics.vector() for h in chosen]), axis=0)
         vec[list(COD)] = cod.cod_px
         init = small_solve(
             pw[m], pix[m], sub_view, Intrinsics.from_vector(vec, pixel_size_mm), [h.pose for h in chosen]

@@ -32,7 +32,15 @@ from .io import shorten
 from .parameters import MIN_VIEW_POINTS
 from .refine import Refinement, refine, reprojection_residuals
 
-__all__ = ["radial_line_distances", "ransac_view", "refit_inliers", "robust_scale", "view_scales", "robust_refine"]
+__all__ = [
+    "radial_line_distances",
+    "ransac_view",
+    "refit_inliers",
+    "median",
+    "robust_scale",
+    "view_scales",
+    "robust_refine",
+]
 
 PULL_SIGMAS = 2.0  # a consensus point beyond 2 k_sigma robust sigmas of the first fit: it pulled the fit
 # E[|r|] for a 2-D isotropic Gaussian residual is sigma sqrt(pi/2); the median of |r| is sigma sqrt(2 ln 2)
@@ -92,7 +100,7 @@ def ransac_view(
     n = len(a)
     sub = a[_spread_indices(n, n_samples * 8, seed).reshape(n_samples, 8)]  # a repeated point: a poor sample
     _, vecs = np.linalg.eigh(np.swapaxes(sub, 1, 2) @ sub)
-    probe = np.unique(np.linspace(0, n - 1, min(n, n_score)).astype(int))
+    probe = np.linspace(0, n - 1, min(n, n_score)).astype(int)  # distinct: the step is at least 1
     d = radial_line_distances(vecs[:, :, 0], pn[probe], sensor[probe]) / scale
     best = vecs[int(np.argmin(np.minimum(d, threshold_px).sum(axis=1))), :, 0]
     inl = radial_line_distances(best[None], pn, sensor)[0] / scale < threshold_px
@@ -110,13 +118,21 @@ def refit_inliers(points_w, pixels, cod_px, pixel_size_mm, inliers, threshold_px
         return np.ones(len(a), bool)
     _, vecs = np.linalg.eigh(a[inliers].T @ a[inliers])
     d = radial_line_distances(vecs[None, :, 0], pn, sensor)[0] / float(np.mean(pixel_size_mm))
-    t = threshold_px if threshold_px is not None else max(5.0 * 1.4826 * float(np.median(d[inliers])), 0.3)
+    t = threshold_px if threshold_px is not None else max(5.0 * 1.4826 * float(median(d[inliers])), 0.3)
     return d < t
+
+
+def median(values: np.ndarray, axis: int = 0):
+    """The median along ``axis``, by partition (``numpy.median`` imports ``numpy.ma`` on first use: 10-25 ms)."""
+    v = np.asarray(values, float)
+    n = v.shape[axis]
+    part = np.partition(v, [(n - 1) // 2, n // 2], axis=axis)
+    return 0.5 * (np.take(part, (n - 1) // 2, axis=axis) + np.take(part, n // 2, axis=axis))
 
 
 def robust_scale(residuals_px: np.ndarray) -> float:
     """Per-axis sigma of 2-D residuals from the median of their norms (robust to outliers)."""
-    return float(np.median(np.hypot(residuals_px[:, 0], residuals_px[:, 1]))) / _MEDIAN_2D
+    return float(median(np.hypot(residuals_px[:, 0], residuals_px[:, 1]))) / _MEDIAN_2D
 
 
 def view_scales(residuals_px: np.ndarray, view: np.ndarray, n_views: int) -> np.ndarray:

@@ -11,6 +11,7 @@ experiments run calibrations in parallel). The limit is process-wide while it la
 from __future__ import annotations
 
 import functools
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -18,9 +19,11 @@ __all__ = ["single_threaded_blas"]
 
 
 @functools.cache
-def _controller():
-    """The BLAS libraries of this process, found once (0.5 ms a search); OpenCV's is loaded first."""
-    import cv2  # noqa: F401 (its OpenBLAS must be loaded to be found)
+def _controller(with_opencv: bool):
+    """The BLAS libraries loaded in this process, found once per state of OpenCV (a search takes 0.5 ms).
+
+    OpenCV is not imported for it (30 ms): a calibration that never calls OpenCV need not limit its BLAS.
+    """
     from threadpoolctl import ThreadpoolController
 
     return ThreadpoolController()
@@ -29,5 +32,5 @@ def _controller():
 @contextmanager
 def single_threaded_blas() -> Iterator[None]:
     """Run the block with one BLAS thread, then restore the previous limits."""
-    with _controller().limit(limits=1, user_api="blas"):
+    with _controller("cv2" in sys.modules).limit(limits=1, user_api="blas"):
         yield
