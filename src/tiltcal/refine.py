@@ -260,7 +260,8 @@ class ReprojectionProblem:
 def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=1e-10):
     """Minimise ``|r(x)|^2`` over ``x[free]`` with Marquardt's diagonal damping and Nielsen's update.
 
-    The damping ``mu`` (relative to the diagonal, i.e. on the unit-curvature scale) starts at 1e-3.
+    The damping ``mu`` (relative to the diagonal, i.e. on the unit-curvature scale) starts at 1e-5 (fewest
+    evaluations over planar and 2.5-D captures of 10 to 200 views among 1e-8 .. 1e-3).
     After a step that lowers the cost, with ``rho`` the actual over the predicted decrease,
     ``mu *= max(1/3, 1 - (2 rho - 1)^3)``; after one that does not, ``mu *= nu`` with ``nu`` doubling
     from 2 (Nielsen 1999; Madsen, Nielsen & Tingleff, *Methods for non-linear least squares*, 2004).
@@ -281,7 +282,7 @@ def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=
     idx = np.flatnonzero(free)
     r, eq = evaluate(x, True)
     cost = float(np.sum(r**2))
-    mu, nu = 1e-3, 2.0
+    mu, nu = 1e-5, 2.0
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):  # noqa: B007 (the count is returned)

@@ -93,10 +93,9 @@ def ransac_view(
     """
     pn, sensor, a = _design(points_w, pixels, cod_px, pixel_size_mm)
     scale = float(np.mean(pixel_size_mm))
-    everything = np.ones(len(a), bool)
-    _, vecs = np.linalg.eigh(a.T @ a)  # every point agrees with the least-squares solution: no sampling needed
+    _, vecs = np.linalg.eigh(a.T @ a)
     if np.all(radial_line_distances(vecs[None, :, 0], pn, sensor)[0] / scale < 0.5 * threshold_px):
-        return refit_inliers(points_w, pixels, cod_px, pixel_size_mm, everything, threshold_px)
+        return np.ones(len(a), bool)  # every point agrees with the least-squares solution: no sampling
     n = len(a)
     sub = a[_spread_indices(n, n_samples * 8, seed).reshape(n_samples, 8)]  # a repeated point: a poor sample
     _, vecs = np.linalg.eigh(np.swapaxes(sub, 1, 2) @ sub)
