@@ -116,7 +116,7 @@ def main(views=VIEWS, corners=CORNERS, repeats: int = 5, process_repeats: int = 
             r = side_by_side(lambda ours=ours: _run(ours), lambda ref=ref: _run(ref), process_repeats)
             res["process"][name] = {"points": len(d.pixels), **r}
         for name, d in ((f"{memory_views} planar views", planar(memory_views)),
-                        (f"{memory_views} 2.5-D views", dataset(19, n_views=memory_views))):
+                        (f"{memory_views} 2.5-D views", dataset(6, n_views=memory_views))):
             ours, _ = _commands(_write(d, Path(tmp) / "m.csv"), Path(tmp) / "m.json")
             t0 = time.perf_counter()
             mb, code = peak_mb(ours)

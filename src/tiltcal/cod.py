@@ -28,9 +28,10 @@ import numpy as np
 from .camera import frontal_to_sensor
 from .grac import closed_form_batch, design_features, normal_matrices, normalise_world, null_vectors, tilt_matrices
 
-__all__ = ["CodResult", "search_cod", "score_grid", "paper_score", "COD_METHODS"]
+__all__ = ["CodResult", "search_cod", "score_grid", "paper_score", "COD_METHODS", "MAX_SEARCH_VIEWS"]
 
 COD_METHODS = ("residual", "paper")
+MAX_SEARCH_VIEWS = 64  # views the centre search uses at most (search_cod)
 
 
 @dataclass(frozen=True)
@@ -79,14 +80,20 @@ def _residual_minimum(
     return centre, best, np.array(path)
 
 
-def _view_data(points_w, pixels, view, pixel_size_mm):
+def _view_data(points_w, pixels, view, pixel_size_mm, max_views: int | None = None):
+    """Each view's normalised world points and sensor coordinates (mm), at most ``max_views`` views.
+
+    With more views than that, ``max_views`` of them evenly spaced in index order are kept.
+    """
+    order = np.argsort(view, kind="stable")
+    counts = np.bincount(view)
+    rows = np.split(order, np.cumsum(counts)[:-1])
+    if max_views is not None and len(rows) > max_views:
+        rows = [rows[i] for i in np.linspace(0, len(rows) - 1, max_views).astype(int)]
     out = []
-    for v in range(int(view.max()) + 1):  # (np.unique would import numpy.ma: 9 ms)
-        m = view == v
+    for m in rows:
         frame = normalise_world(points_w[m])
-        pn = frame.apply(points_w[m])
-        sensor = pixels[m] * np.asarray(pixel_size_mm)
-        out.append((pn, sensor))
+        out.append((frame.apply(points_w[m]), pixels[m] * np.asarray(pixel_size_mm)))
     return out
 
 
@@ -101,6 +108,10 @@ def search_cod(
     start_px : the first grid's centre (default: the image centre).
     span : half-width of the first grid as a fraction of the image size.
     tol_px : stop when the grid step (and, for ``"paper"``, the score ``E``) is below this.
+
+    With more than ``MAX_SEARCH_VIEWS`` (64) views, 64 evenly spaced ones are searched on: the centre is
+    one parameter of every view, 64 views determine it far better than the closed form needs (the
+    refinement, on every view, then estimates it), and the search costs in proportion to the views.
     """
     if method not in COD_METHODS:
         raise ValueError(f"unknown centre-of-distortion method {method!r}; choose from {COD_METHODS}")
@@ -111,7 +122,7 @@ def search_cod(
     start = np.array(start_px if start_px is not None else ((w - 1) / 2.0, (h - 1) / 2.0), float)
     half_px = span * np.array([w, h], float)
     rounds = max(1, min(max_rounds, int(np.ceil(np.log2(half_px.max() / 3.0 / tol_px)))))
-    views = _view_data(pw, pix, np.asarray(view), pixel_size_mm)
+    views = _view_data(pw, pix, np.asarray(view), pixel_size_mm, MAX_SEARCH_VIEWS)
     if method == "residual":
         grams = np.stack([(f.T @ f) for f in (design_features(s, p) for p, s in views)])[None]
         c, score, path = _residual_minimum(grams, (start * sxy)[None], (half_px * sxy)[None], rounds)

@@ -35,7 +35,7 @@ __all__ = [
 ]
 
 # a chunk of padding costs about as much as this many points of work (batched products, reductions)
-_CHUNK_COST_POINTS = 64
+_CHUNK_COST_POINTS = 16
 _CHUNK_SIZES = (8, 16, 32, 64, 128, 256, 512)
 
 
