@@ -56,7 +56,7 @@ class WorldFrame:
         return (np.asarray(points_w, float) - self.origin_mm) / self.scale_mm
 
     def pose_to_world(self, s: np.ndarray, t_norm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pose of the normalised world ``(S, T')`` to the original world: ``T = s T' - S m``."""
+        """Pose of the normalised world ``(S, T')`` to the original world: ``T = s T' - S m`` (stacks too)."""
         return s, self.scale_mm * t_norm - s @ self.origin_mm
 
 
@@ -272,10 +272,11 @@ def closed_form(
     a = feats @ shift_matrices(np.zeros(2))[0]
     _, h = null_vectors((a.T @ a)[None])
     batch = closed_form_batch(h, sensor[None], pn, tilted=tilted)
-    order = np.argsort(np.where(batch.valid[0], batch.radial_residual_mm[0], np.inf))
+    order = np.argsort(np.where(batch.valid[0], batch.radial_residual_mm[0], np.inf))[: int(batch.valid[0].sum())]
+    rot, tvecs = frame.pose_to_world(batch.rotation[0, order], batch.t_norm[0, order])  # every valid hypothesis
+    rvecs = matrix_to_rodrigues(rot)
     out = []
-    for i in order[: int(batch.valid[0].sum())]:
-        s, t = frame.pose_to_world(batch.rotation[0, i], batch.t_norm[0, i])
+    for i, rvec, t in zip(order, rvecs, tvecs):
         intr = Intrinsics(
             float(batch.focal_length_mm[0, i]),
             (float(cod_px[0]), float(cod_px[1])),
@@ -288,7 +289,7 @@ def closed_form(
         out.append(
             ClosedForm(
                 intr,
-                Pose.from_arrays(matrix_to_rodrigues(s), t),
+                Pose.from_arrays(rvec, t),
                 float(batch.radial_residual_mm[0, i]),
             )
         )
