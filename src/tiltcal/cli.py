@@ -613,9 +613,8 @@ def _named_stdout() -> Iterator[None]:
 
 def _run(argv: list[str] | None) -> int:
     from .atomic import os_error_text
+    from .errors import CalibrationError, ClusterError
     from .io import InputError, one_line
-    from .parallel import ClusterError
-    from .pipeline import CalibrationError
 
     args = _build_parser().parse_args(argv)
     handlers = {

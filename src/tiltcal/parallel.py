@@ -25,17 +25,11 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import closing, contextmanager, suppress
 
+from .errors import ClusterError, WorkerLost
+
 __all__ = ["ClusterError", "WorkerLost", "Progress", "run_tasks"]
 
 LOCAL_ALLOWED_FAILURES = 1  # a task whose worker dies is run once more on the local cluster
-
-
-class ClusterError(RuntimeError):
-    """The cluster could not be started or reached, or failed mid-run."""
-
-
-class WorkerLost(ClusterError):
-    """A task's worker process died while running it, on every attempt the scheduler allowed."""
 
 
 class Progress:
