@@ -189,3 +189,9 @@ def test_unwritable_output_and_negative_noise(points_csv, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["demo", "--noise", "-1"])
     assert exc.value.code == 2
+
+
+def test_version_imports_no_numpy():
+    code = "import sys; from tiltcal.cli import main; main(['--version']); print('numpy' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out[:2] == ["tiltcal", __import__("tiltcal").__version__] and out[-1] == "False"

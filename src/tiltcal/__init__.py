@@ -15,11 +15,6 @@ Modules: :mod:`~tiltcal.camera` (model), :mod:`~tiltcal.rotations`, :mod:`~tiltc
 
 __version__ = "0.2.0.dev0"
 
-from .calibration_file import CalibrationFile  # noqa: E402
-from .camera import INTRINSIC_NAMES, Intrinsics, Pose, from_opencv, project, to_opencv  # noqa: E402
-from .io import InputError, read_points_csv  # noqa: E402
-from .pipeline import Calibration, CalibrationError, CalibrationOptions, calibrate  # noqa: E402
-
 __all__ = [
     "Calibration",
     "CalibrationError",
@@ -35,3 +30,33 @@ __all__ = [
     "InputError",
     "read_points_csv",
 ]
+
+# what each public name is imported from, on first use (PEP 562): `tiltcal --version` needs no NumPy
+_SOURCE = {
+    "Calibration": "pipeline",
+    "CalibrationError": "pipeline",
+    "CalibrationFile": "calibration_file",
+    "CalibrationOptions": "pipeline",
+    "calibrate": "pipeline",
+    "INTRINSIC_NAMES": "camera",
+    "Intrinsics": "camera",
+    "Pose": "camera",
+    "project": "camera",
+    "to_opencv": "camera",
+    "from_opencv": "camera",
+    "InputError": "io",
+    "read_points_csv": "io",
+}
+
+
+def __getattr__(name: str):
+    if name in _SOURCE:
+        from importlib import import_module
+
+        return getattr(import_module(f".{_SOURCE[name]}", __name__), name)
+    raise AttributeError(f"module 'tiltcal' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+

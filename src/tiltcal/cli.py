@@ -7,6 +7,7 @@ Ctrl-C and SIGTERM print one line and exit 130 and 143 (:func:`main`).
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import sys
@@ -15,8 +16,6 @@ import time
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
-
-import numpy as np
 
 from . import __version__
 
@@ -335,7 +334,7 @@ def _simulate(args) -> int:
 
     cam = paper_camera()
     if args.tilt:
-        cam = replace(cam, rho=float(np.radians(args.tilt[0])), sigma=float(np.radians(args.tilt[1])))
+        cam = replace(cam, rho=math.radians(args.tilt[0]), sigma=math.radians(args.tilt[1]))
     if args.images:
         return _simulate_images(args, cam)
     check_outputs([args.output] + ([args.truth] if args.truth is not None else []))
@@ -616,7 +615,9 @@ def _run(argv: list[str] | None) -> int:
     from .errors import CalibrationError, ClusterError
     from .io import InputError, one_line
 
-    args = _build_parser().parse_args(argv)
+    args = _build_parser().parse_args(argv)  # --version and --help end here, before NumPy is imported
+    import numpy as np
+
     handlers = {
         "calibrate": _calibrate,
         "demo": _demo,
@@ -655,6 +656,9 @@ def main(argv: list[str] | None = None) -> int:
     line on stderr. Errors and signals unwind the command, so its temporary files are removed and
     an output folder it created and left empty is removed again (:mod:`tiltcal.atomic`).
     """
+    if (sys.argv[1:] if argv is None else argv) == ["--version"]:  # before the parser: its choices import NumPy
+        print(f"tiltcal {__version__}")
+        return 0
     try:
         with _signals_raise():
             return _run(argv)
