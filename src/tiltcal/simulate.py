@@ -142,13 +142,23 @@ def multiview_dataset(
     pw_all = board_points(corners, pitch_mm, depths_mm)
     half = 0.5 * (corners - 1) * pitch_mm
     target = np.array([half, half, np.mean(depths_mm)])
+    distance = distance_mm + target[2]
+    return _capture(intr, pw_all, target, distance, n_views, max_angle_deg, 0.3, noise_px, image_size, rng)
+
+
+def _capture(intr, target_points, centre, distance, n_views, max_angle_deg, max_roll, noise_px, image_size, rng):
+    """Views of ``target_points`` from ``distance`` to ``centre``, 5 to ``max_angle_deg`` off the -Z axis.
+
+    Each view: a random direction and a roll within ``max_roll`` rad (drawn in that order), then
+    :func:`simulate_view`; ``rng`` is used in the same order by every caller.
+    """
     pts, pixs, views, poses = [], [], [], []
     for v in range(n_views):
         ang = np.radians(rng.uniform(5.0, max_angle_deg))
         az = rng.uniform(0, 2 * np.pi)
         direction = np.array([np.sin(ang) * np.cos(az), np.sin(ang) * np.sin(az), -np.cos(ang)])
-        pose = look_at_pose(target + (distance_mm + target[2]) * direction, target, rng.uniform(-0.3, 0.3))
-        pw, pix = simulate_view(intr, pose, pw_all, image_size, noise_px, rng)
+        pose = look_at_pose(centre + distance * direction, centre, rng.uniform(-max_roll, max_roll))
+        pw, pix = simulate_view(intr, pose, target_points, image_size, noise_px, rng)
         pts.append(pw)
         pixs.append(pix)
         views.append(np.full(len(pw), v))
@@ -179,17 +189,7 @@ def planar_dataset(
     centre = np.array([0.5 * (nx - 1) * pitch_mm, 0.5 * (ny - 1) * pitch_mm, 0.0])
     width_mm = image_size[0] * intr.pixel_size_mm[0]
     distance = intr.focal_length_mm * (nx - 1) * pitch_mm / (0.7 * width_mm)
-    pts, pixs, views, poses = [], [], [], []
-    for v in range(n_views):
-        a, az = np.radians(rng.uniform(5.0, max_angle_deg)), rng.uniform(0, 2 * np.pi)
-        direction = np.array([np.sin(a) * np.cos(az), np.sin(a) * np.sin(az), -np.cos(a)])
-        pose = look_at_pose(centre + distance * direction, centre, rng.uniform(-0.5, 0.5))
-        pw, pix = simulate_view(intr, pose, board, image_size, noise_px, rng)
-        pts.append(pw)
-        pixs.append(pix)
-        views.append(np.full(len(pw), v))
-        poses.append(pose)
-    return Dataset(np.vstack(pts), np.vstack(pixs), np.concatenate(views), intr, tuple(poses), tuple(image_size))
+    return _capture(intr, board, centre, distance, n_views, max_angle_deg, 0.5, noise_px, image_size, rng)
 
 
 def random_camera(rng: np.random.Generator, max_tilt_deg: float = 15.0, pixel_size_mm=(0.01, 0.01)) -> Intrinsics:
