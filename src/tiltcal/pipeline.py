@@ -518,8 +518,6 @@ def _initial_inliers(pw, pix, view, geometry: ViewGeometry, pixel_size_mm, image
 
 def _homography_inliers(pw, pix, view, rows, geometry: ViewGeometry, threshold_px: float = 10.0) -> np.ndarray:
     """Inliers of the planar views (True for the points of the other views); see :func:`_initial_inliers`."""
-    import cv2
-
     n_views = len(geometry.planar)
     keep = np.ones(len(pw), bool)
     flat = geometry.planar[view]
@@ -533,6 +531,8 @@ def _homography_inliers(pw, pix, view, rows, geometry: ViewGeometry, threshold_p
     worst = np.zeros(n_views)
     np.maximum.at(worst, view, miss)
     for v in np.flatnonzero(geometry.planar & (worst > 0.5 * threshold_px)):
+        import cv2  # only when a view needs sampling (30 ms to import)
+
         idx = rows[v]
         _, mask = cv2.findHomography(xy[idx], pix[idx], cv2.RANSAC, threshold_px, maxIters=2000, confidence=0.999)
         if mask is not None and mask.sum() >= MIN_VIEW_POINTS:
