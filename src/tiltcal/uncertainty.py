@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from .camera import pixels_to_normalized, project_lens_jacobian
+from .robust import median
 
 __all__ = ["projection_uncertainty"]
 
@@ -37,7 +38,7 @@ def projection_uncertainty(intrinsics, covariance_7x7: np.ndarray, image_size, g
         "v": v.tolist(),
         "sigma_px": [[None if not np.isfinite(x) else float(x) for x in row] for row in grid_sig],
         "max_px": float(np.nanmax(sig)),
-        "median_px": float(np.nanmedian(sig)),
+        "median_px": float(median(sig[np.isfinite(sig)])) if np.isfinite(sig).any() else float("nan"),
         "at_centre_px": float(centre),
     }
 
