@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import tiltcal.io
 from tiltcal.atomic import write_text as write_atomic
 from tiltcal.io import InputError, read_manifest_rows, read_points_csv
 
@@ -317,3 +318,161 @@ def test_a_manifest_is_bounded_and_a_device_refused(tmp_path):
         read_manifest_rows(p, ("image", "view", "z_mm"))
     with pytest.raises(InputError, match="^/dev/zero: cannot read: a character device, not a file$"):
         read_manifest_rows("/dev/zero", ("image", "view", "z_mm"))
+
+
+# --- the fast reader (issue 10): the same PointSets and messages as the row-by-row reader ------
+
+
+def _result(path):
+    """``read_points_csv(path)``, or the message of its InputError."""
+    try:
+        return read_points_csv(path)
+    except InputError as exc:
+        return str(exc)
+
+
+def _fast_and_slow(path):
+    """What ``read_points_csv`` gives for ``path`` (parsed at once) and row by row (as a pipe is read)."""
+    fast = _result(path)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(tiltcal.io, "_read_fast", lambda p, fh: None)
+        return fast, _result(path)
+
+
+def _identical(a, b):
+    """The same PointSet, bit for bit (so -0.0 is not 0.0), dtypes and memory layout included."""
+    assert a.view_ids == b.view_ids
+    for name in ("view", "points_w", "pixels"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and x.shape == y.shape and x.flags.c_contiguous and y.flags.c_contiguous, name
+        assert x.tobytes() == y.tobytes(), name
+
+
+def _count_fast_chunks(monkeypatch) -> list:
+    """A list that gets one item per piece of rows the fast reader parses at once."""
+    parsed, fast_chunk = [], tiltcal.io._fast_chunk
+
+    def counted(*args):
+        result = fast_chunk(*args)
+        if result is not None:
+            parsed.append(len(result[0]))
+        return result
+
+    monkeypatch.setattr(tiltcal.io, "_fast_chunk", counted)
+    return parsed
+
+
+NUMBER_FORMS = (
+    lambda r: f"{r.uniform(-1000, 1000):.6f}",
+    lambda r: str(int(r.integers(-(10**6), 10**6))),
+    lambda r: f"{r.uniform(-1, 1) * 10.0 ** r.integers(-30, 30):.{r.integers(0, 12)}e}",
+    lambda r: f"{r.uniform(-1, 1) * 10.0 ** r.integers(-8, 8):.{r.integers(1, 17)}E}",
+    lambda r: repr(float(r.uniform(-1e4, 1e4))),
+    lambda r: f"{r.uniform(-1, 1):.20f}",
+    lambda r: str(r.choice(["+1", "-0", "-0.0", "0.", ".5", "-.5", "+.5e-3", "5.E2", "00012.50", "1e022", "1e-22"])),
+    lambda r: str(r.choice(["9007199254740993", "123456789012345678", "0.30000000000000004", " 7", "8 ", "1e+0005"])),
+)
+LABELS = ("0", "1", "01", "7", "-1", "1.5", "e5", "a", "view_03", "view_10", "x" * 16, "x" * 17, "left camera #2")
+
+
+def _random_csv(rng, rows: int, eol: str, extra: int, skipped: bool) -> str:
+    """A valid points CSV: labels text and numbers, numbers in many forms, columns in any order."""
+    names = ["view", "X", "Y", "Z", "u", "v"] + [f"note{k}" for k in range(extra)]
+    header = list(rng.permutation(names)) if rng.random() < 0.5 else names
+    lines = [",".join(header)]
+    labels = rng.choice(LABELS, size=int(rng.integers(1, len(LABELS))), replace=False)
+    for _ in range(rows):
+        row = {c: NUMBER_FORMS[int(rng.integers(len(NUMBER_FORMS)))](rng) for c in names[1:6]}
+        row["view"] = str(rng.choice(labels))
+        row.update({f"note{k}": str(rng.choice(["", "x", "nan", "any text"])) for k in range(extra)})
+        lines.append(",".join(row[c] for c in header))
+        if skipped and rng.random() < 0.01:
+            lines.append(str(rng.choice(["", "# a comment", "   "])))
+    return eol.join(lines) + eol
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_fast_reader_gives_the_row_by_row_point_sets(tmp_path, monkeypatch, seed):
+    rng = np.random.default_rng(seed)
+    if seed % 3:  # small pieces and batches: labels and rows across them
+        monkeypatch.setattr(tiltcal.io, "CHUNK_CHARS", int(rng.integers(50, 5000)))
+        monkeypatch.setattr(tiltcal.io, "FAST_BATCH_ROWS", int(rng.integers(1, 50)))
+    # comments and blank lines now and then: their pieces are read row by row, the others at once
+    eol, extra, skipped = ("\n", "\r\n")[seed % 2], seed % 4 // 2 * (1 + seed % 3), seed % 3 == 1
+    text = _random_csv(rng, int(rng.integers(200, 2000)), eol, extra, skipped)
+    p = tmp_path / "p.csv"
+    p.write_text(text, encoding=("utf-8", "utf-8-sig")[seed % 3 == 0])
+    parsed = _count_fast_chunks(monkeypatch)
+    fast, slow = _fast_and_slow(p)
+    assert parsed, "the fast reader parsed nothing"
+    _identical(fast, slow)
+
+
+# read at once, or by float() (digits over 2**53, over 16 characters, powers of ten over 22)
+NUMBERS = "1 -0 +.5e-3 5. 0.1 1e22 1e23 1e-22 9007199254740993 1.7976931348623157e308 4.9e-324 -2.2250738585072014e-308"
+NUMBERS += " 0.30000000000000004 123456789.123456789 -1234567890123456 7.0e-0000000000000000001 -12345678.12345678"
+
+
+@pytest.mark.parametrize("value", NUMBERS.split())
+def test_fast_reader_reads_numbers_as_float_does(tmp_path, monkeypatch, value):
+    p = tmp_path / "p.csv"
+    p.write_text("view,X,Y,Z,u,v\n" + "".join(f"v{i % 3},{value},{i},-{i}.5,{value},{i}e-3\n" for i in range(50)))
+    parsed = _count_fast_chunks(monkeypatch)
+    pts = read_points_csv(p)
+    assert parsed == [50]
+    assert pts.points_w[:, 0].tobytes() == pts.pixels[:, 0].tobytes() == np.full(50, float(value)).tobytes()
+
+
+NOT_NUMBERS = ("x", "1_0", "infinity", "Infinity", "nan", "inf", "-inf", "१२", "0x10", "1e", "--1", "\u20031", "1 2")
+REFUSED = [
+    *((f"a,1,{v},3,4,5", f"data row 31: {v.strip()!r} is not a number") for v in NOT_NUMBERS + ("", "-", ".", "1.2.3")),
+    ("a,1,2,3,4,1e400", "data row 31: NaN or infinite value"),
+    (",1,2,3,4,5", "data row 31 has an empty view label"),
+    ("  ,1,2,3,4,5", "data row 31 has an empty view label"),
+    ("a,1,2,3,4", "data row 31 has 5 fields, expected 6"),
+    ("a,1,2,3,4,5,x", "data row 31 has 7 fields, expected 6"),
+    ("L" * 300 + ",1,2,3,4,5", "data row 31: the view label has 300 characters, at most 256"),
+    ('a,1,2,3,4,"5', "data row 31: a quoted field is not closed on its line"),
+    ("a,1,2,3,4," + "5" * 70_000, "line 33 is longer than 65536 characters"),
+    ("\xff,1,2,3,4,5", "not a UTF-8 text file"),  # '\xff' is written as the byte 0xFF
+]
+
+
+@pytest.mark.parametrize(("row", "message"), REFUSED)
+@pytest.mark.parametrize("small_pieces", [False, True])
+def test_fast_reader_refuses_what_the_row_by_row_reader_refuses(tmp_path, monkeypatch, row, message, small_pieces):
+    if small_pieces:
+        monkeypatch.setattr(tiltcal.io, "CHUNK_CHARS", 300)
+        monkeypatch.setattr(tiltcal.io, "FAST_BATCH_ROWS", 7)
+    good = [f"v{i % 4},{i},{i * 0.5},-{i}.25,{i}e-3,{i % 7}" for i in range(60)]
+    p = tmp_path / "p.csv"
+    text = "\n".join(["# points", "view,X,Y,Z,u,v", *good[:30], row, *good[30:]]) + "\n"
+    p.write_bytes(text.encode("utf-8").replace("\xff".encode(), b"\xff"))
+    assert _fast_and_slow(p) == (f"{p}: {message}", f"{p}: {message}")
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("", "empty file (expected the header view,X,Y,Z,u,v)"),
+        ("# only a comment\n\n", "empty file (expected the header view,X,Y,Z,u,v)"),
+        ("view,X,Y,Z,u,v\n", "no data rows after the header"),
+        ("view,X,Y,Z,u,v\n" + "a,1,2,3,4,5\n" * 100, "all points are identical"),
+        ("view;X;Y;Z;u;v\na;1;2;3;4;5\n", "the header is separated by ';' - tiltcal reads comma-separated files"),
+    ],
+)
+def test_fast_reader_refuses_empty_and_degenerate_files_alike(tmp_path, text, message):
+    p = tmp_path / "p.csv"
+    p.write_text(text)
+    fast, slow = _fast_and_slow(p)
+    assert fast == slow and fast.startswith(f"{p}: {message}")
+
+
+def test_comments_longer_than_a_chunk_before_the_header_are_skipped(tmp_path, monkeypatch):
+    # the row-by-row reader once failed with an IndexError after CHUNK_CHARS of comments
+    monkeypatch.setattr(tiltcal.io, "CHUNK_CHARS", 100)
+    p = tmp_path / "p.csv"
+    p.write_text("# a comment line\n" * 20 + "view,X,Y,Z,u,v\na,1,2,3,4,5\nb,2,3,4,5,6\n")
+    fast, slow = _fast_and_slow(p)
+    _identical(fast, slow)
+    assert fast.view_ids == ("a", "b")

@@ -185,12 +185,26 @@ def output_dir(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield Path(path)
     except BaseException:
-        for folder in reversed(created):
-            try:
-                folder.rmdir()
-            except OSError:  # not empty (or gone): keep it and its parents
-                break
+        _remove_empty(created[::-1])
         raise
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    """Remove ``folders`` in order while they are empty; the first that is not ends it.
+
+    A second signal arriving during the clean-up (the CLI raises it as an exception) does not stop
+    it half-way: it is swallowed here, as the first is already unwinding the command.
+    """
+    pending = list(folders)
+    while pending:
+        try:
+            if os.path.lexists(pending[0]):  # a retry after an interruption: it may be gone already
+                pending[0].rmdir()
+            pending.pop(0)
+        except OSError:  # not empty: keep it and its parents
+            return
+        except BaseException:  # the signal unwinding the command is re-raised by the caller
+            continue
 
 
 @contextmanager

@@ -216,6 +216,8 @@ class CalibrationFile:
         """The JSON document (see the module docstring); :meth:`from_dict` reads it back."""
         k, d = to_opencv(self.intrinsics)
         sig = self.intrinsic_sigma
+        with np.errstate(over="ignore"):  # a sigma near the largest float: infinite, written as null
+            three_sigma = 3.0 * sig
         doc = {
             "schema": SCHEMA,
             "method": self.method,
@@ -247,7 +249,7 @@ class CalibrationFile:
             },
             "analytic": None if self.analytic is None else intrinsics_to_dict(self.analytic),
             "uncertainty": _values_to_dict(sig),
-            "uncertainty_3sigma": _values_to_dict(3.0 * sig),
+            "uncertainty_3sigma": _values_to_dict(three_sigma),
             "init": self.init,
             "cod_search": None
             if self.cod_search is None

@@ -13,15 +13,17 @@ hint (such a file is not misread as one column).
 
 Limits, so that any input costs memory in proportion to its data: a line holds at most
 ``MAX_LINE_CHARS`` characters, its line end included (a quoted field may not run on to the next
-line), a view label at most ``MAX_LABEL_CHARS``, and the file is parsed in chunks of at most
-``CHUNK_ROWS`` rows and about ``CHUNK_CHARS`` characters; a file has no size limit. A CSV may be a regular
-file or a pipe (``<(command)``, ``/dev/stdin`` fed by a pipe), read until its writer closes it; a
-folder or a device (``/dev/zero``) is refused before it is opened. A manifest is read whole, at
-most ``MAX_MANIFEST_BYTES``.
+line), a view label at most ``MAX_LABEL_CHARS``, and the file is parsed in chunks of about
+``CHUNK_CHARS`` characters (and at most ``CHUNK_ROWS`` rows where it is parsed row by row, see
+:func:`read_points_csv`); a file has no size limit. A CSV may be a regular file or a pipe
+(``<(command)``, ``/dev/stdin`` fed by a pipe), read until its writer closes it; a folder or a
+device (``/dev/zero``) is refused before it is opened. A manifest is read whole, at most
+``MAX_MANIFEST_BYTES``.
 """
 
 from __future__ import annotations
 
+import codecs
 import csv
 import io
 import itertools
@@ -88,12 +90,15 @@ class PointSet:
 
 CHUNK_ROWS = 65_536
 CHUNK_CHARS = 1 << 22
+FAST_BATCH_ROWS = 4096  # rows whose numbers are parsed at once: arrays of a few 100 kB, in the CPU's cache
 MAX_LINE_CHARS = 65_536
 LINE_BATCH = 64
 MAX_LABEL_CHARS = 256
 MAX_MANIFEST_BYTES = 16 << 20
 # what float() accepts beyond plain decimals is made of other characters: '_', letters, non-ASCII
-_NOT_DECIMAL = str.maketrans("", "", "0123456789+-.eE \t")
+_DECIMAL_CHARS = "0123456789+-.eE \t"
+_NOT_DECIMAL = str.maketrans("", "", _DECIMAL_CHARS)
+_DECIMAL_BYTES = _DECIMAL_CHARS.encode()
 _FILE_KINDS = (
     (stat.S_ISDIR, "a folder"),
     (stat.S_ISCHR, "a character device"),
@@ -169,10 +174,13 @@ def read_points_csv(path: str | os.PathLike) -> PointSet:
     one-line hint to save the file with commas. Numbers are plain ASCII decimals; a view label has
     at most ``MAX_LABEL_CHARS`` characters; a line at most ``MAX_LINE_CHARS`` (the module docstring).
 
-    The file is parsed in chunks (at most ``CHUNK_ROWS`` rows, about ``CHUNK_CHARS`` characters) straight
-    into arrays, the labels as integers, so a large file is never held as text and as numbers at
-    once (a 1,000,000-row file peaks near the size of its arrays; ``benchmarks/bench_io.py``), and
-    no input, however hostile, costs more than a small multiple of its size.
+    A regular file is parsed in pieces of about ``CHUNK_CHARS`` bytes, each at once with numpy
+    (:func:`_fast_chunk`: a 1,000,000-row file in well under a second, ``benchmarks/bench_io.py``); a
+    piece that is not plain (quotes, comments, non-ASCII...) is parsed row by row. At the first
+    problem, or for a pipe, the file is read from its start row by row (:func:`_read_rows`), whose
+    messages name the line or the data row. Either way rows go straight into arrays, the labels as
+    integers, so a large file is never held as text and as numbers at once, and no input, however
+    hostile, costs more than a small multiple of its size.
 
     Parameters
     ----------
@@ -185,44 +193,155 @@ def read_points_csv(path: str | os.PathLike) -> PointSet:
         The view labels, view indices, world points (mm) and pixels, in file order.
     """
     p = Path(path)
-    view_ids: dict[str, int] = {}
-    numbers, views, col, width, done = [], [], None, 0, 0
     with _open_csv(p) as fh:
+        points = _read_fast(p, fh) or _read_rows(p, fh)
+    return points.point_set()
+
+
+def _open_csv(p: Path) -> io.FileIO:
+    """The CSV opened for reading bytes, unbuffered; a folder or a device is refused unopened, a pipe is accepted."""
+    check_input_file(p, pipes=True)
+    try:
+        return open(p, "rb", buffering=0)
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read: {exc.strerror or exc}") from None
+
+
+class _Points:
+    """The rows read so far, kept as arrays in chunks: the header's columns, the view labels, the numbers.
+
+    Parameters
+    ----------
+    p : Path
+        The file, for messages.
+    """
+
+    def __init__(self, p: Path):
+        self.p = p
+        self.col: list[int] | None = None  # field index of each of COLUMNS, once the header is read
+        self.width = 0
+        self.done = 0  # data rows read
+        self.view_ids: dict[str, int] = {}
+        self.points_w: list[np.ndarray] = []
+        self.pixels: list[np.ndarray] = []
+        self.views: list[np.ndarray] = []
+
+    def add_stream(self, fh: TextIO) -> None:
+        """Read the lines of ``fh`` (text) row by row: :func:`_split_rows`, :func:`_parse_chunk`."""
+        for lines in _line_chunks(self.p, fh):
+            rows = _split_rows(self.p, lines, 0 if self.col is None else self.done + 1)
+            if self.col is None:
+                header = rows.pop(0)
+                self.col, self.width = _header_columns(self.p, header), len(header)
+            if rows:
+                self.add(*_parse_chunk(self.p, rows, self.col, self.width, self.done, self.view_ids))
+
+    def add_header(self, chunk: bytes) -> bytes:
+        """Read the lines of ``chunk`` row by row up to the header (comments, the header); return the bytes after it."""
+        used = 0
+        for line in io.StringIO(chunk.decode("utf-8"), newline=""):
+            used += len(line.encode("utf-8"))
+            self.add_stream(io.StringIO(line, newline=""))
+            if self.col is not None:
+                break
+        return chunk[used:]
+
+    def add_bytes(self, chunk: bytes) -> None:
+        """Read whole lines after the header: at once if they are plain (:func:`_fast_chunk`), else row by row."""
+        parsed = _fast_chunk(chunk, self.col, self.width)
+        if parsed is None:
+            self.add_stream(io.StringIO(chunk.decode("utf-8"), newline=""))
+            return
+        numbers, codes, labels = parsed
+        ids = [self.view_ids.setdefault(label, len(self.view_ids)) for label in labels]
+        self.add(numbers, np.array(ids, np.intp)[codes])
+
+    def add(self, numbers: np.ndarray, view: np.ndarray) -> None:
+        """Keep a chunk's (n, 5) numbers (``X, Y, Z, u, v``) and (n,) view indices."""
+        self.points_w.append(numbers[:, :3].copy())
+        self.pixels.append(numbers[:, 3:].copy())
+        self.views.append(view)
+        self.done += len(view)
+
+    def point_set(self) -> PointSet:
+        """The rows as one :class:`PointSet`; an error if there are none or all the points are identical."""
+        if self.col is None:
+            raise InputError(f"{self.p}: empty file (expected the header {','.join(COLUMNS)})")
+        if not self.views:
+            raise InputError(f"{self.p}: no data rows after the header")
+        points_w, pixels, view = _joined(self.points_w), _joined(self.pixels), _joined(self.views)
+        if np.all(points_w == points_w[0]) and np.all(pixels == pixels[0]):
+            raise InputError(f"{self.p}: all points are identical")
+        return PointSet(tuple(self.view_ids), view, points_w, pixels)
+
+
+def _joined(parts: list[np.ndarray]) -> np.ndarray:
+    """The parts concatenated, the list emptied (so that memory peaks at the parts and the result)."""
+    out = np.concatenate(parts)
+    parts.clear()
+    return out
+
+
+def _read_rows(p: Path, fh: io.FileIO) -> _Points:
+    """All rows of ``fh`` (at its start) read row by row, the reference reader whose errors name the line or data row.
+
+    ``fh`` is read as by ``open(p, newline="", encoding="utf-8-sig")`` (and closed): decoded 8 KiB at a time.
+    """
+    points = _Points(p)
+    with io.TextIOWrapper(io.BufferedReader(fh), encoding="utf-8-sig", newline="") as text:
         try:
-            for lines in _line_chunks(p, fh):
-                rows = _split_rows(p, lines, 0 if col is None else done + 1)
-                if col is None:
-                    header = rows.pop(0)
-                    col, width = _header_columns(p, header), len(header)
-                if rows:
-                    arr, view = _parse_chunk(p, rows, col, width, done, view_ids)
-                    numbers.append(arr)
-                    views.append(view)
-                    done += len(rows)
+            points.add_stream(text)
         except UnicodeDecodeError:
             raise InputError(f"{p}: not a UTF-8 text file") from None
         except csv.Error as exc:
             raise InputError(f"{p}: malformed CSV: {exc}") from None
         except OSError as exc:
             raise InputError(f"{p}: cannot read: {exc.strerror or exc}") from None
-    if col is None:
-        raise InputError(f"{p}: empty file (expected the header {','.join(COLUMNS)})")
-    if not numbers:
-        raise InputError(f"{p}: no data rows after the header")
-    arr = np.concatenate(numbers) if len(numbers) > 1 else numbers[0]
-    view = np.concatenate(views) if len(views) > 1 else views[0]
-    if np.all(arr == arr[0]):
-        raise InputError(f"{p}: all points are identical")
-    return PointSet(tuple(view_ids), view, np.ascontiguousarray(arr[:, :3]), np.ascontiguousarray(arr[:, 3:]))
+    return points
 
 
-def _open_csv(p: Path) -> TextIO:
-    """The CSV opened for reading as UTF-8 text (a byte-order mark skipped); a pipe is accepted."""
-    check_input_file(p, pipes=True)
+class _NotFast(Exception):
+    """The fast reader gives up: the file is read again, row by row."""
+
+
+def _read_fast(p: Path, fh: io.FileIO) -> _Points | None:
+    """All rows of a regular file, read in pieces of ``CHUNK_CHARS`` bytes; None for a pipe (unread) or at a problem.
+
+    At a problem (a bad row, or anything the pieces cannot show, such as a line too long) ``fh`` is
+    rewound for :func:`_read_rows`, which tells which.
+    """
+    if not stat.S_ISREG(os.fstat(fh.fileno()).st_mode):
+        return None
+    points = _Points(p)
     try:
-        return open(p, newline="", encoding="utf-8-sig")
-    except OSError as exc:
-        raise InputError(f"{p}: cannot read: {exc.strerror or exc}") from None
+        for chunk in _byte_chunks(fh):
+            if points.col is None:
+                chunk = points.add_header(chunk)
+            if chunk:
+                points.add_bytes(chunk)
+    except (_NotFast, InputError, UnicodeDecodeError, csv.Error, OSError):
+        fh.seek(0)
+        return None
+    return points
+
+
+def _byte_chunks(fh: io.FileIO):
+    """The bytes of ``fh`` (a UTF-8 byte-order mark skipped) in pieces ending at a ``\\n``, the last at the file's end.
+
+    The pieces are of about ``CHUNK_CHARS`` bytes. Raises ``_NotFast`` if ``4 * MAX_LINE_CHARS`` bytes hold
+    no ``\\n`` (a line too long for any encoding of its characters, or lines ended by ``\\r``).
+    """
+    rest = fh.read(len(codecs.BOM_UTF8)).removeprefix(codecs.BOM_UTF8)
+    while data := fh.read(CHUNK_CHARS):
+        data = rest + data
+        cut = data.rfind(b"\n") + 1
+        if not cut and len(data) > 4 * MAX_LINE_CHARS:
+            raise _NotFast
+        if cut:
+            yield data[:cut]
+        rest = data[cut:]
+    if rest:
+        yield rest
 
 
 def _line_chunks(p: Path, fh: TextIO):
@@ -242,7 +361,8 @@ def _line_chunks(p: Path, fh: TextIO):
         size += sum(map(len, batch))
         chunk += [line for line in batch if line[:1] != "#" and not line.isspace()]
         if len(chunk) >= CHUNK_ROWS or size >= CHUNK_CHARS:
-            yield chunk
+            if chunk:  # not after lines that were all comments
+                yield chunk
             chunk, size = [], 0
     if chunk:
         yield chunk
@@ -363,6 +483,266 @@ def _view_indices(p: Path, labels: list[str], offset: int, view_ids: dict[str, i
     for label in dict.fromkeys(labels):
         view_ids.setdefault(label, len(view_ids))
     return np.fromiter(map(view_ids.__getitem__, labels), np.intp, len(labels))
+
+
+# --- the fast reader: a plain piece of rows parsed at once with numpy ------------------------------
+# A number is read from the 16 bytes that end where its digits end, as two little-endian 64-bit
+# words (a window), with SWAR arithmetic: bit tricks on all 8 bytes of a word at once. Its digits
+# (without the '.') make an integer M; when M <= 2**53 and it has at most 22 decimals (or a power of
+# ten up to 22), M and the power are exact doubles and one division (or product) rounds correctly:
+# the value float() gives. Any other field is read by float() (after the checks of _is_decimal).
+
+_PAD = 16  # spaces before a piece: the window of its first number stays inside the buffer
+_PAD_END = 16  # spaces after: the two 8-byte words of its last label
+_WORD = np.uint64
+_EACH = 0x0101010101010101  # a 1 in every byte of a word
+_TOP = _WORD(0x8080808080808080)  # the top bit of every byte
+_ZERO = _WORD(ord("0") * _EACH)  # a digit XOR '0' is its value 0..9
+_DOT = ord(".") ^ ord("0")
+_TAIL = [((1 << 8 * k) - 1) << 8 * (16 - k) for k in range(17)]  # the last k bytes of a window (128 bits)
+_TAIL_LO = np.array([m & (2**64 - 1) for m in _TAIL], dtype=np.uint64)
+_TAIL_HI = np.array([m >> 64 for m in _TAIL], dtype=np.uint64)
+_HEAD = np.array([(1 << 8 * k) - 1 for k in range(9)], dtype=np.uint64)  # the first k bytes of a word
+_POW10 = np.array([float(10**k) for k in range(23)])  # exact doubles
+_FRACTION = np.array([10**16] + [10**k for k in range(17)], dtype=np.uint64)  # 10**16 > any value, then 10**k
+_MAX_EXACT = _WORD(2**53)
+_AFTER_DOT = np.array([[0x0F0E0D0C0B0A0908], [0x0706050403020100]], dtype=np.uint64)  # k -> bytes after k
+
+
+def _fast_chunk(chunk: bytes, col: list[int], width: int) -> tuple[np.ndarray, np.ndarray, list[str]] | None:
+    """The numbers and labels of a plain piece of rows, or None if it is not plain.
+
+    Parameters
+    ----------
+    chunk : bytes
+        Whole lines after the header.
+    col : list of int
+        The field index of each of ``COLUMNS``.
+    width : int
+        The header's number of fields.
+
+    Returns
+    -------
+    tuple or None
+        The (n, 5) ``X, Y, Z, u, v`` and the labels (:func:`_label_codes`), in file order. None (read the piece
+        row by row) unless it is ASCII without quotes, control characters or ``#`` comments, every
+        line ends with ``\\n`` or ``\\r\\n`` and has ``width`` fields and every label 1 to
+        ``MAX_LABEL_CHARS`` characters, without spaces around them.
+
+    Raises
+    ------
+    _NotFast
+        A number is not a plain decimal, or not finite.
+    """
+    if b'"' in chunk or not chunk.endswith(b"\n"):
+        return None
+    if b"\r" in chunk:
+        if chunk.count(b"\r") != chunk.count(b"\r\n"):
+            return None
+        chunk = chunk.replace(b"\r\n", b"\n")
+    buf = b"".join((b" " * _PAD, chunk, b" " * _PAD_END))
+    a = np.frombuffer(buf, np.uint8)
+    seps = _separators(a, chunk.count(b"\n"), width)
+    if seps is None:
+        return None
+    starts = np.empty_like(seps)  # each field's start: after the separator before it
+    np.add(seps.ravel()[:-1], 1, out=starts.reshape(-1)[1:])
+    starts[0, 0] = _PAD
+    label_start, label_end = starts[:, col[0]], seps[:, col[0]]
+    n = label_end - label_start
+    if n.min() < 1 or n.max() > MAX_LABEL_CHARS or np.any(a[label_start] == 32) or np.any(a[label_end - 1] == 32):
+        return None
+    words = np.ndarray((len(buf) - 7,), dtype="<u8", buffer=buf, strides=(1,))  # the 8 bytes at every offset
+    numeric = sorted(col[1:])  # in file order: the fields' starts increase
+    numbers = np.empty((len(seps), 5))
+    for rows in range(0, len(seps), FAST_BATCH_ROWS):  # a batch's arrays stay small (in cache)
+        batch = slice(rows, rows + FAST_BATCH_ROWS)
+        values = _numbers_at(buf, words, starts[batch, numeric].ravel(), seps[batch, numeric].ravel())
+        numbers[batch] = values.reshape(-1, 5)
+    return (numbers[:, [numeric.index(c) for c in col[1:]]], *_label_codes(buf, words, label_start, n))
+
+
+def _separators(a: np.ndarray, lines: int, width: int) -> np.ndarray | None:
+    """The (lines, width) offsets of the ``,`` or ``\\n`` that ends each field of ``a`` (bytes), or None if not plain.
+
+    Plain: ASCII, no control character but ``\\n``, ``width`` fields on every line, no ``#`` comment and
+    no line near ``MAX_LINE_CHARS`` (counting its line end as ``\\r\\n``).
+    """
+    if a.max() >= 128 or np.count_nonzero(a < 32) != lines:
+        return None
+    seps = np.flatnonzero((a == ord(",")) | (a == ord("\n")))
+    if len(seps) != lines * width:
+        return None
+    seps = seps.reshape(lines, width)
+    line_end = seps[:, -1]
+    line_start = np.concatenate(([_PAD], line_end[:-1] + 1))
+    if not np.all(a[line_end] == ord("\n")) or np.any(a[line_start] == ord("#")):
+        return None
+    return seps if np.max(line_end - line_start) + 2 <= MAX_LINE_CHARS else None
+
+
+def _label_codes(buf: bytes, words: np.ndarray, start: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """The labels ``buf[start:start + n]`` as codes (n,) into the distinct labels, in order of first appearance.
+
+    Labels of at most 16 bytes are compared as 8-byte words by numpy; longer ones (at most ``n`` times
+    16 bytes would be too much memory for a file of short labels and one long) as Python bytes.
+    """
+    if n.max() > 16:
+        texts = [buf[s : s + k] for s, k in zip(start.tolist(), n.tolist())]
+        index: dict[bytes, int] = {}
+        codes = np.fromiter((index.setdefault(t, len(index)) for t in texts), np.intp, len(texts))
+        return codes, [t.decode("ascii") for t in index]
+    k = 1 if n.max() <= 8 else 2
+    keys = np.empty((len(start), k), "<u8")  # little-endian: in memory, the labels' bytes in order
+    for j in range(k):
+        keys[:, j] = words[start + 8 * j] & _HEAD[np.clip(n - 8 * j, 0, 8)]
+    uniq, first, inverse = np.unique(keys[:, 0] if k == 1 else keys.view("S16").ravel(), True, True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    labels = uniq.view(f"S{uniq.itemsize}")  # NUL-padded bytes
+    return rank[inverse.ravel()], [labels[i].decode("ascii") for i in order]
+
+
+def _numbers_at(buf: bytes, words: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """The values of the fields ``buf[starts:ends]`` (``starts`` increasing), plain decimals as for :func:`_is_decimal`.
+
+    Raises ``_NotFast`` for a field that is not one, or not finite.
+    """
+    a = np.frombuffer(buf, np.uint8)
+    mantissa_end, exponent, exact = ends, np.zeros(len(ends), np.intp), np.ones(len(ends), bool)
+    span = starts[0], ends[-1]
+    if buf.find(b"e", *span) >= 0 or buf.find(b"E", *span) >= 0:
+        mantissa_end, exponent, exact = _exponents(a, words, starts, ends)
+    digits, decimals, negative, plain = _mantissas(a, words, starts, mantissa_end)
+    power = exponent - decimals
+    exact &= plain & (digits <= _MAX_EXACT) & (np.abs(power) < len(_POW10))
+    power[~exact] = 0
+    values = digits.astype(np.float64)
+    if power.max() > 0:
+        values *= _POW10[np.maximum(power, 0)]
+    values /= _POW10[np.maximum(-power, 0)]
+    np.negative(values, out=values, where=negative)
+    inexact = np.flatnonzero(~exact)
+    if len(inexact):
+        values[inexact] = _float_values(buf, starts[inexact], ends[inexact])
+    return values
+
+
+def _float_values(buf: bytes, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """float() of each field ``buf[starts:ends]``, which must be a plain decimal (:func:`_is_decimal`) and finite.
+
+    Raises ``_NotFast`` otherwise.
+    """
+    texts = [buf[s:e] for s, e in zip(starts.tolist(), ends.tolist())]
+    try:
+        values = np.array(texts, dtype=np.float64)  # float() of each
+    except ValueError:
+        raise _NotFast from None
+    if b"".join(texts).translate(None, _DECIMAL_BYTES) or not np.all(np.isfinite(values)):
+        raise _NotFast
+    return values
+
+
+def _mantissas(a: np.ndarray, words: np.ndarray, start: np.ndarray, end: np.ndarray):
+    """The mantissas ``a[start:end]``, of the form ``[+-]digits[.digits]`` with at most 16 characters after the sign.
+
+    Returns the digits as one integer (uint64), the number of decimals, whether negative, and whether
+    the mantissa has that form (if not, the other values are meaningless).
+    """
+    first = a[start]
+    negative = first == ord("-")
+    n = end - start
+    n -= negative | (first == ord("+"))
+    win = _windows(words, end, n)
+    dot = _bytes_equal(win, _DOT)
+    dot >>= _WORD(7)  # a 1 in the byte of each '.'
+    win ^= dot * _WORD(_DOT)  # a '.' read as a 0 digit
+    bad = _non_digits(win)
+    dots = _top_byte((dot[0] + dot[1]) * _WORD(_EACH))  # the sum of the bytes
+    # a 1 in byte k of a word brings byte 7 - k of the factor to the top: the number of bytes after the '.'
+    dot *= _AFTER_DOT
+    decimals = _top_byte(dot[0] + dot[1])
+    plain = ((bad[0] | bad[1]) == 0) & (dots <= 1) & (n > dots) & (n <= 16)
+    value = _digits_value(win)  # 10 I 10**d + F for I.F with d decimals: I 10**d + F is (value - F) / 10 + F
+    fraction = value % _FRACTION[np.minimum(dots * (decimals + 1), 17)]  # without a '.', F is the value
+    value -= fraction
+    value //= _WORD(10)
+    value += fraction
+    return value, decimals, negative, plain
+
+
+def _top_byte(v: np.ndarray) -> np.ndarray:
+    """The top byte of each word, as intp."""
+    return (v >> _WORD(56)).astype(np.intp)
+
+
+def _exponents(a: np.ndarray, words: np.ndarray, starts: np.ndarray, ends: np.ndarray):
+    """Where the mantissa of each field ``a[starts:ends]`` ends (at its ``e`` or ``E``, else its end), and its exponent.
+
+    Returns the mantissa ends, the exponents (0 if none) and whether the exponent was read:
+    ``[+-]digits`` with at most 16 digits, one ``e`` or ``E`` in the field (else float() reads it).
+    """
+    at = np.flatnonzero((a[starts[0] : ends[-1]] | 0x20) == ord("e")) + starts[0]
+    field = np.searchsorted(starts, at, side="right") - 1
+    inside = (field >= 0) & (at < ends[field])
+    at, field = at[inside], field[inside]
+    mantissa_end, exponent, exact = ends.copy(), np.zeros(len(ends), np.intp), np.ones(len(ends), bool)
+    mantissa_end[field] = at
+    exact[field[1:][field[1:] == field[:-1]]] = False  # two in one field
+    end, sign = ends[field], a[at + 1]
+    negative = sign == ord("-")
+    n = end - at - 1 - (negative | (sign == ord("+")))
+    win = _windows(words, end, n)
+    exact[field] &= (n >= 1) & (n <= 16) & np.all(_non_digits(win) == 0, axis=0)
+    value = _digits_value(win).astype(np.intp)
+    exponent[field] = np.where(negative, -value, value)
+    return mantissa_end, exponent, exact
+
+
+def _windows(words: np.ndarray, end: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """The 16 bytes before each ``end`` as (2, N) words, XOR ``'0'`` (digits become 0..9), but the last ``n`` zero."""
+    n = np.minimum(n, 16)
+    win = np.empty((2, len(end)), np.uint64)
+    win[0] = words[end - 16]
+    win[1] = words[end - 8]
+    win ^= _ZERO
+    win[0] &= _TAIL_LO[n]
+    win[1] &= _TAIL_HI[n]
+    return win
+
+
+def _bytes_equal(v: np.ndarray, byte: int) -> np.ndarray:
+    """The top bit of each byte of the words ``v`` (bytes below 0x80) that equals ``byte``."""
+    y = v ^ _WORD(byte * _EACH)
+    y += _WORD(0x7F * _EACH)  # no carry: the top bit is set unless the byte was 0
+    np.invert(y, out=y)
+    y &= _TOP
+    return y
+
+
+def _non_digits(v: np.ndarray) -> np.ndarray:
+    """The top bit of each byte of the words ``v`` (bytes below 0x80) that is not a digit value 0..9."""
+    y = v + _WORD(0x76 * _EACH)
+    y &= _TOP
+    return y
+
+
+def _digits_value(win: np.ndarray) -> np.ndarray:
+    """The number that the (2, N) windows of digit values 0..9 write, first byte first (``win`` is overwritten)."""
+    pairs = win >> _WORD(8)
+    win *= _WORD(10)
+    win += pairs  # 10 a + b in every other byte
+    quads = win & _WORD(0x000000FF000000FF)
+    quads *= _WORD(100 + (10**6 << 32))
+    win >>= _WORD(16)
+    win &= _WORD(0x000000FF000000FF)
+    win *= _WORD(1 + (10**4 << 32))
+    win += quads
+    win >>= _WORD(32)  # each word's 8 digits
+    value = win[0] * _WORD(10**8)
+    value += win[1]
+    return value
 
 
 def _label_field(label) -> str:
