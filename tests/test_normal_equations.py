@@ -224,3 +224,17 @@ def test_pose_sigmas_are_the_spread_of_repeated_calibrations(tmp_path):
     cal.save(tmp_path / "c.json")
     views = json.loads((tmp_path / "c.json").read_text())["views"]
     assert np.allclose([v["rvec_sigma"] + v["tvec_sigma_mm"] for v in views], cal.refinement.pose_sigma, rtol=1e-12)
+
+
+def test_zhangs_initialisation_of_thousands_of_views_is_linear_in_memory():
+    import tracemalloc
+
+    from tiltcal.zhang import planar_init
+
+    d = planar_dataset(paper_camera(), 2500, 0.1, 1)  # once a full SVD of the (2V, 4) system: 400 MB
+    tracemalloc.start()
+    intr, poses = planar_init(d.points_w, d.pixels, d.view, d.intrinsics.pixel_size_mm, d.image_size)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 60e6, peak / 1e6
+    assert len(poses) == 2500 and abs(intr.focal_length_mm - 8.4) < 0.3

@@ -417,11 +417,25 @@ def label_indices(labels) -> tuple[np.ndarray, tuple[str, ...]]:
         raise ValueError(f"view labels must be a 1-D array, got shape {v.shape}")
     if v.dtype.kind in "iu" and len(v) and v.min() >= 0 and np.all(np.bincount(v) > 0):
         return v.astype(int), tuple(str(i) for i in range(int(v.max()) + 1))
-    uniq, first, inverse = np.unique(v, return_index=True, return_inverse=True)
-    order = np.argsort(first)
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    return rank[inverse.ravel()], tuple(str(u) for u in uniq[order])
+    codes, distinct = first_appearance(v)
+    return codes, tuple(str(u) for u in distinct)
+
+
+def first_appearance(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Codes (N,) of the values of a 1-D array, equal values equal codes, numbered in order of first appearance,
+    and the distinct values in that order.
+
+    By a stable sort (``numpy.unique`` would import ``numpy.ma``: 10-25 ms of every command's start).
+    """
+    order = np.argsort(values, kind="stable")
+    ordered = values[order]
+    new = np.r_[True, ordered[1:] != ordered[:-1]]
+    first = order[new]  # the first row of each distinct value (the sort is stable)
+    rank = np.empty(len(first), int)
+    rank[np.argsort(first)] = np.arange(len(first))
+    codes = np.empty(len(values), int)
+    codes[order] = rank[np.cumsum(new) - 1]
+    return codes, values[np.sort(first)]
 
 
 def _parse_chunk(p: Path, rows: list[list[str]], col: list[int], width: int, offset: int, view_ids: dict):
@@ -596,12 +610,9 @@ def _label_codes(buf: bytes, words: np.ndarray, start: np.ndarray, n: np.ndarray
     keys = np.empty((len(start), k), "<u8")  # little-endian: in memory, the labels' bytes in order
     for j in range(k):
         keys[:, j] = words[start + 8 * j] & _HEAD[np.clip(n - 8 * j, 0, 8)]
-    uniq, first, inverse = np.unique(keys[:, 0] if k == 1 else keys.view("S16").ravel(), True, True)
-    order = np.argsort(first)
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    labels = uniq.view(f"S{uniq.itemsize}")  # NUL-padded bytes
-    return rank[inverse.ravel()], [labels[i].decode("ascii") for i in order]
+    codes, distinct = first_appearance(keys[:, 0] if k == 1 else keys.view("S16").ravel())
+    labels = distinct.view(f"S{distinct.itemsize}")  # NUL-padded bytes
+    return codes, [label.decode("ascii") for label in labels]
 
 
 def _numbers_at(buf: bytes, words: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:

@@ -105,7 +105,7 @@ def planar_init(
         # W = K^-T K^-1 up to scale, with w12 = 0 and w11 = w22 / a^2: unknowns (w22, w13, w23, w33)
         v = np.concatenate([_v(homs, 0, 1), _v(homs, 0, 0) - _v(homs, 1, 1)])
         rows = np.column_stack([v[:, 0] / a**2 + v[:, 2], v[:, 1], v[:, 3], v[:, 4]])
-        _, _, vt = np.linalg.svd(rows)
+        _, _, vt = np.linalg.svd(rows, full_matrices=False)  # (2V, 4): the reduced SVD, linear in views
         w22, w13, w23, w33 = vt[-1] / vt[-1][0]
         w11 = 1.0 / a**2
         cx, cy = -w13 / w11, -w23
