@@ -67,6 +67,8 @@ FIGURES = (
     ("poses.png", "The target and the cameras (frustums along each optic axis; world frame, mm)"),
     ("projection_uncertainty.png", "Projection uncertainty: how far each pixel's ray may move (1 sigma, px)"),
 )
+MAX_LABELLED_VIEWS = 80  # up to this many views, each bar of view_rms.png has its label
+
 REPORT_FILES = (*(name for name, _ in FIGURES), "index.html")  # every file of a report, in the order they appear
 
 OUTLIER_LABEL = "outlier (rejected)"
@@ -339,6 +341,9 @@ def plot_view_rms(
 ) -> None:
     """Bars of each view's RMS over its points used, the overall RMS dashed, outliers counted.
 
+    Up to ``MAX_LABELLED_VIEWS`` views each bar is labelled (and the figure grows with them); beyond,
+    the bars alone, in a figure of fixed width.
+
     Parameters
     ----------
     view_ids : sequence of str
@@ -356,13 +361,16 @@ def plot_view_rms(
     plt = pyplot()
     n_views = len(view_ids)
     heights = np.asarray(view_rms_px, float)
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.35 * n_views + 2.5), 4.4), layout="constrained")
+    labelled = n_views <= MAX_LABELLED_VIEWS  # beyond, a label per view is unreadable: bars only, a fixed width
+    width_in = 0.35 * n_views + 2.5 if labelled else 0.35 * MAX_LABELLED_VIEWS + 2.5
+    fig, ax = plt.subplots(figsize=(max(6.0, width_in), 4.4), layout="constrained")
     x = np.arange(n_views)
-    ax.bar(x, heights, color=[c for c, _ in view_styles(n_views)], width=0.7)
+    ax.bar(x, heights, color=[c for c, _ in view_styles(n_views)], width=0.7 if labelled else 1.0)
     ax.axhline(rms_px, color="k", ls="--", lw=1, label=f"all views: {rms_px:.3f} px over the {n_used} points used")
     top = max(float(np.nanmax(heights, initial=0.0)), rms_px)
-    ticks = [str(v) if k == 0 else f"{v}\n{k} rejected" for v, k in zip(view_ids, np.asarray(n_outliers, int))]
-    ax.set_xticks(x, ticks, rotation=90 if n_views > 8 else 0, fontsize=8)
+    if labelled:
+        ticks = [str(v) if k == 0 else f"{v}\n{k} rejected" for v, k in zip(view_ids, np.asarray(n_outliers, int))]
+        ax.set_xticks(x, ticks, rotation=90 if n_views > 8 else 0, fontsize=8)
     ax.set(xlabel="view", ylabel="RMS reprojection error (px)", ylim=(0, 1.15 * top if top > 0 else 1.0))
     ax.set_title("Per-view RMS over the points used (outliers excluded)", fontsize=10)
     ax.legend(fontsize=8, loc="upper right")
