@@ -310,3 +310,29 @@ def test_view_scales_is_each_views_robust_scale():
         view = np.repeat([0, 2, 3], n)
         expected = [robust_scale(r[view == v]) if np.any(view == v) else 0.0 for v in range(5)]
         assert np.allclose(view_scales(r, view, 5), expected, rtol=1e-12, atol=0)
+
+
+def test_a_garbage_view_among_many_is_refused_by_name():
+    from tiltcal.simulate import planar_dataset
+
+    d = planar_dataset(TRUTH, 60, 0.1, 3)
+    pix = d.pixels.copy()
+    bad = d.view == 30
+    pix[bad] = np.random.default_rng(0).uniform([0, 0], [639, 479], (int(bad.sum()), 2))  # not this board
+    with pytest.raises(CalibrationError, match="view garbage: "):
+        calibrate(d.points_w, pix, d.view, TRUTH.pixel_size_mm, d.image_size,
+                  view_ids=[f"v{i}" if i != 30 else "garbage" for i in range(60)])
+
+
+def test_a_view_much_noisier_than_the_others_is_refused_by_name():
+    d = multiview_dataset(TRUTH, n_views=6, noise_px=0.1, seed=4, corners=13)
+    pix = d.pixels + (d.view == 2)[:, None] * np.random.default_rng(1).normal(0, 3.0, d.pixels.shape)
+    pix = np.clip(pix, 0, [639, 479])
+    with pytest.raises(CalibrationError, match="view 2: its residuals are .* times the median view's"):
+        calibrate(d.points_w, pix, d.view, TRUTH.pixel_size_mm, d.image_size)
+
+
+def test_too_few_points_to_measure_the_noise_are_refused():
+    keep = np.flatnonzero(BASE.view == 0)[::90][:12]  # 12 points of one 2.5-D view: 24 residuals, 13 parameters
+    with pytest.raises(CalibrationError, match="leave 11 residuals to measure the noise"):
+        _calibrate(BASE.points_w[keep], BASE.pixels[keep], BASE.view[keep])

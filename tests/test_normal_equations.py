@@ -238,3 +238,39 @@ def test_zhangs_initialisation_of_thousands_of_views_is_linear_in_memory():
     tracemalloc.stop()
     assert peak < 60e6, peak / 1e6
     assert len(poses) == 2500 and abs(intr.focal_length_mm - 8.4) < 0.3
+
+
+def test_concurrent_calibrations_restore_the_blas_threads():
+    import threading
+
+    import threadpoolctl
+
+    from tiltcal.pipeline import calibrate
+
+    before = [i["num_threads"] for i in threadpoolctl.threadpool_info()]
+    d = planar_dataset(paper_camera(), 40, 0.1, 0)
+    results = []
+    run = lambda: results.append(calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), (640, 480)))  # noqa: E731
+    threads = [threading.Thread(target=run) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert [i["num_threads"] for i in threadpoolctl.threadpool_info()] == before
+    assert all(np.array_equal(r.intrinsics.vector(), results[0].intrinsics.vector()) for r in results)
+
+
+def test_weights_scale_the_noise_not_the_sigmas_and_rotations_are_shortest():
+    from tiltcal.camera import Pose
+
+    d, _ = _problem(4)
+    plain = refine(d.points_w, d.pixels, d.view, d.intrinsics, d.poses)
+    scaled = refine(d.points_w, d.pixels, d.view, d.intrinsics, d.poses, weights=np.full(len(d.view), 4.0))
+    assert np.allclose(scaled.intrinsic_sigma, plain.intrinsic_sigma, rtol=1e-6)
+    with pytest.raises(ValueError, match="non-negative"):
+        refine(d.points_w, d.pixels, d.view, d.intrinsics, d.poses, weights=np.full(len(d.view), -1.0))
+    v = np.asarray(d.poses[0].rvec)
+    turned = Pose.from_arrays(v * (1 + 2 * np.pi / np.linalg.norm(v)), d.poses[0].tvec_mm)  # the same rotation
+    ref = refine(d.points_w, d.pixels, d.view, d.intrinsics, (turned, *d.poses[1:]))
+    assert np.linalg.norm(ref.poses[0].rvec) <= np.pi
+    assert np.allclose(ref.pose_sigma, plain.pose_sigma, rtol=1e-4)

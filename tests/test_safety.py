@@ -273,3 +273,24 @@ def test_a_signal_dropped_inside_a_finaliser_is_raised_again():
         for _ in range(100):  # 25 s if the exception stayed dropped
             Slow()
             time.sleep(0.05)
+
+
+def test_a_clean_up_interrupted_by_a_second_signal_still_finishes(tmp_path, monkeypatch):
+    import shutil
+
+    from tiltcal import atomic
+
+    calls = []
+    real = shutil.rmtree
+
+    def interrupted_once(path, ignore_errors=False):
+        calls.append(path)
+        if len(calls) == 1:
+            raise KeyboardInterrupt  # the second signal lands in the middle of the clean-up
+        real(path, ignore_errors=ignore_errors)
+
+    monkeypatch.setattr(atomic.shutil, "rmtree", interrupted_once)
+    with pytest.raises(KeyboardInterrupt), atomic.output_files(tmp_path / "new" / "out", ["a.txt"]) as stage:
+        (stage / "a.txt").write_text("x")
+        raise KeyboardInterrupt  # the first signal
+    assert len(calls) == 2 and list(tmp_path.iterdir()) == []  # staging folder and created folders all gone

@@ -50,10 +50,13 @@ _SOURCE = {
 
 
 def __getattr__(name: str):
-    if name in _SOURCE:
-        from importlib import import_module
+    from importlib import import_module
+    from importlib.util import find_spec
 
+    if name in _SOURCE:
         return getattr(import_module(f".{_SOURCE[name]}", __name__), name)
+    if not name.startswith("_") and find_spec(f"{__name__}.{name}") is not None:  # a module: tiltcal.camera
+        return import_module(f".{name}", __name__)
     raise AttributeError(f"module 'tiltcal' has no attribute {name!r}")
 
 

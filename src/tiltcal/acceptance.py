@@ -25,6 +25,13 @@ The limits, and why:
   ``systematic-residuals`` warning (:func:`systematic_warning`): its sigmas do not include that misfit;
 - the RMS is below ``MAX_RMS_FRACTION`` of the image diagonal (a fit 2 % of the image off is not a
   calibration, whatever the noise), and at least ``MIN_INLIER_FRACTION`` of the points were kept;
+- at least ``MIN_NOISE_DOF`` (30) residuals beyond the parameters measure the noise (with 3 to 10, a
+  tenth of the sigmas were 4 to 13 times too small);
+- every view agrees with the others: its RMS below ``MAX_RMS_FRACTION`` of the image diagonal and,
+  with three views or more, its robust sigma at most ``MAX_VIEW_NOISE_RATIO`` (20) times the median
+  view's. A view of something else (another camera, a mislabelled file, a detector's garbage) looks
+  like a noisy view to the per-view outlier test; accepted, it takes a wrong pose and, the noise being
+  pooled, makes every sigma wrong (50 times too large for one such view among 1,000);
 - the parameters are physically possible: a focal length between ``FOCAL_RANGE`` times the sensor
   diagonal (a 157 deg to 0.6 deg field of view), the centre of distortion inside the image grown by
   ``COD_MARGIN`` of its size on every side, a sensor tilt below ``max_tilt_deg`` (default 45 deg;
@@ -41,7 +48,7 @@ from .camera import Intrinsics, to_lens_views
 from .errors import CalibrationError
 from .io import shorten
 from .parameters import INTRINSIC_NAMES
-from .robust import robust_scale, view_scales
+from .robust import median, robust_scale, view_scales
 
 __all__ = [
     "check_pixels",
@@ -55,6 +62,8 @@ __all__ = [
     "systematic_warning",
     "systematic_z",
     "MAX_RMS_FRACTION",
+    "MAX_VIEW_NOISE_RATIO",
+    "MIN_NOISE_DOF",
     "MIN_INLIER_FRACTION",
     "FOCAL_RANGE",
     "COD_MARGIN",
@@ -68,6 +77,8 @@ WARN_SYSTEMATIC_Z = 5.0
 SYSTEMATIC_GRID = 6
 SYSTEMATIC_CELL_POINTS = 10
 MAX_RMS_FRACTION = 0.02
+MAX_VIEW_NOISE_RATIO = 20.0
+MIN_NOISE_DOF = 30
 MIN_INLIER_FRACTION = 0.5
 FOCAL_RANGE = (0.1, 100.0)
 COD_MARGIN = 0.5
@@ -152,6 +163,7 @@ def check_result(
     max_tilt_deg: float = MAX_TILT_DEG,
     diagnosis=(),
     systematic: float = 0.0,
+    view_ids=None,
 ) -> None:
     """Raise :class:`CalibrationError` unless the final refinement is an acceptable calibration.
 
@@ -167,6 +179,7 @@ def check_result(
         an estimated intrinsic refuses the result, and the first warning explains a fit that did not
         converge.
     systematic : :func:`systematic_z` of the inliers' residuals (the caller has it for the warning too).
+    view_ids : the view labels, for the messages (default: the view indices).
     """
     because = [d["message"] for d in diagnosis]
     diagonal_px = float(np.hypot(*image_size))
@@ -175,6 +188,14 @@ def check_result(
     if not (refinement.converged and np.isfinite(rms) and np.all(np.isfinite(intrinsics.vector()))):
         why = because[0] if because else "the data do not determine a calibration (too little depth, or views?)"
         raise CalibrationError(f"the refinement did not converge ({refinement.iterations} iterations): {why}")
+    dof = r.size - int(np.sum(refinement.free))
+    if dof < MIN_NOISE_DOF:
+        raise CalibrationError(
+            f"{len(r)} points for {int(np.sum(refinement.free))} parameters leave {dof} residuals to measure the "
+            f"noise (at least {MIN_NOISE_DOF} needed for sigmas that hold): add points or views"
+        )
+    # a view of something else explains every other symptom (an insignificant distortion, heavy tails)
+    _check_views_agree(r, np.asarray(view)[inliers], len(poses), diagonal_px, view_ids)
     sigma = np.sqrt(np.diag(refinement.intrinsic_covariance))
     free = np.asarray(refinement.free)[: len(sigma)]
     if not np.all(np.isfinite(sigma[free])):
@@ -220,6 +241,37 @@ def check_result(
             "a camera that moved between the images of a view, or a lens the model does not describe"
         )
     _check_physical(intrinsics, poses, kept_w, kept_view, image_size, max_tilt_deg)
+
+
+def _check_views_agree(r: np.ndarray, view: np.ndarray, n_views: int, diagonal_px: float, view_ids) -> None:
+    """Every view's residuals (of the points kept) within ``MAX_RMS_FRACTION`` of the image diagonal and, with
+    three views or more, a robust sigma at most ``MAX_VIEW_NOISE_RATIO`` times the median view's.
+
+    A view that is not an image of this target (another camera's, a mislabelled file, a detector's
+    garbage) looks like a noisy view to the per-view outlier test; its pose is wrong and, the noise
+    being pooled, every sigma too.
+    """
+    name = (lambda v: shorten(view_ids[v])) if view_ids is not None else str
+    counts = np.maximum(np.bincount(view, minlength=n_views), 1)
+    rms = np.sqrt(np.bincount(view, np.sum(r**2, axis=1), minlength=n_views) / (2 * counts))
+    worst = int(np.argmax(rms))
+    if rms[worst] > MAX_RMS_FRACTION * diagonal_px:
+        raise CalibrationError(
+            f"view {name(worst)}: reprojection RMS {rms[worst]:.3g} px per axis, "
+            f"{100 * rms[worst] / diagonal_px:.1f} % of the image diagonal: not an image of this target with this "
+            "camera (or its rows are mislabelled)"
+        )
+    if n_views < 3:
+        return
+    scales = view_scales(r, view, n_views)
+    typical = max(float(median(scales)), 1e-5 * diagonal_px)  # a floor far below any detector's noise
+    worst = int(np.argmax(scales))
+    if scales[worst] > MAX_VIEW_NOISE_RATIO * typical:
+        raise CalibrationError(
+            f"view {name(worst)}: its residuals are {scales[worst] / typical:.0f} times the median view's (robust "
+            f"sigma {scales[worst]:.3g} px against {typical:.3g} px; at most {MAX_VIEW_NOISE_RATIO:g}): not an image "
+            "of this target with this camera, or its corners are wrong; remove it or fix it"
+        )
 
 
 def _check_physical(intrinsics: Intrinsics, poses, points_w, view, image_size, max_tilt_deg) -> None:

@@ -185,26 +185,37 @@ def output_dir(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield Path(path)
     except BaseException:
-        _remove_empty(created[::-1])
+        _finish(lambda: _remove_empty(created[::-1]))
         raise
 
 
 def _remove_empty(folders: list[Path]) -> None:
-    """Remove ``folders`` in order while they are empty; the first that is not ends it.
-
-    A second signal arriving during the clean-up (the CLI raises it as an exception) does not stop
-    it half-way: it is swallowed here, as the first is already unwinding the command.
-    """
-    pending = list(folders)
-    while pending:
+    """Remove ``folders`` in order while they are empty; the first that is not ends it."""
+    for folder in folders:
+        if not os.path.lexists(folder):  # gone already (a clean-up run again after a signal)
+            continue
         try:
-            if os.path.lexists(pending[0]):  # a retry after an interruption: it may be gone already
-                pending[0].rmdir()
-            pending.pop(0)
+            folder.rmdir()
         except OSError:  # not empty: keep it and its parents
             return
-        except BaseException:  # the signal unwinding the command is re-raised by the caller
-            continue
+
+
+def _finish(clean_up: Callable[[], object]) -> None:
+    """Run ``clean_up`` (which can be run again) to its end, though a signal interrupts it; then raise that signal.
+
+    The CLI turns SIGINT, SIGTERM and SIGHUP into exceptions, raised wherever the program is, a second
+    one included while the first unwinds the command: without this a clean-up cut short leaves a
+    staging folder or a temporary file behind.
+    """
+    pending: BaseException | None = None
+    while True:
+        try:
+            clean_up()
+            break
+        except BaseException as exc:  # a signal's exception: finish, then raise it
+            pending = exc
+    if pending is not None:
+        raise pending
 
 
 @contextmanager
@@ -235,7 +246,7 @@ def output_files(folder: str | os.PathLike, names: Sequence[str]) -> Iterator[Pa
             where = out / Path(exc.filename).name if exc.filename else out
             raise OSError(exc.errno, exc.strerror or str(exc), str(where)) from None
         finally:
-            shutil.rmtree(stage, ignore_errors=True)
+            _finish(lambda: shutil.rmtree(stage, ignore_errors=True))
 
 
 @contextmanager
@@ -266,11 +277,11 @@ def atomic_path(path: str | os.PathLike) -> Iterator[str]:
         os.chmod(tmp, file_mode())  # mkstemp makes 0600; a result is as readable as any other file
         os.replace(tmp, dest)
     except OSError as exc:
-        Path(tmp).unlink(missing_ok=True)
+        _finish(lambda: Path(tmp).unlink(missing_ok=True))
         # name the destination, never the temporary file, in the message the user sees
         raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        _finish(lambda: Path(tmp).unlink(missing_ok=True))
         raise
 
 

@@ -415,6 +415,8 @@ def label_indices(labels) -> tuple[np.ndarray, tuple[str, ...]]:
     v = np.asarray(labels)
     if v.ndim != 1:
         raise ValueError(f"view labels must be a 1-D array, got shape {v.shape}")
+    if v.dtype.kind == "O":  # mixed kinds (numbers and text): compared as their text
+        v = v.astype(str)
     if v.dtype.kind in "iu" and len(v) and v.min() >= 0 and np.all(np.bincount(v) > 0):
         return v.astype(int), tuple(str(i) for i in range(int(v.max()) + 1))
     codes, distinct = first_appearance(v)

@@ -328,6 +328,7 @@ def calibrate(
                 ref.intrinsics, ref.poses, ref, pw[kept], view[kept], used, image_size, max_tilt_deg,
                 diagnosis=diagnosis,
                 systematic=z_sys,
+                view_ids=view_ids,
             )
     diagnosis += systematic_warning(z_sys)
     if repeats:

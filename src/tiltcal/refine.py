@@ -344,21 +344,33 @@ def refine(
     free_poses : (V, 6) bool array, optional
         Which pose parameters are estimated (default: all).
     weights : (N,) array, optional
-        Per-point weights of the squared residual (a robust loss by reweighting). The returned
-        residuals are unweighted; the covariance is that of the weighted problem.
+        Per-point weights of the squared residual, finite and non-negative (a robust loss by
+        reweighting, or ``1 / sigma_i^2``). The returned residuals are unweighted; the covariance is
+        that of the weighted problem, its noise scale from the weighted residuals of the points of
+        non-zero weight.
     ftol : float
         Stop when a step lowers the cost by less than ``ftol`` residual variances (see
         :func:`levenberg_marquardt`): 1e-6 moves the parameters by 0.001 sigma at most.
+
+    Rotation vectors come back at most pi long (the same rotation), the covariance taken there.
     """
     problem = ReprojectionProblem.from_points(points_w, pixels, view, intrinsics.pixel_size_mm)
     x0 = problem.pack(intrinsics, poses)
     free = problem.free_mask(free_intrinsics, free_poses)
-    w_s = None if weights is None else np.asarray(weights, float)[problem.order]
+    w_s = None
+    if weights is not None:
+        w_s = np.asarray(weights, float)[problem.order]
+        if w_s.shape != (len(problem.view),) or not np.all(np.isfinite(w_s) & (w_s >= 0)):
+            raise ValueError("weights must be one finite, non-negative number per point")
     evaluate = lambda x, jac: problem.evaluate(x, jac, w_s)  # noqa: E731
     x, eq, r, it, ok = levenberg_marquardt(evaluate, x0, free, max_iterations, ftol)
+    if _wrap_rotations(problem.pose_blocks(x)):  # the same rotations, |rvec| <= pi: their sigmas mean something
+        r, eq = evaluate(x, True)
+    # the noise of the weighted problem: its residuals over the points it counts
+    counted = len(r) if w_s is None else int(np.count_nonzero(w_s))
+    s2 = float(np.sum(r**2)) / max(2 * counted - int(free.sum()), 1)
     if w_s is not None:
         r = problem.evaluate(x, False)[0]
-    s2 = float(np.sum(r**2)) / max(r.size - int(free.sum()), 1)
     intr, pose_tuple = problem.unpack(x)
     return Refinement(
         intr,
@@ -372,6 +384,14 @@ def refine(
         ok,
         eq,
     )
+
+
+def _wrap_rotations(poses: np.ndarray) -> bool:
+    """Rotation vectors of the (V, 6) poses longer than pi replaced, in place, by the same rotation's shorter one."""
+    angle = np.linalg.norm(poses[:, :3], axis=1)
+    long = angle > np.pi
+    poses[long, :3] *= (1.0 - 2.0 * np.pi / angle[long])[:, None]
+    return bool(long.any())
 
 
 def reprojection_residuals(points_w, pixels, view, intrinsics: Intrinsics, poses) -> np.ndarray:
