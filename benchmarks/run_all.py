@@ -26,7 +26,9 @@ def main():
     ]
     parts.append("## Accuracy against the Cramér-Rao bound\n\n" + bench_accuracy.report(bench_accuracy.main()))
     parts.append("## Are the sigmas true?\n\n" + bench_sigma.report(bench_sigma.main(300)))
-    parts.append("## Speed against OpenCV\n\n" + bench_speed.report(bench_speed.main()))
+    speed = bench_speed.main()
+    bench_speed.plot(speed, HERE.parent / "docs" / "figures" / "speed.png")
+    parts.append("## Speed against OpenCV\n\n" + bench_speed.report(speed))
     parts.append("## Centre-of-distortion search\n\n" + bench_cod.report(bench_cod.main()))
     parts.append("## Corner detectors on rendered images\n\n" + bench_detect.report(bench_detect.main()))
     parts.append("## Hypothesis selection\n\n" + bench_selection.report(bench_selection.main()))
