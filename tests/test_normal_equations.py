@@ -274,3 +274,21 @@ def test_weights_scale_the_noise_not_the_sigmas_and_rotations_are_shortest():
     ref = refine(d.points_w, d.pixels, d.view, d.intrinsics, (turned, *d.poses[1:]))
     assert np.linalg.norm(ref.poses[0].rvec) <= np.pi
     assert np.allclose(ref.pose_sigma, plain.pose_sigma, rtol=1e-4)
+
+
+def test_a_free_parameter_the_data_do_not_touch_has_an_infinite_sigma():
+    d, problem = _problem(3)
+    _, eq = problem.evaluate(problem.pack(d.intrinsics, d.poses))
+    k2 = 4
+    u = eq.u.copy()
+    u[k2, :] = u[:, k2] = 0.0  # as if no point constrained k2
+    w = eq.w.copy()
+    w[:, k2, :] = 0.0
+    g = eq.g_c.copy()
+    g[k2] = 0.0
+    blind = NormalEquations(u, w, eq.v, g, eq.g_p)
+    cov = blind.free(problem.free_mask(np.ones(N_INTRINSICS, bool))).covariance(1.0)
+    sigma = np.sqrt(np.diag(cov.intrinsic))
+    assert np.isinf(sigma[k2]) and np.all(np.isfinite(np.delete(sigma, k2)))
+    step, _ = blind.free(problem.free_mask(np.ones(N_INTRINSICS, bool))).step(1e-3)
+    assert np.all(np.isfinite(step)) and step[k2] == 0

@@ -92,8 +92,10 @@ class NormalEquations:
         u = self.u / np.outer(d_c, d_c) * np.outer(free_c, free_c)
         w = self.w / (d_c[:, None] * d_p[:, None, :]) * (free_c[:, None] & free_p[:, None, :])
         v = self.v / (d_p[:, :, None] * d_p[:, None, :]) * (free_p[:, :, None] & free_p[:, None, :])
-        u[np.diag_indices(c)] = 1.0  # unit curvature; a fixed parameter an identity row
-        v[:, np.arange(POSE_SIZE), np.arange(POSE_SIZE)] = 1.0
+        # unit curvature (0 where the data do not touch a free parameter); a fixed parameter an identity row
+        u[np.diag_indices(c)] = np.where(free_c, np.diag(u), 1.0)
+        six = np.arange(POSE_SIZE)
+        v[:, six, six] = np.where(free_p, v[:, six, six], 1.0)
         return FreeNormalEquations(u, w, v, self.g_c / d_c * free_c, self.g_p / d_p * free_p, d_c, d_p, free_c, free_p)
 
 
