@@ -48,7 +48,7 @@ __all__ = [
 
 METHODS = ("grac", "rac")
 SELECTIONS = ("reprojection", "radial-fit")
-RADIAL_FIT_MARGIN = 4.0
+RADIAL_FIT_MARGIN = 1.5
 MIN_OUTLIER_SIGMA = 3.0
 
 
@@ -206,7 +206,7 @@ def select_hypothesis(
     closed form cannot solve.
     """
     hyps = closed_form(points_w, pixels, cod_px, pixel_size_mm, tilted=tilted)
-    if selection == "reprojection":  # a hypothesis 4x worse by Eq. 36 never won (bench_selection.py)
+    if selection == "reprojection":  # Eq. 36 never chose wrong, its margin at least 1.24 (bench_selection.py)
         hyps = [h for h in hyps if h.radial_residual_mm <= RADIAL_FIT_MARGIN * hyps[0].radial_residual_mm]
     if selection == "radial-fit" or len(hyps) == 1:
         return hyps[0]
