@@ -195,3 +195,11 @@ def test_version_imports_no_numpy():
     code = "import sys; from tiltcal.cli import main; main(['--version']); print('numpy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out[:2] == ["tiltcal", __import__("tiltcal").__version__] and out[-1] == "False"
+
+
+def test_simulate_planar_writes_a_flat_board_capture_that_calibrates(tmp_path):
+    out, truth = tmp_path / "p.csv", tmp_path / "t.json"
+    assert main(["simulate", "--planar", "--views", "15", "--board", "7x5", "-o", str(out), "--truth", str(truth)]) == 0
+    pts = read_points_csv(out)
+    assert len(pts.view_ids) == 15 and np.all(pts.points_w[:, 2] == 0) and len(pts.pixels) <= 15 * 35
+    assert main(["calibrate", str(out), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480"]) == 0

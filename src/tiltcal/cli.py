@@ -80,12 +80,18 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--output", "-o", required=True, help="points CSV to write (with --images: a folder)")
     s.add_argument("--images", action="store_true", help="render checkerboard images instead of points")
     s.add_argument(
+        "--planar",
+        action="store_true",
+        help="points: views of a flat board (--board corners, --square-mm pitch; --views default 12) instead "
+        "of the 2.5-D target",
+    )
+    s.add_argument(
         "--manifest",
         action="store_true",
         help="with --images: a 2.5-D capture (board moved along its normal) and its manifest.csv",
     )
-    s.add_argument("--board", default="9x6", help="with --images: inner corners COLSxROWS (default 9x6)")
-    s.add_argument("--square-mm", type=SQUARE_MM, default=10.0, help="with --images: square size, mm")
+    s.add_argument("--board", default="9x6", help="with --images or --planar: inner corners COLSxROWS (default 9x6)")
+    s.add_argument("--square-mm", type=SQUARE_MM, default=10.0, help="with --images or --planar: square size, mm")
     s.add_argument(
         "--noise-gray", type=_number(float, 0.0, 255.0), default=1.5, help="with --images: sensor noise, grey levels"
     )
@@ -330,7 +336,7 @@ def _simulate(args) -> int:
 
     from .atomic import check_outputs, write_json
     from .io import write_points_csv
-    from .simulate import multiview_dataset, paper_camera, paper_dataset, truth_dict
+    from .simulate import multiview_dataset, paper_camera, paper_dataset, planar_dataset, truth_dict
 
     cam = paper_camera()
     if args.tilt:
@@ -338,7 +344,12 @@ def _simulate(args) -> int:
     if args.images:
         return _simulate_images(args, cam)
     check_outputs([args.output] + ([args.truth] if args.truth is not None else []))
-    if (args.views or 1) == 1:
+    if args.planar:
+        from .detect import parse_board
+
+        board = parse_board(args.board)
+        data = planar_dataset(cam, args.views or 12, args.noise, args.seed, corners=board, pitch_mm=args.square_mm)
+    elif (args.views or 1) == 1:
         data = paper_dataset(args.noise, args.seed, cam)
     else:
         data = multiview_dataset(cam, args.views, args.noise, args.seed, corners=args.corners)
