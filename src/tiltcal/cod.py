@@ -27,6 +27,7 @@ import numpy as np
 
 from .camera import frontal_to_sensor
 from .grac import closed_form_batch, design_features, normal_matrices, normalise_world, null_vectors, tilt_matrices
+from .views import view_order
 
 __all__ = ["CodResult", "search_cod", "score_grid", "paper_score", "COD_METHODS", "MAX_SEARCH_VIEWS"]
 
@@ -85,7 +86,7 @@ def _view_data(points_w, pixels, view, pixel_size_mm, max_views: int | None = No
 
     With more views than that, ``max_views`` of them evenly spaced in index order are kept.
     """
-    order = np.argsort(view, kind="stable")
+    order = view_order(view)
     counts = np.bincount(view)
     rows = np.split(order, np.cumsum(counts)[:-1])
     if max_views is not None and len(rows) > max_views:

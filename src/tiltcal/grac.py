@@ -193,10 +193,10 @@ def closed_form_batch(
     r = tilt_matrices(rho, sigma)  # (B, H, 3, 3)
 
     # lens coordinates without tz, and (a, b, c) of the backward projection
-    x_l = np.einsum("bhj,nj->bhn", s1, pw_norm) + tx[..., None]
-    y_l = np.einsum("bhj,nj->bhn", s2, pw_norm) + ty[..., None]
-    w = np.einsum("bhj,nj->bhn", s3, pw_norm)
-    abc = np.einsum("bni,bhij->bhnj", sensor_mm, r[:, :, :2, :])
+    x_l = s1 @ pw_norm.T + tx[..., None]  # (B, H, N)
+    y_l = s2 @ pw_norm.T + ty[..., None]
+    w = s3 @ pw_norm.T
+    abc = sensor_mm[:, None] @ r[:, :, :2, :]  # (B, H, N, 3)
     a, b, c = abc[..., 0], abc[..., 1], abc[..., 2]
     # a (w + tz) = x_l (c + lambda), b (w + tz) = y_l (c + lambda): unknowns (lambda, tz)
     s_ll = (x_l**2 + y_l**2).sum(-1)

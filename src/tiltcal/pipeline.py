@@ -29,7 +29,7 @@ from .parameters import COD, INTRINSIC_NAMES, MIN_VIEW_POINTS, TZ, intrinsic_mas
 from .refine import Refinement, refine
 from .robust import median, ransac_view, refit_inliers, robust_refine
 from .threads import single_threaded_blas
-from .views import ViewGeometry, view_geometry
+from .views import ViewGeometry, view_geometry, view_order
 from .zhang import homographies, planar_init, plane_coordinates
 
 __all__ = [
@@ -150,7 +150,7 @@ class Calibration:
 
 def view_rows(view: np.ndarray, n_views: int) -> list[np.ndarray]:
     """The input rows of each view, ``[rows of view 0, rows of view 1, ...]`` (index arrays)."""
-    order = np.argsort(view, kind="stable")
+    order = view_order(view)
     return np.split(order, np.cumsum(np.bincount(view, minlength=n_views))[:-1])
 
 

@@ -23,6 +23,7 @@ from .camera import Intrinsics, Pose, project_lens_jacobian
 from .normal_equations import NormalEquations, ParameterCovariance
 from .parameters import N_INTRINSICS, POSE_SIZE, ROTATION
 from .rotations import left_jacobian, rodrigues
+from .views import view_order
 
 __all__ = [
     "Refinement",
@@ -127,7 +128,7 @@ class ReprojectionProblem:
     def from_points(cls, points_w, pixels, view, pixel_size_mm) -> ReprojectionProblem:
         """``view`` (N,) holds ``0..V-1``; every index must have points."""
         view = np.asarray(view)
-        order = np.argsort(view, kind="stable")
+        order = view_order(view)
         v_sorted = view[order]
         starts = np.flatnonzero(np.r_[True, v_sorted[1:] != v_sorted[:-1]])
         stops = np.r_[starts[1:], len(v_sorted)]

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ViewGeometry", "view_geometry", "segment_gram", "PLANAR_RTOL", "COLLINEAR_RTOL"]
+__all__ = ["ViewGeometry", "view_geometry", "view_order", "segment_gram", "PLANAR_RTOL", "COLLINEAR_RTOL"]
 
 PLANAR_RTOL = 1e-6  # smallest principal spread below this fraction of the largest: a plane
 COLLINEAR_RTOL = 1e-9  # middle spread below this fraction of the largest: a line
@@ -46,9 +46,17 @@ class ViewGeometry:
         return self.spread_mm[:, 1] <= COLLINEAR_RTOL * self.spread_mm[:, 0]
 
 
+def view_order(view: np.ndarray) -> np.ndarray:
+    """The rows sorted by view, in their order within a view (a stable sort); one pass when they already are."""
+    view = np.asarray(view)
+    if len(view) < 2 or bool(np.all(view[1:] >= view[:-1])):
+        return np.arange(len(view))
+    return np.argsort(view, kind="stable")
+
+
 def _sorted_segments(view: np.ndarray, n_views: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(order, starts, counts)``: the rows sorted by view and where each view starts (every view has rows)."""
-    order = np.argsort(view, kind="stable")
+    order = view_order(view)
     counts = np.bincount(view, minlength=n_views)
     return order, np.cumsum(counts) - counts, counts
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from .camera import Intrinsics, Pose
 from .rotations import matrix_to_rodrigues, nearest_rotation
-from .views import ViewGeometry, segment_gram, view_geometry
+from .views import ViewGeometry, segment_gram, view_geometry, view_order
 
 __all__ = ["plane_coordinates", "homographies", "planar_init", "is_planar"]
 
@@ -44,7 +44,7 @@ def homographies(xy: np.ndarray, pixels: np.ndarray, view: np.ndarray, n_views: 
     plane and in the image; the null vector of the 9 x 9 normal matrix of the DLT rows of each view
     gives ``H``, brought back and scaled to ``H[2, 2] = 1``.
     """
-    order = np.argsort(view, kind="stable")
+    order = view_order(view)
     counts = np.bincount(view, minlength=n_views)
     starts = np.cumsum(counts) - counts
     v = view[order]
