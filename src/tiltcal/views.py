@@ -37,7 +37,7 @@ class ViewGeometry:
 
     @property
     def planar(self) -> np.ndarray:
-        """(V,) bool: the view's world points lie on one plane (as :func:`tiltcal.zhang.is_planar`)."""
+        """(V,) bool: the view's world points lie on one plane (least spread below ``PLANAR_RTOL`` of the most)."""
         return self.spread_mm[:, 2] <= PLANAR_RTOL * self.spread_mm[:, 0]
 
     @property

@@ -18,14 +18,7 @@ from .camera import Intrinsics, Pose
 from .rotations import matrix_to_rodrigues, nearest_rotation
 from .views import ViewGeometry, segment_gram, view_geometry, view_order
 
-__all__ = ["plane_coordinates", "homographies", "planar_init", "is_planar"]
-
-
-def is_planar(points_w: np.ndarray, rtol: float = 1e-6) -> bool:
-    """Whether the points lie on one plane (smallest principal spread below ``rtol`` of the largest)."""
-    pw = np.asarray(points_w, float)
-    s = np.linalg.svd(pw - pw.mean(axis=0), compute_uv=False)
-    return bool(s[-1] <= rtol * s[0])
+__all__ = ["plane_coordinates", "homographies", "planar_init"]
 
 
 def plane_coordinates(points_w: np.ndarray, view: np.ndarray, geometry: ViewGeometry) -> np.ndarray:
