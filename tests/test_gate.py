@@ -336,3 +336,15 @@ def test_too_few_points_to_measure_the_noise_are_refused():
     keep = np.flatnonzero(BASE.view == 0)[::90][:12]  # 12 points of one 2.5-D view: 24 residuals, 13 parameters
     with pytest.raises(CalibrationError, match="leave 11 residuals to measure the noise"):
         _calibrate(BASE.points_w[keep], BASE.pixels[keep], BASE.view[keep])
+
+
+@pytest.mark.parametrize("rho_deg, sigma_deg, seed", [(0.0, 40.0, 0), (25.0, 25.0, 1)])
+def test_a_strongly_tilted_sensor_seen_on_a_flat_board_is_not_a_wrong_minimum(rho_deg, sigma_deg, seed):
+    from dataclasses import replace
+
+    from tiltcal.simulate import planar_dataset
+
+    cam = replace(TRUTH, rho=np.radians(rho_deg), sigma=np.radians(sigma_deg))
+    d = planar_dataset(cam, 12, 0.1, seed)  # from the frontal start alone: 28.7 deg for 40, 46 sigma off at 25, 25
+    cal = calibrate(d.points_w, d.pixels, d.view, cam.pixel_size_mm, d.image_size)
+    assert np.all(np.abs(cal.intrinsics.vector() - cam.vector()) < 4 * cal.intrinsic_sigma)

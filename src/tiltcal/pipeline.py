@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .acceptance import MAX_TILT_DEG, check_pixels, check_result, systematic_warning, systematic_z
+from .acceptance import MAX_TILT_DEG, check_pixels, check_result, systematic_warning, systematic_z, tilt_angle_deg
 from .camera import Intrinsics, Pose
 from .cod import COD_METHODS, CodResult, search_cod
 from .errors import CalibrationError
@@ -28,6 +28,7 @@ from .io import shorten
 from .parameters import COD, INTRINSIC_NAMES, MIN_VIEW_POINTS, TZ, intrinsic_mask
 from .refine import Refinement, refine
 from .robust import median, ransac_view, refit_inliers, robust_refine
+from .rotations import matrix_to_rodrigues, tilt_matrix
 from .threads import single_threaded_blas
 from .views import ViewGeometry, view_geometry, view_order
 from .zhang import homographies, planar_init, plane_coordinates
@@ -49,6 +50,7 @@ __all__ = [
 METHODS = ("grac", "rac")
 SELECTIONS = ("reprojection", "radial-fit")
 RADIAL_FIT_MARGIN = 1.5
+TILTED_START_DEG = 10.0  # an implied tilt from which planar captures also try the tilted start (_planar_start)
 MIN_OUTLIER_SIGMA = 3.0
 
 
@@ -442,6 +444,8 @@ def _calibrate_points(
         geometry.planar,
     )
     free = intrinsic_mask(*(n for n in INTRINSIC_NAMES if tilted or n not in ("rho", "sigma")))
+    if tilted and geometry.planar.all():
+        analytic, poses = _planar_start(pw[fit], pix[fit], view[fit], analytic, poses, image_size, free)
     if outlier_rejection:
         ref, inliers = robust_refine(
             pw, pix, view, analytic, poses, free, outlier_sigma, init_inliers=keep, view_ids=view_ids
@@ -539,6 +543,35 @@ def _homography_inliers(pw, pix, view, rows, geometry: ViewGeometry, threshold_p
         if mask is not None and mask.sum() >= MIN_VIEW_POINTS:
             keep[idx] = mask.ravel().astype(bool)
     return keep
+
+
+def _planar_start(pw, pix, view, zhang: Intrinsics, poses, image_size, free):
+    """Zhang's frontal start, or the same homographies read as a tilted sensor when that fits better.
+
+    A tilted sensor images (without distortion) like a frontal camera whose principal point is moved by
+    ``lambda tan(tilt)``: Zhang's method puts it there. Read back as a tilt (docs/model.md section 6),
+    the start is: the centre of distortion at the image centre, ``sigma = atan(-du / fx)``,
+    ``rho = atan(dv / fy)`` for the principal point's offset ``(du, dv)``, ``lambda = f / (cos rho cos
+    sigma)`` and each pose turned by the tilt (``S <- R^T S``, ``T <- R^T T``). From the frontal start a
+    sensor tilted 25-40 deg could end in a wrong minimum (4 of 20 planar captures at 40 deg); when the
+    implied tilt is ``TILTED_START_DEG`` (10 deg) or more, both starts are refined (plain least squares
+    on the consensus) and the lower cost wins.
+    """
+    cx, cy = (image_size[0] - 1) / 2.0, (image_size[1] - 1) / 2.0
+    sx, sy = zhang.pixel_size_mm
+    du, dv = zhang.cod_px[0] - cx, zhang.cod_px[1] - cy
+    sigma = float(np.arctan2(-du * sx, zhang.focal_length_mm))
+    rho = float(np.arctan2(dv * sy, zhang.focal_length_mm))
+    if tilt_angle_deg(rho, sigma) < TILTED_START_DEG:
+        return zhang, poses
+    tilt = tilt_matrix(rho, sigma).T
+    lam = zhang.focal_length_mm / (np.cos(rho) * np.cos(sigma))
+    turned = replace(zhang, focal_length_mm=float(lam), cod_px=(cx, cy), rho=rho, sigma=sigma)
+    turned_poses = [Pose.from_arrays(matrix_to_rodrigues(tilt @ p.matrix), tilt @ np.asarray(p.tvec_mm)) for p in poses]
+    fits = [refine(pw, pix, view, i, p, free_intrinsics=free) for i, p in ((zhang, poses), (turned, turned_poses))]
+    costs = [float(np.sum(f.residuals_px**2)) if f.converged else np.inf for f in fits]
+    best = fits[int(np.argmin(costs))] if np.isfinite(min(costs)) else None
+    return (zhang, poses) if best is None else (best.intrinsics, list(best.poses))
 
 
 def _initialise(pw, pix, view, view_ids, pixel_size_mm, image_size, tilted, cod_method, selection, cod, planar):
