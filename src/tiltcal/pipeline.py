@@ -555,7 +555,7 @@ def _planar_start(pw, pix, view, zhang: Intrinsics, poses, image_size, free):
     sigma)`` and each pose turned by the tilt (``S <- R^T S``, ``T <- R^T T``). From the frontal start a
     sensor tilted 25-40 deg could end in a wrong minimum (4 of 20 planar captures at 40 deg); when the
     implied tilt is ``TILTED_START_DEG`` (10 deg) or more, both starts are refined (plain least squares
-    on the consensus) and the lower cost wins.
+    on the consensus) and the start with the lower cost is returned (the ``analytic`` result).
     """
     cx, cy = (image_size[0] - 1) / 2.0, (image_size[1] - 1) / 2.0
     sx, sy = zhang.pixel_size_mm
@@ -568,10 +568,10 @@ def _planar_start(pw, pix, view, zhang: Intrinsics, poses, image_size, free):
     lam = zhang.focal_length_mm / (np.cos(rho) * np.cos(sigma))
     turned = replace(zhang, focal_length_mm=float(lam), cod_px=(cx, cy), rho=rho, sigma=sigma)
     turned_poses = [Pose.from_arrays(matrix_to_rodrigues(tilt @ p.matrix), tilt @ np.asarray(p.tvec_mm)) for p in poses]
-    fits = [refine(pw, pix, view, i, p, free_intrinsics=free) for i, p in ((zhang, poses), (turned, turned_poses))]
+    starts = ((zhang, poses), (turned, turned_poses))
+    fits = [refine(pw, pix, view, i, p, free_intrinsics=free) for i, p in starts]
     costs = [float(np.sum(f.residuals_px**2)) if f.converged else np.inf for f in fits]
-    best = fits[int(np.argmin(costs))] if np.isfinite(min(costs)) else None
-    return (zhang, poses) if best is None else (best.intrinsics, list(best.poses))
+    return starts[int(np.argmin(costs))] if np.isfinite(min(costs)) else starts[0]
 
 
 def _initialise(pw, pix, view, view_ids, pixel_size_mm, image_size, tilted, cod_method, selection, cod, planar):
