@@ -294,3 +294,31 @@ def test_a_clean_up_interrupted_by_a_second_signal_still_finishes(tmp_path, monk
         (stage / "a.txt").write_text("x")
         raise KeyboardInterrupt  # the first signal
     assert len(calls) == 2 and list(tmp_path.iterdir()) == []  # staging folder and created folders all gone
+
+
+def test_a_signal_right_after_the_staging_folder_is_made_leaves_nothing(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from tiltcal import atomic
+
+    real_mkdir = Path.mkdir
+
+    def mkdir_then_signal(self, *args, **kwargs):
+        real_mkdir(self, *args, **kwargs)
+        if self.name.startswith(".tiltcal."):
+            raise KeyboardInterrupt  # the folder exists, its name not yet handed back (the CI race)
+
+    monkeypatch.setattr(Path, "mkdir", mkdir_then_signal)
+    with pytest.raises(KeyboardInterrupt), atomic.output_files(tmp_path / "new" / "out", ["a.txt"]):
+        pass
+    real_close = atomic.os.close
+
+    def close_then_signal(fd):
+        real_close(fd)
+        raise KeyboardInterrupt  # the temporary file exists
+
+    monkeypatch.setattr(atomic.os, "close", close_then_signal)
+    with pytest.raises(KeyboardInterrupt), atomic.atomic_path(tmp_path / "b.txt"):
+        pass
+    monkeypatch.undo()
+    assert list(tmp_path.iterdir()) == []

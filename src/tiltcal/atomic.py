@@ -25,9 +25,9 @@ from __future__ import annotations
 import errno
 import json
 import os
+import secrets
 import shutil
 import stat
-import tempfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -200,6 +200,11 @@ def _remove_empty(folders: list[Path]) -> None:
             return
 
 
+def _unique_path(folder: Path, prefix: str, suffix: str) -> Path:
+    """A new name in ``folder`` (not created): chosen before the file or folder is made, so a clean-up knows it."""
+    return Path(folder) / f"{prefix}{secrets.token_hex(8)}{suffix}"
+
+
 def _finish(clean_up: Callable[[], object]) -> None:
     """Run ``clean_up`` (which can be run again) to its end, though a signal interrupts it; then raise that signal.
 
@@ -229,11 +234,12 @@ def output_files(folder: str | os.PathLike, names: Sequence[str]) -> Iterator[Pa
     folder is removed on every exit. Errors name ``folder / name``, never the staging folder.
     """
     with output_dir(folder) as out:
+        stage = _unique_path(out, ".tiltcal.", ".tmp")  # named first: a signal during mkdir cannot lose it
         try:
-            stage = Path(tempfile.mkdtemp(prefix=".tiltcal.", suffix=".tmp", dir=out))
-        except OSError as exc:
-            raise OSError(exc.errno, exc.strerror, str(out)) from None
-        try:
+            try:
+                stage.mkdir(mode=0o700)
+            except OSError as exc:
+                raise OSError(exc.errno, exc.strerror, str(out)) from None
             yield stage
             for name in names:  # every destination is checked before the first is replaced
                 destination(out / name)
@@ -267,12 +273,12 @@ def atomic_path(path: str | os.PathLike) -> Iterator[str]:
     dest = destination(path)
     if not dest.parent.is_dir():
         raise FileNotFoundError(errno.ENOENT, "the output folder does not exist", str(dest))
+    tmp = str(_unique_path(dest.parent, f".{dest.name}.", f".tmp{dest.suffix}"))  # named first, as in output_files
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=f".tmp{dest.suffix}", dir=dest.parent)
-    except OSError as exc:
-        raise OSError(exc.errno, exc.strerror, str(path)) from None
-    os.close(fd)
-    try:
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
         yield tmp
         os.chmod(tmp, file_mode())  # mkstemp makes 0600; a result is as readable as any other file
         os.replace(tmp, dest)
