@@ -27,7 +27,7 @@ import numpy as np
 
 from .camera import frontal_to_sensor
 from .grac import closed_form_batch, design_features, normal_matrices, normalise_world, null_vectors, tilt_matrices
-from .views import view_order
+from .views import view_rows
 
 __all__ = ["CodResult", "search_cod", "score_grid", "paper_score", "COD_METHODS", "MAX_SEARCH_VIEWS"]
 
@@ -86,9 +86,7 @@ def _view_data(points_w, pixels, view, pixel_size_mm, max_views: int | None = No
 
     With more views than that, ``max_views`` of them evenly spaced in index order are kept.
     """
-    order = view_order(view)
-    counts = np.bincount(view)
-    rows = np.split(order, np.cumsum(counts)[:-1])
+    rows = view_rows(view, int(view.max()) + 1)
     if max_views is not None and len(rows) > max_views:
         rows = [rows[i] for i in np.linspace(0, len(rows) - 1, max_views).astype(int)]
     out = []

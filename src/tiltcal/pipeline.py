@@ -30,7 +30,7 @@ from .refine import Refinement, refine
 from .robust import median, ransac_view, refit_inliers, robust_refine
 from .rotations import matrix_to_rodrigues, tilt_matrix
 from .threads import single_threaded_blas
-from .views import ViewGeometry, view_geometry, view_order
+from .views import ViewGeometry, view_geometry, view_rows
 from .zhang import homographies, planar_init, plane_coordinates
 
 __all__ = [
@@ -148,12 +148,6 @@ class Calibration:
         from .calibration_file import CalibrationFile
 
         return CalibrationFile.load(path)
-
-
-def view_rows(view: np.ndarray, n_views: int) -> list[np.ndarray]:
-    """The input rows of each view, ``[rows of view 0, rows of view 1, ...]`` (index arrays)."""
-    order = view_order(view)
-    return np.split(order, np.cumsum(np.bincount(view, minlength=n_views))[:-1])
 
 
 def _thin(view: np.ndarray, max_points: int) -> np.ndarray:

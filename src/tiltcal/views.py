@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ViewGeometry", "view_geometry", "view_order", "segment_gram", "PLANAR_RTOL", "COLLINEAR_RTOL"]
+__all__ = ["ViewGeometry", "view_geometry", "view_order", "view_rows", "segment_gram", "PLANAR_RTOL", "COLLINEAR_RTOL"]
 
 PLANAR_RTOL = 1e-6  # smallest principal spread below this fraction of the largest: a plane
 COLLINEAR_RTOL = 1e-9  # middle spread below this fraction of the largest: a line
@@ -52,6 +52,11 @@ def view_order(view: np.ndarray) -> np.ndarray:
     if len(view) < 2 or bool(np.all(view[1:] >= view[:-1])):
         return np.arange(len(view))
     return np.argsort(view, kind="stable")
+
+
+def view_rows(view: np.ndarray, n_views: int) -> list[np.ndarray]:
+    """The input rows of each view, ``[rows of view 0, rows of view 1, ...]`` (index arrays)."""
+    return np.split(view_order(view), np.cumsum(np.bincount(view, minlength=n_views))[:-1])
 
 
 def _sorted_segments(view: np.ndarray, n_views: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
