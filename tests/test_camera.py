@@ -121,9 +121,12 @@ def test_opencv_conversion_round_trip(rng):
     k, d = to_opencv(intr)
     back = from_opencv(k, d, intr.pixel_size_mm)
     assert np.allclose(back.vector(), intr.vector(), rtol=1e-12, atol=0)
-    with pytest.raises(ValueError, match="pixel size"):
-        from_opencv(k, d, (intr.pixel_size_mm[0] * 1.1, intr.pixel_size_mm[1]))
-    d2 = d.copy()
-    d2[2] = 1e-3
-    with pytest.raises(ValueError, match="only k1"):
-        from_opencv(k, d2, intr.pixel_size_mm)
+    # another pitch ratio than the calibration's: the pitch it implies, the same camera
+    other = from_opencv(k, d, (intr.pixel_size_mm[0] * 1.1, intr.pixel_size_mm[1]))
+    assert other.pixel_size_mm == pytest.approx(intr.pixel_size_mm, rel=1e-12)
+    skewed = k.copy()
+    skewed[0, 1] = 1.0
+    with pytest.raises(ValueError, match="skew"):
+        from_opencv(skewed, d, intr.pixel_size_mm)
+    with pytest.raises(ValueError, match="coefficients"):
+        from_opencv(k, d[:6], intr.pixel_size_mm)

@@ -1,28 +1,34 @@
 """The tilted-sensor camera model (docs/model.md section 2): projection, back-projection, Jacobians.
 
-Parameter order of the intrinsic vector (``INTRINSIC_NAMES``), units in brackets::
+Every coefficient of OpenCV's tilted model is a field of :class:`Intrinsics` (units in brackets)::
 
-    lambda [mm], u0 [px], v0 [px], k1 [mm^-2], k2 [mm^-4], rho [rad], sigma [rad]
+    lambda [mm], u0 [px], v0 [px], k1..k6 [mm^-2, mm^-4, mm^-6], p1 p2 [mm^-1],
+    s1 [mm^-1], s2 [mm^-3], s3 [mm^-1], s4 [mm^-3], rho [rad], sigma [rad]
 
-The pixel pitches ``sx, sy`` [mm/px] are inputs, never estimated (docs/model.md section 6).
-A pose is a Rodrigues vector ``rvec`` [rad] and a translation ``tvec`` [mm]: ``P_l = S @ P_w + T``.
+in the canonical order ``LENS_PARAMETER_NAMES``; a lens model (:mod:`tiltcal.parameters`) is the subset
+a fit estimates, the others held at their value (0 unless set). The pixel pitches ``sx, sy`` [mm/px]
+are inputs, never estimated (docs/model.md section 6). A pose is a Rodrigues vector ``rvec`` [rad]
+and a translation ``tvec`` [mm]: ``P_l = S @ P_w + T``.
 
-Forward model: lens point -> ideal frontal point ``Q_f = lambda (x_l, y_l) / z_l`` ->
-radially distorted frontal point ``P_f = Q_f (1 + k1 r^2 + k2 r^4)`` -> the ray through
+Forward model: lens point -> ideal frontal point ``Q_f = lambda (x_l, y_l) / z_l`` -> distorted
+frontal point ``P_f = Q_f (1 + k1 r^2 + k2 r^4 + k3 r^6) / (1 + k4 r^2 + k5 r^4 + k6 r^6) + t(Q_f)``
+with the tangential and thin-prism terms ``t`` (docs/model.md section 2) -> the ray through
 ``(P_f, lambda)`` meets the tilted sensor at ``(x, y)`` -> pixel ``(x / sx + u0, y / sy + v0)``.
-The model equals OpenCV's ``CALIB_TILTED_MODEL``; see :func:`to_opencv`.
+The model is OpenCV's ``CALIB_TILTED_MODEL`` with its 14 coefficients; see :func:`to_opencv`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .parameters import INTRINSIC_NAMES, LENS_PARAMETER_NAMES
 from .rotations import rodrigues, rodrigues_jacobian, tilt_matrix, tilt_matrix_derivatives
 
 __all__ = [
     "INTRINSIC_NAMES",
+    "LENS_PARAMETER_NAMES",
     "Intrinsics",
     "Pose",
     "project",
@@ -33,13 +39,16 @@ __all__ = [
     "pixels_to_sensor",
     "sensor_to_frontal",
     "frontal_to_sensor",
+    "distort_frontal",
+    "undistort_frontal",
     "undistort_radius",
     "pixels_to_normalized",
     "to_opencv",
     "from_opencv",
 ]
 
-INTRINSIC_NAMES = ("lambda", "u0", "v0", "k1", "k2", "rho", "sigma")
+# the field of Intrinsics holding a named parameter, where its name differs (u0, v0 are cod_px)
+_FIELD = {"lambda": "focal_length_mm"}
 
 
 @dataclass(frozen=True)
@@ -59,6 +68,14 @@ class Intrinsics:
         Sensor tilt, radians: ``R = Ry(sigma) @ Rx(rho)``.
     pixel_size_mm : tuple of float
         Pixel pitches ``(sx, sy)``, mm per pixel (known, not estimated).
+    k3 : float
+        Radial, mm^-6 (default 0).
+    k4, k5, k6 : float
+        The rational model's denominator, mm^-2, mm^-4, mm^-6 (default 0).
+    p1, p2 : float
+        Tangential (decentering) distortion, mm^-1 (default 0).
+    s1, s2, s3, s4 : float
+        Thin-prism distortion, mm^-1, mm^-3, mm^-1, mm^-3 (default 0).
     """
 
     focal_length_mm: float
@@ -68,28 +85,63 @@ class Intrinsics:
     rho: float
     sigma: float
     pixel_size_mm: tuple[float, float]
+    k3: float = 0.0
+    k4: float = 0.0
+    k5: float = 0.0
+    k6: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+    s1: float = 0.0
+    s2: float = 0.0
+    s3: float = 0.0
+    s4: float = 0.0
 
-    def vector(self) -> np.ndarray:
-        """The 7 estimated parameters in ``INTRINSIC_NAMES`` order."""
-        return np.array([self.focal_length_mm, self.cod_px[0], self.cod_px[1], self.k1, self.k2, self.rho, self.sigma])
+    def value(self, name: str) -> float:
+        """The parameter ``name`` of ``LENS_PARAMETER_NAMES``."""
+        if name == "u0" or name == "v0":
+            return float(self.cod_px[name == "v0"])
+        return float(getattr(self, _FIELD.get(name, name)))
+
+    def vector(self, names: tuple[str, ...] = INTRINSIC_NAMES) -> np.ndarray:
+        """The parameters ``names`` (default the paper's seven, ``INTRINSIC_NAMES``; ``LENS_PARAMETER_NAMES`` for all)."""
+        return np.array([self.value(n) for n in names], float)
 
     @classmethod
-    def from_vector(cls, p: np.ndarray, pixel_size_mm: tuple[float, float]) -> Intrinsics:
-        """Inverse of :meth:`vector`."""
-        p = np.asarray(p, dtype=float)
-        return cls(
-            float(p[0]),
-            (float(p[1]), float(p[2])),
-            float(p[3]),
-            float(p[4]),
-            float(p[5]),
-            float(p[6]),
-            (float(pixel_size_mm[0]), float(pixel_size_mm[1])),
-        )
+    def from_vector(
+        cls, p: np.ndarray, pixel_size_mm: tuple[float, float], names: tuple[str, ...] = INTRINSIC_NAMES,
+        base: Intrinsics | None = None,
+    ) -> Intrinsics:
+        """Inverse of :meth:`vector`: the parameters ``names`` from ``p``, the others from ``base`` (or 0)."""
+        p = np.asarray(p, float)
+        if p.shape != (len(names),):
+            raise ValueError(f"{p.shape} values for the {len(names)} parameters {', '.join(names)}")
+        given = dict(zip(names, (float(x) for x in p)))
+        if base is None:
+            base = cls(0.0, (0.0, 0.0), 0.0, 0.0, 0.0, 0.0, pixel_size_mm)
+        cod = (given.pop("u0", base.cod_px[0]), given.pop("v0", base.cod_px[1]))
+        changes = {_FIELD.get(n, n): v for n, v in given.items()}
+        return replace(base, cod_px=cod, pixel_size_mm=(float(pixel_size_mm[0]), float(pixel_size_mm[1])), **changes)
 
     @property
     def tilt(self) -> np.ndarray:
         return tilt_matrix(self.rho, self.sigma)
+
+    @property
+    def rational(self) -> bool:
+        return bool(self.k4 or self.k5 or self.k6)
+
+    @property
+    def tangential(self) -> bool:
+        return bool(self.p1 or self.p2)
+
+    @property
+    def prism(self) -> bool:
+        return bool(self.s1 or self.s2 or self.s3 or self.s4)
+
+    @property
+    def radial_only(self) -> bool:
+        """Only ``k1, k2`` distort (the exact radial inverse applies)."""
+        return not (self.k3 or self.rational or self.tangential or self.prism)
 
 
 @dataclass(frozen=True)
@@ -161,7 +213,70 @@ def project(intr: Intrinsics, pose: Pose, points_w: np.ndarray) -> np.ndarray:
     return project_lens(intr, pose.to_lens(points_w))
 
 
-def project_lens_jacobian(intr: Intrinsics, points_lens: np.ndarray, jacobian: bool = True, out=None):
+def distort_frontal(intr: Intrinsics, frontal_mm: np.ndarray, jacobian: bool = False):
+    """The distorted frontal point ``P_f`` (..., 2) of the ideal one ``Q_f`` (..., 2), mm (docs/model.md section 2).
+
+    ``P_f = Q (1 + k1 r^2 + k2 r^4 + k3 r^6) / (1 + k4 r^2 + k5 r^4 + k6 r^6) + t(Q)`` with
+    ``t = (2 p1 x y + p2 (r^2 + 2 x^2) + s1 r^2 + s2 r^4, p1 (r^2 + 2 y^2) + 2 p2 x y + s3 r^2 + s4 r^4)``,
+    OpenCV's distortion in mm. With ``jacobian`` also ``dP_f / dQ`` (..., 2, 2).
+    """
+    q = np.asarray(frontal_mm, float)
+    qx, qy = q[..., 0], q[..., 1]
+    _, pfx, pfy, j, _ = _distortion(intr, qx, qy, jacobian)
+    pf = np.stack([pfx, pfy], axis=-1)
+    return (pf, np.stack([np.stack(j[:2], -1), np.stack(j[2:], -1)], -2)) if jacobian else pf
+
+
+def _distortion(intr: Intrinsics, qx, qy, jacobian: bool, rational=None, tangential=None, prism=None):
+    """``(r^2, P_f x, P_f y, dP_f/dQ as (j00, j01, j10, j11) or None, (radial factor, 1/denominator))``.
+
+    A term whose coefficients are all 0 is skipped unless ``rational``, ``tangential`` or ``prism`` asks for it.
+    """
+    rational = intr.rational if rational is None else rational
+    tangential = intr.tangential if tangential is None else tangential
+    prism = intr.prism if prism is None else prism
+    k1, k2, k3 = intr.k1, intr.k2, intr.k3
+    r2 = qx * qx + qy * qy
+    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    inv_b = 1.0
+    if rational:
+        inv_b = 1.0 / (1.0 + r2 * (intr.k4 + r2 * (intr.k5 + r2 * intr.k6)))
+        rad = rad * inv_b
+    pfx, pfy = qx * rad, qy * rad
+    if tangential:
+        xy2 = 2.0 * qx * qy
+        pfx = pfx + intr.p1 * xy2 + intr.p2 * (r2 + 2.0 * qx * qx)
+        pfy = pfy + intr.p1 * (r2 + 2.0 * qy * qy) + intr.p2 * xy2
+    if prism:
+        pfx = pfx + r2 * (intr.s1 + intr.s2 * r2)
+        pfy = pfy + r2 * (intr.s3 + intr.s4 * r2)
+    if not jacobian:
+        return r2, pfx, pfy, None, (rad, inv_b)
+    # d rad / d r^2 = (a' - rad b') / b
+    d_rad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+    if rational:
+        d_rad = (d_rad - rad * (intr.k4 + r2 * (2.0 * intr.k5 + 3.0 * intr.k6 * r2))) * inv_b
+    g = 2.0 * d_rad
+    j00, j01, j11 = rad + g * qx * qx, g * qx * qy, rad + g * qy * qy
+    j10 = j01
+    if tangential:
+        p1, p2 = intr.p1, intr.p2
+        cross = 2.0 * (p1 * qx + p2 * qy)
+        j00 = j00 + 2.0 * p1 * qy + 6.0 * p2 * qx
+        j01 = j01 + cross
+        j10 = j10 + cross
+        j11 = j11 + 6.0 * p1 * qy + 2.0 * p2 * qx
+    if prism:
+        sp, tp = 2.0 * (intr.s1 + 2.0 * intr.s2 * r2), 2.0 * (intr.s3 + 2.0 * intr.s4 * r2)
+        j00, j01 = j00 + sp * qx, j01 + sp * qy
+        j10, j11 = j10 + tp * qx, j11 + tp * qy
+    return r2, pfx, pfy, (j00, j01, j10, j11), (rad, inv_b)
+
+
+def project_lens_jacobian(
+    intr: Intrinsics, points_lens: np.ndarray, jacobian: bool | str = True, out=None,
+    names: tuple[str, ...] = INTRINSIC_NAMES,
+):
     """Project lens-frame points and, optionally, the analytic Jacobians.
 
     ``points_lens`` is (N, 3), or any (..., 3): the results then have the same leading shape.
@@ -169,26 +284,28 @@ def project_lens_jacobian(intr: Intrinsics, points_lens: np.ndarray, jacobian: b
     Returns
     -------
     pixels : (N, 2) array
-    d_intrinsics : (N, 2, 7) array or None
-        Derivatives with respect to ``INTRINSIC_NAMES``.
+    d_intrinsics : (N, 2, C) array or None
+        Derivatives with respect to the parameters ``names`` (default the paper's seven,
+        ``INTRINSIC_NAMES``; any of ``LENS_PARAMETER_NAMES``, e.g. a model's ``parameter_names``).
     d_points : (N, 2, 3) array or None
         Derivatives with respect to the lens-frame point.
 
-    With ``jacobian="parameter-major"`` the Jacobians come as (7, 2, N) and (3, 2, N) arrays, written
+    With ``jacobian="parameter-major"`` the Jacobians come as (C, 2, N) and (3, 2, N) arrays, written
     into ``out = (d_intrinsics, d_points)`` when given (any arrays of those shapes, views included).
     """
     p = np.asarray(points_lens, float)
     lam = intr.focal_length_mm
     sx, sy = intr.pixel_size_mm
-    k1, k2 = intr.k1, intr.k2
     r = intr.tilt
     # Component-wise arithmetic on (N,) arrays: much faster than stacks of tiny matrices.
     iz = 1.0 / p[..., 2]
     nx, ny = p[..., 0] * iz, p[..., 1] * iz  # normalised coordinates x_l / z_l
     qx, qy = lam * nx, lam * ny  # ideal frontal point Q_f
-    r2 = qx * qx + qy * qy
-    dist = 1.0 + r2 * (k1 + k2 * r2)
-    pfx, pfy = qx * dist, qy * dist  # distorted frontal point P_f
+    wanted = set(names) if jacobian else set()
+    r2, pfx, pfy, jq, (rad, inv_b) = _distortion(
+        intr, qx, qy, bool(jacobian), rational=intr.rational or bool(wanted & {"k4", "k5", "k6"}),
+        tangential=intr.tangential or bool(wanted & {"p1", "p2"}), prism=intr.prism or bool(wanted & {"s1", "s2", "s3", "s4"}),
+    )
     # the ray through (P_f, lambda) meets the sensor: m = R (P_f, lambda), x = lambda (r33 m1/m3 - r13)
     m0 = r[0, 0] * pfx + r[0, 1] * pfy + r[0, 2] * lam
     m1 = r[1, 0] * pfx + r[1, 1] * pfy + r[1, 2] * lam
@@ -205,34 +322,51 @@ def project_lens_jacobian(intr: Intrinsics, points_lens: np.ndarray, jacobian: b
     # D = d(x, y) / d P_f
     dx0, dx1 = c * (r[0, 0] - rx * r[2, 0]), c * (r[0, 1] - rx * r[2, 1])
     dy0, dy1 = c * (r[1, 0] - ry * r[2, 0]), c * (r[1, 1] - ry * r[2, 1])
-    # E = D (dist I + g Q Q^T) = d(x, y) / d Q
-    g = 2.0 * (k1 + 2.0 * k2 * r2)
-    dq_x = g * (dx0 * qx + dx1 * qy)
-    dq_y = g * (dy0 * qx + dy1 * qy)
-    ex0, ex1 = dist * dx0 + dq_x * qx, dist * dx1 + dq_x * qy
-    ey0, ey1 = dist * dy0 + dq_y * qx, dist * dy1 + dq_y * qy
+    # E = D dP_f/dQ = d(x, y) / d Q
+    j00, j01, j10, j11 = jq
+    ex0, ex1 = dx0 * j00 + dx1 * j10, dx0 * j01 + dx1 * j11
+    ey0, ey1 = dy0 * j00 + dy1 * j10, dy0 * j01 + dy1 * j11
+
+    def through_pf(ax, ay):  # a parameter's pixel derivative from its dP_f = (ax, ay)
+        return (dx0 * ax + dx1 * ay) / sx, (dy0 * ax + dy1 * ay) / sy
 
     shape = p.shape[:-1]
     # parameter-major storage (contiguous writes); returned as (N, 2, k) views
-    d_int, d_pts = out if out is not None else (np.empty((7, 2) + shape), np.empty((3, 2) + shape))
-    # lambda: through Q (= lambda n), through m's third component, and the leading factor
-    d_int[0, 0] = (ex0 * nx + ex1 * ny + c * (r[0, 2] - rx * r[2, 2]) + x / lam) / sx
-    d_int[0, 1] = (ey0 * nx + ey1 * ny + c * (r[1, 2] - ry * r[2, 2]) + y / lam) / sy
-    d_int[1, 0] = 1.0
-    d_int[1, 1] = 0.0
-    d_int[2, 0] = 0.0
-    d_int[2, 1] = 1.0
-    a1x, a1y = qx * r2, qy * r2
-    d_int[3, 0] = (dx0 * a1x + dx1 * a1y) / sx
-    d_int[3, 1] = (dy0 * a1x + dy1 * a1y) / sy
-    d_int[4, 0] = (dx0 * a1x + dx1 * a1y) * r2 / sx
-    d_int[4, 1] = (dy0 * a1x + dy1 * a1y) * r2 / sy
-    for k, dr in enumerate(tilt_matrix_derivatives(intr.rho, intr.sigma)):
-        e0 = dr[0, 0] * pfx + dr[0, 1] * pfy + dr[0, 2] * lam
-        e1 = dr[1, 0] * pfx + dr[1, 1] * pfy + dr[1, 2] * lam
-        e2 = dr[2, 0] * pfx + dr[2, 1] * pfy + dr[2, 2] * lam
-        d_int[5 + k, 0] = (c * (e0 - rx * e2) + lam * (dr[2, 2] * rx - dr[0, 2])) / sx
-        d_int[5 + k, 1] = (c * (e1 - ry * e2) + lam * (dr[2, 2] * ry - dr[1, 2])) / sy
+    d_int, d_pts = out if out is not None else (np.empty((len(names), 2) + shape), np.empty((3, 2) + shape))
+    tilt_derivatives = None
+    for i, name in enumerate(names):
+        col = d_int[i]
+        if name == "lambda":  # through Q (= lambda n), through m's third component, and the leading factor
+            col[0] = (ex0 * nx + ex1 * ny + c * (r[0, 2] - rx * r[2, 2]) + x / lam) / sx
+            col[1] = (ey0 * nx + ey1 * ny + c * (r[1, 2] - ry * r[2, 2]) + y / lam) / sy
+        elif name == "u0" or name == "v0":
+            col[0] = float(name == "u0")
+            col[1] = float(name == "v0")
+        elif name in ("k1", "k2", "k3"):  # dP_f = Q r^(2n) / b
+            power = r2 ** (int(name[1])) * inv_b
+            col[0], col[1] = through_pf(qx * power, qy * power)
+        elif name in ("k4", "k5", "k6"):  # dP_f = -Q rad r^(2n) / b
+            power = -rad * r2 ** (int(name[1]) - 3) * inv_b
+            col[0], col[1] = through_pf(qx * power, qy * power)
+        elif name == "p1":
+            col[0], col[1] = through_pf(2.0 * qx * qy, r2 + 2.0 * qy * qy)
+        elif name == "p2":
+            col[0], col[1] = through_pf(r2 + 2.0 * qx * qx, 2.0 * qx * qy)
+        elif name in ("s1", "s2", "s3", "s4"):
+            term = r2 if name in ("s1", "s3") else r2 * r2
+            zero = np.zeros_like(term)
+            col[0], col[1] = through_pf(term, zero) if name in ("s1", "s2") else through_pf(zero, term)
+        elif name in ("rho", "sigma"):
+            if tilt_derivatives is None:
+                tilt_derivatives = tilt_matrix_derivatives(intr.rho, intr.sigma)
+            dr = tilt_derivatives[name == "sigma"]
+            e0 = dr[0, 0] * pfx + dr[0, 1] * pfy + dr[0, 2] * lam
+            e1 = dr[1, 0] * pfx + dr[1, 1] * pfy + dr[1, 2] * lam
+            e2 = dr[2, 0] * pfx + dr[2, 1] * pfy + dr[2, 2] * lam
+            col[0] = (c * (e0 - rx * e2) + lam * (dr[2, 2] * rx - dr[0, 2])) / sx
+            col[1] = (c * (e1 - ry * e2) + lam * (dr[2, 2] * ry - dr[1, 2])) / sy
+        else:
+            raise ValueError(f"unknown intrinsic {name!r}; the intrinsics are {', '.join(LENS_PARAMETER_NAMES)}")
 
     # d(x, y) / d P_l = E dQ/dP_l with dQ/dP_l = (lambda / z) [[1, 0, -nx], [0, 1, -ny]]
     li = lam * iz
@@ -247,13 +381,13 @@ def project_lens_jacobian(intr: Intrinsics, points_lens: np.ndarray, jacobian: b
     return pixels, np.moveaxis(d_int, (0, 1), (-1, -2)), np.moveaxis(d_pts, (0, 1), (-1, -2))
 
 
-def project_jacobian(intr: Intrinsics, pose: Pose, points_w: np.ndarray):
-    """Pixels and Jacobians with respect to the intrinsics ``(N, 2, 7)`` and the pose ``(N, 2, 6)``.
+def project_jacobian(intr: Intrinsics, pose: Pose, points_w: np.ndarray, names: tuple[str, ...] = INTRINSIC_NAMES):
+    """Pixels and Jacobians with respect to the intrinsics ``names`` ``(N, 2, C)`` and the pose ``(N, 2, 6)``.
 
     The pose columns are ``(rvec_1..3, tvec_1..3)``.
     """
     pw = np.asarray(points_w, float)
-    pix, d_int, d_pts = project_lens_jacobian(intr, pose.to_lens(pw))
+    pix, d_int, d_pts = project_lens_jacobian(intr, pose.to_lens(pw), names=names)
     d_pose = np.empty((pw.shape[0], 2, 6))
     drot = rodrigues_jacobian(np.asarray(pose.rvec))  # (3, 3, 3)
     dpl_dr = np.einsum("kij,nj->nik", drot, pw)  # (N, 3, 3): d P_l / d rvec_k
@@ -306,59 +440,109 @@ def undistort_radius(r_distorted: np.ndarray, k1: float, k2: float, tol: float =
     return np.where(reachable, r, np.nan)
 
 
+def undistort_frontal(intr: Intrinsics, frontal_mm: np.ndarray, tol: float = 1e-13) -> np.ndarray:
+    """Inverse of :func:`distort_frontal`: the ideal frontal point ``Q_f`` (N, 2) of distorted ones ``P_f``, mm.
+
+    With only ``k1, k2`` the exact radial inverse (:func:`undistort_radius`). Otherwise Newton's method
+    on the 2 x 2 system from that radial start, each step halved until the mismatch falls, until the
+    step is below ``tol`` of ``lambda``; a point where the model is not invertible (the Jacobian's
+    determinant not positive, or no convergence in 50 steps) gives NaN.
+    """
+    pf = np.asarray(frontal_mm, float)
+    rd = np.hypot(pf[:, 0], pf[:, 1])
+    ru = undistort_radius(rd, intr.k1, intr.k2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = pf * np.where(rd > 0, ru / rd, 1.0)[:, None]
+    if intr.radial_only:
+        return q
+    q = np.where(np.isfinite(q), q, pf)
+    scale = tol * intr.focal_length_mm
+    done = np.zeros(len(pf), bool)
+    for _ in range(50):
+        f, j = distort_frontal(intr, q, jacobian=True)
+        miss = f - pf
+        det = j[:, 0, 0] * j[:, 1, 1] - j[:, 0, 1] * j[:, 1, 0]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            step = np.stack([j[:, 1, 1] * miss[:, 0] - j[:, 0, 1] * miss[:, 1],
+                             j[:, 0, 0] * miss[:, 1] - j[:, 1, 0] * miss[:, 0]], axis=1) / det[:, None]
+        step = np.where(np.isfinite(step), step, 0.0)
+        size = np.hypot(miss[:, 0], miss[:, 1])
+        for _ in range(30):  # halve a step that does not lower the mismatch
+            trial = distort_frontal(intr, q - step) - pf
+            worse = np.hypot(trial[:, 0], trial[:, 1]) > size
+            if not worse.any():
+                break
+            step[worse] *= 0.5
+        q = q - step
+        done = np.hypot(step[:, 0], step[:, 1]) <= scale
+        if done.all():
+            break
+    _, j = distort_frontal(intr, q, jacobian=True)
+    det = j[:, 0, 0] * j[:, 1, 1] - j[:, 0, 1] * j[:, 1, 0]
+    return np.where((done & (det > 0))[:, None], q, np.nan)
+
+
 def pixels_to_normalized(intr: Intrinsics, pixels: np.ndarray) -> np.ndarray:
     """Back-project pixels to undistorted normalised coordinates ``(x_l / z_l, y_l / z_l)``.
 
     The ray of pixel ``i`` in the lens frame is ``(n_i, 1)``. Pixel -> sensor (mm) -> frontal
-    plane (paper Eq. 4) -> exact radial inverse (:func:`undistort_radius`).
+    plane (paper Eq. 4) -> the exact inverse of the distortion (:func:`undistort_frontal`).
     """
     sensor = pixels_to_sensor(pixels, intr.cod_px, intr.pixel_size_mm)
     pf = sensor_to_frontal(sensor, intr.tilt, intr.focal_length_mm)
-    rd = np.hypot(pf[:, 0], pf[:, 1])
-    ru = undistort_radius(rd, intr.k1, intr.k2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        factor = np.where(rd > 0, ru / rd, 1.0)
-    return pf * factor[:, None] / intr.focal_length_mm
+    return undistort_frontal(intr, pf) / intr.focal_length_mm
 
 
 # --- OpenCV ------------------------------------------------------------------------------------
 
 
+# OpenCV's coefficient (dimensionless) = ours times lambda to this power: k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4
+_OPENCV_ORDER = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6", "s1", "s2", "s3", "s4")
+_LAMBDA_POWER = (2, 4, 1, 1, 6, 2, 4, 6, 1, 3, 1, 3)
+
+
 def to_opencv(intr: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
     """The same camera as OpenCV's tilted model: ``(camera_matrix 3x3, dist_coeffs 14)``.
 
-    ``fx = lambda/sx``, ``fy = lambda/sy``, ``(cx, cy) = (u0, v0)``, ``k1_cv = k1 lambda^2``,
-    ``k2_cv = k2 lambda^4``, ``tauX = -rho``, ``tauY = -sigma`` (docs/model.md section 2); OpenCV's
-    coefficient order is ``k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4 tauX tauY``.
+    ``fx = lambda/sx``, ``fy = lambda/sy``, ``(cx, cy) = (u0, v0)``; each distortion coefficient times
+    the power of ``lambda`` that makes it dimensionless (``k1 lambda^2``, ``k2 lambda^4``, ``k3 lambda^6``,
+    ``k4..k6`` as ``k1..k3``, ``p1 lambda``, ``p2 lambda``, ``s1 lambda``, ``s2 lambda^3``, ``s3 lambda``,
+    ``s4 lambda^3``); ``tauX = -rho``, ``tauY = -sigma`` (docs/model.md section 2). OpenCV's coefficient
+    order is ``k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4 tauX tauY``.
     """
     lam = intr.focal_length_mm
     sx, sy = intr.pixel_size_mm
     k = np.array([[lam / sx, 0.0, intr.cod_px[0]], [0.0, lam / sy, intr.cod_px[1]], [0.0, 0.0, 1.0]])
     d = np.zeros(14)
-    d[0] = intr.k1 * lam**2
-    d[1] = intr.k2 * lam**4
+    d[:12] = [intr.value(n) * lam**e for n, e in zip(_OPENCV_ORDER, _LAMBDA_POWER)]
     d[12] = -intr.rho
     d[13] = -intr.sigma
     return k, d
 
 
 def from_opencv(camera_matrix: np.ndarray, dist_coeffs: np.ndarray, pixel_size_mm) -> Intrinsics:
-    """Inverse of :func:`to_opencv`. ``lambda = fy * sy`` (``sy`` fixes the metric scale).
+    """Inverse of :func:`to_opencv`, for any OpenCV camera without skew: 4, 5, 8, 12 or 14 coefficients.
 
-    Raises ``ValueError`` when the OpenCV camera is outside this model: skew, ``fx sx != fy sy``,
-    or a non-zero coefficient other than ``k1, k2, tauX, tauY``.
+    ``lambda = fy * sy`` (``sy`` fixes the metric scale). OpenCV's two focal lengths may differ (a fit
+    that did not fix the aspect ratio): the returned pixel pitch is then ``(lambda / fx, sy)``, the
+    pitch ratio the calibration implies, so that the camera is the same. Raises ``ValueError`` for
+    skew, a non-positive focal length, non-finite values or another number of coefficients.
     """
     k = np.asarray(camera_matrix, float)
-    d = np.zeros(14)
     dc = np.asarray(dist_coeffs, float).ravel()
-    d[: dc.size] = dc
-    sx, sy = (float(v) for v in pixel_size_mm)
-    lam = k[1, 1] * sy
+    if k.shape != (3, 3) or not np.all(np.isfinite(k)) or not np.all(np.isfinite(dc)):
+        raise ValueError("the camera matrix must be 3 x 3 and every value finite")
+    if dc.size not in (0, 4, 5, 8, 12, 14):
+        raise ValueError(f"{dc.size} distortion coefficients; OpenCV has 4, 5, 8, 12 or 14")
+    if not (k[0, 0] > 0 and k[1, 1] > 0) or np.any(k[2] != (0, 0, 1)) or k[1, 0] != 0:
+        raise ValueError("the camera matrix must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0")
     if abs(k[0, 1]) > 1e-12 * k[0, 0]:
         raise ValueError("camera matrix has skew, which the tilted-sensor model does not have")
-    if abs(k[0, 0] * sx - lam) > 1e-9 * lam:
-        raise ValueError(f"fx * sx = {k[0, 0] * sx:g} differs from fy * sy = {lam:g}: pixel size mismatch")
-    others = np.delete(d, [0, 1, 12, 13])
-    if np.any(others != 0):
-        raise ValueError("only k1, k2, tauX, tauY may be non-zero for this model")
-    return Intrinsics(lam, (float(k[0, 2]), float(k[1, 2])), d[0] / lam**2, d[1] / lam**4, -d[12], -d[13], (sx, sy))
+    d = np.zeros(14)
+    d[: dc.size] = dc
+    sy = float(pixel_size_mm[1])
+    lam = k[1, 1] * sy
+    values = {n: d[i] / lam**e for i, (n, e) in enumerate(zip(_OPENCV_ORDER, _LAMBDA_POWER))}
+    return Intrinsics(
+        lam, (float(k[0, 2]), float(k[1, 2])), rho=-d[12], sigma=-d[13], pixel_size_mm=(lam / k[0, 0], sy), **values
+    )
