@@ -211,7 +211,7 @@ def test_named_parameter_groups_match_the_names():
     assert list(intrinsic_index("rho", "sigma")) == list(TILT)
     assert intrinsic_mask("lambda", "k1", "k2").tolist() == [True, False, False, True, True, False, False]
     assert parameter_names(["a"])[7:] == ["rx[a]", "ry[a]", "rz[a]", "tx[a]", "ty[a]", "tz[a]"]
-    with pytest.raises(ValueError, match="unknown intrinsic"):
+    with pytest.raises(ValueError, match="has no parameter"):
         intrinsic_mask("k3")
 
 

@@ -103,7 +103,7 @@ class Intrinsics:
         return float(getattr(self, _FIELD.get(name, name)))
 
     def vector(self, names: tuple[str, ...] = INTRINSIC_NAMES) -> np.ndarray:
-        """The parameters ``names`` (default the paper's seven, ``INTRINSIC_NAMES``; ``LENS_PARAMETER_NAMES`` for all)."""
+        """The parameters ``names``: default the paper's seven (``INTRINSIC_NAMES``), ``LENS_PARAMETER_NAMES`` all."""
         return np.array([self.value(n) for n in names], float)
 
     @classmethod
@@ -303,8 +303,10 @@ def project_lens_jacobian(
     qx, qy = lam * nx, lam * ny  # ideal frontal point Q_f
     wanted = set(names) if jacobian else set()
     r2, pfx, pfy, jq, (rad, inv_b) = _distortion(
-        intr, qx, qy, bool(jacobian), rational=intr.rational or bool(wanted & {"k4", "k5", "k6"}),
-        tangential=intr.tangential or bool(wanted & {"p1", "p2"}), prism=intr.prism or bool(wanted & {"s1", "s2", "s3", "s4"}),
+        intr, qx, qy, bool(jacobian),
+        rational=intr.rational or bool(wanted & {"k4", "k5", "k6"}),
+        tangential=intr.tangential or bool(wanted & {"p1", "p2"}),
+        prism=intr.prism or bool(wanted & {"s1", "s2", "s3", "s4"}),
     )
     # the ray through (P_f, lambda) meets the sensor: m = R (P_f, lambda), x = lambda (r33 m1/m3 - r13)
     m0 = r[0, 0] * pfx + r[0, 1] * pfy + r[0, 2] * lam

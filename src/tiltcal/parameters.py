@@ -109,7 +109,8 @@ class LensModel:
         """Positions of the named parameters in this model's vector."""
         unknown = [n for n in names if n not in self.parameter_names]
         if unknown:
-            raise ValueError(f"model {self.name} has no parameter {unknown[0]!r}; it has {', '.join(self.parameter_names)}")
+            have = ", ".join(self.parameter_names)
+            raise ValueError(f"model {self.name} has no parameter {unknown[0]!r}; it has {have}")
         return np.array([self.parameter_names.index(n) for n in names], int)
 
     def mask(self, *names: str) -> np.ndarray:
@@ -123,14 +124,14 @@ class LensModel:
         return np.array([LENS_PARAMETER_NAMES.index(n) for n in self.parameter_names], int)
 
     def expand(self, values: np.ndarray, fill: float = 0.0) -> np.ndarray:
-        """Values (..., C) of this model's parameters in ``LENS_PARAMETER_NAMES`` order (..., 17), ``fill`` elsewhere."""
+        """The (..., C) values of the model's parameters as (..., 17) in canonical order, ``fill`` elsewhere."""
         values = np.asarray(values, float)
         out = np.full(values.shape[:-1] + (len(LENS_PARAMETER_NAMES),), fill)
         out[..., self._canonical] = values
         return out
 
     def expand_covariance(self, covariance: np.ndarray) -> np.ndarray:
-        """A (C, C) covariance of this model's parameters as (17, 17) in ``LENS_PARAMETER_NAMES`` order (0 elsewhere)."""
+        """A (C, C) covariance of the model's parameters as (17, 17) in ``LENS_PARAMETER_NAMES`` order, 0 elsewhere."""
         out = np.zeros((len(LENS_PARAMETER_NAMES),) * 2)
         out[np.ix_(self._canonical, self._canonical)] = covariance
         return out

@@ -15,17 +15,18 @@ The covariance of the free parameters is ``s^2 (J^T J)^-1`` with ``s^2 = |r|^2 /
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .camera import Intrinsics, Pose, project_lens_jacobian
 from .normal_equations import NormalEquations, ParameterCovariance
-from .parameters import N_INTRINSICS, POSE_SIZE, ROTATION
+from .parameters import DEFAULT_MODEL, POSE_SIZE, ROTATION, LensModel, lens_model
 from .rotations import left_jacobian, rodrigues
 from .views import view_order
 
 __all__ = [
+    "GaussianPrior",
     "Refinement",
     "ReprojectionProblem",
     "refine",
@@ -41,12 +42,40 @@ _CHUNK_SIZES = (8, 16, 32, 64, 128, 256, 512)
 
 
 @dataclass(frozen=True)
+class GaussianPrior:
+    """A Gaussian prior on some intrinsics: ``names`` ~ N(``mean``, ``sd``^2), library units (rad for the tilt).
+
+    In the pixel cost it is the residual ``noise_px (mean - value) / sd`` per parameter: the cost
+    ``|r|^2 / noise^2 + |(value - mean) / sd|^2`` times ``noise^2``, with ``noise_px`` the pixel noise
+    (from a fit without the prior).
+    """
+
+    names: tuple[str, ...]
+    mean: tuple[float, ...]
+    sd: tuple[float, ...]
+    noise_px: float
+
+    def __post_init__(self):
+        if not (len(self.names) == len(self.mean) == len(self.sd)) or not self.names:
+            raise ValueError("a prior needs one mean and one sd per parameter")
+        if not all(np.isfinite(self.mean)) or not all(s > 0 and np.isfinite(s) for s in self.sd):
+            raise ValueError("a prior's means must be finite and its sds positive")
+        if not (self.noise_px > 0 and np.isfinite(self.noise_px)):
+            raise ValueError("a prior's noise_px must be positive")
+
+    def weights(self) -> np.ndarray:
+        """``(noise_px / sd)^2`` per parameter: the prior's information in the pixel cost."""
+        return (self.noise_px / np.asarray(self.sd, float)) ** 2
+
+
+@dataclass(frozen=True)
 class Refinement:
     """Result of :func:`refine`.
 
-    ``parameter_covariance`` holds the covariance of the intrinsics and, on demand, of the poses
-    (:class:`~tiltcal.normal_equations.ParameterCovariance`); ``normal_equations`` the blocks of
-    ``J^T J`` it came from; ``free`` (7 + 6V,) marks the estimated parameters.
+    ``parameter_covariance`` holds the covariance of the intrinsics (in ``model.parameter_names``
+    order) and, on demand, of the poses (:class:`~tiltcal.normal_equations.ParameterCovariance`);
+    ``normal_equations`` the blocks of ``J^T J`` it came from (a prior's information included);
+    ``free`` (C + 6V,) marks the estimated parameters.
     """
 
     intrinsics: Intrinsics
@@ -59,10 +88,12 @@ class Refinement:
     iterations: int
     converged: bool
     normal_equations: NormalEquations
+    model: LensModel = DEFAULT_MODEL
+    prior: GaussianPrior | None = None
 
     @property
     def intrinsic_covariance(self) -> np.ndarray:
-        """Covariance of the intrinsics, (7, 7) in ``INTRINSIC_NAMES`` order (the poses marginalised)."""
+        """Covariance of the intrinsics, (C, C) in ``model.parameter_names`` order (the poses marginalised)."""
         return self.parameter_covariance.intrinsic
 
     @property
@@ -78,7 +109,7 @@ class Refinement:
     def covariance(self) -> np.ndarray:
         """Deprecated: the whole (7 + 6V)^2 covariance; use ``intrinsic_covariance`` or ``parameter_covariance``."""
         warnings.warn(
-            "Refinement.covariance builds the whole (7 + 6V)^2 matrix and is deprecated; use intrinsic_covariance "
+            "Refinement.covariance builds the whole (C + 6V)^2 matrix and is deprecated; use intrinsic_covariance "
             "or parameter_covariance.pose(v) / .cross(v)",
             DeprecationWarning,
             stacklevel=2,
@@ -89,7 +120,7 @@ class Refinement:
     def normal_matrix(self) -> np.ndarray:
         """Deprecated: the whole ``J^T J``; use ``normal_equations`` (its blocks)."""
         warnings.warn(
-            "Refinement.normal_matrix builds the whole (7 + 6V)^2 matrix and is deprecated; use normal_equations",
+            "Refinement.normal_matrix builds the whole (C + 6V)^2 matrix and is deprecated; use normal_equations",
             DeprecationWarning,
             stacklevel=2,
         )
@@ -116,6 +147,8 @@ class ReprojectionProblem:
     order: np.ndarray  # (N,): sorted row i is input row order[i]
     segments: tuple[tuple[int, int], ...]
     pixel_size_mm: tuple[float, float]
+    model: LensModel
+    base: Intrinsics | None  # the values of the parameters outside the model (None: 0)
     chunk: int
     slot: np.ndarray  # (N,) row of each sorted point in the padded arrays
     chunk_view: np.ndarray  # (K,) view of each chunk
@@ -125,8 +158,11 @@ class ReprojectionProblem:
     pad_slots: np.ndarray  # rows of the padded arrays that hold no point
 
     @classmethod
-    def from_points(cls, points_w, pixels, view, pixel_size_mm) -> ReprojectionProblem:
-        """``view`` (N,) holds ``0..V-1``; every index must have points."""
+    def from_points(
+        cls, points_w, pixels, view, pixel_size_mm, model: LensModel = DEFAULT_MODEL, base: Intrinsics | None = None
+    ) -> ReprojectionProblem:
+        """``view`` (N,) holds ``0..V-1``; every index must have points. ``model`` names the estimated
+        intrinsics, ``base`` holds the others (default 0)."""
         view = np.asarray(view)
         order = view_order(view)
         v_sorted = view[order]
@@ -150,6 +186,8 @@ class ReprojectionProblem:
             order,
             tuple((int(a), int(b)) for a, b in zip(starts, stops)),
             (float(pixel_size_mm[0]), float(pixel_size_mm[1])),
+            model,
+            base,
             chunk,
             slot,
             np.repeat(np.arange(len(starts)), n_chunks),
@@ -164,30 +202,38 @@ class ReprojectionProblem:
         return len(self.segments)
 
     @property
+    def n_intrinsics(self) -> int:
+        return self.model.n_parameters
+
+    @property
     def n_parameters(self) -> int:
-        return N_INTRINSICS + POSE_SIZE * self.n_views
+        return self.n_intrinsics + POSE_SIZE * self.n_views
 
     def pack(self, intrinsics: Intrinsics, poses) -> np.ndarray:
-        """The parameter vector of ``intrinsics`` and one pose per view."""
+        """The parameter vector of ``intrinsics`` (the model's parameters) and one pose per view."""
         if len(poses) != self.n_views:
             raise ValueError(f"{len(poses)} poses for {self.n_views} views: every pose must have points")
-        return np.concatenate([intrinsics.vector()] + [p.vector() for p in poses])
+        return np.concatenate([intrinsics.vector(self.model.parameter_names)] + [p.vector() for p in poses])
+
+    def intrinsics(self, x: np.ndarray) -> Intrinsics:
+        """The intrinsics of ``x``: the model's from ``x``, the others from ``base``."""
+        return Intrinsics.from_vector(x[: self.n_intrinsics], self.pixel_size_mm, self.model.parameter_names, self.base)
 
     def unpack(self, x: np.ndarray) -> tuple[Intrinsics, tuple[Pose, ...]]:
         """Inverse of :meth:`pack`."""
-        blocks = self.pose_blocks(x)
-        return Intrinsics.from_vector(x[:N_INTRINSICS], self.pixel_size_mm), tuple(
-            Pose.from_arrays(b[:3], b[3:]) for b in blocks
-        )
+        return self.intrinsics(x), tuple(Pose.from_arrays(b[:3], b[3:]) for b in self.pose_blocks(x))
 
     def pose_blocks(self, x: np.ndarray) -> np.ndarray:
         """The poses of ``x`` as a (V, 6) array (a view, no copy)."""
-        return x[N_INTRINSICS:].reshape(self.n_views, POSE_SIZE)
+        return x[self.n_intrinsics :].reshape(self.n_views, POSE_SIZE)
 
-    def free_mask(self, free_intrinsics, free_poses=None) -> np.ndarray:
-        """The mask of estimated parameters: ``free_intrinsics`` (7,), ``free_poses`` (V, 6) or all."""
+    def free_mask(self, free_intrinsics=None, free_poses=None) -> np.ndarray:
+        """The mask of estimated parameters: ``free_intrinsics`` (C,) or all, ``free_poses`` (V, 6) or all."""
+        intr = np.ones(self.n_intrinsics, bool) if free_intrinsics is None else np.asarray(free_intrinsics, bool)
+        if intr.shape != (self.n_intrinsics,):
+            raise ValueError(f"free_intrinsics must be {self.n_intrinsics} flags, one per {self.model.name} parameter")
         poses = np.ones(POSE_SIZE * self.n_views, bool) if free_poses is None else np.asarray(free_poses, bool).ravel()
-        return np.concatenate([np.asarray(free_intrinsics, bool), poses])
+        return np.concatenate([intr, poses])
 
     def to_input_order(self, rows: np.ndarray) -> np.ndarray:
         """Per-point rows of the sorted problem back in the caller's order."""
@@ -210,18 +256,21 @@ class ReprojectionProblem:
         ``S <- exp([w]x) S``, then mapped to the Rodrigues vector by the left Jacobian of each view
         (``dw = J_l(v) dv``) on the view's blocks, so no per-point 3 x 3 products are needed.
         """
-        intr = Intrinsics.from_vector(x[:N_INTRINSICS], self.pixel_size_mm)
+        intr = self.intrinsics(x)
+        n_c = self.n_intrinsics
         poses = self.pose_blocks(x)
         k, c = len(self.chunk_view), self.chunk
         rot = rodrigues(poses[:, :3])[self.chunk_view]  # (K, 3, 3)
-        q = self.padded_points_w.reshape(k, c, 3) @ rot.transpose(0, 2, 1)  # S P_w of every chunk, (K, C, 3)
-        n_block = N_INTRINSICS + POSE_SIZE
-        # each chunk's Jacobian is one contiguous (13, 2 C) matrix; jac is its parameter-major view
+        q = self.padded_points_w.reshape(k, c, 3) @ rot.transpose(0, 2, 1)  # S P_w of every chunk, (K, c, 3)
+        n_block = n_c + POSE_SIZE
+        # each chunk's Jacobian is one contiguous (C + 6, 2 c) matrix; jac is its parameter-major view
         chunks = np.empty((k, n_block, 2, c)) if jacobian else None
-        jac = None if chunks is None else chunks.transpose(1, 2, 0, 3)  # (13, 2, K, C)
+        jac = None if chunks is None else chunks.transpose(1, 2, 0, 3)  # (C + 6, 2, K, c)
         mode = "parameter-major" if jacobian else False
-        out = None if jac is None else (jac[:N_INTRINSICS], jac[N_INTRINSICS + 3 :])
-        pix, _, d_pts = project_lens_jacobian(intr, q + poses[self.chunk_view, None, 3:], mode, out)
+        out = None if jac is None else (jac[:n_c], jac[n_c + 3 :])
+        pix, _, d_pts = project_lens_jacobian(
+            intr, q + poses[self.chunk_view, None, 3:], mode, out, self.model.parameter_names
+        )
         r_pad = (self.padded_pixels.reshape(k, c, 2) - pix).reshape(-1, 2)
         if weights is not None:
             sw = np.sqrt(np.asarray(weights, float))
@@ -230,7 +279,7 @@ class ReprojectionProblem:
         r = r_pad[self.slot]
         if not jacobian:
             return r, None
-        rot_rows = N_INTRINSICS + np.array(ROTATION)
+        rot_rows = n_c + np.array(ROTATION)
         # row a of d_pts times -[q]x is (q x a): the local rotation columns, for every point at once
         qx, qy, qz = q[..., 0], q[..., 1], q[..., 2]
         ax, ay, az = d_pts
@@ -251,7 +300,7 @@ class ReprojectionProblem:
         blocks[:, :, rot_rows] = blocks[:, :, rot_rows] @ jl
         blocks[:, rot_rows, :] = jl.transpose(0, 2, 1) @ blocks[:, rot_rows, :]
         grads[:, rot_rows] = (jl.transpose(0, 2, 1) @ grads[:, rot_rows, None])[..., 0]
-        return r, NormalEquations.from_view_blocks(blocks, grads, N_INTRINSICS)
+        return r, NormalEquations.from_view_blocks(blocks, grads, n_c)
 
     def residuals(self, intrinsics: Intrinsics, poses) -> np.ndarray:
         """Measured minus projected pixels ``(N, 2)`` in the caller's order."""
@@ -328,11 +377,13 @@ def refine(
     view: np.ndarray,
     intrinsics: Intrinsics,
     poses: tuple[Pose, ...] | list[Pose],
-    free_intrinsics: tuple[bool, ...] | np.ndarray = (True,) * N_INTRINSICS,
+    free_intrinsics: tuple[bool, ...] | np.ndarray | None = None,
     free_poses: np.ndarray | None = None,
     max_iterations: int = 300,
     weights: np.ndarray | None = None,
     ftol: float = 1e-6,
+    model: LensModel | str = DEFAULT_MODEL,
+    prior: GaussianPrior | None = None,
 ) -> Refinement:
     """Refine intrinsics and poses by minimising the pixel reprojection error.
 
@@ -340,8 +391,8 @@ def refine(
     ----------
     view : (N,) int array
         Index ``0..V-1`` of each point's pose in ``poses``.
-    free_intrinsics : 7 bools
-        Which of ``INTRINSIC_NAMES`` are estimated (RAC fixes ``rho, sigma`` at their value).
+    free_intrinsics : C bools, optional
+        Which of the model's parameters (``model.parameter_names``) are estimated (default all).
     free_poses : (V, 6) bool array, optional
         Which pose parameters are estimated (default: all).
     weights : (N,) array, optional
@@ -352,10 +403,16 @@ def refine(
     ftol : float
         Stop when a step lowers the cost by less than ``ftol`` residual variances (see
         :func:`levenberg_marquardt`): 1e-6 moves the parameters by 0.001 sigma at most.
+    model : LensModel or name
+        The intrinsics in the parameter vector (default ``k2+tilt``, the paper's); every other
+        coefficient of ``intrinsics`` is held at its value.
+    prior : GaussianPrior, optional
+        A Gaussian term on some of the model's parameters (:class:`GaussianPrior`), e.g. a known tilt.
 
     Rotation vectors come back at most pi long (the same rotation), the covariance taken there.
     """
-    problem = ReprojectionProblem.from_points(points_w, pixels, view, intrinsics.pixel_size_mm)
+    model = lens_model(model)
+    problem = ReprojectionProblem.from_points(points_w, pixels, view, intrinsics.pixel_size_mm, model, intrinsics)
     x0 = problem.pack(intrinsics, poses)
     free = problem.free_mask(free_intrinsics, free_poses)
     w_s = None
@@ -364,9 +421,12 @@ def refine(
         if w_s.shape != (len(problem.view),) or not np.all(np.isfinite(w_s) & (w_s >= 0)):
             raise ValueError("weights must be one finite, non-negative number per point")
     evaluate = lambda x, jac: problem.evaluate(x, jac, w_s)  # noqa: E731
+    if prior is not None:
+        evaluate = _with_prior(evaluate, model.index(*prior.names), prior)
     x, eq, r, it, ok = levenberg_marquardt(evaluate, x0, free, max_iterations, ftol)
     if _wrap_rotations(problem.pose_blocks(x)):  # the same rotations, |rvec| <= pi: their sigmas mean something
         r, eq = evaluate(x, True)
+    r = r[: len(problem.view)]  # without the prior's rows
     # the noise of the weighted problem: its residuals over the points it counts
     counted = len(r) if w_s is None else int(np.count_nonzero(w_s))
     s2 = float(np.sum(r**2)) / max(2 * counted - int(free.sum()), 1)
@@ -384,7 +444,28 @@ def refine(
         it,
         ok,
         eq,
+        model,
+        prior,
     )
+
+
+def _with_prior(evaluate, index: np.ndarray, prior: GaussianPrior):
+    """``evaluate`` with the prior's residuals ``sqrt(w) (mean - value)`` appended (rows of 2), its information added."""
+    w = prior.weights()
+    mean = np.asarray(prior.mean, float)
+
+    def with_prior(x, jacobian):
+        r, eq = evaluate(x, jacobian)
+        r_prior = np.zeros(-(-len(index) // 2) * 2)
+        r_prior[: len(index)] = np.sqrt(w) * (mean - x[index])
+        if eq is not None:
+            u, g = eq.u.copy(), eq.g_c.copy()
+            u[index, index] += w
+            g[index] += w * (mean - x[index])
+            eq = replace(eq, u=u, g_c=g)
+        return np.vstack([r, r_prior.reshape(-1, 2)]), eq
+
+    return with_prior
 
 
 def _wrap_rotations(poses: np.ndarray) -> bool:
@@ -395,28 +476,33 @@ def _wrap_rotations(poses: np.ndarray) -> bool:
     return bool(long.any())
 
 
-def reprojection_residuals(points_w, pixels, view, intrinsics: Intrinsics, poses) -> np.ndarray:
-    """Measured minus projected pixels ``(N, 2)``, in the input order."""
-    problem = ReprojectionProblem.from_points(points_w, pixels, view, intrinsics.pixel_size_mm)
+def reprojection_residuals(
+    points_w, pixels, view, intrinsics: Intrinsics, poses, model: LensModel | str = DEFAULT_MODEL
+) -> np.ndarray:
+    """Measured minus projected pixels ``(N, 2)``, in the input order (every coefficient of ``intrinsics``)."""
+    problem = ReprojectionProblem.from_points(
+        points_w, pixels, view, intrinsics.pixel_size_mm, lens_model(model), intrinsics
+    )
     return problem.residuals(intrinsics, poses)
 
 
 def cramer_rao_bound(
-    points_w, view, intrinsics: Intrinsics, poses, noise_px: float, free_intrinsics=(True,) * N_INTRINSICS
+    points_w, view, intrinsics: Intrinsics, poses, noise_px: float, free_intrinsics=None,
+    model: LensModel | str = DEFAULT_MODEL,
 ) -> ParameterCovariance:
     """Cramér-Rao covariance ``noise^2 (J^T J)^-1`` of the free parameters at the given truth.
 
-    ``.intrinsic`` is the (7, 7) bound of the intrinsics (the poses unknown); ``.pose(v)``,
+    ``.intrinsic`` is the (C, C) bound of the model's intrinsics (the poses unknown); ``.pose(v)``,
     ``.joint(v)`` those of view ``v``.
     """
-    problem = ReprojectionProblem.from_points(points_w, None, view, intrinsics.pixel_size_mm)
+    problem = ReprojectionProblem.from_points(
+        points_w, None, view, intrinsics.pixel_size_mm, lens_model(model), intrinsics
+    )
     _, eq = problem.evaluate(problem.pack(intrinsics, poses))
     return eq.free(problem.free_mask(free_intrinsics)).covariance(noise_px**2)
 
 
-def cramer_rao(
-    points_w, view, intrinsics: Intrinsics, poses, noise_px: float, free_intrinsics=(True,) * N_INTRINSICS
-) -> np.ndarray:
+def cramer_rao(points_w, view, intrinsics: Intrinsics, poses, noise_px: float, free_intrinsics=None) -> np.ndarray:
     """Deprecated: the whole (7 + 6V)^2 matrix of :func:`cramer_rao_bound` (use that)."""
     warnings.warn(
         "cramer_rao builds the whole (7 + 6V)^2 matrix and is deprecated; use cramer_rao_bound(...).intrinsic",
