@@ -450,7 +450,7 @@ def refine(
 
 
 def _with_prior(evaluate, index: np.ndarray, prior: GaussianPrior):
-    """``evaluate`` with the prior's residuals ``sqrt(w) (mean - value)`` appended (rows of 2), its information added."""
+    """``evaluate`` with the prior's residuals ``sqrt(w) (mean - value)`` appended (rows of 2) and information added."""
     w = prior.weights()
     mean = np.asarray(prior.mean, float)
 
