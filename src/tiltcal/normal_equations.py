@@ -47,7 +47,8 @@ UNCONSTRAINED = 1e-15  # an eigenvalue below this fraction of the largest: a dir
 class NormalEquations:
     """``J^T J`` and ``J^T r`` in blocks (module docstring), over every parameter, fixed or not.
 
-    ``u`` (C, C), ``w`` (V, C, 6), ``v`` (V, 6, 6), ``g_c`` (C,), ``g_p`` (V, 6).
+    ``u`` (C, C), ``w`` (V, C, 6), ``v`` (V, 6, 6), ``g_c`` (C,), ``g_p`` (V, 6); ``u_views`` (V, C, C), when
+    kept, each view's share of ``u`` (a prior's information is in ``u`` only), ``g_views`` (V, C) of ``g_c``.
     """
 
     u: np.ndarray
@@ -55,13 +56,16 @@ class NormalEquations:
     v: np.ndarray
     g_c: np.ndarray
     g_p: np.ndarray
+    u_views: np.ndarray | None = None
+    g_views: np.ndarray | None = None
 
     @classmethod
     def from_view_blocks(cls, blocks: np.ndarray, gradients: np.ndarray, n_intrinsics: int) -> NormalEquations:
         """From each view's ``(C + 6)^2`` block of ``J^T J`` (V, C+6, C+6) and of ``J^T r`` (V, C+6)."""
         c = n_intrinsics
-        return cls(blocks[:, :c, :c].sum(axis=0), blocks[:, :c, c:], blocks[:, c:, c:], gradients[:, :c].sum(axis=0),
-                   gradients[:, c:])
+        u_views, g_views = blocks[:, :c, :c], gradients[:, :c]
+        return cls(u_views.sum(axis=0), blocks[:, :c, c:], blocks[:, c:, c:], g_views.sum(axis=0), gradients[:, c:],
+                   u_views, g_views)
 
     @property
     def n_intrinsics(self) -> int:

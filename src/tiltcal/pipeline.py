@@ -25,11 +25,22 @@ from .cod import COD_METHODS, CodResult, search_cod
 from .errors import CalibrationError
 from .grac import ClosedForm, closed_form
 from .io import shorten
-from .parameters import COD, INTRINSIC_NAMES, MIN_VIEW_POINTS, TZ, intrinsic_mask
-from .refine import Refinement, refine
+from .model_selection import AUTO, Candidate, ModelSelection, held_out_errors, radial_models, select_radial
+from .parameters import (
+    COD,
+    DEFAULT_MODEL,
+    LENS_PARAMETER_NAMES,
+    MIN_VIEW_POINTS,
+    TZ,
+    LensModel,
+    intrinsic_mask,
+    lens_model,
+)
+from .refine import GaussianPrior, Refinement, refine
 from .robust import median, ransac_view, refit_inliers, robust_refine
 from .rotations import matrix_to_rodrigues, tilt_matrix
 from .threads import single_threaded_blas
+from .tilt_evidence import evidence_models, f_test, tilt_evidence
 from .views import ViewGeometry, view_geometry, view_rows
 from .zhang import homographies, planar_init, plane_coordinates
 
@@ -52,6 +63,9 @@ SELECTIONS = ("reprojection", "radial-fit")
 RADIAL_FIT_MARGIN = 1.5
 TILTED_START_DEG = 10.0  # an implied tilt from which planar captures also try the tilted start (_planar_start)
 MIN_OUTLIER_SIGMA = 3.0
+# the model whose residuals decide the outliers before the model is chosen: flexible enough that the edge of a
+# real lens is not model error (23 of OpenCV's 648 sample corners went with k2+tilt), then decided again
+SCREEN_MODEL = "k3+tangential"
 
 
 @dataclass(frozen=True)
@@ -64,6 +78,8 @@ class CalibrationOptions:
     outlier_rejection: bool = True
     outlier_sigma: float = 5.0
     max_tilt_deg: float = MAX_TILT_DEG
+    model: str = "auto"
+    tilt_prior: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -89,6 +105,12 @@ class Calibration:
     view_of_point : (N,) view index (into ``view_ids``) of every input point.
     view_ids : the view labels, in order of first appearance.
     warnings : what the data cannot determine (:func:`tiltcal.identifiability.diagnose`).
+    model : the lens model of ``refinement`` (:class:`~tiltcal.parameters.LensModel`).
+    model_selection : how ``model="auto"`` chose it (:class:`~tiltcal.model_selection.ModelSelection`),
+        None for a model asked by name.
+    tilt_evidence : the nested-model tests of tilt against decentering
+        (:class:`~tiltcal.tilt_evidence.TiltEvidence`), None for ``method="rac"``.
+    tilt_prior : the prior on the tilt the refinement used (:class:`~tiltcal.refine.GaussianPrior`), or None.
     """
 
     method: str
@@ -106,6 +128,10 @@ class Calibration:
     view_ids: tuple[str, ...]
     cod_method: str = "residual"
     warnings: tuple[dict, ...] = ()
+    model: LensModel = DEFAULT_MODEL
+    model_selection: object | None = None
+    tilt_evidence: object | None = None
+    tilt_prior: object | None = None
 
     @property
     def outliers(self) -> np.ndarray:
@@ -124,13 +150,13 @@ class Calibration:
 
     @property
     def intrinsic_sigma(self) -> np.ndarray:
-        """One-sigma of ``INTRINSIC_NAMES`` (0 for a parameter held fixed), an array (7,)."""
+        """One-sigma of ``model.parameter_names`` (0 for a parameter held fixed), an array (C,)."""
         return self.refinement.intrinsic_sigma
 
     @property
     def uncertainty(self) -> dict[str, float]:
-        """One-sigma of each intrinsic by name: ``{"lambda": mm, "u0": px, ..., "sigma": rad}``."""
-        return dict(zip(INTRINSIC_NAMES, (float(s) for s in self.intrinsic_sigma)))
+        """One-sigma of each of the model's intrinsics by name: ``{"lambda": mm, "u0": px, ..., "sigma": rad}``."""
+        return dict(zip(self.model.parameter_names, (float(s) for s in self.intrinsic_sigma)))
 
     def to_file(self, elapsed_s: float | None = None):
         """The :class:`~tiltcal.calibration_file.CalibrationFile` of this calibration."""
@@ -231,6 +257,8 @@ def calibrate(
     view_ids=None,
     max_tilt_deg: float = MAX_TILT_DEG,
     acceptance: bool = True,
+    model: str = AUTO,
+    tilt_prior: tuple[float, float, float] | None = None,
 ) -> Calibration:
     """Calibrate from 3-D target points and their pixels; no initial guess.
 
@@ -275,6 +303,15 @@ def calibrate(
         returns them): ``calibrate(pts.points_w, pts.pixels, pts.view, ..., view_ids=pts.view_ids)``.
     max_tilt_deg : float
         The largest sensor tilt accepted (default 45 deg): a larger one raises ``CalibrationError``.
+    model : str
+        The lens model: ``"auto"`` (default) chooses it from the data (:mod:`tiltcal.model_selection`),
+        or a name of :func:`tiltcal.parameters.lens_model` such as ``"k2+tilt"`` (the paper's model),
+        ``"k3+tangential+tilt"`` or ``"rational+tangential+prism+tilt"``. ``method="rac"`` takes only
+        models without ``+tilt``. With ``method="grac"`` the tilt evidence (:mod:`tiltcal.tilt_evidence`)
+        is computed for either.
+    tilt_prior : (rho, sigma, sd), degrees, optional
+        A known tilt (a Scheimpflug adapter's angle): a Gaussian term ``N((rho, sigma), sd^2)`` in the
+        final refinement (the model then has the tilt); the evidence is computed without it.
     acceptance : bool
         Default True: the acceptance gate. False returns the fit however wrong: only for studies of
         a method's failure (the RAC baseline of ``tiltcal demo`` and Table I on a tilted sensor),
@@ -297,6 +334,7 @@ def calibrate(
     pw, pix, view, view_ids = _checked_input(
         points_w, pixels, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection, outlier_sigma
     )
+    model, tilt_prior = _checked_model(model, tilt_prior, method)
     try:
         max_tilt_deg = float(max_tilt_deg)
     except (TypeError, ValueError):
@@ -311,7 +349,7 @@ def calibrate(
         try:
             cal = _calibrate_points(
                 pw[kept], pix[kept], view[kept], view_ids, pixel_size_mm, image_size, method, cod_method, selection,
-                outlier_rejection, outlier_sigma,
+                outlier_rejection, outlier_sigma, model, tilt_prior,
             )
         except np.linalg.LinAlgError as exc:
             raise CalibrationError(f"the data are degenerate ({exc})") from None
@@ -382,6 +420,30 @@ def _checked_input(points_w, pixels, view, view_ids, pixel_size_mm, image_size, 
     return pw, pix, view, view_ids
 
 
+def _checked_model(model, tilt_prior, method: str):
+    """``(model name or AUTO, (rho, sigma, sd) floats or None)``, or :class:`CalibrationError`."""
+    if model != AUTO:
+        try:
+            model = lens_model(model).name
+        except ValueError as exc:
+            raise CalibrationError(str(exc)) from None
+        if method == "rac" and lens_model(model).has("tilt"):
+            raise CalibrationError(f"method rac is the frontal model: model {model} has a tilt (drop +tilt)")
+    if tilt_prior is None:
+        return model, None
+    if method == "rac":
+        raise CalibrationError("a tilt prior needs method grac (rac is the frontal model)")
+    try:
+        rho, sigma, sd = (float(x) for x in tilt_prior)
+    except (TypeError, ValueError):
+        raise CalibrationError(
+            f"tilt_prior must be three numbers (rho, sigma, sd in degrees), got {tilt_prior!r:.60}"
+        ) from None
+    if not (all(np.isfinite([rho, sigma, sd])) and abs(rho) < 90 and abs(sigma) < 90 and sd > 0):
+        raise CalibrationError(f"tilt_prior ({rho:g}, {sigma:g}, {sd:g}): rho, sigma within (-90, 90) deg, sd > 0")
+    return model, (rho, sigma, sd)
+
+
 def distinct_rows(view, points_w, pixels) -> tuple[np.ndarray, np.ndarray]:
     """The rows a calibration fits: each distinct ``(view, X, Y, Z, u, v)`` once, in input order.
 
@@ -421,11 +483,13 @@ def _unique_rows(view, pw, pix) -> tuple[np.ndarray, np.ndarray, list[dict]]:
 
 
 def _calibrate_points(
-    pw, pix, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection, outlier_rejection, outlier_sigma
+    pw, pix, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection, outlier_rejection, outlier_sigma,
+    model=AUTO, tilt_prior=None,
 ) -> Calibration:
     """:func:`calibrate` on checked, distinct rows, before the gate (no warnings yet)."""
-    tilted = method == "grac"
-    centre_method = cod_method if tilted else "residual"
+    fixed = None if model == AUTO else lens_model(model)
+    tilted = method == "grac" and (fixed is None or fixed.has("tilt"))
+    centre_method = cod_method if method == "grac" else "residual"
     geometry = view_geometry(pw, pix, view, len(view_ids))
     _check_views(view_ids, geometry)
 
@@ -437,15 +501,34 @@ def _calibrate_points(
         pw[fit], pix[fit], view[fit], view_ids, pixel_size_mm, image_size, tilted, centre_method, selection, cod,
         geometry.planar,
     )
-    free = intrinsic_mask(*(n for n in INTRINSIC_NAMES if tilted or n not in ("rho", "sigma")))
+    free = intrinsic_mask(*(n for n in DEFAULT_MODEL.parameter_names if tilted or n not in ("rho", "sigma")))
     if tilted and geometry.planar.all():
         analytic, poses = _planar_start(pw[fit], pix[fit], view[fit], analytic, poses, image_size, free)
+    # outliers against an adequate model: the one asked for, or (auto) a flexible one, and again after the choice
+    screen = fixed or lens_model(SCREEN_MODEL).with_parts(tilt=method == "grac")
     if outlier_rejection:
         ref, inliers = robust_refine(
-            pw, pix, view, analytic, poses, free, outlier_sigma, init_inliers=keep, view_ids=view_ids
+            pw, pix, view, analytic, poses, None, outlier_sigma, init_inliers=keep, view_ids=view_ids, model=screen
         )
     else:
-        ref, inliers = refine(pw, pix, view, analytic, poses, free_intrinsics=free), None
+        ref, inliers = refine(pw, pix, view, analytic, poses, model=screen), None
+    used = slice(None) if inliers is None else inliers
+    on_used = replace(ref, residuals_px=ref.residuals_px[used])  # robust_refine gives every point's residual
+    chosen, selection_result, evidence, fits = choose_model(pw[used], pix[used], view[used], on_used, method, fixed)
+    prior = None
+    if tilt_prior is not None:
+        chosen = chosen.with_parts(tilt=True)
+        prior = tilt_prior_term(tilt_prior, fits.get(chosen, ref))
+    if chosen != ref.model or prior is not None or outlier_rejection and selection_result is not None:
+        start = fits.get(chosen, ref)
+        start_intr = restricted(start.intrinsics, chosen)
+        if outlier_rejection:  # the outliers decided again, against the chosen model's residuals
+            ref, inliers = robust_refine(
+                pw, pix, view, start_intr, start.poses, None, outlier_sigma, init_inliers=inliers, view_ids=view_ids,
+                model=chosen, prior=prior,
+            )
+        else:
+            ref = refine(pw, pix, view, start_intr, start.poses, model=chosen, prior=prior)
     return Calibration(
         method,
         image_size,
@@ -461,7 +544,74 @@ def _calibrate_points(
         view,
         view_ids,
         centre_method,
+        model=ref.model,
+        model_selection=selection_result,
+        tilt_evidence=evidence,
+        tilt_prior=prior,
     )
+
+
+def restricted(intrinsics: Intrinsics, model: LensModel) -> Intrinsics:
+    """``intrinsics`` with every distortion coefficient and tilt outside ``model`` set to 0 (a start for its fit)."""
+    outside = [n for n in LENS_PARAMETER_NAMES[3:] if n not in model.parameter_names]
+    return Intrinsics.from_vector(np.zeros(len(outside)), intrinsics.pixel_size_mm, tuple(outside), intrinsics)
+
+
+def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel | None):
+    """The lens model (:mod:`tiltcal.model_selection`) and the tilt evidence (:mod:`tiltcal.tilt_evidence`).
+
+    ``start`` is a fit on these points (the outlier screen's). Returns ``(model, ModelSelection or None,
+    TiltEvidence or None, fits)`` with ``fits`` every refinement made, by model. A model asked by name
+    (``fixed``) is kept; with ``method="grac"`` its evidence is computed all the same.
+    """
+    fits: dict[LensModel, Refinement] = {start.model: start}
+
+    def fit(model: LensModel, origin: Refinement) -> Refinement:
+        if model not in fits:
+            fits[model] = refine(pw, pix, view, restricted(origin.intrinsics, model), origin.poses, model=model)
+        return fits[model]
+
+    def candidate(model: LensModel, origin: Refinement) -> Candidate:
+        ref = fit(model, origin)
+        return Candidate(model, ref, held_out_errors(ref, view), len(view))
+
+    tilted = method == "grac"
+    if fixed is not None:
+        if not tilted:
+            return fixed, None, None, fits
+        evidence = tilt_evidence({k: fit(m, start) for k, m in evidence_models(fixed).items()})
+        return fixed, None, evidence, fits
+    candidates = []
+    origin = start
+    for model in radial_models(tilted):  # each from the last: the extra terms start at 0
+        candidates.append(candidate(model, origin))
+        origin = candidates[-1].refinement
+    best, _ = select_radial(candidates)
+    candidates.append(candidate(best.model.with_parts(prism=True), best.refinement))
+    radial, criterion = select_radial(candidates)
+    if tilted:
+        evidence_fits = {k: fit(m, radial.refinement) for k, m in evidence_models(radial.model).items()}
+        evidence = tilt_evidence(evidence_fits)
+        chosen = evidence.model
+    else:
+        evidence = None
+        plain = fit(radial.model.with_parts(tangential=False), radial.refinement)
+        dof = max(2 * len(view) - int(np.sum(radial.refinement.free)), 1)
+        s2 = float(np.sum(radial.refinement.residuals_px**2)) / dof
+        decentering = f_test("decentering against neither", plain, radial.refinement, s2, dof)
+        chosen = radial.model if decentering.significant else plain.model
+    listed = {c.model for c in candidates}
+    candidates += [Candidate(m, r, held_out_errors(r, view), len(view)) for m, r in fits.items()
+                   if m not in listed and m != start.model]
+    return chosen, ModelSelection(tuple(candidates), criterion, radial.model, chosen), evidence, fits
+
+
+def tilt_prior_term(tilt_prior, ref: Refinement) -> GaussianPrior:
+    """The :class:`~tiltcal.refine.GaussianPrior` of ``(rho, sigma, sd)`` degrees, its noise from the fit ``ref``."""
+    rho, sigma, sd = (float(x) for x in tilt_prior)
+    dof = max(2 * len(ref.residuals_px) - int(np.sum(ref.free)), 1)
+    noise = float(np.sqrt(np.sum(ref.residuals_px**2) / dof))
+    return GaussianPrior(("rho", "sigma"), (np.radians(rho), np.radians(sigma)), (np.radians(sd),) * 2, noise)
 
 
 def _check_views(view_ids, geometry: ViewGeometry) -> None:

@@ -29,8 +29,8 @@ import numpy as np
 from .errors import CalibrationError
 from .grac import design_features, normalise_world, shift_matrices
 from .io import shorten
-from .parameters import MIN_VIEW_POINTS
-from .refine import Refinement, refine, reprojection_residuals
+from .parameters import DEFAULT_MODEL, LENS_PARAMETER_NAMES, MIN_VIEW_POINTS, LensModel
+from .refine import GaussianPrior, Refinement, refine, reprojection_residuals
 
 __all__ = [
     "radial_line_distances",
@@ -162,6 +162,8 @@ def robust_refine(
     max_rounds: int = 5,
     init_inliers: np.ndarray | None = None,
     view_ids=None,
+    model: LensModel | str = DEFAULT_MODEL,
+    prior: GaussianPrior | None = None,
 ) -> tuple[Refinement, np.ndarray]:
     """Least squares on the consensus, robust reweighting if it hid outliers, then ``k_sigma`` rejection.
 
@@ -176,7 +178,8 @@ def robust_refine(
        robust sigmas of its own view (:func:`view_scales`, of the points the last fit used) and a
        least-squares pass fits them, from the last fit.
 
-    A pass that does not converge or gives non-finite values is never continued from: the next pass
+    Every pass fits ``model`` (with ``prior``; :func:`tiltcal.refine.refine`), ``free_intrinsics`` of it
+    (None: all). A pass that does not converge or gives non-finite values is never continued from: the next pass
     starts again from the closed form. Returns the final refinement (fitted on the inliers; its
     residuals are for every point, in the input order) and the inlier mask. Raises
     :class:`~tiltcal.errors.CalibrationError` when a view keeps fewer than ``MIN_VIEW_POINTS`` inliers.
@@ -188,16 +191,16 @@ def robust_refine(
     inl = np.ones(len(pw), bool) if init_inliers is None else np.array(init_inliers, bool)
 
     def fit(mask, start, **kw) -> Refinement:
-        ref = refine(pw[mask], pix[mask], view[mask], *start, free_intrinsics=free_intrinsics, **kw)
+        ref = refine(pw[mask], pix[mask], view[mask], *start, free_intrinsics, model=model, prior=prior, **kw)
         if start is not closed and not _usable(ref):
-            ref = refine(pw[mask], pix[mask], view[mask], *closed, free_intrinsics=free_intrinsics, **kw)
+            ref = refine(pw[mask], pix[mask], view[mask], *closed, free_intrinsics, model=model, prior=prior, **kw)
         return ref
 
     def within(r, used, k=k_sigma) -> np.ndarray:  # k robust sigmas of the point's own view (of the points used)
         return _norm(r) <= k * np.maximum(view_scales(r[used], view[used], n_views), 1e-12)[view]
 
     ref = fit(inl, closed)
-    r = reprojection_residuals(pw, pix, view, ref.intrinsics, ref.poses)
+    r = reprojection_residuals(pw, pix, view, ref.intrinsics, ref.poses, model)
     if not _usable(ref) or not np.all(within(r, inl, PULL_SIGMAS * k_sigma)[inl]):
         start, w = closed, np.ones(int(inl.sum()))
         for _ in range(3):  # intermediate rounds need only 0.1 sigma (ftol): the passes below polish
@@ -206,7 +209,7 @@ def robust_refine(
             rn = _norm(ref.residuals_px)
             w = 1.0 / (1.0 + (rn / (2.385 * max(robust_scale(ref.residuals_px), 1e-12))) ** 2)
         ref = fit(inl, start)
-        r = reprojection_residuals(pw, pix, view, ref.intrinsics, ref.poses)
+        r = reprojection_residuals(pw, pix, view, ref.intrinsics, ref.poses, model)
     for _ in range(max_rounds):
         new = within(r, inl)
         if np.array_equal(new, inl):
@@ -214,7 +217,7 @@ def robust_refine(
         _check_counts(new, view, n_views, view_ids)
         inl = new
         ref = fit(inl, (ref.intrinsics, ref.poses) if _usable(ref) else closed)
-        r = reprojection_residuals(pw, pix, view, ref.intrinsics, ref.poses)
+        r = reprojection_residuals(pw, pix, view, ref.intrinsics, ref.poses, model)
     return replace(ref, residuals_px=r), inl
 
 
@@ -224,7 +227,8 @@ def _norm(r: np.ndarray) -> np.ndarray:
 
 def _usable(ref: Refinement) -> bool:
     """A pass to continue from: converged, finite."""
-    return bool(ref.converged and np.isfinite(ref.rms_px) and np.all(np.isfinite(ref.intrinsics.vector())))
+    finite = np.all(np.isfinite(ref.intrinsics.vector(LENS_PARAMETER_NAMES)))
+    return bool(ref.converged and np.isfinite(ref.rms_px) and finite)
 
 
 def _check_counts(inliers: np.ndarray, view: np.ndarray, n_views: int, view_ids) -> None:

@@ -1,0 +1,214 @@
+"""Is the tilt real? Nested-model tests of a sensor tilt against decentering (docs/model.md section 8).
+
+A small sensor tilt and decentering (OpenCV's tangential ``p1, p2``) both bend the image
+asymmetrically: to first order a tilt is a shift of the principal point and a turn of the camera
+frame (absorbed by the centre and the poses), to second order a keystone ``(x^2, x y) tau / lambda``,
+while ``p2`` gives ``(3 x^2 + y^2, 2 x y)``. They differ by a term that grows towards the image
+corners, so views that fill the image tell them apart, and views of its middle cannot.
+
+Four fits share the radial part ``R`` of the chosen model: ``R`` (neither), ``R+tilt``, ``R+tangential``
+(decentering) and ``R+tangential+tilt`` (both). Each test compares a model with the one nested in
+it that lacks two parameters, by the F statistic ``F = ((RSS_0 - RSS_1) / 2) / s^2`` with
+``s^2 = RSS_both / (n - p_both)`` (``n`` residual components, ``p`` parameters of the richest fit),
+whose null distribution ``F(2, d)`` has the exact tail ``P(F > f) = (1 + 2 f / d)^(-d/2)``:
+
+* tilt beyond decentering (both against decentering) and decentering beyond tilt (both against tilt);
+* tilt against neither and decentering against neither.
+
+A test is significant at ``p < ALPHA`` (0.001). The verdict: both beyond-tests significant,
+``"both"``; one of them, ``"tilt"`` or ``"decentering"``; neither of them but a test against neither,
+``"indistinguishable"`` (either explains the data, the data cannot say which); none, ``"neither"``.
+The calibration then uses the verdict's model, and ``"both"`` for ``"indistinguishable"``: its
+covariance carries the trade between the two, so the sigmas of the tilt and of the camera frame's
+orientation cover the difference between the two explanations (``frame_difference_deg``; tested).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .parameters import LensModel
+from .refine import Refinement
+from .rotations import left_jacobian, matrix_to_rodrigues, nearest_rotation, rodrigues
+
+__all__ = ["ALPHA", "VERDICTS", "NestedTest", "TiltEvidence", "tilt_evidence", "evidence_models"]
+
+ALPHA = 1e-3
+VERDICTS = ("tilt", "decentering", "both", "neither", "indistinguishable")
+_HOW_TO_SEPARATE = "add views whose target reaches the corners and edges of the image, where the two differ most"
+
+
+def evidence_models(radial: LensModel) -> dict[str, LensModel]:
+    """The four models of the tests on the radial part of ``radial`` (its prism kept, tilt and tangential switched)."""
+    return {
+        "neither": radial.with_parts(tilt=False, tangential=False),
+        "tilt": radial.with_parts(tilt=True, tangential=False),
+        "decentering": radial.with_parts(tilt=False, tangential=True),
+        "both": radial.with_parts(tilt=True, tangential=True),
+    }
+
+
+@dataclass(frozen=True)
+class NestedTest:
+    """One F test of ``alternative`` against the ``null`` model nested in it (two parameters fewer)."""
+
+    name: str
+    null: str
+    alternative: str
+    f: float
+    dof: tuple[int, int]
+    p_value: float
+
+    @property
+    def significant(self) -> bool:
+        return self.p_value < ALPHA
+
+    def record(self) -> dict:
+        return {
+            "test": self.name,
+            "null_model": self.null,
+            "model": self.alternative,
+            "f": float(self.f),
+            "dof": [int(self.dof[0]), int(self.dof[1])],
+            "p_value": float(self.p_value),
+            "significant": bool(self.significant),
+        }
+
+
+@dataclass(frozen=True)
+class TiltEvidence:
+    """The tests, the verdict and what they mean (module docstring); angles in degrees."""
+
+    verdict: str
+    tests: tuple[NestedTest, ...]
+    models: dict  # verdict name -> LensModel
+    rms_px: dict  # verdict name -> RMS of its fit
+    tilt_deg: float  # of the verdict's model (0 when it has no tilt)
+    tilt_sigma_deg: float
+    frame_difference_deg: float  # between the camera frames of the tilt-only and decentering-only fits
+    frame_sigma_deg: float  # median over views of the orientation's largest one-sigma, verdict's fit
+
+    @property
+    def model(self) -> LensModel:
+        """The model the calibration uses: the verdict's (``both`` when indistinguishable)."""
+        return self.models["both" if self.verdict == "indistinguishable" else self.verdict]
+
+    def test(self, name: str) -> NestedTest:
+        return next(t for t in self.tests if t.name == name)
+
+    @property
+    def sentence(self) -> str:
+        """The verdict in one plain sentence (what ``tiltcal calibrate`` prints on stderr)."""
+        beyond_t, beyond_d = self.test("tilt beyond decentering"), self.test("decentering beyond tilt")
+        only_t, only_d = self.test("tilt against neither"), self.test("decentering against neither")
+        tilt = f"{self.tilt_deg:.2f} +- {self.tilt_sigma_deg:.2f} deg"
+        if self.verdict == "tilt":
+            return (f"the data show a sensor tilt of {tilt}; decentering is ruled out (it adds nothing beyond the "
+                    f"tilt: p = {beyond_d.p_value:.2g})")
+        if self.verdict == "decentering":
+            return (f"the data show decentering, not a sensor tilt (a tilt adds nothing beyond it: p = "
+                    f"{beyond_t.p_value:.2g}); the tilt is fixed at 0")
+        if self.verdict == "both":
+            return (f"the data show a sensor tilt of {tilt} and decentering, each beyond the other (p = "
+                    f"{beyond_t.p_value:.2g} and {beyond_d.p_value:.2g})")
+        if self.verdict == "neither":
+            return (f"the data show neither a sensor tilt (p = {only_t.p_value:.2g}) nor decentering (p = "
+                    f"{only_d.p_value:.2g}); both are fixed at 0")
+        return (f"tilt and decentering cannot be told apart with these views (either explains the data, neither "
+                f"adds to the other); both are estimated, so the tilt ({tilt}) and the camera frame's orientation "
+                f"(+- {self.frame_sigma_deg:.2g} deg) carry the {self.frame_difference_deg:.2g} deg between the two "
+                f"explanations; to separate them, {_HOW_TO_SEPARATE}")
+
+    def record(self) -> dict:
+        """The JSON-ready ``tilt_evidence`` of the calibration file."""
+        return {
+            "verdict": self.verdict,
+            "sentence": self.sentence,
+            "alpha": ALPHA,
+            "model": self.model.name,
+            "models": {k: {"model": m.name, "rms_px": float(self.rms_px[k])} for k, m in self.models.items()},
+            "tests": [t.record() for t in self.tests],
+            "tilt_deg": float(self.tilt_deg),
+            "tilt_sigma_deg": float(self.tilt_sigma_deg),
+            "frame_difference_deg": float(self.frame_difference_deg),
+            "frame_sigma_deg": float(self.frame_sigma_deg),
+        }
+
+
+def f_test(name: str, null: Refinement, alt: Refinement, noise_variance: float, dof: int) -> NestedTest:
+    """``F = ((RSS_null - RSS_alt) / 2) / s^2`` and its exact ``F(2, dof)`` tail probability."""
+    q = int(np.sum(alt.free)) - int(np.sum(null.free))
+    if q != 2:
+        raise ValueError(f"{alt.model.name} must have two parameters more than {null.model.name}, not {q}")
+    drop = float(np.sum(null.residuals_px**2) - np.sum(alt.residuals_px**2))
+    f = max(drop, 0.0) / q / max(noise_variance, 1e-300)
+    return NestedTest(name, null.model.name, alt.model.name, f, (q, dof), float((1.0 + q * f / dof) ** (-dof / 2.0)))
+
+
+def tilt_evidence(fits: dict[str, Refinement]) -> TiltEvidence:
+    """The evidence from the four fits (keys of :func:`evidence_models`), each on the same points."""
+    both = fits["both"]
+    n = 2 * len(both.residuals_px)
+    dof = max(n - int(np.sum(both.free)), 1)
+    s2 = float(np.sum(both.residuals_px**2)) / dof
+    tests = (
+        f_test("tilt beyond decentering", fits["decentering"], both, s2, dof),
+        f_test("decentering beyond tilt", fits["tilt"], both, s2, dof),
+        f_test("tilt against neither", fits["neither"], fits["tilt"], s2, dof),
+        f_test("decentering against neither", fits["neither"], fits["decentering"], s2, dof),
+    )
+    t, d = tests[0].significant, tests[1].significant
+    if t and d:
+        verdict = "both"
+    elif t or d:
+        verdict = "tilt" if t else "decentering"
+    else:
+        verdict = "indistinguishable" if tests[2].significant or tests[3].significant else "neither"
+    used = fits["both" if verdict == "indistinguishable" else verdict]
+    tilt, tilt_sigma = _tilt_deg(used)
+    return TiltEvidence(
+        verdict,
+        tests,
+        {k: r.model for k, r in fits.items()},
+        {k: float(r.rms_px) for k, r in fits.items()},
+        tilt,
+        tilt_sigma,
+        frame_difference_deg(fits["tilt"], fits["decentering"]),
+        frame_sigma_deg(used),
+    )
+
+
+def _tilt_deg(ref: Refinement) -> tuple[float, float]:
+    """The tilt angle ``acos(r33)`` of a fit and its one-sigma (delta method), degrees; 0, 0 without a tilt."""
+    if not ref.model.has("tilt"):
+        return 0.0, 0.0
+    rho, sigma = ref.intrinsics.rho, ref.intrinsics.sigma
+    angle = float(np.arccos(np.clip(np.cos(rho) * np.cos(sigma), -1.0, 1.0)))
+    idx = list(ref.model.tilt_idxs)
+    cov = ref.intrinsic_covariance[np.ix_(idx, idx)]
+    if angle < 1e-9:  # at 0 the angle is |(rho, sigma)|: its sigma is the covariance's largest
+        return 0.0, float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(cov)[-1], 0.0))))
+    s = np.sin(angle)
+    grad = np.array([np.sin(rho) * np.cos(sigma), np.cos(rho) * np.sin(sigma)]) / s
+    return float(np.degrees(angle)), float(np.degrees(np.sqrt(max(grad @ cov @ grad, 0.0))))
+
+
+def frame_difference_deg(a: Refinement, b: Refinement) -> float:
+    """The angle of the rotation between two fits' camera frames (the chordal mean over views of ``S_a S_b^T``)."""
+    ra = rodrigues(np.array([p.rvec for p in a.poses]))
+    rb = rodrigues(np.array([p.rvec for p in b.poses]))
+    mean = nearest_rotation(np.sum(ra @ rb.transpose(0, 2, 1), axis=0))
+    return float(np.degrees(np.linalg.norm(matrix_to_rodrigues(mean))))
+
+
+def frame_sigma_deg(ref: Refinement) -> float:
+    """Median over views of the largest one-sigma of the camera frame's orientation (rotation angle), degrees."""
+    rvec = np.array([p.rvec for p in ref.poses])
+    cov = ref.parameter_covariance.pose()[:, :3, :3]
+    jl = left_jacobian(rvec)  # a change of rvec turns the frame by J_l drvec
+    if not np.all(np.isfinite(cov)):
+        return float("inf")
+    top = np.sqrt(np.maximum(np.linalg.eigvalsh(jl @ cov @ jl.transpose(0, 2, 1))[:, -1], 0.0))
+    return float(np.degrees(np.median(top)))
