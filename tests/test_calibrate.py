@@ -9,7 +9,8 @@ from tiltcal.simulate import multiview_dataset, paper_camera, paper_dataset, ran
 
 
 def _z(cal, truth):
-    return (cal.intrinsics.vector() - truth.vector()) / cal.intrinsic_sigma
+    names = cal.model.parameter_names
+    return (cal.intrinsics.vector(names) - truth.vector(names)) / cal.intrinsic_sigma
 
 
 def test_truth_within_three_sigma_in_95_percent_of_cases():
@@ -39,8 +40,10 @@ def test_rac_baseline_is_biased_on_a_tilted_sensor():
     data = paper_dataset(noise_px=0.1, seed=3)
     grac = calibrate(data.points_w, data.pixels, data.view, (0.01, 0.01), data.image_size, "grac")
     with pytest.raises(CalibrationError, match="the residuals are systematic, not noise"):
-        calibrate(data.points_w, data.pixels, data.view, (0.01, 0.01), data.image_size, "rac")  # the gate sees it
-    rac = calibrate(data.points_w, data.pixels, data.view, (0.01, 0.01), data.image_size, "rac", acceptance=False)
+        calibrate(data.points_w, data.pixels, data.view, (0.01, 0.01), data.image_size, "rac", model="k2")  # the gate
+    rac = calibrate(
+        data.points_w, data.pixels, data.view, (0.01, 0.01), data.image_size, "rac", acceptance=False, model="k2"
+    )
     assert rac.rms_px > 1.3 * grac.rms_px
     bias = lambda c: np.hypot(*(np.array(c.intrinsics.cod_px) - data.intrinsics.cod_px))  # noqa: E731
     assert bias(rac) > 10 * bias(grac)

@@ -21,9 +21,11 @@ def zhang():
 
 def test_zhang_rac_matches_opencv_no_skew_fit(zhang):
     """Same model as OpenCV's k1, k2 fit but fx = fy: agreement well inside one reported sigma."""
-    robust = calibrate(zhang.points_w, zhang.pixels, zhang.view, (1.0, 1.0), (640, 480), method="rac")
+    robust = calibrate(zhang.points_w, zhang.pixels, zhang.view, (1.0, 1.0), (640, 480), method="rac", model="k2")
     assert len(robust.outliers) <= 1  # at most one corner of Zhang's lies beyond 5 robust sigmas of its view
-    cal = calibrate(zhang.points_w, zhang.pixels, zhang.view, (1.0, 1.0), (640, 480), "rac", outlier_rejection=False)
+    cal = calibrate(
+        zhang.points_w, zhang.pixels, zhang.view, (1.0, 1.0), (640, 480), "rac", outlier_rejection=False, model="k2"
+    )
     assert cal.init == "zhang-homography"
     assert np.all(np.abs(robust.intrinsics.vector() - cal.intrinsics.vector()) <= 0.5 * cal.intrinsic_sigma)
     k, d = to_opencv(cal.intrinsics)
@@ -42,7 +44,9 @@ def test_zhang_grac_agrees_with_opencv_tilted_model(zhang):
     The tilt is 6 sigma from 0 on these points: it absorbs the lens' decentering distortion, which
     OpenCV measures as p1 = 0.00105 +- 0.00017 with tangential terms free (see docs/experiments.md).
     """
-    cal = calibrate(zhang.points_w, zhang.pixels, zhang.view, (1.0, 1.0), (640, 480), outlier_rejection=False)
+    cal = calibrate(
+        zhang.points_w, zhang.pixels, zhang.view, (1.0, 1.0), (640, 480), outlier_rejection=False, model="k2+tilt"
+    )
     obj = [zhang.points_w[zhang.view == v].astype(np.float32) for v in range(5)]
     img = [zhang.pixels[zhang.view == v].astype(np.float32) for v in range(5)]
     flags = (
@@ -105,7 +109,8 @@ def test_opencv_left_images_rac_equals_opencv_on_the_same_corners(left_points):
         (640, 480),
         "rac",
         outlier_rejection=False,
-    )  # the same points as OpenCV's fit
+        model="k2",
+    )  # the same points and model as OpenCV's fit
     rms, k, d, *_ = _opencv_fit(left_points, cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3, 5)
     sig = cal.intrinsic_sigma
     kc, dc = to_opencv(cal.intrinsics)
@@ -130,7 +135,8 @@ def test_opencv_left_images_against_the_published_calibrations(left_points):
 
 def test_opencv_left_grac_tilt_is_opencvs_tilted_fit(left_points):
     cal = calibrate(
-        left_points.points_w, left_points.pixels, left_points.view, (1.0, 1.0), (640, 480), outlier_rejection=False
+        left_points.points_w, left_points.pixels, left_points.view, (1.0, 1.0), (640, 480), outlier_rejection=False,
+        model="k2+tilt",
     )
     flags = (
         cv2.CALIB_TILTED_MODEL

@@ -44,10 +44,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import Intrinsics, to_lens_views
+from .camera import Intrinsics, distort_frontal, to_lens_views
 from .errors import CalibrationError
 from .io import shorten
-from .parameters import INTRINSIC_NAMES
+from .parameters import LENS_PARAMETER_NAMES
 from .robust import median, robust_scale, view_scales
 
 __all__ = [
@@ -185,7 +185,7 @@ def check_result(
     diagonal_px = float(np.hypot(*image_size))
     r = np.asarray(refinement.residuals_px)[inliers]
     rms = float(np.sqrt(np.mean(r**2)))  # per axis
-    if not (refinement.converged and np.isfinite(rms) and np.all(np.isfinite(intrinsics.vector()))):
+    if not (refinement.converged and np.isfinite(rms) and np.all(np.isfinite(intrinsics.vector(LENS_PARAMETER_NAMES)))):
         why = because[0] if because else "the data do not determine a calibration (too little depth, or views?)"
         raise CalibrationError(f"the refinement did not converge ({refinement.iterations} iterations): {why}")
     dof = r.size - int(np.sum(refinement.free))
@@ -197,13 +197,14 @@ def check_result(
     # a view of something else explains every other symptom (an insignificant distortion, heavy tails)
     _check_views_agree(r, np.asarray(view)[inliers], len(poses), diagonal_px, view_ids)
     sigma = np.sqrt(np.diag(refinement.intrinsic_covariance))
+    model_names = refinement.model.parameter_names
     free = np.asarray(refinement.free)[: len(sigma)]
     if not np.all(np.isfinite(sigma[free])):
-        names = ", ".join(n for n, s, f in zip(INTRINSIC_NAMES, sigma, free) if f and not np.isfinite(s))
+        names = ", ".join(n for n, s, f in zip(model_names, sigma, free) if f and not np.isfinite(s))
         free_combination = [d["message"] for d in diagnosis if d["code"] == "near-singular"] + because
         why = f": {free_combination[0]}" if free_combination else ""
         raise CalibrationError(f"the data do not determine {names}{why}")
-    names = [n for n, f in zip(INTRINSIC_NAMES, free) if f]
+    names = [n for n, f in zip(model_names, free) if f]
     hints = {
         "no-distortion": "cover more of the image with the target (the distortion is what makes the centre "
         "and the tilt measurable)",
@@ -299,10 +300,21 @@ def _check_physical(intrinsics: Intrinsics, poses, points_w, view, image_size, m
     lens = to_lens_views(points_w, view, poses)
     if np.any(lens[:, 2] <= 0):
         raise CalibrationError("the fit puts points behind the camera: degenerate data")
-    r2 = float(np.max(np.sum(lens[:, :2] ** 2, axis=1) / lens[:, 2] ** 2)) * f**2  # ideal frontal radius^2, mm^2
-    s = np.linspace(0.0, r2, 65)  # the slope is a quadratic in s = r^2: checked over the data's radii
-    if np.any(1.0 + 3.0 * intrinsics.k1 * s + 5.0 * intrinsics.k2 * s**2 <= 0):
+    if folds(intrinsics, f * lens[:, :2] / lens[:, 2:]):
         raise CalibrationError(
-            f"the radial distortion (k1 {intrinsics.k1:.3g}, k2 {intrinsics.k2:.3g}) folds back within the field "
+            f"the distortion (k1 {intrinsics.k1:.3g}, k2 {intrinsics.k2:.3g}, ...) folds back within the field "
             "of view of the data: not a lens; degenerate data"
         )
+
+
+def folds(intrinsics: Intrinsics, frontal_mm: np.ndarray) -> bool:
+    """Whether the distortion folds back (``det dP_f/dQ <= 0``) within the field the ideal frontal points cover.
+
+    Checked on the points and on 65 radii times 16 directions out to their largest radius: between the
+    points a smooth model cannot fold unnoticed at that density.
+    """
+    r_max = float(np.max(np.hypot(frontal_mm[:, 0], frontal_mm[:, 1])))
+    radius, angle = np.meshgrid(np.linspace(0.0, r_max, 65), np.linspace(0.0, 2 * np.pi, 16, endpoint=False))
+    probe = np.column_stack([(radius * np.cos(angle)).ravel(), (radius * np.sin(angle)).ravel()])
+    _, j = distort_frontal(intrinsics, np.vstack([frontal_mm, probe]), jacobian=True)
+    return bool(np.any(j[:, 0, 0] * j[:, 1, 1] - j[:, 0, 1] * j[:, 1, 0] <= 0))

@@ -41,6 +41,7 @@ __all__ = [
     "cod_study",
 ]
 
+PAPER_MODELS = {"rac": "k2", "grac": "k2+tilt"}  # the paper's two models: Tsai's and its own
 SWEEP_PARAMETERS = ("rho", "sigma", "theta", "phi", "psi", "tx", "ty", "tz", "lambda")
 SWEEP_UNITS = ("deg", "deg", "deg", "deg", "deg", "mm", "mm", "mm", "mm")
 
@@ -77,7 +78,9 @@ def sweep_trials(level: float, seeds: tuple[int, ...]) -> np.ndarray:
     for i, seed in enumerate(seeds):
         d = paper_dataset(noise_px=level, seed=int(seed))
         try:
-            cal = calibrate(d.points_w, d.pixels, d.view, d.intrinsics.pixel_size_mm, d.image_size)
+            cal = calibrate(
+                d.points_w, d.pixels, d.view, d.intrinsics.pixel_size_mm, d.image_size, model=PAPER_MODELS["grac"]
+            )
         except ValueError:
             continue  # a failed trial stays NaN and is counted in n_failed
         out[i, 0] = _state(cal.analytic, cal.analytic_poses[0])
@@ -207,7 +210,10 @@ def rac_vs_grac(
     cals = {}
     for method in ("rac", "grac"):
         # Table I shows what RAC does to a tilted sensor: the gate would refuse it (a frontal camera passes)
-        cal = calibrate(points_w, pixels, view, pixel_size_mm, image_size, method, acceptance=method == "grac")
+        cal = calibrate(
+            points_w, pixels, view, pixel_size_mm, image_size, method, acceptance=method == "grac",
+            model=PAPER_MODELS[method],
+        )
         cals[method] = cal
         cols += [
             f"{method.upper() if method == 'rac' else 'gRAC'} analytic",

@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from .io import shorten
-from .parameters import RADIAL, TILT, parameter_names
+from .parameters import parameter_names
 from .views import view_geometry
 
 __all__ = ["diagnose", "NEAR_SINGULAR", "NO_DISTORTION_Z", "WEAK_DISTORTION_Z"]
@@ -49,9 +49,11 @@ def diagnose(cal, points_w) -> list[dict]:
     ids = cal.view_ids
     out = []
     free = cal.refinement.free
-    radial = list(RADIAL)
+    model = cal.refinement.model
+    radial = list(model.radial_idxs)
+    tilt = list(model.tilt_idxs)
     if free[radial].all():
-        out += _distortion_significance(cal, radial, free[list(TILT)].all())
+        out += _distortion_significance(cal, radial, bool(tilt) and free[tilt].all())
     used = slice(None) if cal.inliers is None else cal.inliers  # the outliers are not the target
     geometry = view_geometry(pw[used], None, cal.view_of_point[used], len(ids))
     planar = geometry.planar
@@ -80,8 +82,10 @@ def diagnose(cal, points_w) -> list[dict]:
 
 
 def _distortion_significance(cal, radial, tilt_free: bool) -> list[dict]:
-    """``no-distortion`` or ``weak-distortion`` from the Mahalanobis distance of ``(k1, k2)`` from 0."""
-    k = cal.intrinsics.vector()[radial]
+    """``no-distortion`` or ``weak-distortion`` from the Mahalanobis distance of the radial terms from 0."""
+    model = cal.refinement.model
+    k = cal.intrinsics.vector(model.parameter_names)[radial]
+    terms = ", ".join(model.parameter_names[i] for i in radial)
     cov = cal.refinement.intrinsic_covariance[np.ix_(radial, radial)]
     try:
         z = float(np.sqrt(max(k @ np.linalg.solve(cov, k), 0.0)))
@@ -92,13 +96,13 @@ def _distortion_significance(cal, radial, tilt_free: bool) -> list[dict]:
     params = ["u0", "v0"] + (["rho", "sigma"] if tilt_free else [])
     if z < NO_DISTORTION_Z:
         message = (
-            f"no measurable radial distortion (k1, k2 jointly {z:.1f} sigma from 0): {', '.join(params)} are not "
+            f"no measurable radial distortion ({terms} jointly {z:.1f} sigma from 0): {', '.join(params)} are not "
             "identifiable (a tilt is a homography of the frontal image)"
         )
         return [{"code": "no-distortion", "message": message, "parameters": params}]
     if z < WEAK_DISTORTION_Z:
         message = (
-            f"weak radial distortion (k1, k2 jointly {z:.1f} sigma from 0): {', '.join(params)} rest on it, and "
+            f"weak radial distortion ({terms} jointly {z:.1f} sigma from 0): {', '.join(params)} rest on it, and "
             "their sigmas may be too small (by 1.2x at 14 sigma, 1.7x at 7; more views or less noise help)"
         )
         return [{"code": "weak-distortion", "message": message, "parameters": []}]  # determined, if loosely
@@ -111,7 +115,7 @@ def _null_space(ref, ids) -> list[dict]:
     Found on the Schur complement over the poses and on each pose block
     (:meth:`~tiltcal.normal_equations.FreeNormalEquations.null_directions`): linear in the views.
     """
-    names = parameter_names(ids)
+    names = parameter_names(ids, ref.model)
     out = []
     for null in ref.normal_equations.free(ref.free).null_directions(NEAR_SINGULAR):
         comp = np.concatenate([null.intrinsics, null.poses.ravel()])

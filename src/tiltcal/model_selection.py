@@ -99,6 +99,14 @@ class Candidate:
         return int(np.sum(self.refinement.free))
 
     @property
+    def determined(self) -> bool:
+        """The fit converged and the data determine it: no direction the gate calls near-singular."""
+        from .identifiability import NEAR_SINGULAR
+
+        ref = self.refinement
+        return bool(ref.converged) and not ref.normal_equations.free(ref.free).null_directions(NEAR_SINGULAR)
+
+    @property
     def cv_rms_px(self) -> float:
         """The held-out RMS (2-D norm) over every point, px."""
         return float(np.sqrt(np.sum(self.held_out_sse) / self.n_points))
@@ -120,6 +128,7 @@ class Candidate:
             "rms_px": float(self.refinement.rms_px),
             "cv_rms_px": self.cv_rms_px if np.isfinite(self.cv_rms_px) else None,
             "bic": self.bic,
+            "determined": self.determined,
         }
 
 
@@ -146,8 +155,14 @@ class ModelSelection:
 
 
 def select_radial(candidates: list[Candidate]) -> tuple[Candidate, str]:
-    """The radial step (module docstring): ``(chosen candidate, criterion)`` among ``candidates``."""
+    """The radial step (module docstring): ``(chosen candidate, criterion)`` among ``candidates``.
+
+    A candidate the data do not determine (:attr:`Candidate.determined`: a direction the acceptance gate
+    would refuse as near-singular) is never chosen, unless none is determined (then the first, which
+    the gate refuses with the reason).
+    """
     n_views = len(candidates[0].held_out_sse)
+    candidates = [c for c in candidates if c.determined] or candidates[:1]
     by_size = sorted(candidates, key=lambda c: c.n_parameters)
     if n_views >= MIN_CV_VIEWS and all(np.all(np.isfinite(c.held_out_sse)) for c in candidates):
         best = min(candidates, key=lambda c: float(np.sum(c.held_out_sse)))

@@ -40,7 +40,7 @@ from .refine import GaussianPrior, Refinement, refine
 from .robust import median, ransac_view, refit_inliers, robust_refine
 from .rotations import matrix_to_rodrigues, tilt_matrix
 from .threads import single_threaded_blas
-from .tilt_evidence import evidence_models, f_test, tilt_evidence
+from .tilt_evidence import ModelSpread, evidence_models, f_test, tilt_evidence
 from .views import ViewGeometry, view_geometry, view_rows
 from .zhang import homographies, planar_init, plane_coordinates
 
@@ -111,6 +111,8 @@ class Calibration:
     tilt_evidence : the nested-model tests of tilt against decentering
         (:class:`~tiltcal.tilt_evidence.TiltEvidence`), None for ``method="rac"``.
     tilt_prior : the prior on the tilt the refinement used (:class:`~tiltcal.refine.GaussianPrior`), or None.
+    model_spread : when tilt and decentering cannot be told apart, the spread between the two explanations
+        (:class:`~tiltcal.tilt_evidence.ModelSpread`), added to every sigma below; else None.
     """
 
     method: str
@@ -132,6 +134,7 @@ class Calibration:
     model_selection: object | None = None
     tilt_evidence: object | None = None
     tilt_prior: object | None = None
+    model_spread: object | None = None
 
     @property
     def outliers(self) -> np.ndarray:
@@ -149,9 +152,21 @@ class Calibration:
         return self.refinement.rms_px
 
     @property
+    def intrinsic_covariance(self) -> np.ndarray:
+        """Covariance of ``model.parameter_names`` (C, C): the refinement's plus ``model_spread``'s."""
+        cov = self.refinement.intrinsic_covariance
+        return cov if self.model_spread is None else cov + self.model_spread.intrinsic
+
+    @property
     def intrinsic_sigma(self) -> np.ndarray:
         """One-sigma of ``model.parameter_names`` (0 for a parameter held fixed), an array (C,)."""
-        return self.refinement.intrinsic_sigma
+        return np.sqrt(np.diag(self.intrinsic_covariance))
+
+    @property
+    def pose_sigma(self) -> np.ndarray:
+        """One-sigma of every pose, (V, 6) in ``POSE_NAMES`` order (rad, mm), ``model_spread`` included."""
+        sigma = self.refinement.pose_sigma
+        return sigma if self.model_spread is None else np.sqrt(sigma**2 + self.model_spread.pose_variance)
 
     @property
     def uncertainty(self) -> dict[str, float]:
@@ -529,6 +544,10 @@ def _calibrate_points(
             )
         else:
             ref = refine(pw, pix, view, start_intr, start.poses, model=chosen, prior=prior)
+    spread = None
+    if evidence is not None and evidence.verdict == "indistinguishable":  # the sigmas must span both explanations
+        spread = ModelSpread.between(ref, [fits[evidence.models[e]] for e in ("tilt", "decentering")])
+        evidence = evidence.with_spread(ref, spread)
     return Calibration(
         method,
         image_size,
@@ -548,6 +567,7 @@ def _calibrate_points(
         model_selection=selection_result,
         tilt_evidence=evidence,
         tilt_prior=prior,
+        model_spread=spread,
     )
 
 

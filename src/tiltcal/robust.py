@@ -31,6 +31,7 @@ from .grac import design_features, normalise_world, shift_matrices
 from .io import shorten
 from .parameters import DEFAULT_MODEL, LENS_PARAMETER_NAMES, MIN_VIEW_POINTS, LensModel
 from .refine import GaussianPrior, Refinement, refine, reprojection_residuals
+from .views import target_neighbours
 
 __all__ = [
     "radial_line_distances",
@@ -42,6 +43,8 @@ __all__ = [
     "robust_refine",
 ]
 
+NEIGHBOURS = 8  # a point's nearest target points: on a board its grid neighbours and the next of its own corner type
+COHERENT_SIGMAS = 20.0  # beyond this, a point is an outlier even if a neighbour moved with it
 PULL_SIGMAS = 2.0  # a consensus point beyond 2 k_sigma robust sigmas of the first fit: it pulled the fit
 # E[|r|] for a 2-D isotropic Gaussian residual is sigma sqrt(pi/2); the median of |r| is sigma sqrt(2 ln 2)
 _MEDIAN_2D = np.sqrt(2.0 * np.log(2.0))
@@ -196,8 +199,16 @@ def robust_refine(
             ref = refine(pw[mask], pix[mask], view[mask], *closed, free_intrinsics, model=model, prior=prior, **kw)
         return ref
 
+    neighbours = target_neighbours(pw, view, n_views, NEIGHBOURS)
+
     def within(r, used, k=k_sigma) -> np.ndarray:  # k robust sigmas of the point's own view (of the points used)
         return _norm(r) <= k * np.maximum(view_scales(r[used], view[used], n_views), 1e-12)[view]
+
+    def agrees(r, used) -> np.ndarray:  # within k sigmas, or moved with a neighbour (and within COHERENT_SIGMAS)
+        scale = np.maximum(view_scales(r[used], view[used], n_views), 1e-12)[view]
+        apart = np.min(np.hypot(*(r[:, None, :] - r[neighbours]).transpose(2, 0, 1)), axis=1)
+        coherent = (apart <= k_sigma * scale * np.sqrt(2.0)) & (_norm(r) <= COHERENT_SIGMAS * scale)
+        return (_norm(r) <= k_sigma * scale) | coherent
 
     ref = fit(inl, closed)
     r = reprojection_residuals(pw, pix, view, ref.intrinsics, ref.poses, model)
@@ -211,7 +222,7 @@ def robust_refine(
         ref = fit(inl, start)
         r = reprojection_residuals(pw, pix, view, ref.intrinsics, ref.poses, model)
     for _ in range(max_rounds):
-        new = within(r, inl)
+        new = agrees(r, inl)
         if np.array_equal(new, inl):
             break
         _check_counts(new, view, n_views, view_ids)

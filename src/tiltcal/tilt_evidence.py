@@ -18,14 +18,17 @@ whose null distribution ``F(2, d)`` has the exact tail ``P(F > f) = (1 + 2 f / d
 A test is significant at ``p < ALPHA`` (0.001). The verdict: both beyond-tests significant,
 ``"both"``; one of them, ``"tilt"`` or ``"decentering"``; neither of them but a test against neither,
 ``"indistinguishable"`` (either explains the data, the data cannot say which); none, ``"neither"``.
-The calibration then uses the verdict's model, and ``"both"`` for ``"indistinguishable"``: its
-covariance carries the trade between the two, so the sigmas of the tilt and of the camera frame's
-orientation cover the difference between the two explanations (``frame_difference_deg``; tested).
+The calibration then uses the verdict's model, and ``"both"`` for ``"indistinguishable"``. The
+linearised covariance of that fit need not span the two explanations (the valley between them is
+curved: on Zhang's points the tilt-alone and decentering-alone frames differ by 5.5 deg where the
+fit's own orientation sigma is 0.7 deg), so for ``"indistinguishable"`` the between-explanation spread
+(:class:`ModelSpread`) is added to every reported sigma: the tilt's, the camera frame's orientation
+(each view's pose) and the rest (tested: the difference lies within the reported uncertainty).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -33,7 +36,7 @@ from .parameters import LensModel
 from .refine import Refinement
 from .rotations import left_jacobian, matrix_to_rodrigues, nearest_rotation, rodrigues
 
-__all__ = ["ALPHA", "VERDICTS", "NestedTest", "TiltEvidence", "tilt_evidence", "evidence_models"]
+__all__ = ["ALPHA", "VERDICTS", "NestedTest", "TiltEvidence", "ModelSpread", "tilt_evidence", "evidence_models"]
 
 ALPHA = 1e-3
 VERDICTS = ("tilt", "decentering", "both", "neither", "indistinguishable")
@@ -94,6 +97,12 @@ class TiltEvidence:
     def model(self) -> LensModel:
         """The model the calibration uses: the verdict's (``both`` when indistinguishable)."""
         return self.models["both" if self.verdict == "indistinguishable" else self.verdict]
+
+    def with_spread(self, final: Refinement, spread: ModelSpread) -> TiltEvidence:
+        """The evidence with the tilt's and the frame's sigmas of ``final`` plus ``spread`` (what is reported)."""
+        both = final if final.model.has("tilt") else None
+        tilt, tilt_sigma = (0.0, 0.0) if both is None else _tilt_deg(final, spread.intrinsic)
+        return replace(self, tilt_deg=tilt, tilt_sigma_deg=tilt_sigma, frame_sigma_deg=spread.frame_sigma_deg(final))
 
     def test(self, name: str) -> NestedTest:
         return next(t for t in self.tests if t.name == name)
@@ -180,14 +189,18 @@ def tilt_evidence(fits: dict[str, Refinement]) -> TiltEvidence:
     )
 
 
-def _tilt_deg(ref: Refinement) -> tuple[float, float]:
-    """The tilt angle ``acos(r33)`` of a fit and its one-sigma (delta method), degrees; 0, 0 without a tilt."""
+def _tilt_deg(ref: Refinement, extra_covariance: np.ndarray | None = None) -> tuple[float, float]:
+    """The tilt angle ``acos(r33)`` of a fit and its one-sigma (delta method), degrees; 0, 0 without a tilt.
+
+    ``extra_covariance`` (C, C) is added to the fit's (a :class:`ModelSpread`).
+    """
     if not ref.model.has("tilt"):
         return 0.0, 0.0
     rho, sigma = ref.intrinsics.rho, ref.intrinsics.sigma
     angle = float(np.arccos(np.clip(np.cos(rho) * np.cos(sigma), -1.0, 1.0)))
     idx = list(ref.model.tilt_idxs)
-    cov = ref.intrinsic_covariance[np.ix_(idx, idx)]
+    full = ref.intrinsic_covariance if extra_covariance is None else ref.intrinsic_covariance + extra_covariance
+    cov = full[np.ix_(idx, idx)]
     if angle < 1e-9:  # at 0 the angle is |(rho, sigma)|: its sigma is the covariance's largest
         return 0.0, float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(cov)[-1], 0.0))))
     s = np.sin(angle)
@@ -212,3 +225,38 @@ def frame_sigma_deg(ref: Refinement) -> float:
         return float("inf")
     top = np.sqrt(np.maximum(np.linalg.eigvalsh(jl @ cov @ jl.transpose(0, 2, 1))[:, -1], 0.0))
     return float(np.degrees(np.median(top)))
+
+
+@dataclass(frozen=True)
+class ModelSpread:
+    """The uncertainty between two explanations the data cannot tell apart, added to the fit's own.
+
+    With ``d_e`` the difference between explanation ``e`` (tilt alone, decentering alone) and the final
+    fit, parameter by parameter (0 for a parameter an explanation lacks), the covariance between them
+    is ``B = 1/2 sum_e d_e d_e^T``: the spread of an equal mixture of the explanations about the final
+    fit (the between-model term of model averaging). ``intrinsic`` (C, C) in the final model's order,
+    ``pose_variance`` (V, 6) the diagonal of each pose's block.
+    """
+
+    intrinsic: np.ndarray
+    pose_variance: np.ndarray
+
+    @classmethod
+    def between(cls, final: Refinement, explanations) -> ModelSpread:
+        names = final.model.parameter_names
+        x = final.intrinsics.vector(names)
+        p = np.array([q.vector() for q in final.poses])
+        d_c = np.array([e.intrinsics.vector(names) - x for e in explanations])
+        d_p = np.array([[q.vector() for q in e.poses] for e in explanations]) - p
+        return cls(0.5 * d_c.T @ d_c, 0.5 * np.sum(d_p**2, axis=0))
+
+    def frame_sigma_deg(self, final: Refinement) -> float:
+        """:func:`frame_sigma_deg` of ``final`` with this spread added to its rotations' variances."""
+        rvec = np.array([q.rvec for q in final.poses])
+        between = self.pose_variance[:, :3, None] * np.eye(3)
+        cov = final.parameter_covariance.pose()[:, :3, :3] + between
+        if not np.all(np.isfinite(cov)):
+            return float("inf")
+        jl = left_jacobian(rvec)
+        top = np.sqrt(np.maximum(np.linalg.eigvalsh(jl @ cov @ jl.transpose(0, 2, 1))[:, -1], 0.0))
+        return float(np.degrees(np.median(top)))

@@ -12,7 +12,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ViewGeometry", "view_geometry", "view_order", "view_rows", "segment_gram", "PLANAR_RTOL", "COLLINEAR_RTOL"]
+__all__ = [
+    "ViewGeometry",
+    "view_geometry",
+    "view_order",
+    "view_rows",
+    "segment_gram",
+    "target_neighbours",
+    "PLANAR_RTOL",
+    "COLLINEAR_RTOL",
+]
 
 PLANAR_RTOL = 1e-6  # smallest principal spread below this fraction of the largest: a plane
 COLLINEAR_RTOL = 1e-9  # middle spread below this fraction of the largest: a line
@@ -100,4 +109,32 @@ def segment_gram(rows: np.ndarray, starts: np.ndarray) -> np.ndarray:
         blk, sv = rows[lo : lo + _GRAM_ROWS], seg[lo : lo + _GRAM_ROWS]
         first = np.flatnonzero(np.r_[True, sv[1:] != sv[:-1]])
         out[sv[first]] += np.add.reduceat(blk[:, :, None] * blk[:, None, :], first)
+    return out
+
+
+_NEIGHBOUR_ROWS = 512  # query rows per block of target_neighbours: memory block * (points of the view)
+
+
+def target_neighbours(points_w: np.ndarray, view: np.ndarray, n_views: int, k: int = 8) -> np.ndarray:
+    """The ``k`` nearest other points of the same view on the target, (N, k) row indices.
+
+    Nearest in world coordinates (the board's own grid, whatever the pose). A view of ``k`` points or
+    fewer repeats its points to fill the row. Brute force per view in blocks of rows: memory
+    ``_NEIGHBOUR_ROWS`` times the view's point count.
+    """
+    pw = np.asarray(points_w, float)
+    out = np.empty((len(pw), k), int)
+    for rows in view_rows(np.asarray(view), n_views):
+        pts = pw[rows]
+        m = min(k, len(rows) - 1)
+        for start in range(0, len(rows), _NEIGHBOUR_ROWS):
+            block = pts[start : start + _NEIGHBOUR_ROWS]
+            d2 = np.sum((block[:, None, :] - pts[None, :, :]) ** 2, axis=2)
+            d2[np.arange(len(block)), start + np.arange(len(block))] = np.inf  # not itself
+            if m <= 0:
+                near = np.zeros((len(block), k), int)
+            else:
+                near = np.argpartition(d2, m - 1, axis=1)[:, :m]
+                near = near[:, np.arange(k) % m]
+            out[rows[start : start + len(block)]] = rows[near]
     return out
