@@ -66,7 +66,7 @@ def test_document_round_trip_is_exact(labelled, tmp_path):
     loaded = Calibration.load(tmp_path / "c.json")
     assert loaded.view_ids == ("left", "mid", "right")
     assert np.allclose(loaded.intrinsics.vector(), cal.intrinsics.vector(), rtol=1e-15, atol=0)  # degrees in the file
-    assert np.allclose(loaded.intrinsic_sigma, cal.intrinsic_sigma, rtol=1e-15)
+    assert np.allclose(loaded.intrinsic_sigma, cal.model.expand(cal.intrinsic_sigma), rtol=1e-15)  # all 17
     assert [(o.view, o.row) for o in loaded.outliers] == [("left", 5), ("left", 200)]
     assert loaded.uncertainty["rho"] == pytest.approx(cal.uncertainty["rho"])
 
@@ -149,6 +149,7 @@ def test_what_calibrate_writes_is_read_and_nulls_stay_unknown(labelled, tmp_path
     *_, cal = labelled
     doc = cal.to_file().to_dict()
     doc["uncertainty"]["radial_mm"] = [None, None]  # an unconstrained sigma is written as null
+    doc["uncertainty"]["distortion_mm"].update(k1=None, k2=None)  # in both places
     doc["views"][0]["rms_px"] = None
     path = tmp_path / "c.json"
     path.write_text(json.dumps(doc))

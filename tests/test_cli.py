@@ -203,3 +203,130 @@ def test_simulate_planar_writes_a_flat_board_capture_that_calibrates(tmp_path):
     pts = read_points_csv(out)
     assert len(pts.view_ids) == 15 and np.all(pts.points_w[:, 2] == 0) and len(pts.pixels) <= 15 * 35
     assert main(["calibrate", str(out), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480"]) == 0
+
+
+# --- compare, --model, --tilt-prior ------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def two_cameras(tmp_path_factory):
+    """A calibration JSON, its OpenCV export, and an OpenCV file of the same camera with p1 = 1e-3 / lambda."""
+    from dataclasses import replace
+
+    from tiltcal.calibration_file import CalibrationFile
+    from tiltcal.camera import to_opencv
+    from tiltcal.simulate import paper_camera
+
+    folder = tmp_path_factory.mktemp("compare")
+    cam = paper_camera()
+    cf = CalibrationFile("grac", (640, 480), cam, np.full(17, np.nan), 0.1, 0, ())
+    a = folder / "a.json"
+    cf.save(a)
+    a_yml = folder / "a.yml"
+    assert main(["export", str(a), "--format", "opencv-yaml", "-o", str(a_yml)]) == 0
+    k, d = to_opencv(replace(cam, p1=1e-3 / cam.focal_length_mm))
+    fs = cv2.FileStorage(".yml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY | cv2.FILE_STORAGE_FORMAT_YAML)
+    fs.write("camera_matrix", k)
+    fs.write("distortion_coefficients", d.reshape(1, 14))
+    b = folder / "b.yml"
+    b.write_text(fs.releaseAndGetString())  # no image size, no pitch: A gives both
+    return a, a_yml, b
+
+
+def _numbers(line: str) -> list[float]:
+    return [float(w) for w in line.replace(",", " ").split() if w[0].isdigit()]
+
+
+def test_compare_a_file_with_itself_and_with_its_export_is_zero(two_cameras, tmp_path, capsys):
+    a, a_yml, _ = two_cameras
+    for other in (a, a_yml):
+        assert main(["compare", str(a), str(other)]) == 0
+        lines = capsys.readouterr().out.splitlines()
+        assert len(lines) == 3 and "1271 pixels" in lines[0] and "16 px grid over 640 x 480" in lines[0]
+        assert max(_numbers(lines[1].split(":", 1)[1]) + _numbers(lines[2].split(":", 1)[1])) < 1e-9
+
+
+def test_compare_two_lenses_with_and_without_rotation(two_cameras, tmp_path, capsys):
+    a, _, b = two_cameras
+    out = tmp_path / "diff.json"
+    assert main(["compare", str(a), str(b), "--step-px", "32", "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "(opencv, k2+tangential+tilt)" in text and f"wrote {out}" in text
+    doc = json.loads(out.read_text())
+    fitted, fixed = doc["fitted_rotation"], doc["no_rotation"]
+    assert doc["pixels"] == "grid" and doc["step_px"] == 32 and doc["image_size"] == [640, 480]
+    assert 0 < fitted["rms_px"] < fixed["rms_px"] and fitted["rotation_deg"] > 0 and fixed["rotation_deg"] == 0
+    assert fitted["n_used"] == fitted["n_pixels"] == 21 * 16
+    # the pitch of an OpenCV file does not change its pixels
+    again = tmp_path / "again.json"
+    assert main(["compare", str(a), str(b), "--step-px", "32", "--pixel-size", "0.003", "0.003", "-o", str(again)]) == 0
+    assert json.loads(again.read_text())["no_rotation"]["rms_px"] == pytest.approx(fixed["rms_px"], rel=1e-9)
+    assert json.loads(again.read_text())["fitted_rotation"]["rms_px"] == pytest.approx(fitted["rms_px"], rel=1e-6)
+
+
+def test_compare_at_the_pixels_of_a_points_csv(two_cameras, points_csv, capsys):
+    a, _, b = two_cameras
+    path, data = points_csv
+    assert main(["compare", str(a), str(b), "--pixels", str(path)]) == 0
+    assert f"{len(data.pixels)} pixels (given" in capsys.readouterr().out
+
+
+def test_compare_refuses_bad_input(two_cameras, tmp_path, capsys):
+    a, a_yml, b = two_cameras
+    for args, reason in [
+        ([str(b), str(b)], "neither file gives the image size"),
+        ([str(a), str(a), "--image-size", "800", "600"], "640 x 480"),
+        ([str(a), str(tmp_path / "nope.yml")], "nope.yml: cannot read"),
+        ([str(a), str(a), "-o", str(a)], "is also an input"),
+    ]:
+        assert main(["compare", *args]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("tiltcal: error: ") and err.count("\n") == 1 and reason in err, (args, err)
+    assert main(["compare", str(b), str(b), "--image-size", "640", "480"]) == 0
+
+
+@pytest.mark.parametrize(
+    "args, reason",
+    [
+        (["--model", "k9+tilt"], "unknown lens model"),
+        (["--model", "tilt"], "unknown lens model"),
+        (["--model", "k2+tilt+tilt"], "unknown lens model"),
+        (["--tilt-prior", "0", "4", "0"], "SD '0' must be positive"),
+        (["--tilt-prior", "0", "4", "-1"], "must be positive"),
+        (["--tilt-prior", "0", "4", "nan"], "must be positive"),
+        (["--tilt-prior", "90", "4", "1"], "RHO '90' must lie in (-90, 90)"),
+        (["--tilt-prior", "0", "x", "1"], "SIGMA 'x' is not a number"),
+        (["--tilt-prior", "0", "4"], "expected 3 arguments"),
+    ],
+)
+def test_bad_model_and_tilt_prior_exit_2_in_one_line(points_csv, args, reason, capsys):
+    path, _ = points_csv
+    for command in (_calibrate_args(path, *args), ["batch", str(path), "-o", "unused", *args]):
+        with pytest.raises(SystemExit) as exc:
+            main(command)
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert err.startswith("tiltcal: error: ") and err.count("\n") == 1 and reason in err, err
+
+
+def test_model_and_tilt_prior_reach_the_calibration_options(points_csv):
+    from tiltcal.cli import _build_parser, _options
+
+    path, _ = points_csv
+    args = _calibrate_args(path, "--model", "TILT+k3", "--tilt-prior", "0", "4", "2")
+    opts = _options(_build_parser().parse_args(args))
+    assert opts.model == "k3+tilt" and opts.tilt_prior == (0.0, 4.0, 2.0)
+    opts = _options(_build_parser().parse_args(_calibrate_args(path)))
+    assert opts.model == "auto" and opts.tilt_prior is None
+
+
+def test_calibrate_with_a_named_model_prints_the_tilt_evidence(points_csv, tmp_path, capsys):
+    path, _ = points_csv
+    out = tmp_path / "cam.json"
+    assert main(_calibrate_args(path, "--model", "k2+tilt", "-o", out)) == 0
+    err = capsys.readouterr().err
+    doc = json.loads(out.read_text())
+    assert doc.get("model", "k2+tilt") == "k2+tilt"
+    evidence = doc.get("tilt_evidence")
+    if evidence:  # the library's sentence, one line on stderr
+        assert f"tiltcal: {evidence['sentence']}\n" in err

@@ -13,6 +13,7 @@ from tiltcal.calibration_file import CalibrationFile
 from tiltcal.camera import project
 from tiltcal.figures import view_styles
 from tiltcal.io import InputError, PointSet, read_points_csv, write_points_csv
+from tiltcal.parameters import LENS_PARAMETER_NAMES
 from tiltcal.pipeline import calibrate
 from tiltcal.report import intrinsic_rows
 from tiltcal.simulate import board_points, look_at_pose, multiview_dataset, paper_camera
@@ -166,13 +167,11 @@ def test_the_parameter_table_uses_the_display_units(case):
     mm = rh.html_page(case.cf)
     px_cf = replace(case.cf, intrinsics=replace(case.cf.intrinsics, pixel_size_mm=(1.0, 1.0)))
     px = rh.html_page(px_cf)
-    for (name, value, unit), page in zip(
-        (
-            *intrinsic_rows(case.cf.intrinsics.vector(), (0.01, 0.01)),
-            *intrinsic_rows(px_cf.intrinsics.vector(), (1, 1)),
-        ),
-        [mm] * 7 + [px] * 7,
-    ):
+    model = case.cf.model  # a row for each of the file's model's parameters
+    mm_rows = intrinsic_rows(case.cf.intrinsics.vector(LENS_PARAMETER_NAMES), (0.01, 0.01), model)
+    px_rows = intrinsic_rows(px_cf.intrinsics.vector(LENS_PARAMETER_NAMES), (1, 1), model)
+    assert len(mm_rows) == len(px_rows) == model.n_parameters >= 7
+    for (name, value, unit), page in zip((*mm_rows, *px_rows), [mm] * len(mm_rows) + [px] * len(px_rows)):
         assert f"<td>{name}</td><td>{value:.8g}</td>" in page and f"<td>{unit}</td>" in page
     assert "<td>px^-2</td>" in px and "mm" not in px.split("<table>")[1].split("</table>")[0]
     assert "<td>mm^-2</td>" in mm

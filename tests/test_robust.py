@@ -85,6 +85,8 @@ def test_no_distortion_makes_tilt_and_centre_unidentifiable():
     d = paper_dataset(noise_px=0.1, seed=1, intrinsics=cam)
     # the refinement wanders along the free directions: refused, with the diagnosis as the reason
     with pytest.raises(CalibrationError, match="did not converge.*no measurable radial distortion.*u0, v0, rho, sig"):
+        calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size, model="k2+tilt")
+    with pytest.raises(CalibrationError, match="no measurable radial distortion .*u0, v0"):  # whatever model fits
         calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
     d = paper_dataset(noise_px=0.0, seed=1, intrinsics=cam)  # noise-free: an exact fit anywhere on the valley
     with pytest.raises(CalibrationError, match="do not determine .*u0, v0.*leave a combination of parameters free"):

@@ -10,7 +10,9 @@ Modules: :mod:`~tiltcal.camera` (model), :mod:`~tiltcal.rotations`, :mod:`~tiltc
 (gRAC and RAC closed forms), :mod:`~tiltcal.cod` (centre of distortion),
 :mod:`~tiltcal.refine` (Levenberg-Marquardt, covariance, Cramér-Rao bound),
 :mod:`~tiltcal.pipeline` (the pipeline), :mod:`~tiltcal.calibration_file` (the JSON),
-:mod:`~tiltcal.simulate`, :mod:`~tiltcal.io`, :mod:`~tiltcal.report`, :mod:`~tiltcal.cli`.
+:mod:`~tiltcal.simulate`, :mod:`~tiltcal.io`, :mod:`~tiltcal.report`, :mod:`~tiltcal.cli`,
+:mod:`~tiltcal.opencv_file` (OpenCV's calibration files, :func:`read_opencv`),
+:mod:`~tiltcal.projection_diff` (the difference of two cameras, px).
 """
 
 __version__ = "0.2.0.dev0"
@@ -29,6 +31,9 @@ __all__ = [
     "from_opencv",
     "InputError",
     "read_points_csv",
+    "read_opencv",
+    "OpenCVCalibration",
+    "ProjectionDiff",
 ]
 
 # what each public name is imported from, on first use (PEP 562): `tiltcal --version` needs no NumPy
@@ -46,6 +51,9 @@ _SOURCE = {
     "from_opencv": "camera",
     "InputError": "io",
     "read_points_csv": "io",
+    "read_opencv": "opencv_file",
+    "OpenCVCalibration": "opencv_file",
+    "ProjectionDiff": "projection_diff",  # the function is tiltcal.projection_diff.projection_diff (the module's name)
 }
 
 

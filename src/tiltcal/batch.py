@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import check_outputs, write_json, write_text
-from .calibration_file import CalibrationFile
+from .calibration_file import DISTORTION_NAMES, CalibrationFile
 from .io import InputError, make_output_dir, read_manifest_rows, read_points_csv, rows_to_csv
 from .parallel import ClusterError, run_tasks
 from .pipeline import CalibrationOptions
@@ -72,6 +72,8 @@ SUMMARY_COLUMNS = (
     "warnings",
     "error",
     "length_unit",
+    "model",  # the lens model, then its coefficients beyond k1, k2 (library units; 0 outside the model)
+    *DISTORTION_NAMES[2:],
 )
 
 
@@ -174,6 +176,8 @@ def summary_row(cf: CalibrationFile) -> dict:
         "warnings": " | ".join(w["code"] for w in cf.warnings),
         "error": "",
         "length_unit": cf.length_unit,
+        "model": cf.model.name,
+        **{n: intr.value(n) for n in DISTORTION_NAMES[2:]},
     }
 
 

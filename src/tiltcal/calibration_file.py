@@ -7,28 +7,45 @@ becomes a document (``calibrate``, ``batch`` and the library's ``Calibration.sav
 
 Schema (``tiltcal-calibration/1``; angles in degrees, lengths in mm, pixels in px; with
 ``length_unit = "px"``, i.e. ``pixel_size_mm = [1, 1]`` for an unknown pitch, every "mm" below is a
-pixel and ``k1, k2`` are in px^-2, px^-4; the key names stay, as scripts rely on them)::
+pixel and the distortion coefficients are in px^-n; the key names stay, as scripts rely on them)::
 
     schema                   "tiltcal-calibration/1"
     method                   "grac" | "rac"
+    model                    the lens model (tiltcal.parameters), e.g. "k2+tilt", "k3+tangential+tilt";
+                             a file without it is "k2+tilt" (every fit before the other models)
     image_size               [W, H] px
     pixel_size_mm            [sx, sy]
     length_unit              "mm" | "px"
     focal_length_mm          lambda
     center_of_distortion_px  [u0, v0]
-    radial_mm                [k1 (mm^-2), k2 (mm^-4)]
-    tilt_deg                 {rho, sigma}: R = Ry(sigma) Rx(rho)
+    radial_mm                [k1 (mm^-2), k2 (mm^-4)] (whatever the model: also in distortion_mm)
+    distortion_mm            {k1, k2, k3, k4, k5, k6, p1, p2, s1, s2, s3, s4}: every coefficient of the
+                             camera in library units (k: mm^-2n, k4..k6 as k1..k3, p: mm^-1, s1 s3: mm^-1,
+                             s2 s4: mm^-3), those outside the model held (0); optional (older files: k1, k2
+                             from radial_mm, the others 0); its k1, k2 must equal radial_mm's
+    tilt_deg                 {rho, sigma}: R = Ry(sigma) Rx(rho) (0, 0 for a model without tilt)
     rms_px                   RMS of the 2-D residual norm over the points used (outliers excluded)
     n_points                 points read (outliers included)
     views                    [{id, n_points, rvec, tvec_mm, euler_deg [theta, phi, psi], rms_px, init,
                               rvec_sigma (rad), tvec_sigma_mm: one-sigma of the pose, intrinsics marginalised}]
-    opencv                   {camera_matrix 3x3, dist_coeffs (14), image_size, model}
-    analytic                 the four intrinsic keys above, from the closed form before refinement
-    uncertainty              one-sigma of the four intrinsic keys (0 for a parameter held fixed)
+    opencv                   {camera_matrix 3x3, dist_coeffs (14), image_size, model (the coefficient
+                              order), flags}: flags are the cv2.calibrateCamera flags of the same model
+                              (opencv_flags), OpenCV's names, e.g. ["CALIB_FIX_ASPECT_RATIO",
+                              "CALIB_ZERO_TANGENT_DIST", "CALIB_FIX_K3", "CALIB_TILTED_MODEL"]
+    analytic                 the intrinsic keys above (distortion_mm included), from the closed form
+    uncertainty              one-sigma of the intrinsic keys above, distortion_mm included (0 for a
+                             parameter held fixed or outside the model)
     uncertainty_3sigma       three times ``uncertainty``
     init                     "grac-closed-form" | "rac-closed-form" | "zhang-homography" | "mixed"
     cod_search               {method, cod_px, score, rounds} or null (every view planar)
     refinement               {iterations, converged}
+    model_selection          how model="auto" chose (tiltcal.model_selection): {criterion, radial_choice,
+                             chosen, candidates: [{model, n_parameters, rms_px, cv_rms_px, bic, chosen}]},
+                             or null (a model asked by name; older files)
+    tilt_evidence            the tests of tilt against decentering (tiltcal.tilt_evidence): {verdict,
+                             sentence (what it means), model, tests, ...}, or null (rac; older files)
+    tilt_prior               {rho_deg, sigma_deg (the prior's means), sd_deg (one number, or [rho, sigma]
+                             when they differ), noise_px}: the Gaussian prior on the tilt, or null
     outlier_rejection        bool
     n_outliers, outliers     [{view (label), row (0-based data row), residual_px}]
     projection_uncertainty   {u, v (grid axes), sigma_px (rows x cols), max_px, median_px, at_centre_px}
@@ -40,7 +57,7 @@ Non-finite numbers are written as ``null`` (strict JSON) and read back as NaN.
 
 Reading (:meth:`CalibrationFile.load`) takes a regular file of at most ``MAX_FILE_BYTES`` (64 MiB; a
 pipe or a device is refused unopened) and checks every key it reads (:meth:`CalibrationFile.from_dict`):
-numbers finite (``null`` where the writer puts it), counts whole, labels at most
+numbers finite (``null`` where the writer puts it), counts whole, a known lens ``model``, labels at most
 ``tiltcal.io.MAX_LABEL_CHARS`` characters, a view's ``rvec`` at most ``MAX_ROTATION_RAD`` (4 pi) long,
 its ``tvec_mm`` and the centre of distortion within ``MAX_COORDINATE`` (1e9 mm or px). A bad file is one
 line naming the file and the key (``views[2].rvec: ...``).
@@ -61,26 +78,90 @@ import numpy as np
 from .atomic import write_json
 from .camera import Intrinsics, Pose, to_opencv
 from .io import MAX_LABEL_CHARS, InputError, read_input_bytes, shorten
-from .parameters import INTRINSIC_NAMES, N_INTRINSICS
+from .parameters import DEFAULT_MODEL, LENS_PARAMETER_NAMES, LensModel, lens_model
 from .rotations import matrix_to_euler
 
 if TYPE_CHECKING:
     from .pipeline import Calibration
 
-__all__ = ["SCHEMA", "ViewRecord", "OutlierRecord", "CodSearchRecord", "CalibrationFile", "length_unit"]
+__all__ = [
+    "SCHEMA",
+    "DISTORTION_NAMES",
+    "ViewRecord",
+    "OutlierRecord",
+    "CodSearchRecord",
+    "CalibrationFile",
+    "length_unit",
+    "opencv_flags",
+    "prior_record",
+]
 
 SCHEMA = "tiltcal-calibration/1"
 MAX_FILE_BYTES = 64 << 20
 MAX_ROTATION_RAD = 4 * math.pi
 MAX_COORDINATE = 1e9
-_COD, _RADIAL = "center_of_distortion_px", "radial_mm"
-_INTRINSIC_KEYS = ("focal_length_mm", _COD, _COD, _RADIAL, _RADIAL, "tilt_deg.rho", "tilt_deg.sigma")  # INTRINSIC_NAMES
+DISTORTION_NAMES = LENS_PARAMETER_NAMES[3:15]  # k1..k6, p1, p2, s1..s4: the keys of distortion_mm
+_COD, _RADIAL, _DISTORTION = "center_of_distortion_px", "radial_mm", "distortion_mm"
+# the document's key of each of LENS_PARAMETER_NAMES, for messages
+_INTRINSIC_KEYS = (
+    "focal_length_mm", _COD, _COD, _RADIAL, _RADIAL,
+    *(f"{_DISTORTION}.{n}" for n in DISTORTION_NAMES[2:]), "tilt_deg.rho", "tilt_deg.sigma",
+)
 OPENCV_MODEL = "CALIB_TILTED_MODEL: k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4 tauX tauY"
+_OPENCV_RADIAL_FLAGS = {
+    "k1": ("CALIB_FIX_K2", "CALIB_FIX_K3"), "k2": ("CALIB_FIX_K3",), "k3": (), "rational": ("CALIB_RATIONAL_MODEL",)
+}
 
 
 def length_unit(pixel_size_mm) -> str:
     """``"px"`` for the unknown-pitch convention ``pixel_size_mm = (1, 1)``, else ``"mm"``."""
     return "px" if tuple(float(s) for s in pixel_size_mm) == (1.0, 1.0) else "mm"
+
+
+def opencv_flags(model: LensModel | str) -> list[str]:
+    """The ``cv2.calibrateCamera`` flags that fit the same model as ``model``, by name, in OpenCV's bit order.
+
+    ``CALIB_FIX_ASPECT_RATIO`` (one focal length: ``fx / fy = sy / sx``, the ratio of the camera matrix
+    given), ``CALIB_ZERO_TANGENT_DIST`` without ``+tangential``, the radial part (``k1``: ``CALIB_FIX_K2,
+    CALIB_FIX_K3``; ``k2``: ``CALIB_FIX_K3``; ``k3``: none; ``rational``: ``CALIB_RATIONAL_MODEL``), then
+    ``CALIB_THIN_PRISM_MODEL`` for ``+prism`` and ``CALIB_TILTED_MODEL`` for ``+tilt``. OpenCV holds
+    ``k4..k6`` without the rational flag, ``s1..s4`` without the prism flag and ``tauX, tauY`` without
+    the tilted flag; the last three enlarge the coefficient vector it returns (at most the 14 of
+    ``OPENCV_MODEL``). Combine them with ``functools.reduce(operator.or_, (getattr(cv2, f) for f in flags))``.
+    """
+    model = lens_model(model)
+    flags = ["CALIB_FIX_ASPECT_RATIO"]
+    if not model.has("tangential"):
+        flags.append("CALIB_ZERO_TANGENT_DIST")
+    flags += _OPENCV_RADIAL_FLAGS[model.radial]
+    if model.has("prism"):
+        flags.append("CALIB_THIN_PRISM_MODEL")
+    if model.has("tilt"):
+        flags.append("CALIB_TILTED_MODEL")
+    return flags
+
+
+def prior_record(prior) -> dict | None:
+    """The ``tilt_prior`` of the document: a :class:`~tiltcal.refine.GaussianPrior` on the tilt, in degrees.
+
+    ``{rho_deg, sigma_deg, sd_deg, noise_px}``: the means of ``rho`` and ``sigma`` (``None`` for one the
+    prior does not name), their sd (one number when they agree, else ``[rho, sigma]``), the pixel noise
+    it is weighed against. None for no prior.
+    """
+    if prior is None:
+        return None
+    by_name = dict(zip(prior.names, zip(prior.mean, prior.sd)))
+    other = [n for n in by_name if n not in ("rho", "sigma")]
+    if other:
+        raise ValueError(f"tilt_prior: a prior on {', '.join(other)}; the file records a prior on rho and sigma")
+    mean = {n: float(np.degrees(by_name[n][0])) if n in by_name else None for n in ("rho", "sigma")}
+    sd = [float(np.degrees(by_name[n][1])) for n in ("rho", "sigma") if n in by_name]
+    return {
+        "rho_deg": mean["rho"],
+        "sigma_deg": mean["sigma"],
+        "sd_deg": sd[0] if len(set(sd)) == 1 else sd,
+        "noise_px": float(prior.noise_px),
+    }
 
 
 @dataclass(frozen=True)
@@ -119,12 +200,18 @@ class CodSearchRecord:
 
 @dataclass(frozen=True)
 class CalibrationFile:
-    """Everything a calibration JSON holds, typed; angles in radians as in :class:`~tiltcal.camera.Intrinsics`."""
+    """Everything a calibration JSON holds, typed; angles in radians as in :class:`~tiltcal.camera.Intrinsics`.
+
+    ``intrinsic_sigma`` is the (17,) one-sigma in ``LENS_PARAMETER_NAMES`` order, library units (rad for
+    the tilt): 0 for a parameter held fixed or outside ``model``, NaN for one not known. ``model``
+    (a :class:`~tiltcal.parameters.LensModel` or its name) is the lens model fitted; ``model_selection``,
+    ``tilt_evidence`` and ``tilt_prior`` the document's JSON objects of those keys (or None).
+    """
 
     method: str
     image_size: tuple[int, int]
     intrinsics: Intrinsics
-    intrinsic_sigma: np.ndarray  # (7,) one-sigma in INTRINSIC_NAMES order, library units (rad)
+    intrinsic_sigma: np.ndarray  # (17,) one-sigma in LENS_PARAMETER_NAMES order, library units (rad)
     rms_px: float
     n_points: int
     views: tuple[ViewRecord, ...]
@@ -138,6 +225,20 @@ class CalibrationFile:
     warnings: tuple[dict, ...] = ()
     projection_uncertainty: dict | None = field(default=None, compare=False)
     elapsed_s: float | None = None
+    model: LensModel = DEFAULT_MODEL
+    model_selection: dict | None = None
+    tilt_evidence: dict | None = None
+    tilt_prior: dict | None = None
+
+    def __post_init__(self):
+        sigma = np.asarray(self.intrinsic_sigma, float)
+        if sigma.shape != (len(LENS_PARAMETER_NAMES),):
+            raise ValueError(
+                f"intrinsic_sigma: {sigma.shape} values, expected {len(LENS_PARAMETER_NAMES)} in LENS_PARAMETER_NAMES "
+                "order (0 outside the model; LensModel.expand makes them of a model's)"
+            )
+        object.__setattr__(self, "intrinsic_sigma", sigma)
+        object.__setattr__(self, "model", lens_model(self.model))
 
     # --- derived ---------------------------------------------------------------------------
 
@@ -155,8 +256,8 @@ class CalibrationFile:
 
     @property
     def uncertainty(self) -> dict[str, float]:
-        """One-sigma of each intrinsic by name (``INTRINSIC_NAMES``; radians for the tilt)."""
-        return dict(zip(INTRINSIC_NAMES, (float(s) for s in self.intrinsic_sigma)))
+        """One-sigma of every intrinsic by name (``LENS_PARAMETER_NAMES``; rad for the tilt; 0 outside the model)."""
+        return dict(zip(LENS_PARAMETER_NAMES, (float(s) for s in self.intrinsic_sigma)))
 
     @property
     def unidentifiable(self) -> list[str]:
@@ -171,7 +272,7 @@ class CalibrationFile:
         from .uncertainty import projection_uncertainty
 
         counts = np.bincount(cal.view_of_point, minlength=len(cal.poses))
-        pose_sigma = cal.refinement.pose_sigma  # (V, 6), every view at once
+        pose_sigma = cal.pose_sigma  # (V, 6), every view at once (a model spread included)
         views = tuple(
             ViewRecord(str(vid), int(n), pose, float(rms), init, tuple(float(t) for t in sig))
             for vid, n, pose, rms, init, sig in zip(
@@ -188,11 +289,12 @@ class CalibrationFile:
             cod = CodSearchRecord(
                 cal.cod_method, cal.cod_search.cod_px, float(cal.cod_search.score), int(cal.cod_search.rounds)
             )
+        model = lens_model(cal.model)
         return cls(
             method=cal.method,
             image_size=cal.image_size,
             intrinsics=cal.intrinsics,
-            intrinsic_sigma=np.asarray(cal.intrinsic_sigma, float),
+            intrinsic_sigma=model.expand(np.asarray(cal.intrinsic_sigma, float), fill=0.0),
             rms_px=float(cal.rms_px),
             n_points=int(len(cal.view_of_point)),
             views=views,
@@ -205,9 +307,13 @@ class CalibrationFile:
             outliers=outliers,
             warnings=tuple(cal.warnings),
             projection_uncertainty=projection_uncertainty(
-                cal.intrinsics, cal.refinement.intrinsic_covariance, cal.image_size
+                cal.intrinsics, cal.intrinsic_covariance, cal.image_size, names=model.parameter_names
             ),
             elapsed_s=elapsed_s,
+            model=model,
+            model_selection=None if cal.model_selection is None else cal.model_selection.record(),
+            tilt_evidence=None if cal.tilt_evidence is None else cal.tilt_evidence.record(),
+            tilt_prior=prior_record(cal.tilt_prior),
         )
 
     # --- the JSON document ------------------------------------------------------------------
@@ -221,6 +327,7 @@ class CalibrationFile:
         doc = {
             "schema": SCHEMA,
             "method": self.method,
+            "model": self.model.name,
             "image_size": [int(s) for s in self.image_size],
             "pixel_size_mm": [float(s) for s in self.intrinsics.pixel_size_mm],
             "length_unit": self.length_unit,
@@ -246,6 +353,7 @@ class CalibrationFile:
                 "dist_coeffs": d.tolist(),
                 "image_size": [int(s) for s in self.image_size],
                 "model": OPENCV_MODEL,
+                "flags": opencv_flags(self.model),
             },
             "analytic": None if self.analytic is None else intrinsics_to_dict(self.analytic),
             "uncertainty": _values_to_dict(sig),
@@ -260,6 +368,9 @@ class CalibrationFile:
                 "rounds": int(self.cod_search.rounds),
             },
             "refinement": {"iterations": int(self.iterations), "converged": bool(self.converged)},
+            "model_selection": self.model_selection,
+            "tilt_evidence": self.tilt_evidence,
+            "tilt_prior": self.tilt_prior,
             "outlier_rejection": bool(self.outlier_rejection),
             "n_outliers": len(self.outliers),
             "outliers": [
@@ -282,12 +393,14 @@ class CalibrationFile:
         finite (``null``, read as NaN, where the writer puts it for an unknown value: a sigma, an
         RMS), counts whole, labels strings of at most ``MAX_LABEL_CHARS`` characters, and a view's
         ``rvec`` at most ``MAX_ROTATION_RAD`` long, its ``tvec_mm`` and the centre within
-        ``MAX_COORDINATE``. Each message starts with the key path (``views[2].rvec: ...``).
+        ``MAX_COORDINATE``, the ``model`` a lens model, ``model_selection``, ``tilt_evidence`` and
+        ``tilt_prior`` objects or null. Each message starts with the key path (``views[2].rvec: ...``).
         """
         doc = _object(doc, "the document")
+        model = _model(doc.get("model", DEFAULT_MODEL.name), "model")
         intr = intrinsics_from_dict(doc, _pair(_key(doc, "pixel_size_mm"), float, "pixel_size_mm"))
         size = _pair(_key(doc, "image_size"), int, "image_size")
-        unknown = np.flatnonzero(np.isnan(intr.vector()))
+        unknown = np.flatnonzero(np.isnan(intr.vector(LENS_PARAMETER_NAMES)))
         if len(unknown):
             raise ValueError(f"{_INTRINSIC_KEYS[unknown[0]]}: null, expected a number")
         if not (intr.focal_length_mm > 0 and min(intr.pixel_size_mm) > 0 and min(size) > 0):
@@ -304,7 +417,9 @@ class CalibrationFile:
             method=_text(doc.get("method", "grac"), "method"),
             image_size=size,
             intrinsics=intr,
-            intrinsic_sigma=_sigmas(doc["uncertainty"]) if doc.get("uncertainty") else np.full(N_INTRINSICS, np.nan),
+            intrinsic_sigma=_sigmas(doc["uncertainty"], model)
+            if doc.get("uncertainty")
+            else model.expand(np.full(model.n_parameters, np.nan)),
             rms_px=_nonnegative(doc.get("rms_px"), "rms_px"),
             n_points=_count(doc["n_points"], "n_points") if "n_points" in doc else sum(v.n_points for v in views),
             views=views,
@@ -320,6 +435,10 @@ class CalibrationFile:
             warnings=tuple(_warning(w, f"warnings[{i}]") for i, w in enumerate(warnings)),
             projection_uncertainty=_uncertainty_map(doc.get("projection_uncertainty")),
             elapsed_s=None if doc.get("elapsed_s") is None else _nonnegative(doc["elapsed_s"], "elapsed_s"),
+            model=model,
+            model_selection=_model_selection(doc.get("model_selection")),
+            tilt_evidence=_tilt_evidence(doc.get("tilt_evidence")),
+            tilt_prior=_tilt_prior(doc.get("tilt_prior")),
         )
 
     # --- files ------------------------------------------------------------------------------
@@ -492,12 +611,81 @@ def _warning(w, key: str) -> dict:
     return dict(w)
 
 
-def _sigmas(doc) -> np.ndarray:
-    """The ``uncertainty`` block: (7,) one-sigma in ``INTRINSIC_NAMES`` order, none negative."""
-    sig = _values_from_dict(doc, "uncertainty")
+def _model(x, key: str) -> LensModel:
+    try:
+        return lens_model(_text(x, key))
+    except ValueError as exc:
+        raise ValueError(f"{key}: {exc}") from None
+
+
+def _sigmas(doc, model: LensModel) -> np.ndarray:
+    """The ``uncertainty`` block: (17,) one-sigma in ``LENS_PARAMETER_NAMES`` order, none negative.
+
+    Without ``distortion_mm`` (older files) the sigmas of the model's coefficients beyond ``k1, k2``
+    are not known (NaN), those outside the model 0.
+    """
+    sig, complete = _values_and_presence(doc, "uncertainty")
+    if not complete:
+        beyond = set(model.parameter_names) & set(DISTORTION_NAMES[2:])
+        sig[[i for i, n in enumerate(LENS_PARAMETER_NAMES) if n in beyond]] = np.nan
     if np.any(sig < 0):
         raise ValueError("uncertainty: a negative sigma")
     return sig
+
+
+def _optional_number(x, key: str) -> None:
+    """A number or ``null`` (checked only)."""
+    if x is not None:
+        _float(x, key)
+
+
+def _model_selection(ms) -> dict | None:
+    """The ``model_selection`` object (or null), with what the report reads checked; kept as it is."""
+    if ms is None:
+        return None
+    key = "model_selection"
+    ms = _object(ms, key)
+    if "chosen" in ms:
+        _model(ms["chosen"], f"{key}.chosen")
+    for name in ("criterion", "radial_choice"):
+        if name in ms:
+            _text(ms[name], f"{key}.{name}")
+    for i, c in enumerate(_list(ms.get("candidates", []), f"{key}.candidates")):
+        at = f"{key}.candidates[{i}]"
+        c = _object(c, at)
+        _model(_key(c, "model", at), f"{at}.model")
+        _count(_key(c, "n_parameters", at), f"{at}.n_parameters")
+        for name in ("rms_px", "cv_rms_px", "bic"):
+            _optional_number(c.get(name), f"{at}.{name}")
+        _flag(c.get("chosen", False), f"{at}.chosen")
+    return dict(ms)
+
+
+def _tilt_evidence(te) -> dict | None:
+    """The ``tilt_evidence`` object (or null), its ``verdict`` and ``sentence`` strings where present."""
+    if te is None:
+        return None
+    te = _object(te, "tilt_evidence")
+    for name in ("verdict", "sentence"):
+        if name in te:
+            _text(te[name], f"tilt_evidence.{name}")
+    return dict(te)
+
+
+def _tilt_prior(tp) -> dict | None:
+    """The ``tilt_prior`` object (or null): its means and ``noise_px`` numbers, ``sd_deg`` one or two."""
+    if tp is None:
+        return None
+    key = "tilt_prior"
+    tp = _object(tp, key)
+    for name in ("rho_deg", "sigma_deg"):
+        _optional_number(tp.get(name), f"{key}.{name}")
+    if "noise_px" in tp:
+        _nonnegative(tp["noise_px"], f"{key}.noise_px")
+    sd = tp.get("sd_deg")
+    for x in sd if isinstance(sd, list) and len(sd) in (1, 2) else [sd]:
+        _nonnegative(x, f"{key}.sd_deg")
+    return dict(tp)
 
 
 def _uncertainty_map(pu) -> dict | None:
@@ -537,38 +725,59 @@ def _cod_from_dict(cod) -> CodSearchRecord:
 
 
 def intrinsics_to_dict(intr: Intrinsics) -> dict:
-    """The four intrinsic keys of the document (degrees for the tilt)."""
+    """The intrinsic keys of the document (degrees for the tilt; ``distortion_mm`` every coefficient)."""
     return {
         "focal_length_mm": float(intr.focal_length_mm),
         "center_of_distortion_px": [float(intr.cod_px[0]), float(intr.cod_px[1])],
         "radial_mm": [float(intr.k1), float(intr.k2)],
+        "distortion_mm": {n: intr.value(n) for n in DISTORTION_NAMES},
         "tilt_deg": {"rho": float(np.degrees(intr.rho)), "sigma": float(np.degrees(intr.sigma))},
     }
 
 
 def intrinsics_from_dict(doc: dict, pixel_size_mm, key: str = "") -> Intrinsics:
     """Inverse of :func:`intrinsics_to_dict`; ``key`` is where ``doc`` sits in the document, for messages."""
-    return Intrinsics.from_vector(_values_from_dict(doc, key), pixel_size_mm)
+    return Intrinsics.from_vector(_values_from_dict(doc, key), pixel_size_mm, LENS_PARAMETER_NAMES)
 
 
 def _values_to_dict(values: np.ndarray) -> dict:
-    """Values in ``INTRINSIC_NAMES`` order (library units) under the document's four intrinsic keys."""
+    """Values in ``LENS_PARAMETER_NAMES`` order (library units) under the document's intrinsic keys."""
     v = np.asarray(values, float)
-    return intrinsics_to_dict(Intrinsics.from_vector(v, (1.0, 1.0)))
+    return intrinsics_to_dict(Intrinsics.from_vector(v, (1.0, 1.0), LENS_PARAMETER_NAMES))
 
 
 def _values_from_dict(doc: dict, key: str = "") -> np.ndarray:
-    """Inverse of :func:`_values_to_dict`: (7,) in ``INTRINSIC_NAMES`` order, radians for the tilt."""
+    """Inverse of :func:`_values_to_dict`: (17,) in ``LENS_PARAMETER_NAMES`` order, radians for the tilt."""
+    return _values_and_presence(doc, key)[0]
+
+
+def _same_value(a: float, b: float) -> bool:
+    return a == b or (math.isnan(a) and math.isnan(b))
+
+
+def _values_and_presence(doc: dict, key: str = "") -> tuple[np.ndarray, bool]:
+    """:func:`_values_from_dict`, and whether ``distortion_mm`` was there (without it: ``k3..s4`` are 0)."""
     doc = _object(doc, key or "the document")
     at = f"{key}." if key else ""
     cod, radial = _key(doc, "center_of_distortion_px", key), _key(doc, "radial_mm", key)
     tilt = _object(_key(doc, "tilt_deg", key), f"{at}tilt_deg")
-    return np.array(
-        [
-            _float(_key(doc, "focal_length_mm", key), f"{at}focal_length_mm"),
-            *_pair(cod, float, f"{at}center_of_distortion_px"),
-            *_pair(radial, float, f"{at}radial_mm"),
-            np.radians(_float(_key(tilt, "rho", f"{at}tilt_deg"), f"{at}tilt_deg.rho")),
-            np.radians(_float(_key(tilt, "sigma", f"{at}tilt_deg"), f"{at}tilt_deg.sigma")),
-        ]
-    )
+    k1, k2 = _pair(radial, float, f"{at}radial_mm")
+    coefficients = dict.fromkeys(DISTORTION_NAMES, 0.0)
+    coefficients.update(k1=k1, k2=k2)
+    present = doc.get(_DISTORTION) is not None
+    if present:
+        where = f"{at}{_DISTORTION}"
+        block = _object(doc[_DISTORTION], where)
+        for n in DISTORTION_NAMES:
+            coefficients[n] = _float(_key(block, n, where), f"{where}.{n}")
+        for i, n in enumerate(("k1", "k2")):
+            if not _same_value(coefficients[n], (k1, k2)[i]):
+                raise ValueError(f"{where}.{n}: {coefficients[n]!r} is not {at}radial_mm[{i}] ({(k1, k2)[i]!r})")
+    values = {
+        "lambda": _float(_key(doc, "focal_length_mm", key), f"{at}focal_length_mm"),
+        **dict(zip(("u0", "v0"), _pair(cod, float, f"{at}center_of_distortion_px"))),
+        **coefficients,
+        "rho": np.radians(_float(_key(tilt, "rho", f"{at}tilt_deg"), f"{at}tilt_deg.rho")),
+        "sigma": np.radians(_float(_key(tilt, "sigma", f"{at}tilt_deg"), f"{at}tilt_deg.sigma")),
+    }
+    return np.array([values[n] for n in LENS_PARAMETER_NAMES], float), present

@@ -148,6 +148,41 @@ def _build_parser() -> argparse.ArgumentParser:
     cs.add_argument("--seed", type=SEED, default=0)
     _cluster_args(cs)
 
+    io_ = sub.add_parser("import-opencv", help="a tiltcal calibration JSON from an OpenCV calibration file")
+    io_.add_argument("camera", help="OpenCV calibration (YAML, XML or JSON, the keys of OpenCV's tutorial)")
+    io_.add_argument(
+        "--pixel-size",
+        nargs=2,
+        type=PIXEL_MM,
+        metavar=("SX", "SY"),
+        help="pixel pitch in mm (lambda = fy SY; with fx != fy the pitch becomes lambda/fx, SY); required "
+        "unless the file records pixel_size_mm (tiltcal's export)",
+    )
+    io_.add_argument(
+        "--image-size", nargs=2, type=IMAGE_PX, metavar=("W", "H"), help="image size in pixels, if the file lacks it"
+    )
+    io_.add_argument("--output", "-o", required=True, help="calibration JSON to write")
+
+    cm = sub.add_parser("compare", help="the projection difference of two calibrations, px")
+    cm.add_argument("a", help="tiltcal calibration JSON or OpenCV calibration file")
+    cm.add_argument("b", help="tiltcal calibration JSON or OpenCV calibration file")
+    cm.add_argument("--pixels", metavar="POINTS.csv", help="compare at the pixels of this points CSV, not a grid")
+    cm.add_argument(
+        "--step-px", type=_number(float, 1.0, 1e6, unit=" px"), default=16.0, help="grid spacing, px (default 16)"
+    )
+    cm.add_argument(
+        "--image-size", nargs=2, type=IMAGE_PX, metavar=("W", "H"), help="image size, if neither file gives it"
+    )
+    cm.add_argument(
+        "--pixel-size",
+        nargs=2,
+        type=PIXEL_MM,
+        metavar=("SX", "SY"),
+        help="pitch of the OpenCV files, mm (the difference in pixels does not depend on it; default: the "
+        "file's pixel_size_mm, else the other file's pitch)",
+    )
+    cm.add_argument("--output", "-o", help="write the comparison JSON here")
+
     b = sub.add_parser("batch", help="calibrate many cameras (one points CSV each) in parallel")
     b.add_argument("inputs", nargs="*", help="points CSV files")
     b.add_argument("--pixel-size", nargs=2, type=PIXEL_MM, metavar=("SX", "SY"), help="shared pixel pitch, mm")
@@ -177,6 +212,51 @@ def _calibration_options(p, methods, cod_methods, selections) -> None:
         default=45.0,
         help="refuse a sensor tilt beyond this many degrees (default 45, at most 90)",
     )
+    p.add_argument(
+        "--model",
+        type=_lens_model_name,
+        default="auto",
+        metavar="NAME",
+        help="lens model: auto (default: chosen from the data) or a radial part k1|k2|k3|rational, then any "
+        "of +tangential +prism +tilt; e.g. k2+tilt (the paper's model), k2 (Tsai's), k3+tangential+tilt",
+    )
+    p.add_argument(
+        "--tilt-prior",
+        nargs=3,
+        action=_TiltPrior,
+        metavar=("RHO", "SIGMA", "SD"),
+        help="a Gaussian prior on the sensor tilt, degrees: means RHO, SIGMA within (-90, 90), one-sigma SD > 0",
+    )
+
+
+def _lens_model_name(s: str) -> str:
+    """An argparse type: ``auto`` or a lens model's name (:func:`tiltcal.parameters.lens_model`), canonical."""
+    if s == "auto":
+        return s
+    from .parameters import lens_model
+
+    try:
+        return lens_model(s).name
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+class _TiltPrior(argparse.Action):
+    """``--tilt-prior RHO SIGMA SD``: three numbers, degrees; RHO and SIGMA within (-90, 90), SD > 0."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        out = []
+        for name, text in zip(("RHO", "SIGMA", "SD"), values):
+            try:
+                v = float(text)
+            except ValueError:
+                parser.error(f"argument {option_string}: {name} {text!r} is not a number")
+            if name == "SD" and not 0 < v < math.inf:
+                parser.error(f"argument {option_string}: SD {text!r} must be positive (degrees)")
+            if name != "SD" and not -90 < v < 90:
+                parser.error(f"argument {option_string}: {name} {text!r} must lie in (-90, 90) deg")
+            out.append(v)
+        setattr(namespace, self.dest, tuple(out))
 
 
 def _options(args):
@@ -189,6 +269,8 @@ def _options(args):
         outlier_rejection=not args.no_outlier_rejection,
         outlier_sigma=args.outlier_sigma,
         max_tilt_deg=args.max_tilt_deg,
+        model=args.model,
+        tilt_prior=args.tilt_prior,
     )
 
 
@@ -293,6 +375,9 @@ def _calibrate(args) -> int:
     cf = cal.to_file(elapsed_s=time.perf_counter() - t0)
     for w in cf.warnings:
         print(f"tiltcal: warning: {w['message']}", file=sys.stderr)
+    sentence = getattr(getattr(cal, "tilt_evidence", None), "sentence", None)
+    if sentence:
+        print(f"tiltcal: {sentence}", file=sys.stderr)
     if args.output is not None:
         cf.save(args.output)
     print(format_table(cf))
@@ -405,6 +490,51 @@ def _export(args) -> int:
     check_outputs([args.output], [args.camera])
     export(CalibrationFile.load(args.camera), args.output, args.format)
     print(f"wrote {args.output}")
+    return 0
+
+
+def _import_opencv(args) -> int:
+    from .atomic import check_outputs
+    from .io import InputError
+    from .opencv_file import OpenCVCalibration, implied_model
+
+    check_outputs([args.output], [args.camera])
+    src = OpenCVCalibration.read(args.camera)
+    pitch = args.pixel_size or src.pixel_size_mm
+    if pitch is None:
+        raise InputError(f"{args.camera}: the file does not record the pixel pitch: give --pixel-size SX SY")
+    if src.image_size is None and args.image_size is None:
+        raise InputError(f"{args.camera}: no image size in the file (image_width, image_height): give --image-size W H")
+    cf = src.to_calibration_file(pitch, args.image_size)
+    note = src.aspect_note(pitch)
+    if note:
+        print(f"tiltcal: warning: {args.camera}: {note}", file=sys.stderr)
+    cf.save(args.output)
+    nonzero = implied_model(cf.intrinsics)[1]
+    views = f", {len(cf.views)} view(s)" if cf.views else ""
+    w, h = cf.image_size
+    print(
+        f"{args.camera}: model {cf.model.name} (non-zero: {', '.join(nonzero) or 'none'}), {w} x {h} px{views}; "
+        f"wrote {args.output}"
+    )
+    return 0
+
+
+def _compare(args) -> int:
+    from .atomic import check_outputs, write_json
+    from .io import read_points_csv
+    from .projection_diff import compare_files
+
+    inputs = [args.a, args.b] + ([args.pixels] if args.pixels else [])
+    if args.output is not None:
+        check_outputs([args.output], inputs)
+    pixels = read_points_csv(args.pixels).pixels if args.pixels else None
+    result = compare_files(args.a, args.b, pixels, args.image_size, args.step_px, args.pixel_size)
+    if args.output is not None:
+        write_json(args.output, result.to_dict())
+    print("\n".join(result.lines()))
+    if args.output is not None:
+        print(f"wrote {args.output}")
     return 0
 
 
@@ -639,6 +769,8 @@ def _run(argv: list[str] | None) -> int:
         "export": _export,
         "undistort": _undistort,
         "report": _report,
+        "import-opencv": _import_opencv,
+        "compare": _compare,
     }
     try:
         # numeric warnings of degenerate data are not for the user's terminal: errors are reported

@@ -5,7 +5,10 @@ tutorial: ``nr_of_frames``, ``image_width``, ``image_height``, ``camera_matrix``
 ``distortion_coefficients`` (1x14, the tilted model's order ``k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4
 tauX tauY``), ``avg_reprojection_error`` (px, RMS over the points used), ``per_view_reprojection_errors``
 (Vx1, each view's RMS), ``extrinsic_parameters`` (Vx6, each view's ``rvec`` then ``tvec``, the pose
-``cv2.projectPoints`` takes); plus ``pixel_size_mm`` and ``rms_px`` for the record.
+``cv2.projectPoints`` takes), ``calibration_flags`` (the ``cv2.calibrateCamera`` flags of the same
+model, OpenCV's names joined by ``" | "``, as :func:`tiltcal.calibration_file.opencv_flags`); plus
+``lens_model`` (tiltcal's model name, e.g. ``k3+tangential+tilt``), ``pixel_size_mm`` and ``rms_px``
+for the record. The 14 coefficients always describe the camera (those outside the model are held, 0).
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import os
 import numpy as np
 
 from .atomic import write_text
-from .calibration_file import CalibrationFile
+from .calibration_file import CalibrationFile, opencv_flags
 from .camera import to_opencv
 
 __all__ = ["EXPORT_FORMATS", "opencv_yaml", "write_opencv_yaml", "export"]
@@ -44,10 +47,12 @@ def opencv_yaml(cf: CalibrationFile) -> str:
     fs.write("image_height", int(cf.image_size[1]))
     fs.write("camera_matrix", k)
     fs.write("distortion_coefficients", d.reshape(1, 14))
+    fs.write("calibration_flags", " | ".join(opencv_flags(cf.model)))
     fs.write("avg_reprojection_error", float(cf.rms_px))
     if cf.views:
         fs.write("per_view_reprojection_errors", np.array([[v.rms_px] for v in cf.views], float))
         fs.write("extrinsic_parameters", np.array([[*v.pose.rvec, *v.pose.tvec_mm] for v in cf.views], float))
+    fs.write("lens_model", cf.model.name)
     fs.write("pixel_size_mm", np.array(cf.intrinsics.pixel_size_mm, float).reshape(1, 2))
     fs.write("rms_px", float(cf.rms_px))
     return fs.releaseAndGetString()

@@ -124,7 +124,7 @@ class Candidate:
     def record(self) -> dict:
         return {
             "model": self.model.name,
-            "n_parameters": int(self.n_parameters),
+            "n_parameters": int(self.model.n_parameters),  # of the lens (the poses are common to every candidate)
             "rms_px": float(self.refinement.rms_px),
             "cv_rms_px": self.cv_rms_px if np.isfinite(self.cv_rms_px) else None,
             "bic": self.bic,

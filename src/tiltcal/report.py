@@ -1,7 +1,8 @@
 """Text tables of calibrations for the terminal (the JSON is :mod:`tiltcal.calibration_file`).
 
 Angles are shown in degrees; lengths in mm, or in px when the pixel pitch is the unknown-pitch
-convention ``(1, 1)`` (``CalibrationFile.length_unit``).
+convention ``(1, 1)`` (``CalibrationFile.length_unit``). A calibration's table has a row for each
+parameter of its lens model (``k3``, ``p1``... only when the model has them).
 """
 
 from __future__ import annotations
@@ -10,33 +11,58 @@ import numpy as np
 
 from .calibration_file import CalibrationFile, length_unit
 from .camera import Intrinsics
+from .parameters import DEFAULT_MODEL, INTRINSIC_NAMES, LENS_PARAMETER_NAMES, LensModel, lens_model
 
 __all__ = ["format_table", "format_comparison", "intrinsic_rows"]
 
-# (label, unit with L for the length unit, factor from the library's unit), in INTRINSIC_NAMES order
-_ROWS = (
-    ("focal length", "L", 1.0),
-    ("u0", "px", 1.0),
-    ("v0", "px", 1.0),
-    ("k1", "L^-2", 1.0),
-    ("k2", "L^-4", 1.0),
-    ("rho", "deg", float(np.degrees(1.0))),
-    ("sigma", "deg", float(np.degrees(1.0))),
-)
+_DEG = float(np.degrees(1.0))
+# (label, unit with L for the length unit, factor from the library's unit) of each of LENS_PARAMETER_NAMES
+_ROWS = {
+    "lambda": ("focal length", "L", 1.0),
+    "u0": ("u0", "px", 1.0),
+    "v0": ("v0", "px", 1.0),
+    **{f"k{i}": (f"k{i}", f"L^-{2 * ((i - 1) % 3 + 1)}", 1.0) for i in range(1, 7)},
+    "p1": ("p1", "L^-1", 1.0),
+    "p2": ("p2", "L^-1", 1.0),
+    **{f"s{i}": (f"s{i}", "L^-1" if i % 2 else "L^-3", 1.0) for i in range(1, 5)},
+    "rho": ("rho", "deg", _DEG),
+    "sigma": ("sigma", "deg", _DEG),
+}
 
 
-def intrinsic_rows(values: np.ndarray, pixel_size_mm) -> list[tuple[str, float, str]]:
-    """``(label, value in display units, unit)`` for values in ``INTRINSIC_NAMES`` order (library units)."""
+def _rows(names, values, pixel_size_mm) -> list[tuple[str, float, str]]:
     unit = length_unit(pixel_size_mm)
-    return [(name, float(v) * f, u.replace("L", unit)) for (name, u, f), v in zip(_ROWS, np.asarray(values, float))]
+    out = []
+    for name, v in zip(names, values):
+        label, u, f = _ROWS[name]
+        out.append((label, float(v) * f, u.replace("L", unit)))
+    return out
+
+
+def intrinsic_rows(
+    values: np.ndarray, pixel_size_mm, model: LensModel | str = DEFAULT_MODEL
+) -> list[tuple[str, float, str]]:
+    """``(label, value in display units, unit)`` for each parameter of ``model`` (default the paper's seven).
+
+    ``values`` (library units) are the model's, in ``model.parameter_names`` order (C,), or all 17 in
+    ``LENS_PARAMETER_NAMES`` order (``Intrinsics.vector(LENS_PARAMETER_NAMES)``, ``CalibrationFile.intrinsic_sigma``),
+    of which the model's are shown.
+    """
+    model = lens_model(model)
+    v = np.asarray(values, float)
+    if v.shape == (len(LENS_PARAMETER_NAMES),):
+        v = model.select(v)
+    elif v.shape != (model.n_parameters,):
+        raise ValueError(f"{v.shape} values for the {model.n_parameters} parameters of {model.name} (or all 17)")
+    return _rows(model.parameter_names, v, pixel_size_mm)
 
 
 def format_table(cf: CalibrationFile) -> str:
     """The intrinsics with one-sigma, and the RMS, as a short text table."""
-    lines = [f"tiltcal {cf.method}: {cf.n_points} points, {len(cf.views)} view(s)"]
+    lines = [f"tiltcal {cf.method}: {cf.n_points} points, {len(cf.views)} view(s), lens model {cf.model.name}"]
     lines.append(f"  {'parameter':<14}{'value':>16}  {'1-sigma':>12}  unit")
-    values = intrinsic_rows(cf.intrinsics.vector(), cf.intrinsics.pixel_size_mm)
-    sigmas = intrinsic_rows(cf.intrinsic_sigma, cf.intrinsics.pixel_size_mm)
+    values = intrinsic_rows(cf.intrinsics.vector(LENS_PARAMETER_NAMES), cf.intrinsics.pixel_size_mm, cf.model)
+    sigmas = intrinsic_rows(cf.intrinsic_sigma, cf.intrinsics.pixel_size_mm, cf.model)
     for (name, value, unit), (_, sigma, _) in zip(values, sigmas):
         lines.append(f"  {name:<14}{value:>16.8g}  {sigma:>12.3g}  {unit}")
     lines.append(f"  {'rms':<14}{cf.rms_px:>16.5f}  {'':>12}  px")
@@ -51,9 +77,15 @@ def format_table(cf: CalibrationFile) -> str:
 
 
 def format_comparison(columns: dict[str, tuple[Intrinsics, float | None]]) -> str:
-    """Intrinsics of several calibrations side by side: ``{title: (intrinsics, rms_px or None)}``."""
+    """Intrinsics of several calibrations side by side: ``{title: (intrinsics, rms_px or None)}``.
+
+    The rows are the paper's seven parameters and every coefficient not 0 in some column.
+    """
     titles = list(columns)
-    table = {t: intrinsic_rows(columns[t][0].vector(), columns[t][0].pixel_size_mm) for t in titles}
+    names = [
+        n for n in LENS_PARAMETER_NAMES if n in INTRINSIC_NAMES or any(columns[t][0].value(n) != 0 for t in titles)
+    ]
+    table = {t: _rows(names, columns[t][0].vector(names), columns[t][0].pixel_size_mm) for t in titles}
     lines = [f"  {'parameter':<14}" + "".join(f"{t:>16}" for t in titles) + "  unit"]
     for i, (name, _, unit) in enumerate(table[titles[0]]):
         lines.append(f"  {name:<14}" + "".join(f"{table[t][i][1]:>16.7g}" for t in titles) + f"  {unit}")

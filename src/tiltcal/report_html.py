@@ -35,6 +35,7 @@ from .calibration_file import CalibrationFile
 from .camera import Intrinsics, Pose, pixels_to_normalized, project
 from .figures import pyplot, save_figure, view_styles
 from .io import InputError, PointSet, shorten
+from .parameters import LENS_PARAMETER_NAMES
 from .pipeline import distinct_rows
 from .report import intrinsic_rows
 from .undistort import distort_points
@@ -579,19 +580,71 @@ def _sigma_text(sigma: float) -> str:
     return "" if math.isnan(sigma) else f"{sigma:.3g}"
 
 
+def _px(x) -> str:
+    """A pixel figure of a record (a number, or null: not known)."""
+    return "" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.5f}"
+
+
+def _tilt_evidence_html(te: dict | None) -> str:
+    """The verdict of the tilt evidence and its sentence (the file's ``tilt_evidence``), or nothing."""
+    if not te:
+        return ""
+    esc = html.escape
+    verdict = f"<b>{esc(str(te.get('verdict', '?')))}</b>"
+    model = f" (model {esc(str(te['model']))})" if isinstance(te.get("model"), str) else ""
+    sentence = f": {esc(str(te['sentence']))}" if te.get("sentence") else ""
+    return f"<h2>Tilt or decentering</h2>\n<p>Verdict: {verdict}{model}{sentence}.</p>"
+
+
+def _model_selection_html(ms: dict | None) -> str:
+    """The file's ``model_selection``: each candidate's parameters, RMS and held-out RMS, the chosen one marked."""
+    if not ms:
+        return ""
+    esc = html.escape
+    rows = "".join(
+        f"<tr><td>{esc(str(c.get('model', '?')))}</td><td>{c.get('n_parameters', '')}</td>"
+        f"<td>{_px(c.get('rms_px'))}</td><td>{_px(c.get('cv_rms_px'))}</td>"
+        f"<td>{'chosen' if c.get('chosen') else ''}</td></tr>"
+        for c in ms.get("candidates", [])
+    )
+    how = f" by {esc(str(ms['criterion']))}" if ms.get("criterion") else ""
+    chosen = f"<b>{esc(str(ms['chosen']))}</b>" if ms.get("chosen") else "?"
+    return (
+        f"<h2>Lens model selection</h2>\n<p>Chosen: {chosen}{how}.</p>\n"
+        "<table><tr><th>candidate</th><th>parameters</th><th>RMS (px)</th><th>CV RMS (px)</th><th>chosen</th></tr>"
+        f"{rows}</table>"
+    )
+
+
+def _tilt_prior_html(tp: dict | None) -> str:
+    """One line on the Gaussian prior on the tilt (the file's ``tilt_prior``), or nothing."""
+    if not tp:
+        return ""
+    sd = tp.get("sd_deg")
+    sd_text = " / ".join("?" if x is None else f"{x:g}" for x in (sd if isinstance(sd, list) else [sd]))
+    means = ", ".join(
+        f"{name} {tp[f'{name}_deg']:g} deg" for name in ("rho", "sigma") if tp.get(f"{name}_deg") is not None
+    )
+    noise = f" (weighed against {tp['noise_px']:g} px of noise)" if tp.get("noise_px") is not None else ""
+    return f"<p>A Gaussian prior held the tilt near {html.escape(means)}, sd {sd_text} deg{noise}.</p>"
+
+
 def html_page(cf: CalibrationFile) -> str:
     """The ``index.html`` of a report: the file's parameters, RMS, views, outliers, warnings, figures.
 
     The intrinsics are in :func:`~tiltcal.report.intrinsic_rows`' display units (lengths in the
-    file's ``length_unit``, the tilt in degrees); every RMS is the file's (calibrate's).
+    file's ``length_unit``, the tilt in degrees), a row for each parameter of the file's lens model;
+    every RMS is the file's (calibrate's). The tilt evidence (verdict and sentence), the model
+    selection (a row per candidate) and the tilt prior are shown when the file has them.
     """
     esc = html.escape
     n_out = len(cf.outliers)
     n_used = cf.n_points - n_out
     rejected = f"{n_out} outliers rejected" if cf.outlier_rejection else "outlier rejection off"
-    values = intrinsic_rows(cf.intrinsics.vector(), cf.intrinsics.pixel_size_mm)
-    sigmas = intrinsic_rows(cf.intrinsic_sigma, cf.intrinsics.pixel_size_mm)
-    rows = [
+    values = intrinsic_rows(cf.intrinsics.vector(LENS_PARAMETER_NAMES), cf.intrinsics.pixel_size_mm, cf.model)
+    sigmas = intrinsic_rows(cf.intrinsic_sigma, cf.intrinsics.pixel_size_mm, cf.model)
+    rows = [f'<tr><td>lens model</td><td colspan="3">{esc(cf.model.name)}</td></tr>']
+    rows += [
         f"<tr><td>{esc(name)}</td><td>{value:.8g}</td><td>{_sigma_text(sigma)}</td><td>{esc(unit)}</td></tr>"
         for (name, value, unit), (_, sigma, _) in zip(values, sigmas)
     ]
@@ -645,6 +698,9 @@ image {cf.image_size[0]} x {cf.image_size[1]} px, pixel pitch {pitch}.</p>
 {"".join(rows)}
 </table>
 {pu_text}
+{_tilt_prior_html(cf.tilt_prior)}
+{_tilt_evidence_html(cf.tilt_evidence)}
+{_model_selection_html(cf.model_selection)}
 <h2>Views</h2>
 <table><tr><th>view</th><th>points</th><th>rejected</th><th>RMS over the points used (px)</th>
 <th>initialisation</th></tr>

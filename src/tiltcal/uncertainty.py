@@ -6,6 +6,9 @@ the poses marginalised): to first order the pixel's 2 x 2 covariance is ``J C J^
 projection's Jacobian with respect to the intrinsics at that ray. The map is the one-sigma of its
 major axis, in pixels. The ray is held fixed in the lens frame, so this is the conservative
 version: mrcal's also re-aligns the camera frame, which can only reduce it.
+
+The covariance is of the intrinsics ``names`` (any of ``LENS_PARAMETER_NAMES``, in that order: a lens
+model's ``parameter_names`` and ``Refinement.intrinsic_covariance``); default the paper's seven.
 """
 
 from __future__ import annotations
@@ -13,13 +16,28 @@ from __future__ import annotations
 import numpy as np
 
 from .camera import pixels_to_normalized, project_lens_jacobian
+from .parameters import INTRINSIC_NAMES
 from .robust import median
 
-__all__ = ["projection_uncertainty"]
+__all__ = ["projection_uncertainty", "projection_at"]
 
 
-def projection_uncertainty(intrinsics, covariance_7x7: np.ndarray, image_size, grid=(17, 13)) -> dict:
-    """``{u, v (grid axes, px), sigma_px (rows x cols), max_px, median_px, at_centre_px}``."""
+def _checked(covariance, names) -> np.ndarray:
+    cov = np.asarray(covariance, float)
+    if cov.shape != (len(names), len(names)):
+        raise ValueError(f"a {cov.shape} covariance for the {len(names)} intrinsics {', '.join(names)}")
+    return cov
+
+
+def projection_uncertainty(
+    intrinsics, covariance: np.ndarray, image_size, grid=(17, 13), names: tuple[str, ...] = INTRINSIC_NAMES
+) -> dict:
+    """``{u, v (grid axes, px), sigma_px (rows x cols), max_px, median_px, at_centre_px}``.
+
+    ``covariance`` is (C, C) of the intrinsics ``names`` (module docstring).
+    """
+    names = tuple(names)
+    covariance = _checked(covariance, names)
     w, h = image_size
     u = np.linspace(0, w - 1, grid[0])
     v = np.linspace(0, h - 1, grid[1])
@@ -28,11 +46,11 @@ def projection_uncertainty(intrinsics, covariance_7x7: np.ndarray, image_size, g
     n = pixels_to_normalized(intrinsics, pix)
     ok = np.all(np.isfinite(n), axis=1)
     sig = np.full(len(pix), np.nan)
-    _, d_int, _ = project_lens_jacobian(intrinsics, np.column_stack([n[ok], np.ones(ok.sum())]))
-    cov = np.einsum("nik,kl,njl->nij", d_int, covariance_7x7, d_int)
+    _, d_int, _ = project_lens_jacobian(intrinsics, np.column_stack([n[ok], np.ones(ok.sum())]), names=names)
+    cov = np.einsum("nik,kl,njl->nij", d_int, covariance, d_int)
     sig[ok] = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, -1], 0.0))
     grid_sig = sig.reshape(uu.shape)
-    centre = projection_at(intrinsics, covariance_7x7, [((w - 1) / 2, (h - 1) / 2)])[0]
+    centre = projection_at(intrinsics, covariance, [((w - 1) / 2, (h - 1) / 2)], names=names)[0]
     return {
         "u": u.tolist(),
         "v": v.tolist(),
@@ -43,9 +61,11 @@ def projection_uncertainty(intrinsics, covariance_7x7: np.ndarray, image_size, g
     }
 
 
-def projection_at(intrinsics, covariance_7x7, pixels) -> np.ndarray:
-    """One-sigma (major axis, px) of the projection uncertainty at the given pixels."""
+def projection_at(intrinsics, covariance, pixels, names: tuple[str, ...] = INTRINSIC_NAMES) -> np.ndarray:
+    """One-sigma (major axis, px) of the projection uncertainty at the given pixels (``covariance`` of ``names``)."""
+    names = tuple(names)
+    covariance = _checked(covariance, names)
     n = pixels_to_normalized(intrinsics, np.asarray(pixels, float))
-    _, d_int, _ = project_lens_jacobian(intrinsics, np.column_stack([n, np.ones(len(n))]))
-    cov = np.einsum("nik,kl,njl->nij", d_int, covariance_7x7, d_int)
+    _, d_int, _ = project_lens_jacobian(intrinsics, np.column_stack([n, np.ones(len(n))]), names=names)
+    cov = np.einsum("nik,kl,njl->nij", d_int, covariance, d_int)
     return np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, -1], 0.0))
