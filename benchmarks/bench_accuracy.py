@@ -31,7 +31,7 @@ def main(trials: int = 100, levels=(0.1, 0.5)) -> dict:
         ours, ref, sig = [], [], []
         for seed in range(trials):
             d = paper_dataset(noise_px=noise, seed=10_000 + seed)
-            cal = calibrate(d.points_w, d.pixels, d.view, truth.pixel_size_mm, d.image_size)
+            cal = calibrate(d.points_w, d.pixels, d.view, truth.pixel_size_mm, d.image_size, model="k2+tilt")
             ours.append(cal.intrinsics.vector() - truth.vector())
             sig.append(cal.intrinsic_sigma)
             _, k, dist, *_ = opencv_calibrate(d.points_w, d.pixels, d.view, 0.01, 0.01, 640, 480, 8.0)

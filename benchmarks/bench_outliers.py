@@ -43,7 +43,7 @@ def main(trials: int = 20, fractions=FRACTIONS, noise_px: float = 0.1) -> list[d
         for t in range(trials):
             d = paper_dataset(noise_px, seed=30_000 + t)
             pix, idx = contaminate(d.pixels, f, np.random.default_rng(t))
-            cal = calibrate(d.points_w, pix, d.view, truth.pixel_size_mm, d.image_size)
+            cal = calibrate(d.points_w, pix, d.view, truth.pixel_size_mm, d.image_size, model="k2+tilt")
             z_ours.append(np.abs(cal.intrinsics.vector() - truth.vector()) / crlb)
             found.append(len(np.intersect1d(cal.outliers, idx)))
             true.append(len(idx))

@@ -38,7 +38,7 @@ def z_scores(n_views: int, noise_px: float, trials: int, seed0: int = 20_000) ->
     for seed in range(seed0, seed0 + trials):
         d = _dataset(n_views, noise_px, seed)
         try:
-            cal = calibrate(d.points_w, d.pixels, d.view, d.intrinsics.pixel_size_mm, d.image_size)
+            cal = calibrate(d.points_w, d.pixels, d.view, d.intrinsics.pixel_size_mm, d.image_size, model="k2+tilt")
         except CalibrationError:
             refused += 1
             continue

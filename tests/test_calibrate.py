@@ -47,7 +47,7 @@ def test_rac_baseline_is_biased_on_a_tilted_sensor():
     assert rac.rms_px > 1.3 * grac.rms_px
     bias = lambda c: np.hypot(*(np.array(c.intrinsics.cod_px) - data.intrinsics.cod_px))  # noqa: E731
     assert bias(rac) > 10 * bias(grac)
-    assert rac.intrinsic_sigma[5] == 0 and rac.intrinsics.sigma == 0
+    assert not rac.model.has("tilt") and rac.intrinsics.sigma == 0
 
 
 def test_small_monte_carlo_against_cramer_rao():
@@ -56,7 +56,7 @@ def test_small_monte_carlo_against_cramer_rao():
     errs = []
     for seed in range(12):
         data = paper_dataset(noise_px=0.5, seed=100 + seed)
-        cal = calibrate(data.points_w, data.pixels, data.view, (0.01, 0.01), data.image_size)
+        cal = calibrate(data.points_w, data.pixels, data.view, (0.01, 0.01), data.image_size, model="k2+tilt")
         errs.append(cal.intrinsics.vector() - truth.vector())
     data = paper_dataset(noise_px=0.0)
     crlb = np.sqrt(np.diag(cramer_rao_bound(data.points_w, data.view, truth, data.poses, 0.5).intrinsic))

@@ -288,7 +288,7 @@ def test_batch_takes_calibrates_options(labelled, tmp_path):
     common = ["--pixel-size", "0.01", "0.01", "--image-size", "640", "480"]
     assert main(["batch", str(path), *common, "-o", str(tmp_path / "a"), "--no-outlier-rejection"]) == 0
     # rac reaches the worker: its frontal model of the tilted camera leaves a smooth misfit, and says so
-    assert main(["batch", str(path), *common, "-o", str(tmp_path / "b"), "--method", "rac"]) == 0
+    assert main(["batch", str(path), *common, "-o", str(tmp_path / "b"), "--method", "rac", "--model", "k2"]) == 0
     plain = json.loads((tmp_path / "a" / "cam.json").read_text())
     rac = json.loads((tmp_path / "b" / "cam.json").read_text())
     (row,) = list(csv.DictReader((tmp_path / "b" / "summary.csv").open()))

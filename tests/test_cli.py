@@ -75,7 +75,7 @@ def test_calibrate_end_to_end_and_opencv_block(points_csv, tmp_path, capsys):
 def test_rac_method_and_subprocess_entry_point(points_csv, tmp_path):
     path, _ = points_csv
     out = tmp_path / "rac.json"
-    proc = _run_cli(path, "--method", "rac", "--output", str(out))  # a frontal model of a 4 deg tilt
+    proc = _run_cli(path, "--method", "rac", "--model", "k2", "--output", str(out))  # Tsai's model of a 4 deg tilt
     assert proc.returncode == 2 and not out.exists()
     assert proc.stderr.startswith("tiltcal: error: ") and "systematic, not noise" in proc.stderr
     assert proc.stderr.count("\n") == 1

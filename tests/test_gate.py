@@ -75,7 +75,7 @@ def test_plainly_failed_fits_are_refused_or_right():
     d = multiview_dataset(TRUTH, n_views=1, noise_px=0.1, seed=1, depths_mm=(0.0, 0.1))
     cal = calibrate(d.points_w, d.pixels, d.view, TRUTH.pixel_size_mm, d.image_size)
     assert "little-depth" in [w["code"] for w in cal.warnings]
-    assert np.all(np.abs(cal.intrinsics.vector() - TRUTH.vector()) < 4 * cal.intrinsic_sigma)
+    assert np.all(np.abs(cal.errors(TRUTH)) < 4 * cal.intrinsic_sigma)
     # 640 x 480 data with --image-size 100000 100000: once a tilt of 88 deg with exit 0
     with pytest.raises(CalibrationError):
         calibrate(BASE.points_w, BASE.pixels, BASE.view, TRUTH.pixel_size_mm, (100000, 100000))
@@ -112,8 +112,8 @@ def test_sigmas_hold_on_a_small_monte_carlo():
     z = []
     for seed in range(40):
         d = paper_dataset(1.0, seed=500 + seed)
-        cal = calibrate(d.points_w, d.pixels, d.view, TRUTH.pixel_size_mm, d.image_size)
-        z.append((cal.intrinsics.vector() - TRUTH.vector()) / cal.intrinsic_sigma)
+        cal = calibrate(d.points_w, d.pixels, d.view, TRUTH.pixel_size_mm, d.image_size, model="k2+tilt")
+        z.append(cal.errors(TRUTH) / cal.intrinsic_sigma)
     rms = np.sqrt(np.mean(np.square(z), axis=0))
     assert np.all((rms > 0.7) & (rms < 1.3)), rms  # 40 trials: the RMS of a unit normal is within 0.75-1.25
 
@@ -182,7 +182,7 @@ def test_views_of_different_noise_are_each_judged_by_their_own():
     cal = calibrate(d.points_w, pix, d.view, TRUTH.pixel_size_mm, d.image_size)
     assert len(cal.outliers) <= 3  # not the noisy views' points
     plain = calibrate(d.points_w, pix, d.view, TRUTH.pixel_size_mm, d.image_size, outlier_rejection=False)
-    assert np.all(np.abs(plain.intrinsics.vector() - TRUTH.vector()) < 4 * plain.intrinsic_sigma)
+    assert np.all(np.abs(plain.errors(TRUTH)) < 4 * plain.intrinsic_sigma)
 
 
 def test_a_rejected_outlier_does_not_make_a_depth_warning():
@@ -209,7 +209,9 @@ def test_a_closed_pipe_only_stops_the_printing(tmp_path):
     cmd = [sys.executable, "-m", "tiltcal.cli", "calibrate", str(csv), *ARGS, "-o", str(out)]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     p.stdout.close()  # the reader is gone before the first line
-    assert p.wait(timeout=60) == 0 and p.stderr.read() == b"" and out.exists()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=60) == 0 and out.exists()
+    assert [line for line in err.splitlines() if not line.startswith("tiltcal: ")] == []  # the verdict, no traceback
 
 
 @pytest.mark.parametrize(
@@ -229,8 +231,9 @@ def test_a_smooth_misfit_is_refused_not_fitted(case):
         pix[pw[:, 2] == 20, 0] += 3.0
         keep = pix[:, 0] <= 639
         pw, pix = pw[keep], pix[keep]
+    # the paper's model: a richer one absorbs these misfits into its extra terms (docs/model.md section 8)
     with pytest.raises(CalibrationError, match="the residuals are systematic, not noise"):
-        calibrate(pw, pix, np.zeros(len(pw), int), pitch, BASE.image_size)
+        calibrate(pw, pix, np.zeros(len(pw), int), pitch, BASE.image_size, model="k2+tilt")
 
 
 def test_clean_and_real_residuals_are_noise():
@@ -279,7 +282,7 @@ def _planar_capture(intr, n_views=15, noise_px=0.1, seed=0, corners=10, pitch_mm
 def test_a_board_printed_wider_than_declared_is_refused_on_a_sparse_planar_capture():
     pw, pix, view = _planar_capture(TRUTH)
     cal = calibrate(pw, pix, view, TRUTH.pixel_size_mm, (640, 480))  # 10 x 10 corners a view
-    assert np.all(np.abs(cal.intrinsics.vector() - TRUTH.vector()) < 4 * cal.intrinsic_sigma)
+    assert np.all(np.abs(cal.errors(TRUTH)) < 4 * cal.intrinsic_sigma)
     pw[:, 0] /= 1.005  # the printer made it 0.5 % wider: once 35 sigma of tilt, exit 0
     with pytest.raises(CalibrationError, match="the residuals are systematic, not noise"):
         calibrate(pw, pix, view, TRUTH.pixel_size_mm, (640, 480))
@@ -291,7 +294,7 @@ def test_a_strongly_tilted_sensor_on_a_planar_capture_converges():
     cam = replace(TRUTH, sigma=np.radians(40.0))  # needed more than 100 iterations: once refused
     pw, pix, view = _planar_capture(cam, noise_px=0.2)
     cal = calibrate(pw, pix, view, cam.pixel_size_mm, (640, 480))
-    assert np.all(np.abs(cal.intrinsics.vector() - cam.vector()) < 4 * cal.intrinsic_sigma)
+    assert np.all(np.abs(cal.errors(cam)) < 4 * cal.intrinsic_sigma)
 
 
 def test_a_missing_output_folder_is_refused_before_the_work(tmp_path, capsys):
@@ -334,7 +337,7 @@ def test_a_view_much_noisier_than_the_others_is_refused_by_name():
 
 def test_too_few_points_to_measure_the_noise_are_refused():
     keep = np.flatnonzero(BASE.view == 0)[::90][:12]  # 12 points of one 2.5-D view: 24 residuals, 13 parameters
-    with pytest.raises(CalibrationError, match="leave 11 residuals to measure the noise"):
+    with pytest.raises(CalibrationError, match="leave 1[13] residuals to measure the noise"):
         _calibrate(BASE.points_w[keep], BASE.pixels[keep], BASE.view[keep])
 
 
@@ -347,4 +350,4 @@ def test_a_strongly_tilted_sensor_seen_on_a_flat_board_is_not_a_wrong_minimum(rh
     cam = replace(TRUTH, rho=np.radians(rho_deg), sigma=np.radians(sigma_deg))
     d = planar_dataset(cam, 12, 0.1, seed)  # from the frontal start alone: 28.7 deg for 40, 46 sigma off at 25, 25
     cal = calibrate(d.points_w, d.pixels, d.view, cam.pixel_size_mm, d.image_size)
-    assert np.all(np.abs(cal.intrinsics.vector() - cam.vector()) < 4 * cal.intrinsic_sigma)
+    assert np.all(np.abs(cal.errors(cam)) < 4 * cal.intrinsic_sigma)

@@ -97,7 +97,8 @@ def test_cli_exits_0_with_a_file_or_2_with_one_line(tmp_path_factory, capsys, te
         assert np.isfinite(doc["focal_length_mm"]) and doc["rms_px"] >= 0
         cf = CalibrationFile.load(out)  # what tiltcal writes, it reads
         assert cf.n_points == doc["n_points"] and list(cf.view_ids) == [v["id"] for v in doc["views"]]
-        assert all(line.startswith("tiltcal: warning: ") for line in err.splitlines())
+        verdict = ("tiltcal: the data show", "tiltcal: tilt and decentering")  # the tilt evidence, one line
+        assert all(line.startswith(("tiltcal: warning: ", *verdict)) for line in err.splitlines())
     else:
         assert rc == 2, err
         lines = err.splitlines()

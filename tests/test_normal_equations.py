@@ -204,7 +204,7 @@ def test_a_calibration_of_many_views_never_builds_the_dense_matrix():
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     assert peak < 60e6, peak / 1e6
-    assert np.all(np.abs(cal.intrinsics.vector() - d.intrinsics.vector()) < 4 * cal.intrinsic_sigma)
+    assert np.all(np.abs(cal.errors(d.intrinsics)) < 4 * cal.intrinsic_sigma)
     assert cal.refinement.pose_sigma.shape == (600, 6) and np.all(np.isfinite(cal.refinement.pose_sigma))
 
 

@@ -27,7 +27,7 @@ def test_zhang_rac_matches_opencv_no_skew_fit(zhang):
         zhang.points_w, zhang.pixels, zhang.view, (1.0, 1.0), (640, 480), "rac", outlier_rejection=False, model="k2"
     )
     assert cal.init == "zhang-homography"
-    assert np.all(np.abs(robust.intrinsics.vector() - cal.intrinsics.vector()) <= 0.5 * cal.intrinsic_sigma)
+    assert np.all(np.abs(robust.errors(cal.intrinsics)) <= 0.5 * cal.intrinsic_sigma)
     k, d = to_opencv(cal.intrinsics)
     ref = ZHANG_OPENCV_NO_SKEW
     sig = cal.intrinsic_sigma

@@ -162,6 +162,11 @@ class Calibration:
         """One-sigma of ``model.parameter_names`` (0 for a parameter held fixed), an array (C,)."""
         return np.sqrt(np.diag(self.intrinsic_covariance))
 
+    def errors(self, truth: Intrinsics) -> np.ndarray:
+        """Estimate minus ``truth`` for each of ``model.parameter_names`` (C,), as ``intrinsic_sigma`` (simulations)."""
+        names = self.model.parameter_names
+        return self.intrinsics.vector(names) - truth.vector(names)
+
     @property
     def pose_sigma(self) -> np.ndarray:
         """One-sigma of every pose, (V, 6) in ``POSE_NAMES`` order (rad, mm), ``model_spread`` included."""
