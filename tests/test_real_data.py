@@ -152,3 +152,26 @@ def test_opencv_left_grac_tilt_is_opencvs_tilted_fit(left_points):
     assert abs(np.degrees(cal.intrinsics.rho + d.ravel()[12])) < 0.2 * sig[5]
     assert abs(np.degrees(cal.intrinsics.sigma + d.ravel()[13])) < 0.2 * sig[6]
     assert abs(cal.rms_px - rms) < 1e-3
+
+
+@pytest.mark.parametrize("method", ["grac", "rac"])
+def test_no_clean_corner_is_an_outlier_and_every_planted_one_is(zhang, left_points, method):
+    """docs/model.md section 8: decided against the chosen model, a point moved with its neighbours kept."""
+    for pts in (zhang, left_points):
+        cal = calibrate(pts.points_w, pts.pixels, pts.view, (1.0, 1.0), (640, 480), method)
+        assert len(cal.outliers) == 0, cal.outliers
+        rng = np.random.default_rng(3)
+        planted = rng.choice(len(pts.pixels), 20, replace=False)
+        angle = rng.uniform(0, 2 * np.pi, 20)
+        pix = pts.pixels.copy()
+        pix[planted] += rng.uniform(5.0, 40.0, (20, 1)) * np.column_stack([np.cos(angle), np.sin(angle)])
+        inside = np.all((pix >= 0) & (pix <= [639, 479]), axis=1)
+        bad = calibrate(pts.points_w[inside], pix[inside], pts.view[inside], (1.0, 1.0), (640, 480), method)
+        expected = np.flatnonzero(np.isin(np.flatnonzero(inside), planted))
+        assert set(bad.outliers.tolist()) == set(expected.tolist())
+
+
+def test_auto_on_opencvs_samples_finds_decentering_or_tilt_and_says_so(left_points):
+    cal = calibrate(left_points.points_w, left_points.pixels, left_points.view, (1.0, 1.0), (640, 480))
+    assert cal.model.has("tangential") and cal.tilt_evidence.sentence.startswith("the data show")
+    assert cal.rms_px < 0.25
