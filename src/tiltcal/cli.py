@@ -387,6 +387,7 @@ def _calibrate(args) -> int:
 
 
 def _demo(args) -> int:
+    from .experiments import PAPER_MODELS
     from .pipeline import calibrate
     from .report import format_comparison
     from .simulate import paper_dataset
@@ -402,7 +403,7 @@ def _demo(args) -> int:
         # the RAC column shows what a frontal model does to a tilted sensor: the gate would refuse it
         cal = calibrate(
             data.points_w, data.pixels, data.view, data.intrinsics.pixel_size_mm, data.image_size, method,
-            acceptance=method == "grac",
+            acceptance=method == "grac", model=PAPER_MODELS[method],
         )
         dt = time.perf_counter() - t0
         cols[f"{method} analytic"] = (cal.analytic, None)
@@ -412,6 +413,12 @@ def _demo(args) -> int:
     print(
         "RAC assumes a frontal sensor: its refined centre of distortion absorbs the 4 degree tilt and its RMS is "
         "higher; gRAC recovers the tilt and reaches the noise floor (RMS ~ noise * sqrt(2))."
+    )
+    t0 = time.perf_counter()
+    auto = calibrate(data.points_w, data.pixels, data.view, data.intrinsics.pixel_size_mm, data.image_size)
+    print(
+        f"tiltcal's default (--model auto, {(time.perf_counter() - t0) * 1000:.0f} ms) chose {auto.model.name}: "
+        f"{auto.tilt_evidence.sentence}."
     )
     return 0
 
