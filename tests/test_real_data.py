@@ -171,7 +171,9 @@ def test_no_clean_corner_is_an_outlier_and_every_planted_one_is(zhang, left_poin
         assert set(bad.outliers.tolist()) == set(expected.tolist())
 
 
-def test_auto_on_opencvs_samples_finds_decentering_or_tilt_and_says_so(left_points):
+def test_auto_on_opencvs_samples_predicts_held_out_views_as_well_as_any_candidate(left_points):
     cal = calibrate(left_points.points_w, left_points.pixels, left_points.view, (1.0, 1.0), (640, 480))
-    assert cal.model.has("tangential") and cal.tilt_evidence.sentence.startswith("the data show")
-    assert cal.rms_px < 0.25
+    assert cal.tilt_evidence.verdict in ("tilt", "decentering", "both", "indistinguishable")
+    assert all(t.held_out_gain is not None for t in cal.tilt_evidence.tests)
+    cv = {c.model.name: c.cv_rms_px for c in cal.model_selection.candidates if c.determined}
+    assert cv[cal.model.name] <= 1.005 * min(cv.values()), cv

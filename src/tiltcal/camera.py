@@ -448,7 +448,8 @@ def undistort_frontal(intr: Intrinsics, frontal_mm: np.ndarray, tol: float = 1e-
     With only ``k1, k2`` the exact radial inverse (:func:`undistort_radius`). Otherwise Newton's method
     on the 2 x 2 system from that radial start, each step halved until the mismatch falls, until the
     step is below ``tol`` of ``lambda``; a point where the model is not invertible (the Jacobian's
-    determinant not positive, or no convergence in 50 steps) gives NaN.
+    determinant not positive, no convergence in 50 steps, or a solution beyond the radial part's first
+    turning point or pole, :func:`_radial_fold_r2`, where the model has folded) gives NaN.
     """
     pf = np.asarray(frontal_mm, float)
     rd = np.hypot(pf[:, 0], pf[:, 1])
@@ -481,7 +482,23 @@ def undistort_frontal(intr: Intrinsics, frontal_mm: np.ndarray, tol: float = 1e-
             break
     _, j = distort_frontal(intr, q, jacobian=True)
     det = j[:, 0, 0] * j[:, 1, 1] - j[:, 0, 1] * j[:, 1, 0]
-    return np.where((done & (det > 0))[:, None], q, np.nan)
+    inner = np.sum(q * q, axis=1) < _radial_fold_r2(intr)  # not a preimage on a branch beyond the fold
+    return np.where((done & (det > 0) & inner)[:, None], q, np.nan)
+
+
+def _radial_fold_r2(intr: Intrinsics) -> float:
+    """``r^2`` of the first turning point or pole of the radial map ``r a(r^2) / b(r^2)`` (inf if none).
+
+    ``a = 1 + k1 s + k2 s^2 + k3 s^3``, ``b = 1 + k4 s + k5 s^2 + k6 s^3``: the first positive root of
+    ``d(r a / b)/dr = ((a + 2 s a') b - 2 s a b') / b^2`` or of ``b``, as :func:`undistort_radius`'s bracket.
+    """
+    poly = np.polynomial.polynomial
+    a, b = np.array([1.0, intr.k1, intr.k2, intr.k3]), np.array([1.0, intr.k4, intr.k5, intr.k6])
+    numerator = poly.polymul(poly.polyadd(a, 2.0 * poly.polymulx(poly.polyder(a))), b)
+    turning = poly.polysub(numerator, 2.0 * poly.polymul(poly.polymulx(a), poly.polyder(b)))
+    roots = np.concatenate([poly.polyroots(poly.polytrim(turning)), poly.polyroots(poly.polytrim(b))])
+    real = roots.real[(np.abs(roots.imag) < 1e-12 * np.maximum(1.0, np.abs(roots))) & (roots.real > 0)]
+    return float(real.min()) if real.size else np.inf
 
 
 def pixels_to_normalized(intr: Intrinsics, pixels: np.ndarray) -> np.ndarray:

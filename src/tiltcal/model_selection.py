@@ -13,10 +13,13 @@ refitting.
 The choice (:func:`select_model`):
 
 1. **Radial part.** ``k2``, ``k3`` and ``rational``, each with the tangential terms and the tilt (the
-   asymmetric terms free, so that the radial choice does not depend on them), then the best of those
-   with the thin prism added. Of these the simplest (fewest parameters) whose held-out error exceeds
-   the lowest by at most one standard error of the difference (over views) is chosen: Breiman's
-   one-standard-error rule, which keeps a term only when it predicts held-out views measurably better.
+   asymmetric terms free, so that the radial choice does not depend on them). Of these the simplest
+   (fewest parameters) whose held-out error exceeds the lowest by at most one standard error of the
+   difference (over views) is chosen: Breiman's one-standard-error rule, which keeps a term only when it
+   predicts held-out views measurably better. The thin prism is not a candidate: it models a tilt of the
+   lens elements or the sensor (OpenCV's description), the physics of the tilt itself, and with both the
+   tilt and decentering it makes the three indistinguishable (on Zhang's points the tilt-alone and
+   decentering-alone frames then differ by 5.5 deg); ask for it by name (``+prism``).
 2. **Asymmetric part** (tilt, decentering, both or neither): the nested-model tests of
    :mod:`tiltcal.tilt_evidence` on that radial part.
 

@@ -142,6 +142,9 @@ class LensModel:
 
     def with_parts(self, **parts: bool) -> LensModel:
         """The same radial part with the optional parts switched: ``m.with_parts(tilt=False)``."""
+        unknown = sorted(set(parts) - set(OPTIONAL_PARTS))
+        if unknown:
+            raise ValueError(f"no optional part {unknown[0]!r}; they are {', '.join(OPTIONAL_PARTS)}")
         have = {p: self.has(p) for p in OPTIONAL_PARTS}
         have.update(parts)
         return lens_model("+".join([self.radial] + [p for p in OPTIONAL_PARTS if have[p]]))

@@ -588,47 +588,66 @@ def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel
     ``start`` is a fit on these points (the outlier screen's). Returns ``(model, ModelSelection or None,
     TiltEvidence or None, fits)`` with ``fits`` every refinement made, by model. A model asked by name
     (``fixed``) is kept; with ``method="grac"`` its evidence is computed all the same.
-    """
-    fits: dict[LensModel, Refinement] = {start.model: start}
 
-    def fit(model: LensModel, origin: Refinement) -> Refinement:
-        if model not in fits:
-            fits[model] = refine(pw, pix, view, restricted(origin.intrinsics, model), origin.poses, model=model)
+    Tilt and decentering trade along a curved valley with more than one minimum (a simulated decentered
+    lens: a spurious one at a 2.8 deg tilt, 16 noise variances above the true one), so each fit of the
+    evidence also starts from the fits nested in it, and the lowest cost is kept.
+    """
+    fits: dict[LensModel, Refinement] = {}
+    tried: set[tuple[LensModel, int]] = set()  # (model, id of the origin) already fitted
+
+    def fit(model: LensModel, *origins: Refinement) -> Refinement:
+        tries = [fits[model]] if model in fits else []
+        for o in origins:
+            if (model, id(o)) not in tried and o is not fits.get(model):
+                tried.add((model, id(o)))
+                tries.append(refine(pw, pix, view, restricted(o.intrinsics, model), o.poses, model=model))
+        fits[model] = min(tries, key=_cost)
         return fits[model]
 
-    def candidate(model: LensModel, origin: Refinement) -> Candidate:
-        ref = fit(model, origin)
-        return Candidate(model, ref, held_out_errors(ref, view), len(view))
+    def evidence_of(radial_model: LensModel, origin: Refinement):
+        models = evidence_models(radial_model)
+        neither = fit(models["neither"], origin)
+        tilt = fit(models["tilt"], origin, neither)
+        decentering = fit(models["decentering"], origin, neither)
+        both = fit(models["both"], origin, tilt, decentering)
+        found = {"neither": neither, "tilt": tilt, "decentering": decentering, "both": both}
+        return tilt_evidence(found, {k: held_out_errors(r, view) for k, r in found.items()})
 
     tilted = method == "grac"
     if fixed is not None:
-        if not tilted:
-            return fixed, None, None, fits
-        evidence = tilt_evidence({k: fit(m, start) for k, m in evidence_models(fixed).items()})
-        return fixed, None, evidence, fits
-    candidates = []
-    origin = start
-    for model in radial_models(tilted):  # each from the last: the extra terms start at 0
-        candidates.append(candidate(model, origin))
-        origin = candidates[-1].refinement
-    best, _ = select_radial(candidates)
-    candidates.append(candidate(best.model.with_parts(prism=True), best.refinement))
-    radial, criterion = select_radial(candidates)
+        return fixed, None, evidence_of(fixed, start) if tilted else None, fits
+    first = radial_models(tilted)[0]  # the simplest, from the fits nested in it: the right minimum of the valley
+    origin = fit(first, start, *(fit(first.with_parts(**{p: False}), start) for p in ("tilt", "tangential")
+                                 if first.has(p)))
+    radial_fits = [origin]
+    for model in radial_models(tilted)[1:]:  # each from the last: the extra terms start at 0
+        radial_fits.append(fit(model, origin))
+        origin = radial_fits[-1]
+
+    def candidates() -> list[Candidate]:
+        return [Candidate(m, r, held_out_errors(r, view), len(view)) for m, r in fits.items()]
+
+    rich = {r.model for r in radial_fits}
+    radial, criterion = select_radial([c for c in candidates() if c.model in rich])
     if tilted:
-        evidence_fits = {k: fit(m, radial.refinement) for k, m in evidence_models(radial.model).items()}
-        evidence = tilt_evidence(evidence_fits)
+        evidence = evidence_of(radial.model, radial.refinement)
         chosen = evidence.model
     else:
         evidence = None
         plain = fit(radial.model.with_parts(tangential=False), radial.refinement)
         dof = max(2 * len(view) - int(np.sum(radial.refinement.free)), 1)
         s2 = float(np.sum(radial.refinement.residuals_px**2)) / dof
-        decentering = f_test("decentering against neither", plain, radial.refinement, s2, dof)
+        held_out = (held_out_errors(plain, view), held_out_errors(radial.refinement, view))
+        decentering = f_test("decentering against neither", plain, radial.refinement, s2, dof, held_out)
         chosen = radial.model if decentering.significant else plain.model
-    listed = {c.model for c in candidates}
-    candidates += [Candidate(m, r, held_out_errors(r, view), len(view)) for m, r in fits.items()
-                   if m not in listed and m != start.model]
-    return chosen, ModelSelection(tuple(candidates), criterion, radial.model, chosen), evidence, fits
+    return chosen, ModelSelection(tuple(candidates()), criterion, radial.model, chosen), evidence, fits
+
+
+def _cost(ref: Refinement) -> float:
+    """The sum of squares of a usable fit; infinite for one that did not converge."""
+    rss = float(np.sum(ref.residuals_px**2))
+    return rss if ref.converged and np.isfinite(rss) else np.inf
 
 
 def tilt_prior_term(tilt_prior, ref: Refinement) -> GaussianPrior:

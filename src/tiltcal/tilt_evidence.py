@@ -15,7 +15,13 @@ whose null distribution ``F(2, d)`` has the exact tail ``P(F > f) = (1 + 2 f / d
 * tilt beyond decentering (both against decentering) and decentering beyond tilt (both against tilt);
 * tilt against neither and decentering against neither.
 
-A test is significant at ``p < ALPHA`` (0.001). The verdict: both beyond-tests significant,
+A test is significant when ``p < ALPHA`` (0.001) *and*, with ``MIN_CV_VIEWS`` views or more, the richer
+model also predicts held-out views better: its leave-one-view-out held-out error
+(:func:`tiltcal.model_selection.held_out_errors`, summed over views) is lower. The F test assumes
+independent residuals; a corner detector's errors are
+correlated within an image (on OpenCV's sample images alternate border corners move together), which
+makes it overconfident, while the views are independent: a term that fits one image's correlated
+errors does not predict the others. The verdict: both beyond-tests significant,
 ``"both"``; one of them, ``"tilt"`` or ``"decentering"``; neither of them but a test against neither,
 ``"indistinguishable"`` (either explains the data, the data cannot say which); none, ``"neither"``.
 The calibration then uses the verdict's model, and ``"both"`` for ``"indistinguishable"``. The
@@ -32,6 +38,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .model_selection import MIN_CV_VIEWS
 from .parameters import LensModel
 from .refine import Refinement
 from .rotations import left_jacobian, matrix_to_rodrigues, nearest_rotation, rodrigues
@@ -63,10 +70,17 @@ class NestedTest:
     f: float
     dof: tuple[int, int]
     p_value: float
+    held_out_gain: float | None = None  # sum over views of held-out SSE_null - SSE_alternative, px^2
+    held_out_se: float | None = None  # its standard error over views
+
+    @property
+    def generalises(self) -> bool:
+        """The richer model predicts held-out views better (True without enough views to tell)."""
+        return self.held_out_gain is None or self.held_out_gain > 0.0
 
     @property
     def significant(self) -> bool:
-        return self.p_value < ALPHA
+        return self.p_value < ALPHA and self.generalises
 
     def record(self) -> dict:
         return {
@@ -76,6 +90,8 @@ class NestedTest:
             "f": float(self.f),
             "dof": [int(self.dof[0]), int(self.dof[1])],
             "p_value": float(self.p_value),
+            "held_out_gain_px2": self.held_out_gain,
+            "held_out_se_px2": self.held_out_se,
             "significant": bool(self.significant),
         }
 
@@ -146,27 +162,45 @@ class TiltEvidence:
         }
 
 
-def f_test(name: str, null: Refinement, alt: Refinement, noise_variance: float, dof: int) -> NestedTest:
-    """``F = ((RSS_null - RSS_alt) / 2) / s^2`` and its exact ``F(2, dof)`` tail probability."""
+def f_test(
+    name: str, null: Refinement, alt: Refinement, noise_variance: float, dof: int, held_out=None
+) -> NestedTest:
+    """``F = ((RSS_null - RSS_alt) / 2) / s^2`` and its exact ``F(2, dof)`` tail probability.
+
+    ``held_out`` ``(null's, alternative's)`` held-out sums of squares per view (V,), optional: the gain
+    and its standard error over views (module docstring); infinite or fewer than ``MIN_CV_VIEWS``, none.
+    """
     q = int(np.sum(alt.free)) - int(np.sum(null.free))
     if q != 2:
         raise ValueError(f"{alt.model.name} must have two parameters more than {null.model.name}, not {q}")
     drop = float(np.sum(null.residuals_px**2) - np.sum(alt.residuals_px**2))
     f = max(drop, 0.0) / q / max(noise_variance, 1e-300)
-    return NestedTest(name, null.model.name, alt.model.name, f, (q, dof), float((1.0 + q * f / dof) ** (-dof / 2.0)))
+    gain = se = None
+    if held_out is not None and len(held_out[0]) >= MIN_CV_VIEWS and np.all(np.isfinite(held_out)):
+        diff = np.asarray(held_out[0]) - np.asarray(held_out[1])
+        gain, se = float(np.sum(diff)), float(np.sqrt(len(diff)) * np.std(diff, ddof=1))
+    p = float((1.0 + q * f / dof) ** (-dof / 2.0))
+    return NestedTest(name, null.model.name, alt.model.name, f, (q, dof), p, gain, se)
 
 
-def tilt_evidence(fits: dict[str, Refinement]) -> TiltEvidence:
-    """The evidence from the four fits (keys of :func:`evidence_models`), each on the same points."""
+def tilt_evidence(fits: dict[str, Refinement], held_out: dict[str, np.ndarray] | None = None) -> TiltEvidence:
+    """The evidence from the four fits (keys of :func:`evidence_models`), each on the same points.
+
+    ``held_out``: each fit's held-out sums of squares per view, by the same keys (optional).
+    """
     both = fits["both"]
     n = 2 * len(both.residuals_px)
     dof = max(n - int(np.sum(both.free)), 1)
     s2 = float(np.sum(both.residuals_px**2)) / dof
-    tests = (
-        f_test("tilt beyond decentering", fits["decentering"], both, s2, dof),
-        f_test("decentering beyond tilt", fits["tilt"], both, s2, dof),
-        f_test("tilt against neither", fits["neither"], fits["tilt"], s2, dof),
-        f_test("decentering against neither", fits["neither"], fits["decentering"], s2, dof),
+    pairs = (
+        ("tilt beyond decentering", "decentering", "both"),
+        ("decentering beyond tilt", "tilt", "both"),
+        ("tilt against neither", "neither", "tilt"),
+        ("decentering against neither", "neither", "decentering"),
+    )
+    tests = tuple(
+        f_test(name, fits[a], fits[b], s2, dof, None if held_out is None else (held_out[a], held_out[b]))
+        for name, a, b in pairs
     )
     t, d = tests[0].significant, tests[1].significant
     if t and d:
