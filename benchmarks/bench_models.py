@@ -45,7 +45,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from opencv_calibrate import nominal_camera  # noqa: E402
 from tiltcal.camera import Intrinsics, Pose, from_opencv, to_opencv  # noqa: E402
 from tiltcal.errors import CalibrationError  # noqa: E402
-from tiltcal.model_selection import Candidate, select_radial  # noqa: E402
+from tiltcal.model_selection import Candidate, radial_models, select_radial  # noqa: E402
 from tiltcal.pipeline import calibrate  # noqa: E402
 from tiltcal.projection_diff import covered_pixels, projection_diff  # noqa: E402
 from tiltcal.refine import refine  # noqa: E402
@@ -271,7 +271,8 @@ def real_full(name: str, pts, pixel_size_mm) -> dict:
     used = np.ones(len(pw), bool) if cal.inliers is None else cal.inliers
     rows = []
     radial_lin, radial_exact = [], []
-    for i, c in enumerate(cal.model_selection.candidates):
+    radial_step = set(radial_models(True))
+    for c in cal.model_selection.candidates:
         if len(c.refinement.residuals_px) != int(used.sum()):
             continue  # fitted on another set of points (the outlier screen's): not comparable here
         exact = exact_held_out(c, pw[used], pix[used], view[used])
@@ -282,7 +283,7 @@ def real_full(name: str, pts, pixel_size_mm) -> dict:
             "exact": float(np.sqrt(np.sum(exact) / c.n_points)),
             "per_view_ratio": np.sqrt(c.held_out_sse / exact),
         })
-        if i < 4:  # the radial step's candidates (model_selection.choose_model's order)
+        if c.model in radial_step:  # the candidates of the radial step
             radial_lin.append(c)
             radial_exact.append(Candidate(c.model, c.refinement, exact, c.n_points))
     radial_choice = {

@@ -13,6 +13,7 @@ import bench_cod  # noqa: E402
 import bench_detect  # noqa: E402
 import bench_experiments  # noqa: E402
 import bench_io  # noqa: E402
+import bench_models  # noqa: E402
 import bench_outliers  # noqa: E402
 import bench_selection  # noqa: E402
 import bench_sigma  # noqa: E402
@@ -35,6 +36,9 @@ def main():
     outliers = bench_outliers.main()
     bench_outliers.plot(outliers, HERE.parent / "docs" / "figures" / "outliers.png")
     parts.append("## Gross outliers against OpenCV\n\n" + bench_outliers.report(outliers))
+    models = bench_models.main()
+    bench_models.plot(models, HERE.parent / "docs" / "figures" / "models.png")
+    parts.append("## Lens models\n\n" + bench_models.report(models))
     parts.append("## Reading a 1,000,000-row CSV\n\n" + bench_io.report(bench_io.main()))
     parts.append("## Experiments and fleets (1 and 2 workers)\n\n" + bench_experiments.report(bench_experiments.main()))
     text = "\n\n".join(parts) + "\n"

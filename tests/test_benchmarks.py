@@ -12,6 +12,7 @@ import bench_cod  # noqa: E402
 import bench_detect  # noqa: E402
 import bench_experiments  # noqa: E402
 import bench_io  # noqa: E402
+import bench_models  # noqa: E402
 import bench_outliers  # noqa: E402
 import bench_selection  # noqa: E402
 import bench_speed  # noqa: E402
@@ -71,3 +72,22 @@ def test_sigma_benchmark_runs():
     rows = bench_sigma.main(trials=3, views=(1,), levels=(1.0,))
     assert rows[0]["refused"] == 0 and 0.1 < rows[0]["lambda"] < 3.0
     assert "| views |" in bench_sigma.report(rows)
+
+
+def test_models_benchmark_runs_and_auto_is_right_on_clear_cases(tmp_path):
+    res = bench_models.main(seeds=1, cases=("plain", "tilt"), geometries=("planar",), real_sets=("zhang",),
+                            families=("k1k2", "k1k2+p1p2+tilt"), workers=1)
+    rows = {r["case"]: r for r in res["synthetic"]}
+    assert rows["plain"]["verdict"] == "neither" and rows["tilt"]["verdict"] == "tilt"
+    for r in rows.values():
+        errors = [r[k] for k in ("tiltcal_rot", "tiltcal_norot", "opencv_rot", "opencv_norot")]
+        assert np.all(np.isfinite(errors)) and r["tiltcal_rot"] < 0.5 and r["tiltcal_rot"] < 1.5 * r["opencv_rot"]
+    real = res["real"][0]
+    assert set(real["held_out"]) == {"auto", "k1k2", "k1k2+p1p2+tilt"}
+    assert all(0.2 < h < 0.5 for h in real["held_out"].values())
+    assert real["held_out"]["auto"] <= 1.01 * min(real["held_out"].values())
+    assert all(0.95 < c["linearised"] / c["exact"] < 1.05 for c in real["check"])
+    text = bench_models.report(res)
+    assert "| tiltcal auto |" in text and "| plain | planar | neither |" in text
+    bench_models.plot(res, tmp_path / "m.png")
+    assert (tmp_path / "m.png").stat().st_size > 1000
