@@ -90,7 +90,9 @@ def test_no_distortion_makes_tilt_and_centre_unidentifiable():
         calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
     d = paper_dataset(noise_px=0.0, seed=1, intrinsics=cam)  # noise-free: an exact fit anywhere on the valley
     with pytest.raises(CalibrationError, match="do not determine .*u0, v0.*leave a combination of parameters free"):
-        calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
+        calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size, model="k2+tilt")
+    with pytest.raises(CalibrationError, match="no measurable radial distortion .*: u0, v0 are not identifiable"):
+        calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)  # auto: a frontal exact fit
     # with the paper's distortion: no warning
     d = paper_dataset(noise_px=0.1, seed=1)
     cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)

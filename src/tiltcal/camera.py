@@ -491,12 +491,18 @@ def _radial_fold_r2(intr: Intrinsics) -> float:
 
     ``a = 1 + k1 s + k2 s^2 + k3 s^3``, ``b = 1 + k4 s + k5 s^2 + k6 s^3``: the first positive root of
     ``d(r a / b)/dr = ((a + 2 s a') b - 2 s a b') / b^2`` or of ``b``, as :func:`undistort_radius`'s bracket.
+    In ``s / lambda^2``, terms below 1e-16 of the largest are dropped (they move no root nearer than ~20 lambda).
     """
     poly = np.polynomial.polynomial
     a, b = np.array([1.0, intr.k1, intr.k2, intr.k3]), np.array([1.0, intr.k4, intr.k5, intr.k6])
     numerator = poly.polymul(poly.polyadd(a, 2.0 * poly.polymulx(poly.polyder(a))), b)
     turning = poly.polysub(numerator, 2.0 * poly.polymul(poly.polymulx(a), poly.polyder(b)))
-    roots = np.concatenate([poly.polyroots(poly.polytrim(turning)), poly.polyroots(poly.polytrim(b))])
+    scale = intr.focal_length_mm**2
+    roots = []
+    for c in (turning, b):
+        c = c * scale ** np.arange(len(c))
+        roots.append(poly.polyroots(poly.polytrim(c, 1e-16 * np.abs(c).max())) * scale)
+    roots = np.concatenate(roots)
     real = roots.real[(np.abs(roots.imag) < 1e-12 * np.maximum(1.0, np.abs(roots))) & (roots.real > 0)]
     return float(real.min()) if real.size else np.inf
 

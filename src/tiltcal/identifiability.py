@@ -33,9 +33,10 @@ from .io import shorten
 from .parameters import parameter_names
 from .views import view_geometry
 
-__all__ = ["diagnose", "NEAR_SINGULAR", "NO_DISTORTION_Z", "WEAK_DISTORTION_Z"]
+__all__ = ["diagnose", "NEAR_SINGULAR", "NO_DISTORTION_Z", "WEAK_DISTORTION_Z", "NEGLIGIBLE_SHIFT_PX"]
 
 NEAR_SINGULAR = 1e-9
+NEGLIGIBLE_SHIFT_PX = 1e-6  # radial terms that move the image corner less than this: no distortion
 NO_DISTORTION_Z = 3.44  # sqrt of the 99.73 % point of chi-square with 2 degrees of freedom (11.83)
 WEAK_DISTORTION_Z = 20.0
 
@@ -91,8 +92,8 @@ def _distortion_significance(cal, radial, tilt_free: bool) -> list[dict]:
         z = float(np.sqrt(max(k @ np.linalg.solve(cov, k), 0.0)))
     except np.linalg.LinAlgError:
         z = 0.0
-    if not np.isfinite(z):
-        z = 0.0
+    if not np.isfinite(z) or _corner_shift_px(cal, model, k, radial) < NEGLIGIBLE_SHIFT_PX:
+        z = 0.0  # a distortion of rounding size (noise-free data) measures nothing, however small its sigma
     params = ["u0", "v0"] + (["rho", "sigma"] if tilt_free else [])
     if z < NO_DISTORTION_Z:
         message = (
@@ -107,6 +108,15 @@ def _distortion_significance(cal, radial, tilt_free: bool) -> list[dict]:
         )
         return [{"code": "weak-distortion", "message": message, "parameters": []}]  # determined, if loosely
     return []
+
+
+def _corner_shift_px(cal, model, k, radial) -> float:
+    """How far the radial terms move a point at the image corner, px (``sum |k_n| r^(2n+1)``)."""
+    sx, sy = cal.intrinsics.pixel_size_mm
+    r = 0.5 * float(np.hypot(cal.image_size[0] * sx, cal.image_size[1] * sy))
+    powers = np.array([int(model.parameter_names[i][1]) for i in radial])  # k1 -> 1, ..., k6 -> 6 (3 for k4..)
+    powers = np.where(powers > 3, powers - 3, powers)
+    return float(np.sum(np.abs(k) * r ** (2 * powers + 1)) / min(sx, sy))
 
 
 def _null_space(ref, ids) -> list[dict]:

@@ -199,16 +199,18 @@ def robust_refine(
             ref = refine(pw[mask], pix[mask], view[mask], *closed, free_intrinsics, model=model, prior=prior, **kw)
         return ref
 
-    neighbours = target_neighbours(pw, view, n_views, NEIGHBOURS)
-
     def within(r, used, k=k_sigma) -> np.ndarray:  # k robust sigmas of the point's own view (of the points used)
         return _norm(r) <= k * np.maximum(view_scales(r[used], view[used], n_views), 1e-12)[view]
 
     def agrees(r, used) -> np.ndarray:  # within k sigmas, or moved with a neighbour (and within COHERENT_SIGMAS)
         scale = np.maximum(view_scales(r[used], view[used], n_views), 1e-12)[view]
-        apart = np.min(np.hypot(*(r[:, None, :] - r[neighbours]).transpose(2, 0, 1)), axis=1)
-        coherent = (apart <= k_sigma * scale * np.sqrt(2.0)) & (_norm(r) <= COHERENT_SIGMAS * scale)
-        return (_norm(r) <= k_sigma * scale) | coherent
+        keep = _norm(r) <= k_sigma * scale
+        doubt = np.flatnonzero(~keep & (_norm(r) <= COHERENT_SIGMAS * scale))
+        if len(doubt):
+            near = target_neighbours(pw, view, doubt, NEIGHBOURS)
+            apart = np.min(np.hypot(*(r[doubt, None, :] - r[near]).transpose(2, 0, 1)), axis=1)
+            keep[doubt] = apart <= k_sigma * scale[doubt] * np.sqrt(2.0)
+        return keep
 
     ref = fit(inl, closed)
     r = reprojection_residuals(pw, pix, view, ref.intrinsics, ref.poses, model)

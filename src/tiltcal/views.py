@@ -112,29 +112,21 @@ def segment_gram(rows: np.ndarray, starts: np.ndarray) -> np.ndarray:
     return out
 
 
-_NEIGHBOUR_ROWS = 512  # query rows per block of target_neighbours: memory block * (points of the view)
-
-
-def target_neighbours(points_w: np.ndarray, view: np.ndarray, n_views: int, k: int = 8) -> np.ndarray:
-    """The ``k`` nearest other points of the same view on the target, (N, k) row indices.
+def target_neighbours(points_w: np.ndarray, view: np.ndarray, rows: np.ndarray, k: int = 8) -> np.ndarray:
+    """The ``k`` nearest other points of the same view on the target, for the sorted rows ``rows``: (len(rows), k).
 
     Nearest in world coordinates (the board's own grid, whatever the pose). A view of ``k`` points or
-    fewer repeats its points to fill the row. Brute force per view in blocks of rows: memory
-    ``_NEIGHBOUR_ROWS`` times the view's point count.
+    fewer repeats its points to fill the row. Brute force against the points of each row's view: time
+    and memory ``len(rows)`` times the view's point count, so ask only for the points that need it.
     """
-    pw = np.asarray(points_w, float)
-    out = np.empty((len(pw), k), int)
-    for rows in view_rows(np.asarray(view), n_views):
-        pts = pw[rows]
-        m = min(k, len(rows) - 1)
-        for start in range(0, len(rows), _NEIGHBOUR_ROWS):
-            block = pts[start : start + _NEIGHBOUR_ROWS]
-            d2 = np.sum((block[:, None, :] - pts[None, :, :]) ** 2, axis=2)
-            d2[np.arange(len(block)), start + np.arange(len(block))] = np.inf  # not itself
-            if m <= 0:
-                near = np.zeros((len(block), k), int)
-            else:
-                near = np.argpartition(d2, m - 1, axis=1)[:, :m]
-                near = near[:, np.arange(k) % m]
-            out[rows[start : start + len(block)]] = rows[near]
+    pw, view, rows = np.asarray(points_w, float), np.asarray(view), np.asarray(rows, int)
+    out = np.empty((len(rows), k), int)
+    for v in np.unique(view[rows]):
+        mine = rows[view[rows] == v]
+        members = np.flatnonzero(view == v)
+        d2 = np.sum((pw[mine][:, None, :] - pw[members][None, :, :]) ** 2, axis=2)
+        d2[members[None, :] == mine[:, None]] = np.inf  # not itself
+        m = min(k, len(members) - 1)
+        near = np.argpartition(d2, m - 1, axis=1)[:, :m] if m > 0 else np.zeros((len(mine), 1), int)
+        out[np.searchsorted(rows, mine)] = members[near[:, np.arange(k) % max(m, 1)]]
     return out
