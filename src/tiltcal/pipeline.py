@@ -550,8 +550,8 @@ def _calibrate_points(
         else:
             ref = refine(pw, pix, view, start_intr, start.poses, model=chosen, prior=prior)
     spread = None
-    if evidence is not None and evidence.verdict == "indistinguishable":  # the sigmas must span both explanations
-        spread = ModelSpread.between(ref, [fits[evidence.models[e]] for e in ("tilt", "decentering")])
+    if evidence is not None and evidence.alternatives():  # the sigmas must span the plausible explanations
+        spread = ModelSpread.between(ref, [fits[evidence.models[e]] for e in evidence.alternatives()])
         evidence = evidence.with_spread(ref, spread)
     return Calibration(
         method,

@@ -29,7 +29,10 @@ linearised covariance of that fit need not span the two explanations (the valley
 curved: on Zhang's points the tilt-alone and decentering-alone frames differ by 5.5 deg where the
 fit's own orientation sigma is 0.7 deg), so for ``"indistinguishable"`` the between-explanation spread
 (:class:`ModelSpread`) is added to every reported sigma: the tilt's, the camera frame's orientation
-(each view's pose) and the rest (tested: the difference lies within the reported uncertainty).
+(each view's pose) and the rest (tested: the difference lies within the reported uncertainty). The same
+is done against the fit that keeps a term the verdict drops on weak evidence (``WEAK_ALPHA`` > p >=
+``ALPHA``, :meth:`TiltEvidence.alternatives`): a flat board whose decentering is at p = 0.005 beyond the
+tilt would otherwise report a camera frame turned by a degree with a sigma of a tenth of that.
 """
 
 from __future__ import annotations
@@ -43,9 +46,19 @@ from .parameters import LensModel
 from .refine import Refinement
 from .rotations import left_jacobian, matrix_to_rodrigues, nearest_rotation, rodrigues
 
-__all__ = ["ALPHA", "VERDICTS", "NestedTest", "TiltEvidence", "ModelSpread", "tilt_evidence", "evidence_models"]
+__all__ = [
+    "ALPHA",
+    "WEAK_ALPHA",
+    "VERDICTS",
+    "NestedTest",
+    "TiltEvidence",
+    "ModelSpread",
+    "tilt_evidence",
+    "evidence_models",
+]
 
 ALPHA = 1e-3
+WEAK_ALPHA = 0.05  # a term dropped at p below this still widens the sigmas (ModelSpread)
 VERDICTS = ("tilt", "decentering", "both", "neither", "indistinguishable")
 _HOW_TO_SEPARATE = "add views whose target reaches the corners and edges of the image, where the two differ most"
 
@@ -123,6 +136,28 @@ class TiltEvidence:
     def test(self, name: str) -> NestedTest:
         return next(t for t in self.tests if t.name == name)
 
+    def alternatives(self) -> tuple[str, ...]:
+        """The explanations the reported sigmas must span (:class:`ModelSpread`), keys of ``models``.
+
+        Both single explanations when indistinguishable; and, when the verdict drops a term that its
+        test rejects only weakly (``WEAK_ALPHA`` > p >= ``ALPHA``), the fit that keeps it.
+        """
+        if self.verdict == "indistinguishable":
+            return ("tilt", "decentering")
+        weak = {
+            "tilt": [("both", "decentering beyond tilt")],
+            "decentering": [("both", "tilt beyond decentering")],
+            "neither": [("tilt", "tilt against neither"), ("decentering", "decentering against neither")],
+        }.get(self.verdict, [])
+        return tuple(k for k, name in weak if self.test(name).p_value < WEAK_ALPHA)
+
+    def _hedge(self) -> str:
+        """For ``neither``: the clause on a weakly rejected tilt or decentering, or ""."""
+        weak = self.alternatives() if self.verdict == "neither" else ()
+        if not weak:
+            return ""
+        return f"; the evidence against {' and '.join(weak)} is weak (p < {WEAK_ALPHA:g}): the sigmas include it"
+
     @property
     def sentence(self) -> str:
         """The verdict in one plain sentence (what ``tiltcal calibrate`` prints on stderr)."""
@@ -130,9 +165,15 @@ class TiltEvidence:
         only_t, only_d = self.test("tilt against neither"), self.test("decentering against neither")
         tilt = f"{self.tilt_deg:.2f} +- {self.tilt_sigma_deg:.2f} deg"
         if self.verdict == "tilt":
+            if self.alternatives():
+                return (f"the data show a sensor tilt of {tilt}; decentering is not established beyond it (p = "
+                        f"{beyond_d.p_value:.2g}, weak evidence: the sigmas include its possible effect)")
             return (f"the data show a sensor tilt of {tilt}; decentering is ruled out (it adds nothing beyond the "
                     f"tilt: p = {beyond_d.p_value:.2g})")
         if self.verdict == "decentering":
+            if self.alternatives():
+                return (f"the data show decentering; a sensor tilt is not established beyond it (p = "
+                        f"{beyond_t.p_value:.2g}, weak evidence: the sigmas include its possible effect)")
             return (f"the data show decentering, not a sensor tilt (a tilt adds nothing beyond it: p = "
                     f"{beyond_t.p_value:.2g}); the tilt is fixed at 0")
         if self.verdict == "both":
@@ -140,7 +181,7 @@ class TiltEvidence:
                     f"{beyond_t.p_value:.2g} and {beyond_d.p_value:.2g})")
         if self.verdict == "neither":
             return (f"the data show neither a sensor tilt (p = {only_t.p_value:.2g}) nor decentering (p = "
-                    f"{only_d.p_value:.2g}); both are fixed at 0")
+                    f"{only_d.p_value:.2g}); both are fixed at 0{self._hedge()}")
         return (f"tilt and decentering cannot be told apart with these views (either explains the data, neither "
                 f"adds to the other); both are estimated, so the tilt ({tilt}) and the camera frame's orientation "
                 f"(+- {self.frame_sigma_deg:.2g} deg) carry the {self.frame_difference_deg:.2g} deg between the two "
