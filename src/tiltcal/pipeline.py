@@ -66,6 +66,9 @@ MIN_OUTLIER_SIGMA = 3.0
 # the model whose residuals decide the outliers before the model is chosen: flexible enough that the edge of a
 # real lens is not model error (23 of OpenCV's 648 sample corners went with k2+tilt), then decided again
 SCREEN_MODEL = "k3+tangential"
+# the candidates' fits stop at a cost within ~0.001 residual variances of their minimum: the tests and the
+# held-out errors compare costs to ~0.1 variance; the final fit runs to the default 1e-6
+CANDIDATE_FTOL = 1e-3
 
 
 @dataclass(frozen=True)
@@ -593,7 +596,7 @@ def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel
     lens: a spurious one at a 2.8 deg tilt, 16 noise variances above the true one), so each fit of the
     evidence also starts from the fits nested in it, and the lowest cost is kept.
     """
-    fits: dict[LensModel, Refinement] = {}
+    fits: dict[LensModel, Refinement] = {start.model: start}
     tried: set[tuple[LensModel, int]] = set()  # (model, id of the origin) already fitted
 
     def fit(model: LensModel, *origins: Refinement) -> Refinement:
@@ -601,15 +604,16 @@ def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel
         for o in origins:
             if (model, id(o)) not in tried and o is not fits.get(model):
                 tried.add((model, id(o)))
-                tries.append(refine(pw, pix, view, restricted(o.intrinsics, model), o.poses, model=model))
+                start_intr = restricted(o.intrinsics, model)
+                tries.append(refine(pw, pix, view, start_intr, o.poses, model=model, ftol=CANDIDATE_FTOL))
         fits[model] = min(tries, key=_cost)
         return fits[model]
 
     def evidence_of(radial_model: LensModel, origin: Refinement):
         models = evidence_models(radial_model)
         neither = fit(models["neither"], origin)
-        tilt = fit(models["tilt"], origin, neither)
-        decentering = fit(models["decentering"], origin, neither)
+        tilt = fit(models["tilt"], origin)
+        decentering = fit(models["decentering"], neither)  # from a frontal fit: the tilt's turn of the frame undone
         both = fit(models["both"], origin, tilt, decentering)
         found = {"neither": neither, "tilt": tilt, "decentering": decentering, "both": both}
         return tilt_evidence(found, {k: held_out_errors(r, view) for k, r in found.items()})
@@ -618,8 +622,12 @@ def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel
     if fixed is not None:
         return fixed, None, evidence_of(fixed, start) if tilted else None, fits
     first = radial_models(tilted)[0]  # the simplest, from the fits nested in it: the right minimum of the valley
-    origin = fit(first, start, *(fit(first.with_parts(**{p: False}), start) for p in ("tilt", "tangential")
-                                 if first.has(p)))
+    if tilted:
+        neither = fit(first.with_parts(tilt=False, tangential=False), start)
+        nested = (fit(first.with_parts(tangential=False), start), fit(first.with_parts(tilt=False), neither))
+    else:
+        nested = (fit(first.with_parts(tangential=False), start),)
+    origin = fit(first, start, *nested)
     radial_fits = [origin]
     for model in radial_models(tilted)[1:]:  # each from the last: the extra terms start at 0
         radial_fits.append(fit(model, origin))
