@@ -62,11 +62,10 @@ def test_decentering_is_not_reported_as_a_rotated_camera():
     d = _planar(DECENTERED, seed=2)
     paper = _fit(d, model="k2+tilt")
     auto = _fit(d)
-    # the paper's model reads decentering as a tilt and a rotated frame, far beyond its linearised sigmas ...
+    # the paper's model by name reads decentering as a tilt and a rotated frame, far beyond its sigmas
+    # (conditional on that model), and its evidence says the data do not support it alone
     assert _frame_error_deg(paper, d) > 5 * frame_sigma_deg(paper.refinement)
-    # ... and the spread between the explanations, added when they cannot be told apart, covers it
-    assert paper.tilt_evidence.verdict == "indistinguishable"
-    assert _frame_error_deg(paper, d) < 3 * paper.tilt_evidence.frame_sigma_deg
+    assert paper.tilt_evidence.verdict == "indistinguishable" and paper.model_spread is None
     assert auto.tilt_evidence.verdict in ("decentering", "indistinguishable")  # this seed: p = 0.002 for the tilt
     assert _frame_error_deg(auto, d) < 3 * auto.tilt_evidence.frame_sigma_deg  # within its own uncertainty
     assert _frame_error_deg(auto, d) < 0.5 * _frame_error_deg(paper, d)

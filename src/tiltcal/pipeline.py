@@ -553,8 +553,9 @@ def _calibrate_points(
         else:
             ref = refine(pw, pix, view, start_intr, start.poses, model=chosen, prior=prior)
     spread = None
-    if evidence is not None and evidence.alternatives():  # the sigmas must span the plausible explanations
-        spread = ModelSpread.between(ref, [fits[evidence.models[e]] for e in evidence.alternatives()])
+    if evidence is not None and fixed is None and prior is None:  # the sigmas span the explanations the data allow
+        keys = list(evidence.weights)
+        spread = ModelSpread.between(ref, [fits[evidence.models[k]] for k in keys], [evidence.weights[k] for k in keys])
         evidence = evidence.with_spread(ref, spread)
     return Calibration(
         method,

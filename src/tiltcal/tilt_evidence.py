@@ -24,15 +24,19 @@ makes it overconfident, while the views are independent: a term that fits one im
 errors does not predict the others. The verdict: both beyond-tests significant,
 ``"both"``; one of them, ``"tilt"`` or ``"decentering"``; neither of them but a test against neither,
 ``"indistinguishable"`` (either explains the data, the data cannot say which); none, ``"neither"``.
-The calibration then uses the verdict's model, and ``"both"`` for ``"indistinguishable"``. The
-linearised covariance of that fit need not span the two explanations (the valley between them is
-curved: on Zhang's points the tilt-alone and decentering-alone frames differ by 5.5 deg where the
-fit's own orientation sigma is 0.7 deg), so for ``"indistinguishable"`` the between-explanation spread
-(:class:`ModelSpread`) is added to every reported sigma: the tilt's, the camera frame's orientation
-(each view's pose) and the rest (tested: the difference lies within the reported uncertainty). The same
-is done against the fit that keeps a term the verdict drops on weak evidence (``WEAK_ALPHA`` > p >=
-``ALPHA``, :meth:`TiltEvidence.alternatives`): a flat board whose decentering is at p = 0.005 beyond the
-tilt would otherwise report a camera frame turned by a degree with a sigma of a tenth of that.
+The calibration then uses the verdict's model, and ``"both"`` for ``"indistinguishable"``.
+
+**Sigmas over the four explanations.** The linearised covariance of the chosen fit need not span
+the others the data allow: tilt and decentering trade along a curved valley (on Zhang's points the
+tilt-alone and decentering-alone frames differ where the fit's own orientation sigma is smaller), and
+on flat boards a decentering at p = 0.06 beyond a tilt, dropped by the verdict, turns the camera frame by
+1.5 deg against a linearised sigma of 0.07 deg. So with ``model="auto"`` the sigmas are averaged over the
+four fits (model averaging, Burnham & Anderson): each has the Akaike weight
+``w_m ~ exp(-AIC_m / 2)``, ``AIC_m = RSS_m / s^2 + 2 p_m``, and the covariance about the final fit gains
+``sum_m w_m d_m d_m^T`` (``d_m`` the difference of fit ``m`` from the final one, parameter by parameter,
+0 for a parameter it lacks): :class:`ModelSpread`. A fit the data reject gets a weight of about 0; a
+term that the data cannot rule out widens the sigmas by the movement it causes. A model asked by name
+keeps the sigmas conditional on it.
 """
 
 from __future__ import annotations
@@ -48,7 +52,6 @@ from .rotations import left_jacobian, matrix_to_rodrigues, nearest_rotation, rod
 
 __all__ = [
     "ALPHA",
-    "WEAK_ALPHA",
     "VERDICTS",
     "NestedTest",
     "TiltEvidence",
@@ -58,7 +61,6 @@ __all__ = [
 ]
 
 ALPHA = 1e-3
-WEAK_ALPHA = 0.05  # a term dropped at p below this still widens the sigmas (ModelSpread)
 VERDICTS = ("tilt", "decentering", "both", "neither", "indistinguishable")
 _HOW_TO_SEPARATE = "add views whose target reaches the corners and edges of the image, where the two differ most"
 
@@ -121,6 +123,7 @@ class TiltEvidence:
     tilt_sigma_deg: float
     frame_difference_deg: float  # between the camera frames of the tilt-only and decentering-only fits
     frame_sigma_deg: float  # median over views of the orientation's largest one-sigma, verdict's fit
+    weights: dict | None = None  # evidence name -> Akaike weight of its fit (module docstring)
 
     @property
     def model(self) -> LensModel:
@@ -136,28 +139,6 @@ class TiltEvidence:
     def test(self, name: str) -> NestedTest:
         return next(t for t in self.tests if t.name == name)
 
-    def alternatives(self) -> tuple[str, ...]:
-        """The explanations the reported sigmas must span (:class:`ModelSpread`), keys of ``models``.
-
-        Both single explanations when indistinguishable; and, when the verdict drops a term that its
-        test rejects only weakly (``WEAK_ALPHA`` > p >= ``ALPHA``), the fit that keeps it.
-        """
-        if self.verdict == "indistinguishable":
-            return ("tilt", "decentering")
-        weak = {
-            "tilt": [("both", "decentering beyond tilt")],
-            "decentering": [("both", "tilt beyond decentering")],
-            "neither": [("tilt", "tilt against neither"), ("decentering", "decentering against neither")],
-        }.get(self.verdict, [])
-        return tuple(k for k, name in weak if self.test(name).p_value < WEAK_ALPHA)
-
-    def _hedge(self) -> str:
-        """For ``neither``: the clause on a weakly rejected tilt or decentering, or ""."""
-        weak = self.alternatives() if self.verdict == "neither" else ()
-        if not weak:
-            return ""
-        return f"; the evidence against {' and '.join(weak)} is weak (p < {WEAK_ALPHA:g}): the sigmas include it"
-
     @property
     def sentence(self) -> str:
         """The verdict in one plain sentence (what ``tiltcal calibrate`` prints on stderr)."""
@@ -165,15 +146,9 @@ class TiltEvidence:
         only_t, only_d = self.test("tilt against neither"), self.test("decentering against neither")
         tilt = f"{self.tilt_deg:.2f} +- {self.tilt_sigma_deg:.2f} deg"
         if self.verdict == "tilt":
-            if self.alternatives():
-                return (f"the data show a sensor tilt of {tilt}; decentering is not established beyond it (p = "
-                        f"{beyond_d.p_value:.2g}, weak evidence: the sigmas include its possible effect)")
             return (f"the data show a sensor tilt of {tilt}; decentering is ruled out (it adds nothing beyond the "
                     f"tilt: p = {beyond_d.p_value:.2g})")
         if self.verdict == "decentering":
-            if self.alternatives():
-                return (f"the data show decentering; a sensor tilt is not established beyond it (p = "
-                        f"{beyond_t.p_value:.2g}, weak evidence: the sigmas include its possible effect)")
             return (f"the data show decentering, not a sensor tilt (a tilt adds nothing beyond it: p = "
                     f"{beyond_t.p_value:.2g}); the tilt is fixed at 0")
         if self.verdict == "both":
@@ -181,7 +156,7 @@ class TiltEvidence:
                     f"{beyond_t.p_value:.2g} and {beyond_d.p_value:.2g})")
         if self.verdict == "neither":
             return (f"the data show neither a sensor tilt (p = {only_t.p_value:.2g}) nor decentering (p = "
-                    f"{only_d.p_value:.2g}); both are fixed at 0{self._hedge()}")
+                    f"{only_d.p_value:.2g}); both are fixed at 0")
         return (f"tilt and decentering cannot be told apart with these views (either explains the data, neither "
                 f"adds to the other); both are estimated, so the tilt ({tilt}) and the camera frame's orientation "
                 f"(+- {self.frame_sigma_deg:.2g} deg) carry the {self.frame_difference_deg:.2g} deg between the two "
@@ -200,6 +175,7 @@ class TiltEvidence:
             "tilt_sigma_deg": float(self.tilt_sigma_deg),
             "frame_difference_deg": float(self.frame_difference_deg),
             "frame_sigma_deg": float(self.frame_sigma_deg),
+            "weights": {k: float(w) for k, w in (self.weights or {}).items()},
         }
 
 
@@ -252,6 +228,10 @@ def tilt_evidence(fits: dict[str, Refinement], held_out: dict[str, np.ndarray] |
         verdict = "indistinguishable" if tests[2].significant or tests[3].significant else "neither"
     used = fits["both" if verdict == "indistinguishable" else verdict]
     tilt, tilt_sigma = _tilt_deg(used)
+    aic = {k: float(np.sum(r.residuals_px**2)) / s2 + 2 * int(np.sum(r.free)) for k, r in fits.items()}
+    low = min(aic.values())
+    raw = {k: np.exp(-0.5 * (a - low)) for k, a in aic.items()}
+    weights = {k: float(w / sum(raw.values())) for k, w in raw.items()}
     return TiltEvidence(
         verdict,
         tests,
@@ -261,6 +241,7 @@ def tilt_evidence(fits: dict[str, Refinement], held_out: dict[str, np.ndarray] |
         tilt_sigma,
         frame_difference_deg(fits["tilt"], fits["decentering"]),
         frame_sigma_deg(used),
+        weights,
     )
 
 
@@ -304,12 +285,11 @@ def frame_sigma_deg(ref: Refinement) -> float:
 
 @dataclass(frozen=True)
 class ModelSpread:
-    """The uncertainty between two explanations the data cannot tell apart, added to the fit's own.
+    """The uncertainty between the explanations of the evidence, added to the final fit's own.
 
-    With ``d_e`` the difference between explanation ``e`` (tilt alone, decentering alone) and the final
-    fit, parameter by parameter (0 for a parameter an explanation lacks), the covariance between them
-    is ``B = 1/2 sum_e d_e d_e^T``: the spread of an equal mixture of the explanations about the final
-    fit (the between-model term of model averaging). ``intrinsic`` (C, C) in the final model's order,
+    With ``d_m`` the difference between fit ``m`` and the final fit, parameter by parameter (0 for a
+    parameter ``m`` lacks), and ``w_m`` its Akaike weight, ``B = sum_m w_m d_m d_m^T``: the between-model
+    term of model averaging (module docstring). ``intrinsic`` (C, C) in the final model's order,
     ``pose_variance`` (V, 6) the diagonal of each pose's block.
     """
 
@@ -317,13 +297,15 @@ class ModelSpread:
     pose_variance: np.ndarray
 
     @classmethod
-    def between(cls, final: Refinement, explanations) -> ModelSpread:
+    def between(cls, final: Refinement, explanations, weights) -> ModelSpread:
+        """From the fits ``explanations`` and their weights ``weights`` (same order)."""
         names = final.model.parameter_names
         x = final.intrinsics.vector(names)
         p = np.array([q.vector() for q in final.poses])
+        w = np.asarray(weights, float)
         d_c = np.array([e.intrinsics.vector(names) - x for e in explanations])
         d_p = np.array([[q.vector() for q in e.poses] for e in explanations]) - p
-        return cls(0.5 * d_c.T @ d_c, 0.5 * np.sum(d_p**2, axis=0))
+        return cls((d_c * w[:, None]).T @ d_c, np.einsum("m,mvk->vk", w, d_p**2))
 
     def frame_sigma_deg(self, final: Refinement) -> float:
         """:func:`frame_sigma_deg` of ``final`` with this spread added to its rotations' variances."""
