@@ -163,3 +163,15 @@ def test_rac_takes_only_frontal_models():
         _fit(d, method="rac", model="k2+tilt")
     cal = _fit(d, method="rac")
     assert not cal.model.has("tilt") and cal.tilt_evidence is None
+
+
+@pytest.mark.parametrize("seed", [4, 9])
+def test_a_term_dropped_on_weak_evidence_still_widens_the_frame_sigma(seed):
+    """Tilt + decentering on flat boards: decentering at p = 0.06 beyond the tilt is dropped, and the frame
+    turns 1.5 deg; the sigmas averaged over the explanations cover it (linearised: 0.07 deg, 21 sigma)."""
+    d = planar_dataset(replace(CAM, p1=3e-3 / LAM, p2=-3e-3 / LAM), n_views=15, noise_px=0.1, seed=seed)
+    cal = _fit(d)
+    assert cal.tilt_evidence.verdict == "tilt" and cal.model_spread is not None
+    assert _frame_error_deg(cal, d) > 5 * frame_sigma_deg(cal.refinement)
+    assert _frame_error_deg(cal, d) < 3 * cal.tilt_evidence.frame_sigma_deg
+    assert 0.0 < cal.tilt_evidence.weights["both"] < 1.0 and abs(sum(cal.tilt_evidence.weights.values()) - 1) < 1e-12
