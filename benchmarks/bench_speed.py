@@ -57,7 +57,8 @@ def planar(n_views: int, seed: int = 0):
 
 
 def _library(d):
-    return calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), SIZE, model="k2+tilt")  # OpenCV's flags: the same
+    # OpenCV's model and no tests beyond it: like for like (auto's cost is measured by bench_models.py)
+    return calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), SIZE, model="k2+tilt", tilt_evidence=False)
 
 
 def _opencv(d):
@@ -84,7 +85,7 @@ def _write(d, path: Path) -> Path:
 def _commands(csv: Path, out: Path):
     tiltcal_exe = str(Path(sys.executable).with_name("tiltcal"))
     ours = [tiltcal_exe, "calibrate", str(csv), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480",
-            "--model", "k2+tilt", "-o", str(out)]
+            "--model", "k2+tilt", "--no-tilt-evidence", "-o", str(out)]
     ref = [sys.executable, str(HERE / "opencv_calibrate.py"), str(csv), "0.01", "0.01", "640", "480", "8.0"]
     return ours, ref
 

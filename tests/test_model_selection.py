@@ -175,3 +175,10 @@ def test_a_term_dropped_on_weak_evidence_still_widens_the_frame_sigma(seed):
     assert _frame_error_deg(cal, d) > 5 * frame_sigma_deg(cal.refinement)
     assert _frame_error_deg(cal, d) < 3 * cal.tilt_evidence.frame_sigma_deg
     assert 0.0 < cal.tilt_evidence.weights["both"] < 1.0 and abs(sum(cal.tilt_evidence.weights.values()) - 1) < 1e-12
+
+
+def test_a_named_model_can_skip_the_evidence():
+    d = _planar(CAM, seed=10)
+    cal = _fit(d, model="k2+tilt", tilt_evidence=False)
+    assert cal.tilt_evidence is None and cal.model.name == "k2+tilt"
+    assert _fit(d, tilt_evidence=False).tilt_evidence is not None  # auto decides with it

@@ -227,6 +227,11 @@ def _calibration_options(p, methods, cod_methods, selections) -> None:
         metavar=("RHO", "SIGMA", "SD"),
         help="a Gaussian prior on the sensor tilt, degrees: means RHO, SIGMA within (-90, 90), one-sigma SD > 0",
     )
+    p.add_argument(
+        "--no-tilt-evidence",
+        action="store_true",
+        help="with --model NAME: skip the tilt-against-decentering tests (three fewer fits)",
+    )
 
 
 def _lens_model_name(s: str) -> str:
@@ -271,6 +276,7 @@ def _options(args):
         max_tilt_deg=args.max_tilt_deg,
         model=args.model,
         tilt_prior=args.tilt_prior,
+        tilt_evidence=not args.no_tilt_evidence,
     )
 
 

@@ -83,6 +83,7 @@ class CalibrationOptions:
     max_tilt_deg: float = MAX_TILT_DEG
     model: str = "auto"
     tilt_prior: tuple[float, float, float] | None = None
+    tilt_evidence: bool = True
 
 
 @dataclass(frozen=True)
@@ -282,6 +283,7 @@ def calibrate(
     acceptance: bool = True,
     model: str = AUTO,
     tilt_prior: tuple[float, float, float] | None = None,
+    tilt_evidence: bool = True,
 ) -> Calibration:
     """Calibrate from 3-D target points and their pixels; no initial guess.
 
@@ -335,6 +337,9 @@ def calibrate(
     tilt_prior : (rho, sigma, sd), degrees, optional
         A known tilt (a Scheimpflug adapter's angle): a Gaussian term ``N((rho, sigma), sd^2)`` in the
         final refinement (the model then has the tilt); the evidence is computed without it.
+    tilt_evidence : bool
+        Default True. False skips the evidence for a model asked by name (three fewer fits, as fast as the
+        model alone: for timing against a tool that fits one model); ``"auto"`` always computes it.
     acceptance : bool
         Default True: the acceptance gate. False returns the fit however wrong: only for studies of
         a method's failure (the RAC baseline of ``tiltcal demo`` and Table I on a tilted sensor),
@@ -372,7 +377,7 @@ def calibrate(
         try:
             cal = _calibrate_points(
                 pw[kept], pix[kept], view[kept], view_ids, pixel_size_mm, image_size, method, cod_method, selection,
-                outlier_rejection, outlier_sigma, model, tilt_prior,
+                outlier_rejection, outlier_sigma, model, tilt_prior, tilt_evidence,
             )
         except np.linalg.LinAlgError as exc:
             raise CalibrationError(f"the data are degenerate ({exc})") from None
@@ -507,7 +512,7 @@ def _unique_rows(view, pw, pix) -> tuple[np.ndarray, np.ndarray, list[dict]]:
 
 def _calibrate_points(
     pw, pix, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection, outlier_rejection, outlier_sigma,
-    model=AUTO, tilt_prior=None,
+    model=AUTO, tilt_prior=None, with_evidence=True,
 ) -> Calibration:
     """:func:`calibrate` on checked, distinct rows, before the gate (no warnings yet)."""
     fixed = None if model == AUTO else lens_model(model)
@@ -537,7 +542,9 @@ def _calibrate_points(
         ref, inliers = refine(pw, pix, view, analytic, poses, model=screen), None
     used = slice(None) if inliers is None else inliers
     on_used = replace(ref, residuals_px=ref.residuals_px[used])  # robust_refine gives every point's residual
-    chosen, selection_result, evidence, fits = choose_model(pw[used], pix[used], view[used], on_used, method, fixed)
+    chosen, selection_result, evidence, fits = choose_model(
+        pw[used], pix[used], view[used], on_used, method, fixed, with_evidence
+    )
     prior = None
     if tilt_prior is not None:
         chosen = chosen.with_parts(tilt=True)
@@ -586,12 +593,13 @@ def restricted(intrinsics: Intrinsics, model: LensModel) -> Intrinsics:
     return Intrinsics.from_vector(np.zeros(len(outside)), intrinsics.pixel_size_mm, tuple(outside), intrinsics)
 
 
-def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel | None):
+def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel | None, with_evidence: bool = True):
     """The lens model (:mod:`tiltcal.model_selection`) and the tilt evidence (:mod:`tiltcal.tilt_evidence`).
 
     ``start`` is a fit on these points (the outlier screen's). Returns ``(model, ModelSelection or None,
     TiltEvidence or None, fits)`` with ``fits`` every refinement made, by model. A model asked by name
-    (``fixed``) is kept; with ``method="grac"`` its evidence is computed all the same.
+    (``fixed``) is kept; with ``method="grac"`` its evidence is computed all the same, unless ``with_evidence``
+    is False.
 
     Tilt and decentering trade along a curved valley with more than one minimum (a simulated decentered
     lens: a spurious one at a 2.8 deg tilt, 16 noise variances above the true one), so each fit of the
@@ -621,7 +629,7 @@ def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel
 
     tilted = method == "grac"
     if fixed is not None:
-        return fixed, None, evidence_of(fixed, start) if tilted else None, fits
+        return fixed, None, evidence_of(fixed, start) if tilted and with_evidence else None, fits
     first = radial_models(tilted)[0]  # the simplest, from the fits nested in it: the right minimum of the valley
     if tilted:
         neither = fit(first.with_parts(tilt=False, tangential=False), start)
