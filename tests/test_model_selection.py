@@ -133,8 +133,11 @@ def test_a_tilt_prior_is_used_and_reported(tmp_path):
     s = list(known.model.parameter_names).index("sigma")
     assert known.intrinsic_sigma[s] < 0.5 * free.intrinsic_sigma[list(free.model.parameter_names).index("sigma")]
     assert abs(np.degrees(known.intrinsics.sigma) - 4.0) < 3 * np.degrees(known.intrinsic_sigma[s])
-    wrong = _fit(d, tilt_prior=(0.0, 3.0, 0.001))  # a prior far tighter than the data: it wins
-    assert abs(np.degrees(wrong.intrinsics.sigma) - 3.0) < 0.01
+    with pytest.raises(CalibrationError, match="contradicts the data"):  # 3 deg +- 0.001 against a 4 deg tilt
+        _fit(d, tilt_prior=(0.0, 3.0, 0.001))
+    with pytest.raises(CalibrationError, match="beyond max_tilt_deg"):
+        _fit(d, tilt_prior=(0.0, 50.0, 1.0))
+    assert known.verdict.startswith("the data alone and without the tilt prior would choose k2+tilt")
     assert known.to_file().to_dict()["tilt_prior"]["sigma_deg"] == pytest.approx(4.0)
     with pytest.raises(CalibrationError, match="sd > 0"):
         _fit(d, tilt_prior=(0.0, 4.0, 0.0))
@@ -149,9 +152,11 @@ def test_a_model_by_name_and_the_verdict_on_stderr(tmp_path, capsys):
     args = ["calibrate", str(path), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "-o", str(out)]
     assert main([*args, "--model", "k3+tilt"]) == 0
     err = capsys.readouterr().err
-    assert "tiltcal: the data show a sensor tilt of 4.0" in err
+    assert "tiltcal: the data show a sensor tilt of 4.0" in err  # the evidence on k3: its "tilt" is k3+tilt
     doc = json.loads(out.read_text())
     assert doc["model"] == "k3+tilt" and doc["model_selection"] is None and doc["tilt_evidence"]["verdict"] == "tilt"
+    assert main([*args, "--model", "k3+tangential+tilt"]) == 0
+    assert "tiltcal: the data alone would choose k3+tilt, not k3+tangential+tilt: " in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:
         main([*args, "--model", "k3+bogus"])
     assert exc.value.code == 2 and "unknown lens model" in capsys.readouterr().err

@@ -141,6 +141,11 @@ def opencv_flags(model: LensModel | str) -> list[str]:
     return flags
 
 
+def _evidence_record(cal) -> dict | None:
+    """The ``tilt_evidence`` of a calibration, its sentence about this calibration (``Calibration.verdict``)."""
+    return None if cal.tilt_evidence is None else {**cal.tilt_evidence.record(), "sentence": cal.verdict}
+
+
 def prior_record(prior) -> dict | None:
     """The ``tilt_prior`` of the document: a :class:`~tiltcal.refine.GaussianPrior` on the tilt, in degrees.
 
@@ -312,7 +317,7 @@ class CalibrationFile:
             elapsed_s=elapsed_s,
             model=model,
             model_selection=None if cal.model_selection is None else cal.model_selection.record(),
-            tilt_evidence=None if cal.tilt_evidence is None else cal.tilt_evidence.record(),
+            tilt_evidence=_evidence_record(cal),
             tilt_prior=prior_record(cal.tilt_prior),
         )
 

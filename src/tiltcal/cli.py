@@ -381,9 +381,8 @@ def _calibrate(args) -> int:
     cf = cal.to_file(elapsed_s=time.perf_counter() - t0)
     for w in cf.warnings:
         print(f"tiltcal: warning: {w['message']}", file=sys.stderr)
-    sentence = getattr(getattr(cal, "tilt_evidence", None), "sentence", None)
-    if sentence:
-        print(f"tiltcal: {sentence}", file=sys.stderr)
+    if cal.verdict:
+        print(f"tiltcal: {cal.verdict}", file=sys.stderr)
     if args.output is not None:
         cf.save(args.output)
     print(format_table(cf))

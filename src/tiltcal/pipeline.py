@@ -166,6 +166,21 @@ class Calibration:
         """One-sigma of ``model.parameter_names`` (0 for a parameter held fixed), an array (C,)."""
         return np.sqrt(np.diag(self.intrinsic_covariance))
 
+    @property
+    def verdict(self) -> str | None:
+        """The tilt evidence in one sentence about this calibration (what the CLI prints), or None.
+
+        For a model asked by name, or a fit with a tilt prior, the evidence describes the data alone: the
+        sentence then says which model the data would choose.
+        """
+        ev = self.tilt_evidence
+        if ev is None:
+            return None
+        if ev.model == self.model and self.tilt_prior is None:
+            return ev.sentence
+        prior = " and without the tilt prior" if self.tilt_prior is not None else ""
+        return f"the data alone{prior} would choose {ev.model.name}, not {self.model.name}: {ev.sentence}"
+
     def errors(self, truth: Intrinsics) -> np.ndarray:
         """Estimate minus ``truth`` for each of ``model.parameter_names`` (C,), as ``intrinsic_sigma`` (simulations)."""
         names = self.model.parameter_names
@@ -369,6 +384,11 @@ def calibrate(
         raise CalibrationError(f"max_tilt_deg must be a number, got {max_tilt_deg!r:.40}") from None
     if not 0 < max_tilt_deg <= 90:
         raise CalibrationError(f"max_tilt_deg {max_tilt_deg!r} must lie in (0, 90] degrees")
+    if tilt_prior is not None and tilt_angle_deg(*np.radians(tilt_prior[:2])) >= max_tilt_deg:
+        raise CalibrationError(
+            f"the tilt prior ({tilt_prior[0]:g}, {tilt_prior[1]:g} deg) is beyond max_tilt_deg {max_tilt_deg:g}: "
+            "raise the limit (--max-tilt-deg) if the sensor really is tilted that much"
+        )
     image_size = (int(image_size[0]), int(image_size[1]))
     pixel_size_mm = (float(pixel_size_mm[0]), float(pixel_size_mm[1]))
     check_pixels(pix, view, view_ids, image_size)
@@ -548,7 +568,9 @@ def _calibrate_points(
     prior = None
     if tilt_prior is not None:
         chosen = chosen.with_parts(tilt=True)
-        prior = tilt_prior_term(tilt_prior, fits.get(chosen, ref))
+        data_fit = fits.get(chosen) or fits.get(evidence.models["both"] if evidence else chosen, ref)
+        prior = tilt_prior_term(tilt_prior, data_fit)
+        _check_prior_agrees(prior, data_fit)
     if chosen != ref.model or prior is not None or outlier_rejection and selection_result is not None:
         start = fits.get(chosen, ref)
         start_intr = restricted(start.intrinsics, chosen)
@@ -665,6 +687,30 @@ def _cost(ref: Refinement) -> float:
     """The sum of squares of a usable fit; infinite for one that did not converge."""
     rss = float(np.sum(ref.residuals_px**2))
     return rss if ref.converged and np.isfinite(rss) else np.inf
+
+
+PRIOR_CONFLICT_Z = 5.0  # a tilt prior this many (joint) sigmas from what the data alone give: refused
+
+
+def _check_prior_agrees(prior: GaussianPrior, data_fit: Refinement) -> None:
+    """:class:`CalibrationError` when the prior's tilt is ``PRIOR_CONFLICT_Z`` sigmas from the data's own estimate."""
+    if not data_fit.model.has("tilt"):
+        return
+    idx = list(data_fit.model.tilt_idxs)
+    estimate = data_fit.intrinsics.vector(data_fit.model.parameter_names)[idx]
+    cov = data_fit.intrinsic_covariance[np.ix_(idx, idx)] + np.diag(np.square(prior.sd))
+    diff = estimate - np.asarray(prior.mean)
+    try:
+        z = float(np.sqrt(max(diff @ np.linalg.solve(cov, diff), 0.0)))
+    except np.linalg.LinAlgError:
+        return
+    if np.isfinite(z) and z > PRIOR_CONFLICT_Z:
+        rho, sigma = np.degrees(estimate)
+        raise CalibrationError(
+            f"the tilt prior (rho {np.degrees(prior.mean[0]):g}, sigma {np.degrees(prior.mean[1]):g} +- "
+            f"{np.degrees(prior.sd[0]):g} deg) contradicts the data, which give rho {rho:.3f}, sigma {sigma:.3f} "
+            f"deg ({z:.0f} sigma apart, at most {PRIOR_CONFLICT_Z:g}): a wrong prior, or not the mount assumed"
+        )
 
 
 def tilt_prior_term(tilt_prior, ref: Refinement) -> GaussianPrior:

@@ -61,6 +61,7 @@ __all__ = [
 ]
 
 ALPHA = 1e-3
+NOISE_FLOOR_PX = 1e-9  # a residual scale below this (noise-free data) is rounding: the tests use this instead
 VERDICTS = ("tilt", "decentering", "both", "neither", "indistinguishable")
 _HOW_TO_SEPARATE = "add views whose target reaches the corners and edges of the image, where the two differ most"
 
@@ -208,7 +209,7 @@ def tilt_evidence(fits: dict[str, Refinement], held_out: dict[str, np.ndarray] |
     both = fits["both"]
     n = 2 * len(both.residuals_px)
     dof = max(n - int(np.sum(both.free)), 1)
-    s2 = float(np.sum(both.residuals_px**2)) / dof
+    s2 = max(float(np.sum(both.residuals_px**2)) / dof, NOISE_FLOOR_PX**2)  # noise-free data: rounding is no evidence
     pairs = (
         ("tilt beyond decentering", "decentering", "both"),
         ("decentering beyond tilt", "tilt", "both"),
