@@ -214,6 +214,9 @@ def check_result(
         if any(p in names for p in warning["parameters"]):  # the data leave an estimated intrinsic free
             code = warning["code"]
             hint = f": {hints[code]}" if code in hints else ""  # single-planar-view says what to add
+            if code == "near-singular" and all(p[0] in "kps" and p[1:].isdigit() for p in warning["parameters"]):
+                hint = (": the model's own distortion terms trade against each other (the rational model's "
+                        "numerator against its denominator, or prism against decentering); use fewer terms")
             raise CalibrationError(f"{warning['message']}; refused{hint}")
     kept = float(np.mean(inliers))
     if kept < MIN_INLIER_FRACTION:
