@@ -30,6 +30,11 @@ def _calibrate(pw, pix, view=BASE.view, **kw):
     return calibrate(pw, pix, view, TRUTH.pixel_size_mm, BASE.image_size, **kw)
 
 
+def _paper(pw, pix, view=BASE.view, **kw):
+    """The paper's model, no evidence: the gate alone, compared with its Cramér-Rao bound (and fast)."""
+    return _calibrate(pw, pix, view, model="k2+tilt", tilt_evidence=False, **kw)
+
+
 def _within_4_sigma(cal) -> bool:
     return bool(np.all(np.abs(cal.intrinsics.vector() - TRUTH.vector()) <= 4 * CRLB))
 
@@ -58,7 +63,7 @@ def test_every_single_cell_corruption_is_refused_or_harmless(row, column, kind):
     }[kind]  # fmt: skip
     cells[row, column] = wrong
     try:
-        cal = _calibrate(cells[:, :3], cells[:, 3:])
+        cal = _paper(cells[:, :3], cells[:, 3:])
     except CalibrationError:
         return  # refused: exit 2, nothing written
     assert _within_4_sigma(cal), (row, column, kind, cal.intrinsics)

@@ -90,7 +90,9 @@ def test_cli_exits_0_with_a_file_or_2_with_one_line(tmp_path_factory, capsys, te
     path, out = d / "p.csv", d / "out.json"
     path.write_text(text, encoding="utf-8", errors="surrogatepass")
     capsys.readouterr()
-    rc = main(["calibrate", str(path), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "-o", str(out)])
+    # the paper's model and no evidence: the input handling is what is tested here (fast)
+    args = ["--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "--model", "k2+tilt", "--no-tilt-evidence"]
+    rc = main(["calibrate", str(path), *args, "-o", str(out)])
     err = capsys.readouterr().err
     if rc == 0:
         doc = json.loads(out.read_text())

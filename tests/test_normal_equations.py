@@ -216,14 +216,14 @@ def test_pose_sigmas_are_the_spread_of_repeated_calibrations(tmp_path):
     z = []
     for seed in range(40):
         d = multiview_dataset(paper_camera(), 3, 0.2, seed=100 + seed, corners=9, pitch_mm=11.0)
-        cal = calibrate(d.points_w, d.pixels, d.view, d.intrinsics.pixel_size_mm, d.image_size)
+        cal = calibrate(d.points_w, d.pixels, d.view, d.intrinsics.pixel_size_mm, d.image_size, model="k2+tilt")
         est = np.array([p.vector() for p in cal.poses])
         z.append((est - np.array([p.vector() for p in d.poses])) / cal.refinement.pose_sigma)
     rms = np.sqrt(np.mean(np.square(z), axis=0))  # (3 views, 6) over 40 trials
     assert 0.7 < np.sqrt(np.mean(rms**2)) < 1.3 and rms.max() < 1.7, rms
     cal.save(tmp_path / "c.json")
     views = json.loads((tmp_path / "c.json").read_text())["views"]
-    assert np.allclose([v["rvec_sigma"] + v["tvec_sigma_mm"] for v in views], cal.refinement.pose_sigma, rtol=1e-12)
+    assert np.allclose([v["rvec_sigma"] + v["tvec_sigma_mm"] for v in views], cal.pose_sigma, rtol=1e-12)
 
 
 def test_zhangs_initialisation_of_thousands_of_views_is_linear_in_memory():
