@@ -140,3 +140,16 @@ def test_projection_uncertainty_matches_monte_carlo():
     assert np.all(np.abs(spread / predicted - 1) < 0.3), (spread, predicted)
     pu = projection_uncertainty(cal.intrinsics, cal.refinement.intrinsic_covariance, d.image_size)
     assert pu["max_px"] >= pu["median_px"] > 0 and len(pu["sigma_px"]) == 13
+
+
+def test_two_adjacent_corners_shifted_alike_in_every_view_are_outliers():
+    """A pair that moved together is no pattern (a target defect): rejected, not absorbed by a rich model."""
+    from tiltcal.simulate import planar_dataset
+
+    d = planar_dataset(paper_camera(), n_views=12, noise_px=0.1, seed=2)
+    pair = (d.points_w[:, 1] == 0) & np.isin(d.points_w[:, 0], [75.0, 100.0])
+    pix = d.pixels + pair[:, None] * np.array([0.7, -0.7])  # 10 sigma, the same in every view
+    cal = calibrate(d.points_w, pix, d.view, (0.01, 0.01), d.image_size)
+    found = np.isin(np.flatnonzero(pair), cal.outliers)
+    assert found.mean() > 0.5  # the rest are within 5 sigma once the fit has them
+    assert np.all(np.abs(cal.errors(d.intrinsics)) < 4 * cal.intrinsic_sigma)

@@ -565,7 +565,10 @@ def from_opencv(camera_matrix: np.ndarray, dist_coeffs: np.ndarray, pixel_size_m
         raise ValueError("camera matrix has skew, which the tilted-sensor model does not have")
     d = np.zeros(14)
     d[: dc.size] = dc
-    sy = float(pixel_size_mm[1])
+    pitch = np.asarray(pixel_size_mm, float)
+    if pitch.shape != (2,) or not np.all(np.isfinite(pitch) & (pitch > 0)):
+        raise ValueError(f"pixel_size_mm must be two positive numbers, got {pixel_size_mm!r:.60}")
+    sy = float(pitch[1])
     lam = k[1, 1] * sy
     values = {n: d[i] / lam**e for i, (n, e) in enumerate(zip(_OPENCV_ORDER, _LAMBDA_POWER))}
     return Intrinsics(

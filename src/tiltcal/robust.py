@@ -44,7 +44,8 @@ __all__ = [
 ]
 
 NEIGHBOURS = 8  # a point's nearest target points: on a board its grid neighbours and the next of its own corner type
-COHERENT_SIGMAS = 20.0  # beyond this, a point is an outlier even if a neighbour moved with it
+COHERENT_SIGMAS = 20.0  # beyond this, a point is an outlier even if its neighbours moved with it
+COHERENT_NEIGHBOURS = 2  # a pattern, not a pair: two adjacent outliers shifted alike are still outliers
 PULL_SIGMAS = 2.0  # a consensus point beyond 2 k_sigma robust sigmas of the first fit: it pulled the fit
 # E[|r|] for a 2-D isotropic Gaussian residual is sigma sqrt(pi/2); the median of |r| is sigma sqrt(2 ln 2)
 _MEDIAN_2D = np.sqrt(2.0 * np.log(2.0))
@@ -202,14 +203,15 @@ def robust_refine(
     def within(r, used, k=k_sigma) -> np.ndarray:  # k robust sigmas of the point's own view (of the points used)
         return _norm(r) <= k * np.maximum(view_scales(r[used], view[used], n_views), 1e-12)[view]
 
-    def agrees(r, used) -> np.ndarray:  # within k sigmas, or moved with a neighbour (and within COHERENT_SIGMAS)
+    def agrees(r, used) -> np.ndarray:  # within k sigmas, or moved with 2 neighbours (and within COHERENT_SIGMAS)
         scale = np.maximum(view_scales(r[used], view[used], n_views), 1e-12)[view]
         keep = _norm(r) <= k_sigma * scale
         doubt = np.flatnonzero(~keep & (_norm(r) <= COHERENT_SIGMAS * scale))
         if len(doubt):
             near = target_neighbours(pw, view, doubt, NEIGHBOURS)
-            apart = np.min(np.hypot(*(r[doubt, None, :] - r[near]).transpose(2, 0, 1)), axis=1)
-            keep[doubt] = apart <= k_sigma * scale[doubt] * np.sqrt(2.0)
+            apart = np.hypot(*(r[doubt, None, :] - r[near]).transpose(2, 0, 1))  # (D, NEIGHBOURS)
+            together = np.sum(apart <= k_sigma * scale[doubt, None] * np.sqrt(2.0), axis=1)
+            keep[doubt] = together >= COHERENT_NEIGHBOURS
         return keep
 
     ref = fit(inl, closed)

@@ -15,7 +15,7 @@ whose null distribution ``F(2, d)`` has the exact tail ``P(F > f) = (1 + 2 f / d
 * tilt beyond decentering (both against decentering) and decentering beyond tilt (both against tilt);
 * tilt against neither and decentering against neither.
 
-A test is significant when ``p < ALPHA`` (0.001) *and*, with ``MIN_CV_VIEWS`` views or more, the richer
+A test is significant when ``p < ALPHA`` (1e-4) *and*, with ``MIN_CV_VIEWS`` views or more, the richer
 model also predicts held-out views better: its leave-one-view-out held-out error
 (:func:`tiltcal.model_selection.held_out_errors`, summed over views) is lower. The F test assumes
 independent residuals; a corner detector's errors are
@@ -60,7 +60,7 @@ __all__ = [
     "evidence_models",
 ]
 
-ALPHA = 1e-3
+ALPHA = 1e-4
 NOISE_FLOOR_PX = 1e-9  # a residual scale below this (noise-free data) is rounding: the tests use this instead
 VERDICTS = ("tilt", "decentering", "both", "neither", "indistinguishable")
 _HOW_TO_SEPARATE = "add views whose target reaches the corners and edges of the image, where the two differ most"
