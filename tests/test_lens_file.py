@@ -183,7 +183,7 @@ def test_a_real_calibration_of_another_model_round_trips(tmp_path):
         assert doc["uncertainty"]["distortion_mm"][n] == pytest.approx(sig.get(n, 0.0), rel=1e-15)
     assert np.array_equal(cf.intrinsic_sigma, cal.model.expand(cal.intrinsic_sigma))
     if cal.tilt_evidence is not None:
-        assert doc["tilt_evidence"] == json.loads(json.dumps(cal.tilt_evidence.record()))
+        assert doc["tilt_evidence"] == json.loads(json.dumps({**cal.tilt_evidence.record(), "sentence": cal.verdict}))
     cal.save(tmp_path / "c.json")
     back = CalibrationFile.load(tmp_path / "c.json")
     assert _same(back.to_dict(), cf.to_dict())

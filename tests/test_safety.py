@@ -248,7 +248,8 @@ def test_a_signal_mid_run_exits_cleanly(tmp_path, sig, code, line):
             proc.wait()
     assert proc.returncode == code
     assert err.decode() == f"tiltcal: {line} ({signal.Signals(sig).name})\n"
-    assert list(tmp_path.iterdir()) == []  # no temporary file, no folder created by the run
+    left = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*"))
+    assert left == [], (left, err.decode())  # no temporary file, no folder created by the run
 
 
 def test_signal_handlers_are_restored(capsys, tmp_path):
