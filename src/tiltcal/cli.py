@@ -225,7 +225,8 @@ def _calibration_options(p, methods, cod_methods, selections) -> None:
         nargs=3,
         action=_TiltPrior,
         metavar=("RHO", "SIGMA", "SD"),
-        help="a Gaussian prior on the sensor tilt, degrees: means RHO, SIGMA within (-90, 90), one-sigma SD > 0",
+        help="a Gaussian prior on the sensor tilt, degrees: means RHO, SIGMA within (-90, 90), one-sigma SD > 0 "
+        "(the model gets the tilt if it lacks it)",
     )
     p.add_argument(
         "--no-tilt-evidence",
