@@ -323,3 +323,22 @@ def test_a_signal_right_after_the_staging_folder_is_made_leaves_nothing(tmp_path
         pass
     monkeypatch.undo()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_what_a_run_created_goes_when_the_process_must_exit_at_once(tmp_path):
+    """The give-up path after a signal (os._exit, no unwinding) removes what the blocks created."""
+    from tiltcal.atomic import _PENDING, atomic_path, output_files, remove_pending
+
+    out = tmp_path / "new" / "run"
+    assert _PENDING == []  # every block before this one cleaned its entries, however it ended
+    with output_files(out, ["a.txt"]) as stage:
+        (stage / "a.txt").write_text("x")
+        with atomic_path(tmp_path / "other.txt") as tmp:
+            Path(tmp).write_text("y")
+            assert len(_PENDING) == 4  # two new folders, the staging folder, the temporary file
+            remove_pending()
+            assert sorted(p.name for p in tmp_path.rglob("*")) == [] and _PENDING == []
+            Path(tmp).write_text("y")  # the block goes on in this test: let it finish normally
+        (stage / "a.txt").parent.mkdir(parents=True, exist_ok=True)
+        (stage / "a.txt").write_text("x")
+    assert _PENDING == [] and (out / "a.txt").read_text() == "x"

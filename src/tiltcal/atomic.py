@@ -173,6 +173,41 @@ def create_folder(path: str | os.PathLike) -> list[Path]:
     return missing[::-1]
 
 
+# What the running command has created and would remove if it failed, in creation order: the last resort
+# of a process that must exit at once (the CLI's give-up timer after a signal, remove_pending). The one
+# process-wide record tiltcal keeps; every block adds its own entries and removes them when it ends.
+_PENDING: list[tuple[str, Path]] = []
+
+
+def _pending(kind: str, path) -> tuple[str, Path]:
+    entry = (kind, Path(path))
+    _PENDING.append(entry)
+    return entry
+
+
+def _done(entry: tuple[str, Path]) -> None:
+    if entry in _PENDING:
+        _PENDING.remove(entry)
+
+
+def remove_pending() -> None:
+    """Remove what running blocks created (staging folders, temporary files, new empty folders), newest first.
+
+    For a process about to exit without unwinding (``os._exit``); errors are ignored.
+    """
+    for kind, path in reversed(list(_PENDING)):
+        try:
+            if kind == "tree":
+                shutil.rmtree(path, ignore_errors=True)
+            elif kind == "file":
+                path.unlink(missing_ok=True)
+            else:
+                path.rmdir()  # an empty folder the command created
+        except OSError:
+            pass
+    _PENDING.clear()
+
+
 @contextmanager
 def output_dir(path: str | os.PathLike) -> Iterator[Path]:
     """The output folder ``path``, created (with its parents) for the block.
@@ -182,11 +217,15 @@ def output_dir(path: str | os.PathLike) -> Iterator[Path]:
     empty folder behind. Raises ``OSError`` as :func:`create_folder`.
     """
     created = create_folder(path)
+    entries = [_pending("folder", f) for f in created]
     try:
         yield Path(path)
     except BaseException:
         _finish(lambda: _remove_empty(created[::-1]))
         raise
+    finally:
+        for entry in entries:
+            _done(entry)
 
 
 def _remove_empty(folders: list[Path]) -> None:
@@ -235,6 +274,7 @@ def output_files(folder: str | os.PathLike, names: Sequence[str]) -> Iterator[Pa
     """
     with output_dir(folder) as out:
         stage = _unique_path(out, ".tiltcal.", ".tmp")  # named first: a signal during mkdir cannot lose it
+        entry = _pending("tree", stage)
         try:
             try:
                 stage.mkdir(mode=0o700)
@@ -252,7 +292,10 @@ def output_files(folder: str | os.PathLike, names: Sequence[str]) -> Iterator[Pa
             where = out / Path(exc.filename).name if exc.filename else out
             raise OSError(exc.errno, exc.strerror or str(exc), str(where)) from None
         finally:
-            _finish(lambda: shutil.rmtree(stage, ignore_errors=True))
+            try:
+                _finish(lambda: shutil.rmtree(stage, ignore_errors=True))
+            finally:
+                _done(entry)
 
 
 @contextmanager
@@ -274,6 +317,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[str]:
     if not dest.parent.is_dir():
         raise FileNotFoundError(errno.ENOENT, "the output folder does not exist", str(dest))
     tmp = str(_unique_path(dest.parent, f".{dest.name}.", f".tmp{dest.suffix}"))  # named first, as in output_files
+    entry = _pending("file", tmp)
     try:
         try:
             os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
@@ -289,6 +333,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[str]:
     except BaseException:
         _finish(lambda: Path(tmp).unlink(missing_ok=True))
         raise
+    finally:
+        _done(entry)
 
 
 def write_with(path: str | os.PathLike, writer: Callable[[str], object]) -> None:

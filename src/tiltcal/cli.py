@@ -674,6 +674,9 @@ def _signals_raise() -> Iterator[None]:
     def again(_signum, frame):
         left = GIVE_UP_S - (time.monotonic() - caught[1])
         if left <= 0:
+            from .atomic import remove_pending
+
+            remove_pending()  # the command did not unwind in time: what it created goes all the same
             os._exit(_stopped(caught[0]))
         signal.setitimer(signal.ITIMER_REAL, left)
         raise exception(caught[0])
