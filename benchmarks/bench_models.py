@@ -495,6 +495,10 @@ def _report_real(real) -> list[str]:
     lines.append("")
     for r in real:
         rc = r["radial_choice"]
+        if rc["linearised"] is None:  # the candidates saw the outlier screen's points, the final fit fewer
+            lines.append(f"- {r['name']}: not compared: the final fit rejected points the candidates were fitted "
+                         f"on (tiltcal's radial choice: {rc['tiltcal']}).")
+            continue
         lines.append(f"- {r['name']}: the radial step chooses {rc['linearised']} with the linearised errors, "
                      f"{rc['exact']} with the exact ones (tiltcal's choice: {rc['tiltcal']}).")
     return lines
