@@ -1,4 +1,6 @@
-"""Shared fixtures: seeded random cameras and 2.5-D views."""
+"""Shared fixtures: seeded random cameras and 2.5-D views; the comparison of two JSON documents."""
+
+import math
 
 import numpy as np
 import pytest
@@ -23,3 +25,15 @@ def random_view(rng, intr=None, max_tilt_deg=15.0, noise_px=0.0, corners=15, ima
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+def same_document(a, b, nan_equal: bool = False) -> bool:
+    """Documents equal up to the last bit of a float (degrees -> radians -> degrees); NaN equals NaN if asked."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(same_document(a[k], b[k], nan_equal) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(same_document(x, y, nan_equal) for x, y in zip(a, b))
+    if isinstance(a, float):
+        close = a == b or abs(a - b) <= 1e-14 * max(abs(a), abs(b))
+        return isinstance(b, float) and (close or (nan_equal and math.isnan(a) and math.isnan(b)))
+    return a == b and type(a) is type(b)

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
+from conftest import same_document
 from tiltcal import Calibration, calibrate
 from tiltcal.calibration_file import SCHEMA, CalibrationFile
 from tiltcal.camera import project
@@ -42,15 +43,6 @@ def test_calibrate_takes_view_labels_and_names_them(labelled):
         calibrate(d.points_w, pix, d.view, (0.01, 0.01), d.image_size, view_ids=("a", "b"))
 
 
-def _same(a, b) -> bool:
-    """Documents equal up to the last bit of a float (degrees -> radians -> degrees)."""
-    if isinstance(a, dict):
-        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
-    if isinstance(a, list):
-        return isinstance(b, list) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
-    if isinstance(a, float):
-        return isinstance(b, float) and (a == b or abs(a - b) <= 1e-14 * max(abs(a), abs(b)))
-    return a == b and type(a) is type(b)
 
 
 def test_document_round_trip_is_exact(labelled, tmp_path):
@@ -59,9 +51,9 @@ def test_document_round_trip_is_exact(labelled, tmp_path):
     doc = cf.to_dict()
     assert doc["schema"] == SCHEMA and doc["length_unit"] == "mm"
     back = CalibrationFile.from_dict(json.loads(json.dumps(doc)))
-    assert _same(back.to_dict(), doc)
+    assert same_document(back.to_dict(), doc)
     doc["tilt_deg"]["rho"] += 1e-9
-    assert not _same(back.to_dict(), doc)
+    assert not same_document(back.to_dict(), doc)
     cal.save(tmp_path / "c.json")
     loaded = Calibration.load(tmp_path / "c.json")
     assert loaded.view_ids == ("left", "mid", "right")

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
+from conftest import same_document
 from tiltcal import calibrate
 from tiltcal.calibration_file import (
     DISTORTION_NAMES,
@@ -93,15 +94,7 @@ def _file(name, **changes) -> CalibrationFile:
 
 
 def _same(a, b) -> bool:
-    """Documents equal up to the last bit of a float (degrees -> radians -> degrees)."""
-    if isinstance(a, dict):
-        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
-    if isinstance(a, list):
-        return isinstance(b, list) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
-    if isinstance(a, float):
-        close = a == b or abs(a - b) <= 1e-14 * max(abs(a), abs(b)) or (math.isnan(a) and math.isnan(b))
-        return isinstance(b, float) and close
-    return a == b and type(a) is type(b)
+    return same_document(a, b, nan_equal=True)
 
 
 SELECTION = {

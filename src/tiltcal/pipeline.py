@@ -40,7 +40,7 @@ from .refine import GaussianPrior, Refinement, refine
 from .robust import median, ransac_view, refit_inliers, robust_refine
 from .rotations import matrix_to_rodrigues, tilt_matrix
 from .threads import single_threaded_blas
-from .tilt_evidence import ModelSpread, evidence_models, f_test, tilt_evidence
+from .tilt_evidence import ModelSpread, evidence_models, f_test, noise_variance, tilt_evidence
 from .views import ViewGeometry, view_geometry, view_rows
 from .zhang import homographies, planar_init, plane_coordinates
 
@@ -675,8 +675,7 @@ def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel
     else:
         evidence = None
         plain = fit(radial.model.with_parts(tangential=False), radial.refinement)
-        dof = max(2 * len(view) - int(np.sum(radial.refinement.free)), 1)
-        s2 = float(np.sum(radial.refinement.residuals_px**2)) / dof
+        s2, dof = noise_variance(radial.refinement)
         held_out = (held_out_errors(plain, view), held_out_errors(radial.refinement, view))
         decentering = f_test("decentering against neither", plain, radial.refinement, s2, dof, held_out)
         chosen = radial.model if decentering.significant else plain.model
@@ -716,8 +715,7 @@ def _check_prior_agrees(prior: GaussianPrior, data_fit: Refinement) -> None:
 def tilt_prior_term(tilt_prior, ref: Refinement) -> GaussianPrior:
     """The :class:`~tiltcal.refine.GaussianPrior` of ``(rho, sigma, sd)`` degrees, its noise from the fit ``ref``."""
     rho, sigma, sd = (float(x) for x in tilt_prior)
-    dof = max(2 * len(ref.residuals_px) - int(np.sum(ref.free)), 1)
-    noise = float(np.sqrt(np.sum(ref.residuals_px**2) / dof))
+    noise = float(np.sqrt(noise_variance(ref)[0]))
     return GaussianPrior(("rho", "sigma"), (np.radians(rho), np.radians(sigma)), (np.radians(sd),) * 2, noise)
 
 

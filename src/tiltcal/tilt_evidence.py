@@ -58,6 +58,7 @@ __all__ = [
     "ModelSpread",
     "tilt_evidence",
     "evidence_models",
+    "noise_variance",
 ]
 
 ALPHA = 1e-4
@@ -201,15 +202,19 @@ def f_test(
     return NestedTest(name, null.model.name, alt.model.name, f, (q, dof), p, gain, se)
 
 
+def noise_variance(ref: Refinement) -> tuple[float, int]:
+    """``(s^2, d)``: a fit's residual variance over its ``d = n - p`` degrees of freedom (``n`` residual
+    components), at least ``NOISE_FLOOR_PX^2``: on noise-free data rounding is no evidence."""
+    dof = max(2 * len(ref.residuals_px) - int(np.sum(ref.free)), 1)
+    return max(float(np.sum(ref.residuals_px**2)) / dof, NOISE_FLOOR_PX**2), dof
+
+
 def tilt_evidence(fits: dict[str, Refinement], held_out: dict[str, np.ndarray] | None = None) -> TiltEvidence:
     """The evidence from the four fits (keys of :func:`evidence_models`), each on the same points.
 
     ``held_out``: each fit's held-out sums of squares per view, by the same keys (optional).
     """
-    both = fits["both"]
-    n = 2 * len(both.residuals_px)
-    dof = max(n - int(np.sum(both.free)), 1)
-    s2 = max(float(np.sum(both.residuals_px**2)) / dof, NOISE_FLOOR_PX**2)  # noise-free data: rounding is no evidence
+    s2, dof = noise_variance(fits["both"])
     pairs = (
         ("tilt beyond decentering", "decentering", "both"),
         ("decentering beyond tilt", "tilt", "both"),
@@ -273,10 +278,15 @@ def frame_difference_deg(a: Refinement, b: Refinement) -> float:
     return float(np.degrees(np.linalg.norm(matrix_to_rodrigues(mean))))
 
 
-def frame_sigma_deg(ref: Refinement) -> float:
-    """Median over views of the largest one-sigma of the camera frame's orientation (rotation angle), degrees."""
+def frame_sigma_deg(ref: Refinement, extra_variance: np.ndarray | None = None) -> float:
+    """Median over views of the largest one-sigma of the camera frame's orientation (rotation angle), degrees.
+
+    ``extra_variance`` (V, 3) is added to the variances of each view's Rodrigues vector (a :class:`ModelSpread`).
+    """
     rvec = np.array([p.rvec for p in ref.poses])
     cov = ref.parameter_covariance.pose()[:, :3, :3]
+    if extra_variance is not None:
+        cov = cov + extra_variance[:, :, None] * np.eye(3)
     jl = left_jacobian(rvec)  # a change of rvec turns the frame by J_l drvec
     if not np.all(np.isfinite(cov)):
         return float("inf")
@@ -310,11 +320,4 @@ class ModelSpread:
 
     def frame_sigma_deg(self, final: Refinement) -> float:
         """:func:`frame_sigma_deg` of ``final`` with this spread added to its rotations' variances."""
-        rvec = np.array([q.rvec for q in final.poses])
-        between = self.pose_variance[:, :3, None] * np.eye(3)
-        cov = final.parameter_covariance.pose()[:, :3, :3] + between
-        if not np.all(np.isfinite(cov)):
-            return float("inf")
-        jl = left_jacobian(rvec)
-        top = np.sqrt(np.maximum(np.linalg.eigvalsh(jl @ cov @ jl.transpose(0, 2, 1))[:, -1], 0.0))
-        return float(np.degrees(np.median(top)))
+        return frame_sigma_deg(final, self.pose_variance[:, :3])
