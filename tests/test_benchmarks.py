@@ -91,3 +91,25 @@ def test_models_benchmark_runs_and_auto_is_right_on_clear_cases(tmp_path):
     assert "| tiltcal auto |" in text and "| plain | planar | neither |" in text
     bench_models.plot(res, tmp_path / "m.png")
     assert (tmp_path / "m.png").stat().st_size > 1000
+
+
+def test_image_benchmark_runs_seeded():
+    """Issue 12's benchmark in miniature: two rendered poses for the corners, one planar capture calibrated."""
+    import bench_images
+
+    cfg = bench_images.Config(cameras=("tilt 5",), blurs=(0.8,), noises=(1.0,), images=2, captures=1, supersample=3,
+                              supersample_cal=3, planar_views=6, workers=1)
+    res = bench_images.main(cfg)
+    stats = {d: bench_images.corner_stats(e) for d, e in res["cells"][0]["errors"].items()}
+    assert stats["sb"]["missed"] == stats["classic"]["missed"] == 0
+    assert 0.005 < stats["sb"]["rms"] < 0.06 and 0.005 < stats["classic"]["rms"] < 0.08
+    cap = res["captures"][0]
+    assert cap["kind"] == "planar" and cap["camera"] == "tilt 5" and cap["images"] == 6
+    ocv = cap["results"]["OpenCV, sb corners"]
+    assert ocv["centre_px"] < 3 and ocv["tilt_deg"] < 0.3 and abs(ocv["f_pct"]) < 0.5
+    if res["corners_module"]:
+        assert stats["tiltcal"]["missed"] == 0 and stats["tiltcal"]["rms"] < stats["sb"]["rms"]
+        fit = cap["results"]["tiltcal k2+tilt, tiltcal corners"]
+        assert fit["centre_px"] < 3 and fit["tilt_deg"] < 0.3
+    text = bench_images.report(res)
+    assert "(a) Corner error" in text and "(c) Sigma honesty" in text and "| planar | tilt 5 | 1 |" in text

@@ -126,8 +126,7 @@ def test_bad_csv_one_line_exit_2_no_output(case, tmp_path):
         ["--pixel-size", "-1", "0.01", "--image-size", "640", "480"],
         ["--pixel-size", "0.01", "0.01", "--image-size", "0", "480"],
         ["--pixel-size", "0.01", "abc", "--image-size", "640", "480"],
-        ["--pixel-size", "0.01", "0.01"],
-    ],
+    ],  # without --image-size (and no detect sidecar): exit 2 too, tests/test_convenience.py
 )
 def test_bad_arguments(points_csv, args, capsys):
     path, _ = points_csv

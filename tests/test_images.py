@@ -44,15 +44,19 @@ def test_render_detect_calibrate_recovers_the_truth(planar_shots):
     assert abs(cal.intrinsics.focal_length_mm / truth.focal_length_mm - 1) < 0.002
 
 
-def test_sector_detector_is_more_accurate_on_rendered_images(planar_shots):
+def test_saddle_fit_beats_both_opencv_detectors_on_rendered_images(planar_shots):
     truth = paper_camera()
     rms = {}
-    for method in ("sb", "classic"):
+    for method, refine in (("sb", "none"), ("classic", "none"), ("sb", "saddle"), ("classic", "saddle")):
         err = [
-            detect_corners(s.image, (9, 6), method) - project(truth, s.pose, BOARD.corners()) for s in planar_shots[:4]
+            detect_corners(s.image, (9, 6), method, refine) - project(truth, s.pose, BOARD.corners())
+            for s in planar_shots[:4]
         ]
-        rms[method] = np.sqrt(np.mean(np.sum(np.vstack(err) ** 2, axis=1)))
-    assert rms["sb"] < 0.05 and rms["sb"] < rms["classic"], rms
+        rms[method, refine] = np.sqrt(np.mean(np.sum(np.vstack(err) ** 2, axis=1)))
+    assert rms["sb", "none"] < 0.05 and rms["sb", "none"] < rms["classic", "none"], rms
+    # the fit does not depend on where it starts, and halves the sector detector's error at least
+    assert abs(rms["sb", "saddle"] - rms["classic", "saddle"]) < 1e-3, rms
+    assert rms["sb", "saddle"] < 0.5 * rms["sb", "none"], rms
 
 
 def test_corner_order_is_canonical_under_a_half_turn():

@@ -228,7 +228,7 @@ OLD_KEYS = {  # what a file written before the other lens models holds (tiltcal 
     "warnings",
     "unidentifiable",
 }
-NEW_KEYS = {"model", "distortion_mm", "model_selection", "tilt_evidence", "tilt_prior"}
+NEW_KEYS = {"model", "distortion_mm", "model_selection", "tilt_evidence", "tilt_prior", "excluded_views", "view_noise"}
 
 
 def _without_new_keys(doc: dict) -> dict:
@@ -238,6 +238,8 @@ def _without_new_keys(doc: dict) -> dict:
     for block in ("analytic", "uncertainty", "uncertainty_3sigma"):
         doc[block].pop("distortion_mm")
     doc["opencv"].pop("flags")
+    for v in doc["views"]:
+        v.pop("worst_point", None)
     return doc
 
 

@@ -182,11 +182,19 @@ def summary_row(cf: CalibrationFile) -> dict:
 
 
 def _task(cam: Camera, options: CalibrationOptions) -> tuple:
-    """The arguments of :func:`calibrate_arrays` for one camera; raises :class:`InputError`."""
-    if cam.pixel_size_mm is None or cam.image_size is None:
+    """The arguments of :func:`calibrate_arrays` for one camera; raises :class:`InputError`.
+
+    Without an image size (neither the manifest's nor ``--image-size``) the camera's is the
+    ``image_size`` of the sidecar ``tiltcal detect`` wrote beside its CSV; a size given that
+    disagrees with the sidecar's is refused (:func:`tiltcal.detect.sidecar_image_size`).
+    """
+    from .detect import sidecar_image_size
+
+    if cam.pixel_size_mm is None:
         raise InputError(f"{cam.path}: no pixel size or image size (neither in the manifest nor a default)")
     pts = read_points_csv(cam.path)
-    return pts.points_w, pts.pixels, pts.view, pts.view_ids, cam.pixel_size_mm, cam.image_size, options
+    size = sidecar_image_size(cam.path, pts.view_ids, cam.image_size)
+    return pts.points_w, pts.pixels, pts.view, pts.view_ids, cam.pixel_size_mm, size, options
 
 
 def _finish(result, path: Path) -> dict:

@@ -27,7 +27,11 @@ pixel and the distortion coefficients are in px^-n; the key names stay, as scrip
     rms_px                   RMS of the 2-D residual norm over the points used (outliers excluded)
     n_points                 points read (outliers included)
     views                    [{id, n_points, rvec, tvec_mm, euler_deg [theta, phi, psi], rms_px, init,
-                              rvec_sigma (rad), tvec_sigma_mm: one-sigma of the pose, intrinsics marginalised}]
+                              rvec_sigma (rad), tvec_sigma_mm: one-sigma of the pose, intrinsics marginalised,
+                              worst_point: {row (0-based data row), residual_px} the largest residual of the
+                              view's points used, or null (none used; older files)}]
+    excluded_views           [labels]: views of the points CSV left out of the calibration (calibrate
+                             --exclude-views); every row above is then still a row of that CSV
     opencv                   {camera_matrix 3x3, dist_coeffs (14), image_size, model (the coefficient
                               order), flags}: flags are the cv2.calibrateCamera flags of the same model
                               (opencv_flags), OpenCV's names, e.g. ["CALIB_FIX_ASPECT_RATIO",
@@ -46,6 +50,9 @@ pixel and the distortion coefficients are in px^-n; the key names stay, as scrip
                              sentence (what it means), model, tests, ...}, or null (rac; older files)
     tilt_prior               {rho_deg, sigma_deg (the prior's means), sd_deg (one number, or [rho, sigma]
                              when they differ), noise_px}: the Gaussian prior on the tilt, or null
+    view_noise               the noise model of the sigmas (tiltcal.view_noise): {view_sigma_px (per view,
+                             in views' order), heterogeneity_p, views_differ, cluster_ratio and inflation
+                             (by intrinsic name)}, or null (older files)
     outlier_rejection        bool
     n_outliers, outliers     [{view (label), row (0-based data row), residual_px}]
     projection_uncertainty   {u, v (grid axes), sigma_px (rows x cols), max_px, median_px, at_centre_px}
@@ -69,7 +76,7 @@ import json
 import math
 import os
 import reprlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -77,7 +84,7 @@ import numpy as np
 
 from .atomic import write_json
 from .camera import Intrinsics, Pose, to_opencv
-from .io import MAX_LABEL_CHARS, InputError, read_input_bytes, shorten
+from .io import MAX_LABEL_CHARS, InputError, PointSet, read_input_bytes, shorten
 from .parameters import DEFAULT_MODEL, LENS_PARAMETER_NAMES, LensModel, lens_model
 from .rotations import matrix_to_euler
 
@@ -93,6 +100,7 @@ __all__ = [
     "CalibrationFile",
     "length_unit",
     "opencv_flags",
+    "without_views",
     "prior_record",
 ]
 
@@ -111,6 +119,24 @@ OPENCV_MODEL = "CALIB_TILTED_MODEL: k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4 tauX tau
 _OPENCV_RADIAL_FLAGS = {
     "k1": ("CALIB_FIX_K2", "CALIB_FIX_K3"), "k2": ("CALIB_FIX_K3",), "k3": (), "rational": ("CALIB_RATIONAL_MODEL",)
 }
+
+
+def without_views(pts: PointSet, labels) -> tuple[PointSet, np.ndarray]:
+    """The points of ``pts`` outside the views ``labels`` (views renumbered in order) and their rows in ``pts``.
+
+    What ``calibrate --exclude-views`` calibrates; ``rows`` (0-based) renumbers a file of it as the CSV's
+    (:meth:`CalibrationFile.on_rows`). Raises :class:`~tiltcal.io.InputError` for a label not in ``pts``.
+    """
+    index = {v: i for i, v in enumerate(pts.view_ids)}
+    for label in labels:
+        if label not in index:
+            raise InputError(f"no view {shorten(label)!r} in the points CSV")
+    drop = [index[v] for v in labels]
+    rows = np.flatnonzero(~np.isin(pts.view, drop))
+    ids = [v for v in pts.view_ids if v not in set(labels)]
+    renumber = np.full(len(pts.view_ids), -1)
+    renumber[[index[v] for v in ids]] = np.arange(len(ids))
+    return PointSet(tuple(ids), renumber[pts.view[rows]], pts.points_w[rows], pts.pixels[rows]), rows
 
 
 def length_unit(pixel_size_mm) -> str:
@@ -174,6 +200,8 @@ class ViewRecord:
     """One view of the file: its label, point count, pose, RMS (inliers), initialisation, pose sigmas.
 
     ``pose_sigma`` is the one-sigma of ``(rvec, tvec_mm)`` (6,), NaN when not known (older files).
+    ``worst_row`` is the 0-based data row of the view's point used with the largest residual norm,
+    ``worst_residual_px`` that norm (None and NaN when not known: no point used, older files).
     """
 
     id: str
@@ -182,6 +210,8 @@ class ViewRecord:
     rms_px: float
     init: str = ""
     pose_sigma: tuple[float, ...] = (math.nan,) * 6
+    worst_row: int | None = None
+    worst_residual_px: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -211,6 +241,7 @@ class CalibrationFile:
     the tilt): 0 for a parameter held fixed or outside ``model``, NaN for one not known. ``model``
     (a :class:`~tiltcal.parameters.LensModel` or its name) is the lens model fitted; ``model_selection``,
     ``tilt_evidence`` and ``tilt_prior`` the document's JSON objects of those keys (or None).
+    ``excluded_views`` are the labels of the CSV's views left out (:meth:`on_rows`).
     """
 
     method: str
@@ -234,6 +265,8 @@ class CalibrationFile:
     model_selection: dict | None = None
     tilt_evidence: dict | None = None
     tilt_prior: dict | None = None
+    excluded_views: tuple[str, ...] = ()
+    view_noise: dict | None = None
 
     def __post_init__(self):
         sigma = np.asarray(self.intrinsic_sigma, float)
@@ -278,13 +311,14 @@ class CalibrationFile:
 
         counts = np.bincount(cal.view_of_point, minlength=len(cal.poses))
         pose_sigma = cal.pose_sigma  # (V, 6), every view at once (a model spread included)
+        res = cal.refinement.residuals_px
+        worst = _worst_points(res, cal.view_of_point, cal.inliers, len(cal.poses))
         views = tuple(
-            ViewRecord(str(vid), int(n), pose, float(rms), init, tuple(float(t) for t in sig))
-            for vid, n, pose, rms, init, sig in zip(
-                cal.view_ids, counts, cal.poses, cal.view_rms_px, cal.view_init, pose_sigma
+            ViewRecord(str(vid), int(n), pose, float(rms), init, tuple(float(t) for t in sig), *w)
+            for vid, n, pose, rms, init, sig, w in zip(
+                cal.view_ids, counts, cal.poses, cal.view_rms_px, cal.view_init, pose_sigma, worst
             )
         )
-        res = cal.refinement.residuals_px
         outliers = tuple(
             OutlierRecord(str(cal.view_ids[cal.view_of_point[i]]), int(i), float(np.hypot(*res[i])))
             for i in cal.outliers
@@ -319,6 +353,7 @@ class CalibrationFile:
             model_selection=None if cal.model_selection is None else cal.model_selection.record(),
             tilt_evidence=_evidence_record(cal),
             tilt_prior=prior_record(cal.tilt_prior),
+            view_noise=None if cal.view_noise is None else cal.view_noise.record(model.parameter_names),
         )
 
     # --- the JSON document ------------------------------------------------------------------
@@ -350,6 +385,9 @@ class CalibrationFile:
                     "init": v.init,
                     "rvec_sigma": [float(t) for t in v.pose_sigma[:3]],
                     "tvec_sigma_mm": [float(t) for t in v.pose_sigma[3:]],
+                    "worst_point": None
+                    if v.worst_row is None
+                    else {"row": int(v.worst_row), "residual_px": float(v.worst_residual_px)},
                 }
                 for v in self.views
             ],
@@ -376,6 +414,7 @@ class CalibrationFile:
             "model_selection": self.model_selection,
             "tilt_evidence": self.tilt_evidence,
             "tilt_prior": self.tilt_prior,
+            "view_noise": self.view_noise,
             "outlier_rejection": bool(self.outlier_rejection),
             "n_outliers": len(self.outliers),
             "outliers": [
@@ -384,6 +423,7 @@ class CalibrationFile:
             "projection_uncertainty": self.projection_uncertainty,
             "warnings": [dict(w) for w in self.warnings],
             "unidentifiable": self.unidentifiable,
+            "excluded_views": list(self.excluded_views),
         }
         if self.elapsed_s is not None:
             doc["elapsed_s"] = float(self.elapsed_s)
@@ -444,7 +484,23 @@ class CalibrationFile:
             model_selection=_model_selection(doc.get("model_selection")),
             tilt_evidence=_tilt_evidence(doc.get("tilt_evidence")),
             tilt_prior=_tilt_prior(doc.get("tilt_prior")),
+            view_noise=None if doc.get("view_noise") is None else dict(_object(doc["view_noise"], "view_noise")),
+            excluded_views=tuple(
+                _label(x, f"excluded_views[{i}]")
+                for i, x in enumerate(_list(doc.get("excluded_views", []), "excluded_views"))
+            ),
         )
+
+    def on_rows(self, rows, excluded_views=()) -> CalibrationFile:
+        """This file of a calibration of some rows of a points CSV, its rows renumbered as the CSV's.
+
+        ``rows`` (the CSV's 0-based data row of each row calibrated, in order) renumbers the outliers
+        and every view's worst point; ``excluded_views`` are the labels of the views left out.
+        """
+        rows = np.asarray(rows, int)
+        outliers = tuple(replace(o, row=int(rows[o.row])) for o in self.outliers)
+        views = tuple(v if v.worst_row is None else replace(v, worst_row=int(rows[v.worst_row])) for v in self.views)
+        return replace(self, outliers=outliers, views=views, excluded_views=tuple(excluded_views))
 
     # --- files ------------------------------------------------------------------------------
 
@@ -593,7 +649,31 @@ def _view(v, key: str) -> ViewRecord:
             for name in ("rvec_sigma", "tvec_sigma_mm")
             for x in _floats(v.get(name, [None] * 3), 3, f"{key}.{name}")
         ),
+        *_worst_point(v.get("worst_point"), f"{key}.worst_point"),
     )
+
+
+def _worst_point(w, key: str) -> tuple[int | None, float]:
+    """``(row, residual_px)`` of a view's ``worst_point`` (``(None, nan)`` for null or absent)."""
+    if w is None:
+        return None, math.nan
+    w = _object(w, key)
+    return _count(_key(w, "row", key), f"{key}.row"), _nonnegative(_key(w, "residual_px", key), f"{key}.residual_px")
+
+
+def _worst_points(res: np.ndarray, view: np.ndarray, inliers: np.ndarray | None, n_views: int) -> list[tuple]:
+    """``(row, residual norm)`` of each view's point used with the largest residual (the first of equals).
+
+    ``(None, nan)`` for a view without a point used. Sorted once, not a pass per view.
+    """
+    norm = np.hypot(res[:, 0], res[:, 1])
+    used = np.flatnonzero(np.ones(len(norm), bool) if inliers is None else inliers)
+    order = used[np.lexsort((-norm[used], view[used]))]  # by view, then residual descending (stable)
+    out: list[tuple] = [(None, math.nan)] * n_views
+    first = np.r_[True, view[order][1:] != view[order][:-1]] if len(order) else np.zeros(0, bool)
+    for i in order[first]:
+        out[int(view[i])] = (int(i), float(norm[i]))
+    return out
 
 
 def _outlier(o, key: str) -> OutlierRecord:

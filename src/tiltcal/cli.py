@@ -53,7 +53,7 @@ COUNT = _number(int, 1, 1_000_000)
 
 def _build_parser() -> argparse.ArgumentParser:
     from .cod import COD_METHODS
-    from .detect import DETECTORS
+    from .detect import DETECTOR_CHOICES, REFINERS
     from .export import EXPORT_FORMATS
     from .pipeline import METHODS, SELECTIONS
 
@@ -67,7 +67,17 @@ def _build_parser() -> argparse.ArgumentParser:
         "--pixel-size", nargs=2, type=PIXEL_MM, required=True, metavar=("SX", "SY"), help="pixel pitch in mm"
     )
     c.add_argument(
-        "--image-size", nargs=2, type=IMAGE_PX, required=True, metavar=("W", "H"), help="image size in pixels"
+        "--image-size",
+        nargs=2,
+        type=IMAGE_PX,
+        metavar=("W", "H"),
+        help="image size in pixels (default: the image_size of POINTS.detect.json, which tiltcal detect writes)",
+    )
+    c.add_argument(
+        "--exclude-views",
+        action="append",
+        metavar="A,B",
+        help="leave these views (the CSV's labels, comma-separated; repeatable) out of the calibration",
     )
     _calibration_options(c, METHODS, COD_METHODS, SELECTIONS)
     c.add_argument("--output", "-o", help="write the calibration JSON here")
@@ -90,8 +100,17 @@ def _build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="with --images: a 2.5-D capture (board moved along its normal) and its manifest.csv",
     )
-    s.add_argument("--board", default="9x6", help="with --images or --planar: inner corners COLSxROWS (default 9x6)")
-    s.add_argument("--square-mm", type=SQUARE_MM, default=10.0, help="with --images or --planar: square size, mm")
+    s.add_argument(
+        "--board",
+        default="9x6",
+        help="with --planar: inner corners COLSxROWS (default 9x6); with --images: a target, 9x6, "
+        "checkerboard:9x6:10, charuco:11x8:15:11:DICT_5X5_100, circles:4x11:20[:DIAM] or acircles:4x11:20[:DIAM]",
+    )
+    s.add_argument(
+        "--square-mm",
+        type=SQUARE_MM,
+        help="with --images or --planar: square size, mm (default 10, or the size in --board)",
+    )
     s.add_argument(
         "--noise-gray", type=_number(float, 0.0, 255.0), default=1.5, help="with --images: sensor noise, grey levels"
     )
@@ -109,10 +128,26 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=SEED, default=0)
     dt = sub.add_parser("detect", help="find checkerboard corners in images; write the points CSV")
     dt.add_argument("images", nargs="*", help="image files (with --manifest, optional)")
-    dt.add_argument("--board", required=True, help="inner corners COLSxROWS, e.g. 9x6")
-    dt.add_argument("--square-mm", type=SQUARE_MM, required=True, help="square size, mm")
+    dt.add_argument(
+        "--board",
+        required=True,
+        help="the target: inner corners COLSxROWS (9x6, with --square-mm), checkerboard:9x6:10, "
+        "charuco:11x8:15:11:DICT_5X5_100, circles:4x11:20[:DIAM] or acircles:4x11:20[:DIAM] (README, Targets)",
+    )
+    dt.add_argument("--square-mm", type=SQUARE_MM, help="square size, mm (optional when --board gives it)")
     dt.add_argument("--manifest", help="CSV image,view,z_mm: a 2.5-D capture (images of one view share a pose)")
-    dt.add_argument("--detector", choices=DETECTORS, default=DETECTORS[0], help="OpenCV detector (default sb)")
+    dt.add_argument(
+        "--detector",
+        choices=DETECTOR_CHOICES,
+        default="auto",
+        help="OpenCV detector: auto (default: sb, then classic where sb finds nothing), sb or classic",
+    )
+    dt.add_argument(
+        "--refine",
+        choices=REFINERS,
+        default="saddle",
+        help="corner refinement: saddle (default: tiltcal's blurred-saddle fit) or none (OpenCV's corners)",
+    )
     dt.add_argument("--output", "-o", required=True, help="points CSV to write (and OUTPUT.detect.json beside it)")
 
     x = sub.add_parser("export", help="export a calibration for other tools")
@@ -357,29 +392,67 @@ def _batch(args) -> int:
     return EXIT_USAGE if unfinished else 0 if ok == len(rows) else 1
 
 
+def _excluded_views(pts, values, points) -> tuple[list[str], object, object]:
+    """``--exclude-views``: the labels left out, the points kept and their rows in the CSV (0-based).
+
+    Each value is a view label or labels separated by commas; an unknown label is an :class:`InputError`.
+    """
+    from .calibration_file import without_views
+    from .io import InputError, shorten
+
+    index = {v: i for i, v in enumerate(pts.view_ids)}
+    excluded: dict[str, None] = {}
+    for value in values or ():
+        for label in [value] if value in index else value.split(","):
+            label = label if label in index else label.strip()
+            if label not in index:
+                known = ", ".join(shorten(v) for v in pts.view_ids[:10]) + (", ..." if len(pts.view_ids) > 10 else "")
+                raise InputError(f"{points}: --exclude-views: no view {shorten(label)!r} (the CSV's views: {known})")
+            excluded[label] = None
+    if len(excluded) == len(pts.view_ids):
+        raise InputError(f"{points}: --exclude-views leaves no view to calibrate")
+    kept, rows = without_views(pts, list(excluded))
+    return list(excluded), kept, rows
+
+
+def _csv_rows(text: str, rows) -> str:
+    """A library message about the rows calibrated, its ``data row N`` (1-based) renumbered as the CSV's."""
+    import re
+
+    return re.sub(r"data row (\d+)", lambda m: f"data row {int(rows[int(m.group(1)) - 1]) + 1}", text)
+
+
 def _calibrate(args) -> int:
+    from dataclasses import replace
+
     from .atomic import check_outputs
+    from .detect import sidecar_image_size, sidecar_path
     from .io import read_points_csv
     from .pipeline import CalibrationError, calibrate
-    from .report import format_table
+    from .report import format_table, format_views
 
     if args.output is not None:
-        check_outputs([args.output], [args.points])
+        check_outputs([args.output], [args.points, sidecar_path(args.points)])
     pts = read_points_csv(args.points)
+    image_size = sidecar_image_size(args.points, pts.view_ids, args.image_size)
+    excluded, used, rows = _excluded_views(pts, args.exclude_views, args.points)
     t0 = time.perf_counter()
     try:
         cal = calibrate(
-            pts.points_w,
-            pts.pixels,
-            pts.view,
+            used.points_w,
+            used.pixels,
+            used.view,
             tuple(args.pixel_size),
-            tuple(args.image_size),
-            view_ids=pts.view_ids,
+            tuple(image_size),
+            view_ids=used.view_ids,
             **vars(_options(args)),
         )
     except CalibrationError as exc:  # the library names the row or view; the file is the CLI's to add
-        raise CalibrationError(f"{args.points}: {exc}") from None
+        raise CalibrationError(f"{args.points}: {_csv_rows(str(exc), rows) if excluded else exc}") from None
     cf = cal.to_file(elapsed_s=time.perf_counter() - t0)
+    if excluded:  # rows of the CSV, not of the rows calibrated
+        cf = cf.on_rows(rows, excluded)
+        cf = replace(cf, warnings=tuple({**w, "message": _csv_rows(w["message"], rows)} for w in cf.warnings))
     for w in cf.warnings:
         print(f"tiltcal: warning: {w['message']}", file=sys.stderr)
     if cal.verdict:
@@ -387,6 +460,7 @@ def _calibrate(args) -> int:
     if args.output is not None:
         cf.save(args.output)
     print(format_table(cf))
+    print(format_views(cf, pts.points_w))
     if args.output is not None:
         print(f"wrote {args.output}")
     return 0
@@ -446,7 +520,8 @@ def _simulate(args) -> int:
         from .detect import parse_board
 
         board = parse_board(args.board)
-        data = planar_dataset(cam, args.views or 12, args.noise, args.seed, corners=board, pitch_mm=args.square_mm)
+        pitch = 10.0 if args.square_mm is None else args.square_mm
+        data = planar_dataset(cam, args.views or 12, args.noise, args.seed, corners=board, pitch_mm=pitch)
     elif (args.views or 1) == 1:
         data = paper_dataset(args.noise, args.seed, cam)
     else:
@@ -461,26 +536,41 @@ def _simulate(args) -> int:
 
 def _detect(args) -> int:
     from .atomic import atomic_path, write_json
-    from .detect import detect_images, detect_outputs, detection_points, parse_board, summarise_failures
+    from .detect import detect_images, detect_outputs, detection_points, summarise_failures
     from .io import InputError, one_line, write_points_csv
+    from .targets import parse_target
 
-    board = parse_board(args.board)
+    target = parse_target(args.board, args.square_mm)
+    board = target.board
     if not args.images and not args.manifest:
         raise InputError("no images (give image files or --manifest)")
     out, sidecar = detect_outputs(args.output, args.images, args.manifest)
-    results = detect_images(args.images, board, args.detector, args.manifest)
+    results = detect_images(args.images, target, args.detector, args.manifest, refine=args.refine)
     for r in results:
         if r.status != "found":
             print(f"tiltcal: {one_line(r.message)}", file=sys.stderr)
     reason = summarise_failures(results)
     if reason:
         raise InputError(reason)  # the one error line, after the lines of the images
-    pts = detection_points(results, board, args.square_mm)
+    pts = detection_points(results, target)
     doc = {
         "board": list(board),
-        "square_mm": args.square_mm,
-        "detector": args.detector,
-        "images": [{"image": r.image, "view": r.view, "z_mm": r.z_mm, "status": r.status} for r in results],
+        "square_mm": target.pitch_mm,
+        "target": target.spec,
+        "detector": args.detector if target.kind == "checkerboard" else target.kind,
+        "refine": args.refine if target.kind in ("checkerboard", "charuco") else "none",
+        "image_size": next(list(r.image_size) for r in results if r.status == "found"),
+        "images": [
+            {
+                "image": r.image,
+                "view": r.view,
+                "z_mm": r.z_mm,
+                "status": r.status,
+                "detector": r.detector,
+                "image_size": None if r.image_size is None else list(r.image_size),
+            }
+            for r in results
+        ],
     }
     # both files or neither: the CSV waits in its temporary file until the sidecar is written
     with atomic_path(out) as csv_tmp:
@@ -488,7 +578,8 @@ def _detect(args) -> int:
         write_json(sidecar, doc)
     n_found = sum(r.status == "found" for r in results)
     print(
-        f"{n_found} of {len(results)} images: {len(pts.pixels)} corners in {len(pts.view_ids)} view(s); "
+        f"{n_found} of {len(results)} images: {len(pts.pixels)} {'circles' if 'circles' in target.kind else 'corners'} "
+        f"in {len(pts.view_ids)} view(s); "
         f"wrote {out} and {sidecar}"
     )
     # a board not found is what calibration captures have; a file that cannot be used is a failure
@@ -603,23 +694,34 @@ def _simulate_images(args, cam) -> int:
     from pathlib import Path
 
     from .atomic import check_outputs, output_files, write_json, write_text
-    from .detect import parse_board
     from .io import rows_to_csv
-    from .render import Board, capture, write_image
+    from .render import Board, capture, target_pixels, write_image
     from .simulate import PAPER_IMAGE_SIZE, truth_dict
+    from .targets import parse_target
 
-    cols, rows = parse_board(args.board)
-    board = Board(cols, rows, args.square_mm)
+    square = 10.0 if args.square_mm is None and ":" not in args.board else args.square_mm
+    target = parse_target(args.board, square)
+    cols, rows = target.board
+    # a checkerboard as before (render_board); the other targets through render_target
+    board = Board(cols, rows, target.pitch_mm) if target.kind == "checkerboard" else target
     kind = "2.5d" if args.manifest else "planar"
     n_views = args.views or (3 if args.manifest else 8)
     shots = capture(
         cam, board, PAPER_IMAGE_SIZE, kind=kind, n_views=n_views, seed=args.seed, noise_gray=args.noise_gray
     )
     images = [
-        {"image": s.name, "view": s.view, "z_mm": s.z_mm, "rvec": list(s.pose.rvec), "tvec_mm": list(s.pose.tvec_mm)}
+        {
+            "image": s.name,
+            "view": s.view,
+            "z_mm": s.z_mm,
+            "rvec": list(s.pose.rvec),
+            "tvec_mm": list(s.pose.tvec_mm),
+            # the true image of every point id, inside the image or not
+            "points_px": target_pixels(cam, s.pose, target, s.z_mm).round(6).tolist(),
+        }
         for s in shots
     ]
-    board_doc = {"cols": cols, "rows": rows, "square_mm": args.square_mm}
+    board_doc = {"cols": cols, "rows": rows, "square_mm": target.pitch_mm, "target": target.spec}
     truth = truth_dict(cam, PAPER_IMAGE_SIZE, board=board_doc, kind=kind, images=images)
     manifest = [{"image": s.name, "view": s.view, "z_mm": s.z_mm} for s in shots]
     names = [s.name for s in shots] + ["truth.json"] + (["manifest.csv"] if args.manifest else [])

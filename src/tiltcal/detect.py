@@ -4,12 +4,20 @@ Two detectors: ``"sb"`` (the sector-based ``findChessboardCornersSB`` with its a
 the default) and ``"classic"`` (``findChessboardCorners`` then ``cornerSubPix``, 5x5 window). On
 rendered images with known corners the sector-based one measured 1.3 to 1.9 times more accurate
 (0.029-0.031 against 0.040-0.054 px RMS; ``benchmarks/bench_detect.py``), the classic one about 50
-times faster; accuracy decides the default.
+times faster; accuracy decides the default. ``"auto"`` (``tiltcal detect``'s default) runs the
+sector-based one and, in an image where it finds nothing, the classic one (it finds the board in
+OpenCV's ``left05.jpg``, which the sector-based one misses); :attr:`ImageResult.detector` says which.
 
 Corners are ordered row by row so that the first is the one nearest the image's top-left: OpenCV
-may return a board rotated by 180 degrees from one image to the next, and the images of one 2.5-D
-view must agree. Corner ``(i, j)`` is the world point ``(i s, j s, z)`` (``z`` from the manifest):
+may return a board rotated by 180 degrees from one image to the next (a square board, ``cols ==
+rows``, by any multiple of 90: its rows are then turned to run along ``+u``), and the images of one
+2.5-D view must agree. Corner ``(i, j)`` is the world point ``(i s, j s, z)`` (``z`` from the manifest):
 :func:`detection_points` assembles the points of every image where the board was found.
+
+Other targets (:class:`tiltcal.targets.Target`: ChArUco boards, circle grids) are found by
+:func:`tiltcal.targets.detect_target`: each image's points come with their ids
+(:attr:`ImageResult.ids`), a partial ChArUco view with the ids of the corners found, and point ``k``
+is the world point ``(points_mm()[k], z)``. Large images are searched whole (no shrinking).
 
 Each image gets one status: ``"found"``, ``"not found"`` (a readable image without the board),
 ``"missing"`` (no such file), ``"unreadable"`` (a file that is not an image OpenCV reads) or
@@ -48,16 +56,21 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import InputError, PointSet, read_manifest_rows
+from .corners import half_window, refine_corners
+from .io import InputError, PointSet, read_input_bytes, read_manifest_rows, shorten
+from .targets import Target
 
 __all__ = [
     "DETECTORS",
+    "DETECTOR_CHOICES",
+    "REFINERS",
     "STATUSES",
     "MIN_SIDE_PX",
     "MAX_SEARCH_PIXELS",
     "MAX_PIXELS",
     "parse_board",
     "detect_corners",
+    "find_corners",
     "ImageResult",
     "detect_images",
     "read_detect_manifest",
@@ -67,9 +80,13 @@ __all__ = [
     "file_key",
     "header_size",
     "read_image",
+    "sidecar_path",
+    "sidecar_image_size",
 ]
 
-DETECTORS = ("sb", "classic")
+DETECTORS = ("sb", "classic")  # OpenCV's detectors
+DETECTOR_CHOICES = ("auto", *DETECTORS)  # auto: the sector-based one, then the classic one where it fails
+REFINERS = ("saddle", "none")  # the corners fitted by tiltcal.corners, or OpenCV's as they are
 STATUSES = ("found", "not found", "missing", "unreadable", "too large")
 MIN_SIDE_PX = 16
 MAX_SEARCH_PIXELS = 4_000_000
@@ -92,11 +109,28 @@ def parse_board(spec: str) -> tuple[int, int]:
     return a, b
 
 
-def _canonical_order(corners: np.ndarray) -> np.ndarray:
-    """Reverse a 180-degree-rotated detection so that the first corner is nearest the top-left."""
-    if np.sum(corners[0]) > np.sum(corners[-1]):
-        return corners[::-1].copy()
-    return corners
+def _canonical_order(corners: np.ndarray, board: tuple[int, int] | None = None) -> np.ndarray:
+    """The detection in canonical order: the first corner nearest the top-left, rows along +u.
+
+    A board whose counts differ can only come rotated by 180 degrees: it is reversed when its first
+    corner is further from the top-left (larger ``u + v``) than its last. A square board
+    (``cols == rows``) may come in any of 4 rotations: the one kept has its row direction (first to
+    last column, averaged over the rows) plus its column direction (first to last row) most along
+    ``(+u, +v)``; its first corner is then the one nearest the top-left.
+    """
+    if board is None or board[0] != board[1]:
+        if np.sum(corners[0]) > np.sum(corners[-1]):
+            return corners[::-1].copy()
+        return corners
+    n = board[0]
+    grid = corners.reshape(n, n, 2)  # grid[j, i]: corner i of row j
+    best, best_score = grid, -np.inf
+    for k in range(4):  # rotations of the lattice (never a mirror: the board's handedness is kept)
+        g = np.rot90(grid, k)
+        score = np.mean(g[:, -1, 0] - g[:, 0, 0]) + np.mean(g[-1, :, 1] - g[0, :, 1])
+        if score > best_score + 1e-9:
+            best, best_score = g, score
+    return np.ascontiguousarray(best).reshape(-1, 2).copy()
 
 
 def _search_factor(shape: tuple[int, ...]) -> int:
@@ -119,7 +153,7 @@ def _find(gray: np.ndarray, board: tuple[int, int], method: str) -> np.ndarray |
             c = cv2.cornerSubPix(gray, c, (5, 5), (-1, -1), crit)
     if not ok or c is None:
         return None
-    return _canonical_order(c.reshape(-1, 2).astype(float))
+    return _canonical_order(c.reshape(-1, 2).astype(float), board)
 
 
 def _refine(gray: np.ndarray, corners: np.ndarray, board: tuple[int, int]) -> np.ndarray:
@@ -140,7 +174,9 @@ def _refine(gray: np.ndarray, corners: np.ndarray, board: tuple[int, int]) -> np
     return cv2.cornerSubPix(gray, start, (half, half), (-1, -1), crit).reshape(-1, 2).astype(float)
 
 
-def detect_corners(gray: np.ndarray, board: tuple[int, int], method: str = "sb") -> np.ndarray | None:
+def detect_corners(
+    gray: np.ndarray, board: tuple[int, int], method: str = "sb", refine: str = "saddle"
+) -> np.ndarray | None:
     """Inner corners ``(cols * rows, 2)`` in pixels (OpenCV's convention), or None if not found.
 
     Parameters
@@ -152,25 +188,43 @@ def detect_corners(gray: np.ndarray, board: tuple[int, int], method: str = "sb")
     board : tuple of int
         ``(cols, rows)`` inner corners.
     method : str
-        One of :data:`DETECTORS`.
+        One of :data:`DETECTOR_CHOICES`: ``"sb"``, ``"classic"`` or ``"auto"`` (the sector-based
+        detector, then the classic one where it finds nothing).
+    refine : str
+        One of :data:`REFINERS`: ``"saddle"`` (default) fits the blurred-saddle model of
+        :mod:`tiltcal.corners` to every corner the detector found (a corner whose fit fails keeps the
+        detector's position); ``"none"`` keeps OpenCV's corners as they are.
 
     Returns
     -------
     ndarray or None
         The corners in canonical order (the first nearest the top-left).
     """
+    return find_corners(gray, board, method, refine)[0]
+
+
+def find_corners(
+    gray: np.ndarray, board: tuple[int, int], method: str = "sb", refine: str = "saddle"
+) -> tuple[np.ndarray | None, str | None]:
+    """:func:`detect_corners` and the detector that found them: ``(corners, "sb" | "classic")``, or ``(None, None)``."""
     import cv2
 
-    if method not in DETECTORS:
-        raise ValueError(f"unknown detector {method!r}; choose from {DETECTORS}")
+    if method not in DETECTOR_CHOICES:
+        raise ValueError(f"unknown detector {method!r}; choose from {DETECTOR_CHOICES}")
+    if refine not in REFINERS:
+        raise ValueError(f"unknown corner refinement {refine!r}; choose from {REFINERS}")
     f = _search_factor(gray.shape)
     small = gray if f == 1 else cv2.resize(gray, (gray.shape[1] // f, gray.shape[0] // f), interpolation=cv2.INTER_AREA)
     if min(small.shape[:2]) < MIN_SIDE_PX:
-        return None
-    corners = _find(small, board, method)
-    if corners is None or f == 1:
-        return corners
-    return _refine(gray, (corners + 0.5) * f - 0.5, board)
+        return None, None
+    for used in DETECTORS if method == "auto" else (method,):
+        corners = _find(small, board, used)
+        if corners is not None:
+            corners = corners if f == 1 else _refine(gray, (corners + 0.5) * f - 0.5, board)
+            if refine == "saddle":
+                corners = refine_corners(gray, corners, half_window(corners.reshape(board[1], board[0], 2))).xy
+            return corners, used
+    return None, None
 
 
 @dataclass(frozen=True)
@@ -193,6 +247,15 @@ class ImageResult:
         ``(cols * rows, 2)`` pixels in canonical order when found, else None.
     board : tuple of int
         The ``(cols, rows)`` inner corners looked for.
+    detector : str or None
+        The detector that found the board (``"sb"`` or ``"classic"``), None when not found.
+    image_size : tuple of int or None
+        ``(width, height)`` of the decoded image, None when it was not decoded.
+    ids : ndarray or None
+        The point ids (:meth:`tiltcal.targets.Target.points_mm`) of ``corners``, row for row, for
+        a ChArUco board or circle grid; None for a checkerboard (all its corners, in order).
+    target : Target or None
+        The target looked for, when given as a :class:`~tiltcal.targets.Target`.
     """
 
     image: str
@@ -201,11 +264,22 @@ class ImageResult:
     status: str
     corners: np.ndarray | None
     board: tuple[int, int]
+    detector: str | None = None
+    image_size: tuple[int, int] | None = None
+    ids: np.ndarray | None = None
+    target: Target | None = None
+
+    @property
+    def board_name(self) -> str:
+        """``"9x6"`` for a checkerboard, else the target's spec (``"charuco:11x8:15:11:DICT_5X5_100"``)."""
+        if self.target is not None and self.target.kind != "checkerboard":
+            return self.target.spec
+        return f"{self.board[0]}x{self.board[1]}"
 
     @property
     def message(self) -> str:
         """One line for the user: ``"<image>: no such file"``, ``"<image>: not a readable image"``, ..."""
-        board = f"{self.board[0]}x{self.board[1]}"
+        board = self.board_name
         return {
             "found": f"{self.image}: the {board} board was found",
             "not found": f"{self.image}: the {board} board was not found",
@@ -240,27 +314,32 @@ def summarise_failures(results: Sequence[ImageResult]) -> str | None:
     if unread == n:
         counts = [f"{k} {s}" for s in ("missing", "too large") if (k := sum(r.status == s for r in results))]
         return f"none of the {images} could be read" + (f" ({', '.join(counts)})" if counts else "")
-    board = f"{results[0].board[0]}x{results[0].board[1]}"
+    board = results[0].board_name
     return f"the {board} board was found in none of the {images}" + (f" ({unread} could not be read)" if unread else "")
 
 
-def detection_points(results: Sequence[ImageResult], board: tuple[int, int], square_mm: float) -> PointSet:
+def detection_points(
+    results: Sequence[ImageResult], board: tuple[int, int] | Target, square_mm: float | None = None
+) -> PointSet:
     """The points of every image where the board was found, as :func:`tiltcal.io.read_points_csv` gives them.
 
     Parameters
     ----------
     results : sequence of ImageResult
         The results of :func:`detect_images`; images without the board are left out.
-    board : tuple of int
-        ``(cols, rows)`` inner corners, as detected.
-    square_mm : float
-        The side of a square.
+    board : tuple of int or Target
+        ``(cols, rows)`` inner corners of a checkerboard, as detected, or the
+        :class:`~tiltcal.targets.Target`.
+    square_mm : float, optional
+        The side of a square (with a ``(cols, rows)`` board).
 
     Returns
     -------
     PointSet
         Views labelled in the order of their first appearance among the found images; world
-        points ``(i s, j s, z_mm)`` row by row; pixels the detected corners.
+        points ``(i s, j s, z_mm)`` row by row (a checkerboard), or those of each image's point ids
+        (:meth:`~tiltcal.targets.Target.points_mm` at ``z_mm``; a partial view has the ones found);
+        pixels the detected points.
 
     Raises
     ------
@@ -269,19 +348,20 @@ def detection_points(results: Sequence[ImageResult], board: tuple[int, int], squ
     ValueError
         When an image's corners do not match ``board``.
     """
-    from .render import board_corners_xy
-
     found = [r for r in results if r.status == "found"]
     if not found:
         raise InputError(summarise_failures(results))
-    xy = board_corners_xy(board, square_mm)
-    if any(r.corners.shape != xy.shape for r in found):
-        raise ValueError(f"corners do not match the {board[0]}x{board[1]} board")
+    target = board if isinstance(board, Target) else Target("checkerboard", board[0], board[1], float(square_mm))
+    xy_all = target.points_mm()
+    xys = [xy_all if r.ids is None else xy_all[np.asarray(r.ids, dtype=np.int64)] for r in found]
+    if any(r.corners.shape != xy.shape for r, xy in zip(found, xys)):
+        name = target.spec if target.kind != "checkerboard" else f"{target.cols}x{target.rows}"
+        raise ValueError(f"corners do not match the {name} board")
     ids = list(dict.fromkeys(r.view for r in found))
     index = {v: i for i, v in enumerate(ids)}
-    pw = np.vstack([np.column_stack([xy, np.full(len(xy), r.z_mm)]) for r in found])
+    pw = np.vstack([np.column_stack([xy, np.full(len(xy), r.z_mm)]) for r, xy in zip(found, xys)])
     pix = np.vstack([r.corners for r in found])
-    view = np.repeat([index[r.view] for r in found], len(xy))
+    view = np.concatenate([np.full(len(xy), index[r.view]) for r, xy in zip(found, xys)])
     return PointSet(tuple(ids), view, pw, pix)
 
 
@@ -354,6 +434,73 @@ def detect_outputs(
         if file_key(p) in keys:
             raise InputError(f"{p}: is one of the inputs (an image or the manifest); write the points elsewhere")
     return out, sidecar
+
+
+MAX_SIDECAR_BYTES = 64 << 20
+
+
+def sidecar_path(points: str | os.PathLike) -> Path:
+    """``POINTS.detect.json``: the sidecar ``tiltcal detect`` writes beside the points CSV ``POINTS``."""
+    p = Path(points)
+    return p.with_name(p.name + ".detect.json")
+
+
+def _sidecar_size(side: Path, view_ids: Sequence[str]) -> tuple[int, int] | None | str:
+    """The ``image_size`` of the sidecar ``side`` of a CSV of ``view_ids``; None without one; or why it is unusable."""
+    import json
+
+    try:
+        data = read_input_bytes(side, MAX_SIDECAR_BYTES, "a detect sidecar")
+    except InputError as exc:
+        return str(exc).removeprefix(f"{side}: ")
+    try:
+        doc = json.loads(data.decode("utf-8"))
+        found = [im["view"] for im in doc["images"] if im["status"] == "found"]
+    except (ValueError, RecursionError, KeyError, TypeError) as exc:
+        return f"not the sidecar of tiltcal detect: {shorten(exc, 80)}"
+    if list(dict.fromkeys(found)) != list(view_ids):
+        return "its images are not the views of the points CSV: the sidecar of another detection"
+    size = doc.get("image_size")
+    if size is None:
+        return None
+    if not (isinstance(size, list) and len(size) == 2 and all(type(s) is int and 0 < s < 2**31 for s in size)):
+        return f"image_size {shorten(size, 40)} is not two positive whole numbers"
+    return size[0], size[1]
+
+
+def sidecar_image_size(
+    points: str | os.PathLike, view_ids: Sequence[str], given: Sequence[int] | None = None
+) -> tuple[int, int]:
+    """The image size of a points CSV: ``given`` (``--image-size``) checked against the sidecar, else the sidecar's.
+
+    The sidecar (:func:`sidecar_path`) is used when it exists, is the one ``tiltcal detect`` wrote
+    with this CSV (the views of its found images are the CSV's ``view_ids``, in order) and records
+    ``image_size``. With ``given`` a sidecar that is not usable (older, of another detection, not
+    one of detect's) is ignored, as before sidecars had the size.
+
+    Raises
+    ------
+    InputError
+        ``given`` disagrees with the sidecar's size; nothing given and no usable sidecar
+        ("give --image-size W H", with the reason).
+    """
+    side = sidecar_path(points)
+    size = _sidecar_size(side, view_ids) if os.path.lexists(side) else None
+    if given is not None:
+        given = (int(given[0]), int(given[1]))
+        if isinstance(size, tuple) and size != given:
+            raise InputError(
+                f"{points}: --image-size {given[0]} {given[1]} disagrees with the images it was detected in "
+                f"({side.name}: image_size {size[0]} {size[1]})"
+            )
+        return given
+    if isinstance(size, tuple):
+        return size
+    if not os.path.lexists(side):
+        why = f"no {side.name} beside it"
+    else:
+        why = f"{side}: {size or 'no image_size, as an older tiltcal detect wrote it'}"
+    raise InputError(f"{points}: no image size: give --image-size W H ({why})")
 
 
 def _png_size(head: bytes) -> tuple[int, int] | None:
@@ -447,35 +594,63 @@ def read_image(path: str | os.PathLike, unchanged: bool = False) -> np.ndarray |
         return cv2.imread(str(path), cv2.IMREAD_UNCHANGED if unchanged else cv2.IMREAD_GRAYSCALE)
 
 
-def _detect_one(path: str, board: tuple[int, int], method: str) -> np.ndarray | None | str:
-    """The corners, None (board not found) or the status ``"missing"`` / ``"unreadable"`` / ``"too large"``."""
+def _find_points(img: np.ndarray, board: tuple[int, int] | Target, method: str, refine: str) -> tuple:
+    """``(corners or None, detector or None, ids or None)``: a checkerboard's corners (ids None), or a target's points.
+
+    A ChArUco board or circle grid is found by :func:`tiltcal.targets.detect_target` (``method``
+    does not apply; the detector is the target's kind). An image with a side under
+    :data:`MIN_SIDE_PX` holds none.
+    """
+    if not isinstance(board, Target) or board.kind == "checkerboard":
+        corners, used = find_corners(img, board.board if isinstance(board, Target) else board, method, refine)
+        return corners, used, None
+    from .targets import detect_target
+
+    if min(img.shape[:2]) < MIN_SIDE_PX:
+        return None, None, None
+    res = detect_target(img, board, refine=refine)
+    return (None, None, None) if res is None else (res[1], board.kind, res[0])
+
+
+def _detect_one(path: str, board: tuple[int, int] | Target, method: str, refine: str) -> tuple:
+    """``(status, corners or None, detector or None, (width, height) or None, ids or None)`` of one image."""
     if not Path(path).exists():
-        return "missing"
+        return "missing", None, None, None, None
     size = header_size(path)
     if size and size[0] * size[1] > MAX_PIXELS:
-        return "too large"
+        return "too large", None, None, None, None
     img = read_image(path)
     if img is None:
-        return "unreadable"
+        return "unreadable", None, None, None, None
     if img.size > MAX_PIXELS:
-        return "too large"
-    return detect_corners(img, board, method)
+        return "too large", None, None, None, None
+    corners, used, ids = _find_points(img, board, method, refine)
+    status = "found" if corners is not None else "not found"
+    return status, corners, used, (int(img.shape[1]), int(img.shape[0])), ids
 
 
 def detect_images(
     images: Sequence[str | os.PathLike],
-    board: tuple[int, int],
+    board: tuple[int, int] | Target,
     method: str = "sb",
     manifest: str | os.PathLike | None = None,
     progress: bool | None = None,
+    refine: str = "saddle",
 ) -> list[ImageResult]:
     """Detect the board in every image. Without a manifest each image is its own view at ``z = 0``.
 
     Images listed in the manifest come first (in its order), then the other ``images``. A missing
-    or unreadable image is a result with that status, never an exception.
+    or unreadable image is a result with that status, never an exception. The images where the
+    board is found must be of one size (one camera): an :class:`~tiltcal.io.InputError` names the
+    first whose size differs from the first one's, and detection stops there (an image without the
+    board gives no points: its size does not matter).
+
+    ``board`` is a checkerboard's ``(cols, rows)`` or a :class:`~tiltcal.targets.Target` (each
+    result then has its ``target`` and, for a ChArUco board or circle grid, the ``ids`` found).
     """
     from .parallel import Progress
 
+    target, board = (board, board.board) if isinstance(board, Target) else (None, board)
     first: dict[Path, str] = {}
     for i in images:  # one image twice would be two views of one pose: sigmas too small by sqrt(2)
         key = Path(os.path.realpath(i))
@@ -493,12 +668,17 @@ def detect_images(
         count = Counter(stems)
         plan = [(Path(i), stem if count[stem] == 1 else str(i), 0.0) for i, stem in zip(images, stems)]
     bar = Progress(len(plan), "detect", enabled=progress)
-    out = []
+    out: list[ImageResult] = []
+    sized = None  # the first image where the board was found: the points' image size is its
     for path, view, z in plan:
-        res = _detect_one(str(path), board, method)
-        if isinstance(res, str):
-            out.append(ImageResult(str(path), view, z, res, None, board))
-        else:
-            out.append(ImageResult(str(path), view, z, "found" if res is not None else "not found", res, board))
+        status, corners, used, size, ids = _detect_one(str(path), target or board, method, refine)
+        if status == "found" and sized is not None and size != sized.image_size:
+            bar.stop()
+            raise InputError(
+                f"{path}: {size[0]} x {size[1]} px, but {sized.image} is {sized.image_size[0]} x "
+                f"{sized.image_size[1]} px: the images of one detect run are of one camera, one size"
+            )
+        out.append(ImageResult(str(path), view, z, status, corners, board, used, size, ids, target))
+        sized = out[-1] if sized is None and status == "found" else sized
         bar.advance()
     return out

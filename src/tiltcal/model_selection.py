@@ -66,13 +66,7 @@ def held_out_errors(ref: Refinement, view: np.ndarray) -> np.ndarray:
     view the model is not determined. Only the free intrinsics move; every pose is free.
     """
     eq = ref.normal_equations
-    free = np.asarray(ref.free[: eq.n_intrinsics], bool)
-    idx = np.flatnonzero(free)
-    v_inv = np.linalg.pinv(eq.v, hermitian=True)  # (V, 6, 6)
-    y = eq.w[:, idx] @ v_inv  # W_v V_v^-1, (V, c, 6)
-    a = eq.u_views[:, idx[:, None], idx] - y @ eq.w[:, idx].transpose(0, 2, 1)
-    b = eq.g_views[:, idx] - (y @ eq.g_p[:, :, None])[..., 0]
-    s = eq.u[np.ix_(idx, idx)] - np.einsum("vij,vkj->ik", y, eq.w[:, idx])
+    _, a, b, s = eq.view_shares(ref.free[: eq.n_intrinsics])
     diag = np.diag(s)
     d = np.sqrt(np.where(diag > 0, diag, 1.0))
     with np.errstate(over="ignore", invalid="ignore"):

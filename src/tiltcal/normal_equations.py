@@ -75,6 +75,20 @@ class NormalEquations:
     def n_views(self) -> int:
         return self.v.shape[0]
 
+    def view_shares(self, free_c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Each view's share of the reduced normal equations of the free intrinsics (every pose eliminated).
+
+        With ``Y_v = W_v V_v^-1``: ``A_v = U_v - Y_v W_v^T`` (V, c, c), ``b_v = g_v - Y_v g_pv`` (V, c) and
+        their sum ``S = U - sum_v Y_v W_v^T`` (c, c) (a prior's information is in ``S`` only). Returns
+        ``(idx, A, b, S)`` with ``idx`` the indices of the free intrinsics. Needs ``u_views`` and ``g_views``.
+        """
+        idx = np.flatnonzero(np.asarray(free_c, bool))
+        y = self.w[:, idx] @ np.linalg.pinv(self.v, hermitian=True)  # (V, c, 6)
+        a = self.u_views[:, idx[:, None], idx] - y @ self.w[:, idx].transpose(0, 2, 1)
+        b = self.g_views[:, idx] - (y @ self.g_p[:, :, None])[..., 0]
+        s = self.u[np.ix_(idx, idx)] - np.einsum("vij,vkj->ik", y, self.w[:, idx])
+        return idx, a, b, s
+
     def dense(self) -> tuple[np.ndarray, np.ndarray]:
         """The full ``J^T J`` (P, P) and ``J^T r`` (P,): O(V^2) memory, for tests and small problems."""
         c, n = self.n_intrinsics, self.n_views

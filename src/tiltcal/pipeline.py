@@ -41,6 +41,7 @@ from .robust import median, ransac_view, refit_inliers, robust_refine
 from .rotations import matrix_to_rodrigues, tilt_matrix
 from .threads import single_threaded_blas
 from .tilt_evidence import ModelSpread, evidence_models, f_test, noise_variance, tilt_evidence
+from .view_noise import ViewNoise, view_noise
 from .views import ViewGeometry, view_geometry, view_rows
 from .zhang import homographies, planar_init, plane_coordinates
 
@@ -117,6 +118,8 @@ class Calibration:
     tilt_prior : the prior on the tilt the refinement used (:class:`~tiltcal.refine.GaussianPrior`), or None.
     model_spread : when tilt and decentering cannot be told apart, the spread between the two explanations
         (:class:`~tiltcal.tilt_evidence.ModelSpread`), added to every sigma below; else None.
+    view_noise : each view's noise, whether they differ, and the cluster-robust widening of the
+        intrinsics' sigmas (:class:`~tiltcal.view_noise.ViewNoise`).
     """
 
     method: str
@@ -139,6 +142,7 @@ class Calibration:
     tilt_evidence: object | None = None
     tilt_prior: object | None = None
     model_spread: object | None = None
+    view_noise: ViewNoise | None = None
 
     @property
     def outliers(self) -> np.ndarray:
@@ -157,8 +161,12 @@ class Calibration:
 
     @property
     def intrinsic_covariance(self) -> np.ndarray:
-        """Covariance of ``model.parameter_names`` (C, C): the refinement's plus ``model_spread``'s."""
+        """Covariance of ``model.parameter_names`` (C, C): the refinement's, widened where the views' scatter
+        says so (``view_noise.inflation``), plus ``model_spread``'s."""
         cov = self.refinement.intrinsic_covariance
+        if self.view_noise is not None:
+            f = np.sqrt(self.view_noise.inflation)
+            cov = cov * np.outer(f, f)
         return cov if self.model_spread is None else cov + self.model_spread.intrinsic
 
     @property
@@ -581,6 +589,8 @@ def _calibrate_points(
             )
         else:
             ref = refine(pw, pix, view, start_intr, start.poses, model=chosen, prior=prior)
+    used = slice(None) if inliers is None else inliers
+    noise = view_noise(ref, ref.residuals_px[used], view[used])
     spread = None
     if evidence is not None and fixed is None and prior is None:  # the sigmas span the explanations the data allow
         keys = list(evidence.weights)
@@ -606,6 +616,7 @@ def _calibrate_points(
         tilt_evidence=evidence,
         tilt_prior=prior,
         model_spread=spread,
+        view_noise=noise,
     )
 
 

@@ -1,11 +1,16 @@
-"""Synthetic checkerboard images through the tilted-sensor model.
+"""Synthetic images of calibration targets through the tilted-sensor model.
 
-Every output pixel is supersampled (``supersample^2`` rays per pixel); each ray is found by the
-exact back-projection (:func:`tiltcal.camera.pixels_to_normalized`), intersected with the board
-plane, and shaded by the checker it hits. Then lens blur (Gaussian, ``blur_px``), sensor noise
-(Gaussian, ``noise_gray`` grey levels) and 8-bit quantisation. The board has
-``cols x rows`` inner corners (OpenCV's convention: ``9x6`` has 10 x 7 squares), square ``square_mm``,
-a white margin of one square, on a grey background.
+:func:`render_target` renders any :class:`tiltcal.targets.Target` (checkerboard, ChArUco, circle
+grids; :func:`render_board` a checkerboard :class:`Board`), its edge pixels supersampled finer
+(``EDGE_SUPERSAMPLE``), which keeps the rendered truth within about 0.002 px where 3 x 3 alone moves
+detected points by 0.01-0.02 px (0.08 px for OpenCV's ChArUco corners).
+
+Each ray is found by the exact back-projection (:func:`tiltcal.camera.pixels_to_normalized`) at the
+pixels' corners, interpolated inside a pixel, intersected with the board plane and shaded by what it
+hits; the lens blur (Gaussian, ``blur_px``) acts before the pixels integrate the image (see
+:func:`render_target`); then sensor noise (Gaussian, ``noise_gray`` grey levels) and 8-bit
+quantisation. The checkerboard has ``cols x rows`` inner corners (OpenCV's convention: ``9x6`` has
+10 x 7 squares), square ``square_mm``, a white margin of one square, on a grey background.
 
 Corner ``(i, j)`` (``i`` along a row, ``0 <= i < cols``) is the world point ``(i s, j s, z)``:
 the board lies in the world plane ``Z = z``, so a 2.5-D capture moves it along its normal by ``z``.
@@ -19,7 +24,17 @@ import numpy as np
 
 from .camera import Intrinsics, Pose, pixels_to_normalized
 
-__all__ = ["Board", "render_board", "board_corners", "board_corners_xy", "Shot", "capture", "write_image"]
+__all__ = [
+    "Board",
+    "render_board",
+    "render_target",
+    "target_pixels",
+    "board_corners",
+    "board_corners_xy",
+    "Shot",
+    "capture",
+    "write_image",
+]
 
 
 @dataclass(frozen=True)
@@ -50,41 +65,138 @@ def render_board(
     board: Board,
     image_size: tuple[int, int],
     z_mm: float = 0.0,
-    supersample: int = 3,
+    supersample: int = 4,
     blur_px: float = 0.6,
     noise_gray: float = 1.5,
     rng: np.random.Generator | None = None,
 ) -> np.ndarray:
-    """A ``uint8`` image (H x W) of the board seen by the camera."""
-    w, h = image_size
-    ss = int(supersample)
-    offs = (np.arange(ss) + 0.5) / ss - 0.5
-    u = (np.arange(w)[:, None] + offs[None, :]).ravel()
-    v = (np.arange(h)[:, None] + offs[None, :]).ravel()
-    uu, vv = np.meshgrid(u, v)
-    n = pixels_to_normalized(intr, np.column_stack([uu.ravel(), vv.ravel()]))
+    """A ``uint8`` image (H x W) of the checkerboard seen by the camera (:func:`render_target`)."""
+    return render_target(intr, pose, board, image_size, z_mm, supersample, blur_px, noise_gray, rng)
+
+
+def _rays_to_board(
+    intr: Intrinsics, pose: Pose, uv: np.ndarray | None, z_mm: float, n: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Board-plane ``(x, y)`` hit by the rays of pixel positions ``uv`` (NaN behind the camera or parallel).
+
+    Or of the rays of normalised coordinates ``n`` when given.
+    """
+    n = pixels_to_normalized(intr, uv) if n is None else n
     s_mat = pose.matrix
     centre = -s_mat.T @ np.asarray(pose.tvec_mm)
-    d = np.column_stack([n, np.ones(len(n))]) @ s_mat  # ray directions in the world (rows: S^T (n, 1))
+    d = [n[:, 0] * s_mat[0, k] + n[:, 1] * s_mat[1, k] + s_mat[2, k] for k in range(3)]  # S^T (n, 1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = (z_mm - centre[2]) / d[:, 2]
-    x = centre[0] + t * d[:, 0]
-    y = centre[1] + t * d[:, 1]
-    sq = board.square_mm
-    a, b = np.floor(x / sq), np.floor(y / sq)
-    on_checker = (a >= -1) & (a < board.cols) & (b >= -1) & (b < board.rows) & (t > 0)
-    on_board = (x >= -2 * sq) & (x < (board.cols + 1) * sq) & (y >= -2 * sq) & (y < (board.rows + 1) * sq) & (t > 0)
-    black = ((a + b) % 2 == 0) & on_checker
-    img = np.where(on_board, np.where(black, 0.08, 0.92), 0.45)
-    img = np.where(np.isfinite(x), img, 0.45).reshape(h * ss, w * ss)
-    img = img.reshape(h, ss, w, ss).mean(axis=(1, 3))
-    if blur_px > 0:
-        import cv2
+        t = (z_mm - centre[2]) / d[2]
+        t[~(t > 0)] = np.nan
+    return centre[0] + t * d[0], centre[1] + t * d[1]
 
-        img = cv2.GaussianBlur(img, (0, 0), blur_px)
+
+def _shade(target, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Grey in [0, 1]: black 0.08, white 0.92, background (off the board, or no hit) 0.45."""
+    r = target.reflectance(x, y)
+    return np.where(np.isfinite(r), 0.08 + 0.84 * np.nan_to_num(r), 0.45)
+
+
+def _corner_rays(intr: Intrinsics, image_size: tuple[int, int]) -> np.ndarray:
+    """Normalised coordinates ``(H + 1, W + 1, 2)`` of the pixels' corners (pixel ``(u, v)`` spans ``u +- 0.5``)."""
+    w, h = image_size
+    vv, uu = np.mgrid[0 : h + 1, 0 : w + 1]
+    uv = np.column_stack([uu.ravel() - 0.5, vv.ravel() - 0.5]).astype(float)
+    return pixels_to_normalized(intr, uv).reshape(h + 1, w + 1, 2)
+
+
+def _sample(intr, pose, target, pixels: np.ndarray, n: int, z_mm: float, corners, chunk: int = 1_500_000):
+    """Grey of an ``n x n`` grid of point samples in each pixel ``(u, v)`` of ``pixels``: ``(P, n, n)``.
+
+    Sample ``(i, j)`` (row, column) of a pixel is at ``(u, v) + ((j + 0.5) / n - 0.5, (i + 0.5) / n - 0.5)``.
+    Its ray is interpolated bilinearly between the exact rays of the pixel's ``corners``
+    (:func:`_corner_rays`; integer ``pixels``), so the rays meet the board exactly; the
+    back-projection, a tilt and a distortion, is so smooth that this is within 1e-4 px of
+    back-projecting every sample (6e-5 px measured, the paper camera).
+    """
+    offs = (np.arange(n) + 0.5) / n
+    fu, fv = np.meshgrid(offs, offs)  # the samples' place in their pixel, 0..1 from its top-left corner
+    fu, fv = fu.ravel(), fv.ravel()
+    weights = np.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv])  # (4, n^2)
+    out = np.empty((len(pixels), n * n))
+    step = max(1, chunk // (n * n))
+    for a in range(0, len(pixels), step):
+        p = pixels[a : a + step]
+        iu, iv = p[:, 0].astype(np.int64), p[:, 1].astype(np.int64)
+        c4 = np.stack([corners[iv, iu], corners[iv, iu + 1], corners[iv + 1, iu], corners[iv + 1, iu + 1]], axis=1)
+        rays = np.column_stack([(c4[:, :, 0] @ weights).ravel(), (c4[:, :, 1] @ weights).ravel()])
+        out[a : a + step] = _shade(target, *_rays_to_board(intr, pose, None, z_mm, rays)).reshape(len(p), n * n)
+    return out.reshape(len(pixels), n, n)
+
+
+# The edge pixels' grid of render_target. Against 32 x 32 on 640x480 images (30 deg off the normal,
+# no noise) the detected points moved, for 3 x 3 everywhere / 8 / 12 / 16 at the edges: circle
+# centroids 0.0115 / 0.0035 / 0.0019 / 0.0013 px RMS, checkerboard corners (sb) 0.020 / 0.0057 /
+# 0.0037 / 0.0030 px (the sector detector's own jitter under a changed image floors it near 0.002);
+# CPU per 640x480 image, 3 x 3 alone / 12 / 16 / 24: checkerboard 0.31 / 0.36 / 0.47 / 0.59 s, ChArUco
+# 11x8 0.20 / 0.58 / 0.97 / 1.58 s, circles 0.18 / 0.24 / 0.27 / 0.40 s (render_board: 0.71 s).
+EDGE_SUPERSAMPLE = 16
+
+
+def render_target(
+    intr: Intrinsics,
+    pose: Pose,
+    target,
+    image_size: tuple[int, int],
+    z_mm: float = 0.0,
+    supersample: int = 4,
+    blur_px: float = 0.6,
+    noise_gray: float = 1.5,
+    rng: np.random.Generator | None = None,
+    edge_supersample: int | None = EDGE_SUPERSAMPLE,
+) -> np.ndarray:
+    """A ``uint8`` image (H x W) of any :class:`tiltcal.targets.Target` (or :class:`Board`) seen by the camera.
+
+    The image is rendered on a grid ``supersample`` times finer than the pixels, one ray per fine
+    pixel; in the pixels where those rays differ, and their eight neighbours (an edge that clips a
+    pixel between its rays crosses a neighbour's), each fine pixel is the mean of rays on an
+    ``edge_supersample`` grid per pixel (None: not). The lens blur (Gaussian, ``blur_px``) acts on the
+    fine image, as the optics blur the image before the sensor integrates it; then each pixel is the
+    mean of its fine pixels, the noise is added and the grey quantised to 8 bits. Blurring the pixel
+    grid instead (each pixel's area first) gives an edge profile that depends on where the edge
+    crosses its pixel: 0.011-0.013 px of corner error that no detector can remove, against 0.003
+    px this way (noise-free images, the corner fit of :mod:`tiltcal.corners`). Grey: black 0.08,
+    white 0.92, 0.45 off the board.
+    """
+    import cv2
+
+    if isinstance(target, Board):
+        from .targets import Target
+
+        target = Target("checkerboard", target.cols, target.rows, target.square_mm)
+    w, h = image_size
+    f = int(supersample)
+    vv, uu = np.mgrid[0:h, 0:w]
+    pixels = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
+    corners = _corner_rays(intr, image_size)
+    fine = _sample(intr, pose, target, pixels, f, z_mm, corners)  # (P, f, f): one ray per fine pixel
+    if edge_supersample and int(edge_supersample) > f:
+        mixed = (fine.min(axis=(1, 2)) != fine.max(axis=(1, 2))).reshape(h, w).astype(np.uint8)
+        near = cv2.dilate(mixed, np.ones((3, 3), np.uint8)).ravel() > 0
+        m = -(-int(edge_supersample) // f)  # each fine pixel of an edge pixel: the mean of m x m rays
+        fine[near] = _sample(intr, pose, target, pixels[near], f * m, z_mm, corners).reshape(-1, f, m, f, m).mean(
+            axis=(2, 4)
+        )
+    img = fine.reshape(h, w, f, f).transpose(0, 2, 1, 3).reshape(h * f, w * f)
+    if blur_px > 0:  # the optics blur the image on the sensor, then each pixel integrates its area
+        img = cv2.GaussianBlur(img, (0, 0), blur_px * f)
+    img = img.reshape(h, f, w, f).mean(axis=(1, 3))
     rng = rng or np.random.default_rng(0)
     img = img * 255.0 + rng.normal(0.0, noise_gray, img.shape)
     return np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+
+def target_pixels(intr: Intrinsics, pose: Pose, target, z_mm: float = 0.0) -> np.ndarray:
+    """The true image points ``(M, 2)`` of a target's point ids (:meth:`tiltcal.targets.Target.points_mm`)."""
+    from .camera import project
+
+    xy = target.points_mm()
+    return project(intr, pose, np.column_stack([xy, np.full(len(xy), float(z_mm))]))
 
 
 @dataclass(frozen=True)
@@ -105,7 +217,7 @@ def capture(
     kind: str = "planar",
     n_views: int = 8,
     depths_mm=(0.0, 15.0, 30.0, 45.0),
-    distance_mm: float = 220.0,
+    distance_mm: float | None = None,
     max_angle_deg: float = 35.0,
     seed: int = 0,
     **render_kw,
@@ -115,11 +227,24 @@ def capture(
     ``kind="planar"``: the board in ``n_views`` poses (each image its own view, ``z = 0``), tilted
     up to ``max_angle_deg`` towards the camera. ``kind="2.5d"``: ``n_views`` camera placements, the
     board moved along its normal to each of ``depths_mm`` (one image per placement and depth).
+
+    ``board`` is a :class:`Board` or a :class:`tiltcal.targets.Target` (:func:`render_target`). The
+    camera looks at the middle of the board's points from ``distance_mm``: by default 220 mm for a
+    9x6 board of 10 mm squares (points spanning 80 x 50 mm), and for a target as far as makes its
+    points look as large.
     """
     from .simulate import look_at_pose
 
     rng = np.random.default_rng(seed)
-    centre = np.array([(board.cols - 1) / 2 * board.square_mm, (board.rows - 1) / 2 * board.square_mm, 0.0])
+    if isinstance(board, Board):
+        centre = np.array([(board.cols - 1) / 2 * board.square_mm, (board.rows - 1) / 2 * board.square_mm, 0.0])
+        distance_mm = 220.0 if distance_mm is None else distance_mm
+    else:
+        xy = board.points_mm()
+        centre = np.array([*(xy.min(axis=0) + xy.max(axis=0)) / 2, 0.0])
+        if distance_mm is None:
+            span = board.span_mm
+            distance_mm = 220.0 * max(span[0] / 80.0, span[1] / 50.0)
     shots = []
     for v in range(n_views):
         ang = np.radians(rng.uniform(10.0, max_angle_deg))
@@ -127,7 +252,7 @@ def capture(
         direction = np.array([np.sin(ang) * np.cos(az), np.sin(ang) * np.sin(az), -np.cos(ang)])
         pose = look_at_pose(centre + distance_mm * direction, centre, rng.uniform(-0.3, 0.3))
         for z in depths_mm if kind == "2.5d" else (0.0,):
-            img = render_board(intr, pose, board, image_size, z_mm=z, rng=rng, **render_kw)
+            img = render_target(intr, pose, board, image_size, z_mm=z, rng=rng, **render_kw)
             name = f"view{v:02d}_z{z:+06.1f}.png" if kind == "2.5d" else f"view{v:02d}.png"
             shots.append(Shot(name, f"view{v:02d}", float(z), pose, img))
     return shots

@@ -11,9 +11,12 @@ import numpy as np
 
 from .calibration_file import CalibrationFile, length_unit
 from .camera import Intrinsics
+from .io import shorten
 from .parameters import DEFAULT_MODEL, INTRINSIC_NAMES, LENS_PARAMETER_NAMES, LensModel, lens_model
 
-__all__ = ["format_table", "format_comparison", "intrinsic_rows"]
+__all__ = ["format_table", "format_views", "format_comparison", "intrinsic_rows", "MAX_PRINTED_VIEWS"]
+
+MAX_PRINTED_VIEWS = 20  # more views: format_views shows the worst ones by RMS
 
 _DEG = float(np.degrees(1.0))
 # (label, unit with L for the length unit, factor from the library's unit) of each of LENS_PARAMETER_NAMES
@@ -73,6 +76,44 @@ def format_table(cf: CalibrationFile) -> str:
         )
     if cf.outlier_rejection:
         lines.append(f"  outliers rejected: {len(cf.outliers)} of {cf.n_points} points")
+    return "\n".join(lines)
+
+
+def format_views(cf: CalibrationFile, points_w: np.ndarray | None = None, limit: int = MAX_PRINTED_VIEWS) -> str:
+    """A line per view: its points, those rejected, its RMS and its worst point (row, world point, residual).
+
+    ``points_w`` (the points CSV's world points, rows as the file's) adds the worst point's ``(X, Y, Z)``.
+    Beyond ``limit`` views only the ``limit`` of largest RMS are shown, in file order, and a line says
+    how many more the JSON holds. Excluded views (``--exclude-views``) get a line of their own.
+    """
+    rejected: dict[str, int] = {}
+    for o in cf.outliers:
+        rejected[o.view] = rejected.get(o.view, 0) + 1
+    width = min(24, max([4, *(len(v.id) for v in cf.views)]))
+    lines = [
+        f"  {'view':<{width}}  {'points':>7}  {'rejected':>8}  {'rms px':>9}  worst point: data row (0-based), "
+        "X Y Z, residual px"
+    ]
+    shown = range(len(cf.views))
+    if len(cf.views) > limit:
+        rms = np.array([v.rms_px for v in cf.views], float)
+        shown = sorted(np.argsort(-np.nan_to_num(rms, nan=np.inf), kind="stable")[:limit])
+    for i in shown:
+        v = cf.views[i]
+        label = v.id if len(v.id) <= width else v.id[: width - 1] + "…"
+        worst = "none used"
+        if v.worst_row is not None:
+            where = ""
+            if points_w is not None and 0 <= v.worst_row < len(points_w):
+                where = " (" + ", ".join(f"{x:.6g}" for x in points_w[v.worst_row]) + ")"
+            worst = f"row {v.worst_row}{where}, {v.worst_residual_px:.3f} px"
+        lines.append(f"  {label:<{width}}  {v.n_points:>7}  {rejected.get(v.id, 0):>8}  {v.rms_px:>9.5f}  {worst}")
+    if len(cf.views) > limit:
+        lines.append(f"  ... the {limit} views of largest RMS of {len(cf.views)}; every view is in the JSON")
+    if cf.excluded_views:
+        named = ", ".join(shorten(v) for v in cf.excluded_views[:limit])
+        more = ", ..." if len(cf.excluded_views) > limit else ""
+        lines.append(f"  excluded views ({len(cf.excluded_views)}): {named}{more}")
     return "\n".join(lines)
 
 

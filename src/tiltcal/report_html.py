@@ -25,13 +25,13 @@ import math
 import os
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from .atomic import output_files, write_text
-from .calibration_file import CalibrationFile
+from .calibration_file import CalibrationFile, without_views
 from .camera import Intrinsics, Pose, pixels_to_normalized, project
 from .figures import pyplot, save_figure, view_styles
 from .io import InputError, PointSet, shorten
@@ -47,6 +47,7 @@ __all__ = [
     "RMS_RTOL",
     "CheckedResiduals",
     "residuals",
+    "calibrated_points",
     "check_pair",
     "camera_centre",
     "camera_frustum",
@@ -139,6 +140,32 @@ def _agrees(recomputed: float, recorded: float) -> bool:
     return abs(recomputed - recorded) <= RMS_RTOL * abs(recorded) + RMS_ATOL_PX
 
 
+def calibrated_points(cf: CalibrationFile, pts: PointSet) -> tuple[CalibrationFile, PointSet]:
+    """The file and the points of the rows it was calibrated from, numbered alike.
+
+    A file with ``excluded_views`` (``calibrate --exclude-views``) names rows of the whole CSV: the
+    excluded views' rows are dropped from ``pts`` and the file's rows renumbered as the rest's (its
+    ``excluded_views`` then empty). Otherwise both as given.
+
+    Raises
+    ------
+    InputError
+        An excluded view not in ``pts``, or a row of the file in an excluded view.
+    """
+    if not cf.excluded_views:
+        return cf, pts
+    sub, rows = without_views(pts, cf.excluded_views)
+    to_sub = np.full(len(pts.view), -1)
+    to_sub[rows] = np.arange(len(rows))
+    named = [o.row for o in cf.outliers] + [v.worst_row for v in cf.views if v.worst_row is not None]
+    bad = [r for r in named if not 0 <= r < len(to_sub) or to_sub[r] < 0]
+    if bad:
+        raise InputError(f"row {bad[0]} of the calibration is not a row of the views it calibrated")
+    outliers = tuple(replace(o, row=int(to_sub[o.row])) for o in cf.outliers)
+    views = tuple(v if v.worst_row is None else replace(v, worst_row=int(to_sub[v.worst_row])) for v in cf.views)
+    return replace(cf, outliers=outliers, views=views, excluded_views=()), sub
+
+
 def check_pair(cf: CalibrationFile, pts: PointSet) -> CheckedResiduals:
     """Check that ``pts`` is the CSV ``cf`` was calibrated from, and return its residuals.
 
@@ -146,11 +173,15 @@ def check_pair(cf: CalibrationFile, pts: PointSet) -> CheckedResiduals:
     it names, and the RMS over the other rows must equal the file's ``rms_px`` and each view's
     ``rms_px`` (within ``RMS_RTOL`` relative plus ``RMS_ATOL_PX``).
 
+    A file with ``excluded_views`` is checked against the CSV's other views (:func:`calibrated_points`);
+    the residuals returned are then those of the other views' rows.
+
     Raises
     ------
     InputError
         With a one-line reason, on the first disagreement.
     """
+    cf, pts = calibrated_points(cf, pts)
     res = residuals(cf, pts)
     inlier = np.ones(len(res), bool)
     for o in cf.outliers:
@@ -174,6 +205,15 @@ def check_pair(cf: CalibrationFile, pts: PointSet) -> CheckedResiduals:
             raise InputError(
                 f"view {shorten(rec.id)!r}: RMS {r:.6g} px with this CSV, the calibration says {rec.rms_px:.6g} px"
             )
+        if rec.worst_row is not None:
+            w = rec.worst_row
+            if not (0 <= w < len(res) and pts.view[w] == v and inlier[w]):
+                raise InputError(f"view {shorten(rec.id)!r}: its worst point, row {w}, is not a row of it used")
+            if not _agrees(float(np.hypot(*res[w])), rec.worst_residual_px):
+                raise InputError(
+                    f"view {shorten(rec.id)!r}: the residual of its worst point (row {w}) is "
+                    f"{np.hypot(*res[w]):.6g} px with this CSV, the calibration says {rec.worst_residual_px:.6g} px"
+                )
     return CheckedResiduals(res, inlier, float(cf.rms_px), view_rms)
 
 
@@ -629,13 +669,25 @@ def _tilt_prior_html(tp: dict | None) -> str:
     return f"<p>A Gaussian prior held the tilt near {html.escape(means)}, sd {sd_text} deg{noise}.</p>"
 
 
-def html_page(cf: CalibrationFile) -> str:
+def _worst_html(v, points_w: np.ndarray | None) -> str:
+    """The cells of a view's worst point: its data row, world point (when the CSV is given), residual."""
+    if v.worst_row is None:
+        return "<td></td><td></td><td></td>"
+    where = ""
+    if points_w is not None and 0 <= v.worst_row < len(points_w):
+        where = ", ".join(f"{x:.6g}" for x in points_w[v.worst_row])
+    return f"<td>{v.worst_row}</td><td>{where}</td><td>{v.worst_residual_px:.3f}</td>"
+
+
+def html_page(cf: CalibrationFile, points_w: np.ndarray | None = None) -> str:
     """The ``index.html`` of a report: the file's parameters, RMS, views, outliers, warnings, figures.
 
     The intrinsics are in :func:`~tiltcal.report.intrinsic_rows`' display units (lengths in the
     file's ``length_unit``, the tilt in degrees), a row for each parameter of the file's lens model;
     every RMS is the file's (calibrate's). The tilt evidence (verdict and sentence), the model
-    selection (a row per candidate) and the tilt prior are shown when the file has them.
+    selection (a row per candidate) and the tilt prior are shown when the file has them. Each view's
+    row has its worst point (data row, residual; its world point from ``points_w``, the points CSV's,
+    when given); the views left out (``excluded_views``) are named under the table.
     """
     esc = html.escape
     n_out = len(cf.outliers)
@@ -655,8 +707,13 @@ def html_page(cf: CalibrationFile) -> str:
     per_view = Counter(o.view for o in cf.outliers)
     views = "".join(
         f"<tr><td>{esc(v.id)}</td><td>{v.n_points}</td><td>{per_view.get(v.id, 0)}</td><td>{v.rms_px:.5f}</td>"
-        f"<td>{esc(v.init)}</td></tr>"
+        f"<td>{esc(v.init)}</td>{_worst_html(v, points_w)}</tr>"
         for v in cf.views
+    )
+    excluded = (
+        f"<p>Views left out of the calibration ({len(cf.excluded_views)}): {esc(', '.join(cf.excluded_views))}.</p>"
+        if cf.excluded_views
+        else ""
     )
     outliers = "".join(
         f"<tr><td>{esc(o.view)}</td><td>{o.row}</td><td>{o.residual_px:.3f}</td></tr>"
@@ -703,8 +760,9 @@ image {cf.image_size[0]} x {cf.image_size[1]} px, pixel pitch {pitch}.</p>
 {_model_selection_html(cf.model_selection)}
 <h2>Views</h2>
 <table><tr><th>view</th><th>points</th><th>rejected</th><th>RMS over the points used (px)</th>
-<th>initialisation</th></tr>
+<th>initialisation</th><th>worst point: data row (0-based)</th><th>X, Y, Z</th><th>its residual (px)</th></tr>
 {views}</table>
+{excluded}
 {outlier_table}
 {warning_list}
 {figs}
@@ -736,6 +794,8 @@ def write_report(cf: CalibrationFile, pts: PointSet, out_dir: str | os.PathLike)
     OSError
         Naming the folder or file that cannot be written (:mod:`tiltcal.atomic`).
     """
+    page = html_page(cf, pts.points_w)  # the rows of the whole CSV; the figures show the rows calibrated
+    cf, pts = calibrated_points(cf, pts)
     checked = check_pair(cf, pts)
     with output_files(out_dir, REPORT_FILES) as stage:
         scatter, vectors, bars, distortion, poses, uncertainty, index = (stage / f for f in REPORT_FILES)
@@ -748,5 +808,5 @@ def write_report(cf: CalibrationFile, pts: PointSet, out_dir: str | os.PathLike)
         plot_distortion(cf.intrinsics, cf.image_size, distortion)
         plot_poses(cf.poses, cf.view_ids, pts.points_w, cf.intrinsics, cf.image_size, poses)
         plot_projection_uncertainty(cf.projection_uncertainty, pts.pixels, checked.inlier, cf.image_size, uncertainty)
-        write_text(index, html_page(cf))
+        write_text(index, page)
     return Path(out_dir) / "index.html"
