@@ -9,10 +9,10 @@ known, then:
     grid of lens blur (0.4, 0.8, 1.5 px) x noise (1, 3 grey levels) x sensor tilt (0, 5, 10 deg), and
     a lens with strong barrel distortion (k1 = -0.003 mm^-2: the image corners move 23 px) at 0.8 px
     of blur. Detectors: OpenCV's sector-based one (``findChessboardCornersSB``, ACCURACY |
-    EXHAUSTIVE), the classic one (``findChessboardCorners`` + ``cornerSubPix`` 5x5) and tiltcal's
-    refiner (``tiltcal.corners.refine_corners``, started from the sector-based corners; the column
-    is skipped when that module does not exist), and how the refiner's errors compare with the
-    covariance it reports. The same board poses in every cell.
+    EXHAUSTIVE), the classic one (``findChessboardCorners`` + ``cornerSubPix`` 5x5), both as OpenCV
+    returns them (``detect_corners(..., refine="none")``), and tiltcal's refiner
+    (``tiltcal.corners.refine_corners``, started from the sector-based corners), and how the refiner's
+    errors compare with the covariance it reports. The same board poses in every cell.
 (b) Calibration from detected corners: planar captures (10 board poses, each image its own view)
     and 2.5-D ones (2 camera placements, the board moved along its normal to 0, 15, 30, 45 mm), the
     errors of the centre ``|(u0, v0) - truth|`` (px), of the tilt (the angle between the true and
@@ -24,16 +24,13 @@ known, then:
     for lambda, u0, v0, rho and sigma, tiltcal's reported sigmas and OpenCV's
     ``stdDeviationsIntrinsics`` (``calibrateCameraExtended``). 1 is honest.
 
-Supersampling. The renderer's own error (box-filtered rays) moves ``cornerSubPix``'s corners, against
-a 16x16-supersampled rendering of the same poses, by 0.023-0.05 px RMS at 3x3 (the renderer's default),
-0.015-0.028 at 4x4, 0.009-0.013 at 6x6 and 0.006-0.010 at 8x8 (4 poses, 0.8 px blur, no noise): the
-truth of (a) is rendered at 8x8 (the corner errors measured are 0.01-0.05 px), (b) and (c) at 6x6 by
-default (``--supersample``, ``--supersample-cal``).
+Rendering. :func:`tiltcal.render.render_target` at its default (a grid 4 times finer than the pixels,
+the edges finer still, the lens blur before the pixels integrate): on noise-free images the saddle fit
+is 0.0012 px from the truth (0.0011 px at 8 times finer), far below every error measured here
+(``--supersample``, ``--supersample-cal`` change it).
 
 ``python benchmarks/bench_images.py [--quick] [--workers 2] [--parts ac] [--checkpoint FILE]``;
-``--report FILE`` prints the tables of a checkpoint. The back-projection of every supersampled pixel
-depends on the camera alone: it is computed once per camera and process (a cache around
-``tiltcal.render.pixels_to_normalized``), which makes rendering 3-5 times faster and changes no pixel.
+``--report FILE`` prints the tables of a checkpoint.
 """
 
 from __future__ import annotations
@@ -52,6 +49,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from opencv_calibrate import FLAGS, nominal_camera  # noqa: E402
 from tiltcal.camera import Intrinsics, project  # noqa: E402
+from tiltcal.corners import half_window, refine_corners  # noqa: E402
 from tiltcal.detect import detect_corners  # noqa: E402
 from tiltcal.pipeline import CalibrationError, calibrate  # noqa: E402
 from tiltcal.render import Board, capture  # noqa: E402
@@ -100,65 +98,12 @@ def _identity_pose():
     return Pose((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 
 
-# --- rendering: one back-projection per camera ------------------------------------------------------
-
-
-def heap_malloc() -> None:
-    """glibc: keep freed memory in the heap (no mmap, no trimming) instead of returning it to the system.
-
-    The renderer allocates and frees arrays of hundreds of MB per image; with glibc's default each is
-    a fresh mmap whose pages the kernel faults in and zeroes again: measured 3-4 times the wall time
-    of a render on the loaded 2-core machine (and most of it system time).
-    """
-    import ctypes
-
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-    except OSError:
-        return
-    libc.mallopt(-4, 0)  # M_MMAP_MAX: no mmap for large blocks
-    libc.mallopt(-1, 2**31 - 1)  # M_TRIM_THRESHOLD: do not give the top of the heap back
-
-
-def install_ray_cache() -> None:
-    """Memoise ``tiltcal.render.pixels_to_normalized`` on (camera, ray grid): the same rays for every pose."""
-    import tiltcal.render as render
-
-    heap_malloc()
-
-    if getattr(render.pixels_to_normalized, "_bench_cached", False):
-        return
-    original, cache = render.pixels_to_normalized, {}
-
-    def cached(intr, pixels):
-        p = np.asarray(pixels)
-        key = (intr, p.shape, tuple(p[0]), tuple(p[-1]))
-        if key not in cache:
-            if len(cache) >= 2:
-                cache.pop(next(iter(cache)))
-            cache[key] = original(intr, p)
-            cache[key].setflags(write=False)
-        return cache[key]
-
-    cached._bench_cached = True
-    render.pixels_to_normalized = cached
-
-
 # --- detectors --------------------------------------------------------------------------------------
 
 
-def corners_module():
-    """``tiltcal.corners`` if it exists (tiltcal's refiner), else None."""
-    try:
-        from tiltcal import corners
-    except ImportError:
-        return None
-    return corners if hasattr(corners, "refine_corners") else None
-
-
-def _half_window(mod, start: np.ndarray) -> int:
+def _half_window(start: np.ndarray) -> int:
     """``tiltcal.corners.half_window`` of the board's grid (rows, cols, 2)."""
-    return mod.half_window(start.reshape(BOARD.rows, BOARD.cols, 2))
+    return half_window(start.reshape(BOARD.rows, BOARD.cols, 2))
 
 
 def _aligned(c: np.ndarray | None, truth: np.ndarray) -> np.ndarray | None:
@@ -179,27 +124,28 @@ class Detection:
     ok: np.ndarray | None = None  # (N,) bool, tiltcal's refiner only
 
 
-def detect_all(gray: np.ndarray, truth: np.ndarray, mod) -> dict[str, Detection]:
-    """Every detector on one image: ``{"sb", "classic", "tiltcal"}`` (tiltcal only with the refiner)."""
+def detect_all(gray: np.ndarray, truth: np.ndarray) -> dict[str, Detection]:
+    """Every detector on one image: ``{"sb", "classic", "tiltcal"}``.
+
+    OpenCV's corners as it returns them (``refine="none"``: ``detect_corners`` would otherwise refine
+    them with tiltcal's saddle fit); tiltcal's refiner started from the sector-based corners (the
+    classic ones where those are missing).
+    """
     out = {}
     for method in ("sb", "classic"):
         t0 = time.perf_counter()
-        c = detect_corners(gray, SHAPE, method)
+        c = detect_corners(gray, SHAPE, method, refine="none")
         out[method] = Detection(_aligned(c, truth), time.perf_counter() - t0)
-    if mod is not None:
-        start = out["sb"].xy if out["sb"].xy is not None else out["classic"].xy
-        if start is None:
-            out["tiltcal"] = Detection(None, 0.0)
-        else:
-            t0 = time.perf_counter()
-            fit = mod.refine_corners(gray, start, _half_window(mod, start))
-            dt = time.perf_counter() - t0 + out["sb"].seconds
-            ok = np.asarray(getattr(fit, "ok", np.ones(len(start), bool)), bool).reshape(-1)
-            if ok.size == 1:
-                ok = np.full(len(start), bool(ok[0]))
-            cov = getattr(fit, "covariance", None)
-            cov = None if cov is None else np.asarray(cov, float).reshape(-1, 2, 2)
-            out["tiltcal"] = Detection(np.asarray(fit.xy, float).reshape(-1, 2), dt, cov, ok)
+    start = out["sb"].xy if out["sb"].xy is not None else out["classic"].xy
+    if start is None:
+        out["tiltcal"] = Detection(None, 0.0)
+    else:
+        t0 = time.perf_counter()
+        fit = refine_corners(gray, start, _half_window(start))
+        dt = time.perf_counter() - t0 + out["sb"].seconds
+        out["tiltcal"] = Detection(np.asarray(fit.xy, float).reshape(-1, 2), dt,
+                                   np.asarray(fit.covariance, float).reshape(-1, 2, 2),
+                                   np.asarray(fit.ok, bool).reshape(-1))
     return out
 
 
@@ -208,16 +154,15 @@ def detect_all(gray: np.ndarray, truth: np.ndarray, mod) -> dict[str, Detection]
 
 def corner_cell(cam_name: str, blur: float, noise: float, n_images: int, supersample: int) -> dict:
     """One cell of (a): per detector the errors (n_images, N, 2; NaN where missed or not ok) and times."""
-    install_ray_cache()
     _one_thread()
-    cam, mod = camera(cam_name), corners_module()
+    cam = camera(cam_name)
     shots = capture(cam, BOARD, IMAGE_SIZE, "planar", n_images, max_angle_deg=MAX_BOARD_ANGLE, seed=SEED_A,
                     supersample=supersample, blur_px=blur, noise_gray=noise)
     n = BOARD.cols * BOARD.rows
     err, secs, z2 = {}, {}, []
     for k, s in enumerate(shots):
         truth = project(cam, s.pose, BOARD.corners())
-        for name, d in detect_all(s.image, truth, mod).items():
+        for name, d in detect_all(s.image, truth).items():
             e = err.setdefault(name, np.full((n_images, n, 2), np.nan))
             secs.setdefault(name, []).append(d.seconds)
             if d.xy is None:
@@ -295,10 +240,9 @@ METHODS = ("tiltcal k2+tilt, tiltcal corners", "tiltcal auto, tiltcal corners", 
 
 def calibration_case(i: int, supersample: int, planar_views: int = 10, placements: int = 2, cameras=CAMERAS) -> dict:
     """One capture of (b)/(c): every method's errors and z-scores (or the reason it failed)."""
-    install_ray_cache()
     _one_thread()
     kind, cam_name, seed = capture_spec(i, cameras)
-    cam, mod = camera(cam_name), corners_module()
+    cam = camera(cam_name)
     t0 = time.perf_counter()
     shots = capture(cam, BOARD, IMAGE_SIZE, kind, planar_views if kind == "planar" else placements,
                     max_angle_deg=MAX_BOARD_ANGLE, seed=seed, supersample=supersample,
@@ -309,7 +253,7 @@ def calibration_case(i: int, supersample: int, planar_views: int = 10, placement
     for s in shots:
         world = BOARD.corners(s.z_mm)
         truth = project(cam, s.pose, world)
-        for name, d in detect_all(s.image, truth, mod).items():
+        for name, d in detect_all(s.image, truth).items():
             if name not in pts or d.xy is None:
                 continue
             good = np.ones(len(world), bool) if d.ok is None else d.ok
@@ -330,7 +274,7 @@ def calibration_case(i: int, supersample: int, planar_views: int = 10, placement
     for method, det, model in runs:
         w, p, v = pts[det]
         if not w:
-            out["results"][method] = "no corners" if det == "sb" or mod is not None else None
+            out["results"][method] = "no corners"
             continue
         w, p = np.vstack(w), np.vstack(p)
         _, v = np.unique(np.concatenate(v), return_inverse=True)
@@ -373,8 +317,8 @@ class Config:
     noises: tuple = NOISES
     images: int = 5
     captures: int = 32
-    supersample: int = 8  # (a): the truth must beat the detectors (see the module docstring)
-    supersample_cal: int = 6  # (b), (c)
+    supersample: int = 4  # (a), the renderer's default (module docstring)
+    supersample_cal: int = 4  # (b), (c)
     planar_views: int = 10
     placements: int = 2
     workers: int = 2
@@ -398,7 +342,7 @@ def main(cfg: Config | None = None) -> dict:
 
     def result(done):
         return {"config": cfg, "cells": [d for d in done if "errors" in d], "captures": [d for d in done if "i" in d],
-                "corners_module": corners_module() is not None, "seconds": time.perf_counter() - t0}
+                "seconds": time.perf_counter() - t0}
 
     done = []
     if cfg.workers > 1:
@@ -443,19 +387,15 @@ def report(res: dict) -> str:
 def report_corners(res: dict) -> str:
     """The header and the table of (a)."""
     cfg = res["config"]
-    dets = ["sb", "classic"] + (["tiltcal"] if res["corners_module"] else [])
+    dets = ["sb", "classic", "tiltcal"]
     out = [f"Rendered at supersample {cfg.supersample} in (a), {cfg.supersample_cal} in (b) and (c); "
            f"{cfg.images} board poses per cell (tilted 10-45 deg), 9x6 board; strong barrel: k1 = {STRONG_K1} mm^-2, "
            f"k2 = 0 (the image corners move {strong_shift_px():.0f} px)."]
-    if not res["corners_module"]:
-        out.append("tiltcal.corners does not exist yet: its column is skipped.")
     if not res["cells"]:
         return "\n".join(out)
     out += ["", "(a) Corner error against the true projection, px: RMS (|mean|, the bias over the cell); "
             "a dash = not measured; missed images in brackets", ""]
-    head = "| camera | blur (px) | noise (grey) | " + " | ".join(dets) + " | tiltcal / sb |"
-    if res["corners_module"]:
-        head += " tiltcal error / its sigma |"
+    head = "| camera | blur (px) | noise (grey) | " + " | ".join(dets) + " | tiltcal / sb | tiltcal error / its sigma |"
     out += [head, "|" + "---|" * (head.count("|") - 1)]
     icc = {d: [] for d in dets}
     times = {d: [] for d in dets}
@@ -468,13 +408,11 @@ def report_corners(res: dict) -> str:
             cols.append(f"{_f(s['rms'], 4)} ({_f(s['bias'], 4)}){miss}")
             icc[d].append(s["icc"])
             times[d].extend(cell["seconds"][d])
-        ratio = st["tiltcal"]["rms"] / st["sb"]["rms"] if "tiltcal" in st else np.nan
-        row = f"| {cell['camera']} | {cell['blur']} | {cell['noise']:g} | " + " | ".join(cols) + f" | {_f(ratio, 2)} |"
-        if res["corners_module"]:
-            row += f" {_f(cell['z_rms'], 2)} |"
-        out.append(row)
+        ratio = st["tiltcal"]["rms"] / st["sb"]["rms"]
+        out.append(f"| {cell['camera']} | {cell['blur']} | {cell['noise']:g} | " + " | ".join(cols)
+                   + f" | {_f(ratio, 2)} | {_f(cell['z_rms'], 2)} |")
     out += ["", "Median time per image: " + ", ".join(f"{d} {1000 * np.median(times[d]):.0f} ms" for d in dets)
-            + (" (the sector-based search it starts from included)" if "tiltcal" in dets else "")
+            + " (tiltcal: the sector-based search it starts from included)"
             + "; intra-image correlation of the corner errors (median over cells; 0 = independent corners, "
             "1 = one shift per image): " + ", ".join(f"{d} {np.nanmedian(icc[d]):.2f}" for d in dets), ""]
     return "\n".join(out)
@@ -560,8 +498,9 @@ def parse(argv) -> Config:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="a small seeded run (about a minute)")
     p.add_argument("--workers", type=int, default=None)
-    p.add_argument("--supersample", type=int, default=None, help="rays per pixel side in (a)")
-    p.add_argument("--supersample-cal", type=int, default=None, help="rays per pixel side in (b) and (c)")
+    p.add_argument("--supersample", type=int, default=None,
+                   help="render on a grid this many times finer than the pixels in (a)")
+    p.add_argument("--supersample-cal", type=int, default=None, help="the same in (b) and (c)")
     p.add_argument("--captures", type=int, default=None)
     p.add_argument("--images", type=int, default=None, help="board poses per cell of (a)")
     p.add_argument("--parts", default=None, help="a: corner tables; c: calibration and sigma tables (default ac)")

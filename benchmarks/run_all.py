@@ -10,8 +10,8 @@ sys.path.insert(0, str(HERE))
 
 import bench_accuracy  # noqa: E402
 import bench_cod  # noqa: E402
-import bench_detect  # noqa: E402
 import bench_experiments  # noqa: E402
+import bench_images  # noqa: E402
 import bench_io  # noqa: E402
 import bench_models  # noqa: E402
 import bench_outliers  # noqa: E402
@@ -31,7 +31,7 @@ def main():
     bench_speed.plot(speed, HERE.parent / "docs" / "figures" / "speed.png")
     parts.append("## Speed against OpenCV\n\n" + bench_speed.report(speed))
     parts.append("## Centre-of-distortion search\n\n" + bench_cod.report(bench_cod.main()))
-    parts.append("## Corner detectors on rendered images\n\n" + bench_detect.report(bench_detect.main()))
+    parts.append("## From rendered images: corners, calibration, sigmas\n\n" + bench_images.report(bench_images.main()))
     parts.append("## Hypothesis selection\n\n" + bench_selection.report(bench_selection.main()))
     outliers = bench_outliers.main()
     bench_outliers.plot(outliers, HERE.parent / "docs" / "figures" / "outliers.png")

@@ -9,7 +9,6 @@ sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
 
 import bench_accuracy  # noqa: E402
 import bench_cod  # noqa: E402
-import bench_detect  # noqa: E402
 import bench_experiments  # noqa: E402
 import bench_io  # noqa: E402
 import bench_models  # noqa: E402
@@ -49,11 +48,6 @@ def test_experiments_benchmark_runs_on_local_workers():
     res = bench_experiments.main(trials=2, levels="0.1,0.2", cameras=3)
     assert [r[0] for r in res["sweep"]] == [1, 2] and all(r[4] == 3 for r in res["batch"])
     assert "cameras per second" in bench_experiments.report(res)
-
-
-def test_detector_benchmark_runs():
-    rows = bench_detect.main(blurs=(0.8,), n_views=2)
-    assert [r[1] for r in rows] == ["sb", "classic"] and all(r[3] == 0 and r[2] < 0.1 for r in rows)
 
 
 def test_outlier_and_io_benchmarks_run(tmp_path):
@@ -97,19 +91,22 @@ def test_image_benchmark_runs_seeded():
     """Issue 12's benchmark in miniature: two rendered poses for the corners, one planar capture calibrated."""
     import bench_images
 
-    cfg = bench_images.Config(cameras=("tilt 5",), blurs=(0.8,), noises=(1.0,), images=2, captures=1, supersample=3,
-                              supersample_cal=3, planar_views=6, workers=1)
+    cfg = bench_images.Config(cameras=("tilt 5",), blurs=(0.8,), noises=(1.0,), images=2, captures=1, supersample=4,
+                              supersample_cal=4, planar_views=5, workers=1)
     res = bench_images.main(cfg)
     stats = {d: bench_images.corner_stats(e) for d, e in res["cells"][0]["errors"].items()}
-    assert stats["sb"]["missed"] == stats["classic"]["missed"] == 0
+    assert set(stats) == {"sb", "classic", "tiltcal"}
+    assert stats["sb"]["missed"] == stats["classic"]["missed"] == stats["tiltcal"]["missed"] == 0
     assert 0.005 < stats["sb"]["rms"] < 0.06 and 0.005 < stats["classic"]["rms"] < 0.08
+    # OpenCV's own corners (refine="none"), which tiltcal's refiner must beat by half
+    assert stats["tiltcal"]["dropped"] == 0 and stats["tiltcal"]["rms"] < 0.5 * stats["sb"]["rms"]
+    assert 0.5 < res["cells"][0]["z_rms"] < 2
     cap = res["captures"][0]
-    assert cap["kind"] == "planar" and cap["camera"] == "tilt 5" and cap["images"] == 6
+    assert cap["kind"] == "planar" and cap["camera"] == "tilt 5" and cap["images"] == 5
+    assert cap["corner_rms"]["tiltcal"] < 0.5 * cap["corner_rms"]["sb"]
     ocv = cap["results"]["OpenCV, sb corners"]
     assert ocv["centre_px"] < 3 and ocv["tilt_deg"] < 0.3 and abs(ocv["f_pct"]) < 0.5
-    if res["corners_module"]:
-        assert stats["tiltcal"]["missed"] == 0 and stats["tiltcal"]["rms"] < stats["sb"]["rms"]
-        fit = cap["results"]["tiltcal k2+tilt, tiltcal corners"]
-        assert fit["centre_px"] < 3 and fit["tilt_deg"] < 0.3
+    fit = cap["results"]["tiltcal k2+tilt, tiltcal corners"]
+    assert fit["centre_px"] < 3 and fit["tilt_deg"] < 0.3
     text = bench_images.report(res)
     assert "(a) Corner error" in text and "(c) Sigma honesty" in text and "| planar | tilt 5 | 1 |" in text

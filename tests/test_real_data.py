@@ -157,8 +157,8 @@ def test_opencv_left_grac_tilt_is_opencvs_tilted_fit(left_points):
 @pytest.mark.parametrize("method", ["grac", "rac"])
 def test_no_clean_corner_is_an_outlier_and_every_planted_one_is(zhang, left_points, method):
     """docs/model.md section 8: decided against the chosen model, a point moved with its neighbours kept."""
-    # left: 3 lone border corners (0.9-1.5 px, 12 sigma), OpenCV's where the saddle fit gave up
-    for pts, clean_rejected in ((zhang, 0), (left_points, 3)):
+    # left: none (OpenCV's own corners had 2 lone border ones at 12 sigma, which the saddle fit corrects)
+    for pts, clean_rejected in ((zhang, 0), (left_points, 0)):
         cal = calibrate(pts.points_w, pts.pixels, pts.view, (1.0, 1.0), (640, 480), method)
         assert len(cal.outliers) == clean_rejected, cal.outliers
         rng = np.random.default_rng(3)

@@ -45,10 +45,18 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import erf, owens_t
 
-__all__ = ["CornerFit", "refine_corners", "half_window", "WINDOW_SPACING", "MAX_START_OFFSET_PX"]
+__all__ = [
+    "CornerFit",
+    "refine_corners",
+    "half_window",
+    "WINDOW_SPACING",
+    "MAX_START_OFFSET_PX",
+    "MIN_CONTRAST_TO_NOISE",
+]
 
 WINDOW_SPACING = 0.6  # the window's radius, in corner spacings (see half_window)
 MAX_START_OFFSET_PX = 1.5  # how far the refined corner may move from the corner it started from
+MIN_CONTRAST_TO_NOISE = 3.0  # a corner's half-contrast over its fit's residual noise, at least
 _MARGIN = 2  # extra pixels of the patch around the window, so that it can follow the corner
 _MAX_ITER = 40
 _STEP_TOL_PX = 1e-4
@@ -75,8 +83,10 @@ class CornerFit:
     ok : ndarray
         ``(N,)`` bool: the fit converged, its window stayed inside the image, the corner within
         :data:`MAX_START_OFFSET_PX` of the start (rounded to a pixel), the two edges are distinct (at least 25 degrees
-        apart), the blur is below a third of the window and the contrast is at least ten times the
-        residual noise.
+        apart), the blur is below a third of the window and the half-contrast ``b`` is at least
+        ``MIN_CONTRAST_TO_NOISE`` times the residual noise. On real images the residual is mostly what
+        the model misses (uneven light, JPEG): on OpenCV's samples it is 8-19 grey levels against a
+        half-contrast of 80-110, and a threshold of 10 gave up on 10 % of those corners.
     """
 
     xy: np.ndarray
@@ -328,7 +338,7 @@ def _fit(patch, dx, dy, radius, start, centre, usable) -> CornerFit:
     ok &= np.max(np.abs(xy - centre), axis=1) <= MAX_START_OFFSET_PX
     ok &= np.abs(np.cos(p[:, 2] - p[:, 3])) < np.cos(np.radians(25.0))
     ok &= (blur > 0.05) & (blur < radius / 3.0)
-    ok &= np.abs(p[:, 7]) > 10.0 * noise
+    ok &= np.abs(p[:, 7]) > MIN_CONTRAST_TO_NOISE * noise
     return CornerFit(
         xy=np.where(ok[:, None], xy, start),
         covariance=np.where(ok[:, None, None], cov, np.nan),

@@ -1,12 +1,12 @@
 """Checkerboard corner detection (OpenCV) into the points CSV of ``tiltcal calibrate``.
 
-Two detectors: ``"sb"`` (the sector-based ``findChessboardCornersSB`` with its accuracy flag,
-the default) and ``"classic"`` (``findChessboardCorners`` then ``cornerSubPix``, 5x5 window). On
-rendered images with known corners the sector-based one measured 1.3 to 1.9 times more accurate
-(0.029-0.031 against 0.040-0.054 px RMS; ``benchmarks/bench_detect.py``), the classic one about 50
-times faster; accuracy decides the default. ``"auto"`` (``tiltcal detect``'s default) runs the
-sector-based one and, in an image where it finds nothing, the classic one (it finds the board in
-OpenCV's ``left05.jpg``, which the sector-based one misses); :attr:`ImageResult.detector` says which.
+Two OpenCV detectors find the board: ``"sb"`` (the sector-based ``findChessboardCornersSB`` with its
+accuracy flag) and ``"classic"`` (``findChessboardCorners`` then ``cornerSubPix``, 5x5 window, about
+100 times faster); ``"auto"`` (``tiltcal detect``'s default) runs the sector-based one and, in an
+image where it finds nothing, the classic one (it finds the board in OpenCV's ``left05.jpg``, which
+the sector-based one misses); :attr:`ImageResult.detector` says which. Then (``refine="saddle"``, the
+default) every corner is fitted by :mod:`tiltcal.corners`: on rendered images 0.10-0.43 times the
+sector-based detector's RMS error, whichever detector found it (``benchmarks/bench_images.py``).
 
 Corners are ordered row by row so that the first is the one nearest the image's top-left: OpenCV
 may return a board rotated by 180 degrees from one image to the next (a square board, ``cols ==

@@ -155,11 +155,14 @@ def select_radial(candidates: list[Candidate]) -> tuple[Candidate, str]:
     """The radial step (module docstring): ``(chosen candidate, criterion)`` among ``candidates``.
 
     A candidate the data do not determine (:attr:`Candidate.determined`: a direction the acceptance gate
-    would refuse as near-singular) is never chosen, unless none is determined (then the first, which
-    the gate refuses with the reason).
+    would refuse as near-singular) is never chosen while another is determined. When none is (the
+    tilt and decentering of every candidate trade along one valley, as in a 2.5-D capture of a few
+    placements), the rule runs on them all: the asymmetric step that follows fits the radial part
+    chosen without the terms the data cannot separate, and the gate judges the final model (before,
+    the first candidate, the outlier screen's ``k3``, was taken whatever the held-out errors said).
     """
     n_views = len(candidates[0].held_out_sse)
-    candidates = [c for c in candidates if c.determined] or candidates[:1]
+    candidates = [c for c in candidates if c.determined] or candidates
     by_size = sorted(candidates, key=lambda c: c.n_parameters)
     if n_views >= MIN_CV_VIEWS and all(np.all(np.isfinite(c.held_out_sse)) for c in candidates):
         best = min(candidates, key=lambda c: float(np.sum(c.held_out_sse)))

@@ -165,8 +165,7 @@ class Calibration:
         says so (``view_noise.inflation``), plus ``model_spread``'s."""
         cov = self.refinement.intrinsic_covariance
         if self.view_noise is not None:
-            f = np.sqrt(self.view_noise.inflation)
-            cov = cov * np.outer(f, f)
+            cov = self.view_noise.widen(cov)
         return cov if self.model_spread is None else cov + self.model_spread.intrinsic
 
     @property
@@ -595,7 +594,9 @@ def _calibrate_points(
     if evidence is not None and fixed is None and prior is None:  # the sigmas span the explanations the data allow
         keys = list(evidence.weights)
         spread = ModelSpread.between(ref, [fits[evidence.models[k]] for k in keys], [evidence.weights[k] for k in keys])
-        evidence = evidence.with_spread(ref, spread)
+    if evidence is not None and evidence.model == ref.model:  # the sentence's sigmas are the table's
+        extra = noise.widen(ref.intrinsic_covariance) - ref.intrinsic_covariance
+        evidence = evidence.with_spread(ref, spread, extra)
     return Calibration(
         method,
         image_size,

@@ -132,11 +132,19 @@ class TiltEvidence:
         """The model the calibration uses: the verdict's (``both`` when indistinguishable)."""
         return self.models["both" if self.verdict == "indistinguishable" else self.verdict]
 
-    def with_spread(self, final: Refinement, spread: ModelSpread) -> TiltEvidence:
-        """The evidence with the tilt's and the frame's sigmas of ``final`` plus ``spread`` (what is reported)."""
-        both = final if final.model.has("tilt") else None
-        tilt, tilt_sigma = (0.0, 0.0) if both is None else _tilt_deg(final, spread.intrinsic)
-        return replace(self, tilt_deg=tilt, tilt_sigma_deg=tilt_sigma, frame_sigma_deg=spread.frame_sigma_deg(final))
+    def with_spread(
+        self, final: Refinement, spread: ModelSpread | None, extra_covariance: np.ndarray | None = None
+    ) -> TiltEvidence:
+        """The evidence with the tilt's and the frame's sigmas of ``final`` plus ``spread`` (what is reported).
+
+        ``extra_covariance`` (C, C) is added to the intrinsics' too (the widening of
+        :mod:`tiltcal.view_noise`), so that the sentence's sigma is the calibration's.
+        """
+        extra = 0.0 if spread is None else spread.intrinsic
+        extra = extra + (0.0 if extra_covariance is None else extra_covariance)
+        tilt, tilt_sigma = _tilt_deg(final, extra) if final.model.has("tilt") else (0.0, 0.0)
+        frame = frame_sigma_deg(final) if spread is None else spread.frame_sigma_deg(final)
+        return replace(self, tilt_deg=tilt, tilt_sigma_deg=tilt_sigma, frame_sigma_deg=frame)
 
     def test(self, name: str) -> NestedTest:
         return next(t for t in self.tests if t.name == name)

@@ -73,6 +73,11 @@ class ViewNoise:
     cluster_ratio: np.ndarray
     inflation: np.ndarray
 
+    def widen(self, covariance: np.ndarray) -> np.ndarray:
+        """A (C, C) covariance of the model's intrinsics with each variance multiplied by its ``inflation``."""
+        f = np.sqrt(self.inflation)
+        return covariance * np.outer(f, f)
+
     def record(self, names: tuple[str, ...]) -> dict:
         """The JSON record: per-view sigmas, the test, and per-intrinsic ratio and inflation by name."""
         return {
