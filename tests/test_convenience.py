@@ -12,7 +12,7 @@ from conftest import same_document
 from tiltcal.calibration_file import CalibrationFile
 from tiltcal.camera import project
 from tiltcal.cli import main
-from tiltcal.detect import _canonical_order, find_corners, read_image, sidecar_path
+from tiltcal.detect import _canonical_order, find_corners, points_digest, read_image, sidecar_path
 from tiltcal.io import read_points_csv, write_points_csv
 from tiltcal.render import Board, board_corners, render_board, write_image
 from tiltcal.report_html import check_pair, html_page
@@ -90,7 +90,10 @@ def _write_sidecar(csv, views, image_size=None):
     doc = {"board": [9, 6], "square_mm": 10.0, "detector": "auto"}
     if image_size is not None:
         doc["image_size"] = image_size
-    doc["images"] = [{"image": f"{v}.png", "view": v, "z_mm": 0.0, "status": "found"} for v in views]
+    doc["images"] = [
+        {"image": f"{v}.png", "view": v, "z_mm": 0.0, "status": "found", "image_size": image_size} for v in views
+    ]
+    doc["points_sha256"] = points_digest(csv)
     sidecar_path(csv).write_text(json.dumps(doc))
 
 
@@ -344,3 +347,16 @@ def test_exclude_views_names_rows_of_the_whole_csv_in_errors(planar_csv, tmp_pat
     assert _calibrate(csv, "--image-size", 640, 480, "--exclude-views", "1") == 2
     assert f"data row {row + 1} (view 3)" in capsys.readouterr().err
     assert _calibrate(csv, "--image-size", 640, 480, "--exclude-views", "3") == 0
+
+
+def test_a_sidecar_is_used_only_with_the_csv_it_was_written_with(planar_csv, tmp_path, capsys):
+    """Found by the breaker: another detection's sidecar (same view labels, 1280 x 960) set a wrong size at exit 0."""
+    views = [str(v) for v in range(6)]
+    _write_sidecar(planar_csv, views, [640, 480])
+    doc = _doc(sidecar_path(planar_csv))
+    for changed in ({"points_sha256": "0" * 64}, {"image_size": [1280, 960]}):  # another CSV's; a hand-edited size
+        sidecar_path(planar_csv).write_text(json.dumps({**doc, **changed}))
+        capsys.readouterr()
+        assert _calibrate(planar_csv, "-o", tmp_path / "o.json") == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "give --image-size W H" in err[0] and not (tmp_path / "o.json").exists(), err

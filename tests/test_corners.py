@@ -144,7 +144,7 @@ def test_refuses_what_is_not_a_grey_image():
         refine_corners(np.dstack([image] * 3), sb, 8)
     with pytest.raises(ValueError, match="2-D grey image"):
         refine_corners(image.astype(complex), sb, 8)
-    with pytest.raises(ValueError, match="at least 2"):
+    with pytest.raises(ValueError, match="2 to 200 px"):
         refine_corners(image, sb, 1)
     with pytest.raises(ValueError, match="finite"):
         refine_corners(image, np.full((1, 2), np.nan), 8)
@@ -175,3 +175,19 @@ def test_half_window_rule():
     assert half_window(grid * 0.1) == 3 and half_window(grid * 10) == 20
     with pytest.raises(ValueError):
         half_window(grid.reshape(-1, 2))
+
+
+def test_flat_and_malformed_input_gives_no_confident_corner():
+    """A flat or saturated patch fits exactly (zero residual): that is no corner, not an infinitely certain one."""
+    start = np.array([[50.3, 50.7], [100.0, 100.0]])
+    for grey in (0, 100, 255):
+        fit = refine_corners(np.full((200, 200), grey, np.uint8), start, 6)
+        assert not fit.ok.any() and np.array_equal(fit.xy, start)
+    with pytest.raises(ValueError, match="2 to 200 px"):
+        refine_corners(np.zeros((100, 100)), start, np.inf)
+    with pytest.raises(ValueError, match=r"\(N, 2\)"):
+        refine_corners(np.zeros((100, 100)), np.zeros((2, 3)), 5)
+    with pytest.raises(ValueError, match="one per corner"):
+        refine_corners(np.zeros((100, 100)), np.zeros((3, 2)) + 50, np.array([5, 6]))
+    with pytest.raises(ValueError, match="empty"):
+        refine_corners(np.zeros((0, 0)), start, 5)

@@ -72,7 +72,7 @@ def test_the_old_spelling_and_the_defaults():
         ("2x6", 10.0, "3 to 1000"),
         ("checkerboard:9x6:10", 12.0, "--square-mm is 12"),
         ("checkerboard:9x6:ten", None, "not a number"),
-        ("checkerboard:9x6:-1", None, "positive"),
+        ("checkerboard:9x6:-1", None, "0.001 to 1e6 mm"),
         ("charuco:11x8:15:16:DICT_5X5_100", None, "smaller than the square"),
         ("charuco:11x8:15:11:DICT_9X9_1", None, "unknown dictionary"),
         ("charuco:11x8:15:11:__class__", None, "unknown dictionary"),

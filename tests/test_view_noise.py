@@ -78,7 +78,9 @@ def test_view_variances_count_the_pose_and_the_shared_parameters():
 def test_inflation_needs_five_views_and_never_narrows():
     ratios = np.array([0.5, 1.0, 3.0, np.nan])
     assert np.array_equal(inflation(ratios, 4), np.ones(4))
-    assert np.array_equal(inflation(ratios, 12), [1.0, 1.0, 3.0, 1.0])
+    # 3.0 is beyond chance with 11 degrees of freedom: Student's correction 11 / 9 on top
+    assert np.allclose(inflation(ratios, 12), [1.0, 1.0, 3.0 * 11 / 9, 1.0])
+    assert np.allclose(inflation(np.array([1.5]), 12), [1.5])  # within chance: the larger variance
 
 
 def test_the_noise_model_is_in_the_calibration_file(tmp_path):
@@ -96,3 +98,27 @@ def test_the_noise_model_is_in_the_calibration_file(tmp_path):
     plain = dict(zip(cal.model.parameter_names, cal.refinement.intrinsic_sigma))
     for name, factor in noise["inflation"].items():
         assert sigma[name] == pytest.approx(plain[name] * np.sqrt(factor), rel=1e-9)
+
+
+def test_few_views_with_correlated_errors_are_widened_refused_or_warned():
+    from tiltcal.errors import CalibrationError
+    from tiltcal.view_noise import ViewNoise
+
+    # 3 views, smooth errors per view of 3 times the noise: the check sees them, the views cannot size them
+    refused = 0
+    for seed in range(6):
+        data = planar_dataset(CAM, n_views=3, noise_px=0.1, seed=seed)
+        pix = smooth_view_errors(data, 0.3, np.random.default_rng(500 + seed))
+        try:
+            calibrate(data.points_w, pix, data.view, CAM.pixel_size_mm, data.image_size, model="k2+tilt",
+                      tilt_evidence=False)
+        except CalibrationError as exc:
+            refused += "correlated within views" in str(exc) or "systematic" in str(exc)
+    assert refused == 6
+    # 4 views: a significant ratio is applied with Student's correction nu / (nu - 2) = 3
+    assert inflation(np.array([20.0, 1.5]), 4).tolist() == [60.0, 1.0]
+    # below 5 views, a ratio beyond chance at 5 % but not applied is warned of, not silently kept
+    noise = ViewNoise(np.full(4, 0.1), 0.5, np.array([4.0, 1.0]), inflation(np.array([4.0, 1.0]), 4))
+    (warning,) = noise.warnings(("u0", "v0"))
+    assert warning["code"] == "correlated-errors" and "u0" in warning["message"] and warning["parameters"] == []
+    assert not ViewNoise(np.full(12, 0.1), 0.5, np.array([4.0]), np.array([4.0])).warnings(("u0",))

@@ -47,7 +47,7 @@ SEED = _number(int, 0, 2**32 - 1)
 NOISE_PX = _number(float, 0.0, 100.0, unit=" px")
 PIXEL_MM = _number(float, 0.0, 1e3, low_open=True, unit=" mm")
 IMAGE_PX = _number(int, 1, 2**31 - 1)
-SQUARE_MM = _number(float, 0.0, 1e6, low_open=True, unit=" mm")
+SQUARE_MM = _number(float, 1e-3, 1e6, unit=" mm")  # a micrometre to a kilometre
 COUNT = _number(int, 1, 1_000_000)
 
 
@@ -536,7 +536,7 @@ def _simulate(args) -> int:
 
 def _detect(args) -> int:
     from .atomic import atomic_path, write_json
-    from .detect import detect_images, detect_outputs, detection_points, summarise_failures
+    from .detect import detect_images, detect_outputs, detection_points, points_digest, summarise_failures
     from .io import InputError, one_line, write_points_csv
     from .targets import parse_target
 
@@ -575,7 +575,7 @@ def _detect(args) -> int:
     # both files or neither: the CSV waits in its temporary file until the sidecar is written
     with atomic_path(out) as csv_tmp:
         write_points_csv(csv_tmp, pts.view_ids, pts.view, pts.points_w, pts.pixels)
-        write_json(sidecar, doc)
+        write_json(sidecar, {**doc, "points_sha256": points_digest(csv_tmp)})
     n_found = sum(r.status == "found" for r in results)
     print(
         f"{n_found} of {len(results)} images: {len(pts.pixels)} {'circles' if 'circles' in target.kind else 'corners'} "

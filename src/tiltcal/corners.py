@@ -52,11 +52,13 @@ __all__ = [
     "WINDOW_SPACING",
     "MAX_START_OFFSET_PX",
     "MIN_CONTRAST_TO_NOISE",
+    "MAX_WINDOW_PX",
 ]
 
 WINDOW_SPACING = 0.6  # the window's radius, in corner spacings (see half_window)
 MAX_START_OFFSET_PX = 1.5  # how far the refined corner may move from the corner it started from
 MIN_CONTRAST_TO_NOISE = 3.0  # a corner's half-contrast over its fit's residual noise, at least
+MAX_WINDOW_PX = 200  # the largest window radius (a patch of 400 x 400 pixels per corner)
 _MARGIN = 2  # extra pixels of the patch around the window, so that it can follow the corner
 _MAX_ITER = 40
 _STEP_TOL_PX = 1e-4
@@ -258,13 +260,20 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, half_window_px: int | 
     img = np.asarray(gray)
     if img.ndim != 2 or not (np.issubdtype(img.dtype, np.integer) or np.issubdtype(img.dtype, np.floating)):
         raise ValueError(f"gray must be a 2-D grey image of integers or floats, got {img.dtype} {img.shape}")
-    start = np.asarray(corners, dtype=float).reshape(-1, 2)
+    if img.size == 0:
+        raise ValueError("gray is an empty image")
+    start = np.asarray(corners, dtype=float)
+    if start.ndim != 2 or start.shape[1] != 2:
+        raise ValueError(f"corners must be (N, 2), got {start.shape}")
     if not np.all(np.isfinite(start)):
         raise ValueError("corners must be finite")
     n = len(start)
-    radius = np.broadcast_to(np.asarray(half_window_px, dtype=float), (n,)).copy()
-    if np.any(~(radius >= 2)):
-        raise ValueError("half_window_px must be at least 2 px")
+    radius = np.asarray(half_window_px, dtype=float)
+    if radius.shape not in ((), (n,)):
+        raise ValueError(f"half_window_px must be one number or one per corner ({n}), got {radius.shape}")
+    radius = np.broadcast_to(radius, (n,)).copy()
+    if np.any(~((radius >= 2) & (radius <= MAX_WINDOW_PX))):
+        raise ValueError(f"half_window_px must be 2 to {MAX_WINDOW_PX} px")
     if n == 0:
         empty = np.zeros((0,))
         return CornerFit(np.zeros((0, 2)), np.zeros((0, 2, 2)), empty, empty, np.zeros(0, dtype=bool))
@@ -339,6 +348,7 @@ def _fit(patch, dx, dy, radius, start, centre, usable) -> CornerFit:
     ok &= np.abs(np.cos(p[:, 2] - p[:, 3])) < np.cos(np.radians(25.0))
     ok &= (blur > 0.05) & (blur < radius / 3.0)
     ok &= np.abs(p[:, 7]) > MIN_CONTRAST_TO_NOISE * noise
+    ok &= np.abs(p[:, 7]) > 1e-3 * np.maximum(np.abs(p[:, 6]), 1.0)  # a flat patch fits exactly: no contrast, no corner
     return CornerFit(
         xy=np.where(ok[:, None], xy, start),
         covariance=np.where(ok[:, None, None], cov, np.nan),

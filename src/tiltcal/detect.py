@@ -82,6 +82,7 @@ __all__ = [
     "read_image",
     "sidecar_path",
     "sidecar_image_size",
+    "points_digest",
 ]
 
 DETECTORS = ("sb", "classic")  # OpenCV's detectors
@@ -445,8 +446,20 @@ def sidecar_path(points: str | os.PathLike) -> Path:
     return p.with_name(p.name + ".detect.json")
 
 
-def _sidecar_size(side: Path, view_ids: Sequence[str]) -> tuple[int, int] | None | str:
-    """The ``image_size`` of the sidecar ``side`` of a CSV of ``view_ids``; None without one; or why it is unusable."""
+def points_digest(path: str | os.PathLike) -> str:
+    """The SHA-256 (hex) of a file: what binds a sidecar to the points CSV it was written with."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _sidecar_size(side: Path, points: Path, view_ids: Sequence[str]) -> tuple[int, int] | None | str:
+    """The ``image_size`` of the sidecar ``side`` of the CSV ``points`` of ``view_ids``; None without one; or why
+    it is unusable (not written with this very CSV, or sizes that disagree)."""
     import json
 
     try:
@@ -465,6 +478,10 @@ def _sidecar_size(side: Path, view_ids: Sequence[str]) -> tuple[int, int] | None
         return None
     if not (isinstance(size, list) and len(size) == 2 and all(type(s) is int and 0 < s < 2**31 for s in size)):
         return f"image_size {shorten(size, 40)} is not two positive whole numbers"
+    if doc.get("points_sha256") != points_digest(points):
+        return f"not written with this {points.name} (points_sha256 differs: another detection, or an edited CSV)"
+    if any(im.get("image_size") != size for im in doc["images"] if im["status"] == "found"):
+        return f"its images' image_size disagree with its image_size {size[0]} x {size[1]}"
     return size[0], size[1]
 
 
@@ -485,7 +502,7 @@ def sidecar_image_size(
         ("give --image-size W H", with the reason).
     """
     side = sidecar_path(points)
-    size = _sidecar_size(side, view_ids) if os.path.lexists(side) else None
+    size = _sidecar_size(side, Path(points), view_ids) if os.path.lexists(side) else None
     if given is not None:
         given = (int(given[0]), int(given[1]))
         if isinstance(size, tuple) and size != given:

@@ -412,6 +412,13 @@ def calibrate(
         used = np.ones(len(kept), bool) if cal.inliers is None else cal.inliers
         ref = cal.refinement
         z_sys = systematic_z(ref.residuals_px[used], pix[kept][used], view[kept][used], len(view_ids))
+        if acceptance and cal.view_noise is not None and cal.view_noise.undetermined:
+            worst = int(np.nanargmax(cal.view_noise.cluster_ratio))
+            raise CalibrationError(
+                f"the corner errors are correlated within views ({cal.model.parameter_names[worst]}'s scatter between "
+                f"views is {cal.view_noise.cluster_ratio[worst]:.3g} times what independent errors give), and "
+                f"{len(view_ids)} views are too few to measure by how much the sigmas must widen: give 5 views or more"
+            )
         if acceptance:
             check_result(
                 ref.intrinsics, ref.poses, ref, pw[kept], view[kept], used, image_size, max_tilt_deg,
@@ -420,6 +427,8 @@ def calibrate(
                 view_ids=view_ids,
             )
     diagnosis += systematic_warning(z_sys)
+    if cal.view_noise is not None:
+        diagnosis += cal.view_noise.warnings(cal.model.parameter_names)
     if repeats:
         ref = replace(ref, residuals_px=ref.residuals_px[to_kept])
         inliers = None if cal.inliers is None else cal.inliers[to_kept]

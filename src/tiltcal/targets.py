@@ -214,13 +214,16 @@ class Target:
         return out
 
 
+MIN_SIZE_MM = 1e-3  # a micrometre: below, a board's points and its rendering lose their meaning
+
+
 def _number(text: str, what: str, spec: str) -> float:
     try:
         v = float(text)
     except ValueError:
         raise InputError(f"board {spec!r}: {what} {text!r} is not a number") from None
-    if not (math.isfinite(v) and 0 < v <= 1e6):
-        raise InputError(f"board {spec!r}: {what} must be a positive number of mm, up to 1e6")
+    if not (math.isfinite(v) and MIN_SIZE_MM <= v <= 1e6):
+        raise InputError(f"board {spec!r}: {what} must be {MIN_SIZE_MM:g} to 1e6 mm")
     return v
 
 
@@ -271,7 +274,7 @@ def parse_target(spec: str, square_mm: float | None = None) -> Target:
     if pitch is None:
         if square_mm is None:
             raise InputError(f"board {spec!r}: no square size: give --square-mm or checkerboard:{cols}x{rows}:SQUARE")
-        pitch = float(square_mm)
+        pitch = _number(repr(float(square_mm)), "the square (--square-mm)", spec)
     elif square_mm is not None and not math.isclose(float(square_mm), pitch, rel_tol=1e-9):
         size = "squares" if kind in ("checkerboard", "charuco") else "spacing"
         raise InputError(f"board {spec!r} has {_fmt(pitch)} mm {size} but --square-mm is {_fmt(square_mm)}: give one")
@@ -281,7 +284,7 @@ def parse_target(spec: str, square_mm: float | None = None) -> Target:
         import cv2
 
         marker = _number(parts[3], "the marker", spec)
-        if marker >= pitch:
+        if marker >= pitch * (1 - 1e-6):  # OpenCV compares in float32
             raise InputError(f"board {spec!r}: the marker ({_fmt(marker)} mm) must be smaller than the square")
         name = parts[4].strip().upper()
         if not name.startswith("DICT_") or not hasattr(cv2.aruco, name):

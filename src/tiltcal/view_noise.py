@@ -39,6 +39,8 @@ from .refine import Refinement
 __all__ = [
     "HETEROGENEITY_P",
     "MIN_CLUSTER_VIEWS",
+    "CORRELATED_P",
+    "significant",
     "ViewNoise",
     "view_variances",
     "bartlett_p",
@@ -48,7 +50,9 @@ __all__ = [
 ]
 
 HETEROGENEITY_P = 1e-3  # Bartlett's p below this: the views' noises differ (reported)
-MIN_CLUSTER_VIEWS = 5  # fewer views: the cluster-robust variance is too noisy to use
+MIN_CLUSTER_VIEWS = 5  # fewer views: the cluster-robust variance is too noisy to use unless significant
+CORRELATED_P = 1e-3  # a cluster ratio whose chi-square(V - 1) tail is below this is beyond chance
+WARN_P = 0.05  # with fewer than MIN_CLUSTER_VIEWS views, a ratio beyond this and not widened is warned of
 
 
 @dataclass(frozen=True)
@@ -72,6 +76,29 @@ class ViewNoise:
     heterogeneity_p: float
     cluster_ratio: np.ndarray
     inflation: np.ndarray
+
+    @property
+    def undetermined(self) -> bool:
+        """The errors are correlated within views beyond chance and 3 views or fewer cannot say how much."""
+        n_views = len(self.sigma_px)
+        return bool(n_views <= 3 and significant(self.cluster_ratio, n_views).any())
+
+    def warnings(self, names: tuple[str, ...]) -> list[dict]:
+        """A ``correlated-errors`` warning when, with fewer than ``MIN_CLUSTER_VIEWS`` views, a ratio is beyond
+        chance at 5 % but not widened (with so few views the check is too weak to set the sigmas by)."""
+        n_views = len(self.sigma_px)
+        if n_views >= MIN_CLUSTER_VIEWS:
+            return []
+        doubt = significant(self.cluster_ratio, n_views, WARN_P) & (self.inflation == 1.0)
+        if not doubt.any():
+            return []
+        worst = int(np.nanargmax(np.where(doubt, self.cluster_ratio, np.nan)))
+        message = (
+            f"the corner errors may be correlated within views ({names[worst]}'s scatter between views is "
+            f"{self.cluster_ratio[worst]:.3g} times what independent errors give; p < {WARN_P:g}): with "
+            f"{n_views} views the sigmas cannot be widened for it and may be too small; give 5 views or more"
+        )
+        return [{"code": "correlated-errors", "message": message, "parameters": []}]  # not unidentifiable
 
     def widen(self, covariance: np.ndarray) -> np.ndarray:
         """A (C, C) covariance of the model's intrinsics with each variance multiplied by its ``inflation``."""
@@ -156,17 +183,35 @@ def _noise_variance(ref: Refinement) -> float:
     return float(ref.parameter_covariance.noise_variance)
 
 
-def inflation(ratios: np.ndarray, n_views: int) -> np.ndarray:
-    """The variance factor of each intrinsic: ``max(1, ratio)``, or 1 with fewer than ``MIN_CLUSTER_VIEWS`` views.
+def significant(ratios: np.ndarray, n_views: int, p: float = CORRELATED_P) -> np.ndarray:
+    """Which cluster ratios (C,) exceed 1 beyond chance: ``ratio (V - 1)`` beyond chi-square(V - 1)'s ``1 - p``."""
+    dof = max(n_views - 1, 1)
+    r = np.asarray(ratios, float)
+    return np.array([np.isfinite(x) and x > 1.0 and _chi2_sf(x * dof, dof) < p for x in r], bool)  # C <= 17
 
-    The larger of the two variances: on 40 simulated planar captures of 12 views it kept the RMS of
-    error / sigma within 0.79-1.10 for every intrinsic with independent noise and with smooth errors
-    per view of 2 to 5 times the noise (the model's own sigmas alone: up to 1.76).
+
+def inflation(ratios: np.ndarray, n_views: int) -> np.ndarray:
+    """The variance factor of each intrinsic (C,) from its cluster ratio (module docstring).
+
+    With ``nu = V - 1`` degrees of freedom: ``max(1, ratio)`` with ``MIN_CLUSTER_VIEWS`` views or more;
+    a ratio beyond chance (:func:`significant`) is itself a variance estimated with ``nu`` degrees of
+    freedom, and error / sigma then has Student's spread, ``sqrt(nu / (nu - 2))``: its factor is
+    ``ratio nu / (nu - 2)`` (4 views and more). With fewer views only a significant ratio counts (and
+    :func:`tiltcal.pipeline.calibrate` refuses the result when ``nu <= 2``: see :attr:`ViewNoise.undetermined`).
+
+    On 40 simulated planar captures of 12 views it kept the RMS of error / sigma within 0.79-1.10 for every
+    intrinsic with independent noise and with smooth errors per view of 2 to 5 times the noise (the
+    model's own sigmas alone: up to 1.76).
     """
     ratios = np.asarray(ratios, float)
+    nu = n_views - 1
+    out = np.where(np.isfinite(ratios), np.maximum(ratios, 1.0), 1.0)
     if n_views < MIN_CLUSTER_VIEWS:
-        return np.ones_like(ratios)
-    return np.where(np.isfinite(ratios), np.maximum(ratios, 1.0), 1.0)
+        out = np.ones_like(ratios)
+    if nu > 2:
+        strong = significant(ratios, n_views)
+        out[strong] = ratios[strong] * nu / (nu - 2)
+    return out
 
 
 def view_noise(ref: Refinement, residuals_px: np.ndarray, view: np.ndarray) -> ViewNoise:
