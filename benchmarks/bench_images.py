@@ -26,7 +26,7 @@ known, then:
 
 Rendering. :func:`tiltcal.render.render_target` at its default (a grid 4 times finer than the pixels,
 the edges finer still, the lens blur before the pixels integrate): on noise-free images the saddle fit
-is 0.0012 px from the truth (0.0011 px at 8 times finer), far below every error measured here
+is 0.0016 px from the truth (0.0015 px at 8 times finer), far below every error measured here
 (``--supersample``, ``--supersample-cal`` change it).
 
 ``python benchmarks/bench_images.py [--quick] [--workers 2] [--parts ac] [--checkpoint FILE]``;

@@ -105,37 +105,46 @@ def _corner_rays(intr: Intrinsics, image_size: tuple[int, int]) -> np.ndarray:
     return pixels_to_normalized(intr, uv).reshape(h + 1, w + 1, 2)
 
 
-def _sample(intr, pose, target, pixels: np.ndarray, n: int, z_mm: float, corners, chunk: int = 1_500_000):
+def _sample(
+    intr, pose, target, pixels: np.ndarray, n: int, z_mm: float, corners, jitter=None, chunk: int = 1_500_000
+):
     """Grey of an ``n x n`` grid of point samples in each pixel ``(u, v)`` of ``pixels``: ``(P, n, n)``.
 
-    Sample ``(i, j)`` (row, column) of a pixel is at ``(u, v) + ((j + 0.5) / n - 0.5, (i + 0.5) / n - 0.5)``.
-    Its ray is interpolated bilinearly between the exact rays of the pixel's ``corners``
+    Sample ``(i, j)`` (row, column) of a pixel is at ``(u, v) + ((j + 0.5) / n - 0.5, (i + 0.5) / n - 0.5)``,
+    or with ``jitter`` (a ``np.random.Generator``) anywhere in its cell ``(j + U, i + U) / n - 0.5``
+    (stratified sampling): a regular grid quantises the area an edge parallel to it covers, to the same
+    fraction in every pixel along it (0.012-0.027 px of corner error at 8 x 8, against about 0.001
+    jittered). Its ray is interpolated bilinearly between the exact rays of the pixel's ``corners``
     (:func:`_corner_rays`; integer ``pixels``), so the rays meet the board exactly; the
     back-projection, a tilt and a distortion, is so smooth that this is within 1e-4 px of
     back-projecting every sample (6e-5 px measured, the paper camera).
     """
-    offs = (np.arange(n) + 0.5) / n
-    fu, fv = np.meshgrid(offs, offs)  # the samples' place in their pixel, 0..1 from its top-left corner
-    fu, fv = fu.ravel(), fv.ravel()
-    weights = np.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv])  # (4, n^2)
+    cell_u, cell_v = np.meshgrid(np.arange(n), np.arange(n))
+    cell_u, cell_v = cell_u.ravel(), cell_v.ravel()
     out = np.empty((len(pixels), n * n))
     step = max(1, chunk // (n * n))
     for a in range(0, len(pixels), step):
         p = pixels[a : a + step]
+        shape = (len(p), n * n)
+        ju, jv = (jitter.random(shape), jitter.random(shape)) if jitter is not None else (0.5, 0.5)
+        fu, fv = (cell_u + ju) / n, (cell_v + jv) / n  # the samples' place in their pixel, 0..1 from its corner
+        fu, fv = np.broadcast_to(fu, shape), np.broadcast_to(fv, shape)
+        weights = np.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv], axis=1)  # (p, 4, n^2)
         iu, iv = p[:, 0].astype(np.int64), p[:, 1].astype(np.int64)
         c4 = np.stack([corners[iv, iu], corners[iv, iu + 1], corners[iv + 1, iu], corners[iv + 1, iu + 1]], axis=1)
-        rays = np.column_stack([(c4[:, :, 0] @ weights).ravel(), (c4[:, :, 1] @ weights).ravel()])
+        rays = np.column_stack([np.einsum("pk,pks->ps", c4[:, :, 0], weights).ravel(),
+                                np.einsum("pk,pks->ps", c4[:, :, 1], weights).ravel()])
         out[a : a + step] = _shade(target, *_rays_to_board(intr, pose, None, z_mm, rays)).reshape(len(p), n * n)
     return out.reshape(len(pixels), n, n)
 
 
-# The edge pixels' grid of render_target. Against 32 x 32 on 640x480 images (30 deg off the normal,
-# no noise) the detected points moved, for 3 x 3 everywhere / 8 / 12 / 16 at the edges: circle
-# centroids 0.0115 / 0.0035 / 0.0019 / 0.0013 px RMS, checkerboard corners (sb) 0.020 / 0.0057 /
-# 0.0037 / 0.0030 px (the sector detector's own jitter under a changed image floors it near 0.002);
-# CPU per 640x480 image, 3 x 3 alone / 12 / 16 / 24: checkerboard 0.31 / 0.36 / 0.47 / 0.59 s, ChArUco
-# 11x8 0.20 / 0.58 / 0.97 / 1.58 s, circles 0.18 / 0.24 / 0.27 / 0.40 s (render_board: 0.71 s).
-EDGE_SUPERSAMPLE = 16
+# The edge pixels' rays per side in render_target (stratified). The saddle fit's error against the
+# truth on noise-free 640x480 checkerboards (0.8 px blur, the fine grid 4x): 16: 0.0025 px RMS, 24:
+# 0.0016 px (0.0015 at an 8x fine grid); a regular 16 x 16 grid instead: 0.0012 px in general but
+# 0.02-0.08 px on corners whose edges run along the pixel rows. About 1.3 s (16) and 2.3 s (24) per
+# image on the loaded 2-core machine.
+EDGE_SUPERSAMPLE = 24
+EDGE_JITTER_SEED = 20261213  # the stratified samples' positions at the edges
 
 
 def render_target(
@@ -153,13 +162,13 @@ def render_target(
     """A ``uint8`` image (H x W) of any :class:`tiltcal.targets.Target` (or :class:`Board`) seen by the camera.
 
     The image is rendered on a grid ``supersample`` times finer than the pixels, one ray per fine
-    pixel; in the pixels where those rays differ, and their eight neighbours (an edge that clips a
-    pixel between its rays crosses a neighbour's), each fine pixel is the mean of rays on an
-    ``edge_supersample`` grid per pixel (None: not). The lens blur (Gaussian, ``blur_px``) acts on the
+    pixel; in the pixels where those rays differ or differ from a neighbour's, and their eight
+    neighbours, each fine pixel is the mean of stratified random rays, ``edge_supersample`` per pixel
+    side (None: not; the same positions for the same arguments). The lens blur (Gaussian, ``blur_px``) acts on the
     fine image, as the optics blur the image before the sensor integrates it; then each pixel is the
     mean of its fine pixels, the noise is added and the grey quantised to 8 bits. Blurring the pixel
     grid instead (each pixel's area first) gives an edge profile that depends on where the edge
-    crosses its pixel: 0.011-0.013 px of corner error that no detector can remove, against 0.003
+    crosses its pixel: 0.011-0.013 px of corner error that no detector can remove, against 0.0016
     px this way (noise-free images, the corner fit of :mod:`tiltcal.corners`). Grey: black 0.08,
     white 0.92, 0.45 off the board.
     """
@@ -176,12 +185,16 @@ def render_target(
     corners = _corner_rays(intr, image_size)
     fine = _sample(intr, pose, target, pixels, f, z_mm, corners)  # (P, f, f): one ray per fine pixel
     if edge_supersample and int(edge_supersample) > f:
-        mixed = (fine.min(axis=(1, 2)) != fine.max(axis=(1, 2))).reshape(h, w).astype(np.uint8)
-        near = cv2.dilate(mixed, np.ones((3, 3), np.uint8)).ravel() > 0
-        m = -(-int(edge_supersample) // f)  # each fine pixel of an edge pixel: the mean of m x m rays
-        fine[near] = _sample(intr, pose, target, pixels[near], f * m, z_mm, corners).reshape(-1, f, m, f, m).mean(
-            axis=(2, 4)
-        )
+        # an edge pixel: its rays differ, or its neighbours' do (an edge between two rows of rays)
+        mean = fine.mean(axis=(1, 2)).reshape(h, w)
+        box = np.ones((3, 3), np.uint8)
+        edge = (fine.min(axis=(1, 2)) != fine.max(axis=(1, 2))).reshape(h, w)
+        edge |= cv2.dilate(mean, box) != cv2.erode(mean, box)
+        near = cv2.dilate(edge.astype(np.uint8), box).ravel() > 0
+        m = -(-int(edge_supersample) // f)  # each fine pixel of an edge pixel: the mean of m x m jittered rays
+        jitter = np.random.default_rng(EDGE_JITTER_SEED)  # the same image for the same arguments
+        rays = _sample(intr, pose, target, pixels[near], f * m, z_mm, corners, jitter)
+        fine[near] = rays.reshape(-1, f, m, f, m).mean(axis=(2, 4))
     img = fine.reshape(h, w, f, f).transpose(0, 2, 1, 3).reshape(h * f, w * f)
     if blur_px > 0:  # the optics blur the image on the sensor, then each pixel integrates its area
         img = cv2.GaussianBlur(img, (0, 0), blur_px * f)
