@@ -105,16 +105,18 @@ def test_few_views_with_correlated_errors_are_widened_refused_or_warned():
     from tiltcal.view_noise import ViewNoise
 
     # 3 views, smooth errors per view of 3 times the noise: the check sees them, the views cannot size them
-    refused = 0
+    told = 0  # refused, or warned of
     for seed in range(6):
         data = planar_dataset(CAM, n_views=3, noise_px=0.1, seed=seed)
         pix = smooth_view_errors(data, 0.3, np.random.default_rng(500 + seed))
         try:
-            calibrate(data.points_w, pix, data.view, CAM.pixel_size_mm, data.image_size, model="k2+tilt",
-                      tilt_evidence=False)
+            cal = calibrate(data.points_w, pix, data.view, CAM.pixel_size_mm, data.image_size, model="k2+tilt",
+                            tilt_evidence=False)
         except CalibrationError as exc:
-            refused += "correlated within views" in str(exc) or "systematic" in str(exc)
-    assert refused == 6
+            told += "correlated within views" in str(exc) or "systematic" in str(exc)
+        else:
+            told += any(w["code"] in ("correlated-errors", "systematic-residuals") for w in cal.warnings)
+    assert told == 6
     # 4 views: a significant ratio is applied with Student's correction nu / (nu - 2) = 3
     assert inflation(np.array([20.0, 1.5]), 4).tolist() == [60.0, 1.0]
     # below 5 views, a ratio beyond chance at 5 % but not applied is warned of, not silently kept

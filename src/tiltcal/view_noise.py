@@ -40,6 +40,7 @@ __all__ = [
     "HETEROGENEITY_P",
     "MIN_CLUSTER_VIEWS",
     "CORRELATED_P",
+    "REFUSE_P",
     "significant",
     "ViewNoise",
     "view_variances",
@@ -52,6 +53,8 @@ __all__ = [
 HETEROGENEITY_P = 1e-3  # Bartlett's p below this: the views' noises differ (reported)
 MIN_CLUSTER_VIEWS = 5  # fewer views: the cluster-robust variance is too noisy to use unless significant
 CORRELATED_P = 1e-3  # a cluster ratio whose chi-square(V - 1) tail is below this is beyond chance
+REFUSE_P = 1e-6  # with 3 views or fewer a ratio this far beyond chance refuses (1e-3 refused clean data:
+# chi-square(2) has a long tail, and a test runs for every intrinsic)
 WARN_P = 0.05  # with fewer than MIN_CLUSTER_VIEWS views, a ratio beyond this and not widened is warned of
 
 
@@ -81,7 +84,7 @@ class ViewNoise:
     def undetermined(self) -> bool:
         """The errors are correlated within views beyond chance and 3 views or fewer cannot say how much."""
         n_views = len(self.sigma_px)
-        return bool(n_views <= 3 and significant(self.cluster_ratio, n_views).any())
+        return bool(n_views <= 3 and significant(self.cluster_ratio, n_views, REFUSE_P).any())
 
     def warnings(self, names: tuple[str, ...]) -> list[dict]:
         """A ``correlated-errors`` warning when, with fewer than ``MIN_CLUSTER_VIEWS`` views, a ratio is beyond
