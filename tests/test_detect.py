@@ -41,7 +41,7 @@ def test_each_failure_has_its_status_and_message(bad_files):
 def test_summary_when_no_image_can_be_read(bad_files):
     unreadable = detect_images([str(bad_files["missing"]), str(bad_files["unreadable"])], SIZE)
     assert summarise_failures(unreadable) == "none of the 2 images could be read (1 missing)"
-    assert summarise_failures(unreadable[1:]) == "none of the 1 image could be read"
+    assert summarise_failures(unreadable[1:]) == "the image could not be read"
     with pytest.raises(InputError, match=r"^none of the 2 images could be read \(1 missing\)$"):
         detection_points(unreadable, SIZE, 10.0)
 
@@ -49,7 +49,7 @@ def test_summary_when_no_image_can_be_read(bad_files):
 def test_summary_when_the_board_is_found_nowhere(bad_files):
     results = detect_images([str(p) for p in bad_files.values()], SIZE)
     assert summarise_failures(results) == "the 9x6 board was found in none of the 3 images (2 could not be read)"
-    assert summarise_failures(results[2:]) == "the 9x6 board was found in none of the 1 image"
+    assert summarise_failures(results[2:]) == "the 9x6 board was not found in the image"
     assert summarise_failures([]) == "no images to detect the board in"
 
 

@@ -88,7 +88,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("simulate", help="write a simulated points CSV (or checkerboard images) and its truth")
     s.add_argument("--output", "-o", required=True, help="points CSV to write (with --images: a folder)")
-    s.add_argument("--images", action="store_true", help="render checkerboard images instead of points")
+    s.add_argument("--images", action="store_true", help="render images of the --board target instead of points")
     s.add_argument(
         "--planar",
         action="store_true",

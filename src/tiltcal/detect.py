@@ -314,8 +314,11 @@ def summarise_failures(results: Sequence[ImageResult]) -> str | None:
     unread = sum(r.status not in ("found", "not found") for r in results)
     if unread == n:
         counts = [f"{k} {s}" for s in ("missing", "too large") if (k := sum(r.status == s for r in results))]
-        return f"none of the {images} could be read" + (f" ({', '.join(counts)})" if counts else "")
+        what = "the image could not be read" if n == 1 else f"none of the {images} could be read"
+        return what + (f" ({', '.join(counts)})" if counts else "")
     board = results[0].board_name
+    if n == 1:
+        return f"the {board} board was not found in the image"
     return f"the {board} board was found in none of the {images}" + (f" ({unread} could not be read)" if unread else "")
 
 
