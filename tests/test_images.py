@@ -126,7 +126,7 @@ def test_detect_without_any_board_is_an_error(tmp_path, capsys):
     cv2.imwrite(str(blank), np.full((480, 640), 128, np.uint8))
     out = tmp_path / "p.csv"
     assert main(["detect", str(blank), "--board", "9x6", "--square-mm", "10", "-o", str(out)]) == 2
-    assert "found in none" in capsys.readouterr().err and not out.exists()
+    assert "not found in the image" in capsys.readouterr().err and not out.exists()
     assert main(["detect", str(blank), "--board", "9by6", "--square-mm", "10", "-o", str(out)]) == 2
     assert "COLSxROWS" in capsys.readouterr().err
 

@@ -243,21 +243,21 @@ def capture(
 
     ``board`` is a :class:`Board` or a :class:`tiltcal.targets.Target` (:func:`render_target`). The
     camera looks at the middle of the board's points from ``distance_mm``: by default 220 mm for a
-    9x6 board of 10 mm squares (points spanning 80 x 50 mm), and for a target as far as makes its
-    points look as large.
+    9x6 board of 10 mm squares (points spanning 80 x 50 mm), and for any other board or target as far
+    as makes its points look as large.
     """
     from .simulate import look_at_pose
 
     rng = np.random.default_rng(seed)
     if isinstance(board, Board):
-        centre = np.array([(board.cols - 1) / 2 * board.square_mm, (board.rows - 1) / 2 * board.square_mm, 0.0])
-        distance_mm = 220.0 if distance_mm is None else distance_mm
-    else:
-        xy = board.points_mm()
-        centre = np.array([*(xy.min(axis=0) + xy.max(axis=0)) / 2, 0.0])
-        if distance_mm is None:
-            span = board.span_mm
-            distance_mm = 220.0 * max(span[0] / 80.0, span[1] / 50.0)
+        from .targets import Target
+
+        board = Target("checkerboard", board.cols, board.rows, board.square_mm)
+    xy = board.points_mm()
+    centre = np.array([*(xy.min(axis=0) + xy.max(axis=0)) / 2, 0.0])
+    if distance_mm is None:  # the points look as large as a 9x6 board's of 10 mm squares from 220 mm
+        span = board.span_mm
+        distance_mm = 220.0 * max(span[0] / 80.0, span[1] / 50.0)
     shots = []
     for v in range(n_views):
         ang = np.radians(rng.uniform(10.0, max_angle_deg))

@@ -285,7 +285,8 @@ def parse_target(spec: str, square_mm: float | None = None) -> Target:
 
         marker = _number(parts[3], "the marker", spec)
         if marker >= pitch * (1 - 1e-6):  # OpenCV compares in float32
-            raise InputError(f"board {spec!r}: the marker ({_fmt(marker)} mm) must be smaller than the square")
+            raise InputError(f"board {spec!r}: the marker ({_fmt(marker)} mm) must be smaller than the square "
+                             "(by a millionth of it at least)")
         name = parts[4].strip().upper()
         if not name.startswith("DICT_") or not hasattr(cv2.aruco, name):
             raise InputError(f"board {spec!r}: unknown dictionary {parts[4]!r}, e.g. DICT_5X5_100 (cv2.aruco)")

@@ -92,13 +92,14 @@ class ViewNoise:
         n_views = len(self.sigma_px)
         if n_views >= MIN_CLUSTER_VIEWS:
             return []
-        doubt = significant(self.cluster_ratio, n_views, WARN_P) & (self.inflation == 1.0)
+        # one test over the intrinsics (Bonferroni): 5 % for each of 7 warned a fifth of clean fits
+        doubt = significant(self.cluster_ratio, n_views, WARN_P / len(names)) & (self.inflation == 1.0)
         if not doubt.any():
             return []
         worst = int(np.nanargmax(np.where(doubt, self.cluster_ratio, np.nan)))
         message = (
             f"the corner errors may be correlated within views ({names[worst]}'s scatter between views is "
-            f"{self.cluster_ratio[worst]:.3g} times what independent errors give; p < {WARN_P:g}): with "
+            f"{self.cluster_ratio[worst]:.3g} times what independent errors give; p < {WARN_P / len(names):.2g}): with "
             f"{n_views} views the sigmas cannot be widened for it and may be too small; give 5 views or more"
         )
         return [{"code": "correlated-errors", "message": message, "parameters": []}]  # not unidentifiable
