@@ -5,7 +5,7 @@ accuracy flag) and ``"classic"`` (``findChessboardCorners`` then ``cornerSubPix`
 100 times faster); ``"auto"`` (``tiltcal detect``'s default) runs the sector-based one and, in an
 image where it finds nothing, the classic one (it finds the board in OpenCV's ``left05.jpg``, which
 the sector-based one misses); :attr:`ImageResult.detector` says which. Then (``refine="saddle"``, the
-default) every corner is fitted by :mod:`tiltcal.corners`: on rendered images 0.10-0.43 times the
+default) every corner is fitted by :mod:`tiltcal.corners`: on rendered images 0.11-0.43 times the
 sector-based detector's RMS error, whichever detector found it (``benchmarks/bench_images.py``).
 
 Corners are ordered row by row so that the first is the one nearest the image's top-left: OpenCV
