@@ -1,9 +1,10 @@
 """Synthetic images of calibration targets through the tilted-sensor model.
 
 :func:`render_target` renders any :class:`tiltcal.targets.Target` (checkerboard, ChArUco, circle
-grids; :func:`render_board` a checkerboard :class:`Board`), its edge pixels supersampled finer
-(``EDGE_SUPERSAMPLE``), which keeps the rendered truth within about 0.002 px where 3 x 3 alone moves
-detected points by 0.01-0.02 px (0.08 px for OpenCV's ChArUco corners).
+grids; :func:`render_board` a checkerboard :class:`Board`): the lens blur on a grid finer than the
+pixels, the edge pixels sampled with stratified rays (``EDGE_SUPERSAMPLE``), which keeps the rendered
+truth within about 0.002 px (3 x 3 rays per pixel, blurred on the pixel grid, moved detected points by
+0.01-0.08 px).
 
 Each ray is found by the exact back-projection (:func:`tiltcal.camera.pixels_to_normalized`) at the
 pixels' corners, interpolated inside a pixel, intersected with the board plane and shaded by what it
