@@ -414,14 +414,17 @@ def circle_bias(h: np.ndarray, centres_mm: np.ndarray, radius_mm: float) -> np.n
     ``h`` maps the board to the image; circle ``k`` has centre ``centres_mm[k]`` and ``radius_mm``.
     """
     hi = np.linalg.inv(h)
-    out = np.empty((len(centres_mm), 2))
-    p = np.column_stack([centres_mm, np.ones(len(centres_mm))]) @ h.T
+    centres = np.asarray(centres_mm, float)
+    p = np.column_stack([centres, np.ones(len(centres))]) @ h.T
     img = p[:, :2] / p[:, 2:]
-    for k, (cx, cy) in enumerate(centres_mm):
-        c = np.array([[1.0, 0.0, -cx], [0.0, 1.0, -cy], [-cx, -cy, cx * cx + cy * cy - radius_mm**2]])
-        q = hi.T @ c @ hi
-        out[k] = -np.linalg.solve(q[:2, :2], q[:2, 2]) - img[k]
-    return out
+    cx, cy = centres[:, 0], centres[:, 1]
+    c = np.zeros((len(centres), 3, 3))  # each circle's conic, (x - cx)^2 + (y - cy)^2 = r^2
+    c[:, 0, 0] = c[:, 1, 1] = 1.0
+    c[:, 0, 2] = c[:, 2, 0] = -cx
+    c[:, 1, 2] = c[:, 2, 1] = -cy
+    c[:, 2, 2] = cx * cx + cy * cy - radius_mm**2
+    q = hi.T @ c @ hi  # its image, H^-T C H^-1
+    return -np.linalg.solve(q[:, :2, :2], q[:, :2, 2:])[..., 0] - img
 
 
 def _centroids(gray: np.ndarray, pix: np.ndarray, target: Target, rounds: int = 2) -> np.ndarray:

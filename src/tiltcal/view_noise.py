@@ -33,6 +33,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import chdtrc
 
 from .refine import Refinement
 
@@ -140,14 +141,6 @@ def view_variances(
     return rss / np.maximum(dof, 1.0), np.maximum(dof, 1.0)
 
 
-def _chi2_sf(x: float, dof: float) -> float:
-    """Upper tail of chi-square (Wilson-Hilferty's cube-root normal approximation, good to ~1e-3 relative)."""
-    if dof <= 0 or not np.isfinite(x):
-        return 0.0 if np.isinf(x) else 1.0
-    z = ((x / dof) ** (1.0 / 3.0) - (1.0 - 2.0 / (9.0 * dof))) / math.sqrt(2.0 / (9.0 * dof))
-    return 0.5 * math.erfc(z / math.sqrt(2.0))
-
-
 def bartlett_p(variances: np.ndarray, dof: np.ndarray) -> float:
     """Bartlett's test of equal variances: the p-value of the statistic against chi-square(k - 1)."""
     var, d = np.asarray(variances, float), np.asarray(dof, float)
@@ -159,7 +152,7 @@ def bartlett_p(variances: np.ndarray, dof: np.ndarray) -> float:
     pooled = np.sum(d * var) / np.sum(d)
     stat = np.sum(d) * math.log(pooled) - np.sum(d * np.log(var))
     stat /= 1.0 + (np.sum(1.0 / d) - 1.0 / np.sum(d)) / (3.0 * (k - 1))
-    return _chi2_sf(float(stat), k - 1)
+    return float(chdtrc(k - 1, stat))
 
 
 def cluster_ratios(ref: Refinement) -> np.ndarray:
@@ -175,23 +168,19 @@ def cluster_ratios(ref: Refinement) -> np.ndarray:
     s_inv = np.linalg.pinv(s, hermitian=True)
     robust = s_inv @ (b.T @ b) @ s_inv
     expected = s_inv @ (s - np.einsum("vij,jk,vkl->il", a, s_inv, a)) @ s_inv
-    s2 = _noise_variance(ref)
+    s2 = ref.parameter_covariance.noise_variance  # the refinement's own, that of its covariance
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.diag(robust) / (s2 * np.diag(expected))
     out[idx] = np.where(np.diag(expected) > 0, ratio, np.nan)
     return out
 
 
-def _noise_variance(ref: Refinement) -> float:
-    """The refinement's own residual variance per coordinate (that of its covariance)."""
-    return float(ref.parameter_covariance.noise_variance)
-
-
 def significant(ratios: np.ndarray, n_views: int, p: float = CORRELATED_P) -> np.ndarray:
     """Which cluster ratios (C,) exceed 1 beyond chance: ``ratio (V - 1)`` beyond chi-square(V - 1)'s ``1 - p``."""
     dof = max(n_views - 1, 1)
     r = np.asarray(ratios, float)
-    return np.array([np.isfinite(x) and x > 1.0 and _chi2_sf(x * dof, dof) < p for x in r], bool)  # C <= 17
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(r) & (r > 1.0) & (chdtrc(dof, np.where(np.isfinite(r), r, 0.0) * dof) < p)
 
 
 def inflation(ratios: np.ndarray, n_views: int) -> np.ndarray:
