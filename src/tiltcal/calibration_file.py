@@ -50,6 +50,10 @@ pixel and the distortion coefficients are in px^-n; the key names stay, as scrip
                              sentence (what it means), model, tests, ...}, or null (rac; older files)
     tilt_prior               {rho_deg, sigma_deg (the prior's means), sd_deg (one number, or [rho, sigma]
                              when they differ), noise_px}: the Gaussian prior on the tilt, or null
+    covariance               {parameters (the model's intrinsics), intrinsics (C x C), pose_intrinsics (V x 6 x
+                             C), poses (V x 6 x 6)}: the joint covariance of the intrinsics and the poses in
+                             blocks (tiltcal.camera_covariance; library units: mm, px, rad; poses in rvec,
+                             tvec_mm order, views' order), or null (older files; a parameter left free)
     view_noise               the noise model of the sigmas (tiltcal.view_noise): {view_sigma_px (per view,
                              in views' order), heterogeneity_p, views_differ, cluster_ratio and inflation
                              (by intrinsic name)}, or null (older files)
@@ -84,6 +88,7 @@ import numpy as np
 
 from .atomic import write_json
 from .camera import Intrinsics, Pose, to_opencv
+from .camera_covariance import CameraCovariance
 from .io import MAX_LABEL_CHARS, InputError, PointSet, read_input_bytes, shorten
 from .parameters import DEFAULT_MODEL, LENS_PARAMETER_NAMES, LensModel, lens_model
 from .rotations import matrix_to_euler
@@ -267,6 +272,7 @@ class CalibrationFile:
     tilt_prior: dict | None = None
     excluded_views: tuple[str, ...] = ()
     view_noise: dict | None = None
+    camera_covariance: CameraCovariance | None = field(default=None, compare=False)
 
     def __post_init__(self):
         sigma = np.asarray(self.intrinsic_sigma, float)
@@ -354,6 +360,7 @@ class CalibrationFile:
             tilt_evidence=_evidence_record(cal),
             tilt_prior=prior_record(cal.tilt_prior),
             view_noise=None if cal.view_noise is None else cal.view_noise.record(model.parameter_names),
+            camera_covariance=_camera_covariance(cal),
         )
 
     # --- the JSON document ------------------------------------------------------------------
@@ -415,6 +422,7 @@ class CalibrationFile:
             "tilt_evidence": self.tilt_evidence,
             "tilt_prior": self.tilt_prior,
             "view_noise": self.view_noise,
+            "covariance": _covariance_record(self.camera_covariance),
             "outlier_rejection": bool(self.outlier_rejection),
             "n_outliers": len(self.outliers),
             "outliers": [
@@ -489,6 +497,7 @@ class CalibrationFile:
                 _label(x, f"excluded_views[{i}]")
                 for i, x in enumerate(_list(doc.get("excluded_views", []), "excluded_views"))
             ),
+            camera_covariance=_covariance_from_dict(doc.get("covariance"), model, len(views)),
         )
 
     def on_rows(self, rows, excluded_views=()) -> CalibrationFile:
@@ -651,6 +660,47 @@ def _view(v, key: str) -> ViewRecord:
         ),
         *_worst_point(v.get("worst_point"), f"{key}.worst_point"),
     )
+
+
+def _camera_covariance(cal) -> CameraCovariance | None:
+    """The blocks of a calibration's covariance, None when a parameter is left free (infinite variance)."""
+    try:
+        return CameraCovariance.from_calibration(cal)
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+
+
+def _covariance_record(cov: CameraCovariance | None) -> dict | None:
+    if cov is None:
+        return None
+    return {
+        "parameters": list(cov.names),
+        "intrinsics": cov.intrinsic.tolist(),
+        "pose_intrinsics": cov.cross.tolist(),
+        "poses": cov.pose.tolist(),
+    }
+
+
+def _covariance_from_dict(c, model: LensModel, n_views: int) -> CameraCovariance | None:
+    if c is None:
+        return None
+    c = _object(c, "covariance")
+    names = tuple(_text(x, "covariance.parameters") for x in _list(_key(c, "parameters", "covariance"), "covariance"))
+    if names != model.parameter_names:
+        expected = list(model.parameter_names)
+        raise ValueError(f"covariance.parameters: {_shown(list(names))}, expected the model's {expected}")
+    blocks = {}
+    for key in ("intrinsics", "pose_intrinsics", "poses"):
+        try:
+            blocks[key] = np.array(_key(c, key, "covariance"), dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"covariance.{key}: expected an array of numbers") from None
+    if len(blocks["poses"]) != n_views:
+        raise ValueError(f"covariance.poses: {len(blocks['poses'])} poses for {n_views} views")
+    try:
+        return CameraCovariance(names, blocks["intrinsics"], blocks["pose_intrinsics"], blocks["poses"])
+    except ValueError as exc:
+        raise ValueError(f"covariance.{exc}") from None
 
 
 def _worst_point(w, key: str) -> tuple[int | None, float]:

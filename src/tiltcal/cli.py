@@ -114,6 +114,17 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--noise-gray", type=_number(float, 0.0, 255.0), default=1.5, help="with --images: sensor noise, grey levels"
     )
+    s.add_argument(
+        "--laser",
+        action="store_true",
+        help="a laser profile sensor (README, Laser triangulation): a folder with points.csv, laser.csv, "
+        "profile.csv and truth.json; with --images, board and laser-line images instead of the two CSVs of pixels",
+    )
+    s.add_argument(
+        "--saturate",
+        action="store_true",
+        help="with --images --laser: a laser bright enough to clip (a flat-topped line)",
+    )
     s.add_argument("--truth", help="write the true intrinsics and poses as JSON here")
     s.add_argument(
         "--views",
@@ -129,9 +140,15 @@ def _build_parser() -> argparse.ArgumentParser:
     dt = sub.add_parser("detect", help="find checkerboard corners in images; write the points CSV")
     dt.add_argument("images", nargs="*", help="image files (with --manifest, optional)")
     dt.add_argument(
+        "--laser",
+        action="store_true",
+        help="find the laser line's sub-pixel centre instead (Steger's method) and write a laser CSV view,u,v; "
+        "an image's view is its name up to the extension and a '.laser' before it (pose03.laser.png: pose03)",
+    )
+    dt.add_argument(
         "--board",
-        required=True,
-        help="the target: inner corners COLSxROWS (9x6, with --square-mm), checkerboard:9x6:10, "
+        help="the target (required without --laser): inner corners COLSxROWS (9x6, with --square-mm), "
+        "checkerboard:9x6:10, "
         "charuco:11x8:15:11:DICT_5X5_100, circles:4x11:20[:DIAM] or acircles:4x11:20[:DIAM] (README, Targets)",
     )
     dt.add_argument("--square-mm", type=SQUARE_MM, help="square size, mm (optional when --board gives it)")
@@ -217,6 +234,24 @@ def _build_parser() -> argparse.ArgumentParser:
         "file's pixel_size_mm, else the other file's pitch)",
     )
     cm.add_argument("--output", "-o", help="write the comparison JSON here")
+
+    la = sub.add_parser("laser", help="laser triangulation: calibrate the light sheet, measure profiles in mm")
+    lsub = la.add_subparsers(dest="laser_command", required=True, parser_class=_Parser)
+    lc = lsub.add_parser("calibrate", help="fit the laser sheet to laser-line pixels of calibration views")
+    lc.add_argument("camera", help="calibration JSON from tiltcal calibrate (the views the laser lines were seen in)")
+    lc.add_argument("laser", help="CSV with the header view,u,v[,z_mm]: laser-line pixels of those views")
+    lc.add_argument(
+        "--method",
+        choices=("joint", "two-step"),
+        default="joint",
+        help="joint (default: camera, poses and sheet refined together) or two-step (rays on the boards, a plane fit)",
+    )
+    lc.add_argument("--output", "-o", required=True, help="write the sheet (PLANE.json) here")
+    lm = lsub.add_parser("measure", help="3-D points (mm, camera frame) of laser-line pixels on an object")
+    lm.add_argument("camera", help="the calibration JSON the sheet was calibrated with")
+    lm.add_argument("plane", help="PLANE.json from tiltcal laser calibrate")
+    lm.add_argument("profile", help="CSV with columns u,v (and any others, passed through)")
+    lm.add_argument("--output", "-o", required=True, help="write the points CSV here (adds x_mm,y_mm,z_mm,sigma_mm)")
 
     b = sub.add_parser("batch", help="calibrate many cameras (one points CSV each) in parallel")
     b.add_argument("inputs", nargs="*", help="points CSV files")
@@ -513,6 +548,8 @@ def _simulate(args) -> int:
     cam = paper_camera()
     if args.tilt:
         cam = replace(cam, rho=math.radians(args.tilt[0]), sigma=math.radians(args.tilt[1]))
+    if args.laser:
+        return _simulate_laser(args)
     if args.images:
         return _simulate_images(args, cam)
     check_outputs([args.output] + ([args.truth] if args.truth is not None else []))
@@ -540,6 +577,10 @@ def _detect(args) -> int:
     from .io import InputError, one_line, write_points_csv
     from .targets import parse_target
 
+    if args.laser:
+        return _detect_laser(args)
+    if args.board is None:
+        raise InputError("--board is required (the target; or --laser for laser-line images)")
     target = parse_target(args.board, args.square_mm)
     board = target.board
     if not args.images and not args.manifest:
@@ -584,6 +625,27 @@ def _detect(args) -> int:
     )
     # a board not found is what calibration captures have; a file that cannot be used is a failure
     return 1 if any(r.status not in ("found", "not found") for r in results) else 0
+
+
+def _detect_laser(args) -> int:
+    from .atomic import check_outputs, write_text
+    from .io import InputError
+    from .laser_file import laser_csv_text
+    from .laser_line import detect_laser_images
+
+    if not args.images:
+        raise InputError("no images (give the laser-line image files)")
+    check_outputs([args.output], args.images)
+    found = detect_laser_images(args.images)
+    for name, line in found:
+        if not len(line):
+            print(f"tiltcal: {name}: no laser line found", file=sys.stderr)
+    if not any(len(line) for _, line in found):
+        raise InputError("no laser line found in any image")
+    write_text(args.output, laser_csv_text([(view, line.uv) for view, line in found if len(line)]))
+    n = sum(len(line) for _, line in found)
+    print(f"{sum(bool(len(line)) for _, line in found)} of {len(found)} images: {n} laser pixels; wrote {args.output}")
+    return 0
 
 
 def _export(args) -> int:
@@ -687,6 +749,124 @@ def _report(args) -> int:
         raise InputError(f"{args.points} is not the points CSV of {args.camera}: {exc}") from None
     index = write_report(cf, pts, args.output)
     print(f"wrote {index}")
+    return 0
+
+
+def _laser(args) -> int:
+    return _laser_calibrate(args) if args.laser_command == "calibrate" else _laser_measure(args)
+
+
+def _laser_calibrate(args) -> int:
+    from .atomic import check_outputs
+    from .calibration_file import CalibrationFile
+    from .io import InputError
+    from .laser import SheetError, fit_sheet, sheet_warnings
+    from .laser_file import PlaneFile, read_laser_csv
+
+    check_outputs([args.output], [args.camera, args.laser])
+    camera = CalibrationFile.load(args.camera)
+    if camera.camera_covariance is None:
+        raise InputError(
+            f"{args.camera}: no covariance of the intrinsics and poses (a file of tiltcal before 0.13, or a "
+            "parameter the data left free): calibrate again with this version"
+        )
+    laser = read_laser_csv(args.laser, camera.view_ids, camera.image_size)
+    try:
+        fit = fit_sheet(camera.intrinsics, camera.poses, camera.camera_covariance, laser, args.method)
+        two = fit_sheet(camera.intrinsics, camera.poses, camera.camera_covariance, laser, "two-step")
+    except SheetError as exc:
+        raise SheetError(f"{args.laser}: {exc}") from None
+    warns = sheet_warnings(fit, camera.camera_covariance, camera.intrinsics, laser.view_ids)
+    for w in warns:
+        print(f"tiltcal: warning: {w['message']}", file=sys.stderr)
+    plane = PlaneFile.from_fit(fit, laser, camera, two if fit.method != "two-step" else None, warns)
+    plane.save(args.output)
+    n = plane.sheet.normal
+    print(
+        f"sheet ({fit.method}): normal ({n[0]:.6f}, {n[1]:.6f}, {n[2]:.6f}) +- {plane.normal_sigma_deg:.3g} deg, "
+        f"distance {plane.sheet.distance_mm:.4f} +- {plane.distance_sigma_mm:.3g} mm"
+    )
+    print(
+        f"{plane.n_points} laser pixels in {len(plane.views)} views: rms {plane.rms_px:.3f} px, "
+        f"{plane.rms_mm * 1e3:.1f} um "
+        f"off the sheet; noise {plane.noise_px:.3f} px"
+    )
+    print(f"wrote {args.output}")
+    return 0
+
+
+def _laser_measure(args) -> int:
+    import numpy as np
+
+    from .atomic import check_outputs
+    from .calibration_file import CalibrationFile
+    from .io import InputError
+    from .laser import MIN_RAY_SHEET_ANGLE_DEG, measure_profile
+    from .laser_file import PlaneFile, read_profile_csv, write_points_csv
+
+    check_outputs([args.output], [args.camera, args.plane, args.profile])
+    camera = CalibrationFile.load(args.camera)
+    plane = PlaneFile.load(args.plane)
+    if plane.calibration_intrinsics != camera.intrinsics or plane.model != camera.model.name:
+        raise InputError(f"{args.plane}: calibrated with another camera than {args.camera}")
+    profile = read_profile_csv(args.profile, camera.image_size)
+    res = measure_profile(
+        plane.intrinsics, plane.names, plane.sheet, plane.covariance, plane.noise_px, profile.pixels
+    )
+    bad = ~np.isfinite(res.sigma_mm)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise InputError(
+            f"{args.profile}: row {i + 1}: its ray meets the sheet behind the camera or within "
+            f"{MIN_RAY_SHEET_ANGLE_DEG:g} deg of its plane"
+        )
+    write_points_csv(args.output, profile, res.points_mm, res.sigma_mm)
+    med = float(np.median(res.sigma_mm)) if len(res.sigma_mm) else float("nan")
+    print(f"{len(res.sigma_mm)} points, median sigma {med * 1e3:.1f} um; wrote {args.output}")
+    return 0
+
+
+def _simulate_laser(args) -> int:
+    from dataclasses import replace
+
+    from .atomic import check_outputs, output_files, write_json, write_text
+    from .io import rows_to_csv, write_points_csv
+    from .laser_file import laser_csv_text
+    from .simulate import laser_scene, laser_truth, render_laser_scene, scheimpflug_camera
+
+    cam = scheimpflug_camera()
+    if args.tilt:
+        cam = replace(cam, rho=math.radians(args.tilt[0]), sigma=math.radians(args.tilt[1]))
+    scene = laser_scene(cam, n_views=args.views or 10, noise_px=args.noise, seed=args.seed)
+    ids = [f"pose{v:02d}" for v in range(len(scene.boards.poses))]
+    profile = rows_to_csv(
+        [{"point": i, "u": repr(u), "v": repr(v)} for i, (u, v) in enumerate(scene.profile_pixels.tolist())]
+    )
+    truth = laser_truth(scene, ids, noise_px=args.noise)
+    if args.images:
+        images = render_laser_scene(scene, args.noise_gray, args.seed, saturate=args.saturate)
+        names = [f"{i}.png" for i in ids] + [f"{i}.laser.png" for i in ids]
+        truth["laser_truth_px"] = {i: img.truth_uv.round(6).tolist() for i, (_, img) in zip(ids, images)}
+        pixels = [board for board, _ in images] + [img.image for _, img in images]
+    else:
+        names, pixels = ["points.csv", "laser.csv"], []
+    names += ["profile.csv", "truth.json"]
+    check_outputs([os.path.join(args.output, n) for n in names], folders="created")
+    with output_files(args.output, names) as stage:
+        if args.images:
+            from .render import write_image
+
+            for name, image in zip(names, pixels):
+                write_image(stage / name, image)
+        else:
+            b = scene.boards
+            write_points_csv(stage / "points.csv", ids, b.view, b.points_w, b.pixels)
+            write_text(stage / "laser.csv", laser_csv_text([(ids[v], scene.laser_pixels[scene.laser_view == v])
+                                                            for v in range(len(ids))]))
+        write_text(stage / "profile.csv", profile)
+        write_json(stage / "truth.json", truth)
+    what = names[-4:] if not args.images else [f"{len(pixels)} images"] + names[-2:]
+    print(f"wrote {', '.join(what)} to {args.output}")
     return 0
 
 
@@ -889,6 +1069,7 @@ def _run(argv: list[str] | None) -> int:
         "report": _report,
         "import-opencv": _import_opencv,
         "compare": _compare,
+        "laser": _laser,
     }
     try:
         # numeric warnings of degenerate data are not for the user's terminal: errors are reported

@@ -35,6 +35,8 @@ __all__ = [
     "Shot",
     "capture",
     "write_image",
+    "LaserImage",
+    "render_laser_line",
 ]
 
 
@@ -306,3 +308,171 @@ def write_image(path, image: np.ndarray) -> None:
             raise OSError(errno.EIO, "cannot write the image")
 
     write_with(path, write)
+
+
+@dataclass(frozen=True)
+class LaserImage:
+    """A rendered laser-line image and its truth.
+
+    Attributes
+    ----------
+    image : numpy.ndarray
+        ``(H, W)`` uint8, grey levels.
+    truth_uv : numpy.ndarray
+        ``(M, 2)`` pixels ``(u, v)``: points of the true line centre (the projection of the line where
+        the sheet's centre plane meets the board plane), about one pixel apart, inside the image
+        (``0 <= u <= W - 1``, ``0 <= v <= H - 1``), in order along the line.
+    """
+
+    image: np.ndarray
+    truth_uv: np.ndarray
+
+
+def _fine_rays(corners: np.ndarray, rows: slice, f: int) -> np.ndarray:
+    """Normalised rays ``(h f, W f, 2)`` of the ``f x f`` regular samples of the pixels of ``rows``.
+
+    Sample ``(i, j)`` of pixel ``(u, v)`` is at ``(u, v) + ((j + 0.5) / f - 0.5, (i + 0.5) / f - 0.5)``; its ray is
+    interpolated bilinearly between the exact rays of the pixel's ``corners`` (:func:`_corner_rays`), as
+    :func:`_sample` does, separably: along the rows of corners, then along the columns.
+    """
+    c = corners[rows.start : rows.stop + 1]
+    a = ((np.arange(f) + 0.5) / f)[None, None, :, None]  # the samples' place in their pixel, 0..1 from its corner
+    c = (c[:, :-1, None] * (1 - a) + c[:, 1:, None] * a).reshape(len(c), -1, 2)  # (h + 1, W f, 2)
+    c = c[:-1, None] * (1 - a[0, :, :, None]) + c[1:, None] * a[0, :, :, None]  # (h, f, W f, 2)
+    return c.reshape(-1, c.shape[2], 2)
+
+
+def _laser_truth(intr: Intrinsics, pose: Pose, normal: np.ndarray, distance_mm: float, image_size, z_mm: float):
+    """Points ``(M, 2)`` about a pixel apart of the projected line where the sheet's plane meets the board plane."""
+    from .camera import project
+
+    w, h = image_size
+    s_mat, t = pose.matrix, np.asarray(pose.tvec_mm, float)
+    m, c = s_mat.T @ normal, distance_mm - normal @ t  # the sheet in the world: m . X_w = c
+    direction = np.array([m[1], -m[0], 0.0])  # along the line, in the plane Z = z_mm
+    if np.linalg.norm(direction) < 1e-12:  # the sheet is parallel to the board
+        return np.empty((0, 2))
+    direction /= np.linalg.norm(direction)
+    foot = np.array([*(c - m[2] * z_mm) * m[:2] / (m[:2] @ m[:2]), z_mm])  # the line's point nearest the world Z axis
+    # the line's visible stretch lies within the board points of the image's border rays
+    border = np.concatenate([np.column_stack([np.linspace(0, w - 1, w), np.full(w, v)]) for v in (0, h - 1)]
+                            + [np.column_stack([np.full(h, u), np.linspace(0, h - 1, h)]) for u in (0, w - 1)])
+    bx, by = _rays_to_board(intr, pose, border, z_mm)
+    along = (np.column_stack([bx, by]) - foot[:2]) @ direction[:2]
+    along = along[np.isfinite(along)]
+    if along.size == 0:
+        return np.empty((0, 2))
+    far = 1e3 * np.linalg.norm(t)  # rays near the horizon hit the plane far away: a bound
+    s = np.linspace(max(along.min(), -far), min(along.max(), far), 20001)
+    points = foot + s[:, None] * direction
+    uv = project(intr, pose, points)
+    # a point's pixel must back-project to its ray (not a point behind the camera or beyond a distortion's fold)
+    lens = pose.to_lens(points)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ray = lens[:, :2] / lens[:, 2:3]
+        back = pixels_to_normalized(intr, np.nan_to_num(uv, nan=-1e9))
+        seen = (lens[:, 2] > 0) & (np.abs(back - ray).max(axis=1) < 1e-9 * (1 + np.abs(ray).max(axis=1)))
+    seen &= (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
+    if seen.sum() < 2:
+        return uv[seen]
+    s, uv = s[seen], uv[seen]
+    arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(uv, axis=0).T))])  # pixels along the line
+    uv = project(intr, pose, foot + np.interp(np.arange(0.0, arc[-1], 1.0), arc, s)[:, None] * direction)
+    return uv[(uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)]  # a stretch outside
+
+
+def render_laser_line(
+    intr: Intrinsics,
+    pose: Pose,
+    sheet_normal,
+    sheet_distance_mm: float,
+    image_size: tuple[int, int],
+    *,
+    z_mm: float = 0.0,
+    sheet_sigma_mm: float = 0.35,
+    peak_grey: float = 150.0,
+    background_grey: float = 12.0,
+    speckle: float = 0.2,
+    speckle_grain_px: float = 1.0,
+    noise_grey: float = 1.5,
+    blur_px: float = 0.6,
+    rng: np.random.Generator | None = None,
+    supersample: int = 4,
+) -> LaserImage:
+    """An image of the line a laser sheet draws on the board, and the line's true centre.
+
+    Parameters
+    ----------
+    intr, pose : Intrinsics, Pose
+        The camera and the board's pose: a world point ``X_w`` is ``X_c = R X_w + t`` in the camera.
+    sheet_normal : array_like
+        ``(3,)`` the sheet's normal in the camera frame (normalised here).
+    sheet_distance_mm : float
+        The sheet's centre plane is ``{X_c : normal . X_c = sheet_distance_mm}``, mm.
+    image_size : tuple of int
+        ``(W, H)`` pixels.
+    z_mm : float
+        The board is the world plane ``Z = z_mm``.
+    sheet_sigma_mm : float
+        The sheet's Gaussian half-thickness (one sigma), mm: a board point at distance ``e`` from the
+        centre plane receives ``exp(-e^2 / (2 sheet_sigma_mm^2))`` of the peak. The default draws a line
+        about 4 px wide (FWHM) from 200 mm with an 8 mm lens and 10 um pixels.
+    peak_grey : float
+        The grey of the line's centre above the background (before speckle and blur). Above
+        ``255 - background_grey`` the sensor clips the line to a flat top at 255 (saturation).
+    background_grey : float
+        The dim ambient light on the whole image, grey.
+    speckle : float
+        Relative std of the laser light's speckle (multiplicative; 0: none): gamma-distributed intensity
+        smoothed by a Gaussian of ``speckle_grain_px`` (px), mean 1.
+    noise_grey : float
+        Std of the additive Gaussian sensor noise, grey.
+    blur_px : float
+        The lens blur (Gaussian, px), acting before the pixels integrate, as in :func:`render_target`.
+    rng : numpy.random.Generator, optional
+        The speckle's and the noise's source (default seeded 0).
+    supersample : int
+        Each pixel is the mean of ``supersample x supersample`` rays (before the blur, on the fine grid).
+
+    Returns
+    -------
+    LaserImage
+        The ``uint8`` image (H x W) and the line centre's true pixels ``truth_uv`` (M, 2).
+
+    Notes
+    -----
+    The rays are those of :func:`render_target` (the exact back-projection at the pixels' corners,
+    interpolated), so a board image and a laser image of the same pose agree. The line centre in the
+    image is the projection of the 3-D line: the board's light is symmetric about it, and the image's
+    about its projection up to the perspective's change of scale across the line (well below 0.01 px here).
+    """
+    import cv2
+    from scipy.ndimage import gaussian_filter, gaussian_filter1d
+
+    w, h = image_size
+    f = int(supersample)
+    normal = np.asarray(sheet_normal, float).reshape(3)
+    normal = normal / np.linalg.norm(normal)
+    # e = normal . X_c - d is affine in the board point (x, y): e = a x + b y + c
+    a, b = normal @ pose.matrix[:, 0], normal @ pose.matrix[:, 1]
+    c = normal @ (pose.matrix[:, 2] * z_mm + np.asarray(pose.tvec_mm, float)) - sheet_distance_mm
+    corners = _corner_rays(intr, image_size)
+    fine = np.empty((h * f, w * f))
+    band = max(1, 250_000 // (w * f * f))  # pixel rows per chunk
+    for v0 in range(0, h, band):
+        rows = slice(v0, min(h, v0 + band))
+        rays = _fine_rays(corners, rows, f)
+        x, y = _rays_to_board(intr, pose, None, z_mm, rays.reshape(-1, 2))
+        e = a * x + b * y + c
+        fine[v0 * f : rows.stop * f] = np.nan_to_num(np.exp(-0.5 * (e / sheet_sigma_mm) ** 2)).reshape(-1, w * f)
+    if blur_px > 0:
+        fine = cv2.GaussianBlur(fine, (0, 0), blur_px * f)
+    laser = fine.reshape(h, f, w, f).mean(axis=(1, 3))
+    rng = rng or np.random.default_rng(0)
+    if speckle > 0:  # gamma grains smoothed: the shape k gives the relative std `speckle` after smoothing
+        kernel = gaussian_filter1d(np.eye(1, 41, 20).ravel(), speckle_grain_px)
+        k = (kernel @ kernel) ** 2 / speckle**2
+        laser = laser * gaussian_filter(rng.gamma(k, 1.0 / k, laser.shape), speckle_grain_px, mode="wrap")
+    img = background_grey + peak_grey * laser + rng.normal(0.0, noise_grey, laser.shape)
+    image = np.clip(np.round(img), 0, 255).astype(np.uint8)
+    return LaserImage(image, _laser_truth(intr, pose, normal, float(sheet_distance_mm), image_size, float(z_mm)))
