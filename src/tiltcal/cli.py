@@ -767,7 +767,7 @@ def _laser_calibrate(args) -> int:
     camera = CalibrationFile.load(args.camera)
     if camera.camera_covariance is None:
         raise InputError(
-            f"{args.camera}: no covariance of the intrinsics and poses (a file of tiltcal before 0.13, or a "
+            f"{args.camera}: no covariance of the intrinsics and poses (written before tiltcal 0.2, or a "
             "parameter the data left free): calibrate again with this version"
         )
     laser = read_laser_csv(args.laser, camera.view_ids, camera.image_size)

@@ -227,7 +227,7 @@ class PlaneFile:
 
     @classmethod
     def from_fit(cls, fit: SheetFit, laser: LaserPoints, camera, two_step: SheetFit | None, warnings=()) -> PlaneFile:
-        """The document of ``fit`` on ``laser`` with ``camera`` (a :class:`~tiltcal.calibration_file.CalibrationFile`)."""
+        """The document of ``fit`` on ``laser``; ``camera`` a :class:`~tiltcal.calibration_file.CalibrationFile`."""
         views = []
         for k in np.unique(laser.view):
             sel = laser.view == k
