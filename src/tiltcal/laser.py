@@ -43,6 +43,7 @@ __all__ = [
     "METHODS",
     "MIN_BOARD_SHEET_ANGLE_DEG",
     "MIN_RAY_SHEET_ANGLE_DEG",
+    "NOISE_FLOOR_PX",
     "LaserPoints",
     "Sheet",
     "SheetFit",
@@ -60,6 +61,9 @@ METHODS = ("joint", "two-step")
 MIN_BOARD_SHEET_ANGLE_DEG = 10.0  # a board closer to the sheet's plane than this does not locate it
 MIN_RAY_SHEET_ANGLE_DEG = 1.0  # a ray closer to the sheet's plane than this meets it nowhere useful
 MIN_VIEWS = 2
+# no line is located better than this (px): below it, the joint's information would be a million times the
+# corners' and its covariance rounding (noise-free simulations)
+NOISE_FLOOR_PX = 1e-3
 
 
 class SheetError(CalibrationError):
@@ -260,6 +264,9 @@ def fit_sheet(
     if method == "joint":
         fit = _joint(intr, p0, camera, laser, fit)
     _check_rays(fit, laser)
+    if not np.all(np.isfinite(fit.covariance)):
+        raise SheetError("the sheet's covariance cannot be computed (the laser pixels and the corners' weights "
+                         "differ too much): try --method two-step")
     return fit
 
 
@@ -308,7 +315,9 @@ def _ray_sheet_angles(m: np.ndarray, sheet: Sheet) -> np.ndarray:
 
 
 def _noise_px(residual_px: np.ndarray, n_parameters: int) -> float:
-    return float(np.sqrt(np.sum(residual_px**2) / max(len(residual_px) - n_parameters, 1)))
+    """The residuals' noise over their degrees of freedom, at least ``NOISE_FLOOR_PX``."""
+    rms = np.sqrt(np.sum(residual_px**2) / max(len(residual_px) - n_parameters, 1))
+    return float(max(rms, NOISE_FLOOR_PX))
 
 
 def _two_step(intr, p0, camera: CameraCovariance, laser: LaserPoints, sheet: Sheet, angles, noise_px=None) -> SheetFit:
