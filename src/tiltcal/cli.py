@@ -786,10 +786,11 @@ def _laser_calibrate(args) -> int:
         f"sheet ({fit.method}): normal ({n[0]:.6f}, {n[1]:.6f}, {n[2]:.6f}) +- {plane.normal_sigma_deg:.3g} deg, "
         f"distance {plane.sheet.distance_mm:.4f} +- {plane.distance_sigma_mm:.3g} mm"
     )
+    corr = plane.line_correlation
     print(
         f"{plane.n_points} laser pixels in {len(plane.views)} views: rms {plane.rms_px:.3f} px, "
-        f"{plane.rms_mm * 1e3:.1f} um "
-        f"off the sheet; noise {plane.noise_px:.3f} px"
+        f"{plane.rms_mm * 1e3:.1f} um off the sheet; noise {plane.noise_px:.3f} px"
+        + (f", correlated along the lines (variance x{corr:.2g})" if corr > 1 else "")
     )
     print(f"wrote {args.output}")
     return 0

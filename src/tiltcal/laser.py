@@ -55,6 +55,7 @@ __all__ = [
     "measure_profile",
     "cramer_rao",
     "sheet_warnings",
+    "line_correlation",
 ]
 
 METHODS = ("joint", "two-step")
@@ -64,6 +65,7 @@ MIN_VIEWS = 2
 # no line is located better than this (px): below it, the joint's information would be a million times the
 # corners' and its covariance rounding (noise-free simulations)
 NOISE_FLOOR_PX = 1e-3
+MAX_LAG = 50  # points along a line over which its errors' correlation is summed (flat to half, then tapered)
 
 
 class SheetError(CalibrationError):
@@ -186,7 +188,8 @@ class SheetFit:
     ``names`` the intrinsics estimated; ``covariance`` (C + 3, C + 3) that of ``[intrinsics names | q]``
     (what :func:`measure_profile` needs); ``noise_px`` the laser pixels' noise across the line;
     ``residual_px`` (N,) each pixel's distance to its view's line image, ``residual_mm`` (N,) its board
-    point's distance to the sheet.
+    point's distance to the sheet; ``line_correlation`` the factor by which the lines' correlated errors
+    widen the laser pixels' share of the covariance (:func:`line_correlation`).
     """
 
     method: str
@@ -200,6 +203,7 @@ class SheetFit:
     residual_mm: np.ndarray
     board_sheet_angle_deg: np.ndarray  # (V,) per calibration view (NaN: no laser pixels)
     iterations: int = 0
+    line_correlation: float = 1.0  # the variance factor of errors correlated along the lines (line_correlation)
 
     @property
     def q_covariance(self) -> np.ndarray:
@@ -320,25 +324,57 @@ def _noise_px(residual_px: np.ndarray, n_parameters: int) -> float:
     return float(max(rms, NOISE_FLOOR_PX))
 
 
+def line_correlation(residual_px: np.ndarray, view: np.ndarray, pixels: np.ndarray) -> float:
+    """How much errors correlated along the lines inflate the variance of what the lines determine (>= 1).
+
+    Each view's residuals (N,) in order along its line (the principal direction of its ``pixels`` (N, 2)),
+    their mean removed, give the pooled autocorrelation ``rho_k``; the factor is the long-run variance
+    ``f = 1 + 2 sum_k w_k rho_k`` over ``k <= MAX_LAG`` (``w_k`` 1 to half of it, then falling to 0).
+    Independent errors give 1 within its sampling error ``se = 2 sqrt(sum w_k^2 / N)``: ``f`` is returned
+    when beyond ``1 + 3 se``, else 1. A detector's smoothing and the laser's speckle make neighbouring
+    centres err together (docs/model.md section 10).
+    """
+    n_v = int(view.max()) + 1
+    count = np.bincount(view, minlength=n_v).astype(float)
+    mean = np.column_stack([np.bincount(view, pixels[:, i], n_v) for i in range(2)]) / np.maximum(count, 1)[:, None]
+    d = pixels - mean[view]
+    scatter = np.zeros((n_v, 2, 2))
+    np.add.at(scatter, view, d[:, :, None] * d[:, None, :])
+    axis = np.linalg.eigh(scatter)[1][:, :, -1]  # (V, 2): each line's direction
+    order = np.lexsort((np.sum(d * axis[view], axis=1), view))
+    v = view[order]
+    x = residual_px[order] - (np.bincount(view, residual_px, n_v) / np.maximum(count, 1))[v]
+    total = float(x @ x)
+    if total <= 0:
+        return 1.0
+    k = np.arange(1, MAX_LAG + 1)
+    w = np.clip(2.0 * (1.0 - k / (MAX_LAG + 1)), 0.0, 1.0)
+    rho = np.array([np.sum((x[:-j] * x[j:])[v[:-j] == v[j:]]) / total if j < len(x) else 0.0 for j in k])
+    f = 1.0 + 2.0 * float(w @ rho)
+    se = 2.0 * np.sqrt(float(w @ w) / len(x))
+    return f if f > 1.0 + 3.0 * se else 1.0
+
+
 def _two_step(intr, p0, camera: CameraCovariance, laser: LaserPoints, sheet: Sheet, angles, noise_px=None) -> SheetFit:
     """The SVD plane of the board points; its covariance propagated from the pixels' noise (``noise_px``,
-    default estimated from the residuals) and the camera's."""
+    default estimated from the residuals, and their correlation along the lines) and the camera's."""
     names = camera.names
     e, g, jac = _sheet_rows(intr, names, p0, sheet.q, laser)
     c = len(names)
     res_px = e / np.linalg.norm(g, axis=1)
     noise = _noise_px(res_px, 3) if noise_px is None else noise_px
+    corr = line_correlation(res_px, laser.view, laser.pixels) if noise_px is None else 1.0
     j_q = jac[:, c : c + 3]
     gram_inv = np.linalg.inv(j_q.T @ j_q)
     # dq = -G J_q^T (J_theta dtheta + J_pose dpose + g dp): the SVD fit is least squares in e (mm)
     m_k = j_q.T @ jac[:, :c]
     m_v = _per_view(j_q[:, :, None] * jac[:, None, c + 3 :], laser.view, camera.n_views)  # (V, 3, 6)
-    pixel_part = (j_q * (noise**2 * np.sum(g**2, axis=1))[:, None]).T @ j_q
+    pixel_part = (j_q * (corr * noise**2 * np.sum(g**2, axis=1))[:, None]).T @ j_q
     cov_q = gram_inv @ (pixel_part + camera.propagate(m_k, m_v)) @ gram_inv
     cross = -gram_inv @ camera.cross_with_intrinsics(m_k, m_v)  # Cov(q, intrinsics)
     cov = np.block([[camera.intrinsic, cross.T], [cross, cov_q]])
     poses = tuple(Pose.from_arrays(p[:3], p[3:]) for p in p0)
-    return SheetFit("two-step", sheet, intr, poses, names, cov, noise, res_px, e, angles)
+    return SheetFit("two-step", sheet, intr, poses, names, cov, noise, res_px, e, angles, 0, corr)
 
 
 def _per_view(rows: np.ndarray, view: np.ndarray, n_views: int) -> np.ndarray:
@@ -386,25 +422,29 @@ def _joint(intr, p0, camera: CameraCovariance, laser: LaserPoints, start: SheetF
     c = len(camera.names)
     x[c : c + 3] = start.sheet.q
     n_fitted = 3 + 2 * len(np.unique(laser.view))  # the sheet, and each view's line on top of its pose
-    noise = start.noise_px
+    noise, corr = start.noise_px, start.line_correlation
     iterations = 0
-    for _ in range(4):  # the laser noise is estimated from the fit's own residuals: until it settles
-        x, eq, r, it, _ = levenberg_marquardt(lambda x, j: evaluate(x, j, noise), x, free, max_iterations=50)  # noqa: B023
+    # the laser noise and its correlation come from the fit's own residuals: refit until they settle
+    for _ in range(4):
+        scale = noise * np.sqrt(corr)  # the rows' weight: the long-run noise
+        x, eq, r, it, _ = levenberg_marquardt(lambda x, j: evaluate(x, j, scale), x, free, max_iterations=50)  # noqa: B023
         iterations += it
-        new_noise = _noise_px(r[: len(laser.view)] * noise, n_fitted)
-        settled = abs(new_noise / noise - 1.0) < 0.01
-        noise = new_noise
+        k, q, p = unpack(x)
+        e, g, _ = _sheet_rows(k, camera.names, p, q, laser)
+        res_px = e / np.linalg.norm(g, axis=1)
+        new_noise = _noise_px(res_px, n_fitted)
+        new_corr = line_correlation(res_px, laser.view, laser.pixels)
+        settled = abs(new_noise * np.sqrt(new_corr) / scale - 1.0) < 0.01
+        noise, corr = new_noise, new_corr
         if settled:
             break
-    _, eq = evaluate(x, True, noise)
-    k, q, p = unpack(x)
-    e, g, _ = _sheet_rows(k, camera.names, p, q, laser)
+    _, eq = evaluate(x, True, noise * np.sqrt(corr))
     poses = tuple(Pose.from_arrays(v[:3], v[3:]) for v in p)
     sheet = Sheet.from_q(q)
     cov = eq.free(free).covariance(1.0).intrinsic
-    res_px = e / np.linalg.norm(g, axis=1)
     return SheetFit(
-        "joint", sheet, k, poses, camera.names, cov, noise, res_px, e, _board_angles(poses, sheet, laser), iterations
+        "joint", sheet, k, poses, camera.names, cov, noise, res_px, e, _board_angles(poses, sheet, laser), iterations,
+        corr,
     )
 
 

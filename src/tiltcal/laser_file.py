@@ -17,6 +17,8 @@
     rms_mm, rms_px  the laser pixels' board points' distance to the sheet (mm), and their distance to
                     the line's image (px)
     noise_px        the laser pixels' noise across the line, from the residuals
+    line_correlation the factor (>= 1) by which errors correlated along the lines widen their share of the
+                    covariance (tiltcal.laser.line_correlation; 1: independent)
     n_points        laser pixels used
     views           [{id, n_points, rms_px, rms_mm, board_sheet_angle_deg}] the calibration views with laser pixels
     camera          {model, pixel_size_mm, image_size, intrinsics: the camera the sheet belongs with (refined by
@@ -213,6 +215,7 @@ class PlaneFile:
     rms_mm: float
     rms_px: float
     noise_px: float
+    line_correlation: float
     n_points: int
     views: tuple[dict, ...]
     model: str
@@ -254,6 +257,7 @@ class PlaneFile:
             fit.rms_mm,
             fit.rms_px,
             fit.noise_px,
+            fit.line_correlation,
             len(laser.view),
             tuple(views),
             camera.model.name,
@@ -281,6 +285,7 @@ class PlaneFile:
             "rms_mm": self.rms_mm,
             "rms_px": self.rms_px,
             "noise_px": self.noise_px,
+            "line_correlation": self.line_correlation,
             "n_points": self.n_points,
             "views": [dict(v) for v in self.views],
             "camera": {
@@ -327,6 +332,7 @@ class PlaneFile:
             float(doc["rms_mm"]),
             float(doc["rms_px"]),
             float(doc["noise_px"]),
+            float(doc.get("line_correlation", 1.0)),
             int(doc["n_points"]),
             tuple(dict(v) for v in doc.get("views", [])),
             model.name,

@@ -394,10 +394,11 @@ def render_laser_line(
     background_grey: float = 12.0,
     speckle: float = 0.2,
     speckle_grain_px: float = 1.0,
-    noise_grey: float = 1.5,
+    noise_gray: float = 1.5,
     blur_px: float = 0.6,
     rng: np.random.Generator | None = None,
     supersample: int = 4,
+    extent_mm: tuple[float, float, float, float] | None = None,
 ) -> LaserImage:
     """An image of the line a laser sheet draws on the board, and the line's true centre.
 
@@ -416,7 +417,7 @@ def render_laser_line(
     sheet_sigma_mm : float
         The sheet's Gaussian half-thickness (one sigma), mm: a board point at distance ``e`` from the
         centre plane receives ``exp(-e^2 / (2 sheet_sigma_mm^2))`` of the peak. The default draws a line
-        about 4 px wide (FWHM) from 200 mm with an 8 mm lens and 10 um pixels.
+        about 4.5 px wide (FWHM, with the blur) from 200 mm with an 8 mm lens and 10 um pixels.
     peak_grey : float
         The grey of the line's centre above the background (before speckle and blur). Above
         ``255 - background_grey`` the sensor clips the line to a flat top at 255 (saturation).
@@ -425,7 +426,7 @@ def render_laser_line(
     speckle : float
         Relative std of the laser light's speckle (multiplicative; 0: none): gamma-distributed intensity
         smoothed by a Gaussian of ``speckle_grain_px`` (px), mean 1.
-    noise_grey : float
+    noise_gray : float
         Std of the additive Gaussian sensor noise, grey.
     blur_px : float
         The lens blur (Gaussian, px), acting before the pixels integrate, as in :func:`render_target`.
@@ -433,6 +434,9 @@ def render_laser_line(
         The speckle's and the noise's source (default seeded 0).
     supersample : int
         Each pixel is the mean of ``supersample x supersample`` rays (before the blur, on the fine grid).
+    extent_mm : tuple of float, optional
+        ``(x0, y0, x1, y1)``: the board's extent in its plane (world mm); the light falls on the board only,
+        and ``truth_uv`` keeps the line's points on it. Default: the whole plane.
 
     Returns
     -------
@@ -464,15 +468,29 @@ def render_laser_line(
         rays = _fine_rays(corners, rows, f)
         x, y = _rays_to_board(intr, pose, None, z_mm, rays.reshape(-1, 2))
         e = a * x + b * y + c
-        fine[v0 * f : rows.stop * f] = np.nan_to_num(np.exp(-0.5 * (e / sheet_sigma_mm) ** 2)).reshape(-1, w * f)
+        light = np.nan_to_num(np.exp(-0.5 * (e / sheet_sigma_mm) ** 2)) * _on_board(x, y, extent_mm)
+        fine[v0 * f : rows.stop * f] = light.reshape(-1, w * f)
     if blur_px > 0:
         fine = cv2.GaussianBlur(fine, (0, 0), blur_px * f)
     laser = fine.reshape(h, f, w, f).mean(axis=(1, 3))
     rng = rng or np.random.default_rng(0)
     if speckle > 0:  # gamma grains smoothed: the shape k gives the relative std `speckle` after smoothing
-        kernel = gaussian_filter1d(np.eye(1, 41, 20).ravel(), speckle_grain_px)
+        r = int(4.0 * speckle_grain_px + 0.5) + 1
+        kernel = gaussian_filter1d(np.eye(1, 2 * r + 1, r).ravel(), speckle_grain_px)  # the filter's 1-D kernel
         k = (kernel @ kernel) ** 2 / speckle**2
         laser = laser * gaussian_filter(rng.gamma(k, 1.0 / k, laser.shape), speckle_grain_px, mode="wrap")
-    img = background_grey + peak_grey * laser + rng.normal(0.0, noise_grey, laser.shape)
+    img = background_grey + peak_grey * laser + rng.normal(0.0, noise_gray, laser.shape)
     image = np.clip(np.round(img), 0, 255).astype(np.uint8)
-    return LaserImage(image, _laser_truth(intr, pose, normal, float(sheet_distance_mm), image_size, float(z_mm)))
+    truth = _laser_truth(intr, pose, normal, float(sheet_distance_mm), image_size, float(z_mm))
+    if extent_mm is not None and len(truth):
+        truth = truth[_on_board(*_rays_to_board(intr, pose, truth, z_mm), extent_mm)]
+    return LaserImage(image, truth)
+
+
+def _on_board(x: np.ndarray, y: np.ndarray, extent_mm) -> np.ndarray:
+    """Whether board points ``(x, y)`` lie within ``extent_mm = (x0, y0, x1, y1)`` (everywhere when None)."""
+    if extent_mm is None:
+        return np.ones(np.shape(x), bool)
+    x0, y0, x1, y1 = extent_mm
+    with np.errstate(invalid="ignore"):
+        return (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)

@@ -423,6 +423,7 @@ def render_laser_scene(scene: LaserScene, noise_gray: float, seed: int, saturate
         line = render_laser_line(
             b.intrinsics, pose, scene.sheet.normal, scene.sheet.distance_mm, b.image_size,
             peak_grey=400.0 if saturate else 150.0, noise_gray=noise_gray, rng=rng,
+            extent_mm=(-square_mm, -square_mm, 11 * square_mm, 8 * square_mm),
         )
         out.append((board, line))
     return out
