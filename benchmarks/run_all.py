@@ -13,6 +13,7 @@ import bench_cod  # noqa: E402
 import bench_experiments  # noqa: E402
 import bench_images  # noqa: E402
 import bench_io  # noqa: E402
+import bench_laser  # noqa: E402
 import bench_models  # noqa: E402
 import bench_outliers  # noqa: E402
 import bench_selection  # noqa: E402
@@ -41,6 +42,7 @@ def main():
     parts.append("## Lens models\n\n" + bench_models.report(models))
     parts.append("## Reading a 1,000,000-row CSV\n\n" + bench_io.report(bench_io.main()))
     parts.append("## Experiments and fleets (1 and 2 workers)\n\n" + bench_experiments.report(bench_experiments.main()))
+    parts.append("## Laser triangulation against OpenCV\n\n" + bench_laser.report(bench_laser.run(range(1000))))
     text = "\n\n".join(parts) + "\n"
     (HERE / "RESULTS.md").write_text(text)
     print(text)

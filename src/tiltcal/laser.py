@@ -328,7 +328,8 @@ def line_correlation(residual_px: np.ndarray, view: np.ndarray, pixels: np.ndarr
     """How much errors correlated along the lines inflate the variance of what the lines determine (>= 1).
 
     Each view's residuals (N,) in order along its line (the principal direction of its ``pixels`` (N, 2)),
-    their mean removed, give the pooled autocorrelation ``rho_k``; the factor is the long-run variance
+    less a quadratic in the position along it (what a pose's or the camera's error leaves: those are in the
+    camera's covariance), give the pooled autocorrelation ``rho_k``; the factor is the long-run variance
     ``f = 1 + 2 sum_k w_k rho_k`` over ``k <= MAX_LAG`` (``w_k`` 1 to half of it, then falling to 0).
     Independent errors give 1 within its sampling error ``se = 2 sqrt(sum w_k^2 / N)``: ``f`` is returned
     when beyond ``1 + 3 se``, else 1. A detector's smoothing and the laser's speckle make neighbouring
@@ -341,9 +342,17 @@ def line_correlation(residual_px: np.ndarray, view: np.ndarray, pixels: np.ndarr
     scatter = np.zeros((n_v, 2, 2))
     np.add.at(scatter, view, d[:, :, None] * d[:, None, :])
     axis = np.linalg.eigh(scatter)[1][:, :, -1]  # (V, 2): each line's direction
-    order = np.lexsort((np.sum(d * axis[view], axis=1), view))
+    t = np.sum(d * axis[view], axis=1)
+    t = t / np.sqrt(np.bincount(view, t**2, n_v) / np.maximum(count, 1) + 1e-300)[view]
+    basis = np.column_stack([np.ones_like(t), t, t**2])  # a quadratic along each line, fitted per view
+    gram = np.zeros((n_v, 3, 3))
+    np.add.at(gram, view, basis[:, :, None] * basis[:, None, :])
+    rhs = np.zeros((n_v, 3))
+    np.add.at(rhs, view, basis * residual_px[:, None])
+    coef = np.einsum("vij,vj->vi", np.linalg.pinv(gram, hermitian=True), rhs)
+    order = np.lexsort((t, view))
     v = view[order]
-    x = residual_px[order] - (np.bincount(view, residual_px, n_v) / np.maximum(count, 1))[v]
+    x = (residual_px - np.sum(basis * coef[view], axis=1))[order]
     total = float(x @ x)
     if total <= 0:
         return 1.0
