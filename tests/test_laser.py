@@ -805,3 +805,28 @@ def test_joint_covariance_with_a_precise_laser(truth):
     fit = laser.fit_sheet(b.intrinsics, b.poses, camera, lp, "joint")  # noise-free: the same
     assert np.all(np.isfinite(fit.q_covariance)), np.diag(fit.q_covariance)
     assert fit.noise_px == laser.NOISE_FLOOR_PX
+
+
+def _lines(rng, n_views=6, n=600):
+    """Pixels of ``n_views`` straight lines at random angles, one point per pixel along each, shuffled."""
+    view = np.repeat(np.arange(n_views), n)
+    t = np.tile(np.arange(n, dtype=float), n_views)
+    ang = rng.uniform(0, np.pi, n_views)[view]
+    pixels = np.column_stack([320 + (t - n / 2) * np.cos(ang), 240 + (t - n / 2) * np.sin(ang)])
+    return view, t, pixels
+
+
+def test_line_correlation_of_independent_and_correlated_errors():
+    rng = np.random.default_rng(5)
+    view, t, pixels = _lines(rng)
+    perm = rng.permutation(len(view))  # the order of the rows must not matter
+    iid = rng.normal(0, 0.1, len(view))
+    trend = 0.3 * ((t - 300) / 300) ** 2 - 0.1 * (t / 600) * (view - 2.5)  # a pose's or camera's error
+    assert laser.line_correlation((iid + trend)[perm], view[perm], pixels[perm]) == 1.0
+    rho = 0.8  # AR(1) along each line: long-run variance factor (1 + rho) / (1 - rho) = 9
+    e = np.zeros(len(view))
+    e[0] = rng.normal()
+    for i in range(1, len(e)):
+        e[i] = (rho * e[i - 1] if view[i] == view[i - 1] else 0.0) + rng.normal() * np.sqrt(1 - rho**2)
+    f = laser.line_correlation((0.1 * e + trend)[perm], view[perm], pixels[perm])
+    assert 9 * 0.75 < f < 9 * 1.15, f

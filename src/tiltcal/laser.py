@@ -123,16 +123,15 @@ def rays(intr: Intrinsics, pixels: np.ndarray, names: tuple[str, ...] = ()):
 
 def _board_planes(poses: np.ndarray, view: np.ndarray, z_mm: np.ndarray):
     """Each row's board plane ``n_b . X = d_b`` in the camera frame: ``n_b = R e3`` (N, 3), ``d_b`` (N,)."""
-    rot = rodrigues(poses[:, :3])
-    n_b = rot[view, :, 2]
-    return n_b, np.sum(n_b * poses[view, 3:], axis=1) + z_mm, rot
+    n_b = rodrigues(poses[:, :3])[view, :, 2]
+    return n_b, np.sum(n_b * poses[view, 3:], axis=1) + z_mm
 
 
 def triangulate_on_boards(intr: Intrinsics, poses, laser: LaserPoints) -> np.ndarray:
     """Where each laser pixel's ray meets its view's board plane, (N, 3) mm, camera frame (NaN: no hit in front)."""
     p = np.array([pose.vector() for pose in poses])
     m, _, _ = rays(intr, laser.pixels)
-    n_b, d_b, _ = _board_planes(p, laser.view, laser.z_mm)
+    n_b, d_b = _board_planes(p, laser.view, laser.z_mm)
     with np.errstate(divide="ignore", invalid="ignore"):
         s = d_b / np.sum(n_b * m, axis=1)
     s[~(s > 0)] = np.nan
@@ -155,7 +154,7 @@ def _sheet_rows(intr: Intrinsics, names, poses: np.ndarray, q: np.ndarray, laser
     (N, C + 3 + 6), the rotation as the Rodrigues vector.
     """
     m, dm_dt, dm_dp = rays(intr, laser.pixels, names)
-    n_b, d_b, _ = _board_planes(poses, laser.view, laser.z_mm)
+    n_b, d_b = _board_planes(poses, laser.view, laser.z_mm)
     t = poses[laser.view, 3:]
     nm = np.sum(n_b * m, axis=1)
     s = d_b / nm
@@ -262,15 +261,18 @@ def fit_sheet(
             "board plane in front of the camera"
         )
     sheet = _first_sheet(x, laser, poses)
+    _check_rays(intr, sheet, laser)
     angles = _board_angles(poses, sheet, laser)
     p0 = np.array([pose.vector() for pose in poses])
     fit = _two_step(intr, p0, camera, laser, sheet, angles)
     if method == "joint":
         fit = _joint(intr, p0, camera, laser, fit)
-    _check_rays(fit, laser)
+        _check_rays(fit.intrinsics, fit.sheet, laser)
     if not np.all(np.isfinite(fit.covariance)):
-        raise SheetError("the sheet's covariance cannot be computed (the laser pixels and the corners' weights "
-                         "differ too much): try --method two-step")
+        raise SheetError(
+            "the sheet's covariance cannot be computed (the laser pixels' and the corners' weights differ too "
+            "much): use the two-step method"
+        )
     return fit
 
 
@@ -301,9 +303,9 @@ def _board_angles(poses, sheet: Sheet, laser: LaserPoints) -> np.ndarray:
     return ang
 
 
-def _check_rays(fit: SheetFit, laser: LaserPoints) -> None:
-    m, _, _ = rays(fit.intrinsics, laser.pixels)
-    ang = _ray_sheet_angles(m, fit.sheet)
+def _check_rays(intr: Intrinsics, sheet: Sheet, laser: LaserPoints) -> None:
+    m, _, _ = rays(intr, laser.pixels)
+    ang = _ray_sheet_angles(m, sheet)
     i = int(np.argmin(ang))
     if ang[i] < MIN_RAY_SHEET_ANGLE_DEG:
         raise SheetError(
