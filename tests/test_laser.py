@@ -15,6 +15,7 @@ from tiltcal import laser
 from tiltcal.calibration_file import CalibrationFile
 from tiltcal.camera import Intrinsics, Pose, project, to_opencv
 from tiltcal.camera_covariance import CameraCovariance
+from tiltcal.line_residuals import line_correlation
 from tiltcal.parameters import lens_model
 from tiltcal.pipeline import calibrate
 from tiltcal.refine import cramer_rao_bound, refine
@@ -393,10 +394,11 @@ def test_fit_sheet_boards_off_z0(rows_problem, method):
     camera = CameraCovariance.from_parameter_covariance(NAMES, crb)
     fit = laser.fit_sheet(pr["intr"], poses, camera, pr["lp"], method)
     assert np.linalg.norm(fit.sheet.q - pr["q"]) <= 1e-6 * np.linalg.norm(pr["q"])
-    # z_mm ignored would put the points off the sheet by millimetres
+    # z_mm ignored puts a view's points off the others' sheet by millimetres: refused, naming the view
     flat = laser.LaserPoints(pr["lp"].pixels, pr["lp"].view, np.zeros(len(pr["lp"].view)), pr["lp"].view_ids,
                              pr["lp"].rows)
-    assert laser.fit_sheet(pr["intr"], poses, camera, flat, "two-step").rms_mm > 0.1
+    with pytest.raises(laser.SheetError, match=r"^view \S+: .* px \(RMS\) off the sheet .*z_mm"):
+        laser.fit_sheet(pr["intr"], poses, camera, flat, "two-step")
 
 
 @pytest.mark.parametrize("method", laser.METHODS)
@@ -822,11 +824,11 @@ def test_line_correlation_of_independent_and_correlated_errors():
     perm = rng.permutation(len(view))  # the order of the rows must not matter
     iid = rng.normal(0, 0.1, len(view))
     trend = 0.3 * ((t - 300) / 300) ** 2 - 0.1 * (t / 600) * (view - 2.5)  # a pose's or camera's error
-    assert laser.line_correlation((iid + trend)[perm], view[perm], pixels[perm]) == 1.0
+    assert line_correlation((iid + trend)[perm], view[perm], pixels[perm]) == 1.0
     rho = 0.8  # AR(1) along each line: long-run variance factor (1 + rho) / (1 - rho) = 9
     e = np.zeros(len(view))
     e[0] = rng.normal()
     for i in range(1, len(e)):
         e[i] = (rho * e[i - 1] if view[i] == view[i - 1] else 0.0) + rng.normal() * np.sqrt(1 - rho**2)
-    f = laser.line_correlation((0.1 * e + trend)[perm], view[perm], pixels[perm])
+    f = line_correlation((0.1 * e + trend)[perm], view[perm], pixels[perm])
     assert 9 * 0.75 < f < 9 * 1.15, f

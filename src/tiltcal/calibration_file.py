@@ -51,7 +51,8 @@ pixel and the distortion coefficients are in px^-n; the key names stay, as scrip
     tilt_prior               {rho_deg, sigma_deg (the prior's means), sd_deg (one number, or [rho, sigma]
                              when they differ), noise_px}: the Gaussian prior on the tilt, or null
     covariance               {parameters (the model's intrinsics), intrinsics (C x C), pose_intrinsics (V x 6 x
-                             C), poses (V x 6 x 6)}: the joint covariance of the intrinsics and the poses in
+                             C), poses (V x 6 x 6), model_spread (C x C, the model spread within intrinsics;
+                             optional)}: the joint covariance of the intrinsics and the poses in
                              blocks (tiltcal.camera_covariance; library units: mm, px, rad; poses in rvec,
                              tvec_mm order, views' order), or null (older files; a parameter left free)
     view_noise               the noise model of the sigmas (tiltcal.view_noise): {view_sigma_px (per view,
@@ -678,6 +679,7 @@ def _covariance_record(cov: CameraCovariance | None) -> dict | None:
         "intrinsics": cov.intrinsic.tolist(),
         "pose_intrinsics": cov.cross.tolist(),
         "poses": cov.pose.tolist(),
+        "model_spread": cov.spread.tolist(),
     }
 
 
@@ -690,7 +692,10 @@ def _covariance_from_dict(c, model: LensModel, n_views: int) -> CameraCovariance
         expected = list(model.parameter_names)
         raise ValueError(f"covariance.parameters: {_shown(list(names))}, expected the model's {expected}")
     blocks = {}
-    for key in ("intrinsics", "pose_intrinsics", "poses"):
+    for key in ("intrinsics", "pose_intrinsics", "poses", "model_spread"):
+        if key == "model_spread" and c.get(key) is None:
+            blocks[key] = None
+            continue
         try:
             blocks[key] = np.array(_key(c, key, "covariance"), dtype=float)
         except (TypeError, ValueError):
@@ -698,7 +703,9 @@ def _covariance_from_dict(c, model: LensModel, n_views: int) -> CameraCovariance
     if len(blocks["poses"]) != n_views:
         raise ValueError(f"covariance.poses: {len(blocks['poses'])} poses for {n_views} views")
     try:
-        return CameraCovariance(names, blocks["intrinsics"], blocks["pose_intrinsics"], blocks["poses"])
+        return CameraCovariance(
+            names, blocks["intrinsics"], blocks["pose_intrinsics"], blocks["poses"], blocks["model_spread"]
+        )
     except ValueError as exc:
         raise ValueError(f"covariance.{exc}") from None
 

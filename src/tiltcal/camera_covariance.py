@@ -15,7 +15,10 @@ which is how :mod:`tiltcal.laser` uses a calibration as the prior of its joint r
 
 The calibration's intrinsic covariance is the widened one (``view_noise``, a model spread: what the
 calibration JSON's ``uncertainty`` reports); the poses follow it through the least-squares ``B_v`` and
-``C_v``: ``X_v = B_v K``, ``P_v = C_v + B_v K B_v^T``.
+``C_v``: ``X_v = B_v K``, ``P_v = C_v + B_v K B_v^T``. ``spread`` is the part of ``K`` that is the model
+spread (tilt evidence: how far the explanations the data cannot rule out move the intrinsics): not
+information from the corners about the model fitted, so :meth:`whitening` (the corners as a prior)
+leaves it out.
 """
 
 from __future__ import annotations
@@ -42,10 +45,15 @@ class CameraCovariance:
     intrinsic: np.ndarray
     cross: np.ndarray
     pose: np.ndarray
+    spread: np.ndarray | None = None  # (C, C), the model spread within ``intrinsic`` (None: 0)
 
     def __post_init__(self):
         c, v = len(self.names), len(self.pose)
-        shapes = {"intrinsic": (c, c), "cross": (v, POSE_SIZE, c), "pose": (v, POSE_SIZE, POSE_SIZE)}
+        if self.spread is None:
+            object.__setattr__(self, "spread", np.zeros((c, c)))
+        shapes = {
+            "intrinsic": (c, c), "cross": (v, POSE_SIZE, c), "pose": (v, POSE_SIZE, POSE_SIZE), "spread": (c, c)
+        }
         for name, shape in shapes.items():
             a = np.asarray(getattr(self, name), float)
             if a.shape != shape:
@@ -67,18 +75,25 @@ class CameraCovariance:
     def from_calibration(cls, cal) -> CameraCovariance:
         """The blocks of a :class:`~tiltcal.pipeline.Calibration`: its widened intrinsic covariance, and
         the poses following it through the refinement's least-squares blocks (module docstring)."""
+        spread = None if cal.model_spread is None else cal.model_spread.intrinsic
         return cls.from_parameter_covariance(
-            cal.model.parameter_names, cal.refinement.parameter_covariance, cal.intrinsic_covariance
+            cal.model.parameter_names, cal.refinement.parameter_covariance, cal.intrinsic_covariance, spread
         )
 
     @classmethod
-    def from_parameter_covariance(cls, names, ls, intrinsic: np.ndarray | None = None) -> CameraCovariance:
+    def from_parameter_covariance(cls, names, ls, intrinsic=None, spread=None) -> CameraCovariance:
         """The blocks of a least-squares :class:`~tiltcal.normal_equations.ParameterCovariance` ``ls`` (e.g.
-        :func:`~tiltcal.refine.cramer_rao_bound`'s), the intrinsics' block replaced by ``intrinsic`` when given."""
+        :func:`~tiltcal.refine.cramer_rao_bound`'s), the intrinsics' block replaced by ``intrinsic`` when given
+        (``spread`` the model spread within it)."""
         b = _regression(ls.cross().transpose(0, 2, 1), ls.intrinsic)
         cond = ls.pose() - b @ ls.cross()
         k = ls.intrinsic if intrinsic is None else np.asarray(intrinsic, float)
-        return cls(tuple(names), k, b @ k, cond + b @ k @ b.transpose(0, 2, 1))
+        return cls(tuple(names), k, b @ k, cond + b @ k @ b.transpose(0, 2, 1), spread)
+
+    @property
+    def information_covariance(self) -> np.ndarray:
+        """``K`` less the model spread (C, C): what the corners say about the intrinsics of the model fitted."""
+        return self.intrinsic - self.spread
 
     def conditional(self) -> tuple[np.ndarray, np.ndarray]:
         """``(B, C)``: each pose's regression on the intrinsics (V, 6, C) and its covariance given them (V, 6, 6)."""
@@ -102,14 +117,14 @@ class CameraCovariance:
         """``(idx, L_k^-1, L_v^-1, B_v)``: the prior as whitened residuals of the free intrinsics ``idx``.
 
         ``|L_k^-1 dk|^2 + sum_v |L_v^-1 (dp_v - B_v dk)|^2`` is ``d^T H d`` (module docstring), with
-        ``L_k L_k^T = K`` over ``idx`` and ``L_v L_v^T = C_v``. Raises ``numpy.linalg.LinAlgError`` when
-        a block is not positive definite.
+        ``L_k L_k^T`` the :attr:`information_covariance` over ``idx`` and ``L_v L_v^T = C_v``. Raises
+        ``numpy.linalg.LinAlgError`` when a block is not positive definite.
         """
         idx = np.flatnonzero(self.free)
         k = self.intrinsic[np.ix_(idx, idx)]
         b = self.cross[:, :, idx] @ np.linalg.inv(k)
         cond = self.pose - b @ self.cross[:, :, idx].transpose(0, 2, 1)
-        lk = np.linalg.cholesky(k)
+        lk = np.linalg.cholesky(self.information_covariance[np.ix_(idx, idx)])
         lv = np.linalg.cholesky(0.5 * (cond + cond.transpose(0, 2, 1)))
         return idx, np.linalg.inv(lk), np.linalg.inv(lv), b
 

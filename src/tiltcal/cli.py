@@ -130,7 +130,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "--views",
         type=_number(int, 1, 10_000),
         help="points: 1 (default) the paper's single 2.5-D view, more: camera placements around a 2.5-D board; "
-        "images: board poses (default 8) or, with --manifest, camera placements (default 3)",
+        "images: board poses (default 8) or, with --manifest, camera placements (default 3); "
+        "--laser: board poses (default 10)",
     )
     s.add_argument("--corners", type=_number(int, 2, 1000), default=21, help="board corners per side")
     s.add_argument("--noise", type=NOISE_PX, default=0.1, help="pixel noise, px")
@@ -542,12 +543,14 @@ def _simulate(args) -> int:
     from dataclasses import replace
 
     from .atomic import check_outputs, write_json
-    from .io import write_points_csv
+    from .io import InputError, write_points_csv
     from .simulate import multiview_dataset, paper_camera, paper_dataset, planar_dataset, truth_dict
 
     cam = paper_camera()
     if args.tilt:
         cam = replace(cam, rho=math.radians(args.tilt[0]), sigma=math.radians(args.tilt[1]))
+    if args.saturate and not (args.laser and args.images):
+        raise InputError("--saturate needs --images --laser (it makes the rendered laser line clip)")
     if args.laser:
         return _simulate_laser(args)
     if args.images:
@@ -637,14 +640,15 @@ def _detect_laser(args) -> int:
         raise InputError("no images (give the laser-line image files)")
     check_outputs([args.output], args.images)
     found = detect_laser_images(args.images)
-    for name, line in found:
+    for path, _, line in found:
         if not len(line):
-            print(f"tiltcal: {name}: no laser line found", file=sys.stderr)
-    if not any(len(line) for _, line in found):
+            print(f"tiltcal: {path}: no laser line found", file=sys.stderr)
+    if not any(len(line) for _, _, line in found):
         raise InputError("no laser line found in any image")
-    write_text(args.output, laser_csv_text([(view, line.uv) for view, line in found if len(line)]))
-    n = sum(len(line) for _, line in found)
-    print(f"{sum(bool(len(line)) for _, line in found)} of {len(found)} images: {n} laser pixels; wrote {args.output}")
+    write_text(args.output, laser_csv_text([(view, line.uv) for _, view, line in found if len(line)]))
+    n = sum(len(line) for _, _, line in found)
+    n_found = sum(bool(len(line)) for _, _, line in found)
+    print(f"{n_found} of {len(found)} images: {n} laser pixels; wrote {args.output}")
     return 0
 
 
@@ -767,7 +771,8 @@ def _laser_calibrate(args) -> int:
     camera = CalibrationFile.load(args.camera)
     if camera.camera_covariance is None:
         raise InputError(
-            f"{args.camera}: no covariance of the intrinsics and poses (written before tiltcal 0.2, or a "
+            f"{args.camera}: no covariance of the intrinsics and poses (written before tiltcal 0.2 or by "
+            "import-opencv, or a "
             "parameter the data left free): calibrate again with this version"
         )
     laser = read_laser_csv(args.laser, camera.view_ids, camera.image_size)
@@ -781,11 +786,13 @@ def _laser_calibrate(args) -> int:
         print(f"tiltcal: warning: {w['message']}", file=sys.stderr)
     plane = PlaneFile.from_fit(fit, laser, camera, two if fit.method != "two-step" else None, warns)
     plane.save(args.output)
-    n = plane.sheet.normal
-    print(
-        f"sheet ({fit.method}): normal ({n[0]:.6f}, {n[1]:.6f}, {n[2]:.6f}) +- {plane.normal_sigma_deg:.3g} deg, "
-        f"distance {plane.sheet.distance_mm:.4f} +- {plane.distance_sigma_mm:.3g} mm"
-    )
+    shown = [(fit, fit.method)] + ([(two, "two-step, for comparison")] if fit.method != "two-step" else [])
+    for f, label in shown:
+        n = f.sheet.normal
+        print(
+            f"sheet ({label}): normal ({n[0]:.6f}, {n[1]:.6f}, {n[2]:.6f}) +- {f.normal_sigma_deg:.3g} deg, "
+            f"distance {f.sheet.distance_mm:.4f} +- {f.distance_sigma_mm:.3g} mm (one sigma)"
+        )
     corr = plane.line_correlation
     print(
         f"{plane.n_points} laser pixels in {len(plane.views)} views: rms {plane.rms_px:.3f} px, "
@@ -808,7 +815,7 @@ def _laser_measure(args) -> int:
     check_outputs([args.output], [args.camera, args.plane, args.profile])
     camera = CalibrationFile.load(args.camera)
     plane = PlaneFile.load(args.plane)
-    if plane.calibration_intrinsics != camera.intrinsics or plane.model != camera.model.name:
+    if not plane.belongs_to(camera):
         raise InputError(f"{args.plane}: calibrated with another camera than {args.camera}")
     profile = read_profile_csv(args.profile, camera.image_size)
     res = measure_profile(
@@ -831,10 +838,24 @@ def _simulate_laser(args) -> int:
     from dataclasses import replace
 
     from .atomic import check_outputs, output_files, write_json, write_text
-    from .io import rows_to_csv, write_points_csv
+    from .io import InputError, rows_to_csv, write_points_csv
     from .laser_file import laser_csv_text
     from .simulate import laser_scene, laser_truth, render_laser_scene, scheimpflug_camera
 
+    ignored = {
+        "--planar": args.planar,
+        "--manifest": args.manifest,
+        "--truth (truth.json is in the folder)": args.truth is not None,
+        "--board": args.board != "9x6",
+        "--square-mm": args.square_mm is not None,
+        "--corners": args.corners != 21,
+        "--noise-gray without --images": args.noise_gray != 1.5 and not args.images,
+    }
+    given = [name for name, on in ignored.items() if on]
+    if given:
+        raise InputError(f"{given[0]} does not apply to --laser (its board is 11x8 corners of 7 mm)")
+    if args.views is not None and args.views < 2:
+        raise InputError("--laser needs --views 2 or more (the sheet needs lines in two board poses)")
     cam = scheimpflug_camera()
     if args.tilt:
         cam = replace(cam, rho=math.radians(args.tilt[0]), sigma=math.radians(args.tilt[1]))

@@ -21,18 +21,22 @@ Two estimators (:func:`fit_sheet`):
   corner cost to second order; :meth:`~tiltcal.camera_covariance.CameraCovariance.whitening`). The
   laser pixels then also sharpen the poses and the camera.
 
-The laser pixels' noise (px, across the line) is estimated from the residuals.
+The laser pixels' noise (px, across the line) is estimated from the residuals (:mod:`tiltcal.line_residuals`:
+the detector's error, its correlation along the lines, outliers). A calibration's model spread (the tilt
+evidence's explanations) is not the corners' information: the joint prior leaves it out and its
+covariance adds it back through the prior's mean.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .camera import Intrinsics, Pose, pixels_to_normalized, project_lens_jacobian
 from .camera_covariance import CameraCovariance
 from .errors import CalibrationError
+from .line_residuals import OUTLIER_SIGMA, detrended, line_correlation, outliers, robust_sigma
 from .normal_equations import NormalEquations
 from .parameters import POSE_SIZE
 from .refine import levenberg_marquardt
@@ -44,6 +48,7 @@ __all__ = [
     "MIN_BOARD_SHEET_ANGLE_DEG",
     "MIN_RAY_SHEET_ANGLE_DEG",
     "NOISE_FLOOR_PX",
+    "VIEW_OUTLIER_SIGMA",
     "LaserPoints",
     "Sheet",
     "SheetFit",
@@ -55,7 +60,6 @@ __all__ = [
     "measure_profile",
     "cramer_rao",
     "sheet_warnings",
-    "line_correlation",
 ]
 
 METHODS = ("joint", "two-step")
@@ -65,7 +69,7 @@ MIN_VIEWS = 2
 # no line is located better than this (px): below it, the joint's information would be a million times the
 # corners' and its covariance rounding (noise-free simulations)
 NOISE_FLOOR_PX = 1e-3
-MAX_LAG = 50  # points along a line over which its errors' correlation is summed (flat to half, then tapered)
+VIEW_OUTLIER_SIGMA = 10.0  # a view whose line lies this many noise sigmas off the others' sheet is refused
 
 
 class SheetError(CalibrationError):
@@ -187,8 +191,10 @@ class SheetFit:
     ``names`` the intrinsics estimated; ``covariance`` (C + 3, C + 3) that of ``[intrinsics names | q]``
     (what :func:`measure_profile` needs); ``noise_px`` the laser pixels' noise across the line;
     ``residual_px`` (N,) each pixel's distance to its view's line image, ``residual_mm`` (N,) its board
-    point's distance to the sheet; ``line_correlation`` the factor by which the lines' correlated errors
-    widen the laser pixels' share of the covariance (:func:`line_correlation`).
+    point's distance to the sheet (both for the pixels of ``laser``, those fitted: ``outlier_rows`` are the
+    rows screened out, :func:`~tiltcal.line_residuals.outliers`); ``line_correlation`` the factor by which
+    the lines' correlated errors widen the laser pixels' share of the covariance
+    (:func:`~tiltcal.line_residuals.line_correlation`).
     """
 
     method: str
@@ -203,6 +209,8 @@ class SheetFit:
     board_sheet_angle_deg: np.ndarray  # (V,) per calibration view (NaN: no laser pixels)
     iterations: int = 0
     line_correlation: float = 1.0  # the variance factor of errors correlated along the lines (line_correlation)
+    laser: LaserPoints | None = None  # the laser pixels fitted (the outliers left out)
+    outlier_rows: tuple[int, ...] = ()  # 0-based data rows of the laser pixels left out as outliers
 
     @property
     def q_covariance(self) -> np.ndarray:
@@ -261,19 +269,58 @@ def fit_sheet(
             "board plane in front of the camera"
         )
     sheet = _first_sheet(x, laser, poses)
+    p0 = np.array([pose.vector() for pose in poses])
+    e, g, _ = _sheet_rows(intr, camera.names, p0, sheet.q, laser)
+    res_px = e / np.linalg.norm(g, axis=1)
+    _check_views(x, np.linalg.norm(g, axis=1), res_px, laser)
+    bad = outliers(res_px, laser.view, laser.pixels)
+    outlier_rows = tuple(int(r) for r in laser.rows[bad])
+    if outlier_rows:
+        keep = ~bad
+        laser = LaserPoints(laser.pixels[keep], laser.view[keep], laser.z_mm[keep], laser.view_ids, laser.rows[keep])
+        sheet = _first_sheet(x[keep], laser, poses)
     _check_rays(intr, sheet, laser)
     angles = _board_angles(poses, sheet, laser)
-    p0 = np.array([pose.vector() for pose in poses])
     fit = _two_step(intr, p0, camera, laser, sheet, angles)
     if method == "joint":
         fit = _joint(intr, p0, camera, laser, fit)
         _check_rays(fit.intrinsics, fit.sheet, laser)
+    fit = replace(fit, laser=laser, outlier_rows=outlier_rows)
     if not np.all(np.isfinite(fit.covariance)):
         raise SheetError(
             "the sheet's covariance cannot be computed (the laser pixels' and the corners' weights differ too "
             "much): use the two-step method"
         )
     return fit
+
+
+def _check_views(x: np.ndarray, g_norm: np.ndarray, residual_px: np.ndarray, laser: LaserPoints) -> None:
+    """Refuse a view whose line lies off the sheet of the others (another pose's line, a wrong ``z_mm``).
+
+    Each view with laser pixels against the plane of the other views' points (from their moments: one
+    fit per view, linear in the points): its RMS distance (px, ``e / |de/dp|``) must be within
+    ``VIEW_OUTLIER_SIGMA`` times the laser noise (the robust sigma of the detrended residuals) of it.
+    """
+    views = np.unique(laser.view)
+    if len(views) < 3:  # with two lines, which one is wrong cannot be told
+        return
+    n_v = len(laser.view_ids)
+    n = np.bincount(laser.view, minlength=n_v).astype(float)
+    s1 = np.stack([np.bincount(laser.view, x[:, i], n_v) for i in range(3)], axis=1)
+    s2 = np.zeros((n_v, 3, 3))
+    np.add.at(s2, laser.view, x[:, :, None] * x[:, None, :])
+    n_o, s1_o, s2_o = n.sum() - n, s1.sum(axis=0) - s1, s2.sum(axis=0) - s2
+    c = s1_o / n_o[:, None]
+    normal = np.linalg.eigh(s2_o / n_o[:, None, None] - c[:, :, None] * c[:, None, :])[1][:, :, 0]
+    off = (np.sum((x - c[laser.view]) * normal[laser.view], axis=1)) / g_norm  # px
+    rms = np.sqrt(np.bincount(laser.view, off**2, n_v) / np.maximum(n, 1))
+    noise = robust_sigma(detrended(residual_px, laser.view, laser.pixels)[0])
+    worst = views[np.argmax(rms[views])]
+    if rms[worst] > VIEW_OUTLIER_SIGMA * max(noise, NOISE_FLOOR_PX):
+        raise SheetError(
+            f"view {laser.view_ids[worst]}: its laser pixels lie {rms[worst]:.3g} px (RMS) off the sheet of the "
+            f"other views, whose noise is {noise:.3g} px: another pose's line, a wrong z_mm, or a reflection?"
+        )
 
 
 def _first_sheet(x: np.ndarray, laser: LaserPoints, poses) -> Sheet:
@@ -326,46 +373,6 @@ def _noise_px(residual_px: np.ndarray, n_parameters: int) -> float:
     return float(max(rms, NOISE_FLOOR_PX))
 
 
-def line_correlation(residual_px: np.ndarray, view: np.ndarray, pixels: np.ndarray) -> float:
-    """How much errors correlated along the lines inflate the variance of what the lines determine (>= 1).
-
-    Each view's residuals (N,) in order along its line (the principal direction of its ``pixels`` (N, 2)),
-    less a quadratic in the position along it (what a pose's or the camera's error leaves: those are in the
-    camera's covariance), give the pooled autocorrelation ``rho_k``; the factor is the long-run variance
-    ``f = 1 + 2 sum_k w_k rho_k`` over ``k <= MAX_LAG`` (``w_k`` 1 to half of it, then falling to 0).
-    Independent errors give 1 within its sampling error ``se = 2 sqrt(sum w_k^2 / N)``: ``f`` is returned
-    when beyond ``1 + 3 se``, else 1. A detector's smoothing and the laser's speckle make neighbouring
-    centres err together (docs/model.md section 10).
-    """
-    n_v = int(view.max()) + 1
-    count = np.bincount(view, minlength=n_v).astype(float)
-    mean = np.column_stack([np.bincount(view, pixels[:, i], n_v) for i in range(2)]) / np.maximum(count, 1)[:, None]
-    d = pixels - mean[view]
-    scatter = np.zeros((n_v, 2, 2))
-    np.add.at(scatter, view, d[:, :, None] * d[:, None, :])
-    axis = np.linalg.eigh(scatter)[1][:, :, -1]  # (V, 2): each line's direction
-    t = np.sum(d * axis[view], axis=1)
-    t = t / np.sqrt(np.bincount(view, t**2, n_v) / np.maximum(count, 1) + 1e-300)[view]
-    basis = np.column_stack([np.ones_like(t), t, t**2])  # a quadratic along each line, fitted per view
-    gram = np.zeros((n_v, 3, 3))
-    np.add.at(gram, view, basis[:, :, None] * basis[:, None, :])
-    rhs = np.zeros((n_v, 3))
-    np.add.at(rhs, view, basis * residual_px[:, None])
-    coef = np.einsum("vij,vj->vi", np.linalg.pinv(gram, hermitian=True), rhs)
-    order = np.lexsort((t, view))
-    v = view[order]
-    x = (residual_px - np.sum(basis * coef[view], axis=1))[order]
-    total = float(x @ x)
-    if total <= 0:
-        return 1.0
-    k = np.arange(1, MAX_LAG + 1)
-    w = np.clip(2.0 * (1.0 - k / (MAX_LAG + 1)), 0.0, 1.0)
-    rho = np.array([np.sum((x[:-j] * x[j:])[v[:-j] == v[j:]]) / total if j < len(x) else 0.0 for j in k])
-    f = 1.0 + 2.0 * float(w @ rho)
-    se = 2.0 * np.sqrt(float(w @ w) / len(x))
-    return f if f > 1.0 + 3.0 * se else 1.0
-
-
 def _two_step(intr, p0, camera: CameraCovariance, laser: LaserPoints, sheet: Sheet, angles, noise_px=None) -> SheetFit:
     """The SVD plane of the board points; its covariance propagated from the pixels' noise (``noise_px``,
     default estimated from the residuals, and their correlation along the lines) and the camera's."""
@@ -373,8 +380,11 @@ def _two_step(intr, p0, camera: CameraCovariance, laser: LaserPoints, sheet: She
     e, g, jac = _sheet_rows(intr, names, p0, sheet.q, laser)
     c = len(names)
     res_px = e / np.linalg.norm(g, axis=1)
-    noise = _noise_px(res_px, 3) if noise_px is None else noise_px
-    corr = line_correlation(res_px, laser.view, laser.pixels) if noise_px is None else 1.0
+    if noise_px is None:  # the detector's error: what each line's trend (its pose's and the camera's) leaves
+        noise = _noise_px(detrended(res_px, laser.view, laser.pixels)[0], 3 * len(np.unique(laser.view)))
+        corr = line_correlation(res_px, laser.view, laser.pixels) if noise > NOISE_FLOOR_PX else 1.0
+    else:
+        noise, corr = noise_px, 1.0
     j_q = jac[:, c : c + 3]
     gram_inv = np.linalg.inv(j_q.T @ j_q)
     # dq = -G J_q^T (J_theta dtheta + J_pose dpose + g dp): the SVD fit is least squares in e (mm)
@@ -444,7 +454,7 @@ def _joint(intr, p0, camera: CameraCovariance, laser: LaserPoints, start: SheetF
         e, g, _ = _sheet_rows(k, camera.names, p, q, laser)
         res_px = e / np.linalg.norm(g, axis=1)
         new_noise = _noise_px(res_px, n_fitted)
-        new_corr = line_correlation(res_px, laser.view, laser.pixels)
+        new_corr = line_correlation(res_px, laser.view, laser.pixels) if new_noise > NOISE_FLOOR_PX else 1.0
         settled = abs(new_noise * np.sqrt(new_corr) / scale - 1.0) < 0.01
         noise, corr = new_noise, new_corr
         if settled:
@@ -453,6 +463,10 @@ def _joint(intr, p0, camera: CameraCovariance, laser: LaserPoints, start: SheetF
     poses = tuple(Pose.from_arrays(v[:3], v[3:]) for v in p)
     sheet = Sheet.from_q(q)
     cov = eq.free(free).covariance(1.0).intrinsic
+    # the model spread moves the prior's mean (the poses following): dx = H^-1 [K^-1 dk; 0], K without it
+    idx = np.flatnonzero(camera.free)
+    gain = cov[:, idx] @ np.linalg.inv(camera.information_covariance[np.ix_(idx, idx)])
+    cov = cov + gain @ camera.spread[np.ix_(idx, idx)] @ gain.T
     return SheetFit(
         "joint", sheet, k, poses, camera.names, cov, noise, res_px, e, _board_angles(poses, sheet, laser), iterations,
         corr,
@@ -507,10 +521,19 @@ def _normal_equations(jac, r_laser, view, n_v, c, prior, dk, dp) -> NormalEquati
 
 
 def sheet_warnings(fit: SheetFit, camera: CameraCovariance, intr: Intrinsics, view_ids) -> list[dict]:
-    """What a user should know about a fit: boards nearly parallel to the sheet (used, but weak), and,
+    """What a user should know about a fit: laser pixels left out as outliers (``rows`` 1-based, as the
+    messages count), boards nearly parallel to the sheet (used, but weak), and,
     for ``joint``, intrinsics moved beyond 3 sigma of the calibration's (the laser lines and the corners
     disagree: a wrong ``z_mm``, laser pixels of another pose, a sheet that is not flat)."""
     out = []
+    if fit.outlier_rows:
+        rows = ", ".join(str(r + 1) for r in fit.outlier_rows[:5]) + (" ..." if len(fit.outlier_rows) > 5 else "")
+        out.append({
+            "code": "laser-outliers",
+            "message": f"{len(fit.outlier_rows)} laser pixel(s) left out, beyond {OUTLIER_SIGMA:g} sigma of their "
+            f"line (rows {rows}): reflections, another object in view?",
+            "rows": [r + 1 for r in fit.outlier_rows],
+        })
     low = [view_ids[i] for i in np.flatnonzero(fit.board_sheet_angle_deg < MIN_BOARD_SHEET_ANGLE_DEG)]
     if low:
         out.append({

@@ -20,6 +20,8 @@
     line_correlation the factor (>= 1) by which errors correlated along the lines widen their share of the
                     covariance (tiltcal.laser.line_correlation; 1: independent)
     n_points        laser pixels used
+    outlier_rows    0-based data rows of LASER.csv left out as outliers (beyond 5 sigma of their line), as the
+                    calibration JSON's outliers count them
     views           [{id, n_points, rms_px, rms_mm, board_sheet_angle_deg}] the calibration views with laser pixels
     camera          {model, pixel_size_mm, image_size, intrinsics: the camera the sheet belongs with (refined by
                     "joint": laser measure uses it), calibration: the calibration JSON's intrinsics (checked)}
@@ -48,7 +50,7 @@ from .calibration_file import intrinsics_from_dict, intrinsics_to_dict
 from .camera import Intrinsics
 from .io import InputError, read_input_bytes, shorten
 from .laser import LaserPoints, Sheet, SheetFit
-from .parameters import lens_model
+from .parameters import LENS_PARAMETER_NAMES, lens_model
 
 __all__ = [
     "MAX_FILE_BYTES",
@@ -69,18 +71,25 @@ PLANE_SCHEMA = "tiltcal-laser-plane/1"
 
 
 def _csv_rows(path: Path) -> tuple[list[str], list[list[str]]]:
-    """Header (stripped) and rows of a UTF-8 CSV (a byte-order mark skipped); blank lines dropped."""
+    """Header (stripped) and rows of a UTF-8 CSV (a byte-order mark skipped); blank lines and lines starting
+    with ``#`` dropped. Rows are numbered from 1 after the header in every message, comments not counted."""
     try:
         text = read_input_bytes(path, MAX_FILE_BYTES, "a CSV file").decode("utf-8-sig")
     except UnicodeDecodeError:
         raise InputError(f"{path}: not a UTF-8 text file") from None
     try:
-        rows = [r for r in csv.reader(text.splitlines()) if any(c.strip() for c in r)]
+        lines = [line for line in text.splitlines() if not line.lstrip().startswith("#")]
+        rows = [r for r in csv.reader(lines) if any(c.strip() for c in r)]
     except csv.Error as exc:
         raise InputError(f"{path}: malformed CSV: {exc}") from None
     if not rows:
         raise InputError(f"{path}: empty file (expected a header line)")
-    return [h.strip() for h in rows[0]], rows[1:]
+    header = [h.strip() for h in rows[0]]
+    if len(header) == 1 and ";" in header[0]:
+        raise InputError(f"{path}: the columns are separated by ';': save the file with commas")
+    if "" in header:
+        raise InputError(f"{path}: an empty column name in the header (a trailing comma?)")
+    return header, rows[1:]
 
 
 def _column_numbers(path: Path, rows: list[list[str]], col: int, name: str, width: int) -> np.ndarray:
@@ -165,9 +174,11 @@ def read_profile_csv(path: str | os.PathLike, image_size) -> ProfileRows:
         raise InputError(f"{p}: column {clash[0]} is one tiltcal writes; rename it")
     if len(set(header)) != len(header):
         raise InputError(f"{p}: a column name appears twice in the header")
+    if not rows:
+        raise InputError(f"{p}: no profile rows (only a header)")
     u = _column_numbers(p, rows, header.index("u"), "u", len(header))
     v = _column_numbers(p, rows, header.index("v"), "v", len(header))
-    pixels = np.column_stack([u, v]) if rows else np.zeros((0, 2))
+    pixels = np.column_stack([u, v])
     _check_in_image(p, pixels, image_size)
     return ProfileRows(header, rows, pixels)
 
@@ -227,10 +238,12 @@ class PlaneFile:
     covariance: np.ndarray
     two_step: dict | None = None
     warnings: tuple[dict, ...] = ()
+    outlier_rows: tuple[int, ...] = ()
 
     @classmethod
     def from_fit(cls, fit: SheetFit, laser: LaserPoints, camera, two_step: SheetFit | None, warnings=()) -> PlaneFile:
         """The document of ``fit`` on ``laser``; ``camera`` a :class:`~tiltcal.calibration_file.CalibrationFile`."""
+        laser = fit.laser if fit.laser is not None else laser
         views = []
         for k in np.unique(laser.view):
             sel = laser.view == k
@@ -269,7 +282,16 @@ class PlaneFile:
             fit.covariance,
             other,
             tuple(warnings),
+            tuple(fit.outlier_rows),
         )
+
+    def belongs_to(self, camera) -> bool:
+        """Whether this sheet was calibrated with ``camera`` (a CalibrationFile): its model and intrinsics,
+        to 1e-12 (the tilt goes through degrees in the files)."""
+        a = self.calibration_intrinsics.vector(LENS_PARAMETER_NAMES)
+        b = camera.intrinsics.vector(LENS_PARAMETER_NAMES)
+        same = np.allclose(a, b, rtol=1e-12, atol=1e-15) and self.model == camera.model.name
+        return bool(same and self.pixel_size_mm == tuple(camera.intrinsics.pixel_size_mm))
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -287,6 +309,7 @@ class PlaneFile:
             "noise_px": self.noise_px,
             "line_correlation": self.line_correlation,
             "n_points": self.n_points,
+            "outlier_rows": list(self.outlier_rows),
             "views": [dict(v) for v in self.views],
             "camera": {
                 "model": self.model,
@@ -344,6 +367,7 @@ class PlaneFile:
             matrix,
             doc.get("two_step"),
             tuple(dict(w) for w in doc.get("warnings", [])),
+            tuple(int(r) for r in doc.get("outlier_rows", [])),
         )
 
     def save(self, path: str | os.PathLike) -> None:

@@ -313,8 +313,8 @@ def laser_view_label(path) -> str:
     return stem[: -len(".laser")] if stem.endswith(".laser") and len(stem) > len(".laser") else stem
 
 
-def detect_laser_images(paths) -> list[tuple[str, LaserLine]]:
-    """``(view label, LaserLine)`` of each image file (:func:`laser_view_label`, :func:`detect_laser_line`).
+def detect_laser_images(paths) -> list[tuple[str, str, LaserLine]]:
+    """``(path, view label, LaserLine)`` of each image file (:func:`laser_view_label`, :func:`detect_laser_line`).
 
     Images are read as stored (16-bit kept; colour turned grey). Raises :class:`~tiltcal.io.InputError`
     naming the file: not a file, not an image, or a second image of the same view.
@@ -338,7 +338,7 @@ def detect_laser_images(paths) -> list[tuple[str, LaserLine]]:
         if img.ndim == 3:
             img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
         try:
-            out.append((label, detect_laser_line(img)))
+            out.append((str(path), label, detect_laser_line(img)))
         except ValueError as exc:
             raise InputError(f"{path}: {exc}") from None
     return out
