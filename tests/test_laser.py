@@ -832,3 +832,68 @@ def test_line_correlation_of_independent_and_correlated_errors():
         e[i] = (rho * e[i - 1] if view[i] == view[i - 1] else 0.0) + rng.normal() * np.sqrt(1 - rho**2)
     f = line_correlation((0.1 * e + trend)[perm], view[perm], pixels[perm])
     assert 9 * 0.75 < f < 9 * 1.15, f
+
+
+def _noisy(seed=3, n_views=6):
+    scene = laser_scene(noise_px=0.1, seed=seed, n_views=n_views)
+    camera, _ = crb_camera(scene.boards)
+    return scene, camera, scene_laser(scene)
+
+
+@pytest.mark.parametrize("method", laser.METHODS)
+def test_outliers_are_screened_and_named(method):
+    """A reflection on one board: 40 pixels 3-8 px off its line are left out, the sheet as without them."""
+    scene, camera, lp = _noisy()
+    b = scene.boards
+    rng = np.random.default_rng(2)
+    hit = np.flatnonzero(lp.view == 2)[100:140]
+    pixels = lp.pixels.copy()
+    pixels[hit, 1] += rng.choice([-1, 1], len(hit)) * rng.uniform(3, 8, len(hit))
+    dirty = laser.LaserPoints(pixels, lp.view, lp.z_mm, lp.view_ids, lp.rows)
+    clean = laser.fit_sheet(b.intrinsics, b.poses, camera, lp, method)
+    fit = laser.fit_sheet(b.intrinsics, b.poses, camera, dirty, method)
+    assert set(fit.outlier_rows) == set(lp.rows[hit].tolist())
+    assert len(fit.laser.view) == len(lp.view) - len(hit) and len(fit.residual_px) == len(fit.laser.view)
+    dq = fit.sheet.q - clean.sheet.q
+    assert dq @ np.linalg.solve(clean.q_covariance, dq) < 0.1  # 40 of 3,000 pixels fewer: the same sheet
+    warns = laser.sheet_warnings(fit, camera, b.intrinsics, lp.view_ids)
+    assert [w["code"] for w in warns] == ["laser-outliers"]
+    assert warns[0]["rows"][:3] == [r + 1 for r in fit.outlier_rows[:3]]
+    assert not laser.sheet_warnings(clean, camera, b.intrinsics, lp.view_ids)
+
+
+def test_a_line_of_another_view_is_refused():
+    """Two views' labels swapped: each line lies on the other board, millimetres off the sheet."""
+    scene, camera, lp = _noisy()
+    b = scene.boards
+    view = lp.view.copy()
+    view[lp.view == 1], view[lp.view == 4] = 4, 1
+    swapped = laser.LaserPoints(lp.pixels, view, lp.z_mm, lp.view_ids, lp.rows)
+    with pytest.raises(laser.SheetError, match=r"^view v[14]: its laser pixels lie .* px \(RMS\) off the sheet"):
+        laser.fit_sheet(b.intrinsics, b.poses, camera, swapped, "joint")
+
+
+def test_the_model_spread_is_not_the_corners_information(calibration):
+    """A spread inside K: the prior (whitening) leaves it out, the file keeps it, the joint adds it back."""
+    ls = calibration.refinement.parameter_covariance
+    k = ls.intrinsic
+    spread = 0.5 * np.diag(np.diag(k))
+    cov = CameraCovariance.from_parameter_covariance(NAMES, ls, k + spread, spread)
+    plain = CameraCovariance.from_parameter_covariance(NAMES, ls)
+    idx, lk_inv, _, b = cov.whitening()
+    idx0, lk0_inv, _, b0 = plain.whitening()
+    np.testing.assert_allclose(lk_inv.T @ lk_inv, lk0_inv.T @ lk0_inv, rtol=1e-8)  # the same prior
+    np.testing.assert_allclose(b, b0, rtol=1e-8)
+    from tiltcal.calibration_file import _covariance_from_dict, _covariance_record
+
+    back = _covariance_from_dict(json.loads(json.dumps(_covariance_record(cov))), lens_model("k2+tilt"), cov.n_views)
+    np.testing.assert_array_equal(back.spread, cov.spread)
+    scene = laser_scene(noise_px=0.1, seed=3, n_views=5)
+    camera, crb = crb_camera(scene.boards)
+    lp = scene_laser(scene)
+    wide = CameraCovariance.from_parameter_covariance(NAMES, crb, 1.5 * crb.intrinsic, 0.5 * crb.intrinsic)
+    b_ = scene.boards
+    a = laser.fit_sheet(b_.intrinsics, b_.poses, camera, lp, "joint")
+    w = laser.fit_sheet(b_.intrinsics, b_.poses, wide, lp, "joint")
+    np.testing.assert_allclose(w.sheet.q, a.sheet.q, rtol=1e-9)  # the same prior: the same estimate
+    assert np.trace(w.q_covariance) > np.trace(a.q_covariance)  # ... and the spread on top of its covariance

@@ -161,6 +161,9 @@ def test_measure_refuses_another_camera_and_bad_profiles(sensor, tmp_path, capsy
         ("u,v\n1,2\n-5,3\n", ["row 2", "outside"]),
         ("frame,u\n1,2\n", ["u and v"]),
         ("u,v,z_mm\n1,2,3\n", ["z_mm"]),
+        ("frame,u,v\n", ["no profile rows"]),
+        ("u,v,\n1,2,\n", ["empty column name"]),
+        ("u;v\n1;2\n", ["';'", "commas"]),
     ]:
         profile = _write(tmp_path / "profile.csv", text)
         argv = ["laser", "measure", str(cam), str(plane_path), str(profile), "-o", str(out)]
@@ -178,3 +181,73 @@ def test_a_ray_parallel_to_the_sheet_is_refused(sensor, tmp_path, capsys):
     out = tmp_path / "points.csv"
     argv = ["laser", "measure", str(cam), str(edge), str(profile), "-o", str(out)]
     _expect_refusal(capsys, argv, "row 1", "deg", output=out)
+
+
+def test_profile_comments_are_skipped_and_columns_kept(sensor, tmp_path):
+    sim, cam, _ = sensor
+    _, plane_path = _plane(sensor, tmp_path)
+    text = '# a scan\nencoder,u,v,note\n12,300.5,240.25,"a, b"\n13,301.5,240.5,c\n'
+    profile = _write(tmp_path / "profile.csv", text)
+    out = tmp_path / "points.csv"
+    assert main(["laser", "measure", str(cam), str(plane_path), str(profile), "-o", str(out)]) == 0
+    rows = _rows(out)
+    assert rows[0][:4] == ["encoder", "u", "v", "note"] and [r[:4] for r in rows[1:]] == [
+        ["12", "300.5", "240.25", "a, b"], ["13", "301.5", "240.5", "c"]]
+
+
+def test_measure_accepts_its_camera_to_the_last_bits(sensor, tmp_path, capsys):
+    """The tilt goes through degrees in the files: a rounding of the last bit is the same camera."""
+    sim, cam, _ = sensor
+    _, plane_path = _plane(sensor, tmp_path)
+    doc = json.loads(cam.read_text())
+    doc["tilt_deg"]["rho"] = float(np.nextafter(doc["tilt_deg"]["rho"], 10.0))
+    same = _write(tmp_path / "same.json", json.dumps(doc))
+    out = tmp_path / "points.csv"
+    assert main(["laser", "measure", str(same), str(plane_path), str(sim / "profile.csv"), "-o", str(out)]) == 0
+    doc["tilt_deg"]["rho"] += 1e-6
+    other = _write(tmp_path / "other.json", json.dumps(doc))
+    argv = ["laser", "measure", str(other), str(plane_path), str(sim / "profile.csv"), "-o", str(tmp_path / "p2.csv")]
+    _expect_refusal(capsys, argv, "another camera")
+
+
+@pytest.mark.parametrize(
+    "extra, words",
+    [
+        (["--board", "7x5"], ["--board", "does not apply"]),
+        (["--saturate"], ["--saturate", "--images --laser"]),
+        (["--views", "1"], ["--views 2"]),
+        (["--planar"], ["--planar"]),
+    ],
+)
+def test_simulate_laser_refuses_options_that_do_not_apply(tmp_path, capsys, extra, words):
+    out = tmp_path / "sim"
+    _expect_refusal(capsys, ["simulate", "--laser", "--output", str(out), *extra], *words, output=out)
+
+
+def test_detect_laser_labels_and_messages(tmp_path, capsys):
+    """Two rendered lines, a black image: the views are the names without .laser, the blank one is named."""
+    import cv2
+
+    from tiltcal.render import render_laser_line, write_image
+    from tiltcal.simulate import laser_scene
+
+    scene = laser_scene(n_views=2, seed=1)
+    b = scene.boards
+    paths = []
+    for k, pose in enumerate(b.poses):
+        img = render_laser_line(b.intrinsics, pose, scene.sheet.normal, scene.sheet.distance_mm, b.image_size,
+                                supersample=2)
+        paths.append(tmp_path / f"pose{k}.laser.png")
+        write_image(paths[-1], img.image)
+    black = tmp_path / "black.png"
+    cv2.imwrite(str(black), np.zeros((480, 640), np.uint8))
+    out = tmp_path / "laser.csv"
+    assert main(["detect", "--laser", *map(str, paths), str(black), "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert f"{black}: no laser line found" in err
+    rows = _rows(out)
+    assert rows[0] == ["view", "u", "v"] and {r[0] for r in rows[1:]} == {"pose0", "pose1"} and len(rows) > 500
+    twice = tmp_path / "pose0.png"
+    cv2.imwrite(str(twice), np.zeros((480, 640), np.uint8))
+    argv = ["detect", "--laser", str(paths[0]), str(twice), "-o", str(tmp_path / "l2.csv")]
+    _expect_refusal(capsys, argv, "a second image of view 'pose0'", output=tmp_path / "l2.csv")

@@ -272,12 +272,12 @@ def fit_sheet(
     p0 = np.array([pose.vector() for pose in poses])
     e, g, _ = _sheet_rows(intr, camera.names, p0, sheet.q, laser)
     res_px = e / np.linalg.norm(g, axis=1)
-    _check_views(x, np.linalg.norm(g, axis=1), res_px, laser)
     bad = outliers(res_px, laser.view, laser.pixels)
+    keep = ~bad
     outlier_rows = tuple(int(r) for r in laser.rows[bad])
+    laser = LaserPoints(laser.pixels[keep], laser.view[keep], laser.z_mm[keep], laser.view_ids, laser.rows[keep])
+    _check_views(x[keep], np.linalg.norm(g[keep], axis=1), res_px[keep], laser)
     if outlier_rows:
-        keep = ~bad
-        laser = LaserPoints(laser.pixels[keep], laser.view[keep], laser.z_mm[keep], laser.view_ids, laser.rows[keep])
         sheet = _first_sheet(x[keep], laser, poses)
     _check_rays(intr, sheet, laser)
     angles = _board_angles(poses, sheet, laser)
