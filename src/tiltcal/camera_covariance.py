@@ -29,7 +29,7 @@ import numpy as np
 
 from .parameters import POSE_SIZE
 
-__all__ = ["CameraCovariance"]
+__all__ = ["CameraCovariance", "check_covariance"]
 
 
 @dataclass(frozen=True)
@@ -61,6 +61,8 @@ class CameraCovariance:
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"{name}: not every covariance is finite (a parameter the data leave free)")
             object.__setattr__(self, name, a)
+        for name in ("intrinsic", "pose", "spread"):
+            check_covariance(getattr(self, name), name)
 
     @property
     def n_views(self) -> int:
@@ -135,3 +137,15 @@ def _regression(cross: np.ndarray, intrinsic: np.ndarray) -> np.ndarray:
     k_inv = np.zeros_like(intrinsic)
     k_inv[np.ix_(free, free)] = np.linalg.inv(intrinsic[np.ix_(free, free)])
     return cross @ k_inv
+
+
+def check_covariance(a: np.ndarray, name: str) -> None:
+    """Refuse a block (..., n, n) that is not a covariance: asymmetric, or with a negative eigenvalue."""
+    scale = np.max(np.abs(a), initial=0.0)
+    if np.any(np.abs(a - np.swapaxes(a, -1, -2)) > 1e-9 * scale):
+        raise ValueError(f"{name}: not symmetric, not a covariance")
+    d = np.sqrt(np.clip(np.diagonal(a, axis1=-2, axis2=-1), 0.0, None))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        corr = np.nan_to_num(a / (d[..., :, None] * d[..., None, :]))  # correlations: scale-free eigenvalues
+    if np.any(np.diagonal(a, axis1=-2, axis2=-1) < 0) or np.any(np.linalg.eigvalsh(corr) < -1e-8):
+        raise ValueError(f"{name}: not positive semi-definite, not a covariance")

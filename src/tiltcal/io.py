@@ -467,7 +467,7 @@ def _numbers(p: Path, columns: list[list[str]], offset: int) -> np.ndarray:
     except ValueError:
         plain = False
     if not plain:
-        i, s = next((i, s) for i, values in enumerate(zip(*columns)) for s in values if not _is_decimal(s))
+        i, s = next((i, s) for i, values in enumerate(zip(*columns)) for s in values if not is_decimal(s))
         raise InputError(f"{p}: data row {offset + i + 1}: {shorten(s.strip())!r} is not a number")
     finite = np.isfinite(arr).all(axis=1)
     if not finite.all():
@@ -475,7 +475,7 @@ def _numbers(p: Path, columns: list[list[str]], offset: int) -> np.ndarray:
     return arr
 
 
-def _is_decimal(s: str) -> bool:
+def is_decimal(s: str) -> bool:
     """Whether ``s`` is a plain decimal number (``float`` would also take ``1_0``, ``inf``, ``١``...)."""
     if s.translate(_NOT_DECIMAL):
         return False
@@ -506,7 +506,7 @@ def _view_indices(p: Path, labels: list[str], offset: int, view_ids: dict[str, i
 # words (a window), with SWAR arithmetic: bit tricks on all 8 bytes of a word at once. Its digits
 # (without the '.') make an integer M; when M <= 2**53 and it has at most 22 decimals (or a power of
 # ten up to 22), M and the power are exact doubles and one division (or product) rounds correctly:
-# the value float() gives. Any other field is read by float() (after the checks of _is_decimal).
+# the value float() gives. Any other field is read by float() (after the checks of is_decimal).
 
 _PAD = 16  # spaces before a piece: the window of its first number stays inside the buffer
 _PAD_END = 16  # spaces after: the two 8-byte words of its last label
@@ -618,7 +618,7 @@ def _label_codes(buf: bytes, words: np.ndarray, start: np.ndarray, n: np.ndarray
 
 
 def _numbers_at(buf: bytes, words: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """The values of the fields ``buf[starts:ends]`` (``starts`` increasing), plain decimals as for :func:`_is_decimal`.
+    """The values of the fields ``buf[starts:ends]`` (``starts`` increasing), plain decimals as for :func:`is_decimal`.
 
     Raises ``_NotFast`` for a field that is not one, or not finite.
     """
@@ -643,7 +643,7 @@ def _numbers_at(buf: bytes, words: np.ndarray, starts: np.ndarray, ends: np.ndar
 
 
 def _float_values(buf: bytes, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """float() of each field ``buf[starts:ends]``, which must be a plain decimal (:func:`_is_decimal`) and finite.
+    """float() of each field ``buf[starts:ends]``, which must be a plain decimal (:func:`is_decimal`) and finite.
 
     Raises ``_NotFast`` otherwise.
     """

@@ -49,6 +49,8 @@ __all__ = [
     "MIN_RAY_SHEET_ANGLE_DEG",
     "NOISE_FLOOR_PX",
     "VIEW_OUTLIER_SIGMA",
+    "MIN_VIEW_PIXELS",
+    "MAX_NORMAL_SIGMA_DEG",
     "LaserPoints",
     "Sheet",
     "SheetFit",
@@ -70,6 +72,8 @@ MIN_VIEWS = 2
 # corners' and its covariance rounding (noise-free simulations)
 NOISE_FLOOR_PX = 1e-3
 VIEW_OUTLIER_SIGMA = 10.0  # a view whose line lies this many noise sigmas off the others' sheet is refused
+MIN_VIEW_PIXELS = 20  # a view's line: fewer pixels cannot show its noise, trend and outliers
+MAX_NORMAL_SIGMA_DEG = 5.0  # a sheet whose normal is less certain than this is not determined
 
 
 class SheetError(CalibrationError):
@@ -291,6 +295,11 @@ def fit_sheet(
             "the sheet's covariance cannot be computed (the laser pixels' and the corners' weights differ too "
             "much): use the two-step method"
         )
+    if fit.normal_sigma_deg > MAX_NORMAL_SIGMA_DEG:
+        raise SheetError(
+            f"the sheet is not determined: its normal's sigma is {fit.normal_sigma_deg:.3g} deg (over "
+            f"{MAX_NORMAL_SIGMA_DEG:g}): the camera's calibration is too uncertain, or the boards too alike"
+        )
     return fit
 
 
@@ -324,7 +333,13 @@ def _check_views(x: np.ndarray, g_norm: np.ndarray, residual_px: np.ndarray, las
 
 
 def _first_sheet(x: np.ndarray, laser: LaserPoints, poses) -> Sheet:
-    views = np.unique(laser.view)
+    views, counts = np.unique(laser.view, return_counts=True)
+    if np.any(counts < MIN_VIEW_PIXELS):
+        k = views[np.argmin(counts)]
+        raise SheetError(
+            f"view {laser.view_ids[k]}: {counts.min()} laser pixel(s), fewer than {MIN_VIEW_PIXELS}: a line's noise, "
+            "trend and outliers cannot be told apart (leave the view out, or detect its line)"
+        )
     if len(views) < MIN_VIEWS:
         raise SheetError(
             f"laser pixels in {len(views)} view(s): the sheet needs lines in {MIN_VIEWS} board poses or more"

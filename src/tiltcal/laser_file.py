@@ -37,6 +37,7 @@ the row (numbered from 1 after the header) or the key.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
@@ -48,8 +49,9 @@ import numpy as np
 from .atomic import write_json, write_text
 from .calibration_file import intrinsics_from_dict, intrinsics_to_dict
 from .camera import Intrinsics
-from .io import InputError, read_input_bytes, shorten
-from .laser import LaserPoints, Sheet, SheetFit
+from .camera_covariance import check_covariance
+from .io import InputError, is_decimal, read_input_bytes, shorten
+from .laser import METHODS, LaserPoints, Sheet, SheetFit
 from .parameters import LENS_PARAMETER_NAMES, lens_model
 
 __all__ = [
@@ -78,8 +80,8 @@ def _csv_rows(path: Path) -> tuple[list[str], list[list[str]]]:
     except UnicodeDecodeError:
         raise InputError(f"{path}: not a UTF-8 text file") from None
     try:
-        lines = [line for line in text.splitlines() if not line.lstrip().startswith("#")]
-        rows = [r for r in csv.reader(lines) if any(c.strip() for c in r)]
+        rows = [r for r in csv.reader(io.StringIO(text, newline="")) if any(c.strip() for c in r)]
+        rows = [r for r in rows if not r[0].lstrip().startswith("#")]
     except csv.Error as exc:
         raise InputError(f"{path}: malformed CSV: {exc}") from None
     if not rows:
@@ -96,18 +98,15 @@ def _column_numbers(path: Path, rows: list[list[str]], col: int, name: str, widt
     for i, r in enumerate(rows, start=1):
         if len(r) != width:
             raise InputError(f"{path}: row {i}: {len(r)} fields, expected {width} as in the header")
+    cells = [r[col] for r in rows]
     try:
-        values = np.array([r[col] for r in rows], dtype=float)
+        values = np.array(cells, dtype=float)
     except ValueError:
         values = None
-    if values is None or not np.all(np.isfinite(values)):
-        for i, r in enumerate(rows, start=1):
-            try:
-                ok = math.isfinite(float(r[col]))
-            except ValueError:
-                ok = False
-            if not ok:
-                raise InputError(f"{path}: row {i}: {name} = {shorten(r[col])!r} is not a finite number")
+    if values is None or not np.all(np.isfinite(values)) or not all(map(is_decimal, cells)):
+        for i, cell in enumerate(cells, start=1):
+            if not (is_decimal(cell) and math.isfinite(float(cell))):
+                raise InputError(f"{path}: row {i}: {name} = {shorten(cell)!r} is not a finite number")
     return values
 
 
@@ -141,6 +140,9 @@ def read_laser_csv(path: str | os.PathLike, view_ids, image_size) -> LaserPoints
     v = _column_numbers(p, rows, col["v"], "v", width)
     z = _column_numbers(p, rows, col["z_mm"], "z_mm", width) if "z_mm" in col else np.zeros(len(rows))
     index = {label: k for k, label in enumerate(view_ids)}
+    if len(index) != len(view_ids):
+        twice = next(label for k, label in enumerate(view_ids) if index[label] != k)
+        raise InputError(f"{p}: the calibration has two views labelled {shorten(twice)!r}: which board is theirs?")
     labels = [r[col["view"]].strip() for r in rows]
     view = np.array([index.get(label, -1) for label in labels], int)
     if np.any(view < 0):
@@ -185,8 +187,6 @@ def read_profile_csv(path: str | os.PathLike, image_size) -> ProfileRows:
 
 def laser_csv_text(lines) -> str:
     """LASER.csv's text from ``(view label, pixels (M, 2))`` pairs, in that order."""
-    import io
-
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(LASER_COLUMNS)
@@ -197,8 +197,6 @@ def laser_csv_text(lines) -> str:
 
 def points_csv_text(profile: ProfileRows, points_mm: np.ndarray, sigma_mm: np.ndarray) -> str:
     """POINTS.csv's text: the profile's columns, then ``x_mm,y_mm,z_mm,sigma_mm`` (``repr`` precision)."""
-    import io
-
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(profile.header + list(POINT_COLUMNS))
@@ -329,23 +327,34 @@ class PlaneFile:
         if not isinstance(doc, dict) or doc.get("schema") != PLANE_SCHEMA:
             raise ValueError(f"schema is not {PLANE_SCHEMA!r}")
         plane, cam, cov = doc["plane"], doc["camera"], doc["covariance"]
-        normal = np.array(plane["normal"], float)
-        distance = float(plane["distance_mm"])
+        normal = np.array([_real(x, "plane.normal") for x in plane["normal"]])
+        distance = _real(plane["distance_mm"], "plane.distance_mm")
         if normal.shape != (3,) or not np.all(np.isfinite(normal)) or abs(np.linalg.norm(normal) - 1.0) > 1e-9:
             raise ValueError("plane.normal: expected a unit 3-vector")
         if not (math.isfinite(distance) and distance > 0):
             raise ValueError("plane.distance_mm: expected a positive number")
         model = lens_model(cam["model"])
-        pixel = tuple(float(x) for x in cam["pixel_size_mm"])
-        size = tuple(int(x) for x in cam["image_size"])
-        if len(pixel) != 2 or len(size) != 2:
-            raise ValueError("camera.pixel_size_mm and camera.image_size: expected two numbers each")
+        pixel = tuple(_real(x, "camera.pixel_size_mm") for x in cam["pixel_size_mm"])
+        size = tuple(cam["image_size"])
+        if len(pixel) != 2 or min(pixel) <= 0:
+            raise ValueError("camera.pixel_size_mm: expected two positive numbers")
+        if len(size) != 2 or not all(type(x) is int and x > 0 for x in size):
+            raise ValueError("camera.image_size: expected two positive whole numbers")
+        if doc["method"] not in METHODS:
+            raise ValueError(f"method: {shorten(doc['method'])!r}, expected one of {', '.join(METHODS)}")
+        noise = _real(doc["noise_px"], "noise_px")
+        corr = _real(doc.get("line_correlation", 1.0), "line_correlation")
+        if not (noise > 0 and corr >= 1):
+            raise ValueError("noise_px must be positive and line_correlation at least 1")
         params = tuple(str(x) for x in cov["parameters"])
         matrix = np.array(cov["matrix"], float)
         if params[:-3] != model.parameter_names or params[-3:] != ("q_x", "q_y", "q_z"):
             raise ValueError("covariance.parameters: expected the model's intrinsics, then q_x, q_y, q_z")
         if matrix.shape != (len(params),) * 2 or not np.all(np.isfinite(matrix)):
             raise ValueError(f"covariance.matrix: expected {len(params)} x {len(params)} finite numbers")
+        check_covariance(matrix, "covariance.matrix")
+        if np.any(np.diag(matrix)[-3:] <= 0):
+            raise ValueError("covariance.matrix: the sheet's variances must be positive")
         unc = doc["uncertainty"]
         return cls(
             str(doc["method"]),
@@ -354,8 +363,8 @@ class PlaneFile:
             float(unc["distance_mm"]),
             float(doc["rms_mm"]),
             float(doc["rms_px"]),
-            float(doc["noise_px"]),
-            float(doc.get("line_correlation", 1.0)),
+            noise,
+            corr,
             int(doc["n_points"]),
             tuple(dict(v) for v in doc.get("views", [])),
             model.name,
@@ -387,6 +396,13 @@ class PlaneFile:
             raise InputError(f"{p}: not a tiltcal laser plane (missing key {exc})") from None
         except (TypeError, ValueError, OverflowError) as exc:
             raise InputError(f"{p}: not a tiltcal laser plane ({shorten(exc, 200)})") from None
+
+
+def _real(x, key: str) -> float:
+    """A finite JSON number (not a boolean)."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+        raise ValueError(f"{key}: expected a finite number, got {shorten(x)!r}")
+    return float(x)
 
 
 def _plane_record(sheet: Sheet) -> dict:
