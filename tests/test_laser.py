@@ -897,3 +897,20 @@ def test_the_model_spread_is_not_the_corners_information(calibration):
     w = laser.fit_sheet(b_.intrinsics, b_.poses, wide, lp, "joint")
     np.testing.assert_allclose(w.sheet.q, a.sheet.q, rtol=1e-9)  # the same prior: the same estimate
     assert np.trace(w.q_covariance) > np.trace(a.q_covariance)  # ... and the spread on top of its covariance
+
+
+def test_joint_falls_back_to_two_step_on_coarse_data():
+    """Beyond JOINT_MAX_NOISE_PX the joint's quadratic corner cost does not hold: the two-step, said so."""
+    scene, camera, lp = _noisy(n_views=5)
+    b = scene.boards
+    fine = laser.fit_sheet(b.intrinsics, b.poses, camera, lp, "joint", corner_noise_px=0.1)
+    assert fine.method == "joint" and not fine.fallback
+    coarse = laser.fit_sheet(b.intrinsics, b.poses, camera, lp, "joint", corner_noise_px=0.5)
+    two = laser.fit_sheet(b.intrinsics, b.poses, camera, lp, "two-step")
+    assert coarse.method == "two-step" and "corners" in coarse.fallback
+    np.testing.assert_array_equal(coarse.sheet.q, two.sheet.q)
+    codes = [w["code"] for w in laser.sheet_warnings(coarse, camera, b.intrinsics, lp.view_ids)]
+    assert codes == ["joint-skipped"]
+    noisy = laser.LaserPoints(lp.pixels + np.random.default_rng(1).normal(0, 0.5, lp.pixels.shape), lp.view,
+                              lp.z_mm, lp.view_ids, lp.rows)
+    assert "laser pixels" in laser.fit_sheet(b.intrinsics, b.poses, camera, noisy, "joint").fallback

@@ -776,8 +776,9 @@ def _laser_calibrate(args) -> int:
             "parameter the data left free): calibrate again with this version"
         )
     laser = read_laser_csv(args.laser, camera.view_ids, camera.image_size)
+    corner_noise = camera.rms_px / math.sqrt(2.0)  # the RMS of the 2-D residual: per coordinate
     try:
-        fit = fit_sheet(camera.intrinsics, camera.poses, camera.camera_covariance, laser, args.method)
+        fit = fit_sheet(camera.intrinsics, camera.poses, camera.camera_covariance, laser, args.method, corner_noise)
         two = fit_sheet(camera.intrinsics, camera.poses, camera.camera_covariance, laser, "two-step")
     except SheetError as exc:
         raise SheetError(f"{args.laser}: {exc}") from None

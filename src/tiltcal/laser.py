@@ -51,6 +51,7 @@ __all__ = [
     "VIEW_OUTLIER_SIGMA",
     "MIN_VIEW_PIXELS",
     "MAX_NORMAL_SIGMA_DEG",
+    "JOINT_MAX_NOISE_PX",
     "LaserPoints",
     "Sheet",
     "SheetFit",
@@ -74,6 +75,7 @@ NOISE_FLOOR_PX = 1e-3
 VIEW_OUTLIER_SIGMA = 10.0  # a view whose line lies this many noise sigmas off the others' sheet is refused
 MIN_VIEW_PIXELS = 20  # a view's line: fewer pixels cannot show its noise, trend and outliers
 MAX_NORMAL_SIGMA_DEG = 5.0  # a sheet whose normal is less certain than this is not determined
+JOINT_MAX_NOISE_PX = 0.3  # beyond, the corners' cost is too far from quadratic for the joint fit's sigmas
 
 
 class SheetError(CalibrationError):
@@ -215,6 +217,7 @@ class SheetFit:
     line_correlation: float = 1.0  # the variance factor of errors correlated along the lines (line_correlation)
     laser: LaserPoints | None = None  # the laser pixels fitted (the outliers left out)
     outlier_rows: tuple[int, ...] = ()  # 0-based data rows of the laser pixels left out as outliers
+    fallback: str = ""  # why the joint fit asked for returned the two-step one ("": it did not)
 
     @property
     def q_covariance(self) -> np.ndarray:
@@ -243,9 +246,16 @@ class SheetFit:
 
 
 def fit_sheet(
-    intr: Intrinsics, poses, camera: CameraCovariance, laser: LaserPoints, method: str = "joint"
+    intr: Intrinsics, poses, camera: CameraCovariance, laser: LaserPoints, method: str = "joint",
+    corner_noise_px: float = 0.0,
 ) -> SheetFit:
     """Fit the sheet to the laser pixels of calibration views (module docstring).
+
+    The joint fit takes the corners' cost as quadratic about the calibration (its covariance): on the
+    README's benchmark its sigmas hold within 10 % up to 0.1 px of noise and lose 12-40 % from 0.2 to 0.5
+    px, 2-5x at 1 px, while the two-step's hold. So ``"joint"`` returns the two-step fit (its ``fallback``
+    says why) when the laser pixels' noise or ``corner_noise_px`` (the calibration's, per coordinate) is
+    over ``JOINT_MAX_NOISE_PX``.
 
     Parameters
     ----------
@@ -286,7 +296,14 @@ def fit_sheet(
     _check_rays(intr, sheet, laser)
     angles = _board_angles(poses, sheet, laser)
     fit = _two_step(intr, p0, camera, laser, sheet, angles)
-    if method == "joint":
+    coarse = max(fit.noise_px, corner_noise_px)
+    if method == "joint" and coarse > JOINT_MAX_NOISE_PX:
+        what = "laser pixels" if fit.noise_px >= corner_noise_px else "corners"
+        fit = replace(fit, fallback=(
+            f"the two-step fit, not the joint one: the {what} are located to {coarse:.2g} px, over the joint "
+            f"fit's {JOINT_MAX_NOISE_PX:g} px"
+        ))
+    elif method == "joint":
         fit = _joint(intr, p0, camera, laser, fit)
         _check_rays(fit.intrinsics, fit.sheet, laser)
     fit = replace(fit, laser=laser, outlier_rows=outlier_rows)
@@ -541,6 +558,8 @@ def sheet_warnings(fit: SheetFit, camera: CameraCovariance, intr: Intrinsics, vi
     for ``joint``, intrinsics moved beyond 3 sigma of the calibration's (the laser lines and the corners
     disagree: a wrong ``z_mm``, laser pixels of another pose, a sheet that is not flat)."""
     out = []
+    if fit.fallback:
+        out.append({"code": "joint-skipped", "message": fit.fallback})
     if fit.outlier_rows:
         rows = ", ".join(str(r + 1) for r in fit.outlier_rows[:5]) + (" ..." if len(fit.outlier_rows) > 5 else "")
         out.append({
