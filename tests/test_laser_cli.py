@@ -251,3 +251,25 @@ def test_detect_laser_labels_and_messages(tmp_path, capsys):
     cv2.imwrite(str(twice), np.zeros((480, 640), np.uint8))
     argv = ["detect", "--laser", str(paths[0]), str(twice), "-o", str(tmp_path / "l2.csv")]
     _expect_refusal(capsys, argv, "a second image of view 'pose0'", output=tmp_path / "l2.csv")
+
+
+def test_the_readme_library_example_runs(sensor, tmp_path, monkeypatch):
+    """The README's laser snippet, as printed, on the simulated sensor's files."""
+    import re
+    import shutil
+    import textwrap
+    from pathlib import Path
+
+    sim, cam, _ = sensor
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    code = re.search(r"- Laser triangulation:\n\n  ```python\n(.*?)\n  ```", readme, re.S).group(1)
+    shutil.copy(cam, tmp_path / "camera.json")
+    shutil.copy(sim / "laser.csv", tmp_path / "laser.csv")
+    shutil.copy(sim / "profile.csv", tmp_path / "profile.csv")
+    monkeypatch.chdir(tmp_path)
+    scope = {}
+    exec(textwrap.dedent(code), scope)  # noqa: S102 (the README's own code)
+    assert len(scope["profile"].points_mm) == len(_rows(sim / "profile.csv")) - 1
+    from tiltcal.laser_file import PlaneFile
+
+    assert PlaneFile.load(tmp_path / "plane.json").method == "joint"
