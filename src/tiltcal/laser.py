@@ -36,7 +36,7 @@ import numpy as np
 from .camera import Intrinsics, Pose, pixels_to_normalized, project_lens_jacobian
 from .camera_covariance import CameraCovariance
 from .errors import CalibrationError
-from .line_residuals import OUTLIER_SIGMA, detrended, line_correlation, outliers, robust_sigma
+from .line_residuals import OUTLIER_SIGMA, detrended, line_correlation, offset_variance, outliers, robust_sigma
 from .normal_equations import NormalEquations
 from .parameters import POSE_SIZE
 from .refine import levenberg_marquardt
@@ -218,6 +218,7 @@ class SheetFit:
     laser: LaserPoints | None = None  # the laser pixels fitted (the outliers left out)
     outlier_rows: tuple[int, ...] = ()  # 0-based data rows of the laser pixels left out as outliers
     fallback: str = ""  # why the joint fit asked for returned the two-step one ("": it did not)
+    offset_px: float = 0.0  # the sigma of an offset common to each line's pixels (offset_variance), px
 
     @property
     def q_covariance(self) -> np.ndarray:
@@ -417,17 +418,32 @@ def _two_step(intr, p0, camera: CameraCovariance, laser: LaserPoints, sheet: She
         corr = line_correlation(res_px, laser.view, laser.pixels) if noise > NOISE_FLOOR_PX else 1.0
     else:
         noise, corr = noise_px, 1.0
+    g_norm = np.linalg.norm(g, axis=1)
+    n_v = camera.n_views
+    counts = np.bincount(laser.view, minlength=n_v)
+    seen = np.flatnonzero(counts)
+    # each line's mean residual: its share of the camera's and the pose's error, and of the noise
+    a_k = (_per_view(jac[:, :c] / g_norm[:, None], laser.view, n_v) / np.maximum(counts, 1)[:, None])[seen]
+    a_p = _per_view(jac[:, c + 3 :] / g_norm[:, None], laser.view, n_v) / np.maximum(counts, 1)[:, None]
+    d_pose = np.zeros((n_v, len(seen), POSE_SIZE))
+    d_pose[seen, np.arange(len(seen))] = a_p[seen]
+    expected = np.diag(camera.propagate(a_k, d_pose)) + corr * noise**2 / counts[seen]
+    means = (np.bincount(laser.view, res_px, n_v) / np.maximum(counts, 1))[seen]
+    offset = offset_variance(means, expected, 3) if noise_px is None else 0.0
     j_q = jac[:, c : c + 3]
     gram_inv = np.linalg.inv(j_q.T @ j_q)
     # dq = -G J_q^T (J_theta dtheta + J_pose dpose + g dp): the SVD fit is least squares in e (mm)
     m_k = j_q.T @ jac[:, :c]
     m_v = _per_view(j_q[:, :, None] * jac[:, None, c + 3 :], laser.view, camera.n_views)  # (V, 3, 6)
-    pixel_part = (j_q * (corr * noise**2 * np.sum(g**2, axis=1))[:, None]).T @ j_q
+    pixel_part = (j_q * (corr * noise**2 * g_norm**2)[:, None]).T @ j_q
+    w = _per_view(j_q * g_norm[:, None], laser.view, n_v)  # (V, 3): a line's offset of 1 px, in J_q^T e
+    pixel_part = pixel_part + offset * w.T @ w
     cov_q = gram_inv @ (pixel_part + camera.propagate(m_k, m_v)) @ gram_inv
     cross = -gram_inv @ camera.cross_with_intrinsics(m_k, m_v)  # Cov(q, intrinsics)
     cov = np.block([[camera.intrinsic, cross.T], [cross, cov_q]])
     poses = tuple(Pose.from_arrays(p[:3], p[3:]) for p in p0)
-    return SheetFit("two-step", sheet, intr, poses, names, cov, noise, res_px, e, angles, 0, corr)
+    return SheetFit("two-step", sheet, intr, poses, names, cov, noise, res_px, e, angles, 0, corr,
+                    offset_px=float(np.sqrt(offset)))
 
 
 def _per_view(rows: np.ndarray, view: np.ndarray, n_views: int) -> np.ndarray:
@@ -494,14 +510,26 @@ def _joint(intr, p0, camera: CameraCovariance, laser: LaserPoints, start: SheetF
     _, eq = evaluate(x, True, noise * np.sqrt(corr))
     poses = tuple(Pose.from_arrays(v[:3], v[3:]) for v in p)
     sheet = Sheet.from_q(q)
-    cov = eq.free(free).covariance(1.0).intrinsic
+    pc = eq.free(free).covariance(1.0)
+    cov = pc.intrinsic
+    # lines' offsets beyond their noise: each moves the estimate by H^-1 J^T dr, dr = offset / (sigma sqrt f)
+    e, g, jac = _sheet_rows(k, camera.names, p, q, laser)
+    g_norm = np.linalg.norm(g, axis=1)
+    counts = np.bincount(laser.view, minlength=camera.n_views)
+    seen = np.flatnonzero(counts)
+    means = (np.bincount(laser.view, res_px, camera.n_views) / np.maximum(counts, 1))[seen]
+    offset = offset_variance(means, corr * noise**2 / counts[seen], 3)
+    if offset > 0:
+        s = _per_view(jac / g_norm[:, None], laser.view, camera.n_views)[seen] / (noise * np.sqrt(corr))
+        t = s[:, : c + 3] @ cov + np.einsum("vij,vj->vi", pc.cross(seen), s[:, c + 3 :])  # (V, C + 3)
+        cov = cov + offset / (noise**2 * corr) * t.T @ t
     # the model spread moves the prior's mean (the poses following): dx = H^-1 [K^-1 dk; 0], K without it
     idx = np.flatnonzero(camera.free)
     gain = cov[:, idx] @ np.linalg.inv(camera.information_covariance[np.ix_(idx, idx)])
     cov = cov + gain @ camera.spread[np.ix_(idx, idx)] @ gain.T
     return SheetFit(
         "joint", sheet, k, poses, camera.names, cov, noise, res_px, e, _board_angles(poses, sheet, laser), iterations,
-        corr,
+        corr, offset_px=float(np.sqrt(offset)),
     )
 
 

@@ -12,10 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["MAX_LAG", "OUTLIER_SIGMA", "detrended", "line_correlation", "robust_sigma", "outliers"]
+__all__ = [
+    "MAX_LAG", "OUTLIER_SIGMA", "OFFSET_ALPHA", "detrended", "line_correlation", "robust_sigma", "outliers",
+    "offset_variance",
+]
 
 MAX_LAG = 50  # points along a line over which its errors' correlation is summed (flat to half, then tapered)
 OUTLIER_SIGMA = 5.0  # a detrended residual beyond this many robust sigmas is an outlier
+OFFSET_ALPHA = 0.01  # the lines' offsets count when their scatter is beyond chance at this level
 
 
 def _positions(view: np.ndarray, pixels: np.ndarray, n_v: int) -> np.ndarray:
@@ -88,3 +92,25 @@ def line_correlation(residual_px: np.ndarray, view: np.ndarray, pixels: np.ndarr
     f = 1.0 + 2.0 * float(w @ rho)
     se = 2.0 * np.sqrt(float(w @ w) / len(x))
     return f if f > 1.0 + 3.0 * se else 1.0
+
+
+def offset_variance(means_px: np.ndarray, expected_var: np.ndarray, n_fitted: int) -> float:
+    """The variance (px^2) of an offset common to each line's pixels, beyond what the model explains.
+
+    ``means_px`` (V,) are the lines' mean residuals, ``expected_var`` (V,) their variance without such an
+    offset (the noise's, and the camera's share), ``n_fitted`` the degrees of freedom the fit took from
+    them (the sheet's 3). When ``sum m^2 / expected`` is beyond chance (chi-square of ``V - n_fitted``
+    degrees of freedom, ``OFFSET_ALPHA``), the moment estimate ``sum (m^2 - expected (V - n) / V) / (V - n)``;
+    else 0. A detector's bias that differs between images (a line's brightness, its angle to the
+    pixel grid) is such an offset: it moves the sheet, and no correlation within a line shows it.
+    """
+    from scipy.special import chdtrc
+
+    dof = len(means_px) - n_fitted
+    if dof < 1:
+        return 0.0
+    stat = float(np.sum(means_px**2 / expected_var))
+    if chdtrc(dof, stat) >= OFFSET_ALPHA:
+        return 0.0
+    share = dof / len(means_px)
+    return max(0.0, float(np.sum(means_px**2 - share * expected_var)) / dof)
