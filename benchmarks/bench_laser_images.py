@@ -28,7 +28,7 @@ distance to the true line centre (px, ``LaserImage.truth_uv``). Seconds per capt
 detector, each fit.
 
 ``python benchmarks/bench_laser_images.py [--seeds N | --quick] [--workers W] [--output FILE.md]``
-(default 24 seeds on 2 worker processes, about 45 s of one core per seed, most of it rendering).
+(default 30 seeds on 2 worker processes, about 45 s of one idle core per seed, 35 s of it rendering).
 """
 
 from __future__ import annotations
@@ -263,6 +263,9 @@ def aggregate(results: dict) -> dict:
                     row[key] = _rms([r[key] for r in rs])
             row["normal_ratio"] = row["normal_deg"] / row["normal_sigma_deg"]
             row["distance_ratio"] = row["distance_mm"] / row["distance_sigma_mm"]
+            d = np.array([r["distance_mm"] for r in rs])  # signed: a bias of the distance shows in its mean
+            row["distance_mean_mm"] = float(d.mean())
+            row["distance_mean_se_mm"] = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan")
             for key in ("chi2", "noise_px", "line_correlation"):
                 if key in rs[0]:
                     row[key] = float(np.mean([r[key] for r in rs]))
@@ -331,6 +334,9 @@ def report(res: dict) -> str:
         for method, row in res["rows"].items():
             if "calibration_s" in row:
                 lines.append(f"| {method}: calibration, sheet | {row['calibration_s']:.3f}, {row['sheet_s']:.3f} |")
+    lines += ["", "Mean signed distance error (a bias), mm: " + "; ".join(
+        f"{m} {row['distance_mean_mm']:+.4f} +- {row['distance_mean_se_mm']:.4f}"
+        for m, row in res["rows"].items() if "distance_mean_mm" in row) + "."]
     for seed, reason in res["failed"].items():
         lines.append(f"seed {seed} failed: {reason}")
     return "\n".join(lines)
@@ -338,7 +344,7 @@ def report(res: dict) -> str:
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=24, help="number of captures (seeds 0, 1, ...; default 24)")
+    parser.add_argument("--seeds", type=int, default=30, help="number of captures (seeds 0, 1, ...; default 30)")
     parser.add_argument("--quick", action="store_true", help="2 seeds")
     parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     parser.add_argument("--output", type=Path, help="also write the markdown to this file")
