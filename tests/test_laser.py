@@ -914,3 +914,15 @@ def test_joint_falls_back_to_two_step_on_coarse_data():
     noisy = laser.LaserPoints(lp.pixels + np.random.default_rng(1).normal(0, 0.5, lp.pixels.shape), lp.view,
                               lp.z_mm, lp.view_ids, lp.rows)
     assert "laser pixels" in laser.fit_sheet(b.intrinsics, b.poses, camera, noisy, "joint").fallback
+
+
+def test_a_wrong_board_height_is_refused_by_the_joint_fit():
+    """Every board 2 mm off its z_mm: the lines stay nearly coplanar, but the joint fit must pull the poses
+    (tight corners) far beyond their sigmas: refused, naming a view's pose or the camera. (An error common
+    to every board shifts the sheet by about itself: at 0.5 mm it passes, 4 sigma off; README.)"""
+    scene, camera, lp = _noisy(n_views=6)
+    b = scene.boards
+    off = laser.LaserPoints(lp.pixels, lp.view, lp.z_mm + 2.0, lp.view_ids, lp.rows)
+    with pytest.raises(laser.SheetError, match=r"pull .* sigma from where the corners put it|off the sheet"):
+        laser.fit_sheet(b.intrinsics, b.poses, camera, off, "joint")
+    laser.fit_sheet(b.intrinsics, b.poses, camera, lp, "joint")  # the right heights pass

@@ -52,6 +52,7 @@ __all__ = [
     "MIN_VIEW_PIXELS",
     "MAX_NORMAL_SIGMA_DEG",
     "JOINT_MAX_NOISE_PX",
+    "REFUSE_P",
     "LaserPoints",
     "Sheet",
     "SheetFit",
@@ -76,6 +77,7 @@ VIEW_OUTLIER_SIGMA = 10.0  # a view whose line lies this many noise sigmas off t
 MIN_VIEW_PIXELS = 20  # a view's line: fewer pixels cannot show its noise, trend and outliers
 MAX_NORMAL_SIGMA_DEG = 5.0  # a sheet whose normal is less certain than this is not determined
 JOINT_MAX_NOISE_PX = 0.3  # beyond, the corners' cost is too far from quadratic for the joint fit's sigmas
+REFUSE_P = 1e-6  # a joint fit whose camera or pose moves are this unlikely under the model is refused
 
 
 class SheetError(CalibrationError):
@@ -507,7 +509,8 @@ def _joint(intr, p0, camera: CameraCovariance, laser: LaserPoints, start: SheetF
         noise, corr = new_noise, new_corr
         if settled:
             break
-    _, eq = evaluate(x, True, noise * np.sqrt(corr))
+    r, eq = evaluate(x, True, noise * np.sqrt(corr))
+    _check_prior(r[len(laser.view) :], camera, laser.view_ids)
     poses = tuple(Pose.from_arrays(v[:3], v[3:]) for v in p)
     sheet = Sheet.from_q(q)
     pc = eq.free(free).covariance(1.0)
@@ -531,6 +534,28 @@ def _joint(intr, p0, camera: CameraCovariance, laser: LaserPoints, start: SheetF
         "joint", sheet, k, poses, camera.names, cov, noise, res_px, e, _board_angles(poses, sheet, laser), iterations,
         corr, offset_px=float(np.sqrt(offset)),
     )
+
+
+def _check_prior(r_prior: np.ndarray, camera: CameraCovariance, view_ids) -> None:
+    """Refuse a joint fit that pulls the camera, or a view's pose, beyond chance from where the corners put it.
+
+    ``r_prior`` are the prior's whitened residuals (the free intrinsics', then 6 per view): under the
+    model each block's squared norm is at most chi-square (its move has less than the prior's variance),
+    so beyond the ``REFUSE_P`` quantile the lines and the corners disagree.
+    """
+    from scipy.special import chdtri
+
+    c = int(np.count_nonzero(camera.free))
+    blocks = [("the camera's intrinsics", r_prior[:c])] + [
+        (f"view {view_ids[v]}'s pose", b) for v, b in enumerate(r_prior[c:].reshape(-1, POSE_SIZE))
+    ]
+    for what, b in blocks:
+        chi2 = float(b @ b)
+        if len(b) and chi2 > chdtri(len(b), REFUSE_P):
+            raise SheetError(
+                f"the laser lines pull {what} {np.sqrt(chi2):.3g} sigma from where the corners put it: the lines and "
+                "the corners disagree (a wrong z_mm, laser pixels of another pose, a sheet that is not flat?)"
+            )
 
 
 def cramer_rao(intr, poses, camera: CameraCovariance, laser: LaserPoints, sheet: Sheet, noise_px: float) -> dict:
