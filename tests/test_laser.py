@@ -926,3 +926,15 @@ def test_a_wrong_board_height_is_refused_by_the_joint_fit():
     with pytest.raises(laser.SheetError, match=r"pull .* sigma from where the corners put it|off the sheet"):
         laser.fit_sheet(b.intrinsics, b.poses, camera, off, "joint")
     laser.fit_sheet(b.intrinsics, b.poses, camera, lp, "joint")  # the right heights pass
+
+
+def test_offset_variance_of_the_lines():
+    """Lines' means as chance allows: 0; with a common offset of sd 0.05 px per line on top: about 0.05^2."""
+    from tiltcal.line_residuals import offset_variance
+
+    rng = np.random.default_rng(8)
+    expected = np.full(40, 0.02**2)
+    assert offset_variance(rng.normal(0, 0.02, 40), expected, 3) == 0.0
+    tau2 = offset_variance(rng.normal(0, np.sqrt(0.02**2 + 0.05**2), 40), expected, 3)
+    assert 0.5 * 0.05**2 < tau2 < 1.6 * 0.05**2
+    assert offset_variance(np.zeros(3), np.ones(3), 3) == 0.0  # no degrees of freedom left
