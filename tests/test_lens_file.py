@@ -228,7 +228,10 @@ OLD_KEYS = {  # what a file written before the other lens models holds (tiltcal 
     "warnings",
     "unidentifiable",
 }
-NEW_KEYS = {"model", "distortion_mm", "model_selection", "tilt_evidence", "tilt_prior", "excluded_views", "view_noise"}
+NEW_KEYS = {
+    "model", "distortion_mm", "model_selection", "tilt_evidence", "tilt_prior", "excluded_views", "view_noise",
+    "covariance",
+}
 
 
 def _without_new_keys(doc: dict) -> dict:
