@@ -77,12 +77,10 @@ line naming the file and the key (``views[2].rvec: ...``).
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import reprlib
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -90,7 +88,7 @@ import numpy as np
 from .atomic import write_json
 from .camera import Intrinsics, Pose, to_opencv
 from .camera_covariance import CameraCovariance
-from .io import MAX_LABEL_CHARS, InputError, PointSet, read_input_bytes, shorten
+from .io import MAX_LABEL_CHARS, InputError, PointSet, read_json_document, shorten
 from .parameters import DEFAULT_MODEL, LENS_PARAMETER_NAMES, LensModel, lens_model
 from .rotations import matrix_to_euler
 
@@ -525,20 +523,7 @@ class CalibrationFile:
         The file must be a regular file (a pipe or a device is refused before it is opened, so
         neither blocks) of at most ``MAX_FILE_BYTES``; its document is checked by :meth:`from_dict`.
         """
-        p = Path(path)
-        data = read_input_bytes(p, MAX_FILE_BYTES, "a calibration file")
-        try:
-            doc = json.loads(data.decode("utf-8"))
-        except RecursionError:
-            raise InputError(f"{p}: not a JSON file (nested too deeply)") from None
-        except ValueError as exc:  # not UTF-8, not JSON, or an integer of more than 4300 digits
-            raise InputError(f"{p}: not a JSON file ({shorten(exc, 200)})") from None
-        try:
-            return cls.from_dict(doc)
-        except KeyError as exc:
-            raise InputError(f"{p}: not a tiltcal calibration (missing key {exc})") from None
-        except (TypeError, ValueError, OverflowError) as exc:
-            raise InputError(f"{p}: not a tiltcal calibration ({exc})") from None
+        return read_json_document(path, MAX_FILE_BYTES, "a calibration file", "tiltcal calibration", cls.from_dict)
 
 
 # --- reading: each helper checks one kind of value; ``key`` is its path in the document ----------

@@ -27,6 +27,7 @@ import codecs
 import csv
 import io
 import itertools
+import json
 import operator
 import os
 import stat
@@ -43,6 +44,7 @@ __all__ = [
     "InputError",
     "PointSet",
     "read_points_csv",
+    "read_json_document",
     "write_points_csv",
     "rows_to_csv",
     "rows_to_markdown",
@@ -162,6 +164,29 @@ def read_input_bytes(path: str | os.PathLike, limit: int, what: str, *, pipes: b
     if len(data) > limit:
         raise InputError(f"{p}: larger than {limit >> 20} MiB, too large for {what}")
     return data
+
+
+def read_json_document(path: str | os.PathLike, limit: int, what: str, kind: str, from_dict):
+    """``from_dict(document)`` of a JSON file of at most ``limit`` bytes; one :class:`InputError` line otherwise.
+
+    ``what`` names the file for a size refusal (``"a calibration file"``), ``kind`` the document for a
+    bad one (``"tiltcal calibration"``): ``<path>: not a JSON file (...)``, ``<path>: not a <kind>
+    (missing key ...)`` or ``(<reason>)`` for the ``KeyError``, ``TypeError``, ``ValueError`` of ``from_dict``.
+    """
+    p = Path(path)
+    data = read_input_bytes(p, limit, what)
+    try:
+        doc = json.loads(data.decode("utf-8"))
+    except RecursionError:
+        raise InputError(f"{p}: not a JSON file (nested too deeply)") from None
+    except ValueError as exc:  # not UTF-8, not JSON, or an integer of more than 4300 digits
+        raise InputError(f"{p}: not a JSON file ({shorten(exc, 200)})") from None
+    try:
+        return from_dict(doc)
+    except KeyError as exc:
+        raise InputError(f"{p}: not a {kind} (missing key {exc})") from None
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise InputError(f"{p}: not a {kind} ({shorten(exc, 200)})") from None
 
 
 def read_points_csv(path: str | os.PathLike) -> PointSet:

@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import os
 from dataclasses import dataclass
@@ -50,7 +49,7 @@ from .atomic import write_json, write_text
 from .calibration_file import intrinsics_from_dict, intrinsics_to_dict
 from .camera import Intrinsics
 from .camera_covariance import check_covariance
-from .io import InputError, is_decimal, read_input_bytes, shorten
+from .io import InputError, is_decimal, read_input_bytes, read_json_document, shorten
 from .laser import METHODS, LaserPoints, Sheet, SheetFit
 from .parameters import LENS_PARAMETER_NAMES, lens_model
 
@@ -384,18 +383,8 @@ class PlaneFile:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> PlaneFile:
-        p = Path(path)
-        data = read_input_bytes(p, 64 << 20, "a laser plane file")
-        try:
-            doc = json.loads(data.decode("utf-8"))
-        except (ValueError, RecursionError) as exc:
-            raise InputError(f"{p}: not a JSON file ({shorten(exc, 200)})") from None
-        try:
-            return cls.from_dict(doc)
-        except KeyError as exc:
-            raise InputError(f"{p}: not a tiltcal laser plane (missing key {exc})") from None
-        except (TypeError, ValueError, OverflowError) as exc:
-            raise InputError(f"{p}: not a tiltcal laser plane ({shorten(exc, 200)})") from None
+        """Read PLANE.json (at most 64 MiB); one :class:`~tiltcal.io.InputError` line naming it and the key."""
+        return read_json_document(path, 64 << 20, "a laser plane file", "tiltcal laser plane", cls.from_dict)
 
 
 def _real(x, key: str) -> float:
