@@ -273,3 +273,21 @@ def test_the_readme_library_example_runs(sensor, tmp_path, monkeypatch):
     from tiltcal.laser_file import PlaneFile
 
     assert PlaneFile.load(tmp_path / "plane.json").method == "joint"
+
+
+def test_simulate_laser_refuses_default_values_given_explicitly(tmp_path, capsys):
+    for extra in (["--board", "9x6"], ["--corners", "21"], ["--noise-gray", "1.5"]):
+        out = tmp_path / "sim"
+        _expect_refusal(capsys, ["simulate", "--laser", "--output", str(out), *extra], "does not apply", output=out)
+
+
+def test_noise_free_laser_pixels_lose_none_as_outliers(tmp_path):
+    d = tmp_path / "sim"
+    assert main(["simulate", "--laser", "--noise", "0", "--views", "4", "--output", str(d)]) == 0
+    cam = tmp_path / "cam.json"
+    args = ["calibrate", str(d / "points.csv"), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480"]
+    assert main(args + ["--model", "k2+tilt", "-o", str(cam)]) == 0
+    out = tmp_path / "plane.json"
+    assert main(["laser", "calibrate", str(cam), str(d / "laser.csv"), "-o", str(out)]) == 0
+    plane = json.loads(out.read_text())
+    assert plane["outlier_rows"] == [] and plane["n_points"] == len(_rows(d / "laser.csv")) - 1

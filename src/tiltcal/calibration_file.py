@@ -691,8 +691,10 @@ def _covariance_from_dict(c, model: LensModel, n_views: int) -> CameraCovariance
         return CameraCovariance(
             names, blocks["intrinsics"], blocks["pose_intrinsics"], blocks["poses"], blocks["model_spread"]
         )
-    except ValueError as exc:
-        raise ValueError(f"covariance.{exc}") from None
+    except ValueError as exc:  # named by the fields of CameraCovariance: the file's keys instead
+        field_key = {"intrinsic": "intrinsics", "cross": "pose_intrinsics", "pose": "poses", "spread": "model_spread"}
+        name, _, reason = str(exc).partition(":")
+        raise ValueError(f"covariance.{field_key.get(name, name)}:{reason}") from None
 
 
 def _worst_point(w, key: str) -> tuple[int | None, float]:

@@ -102,8 +102,7 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument(
         "--board",
-        default="9x6",
-        help="with --planar: inner corners COLSxROWS (default 9x6); with --images: a target, 9x6, "
+        help="with --planar: inner corners COLSxROWS (default 9x6); with --images: a target (default 9x6), 9x6, "
         "checkerboard:9x6:10, charuco:11x8:15:11:DICT_5X5_100, circles:4x11:20[:DIAM] or acircles:4x11:20[:DIAM]",
     )
     s.add_argument(
@@ -112,7 +111,7 @@ def _build_parser() -> argparse.ArgumentParser:
         help="with --images or --planar: square size, mm (default 10, or the size in --board)",
     )
     s.add_argument(
-        "--noise-gray", type=_number(float, 0.0, 255.0), default=1.5, help="with --images: sensor noise, grey levels"
+        "--noise-gray", type=_number(float, 0.0, 255.0), help="with --images: sensor noise, grey levels (default 1.5)"
     )
     s.add_argument(
         "--laser",
@@ -133,7 +132,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "images: board poses (default 8) or, with --manifest, camera placements (default 3); "
         "--laser: board poses (default 10)",
     )
-    s.add_argument("--corners", type=_number(int, 2, 1000), default=21, help="board corners per side")
+    s.add_argument("--corners", type=_number(int, 2, 1000), help="board corners per side (default 21)")
     s.add_argument("--noise", type=NOISE_PX, default=0.1, help="pixel noise, px")
     tilt = _number(float, -89.0, 89.0, unit=" deg")
     s.add_argument("--tilt", nargs=2, type=tilt, metavar=("RHO", "SIGMA"), help="sensor tilt in degrees")
@@ -559,13 +558,13 @@ def _simulate(args) -> int:
     if args.planar:
         from .detect import parse_board
 
-        board = parse_board(args.board)
+        board = parse_board(args.board or "9x6")
         pitch = 10.0 if args.square_mm is None else args.square_mm
         data = planar_dataset(cam, args.views or 12, args.noise, args.seed, corners=board, pitch_mm=pitch)
     elif (args.views or 1) == 1:
         data = paper_dataset(args.noise, args.seed, cam)
     else:
-        data = multiview_dataset(cam, args.views, args.noise, args.seed, corners=args.corners)
+        data = multiview_dataset(cam, args.views, args.noise, args.seed, corners=args.corners or 21)
     ids = [str(v) for v in range(len(data.poses))]
     write_points_csv(args.output, ids, data.view, data.points_w, data.pixels)
     if args.truth is not None:
@@ -847,10 +846,10 @@ def _simulate_laser(args) -> int:
         "--planar": args.planar,
         "--manifest": args.manifest,
         "--truth (truth.json is in the folder)": args.truth is not None,
-        "--board": args.board != "9x6",
+        "--board": args.board is not None,
         "--square-mm": args.square_mm is not None,
-        "--corners": args.corners != 21,
-        "--noise-gray without --images": args.noise_gray != 1.5 and not args.images,
+        "--corners": args.corners is not None,
+        "--noise-gray without --images": args.noise_gray is not None and not args.images,
     }
     given = [name for name, on in ignored.items() if on]
     if given:
@@ -867,7 +866,8 @@ def _simulate_laser(args) -> int:
     )
     truth = laser_truth(scene, ids, noise_px=args.noise)
     if args.images:
-        images = render_laser_scene(scene, args.noise_gray, args.seed, saturate=args.saturate)
+        gray = 1.5 if args.noise_gray is None else args.noise_gray
+        images = render_laser_scene(scene, gray, args.seed, saturate=args.saturate)
         names = [f"{i}.png" for i in ids] + [f"{i}.laser.png" for i in ids]
         truth["laser_truth_px"] = {i: img.truth_uv.round(6).tolist() for i, (_, img) in zip(ids, images)}
         pixels = [board for board, _ in images] + [img.image for _, img in images]
@@ -902,15 +902,17 @@ def _simulate_images(args, cam) -> int:
     from .simulate import PAPER_IMAGE_SIZE, truth_dict
     from .targets import parse_target
 
-    square = 10.0 if args.square_mm is None and ":" not in args.board else args.square_mm
-    target = parse_target(args.board, square)
+    spec = args.board or "9x6"
+    square = 10.0 if args.square_mm is None and ":" not in spec else args.square_mm
+    target = parse_target(spec, square)
     cols, rows = target.board
     # a checkerboard as before (render_board); the other targets through render_target
     board = Board(cols, rows, target.pitch_mm) if target.kind == "checkerboard" else target
     kind = "2.5d" if args.manifest else "planar"
     n_views = args.views or (3 if args.manifest else 8)
     shots = capture(
-        cam, board, PAPER_IMAGE_SIZE, kind=kind, n_views=n_views, seed=args.seed, noise_gray=args.noise_gray
+        cam, board, PAPER_IMAGE_SIZE, kind=kind, n_views=n_views, seed=args.seed,
+        noise_gray=1.5 if args.noise_gray is None else args.noise_gray,
     )
     images = [
         {

@@ -289,7 +289,7 @@ def fit_sheet(
     p0 = np.array([pose.vector() for pose in poses])
     e, g, _ = _sheet_rows(intr, camera.names, p0, sheet.q, laser)
     res_px = e / np.linalg.norm(g, axis=1)
-    bad = outliers(res_px, laser.view, laser.pixels)
+    bad = outliers(res_px, laser.view, laser.pixels, NOISE_FLOOR_PX)
     keep = ~bad
     outlier_rows = tuple(int(r) for r in laser.rows[bad])
     laser = LaserPoints(laser.pixels[keep], laser.view[keep], laser.z_mm[keep], laser.view_ids, laser.rows[keep])

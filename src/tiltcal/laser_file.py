@@ -86,8 +86,9 @@ def _csv_rows(path: Path) -> tuple[list[str], list[list[str]]]:
     if not rows:
         raise InputError(f"{path}: empty file (expected a header line)")
     header = [h.strip() for h in rows[0]]
-    if len(header) == 1 and ";" in header[0]:
-        raise InputError(f"{path}: the columns are separated by ';': save the file with commas")
+    for sep, name in ((";", "';'"), ("\t", "tabs")):
+        if len(header) == 1 and sep in header[0]:
+            raise InputError(f"{path}: the columns are separated by {name}: save the file with commas")
     if "" in header:
         raise InputError(f"{path}: an empty column name in the header (a trailing comma?)")
     return header, rows[1:]
@@ -283,11 +284,12 @@ class PlaneFile:
         )
 
     def belongs_to(self, camera) -> bool:
-        """Whether this sheet was calibrated with ``camera`` (a CalibrationFile): its model and intrinsics,
-        to 1e-12 (the tilt goes through degrees in the files)."""
+        """Whether this sheet was calibrated with ``camera`` (a CalibrationFile): its model, image size,
+        pixel pitch and intrinsics, to 1e-12 (the tilt goes through degrees in the files)."""
         a = self.calibration_intrinsics.vector(LENS_PARAMETER_NAMES)
         b = camera.intrinsics.vector(LENS_PARAMETER_NAMES)
         same = np.allclose(a, b, rtol=1e-12, atol=1e-15) and self.model == camera.model.name
+        same = same and self.image_size == tuple(camera.image_size)
         return bool(same and self.pixel_size_mm == tuple(camera.intrinsics.pixel_size_mm))
 
     @property

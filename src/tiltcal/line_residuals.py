@@ -56,15 +56,18 @@ def robust_sigma(x: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(x))) if len(x) else 0.0
 
 
-def outliers(residual_px: np.ndarray, view: np.ndarray, pixels: np.ndarray, rounds: int = 3) -> np.ndarray:
-    """(N,) bool: rows whose detrended residual is beyond ``OUTLIER_SIGMA`` robust sigmas.
+def outliers(
+    residual_px: np.ndarray, view: np.ndarray, pixels: np.ndarray, floor_px: float = 0.0, rounds: int = 3
+) -> np.ndarray:
+    """(N,) bool: rows whose detrended residual is beyond ``OUTLIER_SIGMA`` robust sigmas (at least ``floor_px``).
 
-    The trends are refitted to the rows kept, ``rounds`` times, so that outliers do not bend them.
+    The trends are refitted to the rows kept, ``rounds`` times, so that outliers do not bend them; the floor
+    keeps noise-free data (a robust sigma of rounding) from losing its pixels.
     """
     bad = np.zeros(len(residual_px), bool)
     for _ in range(rounds):
         x, _ = detrended(residual_px, view, pixels, ~bad)
-        new = np.abs(x) > OUTLIER_SIGMA * robust_sigma(x[~bad])
+        new = np.abs(x) > OUTLIER_SIGMA * max(robust_sigma(x[~bad]), floor_px)
         if np.array_equal(new, bad):
             break
         bad = new
