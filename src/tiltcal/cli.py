@@ -776,17 +776,19 @@ def _laser_calibrate(args) -> int:
         )
     laser = read_laser_csv(args.laser, camera.view_ids, camera.image_size)
     corner_noise = camera.rms_px / math.sqrt(2.0)  # the RMS of the 2-D residual: per coordinate
+    two = None
     try:
         fit = fit_sheet(camera.intrinsics, camera.poses, camera.camera_covariance, laser, args.method, corner_noise)
-        two = fit_sheet(camera.intrinsics, camera.poses, camera.camera_covariance, laser, "two-step")
+        if fit.method != "two-step":  # the two-step beside the joint, for comparison
+            two = fit_sheet(camera.intrinsics, camera.poses, camera.camera_covariance, laser, "two-step")
     except SheetError as exc:
         raise SheetError(f"{args.laser}: {exc}") from None
     warns = sheet_warnings(fit, camera.camera_covariance, camera.intrinsics, laser.view_ids)
     for w in warns:
         print(f"tiltcal: warning: {w['message']}", file=sys.stderr)
-    plane = PlaneFile.from_fit(fit, laser, camera, two if fit.method != "two-step" else None, warns)
+    plane = PlaneFile.from_fit(fit, laser, camera, two, warns)
     plane.save(args.output)
-    shown = [(fit, fit.method)] + ([(two, "two-step, for comparison")] if fit.method != "two-step" else [])
+    shown = [(fit, fit.method)] + ([(two, "two-step, for comparison")] if two is not None else [])
     for f, label in shown:
         n = f.sheet.normal
         print(
@@ -829,8 +831,7 @@ def _laser_measure(args) -> int:
             f"{MIN_RAY_SHEET_ANGLE_DEG:g} deg of its plane"
         )
     write_points_csv(args.output, profile, res.points_mm, res.sigma_mm)
-    med = float(np.median(res.sigma_mm)) if len(res.sigma_mm) else float("nan")
-    print(f"{len(res.sigma_mm)} points, median sigma {med * 1e3:.1f} um; wrote {args.output}")
+    print(f"{len(res.sigma_mm)} points, median sigma {np.median(res.sigma_mm) * 1e3:.1f} um; wrote {args.output}")
     return 0
 
 
