@@ -46,6 +46,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from bench_images import _aligned  # noqa: E402 (a detection in the truth's order, None when another board)
 from bench_laser import _opencv, _sheet_errors  # noqa: E402
 from tiltcal.camera import Pose, project  # noqa: E402
 from tiltcal.camera_covariance import CameraCovariance  # noqa: E402
@@ -60,23 +61,12 @@ MODEL = "k2+tilt"
 NOISE_GRAY = 1.5
 BOARD, SQUARE_MM = (11, 8), 7.0  # render_laser_scene's board
 METHODS = ("tiltcal two-step", "tiltcal joint", "OpenCV")
-WRONG_PX = 3.0  # a detection this far from the true corners on average is another board: counted as missed
 DETECT_FIGURES = ("corner_rms_px", "laser_rms_px", "laser_view_bias_px", "laser_sigma_px", "laser_points")
 _CAMERA = Pose((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 _SUBPIX = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
 
 
 # --- detection -------------------------------------------------------------------------------------------
-
-
-def _aligned(c: np.ndarray | None, truth: np.ndarray) -> np.ndarray | None:
-    """The detection in the true corners' order (a board found turned by 180 deg is the same plane), or None."""
-    if c is None:
-        return None
-    c = np.asarray(c, float).reshape(-1, 2)
-    if np.sum((c[::-1] - truth) ** 2) < np.sum((c - truth) ** 2):
-        c = c[::-1]
-    return c if np.mean(np.linalg.norm(c - truth, axis=1)) < WRONG_PX else None
 
 
 def _line_offset(uv: np.ndarray, truth: np.ndarray) -> np.ndarray:
