@@ -16,10 +16,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from opencv_calibrate import opencv_calibrate  # noqa: E402
-from tiltcal.camera import INTRINSIC_NAMES, from_opencv  # noqa: E402
-from tiltcal.pipeline import calibrate  # noqa: E402
-from tiltcal.refine import cramer_rao_bound  # noqa: E402
-from tiltcal.simulate import paper_camera, paper_dataset  # noqa: E402
+from tiltcal.model.camera import INTRINSIC_NAMES, from_opencv  # noqa: E402
+from tiltcal.sim.simulate import paper_camera, paper_dataset  # noqa: E402
+from tiltcal.solve.pipeline import calibrate  # noqa: E402
+from tiltcal.solve.refine import cramer_rao_bound  # noqa: E402
 
 
 def main(trials: int = 100, levels=(0.1, 0.5)) -> dict:

@@ -11,8 +11,8 @@ import time
 
 import numpy as np
 
-from tiltcal.cod import search_cod
-from tiltcal.simulate import paper_dataset
+from tiltcal.sim.simulate import paper_dataset
+from tiltcal.solve.cod import search_cod
 
 
 def main(trials: int = 10, levels=(0.1, 0.5)):

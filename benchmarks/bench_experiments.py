@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from tiltcal.batch import plan_batch, run_batch
-from tiltcal.experiments import noise_sweep, parse_levels
-from tiltcal.io import write_points_csv
-from tiltcal.simulate import multiview_dataset, random_camera
+from tiltcal.fleet.batch import plan_batch, run_batch
+from tiltcal.formats.points_csv import write_points_csv
+from tiltcal.sim.experiments import noise_sweep, parse_levels
+from tiltcal.sim.simulate import multiview_dataset, random_camera
 
 
 def main(trials: int = 100, levels: str = "0.05:1.0:0.05", cameras: int = 60) -> dict:

@@ -1,17 +1,17 @@
 """From rendered images to intrinsics, with known truth (issue 12): detectors, calibration, sigmas.
 
-Every image is rendered by :func:`tiltcal.render.capture` (a 9x6 board of 10 mm squares seen from
+Every image is rendered by :func:`tiltcal.sim.render.capture` (a 9x6 board of 10 mm squares seen from
 220 mm, tilted 10-45 deg off the line of sight, 640x480, 8 bits) through a camera whose truth is
 known, then:
 
 (a) Corners. Each detector's 2-D error against the true projection of the corners
-    (:func:`tiltcal.camera.project`): its RMS, and the length of its mean (the bias over a cell), on a
+    (:func:`tiltcal.model.camera.project`): its RMS, and the length of its mean (the bias over a cell), on a
     grid of lens blur (0.4, 0.8, 1.5 px) x noise (1, 3 grey levels) x sensor tilt (0, 5, 10 deg), and
     a lens with strong barrel distortion (k1 = -0.003 mm^-2: the image corners move 23 px) at 0.8 px
     of blur. Detectors: OpenCV's sector-based one (``findChessboardCornersSB``, ACCURACY |
     EXHAUSTIVE), the classic one (``findChessboardCorners`` + ``cornerSubPix`` 5x5), both as OpenCV
     returns them (``detect_corners(..., refine="none")``), and tiltcal's refiner
-    (``tiltcal.corners.refine_corners``, started from the sector-based corners), and how the refiner's
+    (``tiltcal.images.corners.refine_corners``, started from the sector-based corners), and how the refiner's
     errors compare with the covariance it reports. The same board poses in every cell.
 (b) Calibration from detected corners: planar captures (10 board poses, each image its own view)
     and 2.5-D ones (2 camera placements, the board moved along its normal to 0, 15, 30, 45 mm), the
@@ -24,7 +24,7 @@ known, then:
     for lambda, u0, v0, rho and sigma, tiltcal's reported sigmas and OpenCV's
     ``stdDeviationsIntrinsics`` (``calibrateCameraExtended``). 1 is honest.
 
-Rendering. :func:`tiltcal.render.render_target` at its default (a grid 4 times finer than the pixels,
+Rendering. :func:`tiltcal.sim.render.render_target` at its default (a grid 4 times finer than the pixels,
 the edges finer still, the lens blur before the pixels integrate): on noise-free images the saddle fit
 is 0.0016 px from the truth (0.0015 px at 8 times finer), far below every error measured here
 (``--supersample``, ``--supersample-cal`` change it).
@@ -48,13 +48,14 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from opencv_calibrate import FLAGS, nominal_camera  # noqa: E402
-from tiltcal.camera import Intrinsics, project  # noqa: E402
-from tiltcal.corners import half_window, refine_corners  # noqa: E402
-from tiltcal.detect import detect_corners  # noqa: E402
-from tiltcal.pipeline import CalibrationError, calibrate  # noqa: E402
-from tiltcal.render import Board, capture  # noqa: E402
-from tiltcal.rotations import tilt_matrix  # noqa: E402
-from tiltcal.simulate import paper_camera  # noqa: E402
+from tiltcal.images.corners import half_window, refine_corners  # noqa: E402
+from tiltcal.images.detect import detect_corners  # noqa: E402
+from tiltcal.images.targets import Board
+from tiltcal.model.camera import Intrinsics, project  # noqa: E402
+from tiltcal.model.rotations import tilt_matrix  # noqa: E402
+from tiltcal.sim.render import capture  # noqa: E402
+from tiltcal.sim.simulate import paper_camera  # noqa: E402
+from tiltcal.solve.pipeline import CalibrationError, calibrate  # noqa: E402
 
 BOARD = Board(9, 6, 10.0)
 SHAPE = (BOARD.cols, BOARD.rows)
@@ -83,7 +84,7 @@ def camera(name: str) -> Intrinsics:
 
 def strong_shift_px(name: str = CAMERAS[-1]) -> float:
     """How far the lens moves the image corners (px): the corner's ray projected without distortion."""
-    from tiltcal.camera import pixels_to_normalized
+    from tiltcal.model.camera import pixels_to_normalized
 
     cam = camera(name)
     corner = np.array([[0.0, 0.0], [IMAGE_SIZE[0] - 1.0, IMAGE_SIZE[1] - 1.0]])
@@ -93,7 +94,7 @@ def strong_shift_px(name: str = CAMERAS[-1]) -> float:
 
 
 def _identity_pose():
-    from tiltcal.camera import Pose
+    from tiltcal.model.camera import Pose
 
     return Pose((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 
@@ -102,7 +103,7 @@ def _identity_pose():
 
 
 def _half_window(start: np.ndarray) -> int:
-    """``tiltcal.corners.half_window`` of the board's grid (rows, cols, 2)."""
+    """``tiltcal.images.corners.half_window`` of the board's grid (rows, cols, 2)."""
     return half_window(start.reshape(BOARD.rows, BOARD.cols, 2))
 
 
@@ -218,7 +219,7 @@ def _tiltcal(points_w, pixels, view, model):
 def _opencv(points_w, pixels, view, kind):
     import cv2
 
-    from tiltcal.camera import from_opencv
+    from tiltcal.model.camera import from_opencv
 
     ids = np.unique(view)
     obj = [points_w[view == v].astype(np.float32) for v in ids]

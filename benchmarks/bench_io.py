@@ -100,7 +100,10 @@ def _cell(s: dict, fmt: str, unit: str) -> str:
 
 def report(r: dict) -> str:
     """A Markdown table, a row per reader: median (min-max) time and peak memory over the runs."""
-    calls = {"tiltcal": "`tiltcal.io.read_points_csv`", "numpy": '`numpy.loadtxt(path, delimiter=",", skiprows=1)`'}
+    calls = {
+        "tiltcal": "`tiltcal.formats.points_csv.read_points_csv`",
+        "numpy": '`numpy.loadtxt(path, delimiter=",", skiprows=1)`',
+    }
     arrays = {"tiltcal": r["arrays_mb"], "numpy": r["rows"] * 6 * 8 / 1e6}  # numpy: six float columns
     lines = [
         f"| reader | rows | file | read time, median (min-max) of {r['runs']} | peak memory (process) "

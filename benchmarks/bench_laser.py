@@ -38,14 +38,14 @@ import cv2
 import numpy as np
 
 from opencv_calibrate import FLAGS, nominal_camera
-from tiltcal.camera import Pose, project
-from tiltcal.camera_covariance import CameraCovariance
-from tiltcal.laser import LaserPoints, Sheet, cramer_rao, fit_sheet, measure_profile
-from tiltcal.parallel import run_tasks
-from tiltcal.parameters import lens_model
-from tiltcal.pipeline import calibrate
-from tiltcal.refine import cramer_rao_bound
-from tiltcal.simulate import board_line, laser_scene
+from tiltcal.base.parallel import run_tasks
+from tiltcal.laser.sheet import LaserPoints, Sheet, cramer_rao, fit_sheet, measure_profile
+from tiltcal.model.camera import Pose, project
+from tiltcal.model.covariance import CameraCovariance
+from tiltcal.model.parameters import lens_model
+from tiltcal.sim.simulate import board_line, laser_scene
+from tiltcal.solve.pipeline import calibrate
+from tiltcal.solve.refine import cramer_rao_bound
 
 MODEL = "k2+tilt"
 NOISE_PX = 0.1

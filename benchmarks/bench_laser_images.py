@@ -48,14 +48,14 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from bench_images import _aligned  # noqa: E402 (a detection in the truth's order, None when another board)
 from bench_laser import _opencv, _sheet_errors  # noqa: E402
-from tiltcal.camera import Pose, project  # noqa: E402
-from tiltcal.camera_covariance import CameraCovariance  # noqa: E402
-from tiltcal.detect import detect_corners, find_corners  # noqa: E402
-from tiltcal.laser import LaserPoints, fit_sheet, measure_profile  # noqa: E402
-from tiltcal.laser_line import detect_laser_line  # noqa: E402
-from tiltcal.pipeline import calibrate  # noqa: E402
-from tiltcal.simulate import laser_scene, render_laser_scene  # noqa: E402
-from tiltcal.targets import Target  # noqa: E402
+from tiltcal.images.detect import detect_corners, find_corners  # noqa: E402
+from tiltcal.images.laser_line import detect_laser_line  # noqa: E402
+from tiltcal.images.targets import Target  # noqa: E402
+from tiltcal.laser.sheet import LaserPoints, fit_sheet, measure_profile  # noqa: E402
+from tiltcal.model.camera import Pose, project  # noqa: E402
+from tiltcal.model.covariance import CameraCovariance  # noqa: E402
+from tiltcal.sim.simulate import laser_scene, render_laser_scene  # noqa: E402
+from tiltcal.solve.pipeline import calibrate  # noqa: E402
 
 MODEL = "k2+tilt"
 NOISE_GRAY = 1.5

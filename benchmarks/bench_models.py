@@ -8,7 +8,7 @@
    calibrates with its defaults (``model="auto"``); OpenCV's ``calibrateCamera`` is told the true
    family (:func:`opencv_flags`: tilted model, tangential terms and ``k3`` exactly when the truth has
    them; aspect ratio fixed; nominal guess as ``opencv_calibrate.py``). Each estimate is compared with
-   the truth by the projection difference (:mod:`tiltcal.projection_diff`, from the truth to the
+   the truth by the projection difference (:mod:`tiltcal.report.projection_diff`, from the truth to the
    estimate) over the grid the data cover (``covered_pixels``, 16 px), with and without the best
    rotation between the lens frames. Reported: the fraction of each tilt verdict, the models chosen,
    the median and min-max over seeds, and the median over seeds of the paired ratio tiltcal / OpenCV.
@@ -17,10 +17,10 @@
    its residual. For tiltcal auto (each fold chooses its own model) and OpenCV's families
    (:data:`FAMILIES`, each also with ``CALIB_TILTED_MODEL``, aspect ratio fixed, no guess: the views are
    planar). The held-out RMS is over every held-out point. tiltcal's held-out pose: ``cv2.solvePnP``
-   with the exported camera, then ``tiltcal.refine.refine`` of the pose alone; OpenCV's:
+   with the exported camera, then ``tiltcal.solve.refine.refine`` of the pose alone; OpenCV's:
    ``solvePnP`` + ``solvePnPRefineLM``, the RMS from ``projectPoints``.
 3. **The linearised criterion**: on the same real data, every candidate of tiltcal's model selection
-   (its ``held_out_sse``, :func:`tiltcal.model_selection.held_out_errors`) against the exact refit it
+   (its ``held_out_sse``, :func:`tiltcal.solve.model_selection.held_out_errors`) against the exact refit it
    approximates: the candidate's own fit without the view, from its optimum, then the view's pose.
 
 ``main`` returns the results, ``report`` the markdown tables, ``plot`` the figure
@@ -43,13 +43,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from opencv_calibrate import nominal_camera  # noqa: E402
-from tiltcal.camera import Intrinsics, Pose, from_opencv, to_opencv  # noqa: E402
-from tiltcal.errors import CalibrationError  # noqa: E402
-from tiltcal.model_selection import Candidate, radial_models, select_radial  # noqa: E402
-from tiltcal.pipeline import calibrate  # noqa: E402
-from tiltcal.projection_diff import covered_pixels, projection_diff  # noqa: E402
-from tiltcal.refine import refine  # noqa: E402
-from tiltcal.simulate import multiview_dataset, paper_camera, planar_dataset  # noqa: E402
+from tiltcal.base.errors import CalibrationError  # noqa: E402
+from tiltcal.model.camera import Intrinsics, Pose, from_opencv, to_opencv  # noqa: E402
+from tiltcal.report.projection_diff import covered_pixels, projection_diff  # noqa: E402
+from tiltcal.sim.simulate import multiview_dataset, paper_camera, planar_dataset  # noqa: E402
+from tiltcal.solve.model_selection import Candidate, radial_models, select_radial  # noqa: E402
+from tiltcal.solve.pipeline import calibrate  # noqa: E402
+from tiltcal.solve.refine import refine  # noqa: E402
 
 HERE = Path(__file__).parent
 LEFT_IMAGES = HERE.parent / "tests" / "data" / "opencv_left" / "images"
@@ -173,13 +173,13 @@ def k3_corner_px() -> float:
 
 def real_points(name: str, workdir: str):
     """``(PointSet, pixel_size_mm)`` of a real set; the left images' corners from ``tiltcal detect``."""
-    from tiltcal.io import read_points_csv
+    from tiltcal.formats.points_csv import read_points_csv
 
     if name == "zhang":
-        from tiltcal.datasets import load_zhang_msr
+        from tiltcal.formats.datasets import load_zhang_msr
 
         return load_zhang_msr(), (1.0, 1.0)
-    from tiltcal.cli import main as cli
+    from tiltcal.cli.main import main as cli
 
     images = sorted(str(p) for p in LEFT_IMAGES.glob("*.jpg"))
     out = Path(workdir) / "left.csv"
@@ -505,7 +505,7 @@ def _report_real(real) -> list[str]:
 
 
 def plot(results, path) -> None:
-    from tiltcal.figures import pyplot, save_figure
+    from tiltcal.report.figures import pyplot, save_figure
 
     plt = pyplot()
     groups = _groups(results)

@@ -16,10 +16,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from opencv_calibrate import opencv_calibrate  # noqa: E402
-from tiltcal.camera import from_opencv  # noqa: E402
-from tiltcal.pipeline import calibrate  # noqa: E402
-from tiltcal.refine import cramer_rao_bound  # noqa: E402
-from tiltcal.simulate import paper_camera, paper_dataset  # noqa: E402
+from tiltcal.model.camera import from_opencv  # noqa: E402
+from tiltcal.sim.simulate import paper_camera, paper_dataset  # noqa: E402
+from tiltcal.solve.pipeline import calibrate  # noqa: E402
+from tiltcal.solve.refine import cramer_rao_bound  # noqa: E402
 
 FRACTIONS = (0.0, 0.01, 0.03, 0.05, 0.10, 0.20)
 
@@ -81,7 +81,7 @@ def report(rows) -> str:
 
 
 def plot(rows, path) -> None:
-    from tiltcal.figures import pyplot, save_figure
+    from tiltcal.report.figures import pyplot, save_figure
 
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4.2))

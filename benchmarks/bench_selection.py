@@ -7,9 +7,9 @@ hypothesis' Eq. 36 residual to the best one's (how decisive Eq. 36 is).
 
 import numpy as np
 
-from tiltcal.grac import closed_form
-from tiltcal.pipeline import small_solve
-from tiltcal.simulate import paper_dataset
+from tiltcal.sim.simulate import paper_dataset
+from tiltcal.solve.grac import closed_form
+from tiltcal.solve.pipeline import small_solve
 
 
 def main(trials: int = 40, levels=(0.1, 0.5, 1.0, 2.0)):

@@ -17,9 +17,9 @@ import time
 
 import numpy as np
 
-from tiltcal.parameters import INTRINSIC_NAMES
-from tiltcal.pipeline import CalibrationError, calibrate
-from tiltcal.simulate import multiview_dataset, paper_camera, paper_dataset
+from tiltcal.model.parameters import INTRINSIC_NAMES
+from tiltcal.sim.simulate import multiview_dataset, paper_camera, paper_dataset
+from tiltcal.solve.pipeline import CalibrationError, calibrate
 
 LEVELS_PX = (0.1, 1.0, 5.0)
 VIEWS = (1, 11)
@@ -61,7 +61,7 @@ def main(trials: int = 200, views=VIEWS, levels=LEVELS_PX) -> list[dict]:
 
 
 def report(rows: list[dict]) -> str:
-    from tiltcal.io import rows_to_markdown
+    from tiltcal.base.files import rows_to_markdown
 
     return (
         "RMS of (estimate - truth) / reported sigma over the trials (1.00 = honest; 0.85-1.15 is the target):\n\n"

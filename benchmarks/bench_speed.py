@@ -22,9 +22,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from opencv_calibrate import opencv_calibrate  # noqa: E402
-from tiltcal.io import write_points_csv  # noqa: E402
-from tiltcal.pipeline import calibrate  # noqa: E402
-from tiltcal.simulate import multiview_dataset, paper_camera, planar_dataset  # noqa: E402
+from tiltcal.formats.points_csv import write_points_csv  # noqa: E402
+from tiltcal.sim.simulate import multiview_dataset, paper_camera, planar_dataset  # noqa: E402
+from tiltcal.solve.pipeline import calibrate  # noqa: E402
 
 HERE = Path(__file__).parent
 SIZE = (640, 480)

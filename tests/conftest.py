@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from tiltcal.simulate import board_points, look_at_pose, random_camera, simulate_view
+from tiltcal.model.camera import look_at_pose
+from tiltcal.sim.simulate import board_points, random_camera, simulate_view
 
 
 def random_view(rng, intr=None, max_tilt_deg=15.0, noise_px=0.0, corners=15, image_size=(640, 480)):

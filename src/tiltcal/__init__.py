@@ -6,13 +6,13 @@ The library is usable on its own::
     pts = read_points_csv("points.csv")
     cal = calibrate(pts.points_w, pts.pixels, pts.view, (0.01, 0.01), (640, 480))
 
-Modules: :mod:`~tiltcal.camera` (model), :mod:`~tiltcal.rotations`, :mod:`~tiltcal.grac`
-(gRAC and RAC closed forms), :mod:`~tiltcal.cod` (centre of distortion),
-:mod:`~tiltcal.refine` (Levenberg-Marquardt, covariance, Cramér-Rao bound),
-:mod:`~tiltcal.pipeline` (the pipeline), :mod:`~tiltcal.calibration_file` (the JSON),
-:mod:`~tiltcal.simulate`, :mod:`~tiltcal.io`, :mod:`~tiltcal.report`, :mod:`~tiltcal.cli`,
-:mod:`~tiltcal.opencv_file` (OpenCV's calibration files, :func:`read_opencv`),
-:mod:`~tiltcal.projection_diff` (the difference of two cameras, px).
+Modules: :mod:`~tiltcal.model.camera` (model), :mod:`~tiltcal.model.rotations`, :mod:`~tiltcal.solve.grac`
+(gRAC and RAC closed forms), :mod:`~tiltcal.solve.cod` (centre of distortion),
+:mod:`~tiltcal.solve.refine` (Levenberg-Marquardt, covariance, Cramér-Rao bound),
+:mod:`~tiltcal.solve.pipeline` (the pipeline), :mod:`~tiltcal.formats.calibration_file` (the JSON),
+:mod:`~tiltcal.sim.simulate`, :mod:`~tiltcal.formats.points_csv`, :mod:`~tiltcal.report.text`, :mod:`~tiltcal.cli`,
+:mod:`~tiltcal.formats.opencv_file` (OpenCV's calibration files, :func:`read_opencv`),
+:mod:`~tiltcal.report.projection_diff` (the difference of two cameras, px).
 """
 
 __version__ = "0.2.0.dev0"
@@ -38,22 +38,22 @@ __all__ = [
 
 # what each public name is imported from, on first use (PEP 562): `tiltcal --version` needs no NumPy
 _SOURCE = {
-    "Calibration": "pipeline",
-    "CalibrationError": "pipeline",
-    "CalibrationFile": "calibration_file",
-    "CalibrationOptions": "pipeline",
-    "calibrate": "pipeline",
-    "INTRINSIC_NAMES": "camera",
-    "Intrinsics": "camera",
-    "Pose": "camera",
-    "project": "camera",
-    "to_opencv": "camera",
-    "from_opencv": "camera",
-    "InputError": "io",
-    "read_points_csv": "io",
-    "read_opencv": "opencv_file",
-    "OpenCVCalibration": "opencv_file",
-    "ProjectionDiff": "projection_diff",  # the function is tiltcal.projection_diff.projection_diff (the module's name)
+    "Calibration": "solve.pipeline",
+    "CalibrationError": "base.errors",
+    "CalibrationFile": "formats.calibration_file",
+    "CalibrationOptions": "solve.pipeline",
+    "calibrate": "solve.pipeline",
+    "INTRINSIC_NAMES": "model.camera",
+    "Intrinsics": "model.camera",
+    "Pose": "model.camera",
+    "project": "model.camera",
+    "to_opencv": "model.camera",
+    "from_opencv": "model.camera",
+    "InputError": "base.errors",
+    "read_points_csv": "formats.points_csv",
+    "read_opencv": "formats.opencv_file",
+    "OpenCVCalibration": "formats.opencv_file",
+    "ProjectionDiff": "report.projection_diff",
 }
 
 
@@ -63,7 +63,7 @@ def __getattr__(name: str):
 
     if name in _SOURCE:
         return getattr(import_module(f".{_SOURCE[name]}", __name__), name)
-    if not name.startswith("_") and find_spec(f"{__name__}.{name}") is not None:  # a module: tiltcal.camera
+    if not name.startswith("_") and find_spec(f"{__name__}.{name}") is not None:  # a module: tiltcal.model.camera
         return import_module(f".{name}", __name__)
     raise AttributeError(f"module 'tiltcal' has no attribute {name!r}")
 

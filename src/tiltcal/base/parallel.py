@@ -1,0 +1,198 @@
+"""Running many independent tasks: in-process, or on a dask.distributed cluster.
+
+``workers=N`` starts a local cluster of ``N`` single-threaded worker processes; ``scheduler``
+(``tcp://HOST:PORT``) submits to an existing cluster. Both go through the same code path (a
+``distributed.Client``); with neither, tasks run in this process, one after the other.
+Tasks and their results travel as pickles, so they must be plain module-level functions of arrays
+and numbers: workers never need this machine's files.
+
+At most one task per worker thread is on the cluster at a time, so a worker that dies takes only
+the task it was running with it. The scheduler runs that task again: once more on the local
+cluster (``allowed-failures = 1``), as often as its own ``distributed.scheduler.allowed-failures``
+says on a remote one (dask's default 3); a task whose every attempt killed its worker comes back
+as a :class:`WorkerLost`. A failure of the cluster itself (scheduler lost, workers that cannot
+start, closed connections...) raises :class:`ClusterError` after the results that arrived before it.
+dask's log messages and tracebacks are silenced while tasks run.
+
+dask.distributed is imported only when a cluster is asked for (the ``cluster`` extra).
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import closing, contextmanager, suppress
+
+from tiltcal.base.errors import ClusterError, WorkerLost
+
+__all__ = ["ClusterError", "WorkerLost", "Progress", "run_tasks"]
+
+LOCAL_ALLOWED_FAILURES = 1  # a task whose worker dies is run once more on the local cluster
+
+
+class Progress:
+    """A one-line progress bar on stderr when it is a terminal; silent otherwise."""
+
+    def __init__(self, total: int, label: str, stream=None, enabled: bool | None = None):
+        self.total, self.label, self.done = max(total, 1), label, 0
+        self.stream = stream or sys.stderr
+        self.enabled = self.stream.isatty() if enabled is None else enabled
+        self.t0 = time.perf_counter()
+
+    def advance(self, n: int = 1) -> None:
+        self.done += n
+        if not self.enabled:
+            return
+        frac = self.done / self.total
+        bar = "#" * int(30 * frac)
+        elapsed = time.perf_counter() - self.t0
+        self.stream.write(f"\r{self.label} [{bar:<30}] {self.done}/{self.total} {elapsed:5.1f} s")
+        if self.done >= self.total:
+            self.stream.write("\n")
+        self.stream.flush()
+
+    def stop(self) -> None:
+        """End the bar's line early (a run that failed), so that a message after it has its own line."""
+        if self.enabled and self.done < self.total:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _reason(exc: BaseException) -> str:
+    """The first line of an exception's message (a cancelled dask future: why), else its type."""
+    text = getattr(exc, "msg", None) or str(exc)
+    return text.splitlines()[0] if text.strip() else type(exc).__name__
+
+
+@contextmanager
+def _quiet_dask() -> Iterator[None]:
+    """dask's own stderr handlers muted: no tracebacks of dying workers or a lost scheduler on the terminal."""
+    saved = [(h, h.level) for name in ("distributed", "tornado") for h in logging.getLogger(name).handlers]
+    for h, _ in saved:
+        h.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        for h, level in saved:
+            h.setLevel(level)
+
+
+def _client(workers: int | None, scheduler: str | None):
+    try:
+        from distributed import Client, LocalCluster  # deferred: start-up time
+    except ImportError:
+        raise ClusterError("dask.distributed is not installed: pip install 'tiltcal[cluster]'") from None
+    cluster = None
+    try:
+        if scheduler:
+            return Client(scheduler, timeout="10s"), None
+        cluster = LocalCluster(
+            n_workers=int(workers),
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address="127.0.0.1:0",  # None still serves on 8787 and clashes with a running cluster
+            worker_dashboard_address=None,
+            host="127.0.0.1",
+            silence_logs=logging.CRITICAL,  # the workers' logs too
+            scheduler_kwargs={"allowed_failures": LOCAL_ALLOWED_FAILURES},
+        )
+        return Client(cluster), cluster
+    except Exception as exc:  # noqa: BLE001 (distributed raises OSError, TimeoutError, RuntimeError...)
+        if cluster is not None:
+            cluster.close()
+        where = f"reach the dask scheduler {scheduler}" if scheduler else f"start a local cluster of {workers} workers"
+        raise ClusterError(f"cannot {where}: {_reason(exc)}") from None
+
+
+def _close(client, cluster) -> None:
+    """Close the client, then the local cluster; a broken cluster may fail to close, which loses nothing."""
+    for part in (client, cluster):
+        if part is not None:
+            with suppress(Exception):
+                part.close()
+
+
+def _in_process(func: Callable, args: Sequence[tuple]) -> Iterator[tuple[int, object]]:
+    """``(index, result or exception)`` of each task, run here one after the other."""
+    for i, a in enumerate(args):
+        try:
+            yield i, func(*a)
+        except Exception as exc:  # noqa: BLE001 (reported to the caller per task)
+            yield i, exc
+
+
+def _outcome(fut):
+    """A finished future's result, or the exception its task raised (a dead worker: :class:`WorkerLost`)."""
+    from distributed import KilledWorker  # deferred: start-up time
+
+    if fut.status != "error":
+        return fut.result()  # raises when the future was cancelled (the scheduler is lost)
+    exc = fut.exception()
+    if isinstance(exc, KilledWorker):
+        attempts = exc.allowed_failures + 1
+        return WorkerLost(f"its worker process died while running it, on all {attempts} attempts (dask KilledWorker)")
+    return exc
+
+
+def _on_cluster(func: Callable, args: Sequence[tuple], workers, scheduler) -> Iterator[tuple[int, object]]:
+    """``(index, outcome)`` as tasks finish, never more tasks submitted than the cluster has threads."""
+    from distributed import as_completed  # deferred: start-up time
+
+    with _quiet_dask():
+        client, cluster = _client(workers, scheduler)
+        try:
+            todo = list(range(len(args)))[::-1]
+            running: dict = {}
+            done = as_completed()
+
+            def submit() -> None:
+                while todo and len(running) < max(1, sum(client.nthreads().values())):
+                    i = todo.pop()
+                    fut = client.submit(func, *args[i], pure=False)
+                    running[fut.key] = i
+                    done.add(fut)
+
+            submit()
+            for fut in done:
+                yield running.pop(fut.key), _outcome(fut)
+                submit()
+        except Exception as exc:  # noqa: BLE001 (any failure of distributed itself ends the run)
+            raise ClusterError(f"the dask cluster failed mid-run: {_reason(exc)}") from None
+        finally:
+            _close(client, cluster)
+
+
+def run_tasks(
+    func: Callable,
+    args: Sequence[tuple],
+    workers: int | None = None,
+    scheduler: str | None = None,
+    label: str = "tasks",
+    progress: bool | None = None,
+    on_result: Callable[[int, object], None] | None = None,
+) -> list:
+    """``[func(*a) for a in args]``, in order, in-process or on a dask cluster.
+
+    A task that raises is returned as its exception (callers decide what a failure means),
+    so one failure never stops the others; a task that killed its worker on every attempt is
+    returned as a :class:`WorkerLost`. ``on_result(i, result)`` is called in this process as each
+    task finishes (in the order they finish). Raises :class:`ClusterError` when the cluster cannot
+    be started or fails mid-run, after ``on_result`` got every result that arrived before.
+    """
+    if not args:
+        return []
+    bar = Progress(len(args), label, enabled=progress)
+    results = _on_cluster(func, args, workers, scheduler) if workers or scheduler else _in_process(func, args)
+    out: list = [None] * len(args)
+    try:
+        with closing(results):
+            for i, res in results:
+                out[i] = res
+                if on_result is not None:
+                    on_result(i, res)
+                bar.advance()
+    finally:
+        bar.stop()
+    return out

@@ -1,0 +1,71 @@
+"""``tiltcal export``, ``import-opencv``, ``compare`` and ``report``: calibration files in and out."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from tiltcal.base.atomic import check_outputs, write_json
+from tiltcal.base.errors import InputError
+from tiltcal.formats.calibration_file import CalibrationFile
+from tiltcal.formats.export import export
+from tiltcal.formats.opencv_file import OpenCVCalibration, implied_model
+from tiltcal.formats.points_csv import read_points_csv
+from tiltcal.report.html import REPORT_FILES, check_pair, write_report
+from tiltcal.report.projection_diff import compare_files
+
+
+def export_command(args) -> int:
+    check_outputs([args.output], [args.camera])
+    export(CalibrationFile.load(args.camera), args.output, args.format)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def import_opencv_command(args) -> int:
+    check_outputs([args.output], [args.camera])
+    src = OpenCVCalibration.read(args.camera)
+    pitch = args.pixel_size or src.pixel_size_mm
+    if pitch is None:
+        raise InputError(f"{args.camera}: the file does not record the pixel pitch: give --pixel-size SX SY")
+    if src.image_size is None and args.image_size is None:
+        raise InputError(f"{args.camera}: no image size in the file (image_width, image_height): give --image-size W H")
+    cf = src.to_calibration_file(pitch, args.image_size)
+    note = src.aspect_note(pitch)
+    if note:
+        print(f"tiltcal: warning: {args.camera}: {note}", file=sys.stderr)
+    cf.save(args.output)
+    nonzero = implied_model(cf.intrinsics)[1]
+    views = f", {len(cf.views)} view(s)" if cf.views else ""
+    w, h = cf.image_size
+    print(
+        f"{args.camera}: model {cf.model.name} (non-zero: {', '.join(nonzero) or 'none'}), {w} x {h} px{views}; "
+        f"wrote {args.output}"
+    )
+    return 0
+
+
+def compare_command(args) -> int:
+    inputs = [args.a, args.b] + ([args.pixels] if args.pixels else [])
+    if args.output is not None:
+        check_outputs([args.output], inputs)
+    pixels = read_points_csv(args.pixels).pixels if args.pixels else None
+    result = compare_files(args.a, args.b, pixels, args.image_size, args.step_px, args.pixel_size)
+    if args.output is not None:
+        write_json(args.output, result.to_dict())
+    print("\n".join(result.lines()))
+    if args.output is not None:
+        print(f"wrote {args.output}")
+    return 0
+
+
+def report_command(args) -> int:
+    check_outputs([Path(args.output) / f for f in REPORT_FILES], [args.camera, args.points], folders="created")
+    cf, pts = CalibrationFile.load(args.camera), read_points_csv(args.points)
+    try:
+        check_pair(cf, pts)
+    except InputError as exc:
+        raise InputError(f"{args.points} is not the points CSV of {args.camera}: {exc}") from None
+    index = write_report(cf, pts, args.output)
+    print(f"wrote {index}")
+    return 0

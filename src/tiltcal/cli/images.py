@@ -1,0 +1,110 @@
+"""``tiltcal detect`` (targets and laser lines) and ``tiltcal undistort``."""
+
+from __future__ import annotations
+
+import sys
+
+from tiltcal.base.atomic import atomic_path, check_outputs, write_json, write_text
+from tiltcal.base.errors import InputError, one_line
+from tiltcal.base.files import make_output_dir
+from tiltcal.formats.calibration_file import CalibrationFile
+from tiltcal.formats.laser_files import laser_csv_text
+from tiltcal.formats.points_csv import write_points_csv
+from tiltcal.images.detect import detect_images, detect_outputs, detection_points, summarise_failures
+from tiltcal.images.image_files import write_image
+from tiltcal.images.laser_line import detect_laser_images
+from tiltcal.images.sidecar import points_digest
+from tiltcal.images.targets import parse_target
+from tiltcal.images.undistort import output_paths, read_source, undistort_image, undistortion_maps
+
+
+def detect_command(args) -> int:
+    if args.laser:
+        return _detect_laser(args)
+    if args.board is None:
+        raise InputError("--board is required (the target; or --laser for laser-line images)")
+    target = parse_target(args.board, args.square_mm)
+    board = target.board
+    if not args.images and not args.manifest:
+        raise InputError("no images (give image files or --manifest)")
+    out, sidecar = detect_outputs(args.output, args.images, args.manifest)
+    results = detect_images(args.images, target, args.detector, args.manifest, refine=args.refine)
+    for r in results:
+        if r.status != "found":
+            print(f"tiltcal: {one_line(r.message)}", file=sys.stderr)
+    reason = summarise_failures(results)
+    if reason:
+        raise InputError(reason)  # the one error line, after the lines of the images
+    pts = detection_points(results, target)
+    doc = {
+        "board": list(board),
+        "square_mm": target.pitch_mm,
+        "target": target.spec,
+        "detector": args.detector if target.kind == "checkerboard" else target.kind,
+        "refine": args.refine if target.kind in ("checkerboard", "charuco") else "none",
+        "image_size": next(list(r.image_size) for r in results if r.status == "found"),
+        "images": [
+            {
+                "image": r.image,
+                "view": r.view,
+                "z_mm": r.z_mm,
+                "status": r.status,
+                "detector": r.detector,
+                "image_size": None if r.image_size is None else list(r.image_size),
+            }
+            for r in results
+        ],
+    }
+    # both files or neither: the CSV waits in its temporary file until the sidecar is written
+    with atomic_path(out) as csv_tmp:
+        write_points_csv(csv_tmp, pts.view_ids, pts.view, pts.points_w, pts.pixels)
+        write_json(sidecar, {**doc, "points_sha256": points_digest(csv_tmp)})
+    n_found = sum(r.status == "found" for r in results)
+    print(
+        f"{n_found} of {len(results)} images: {len(pts.pixels)} {'circles' if 'circles' in target.kind else 'corners'} "
+        f"in {len(pts.view_ids)} view(s); "
+        f"wrote {out} and {sidecar}"
+    )
+    # a board not found is what calibration captures have; a file that cannot be used is a failure
+    return 1 if any(r.status not in ("found", "not found") for r in results) else 0
+
+
+def _detect_laser(args) -> int:
+    if not args.images:
+        raise InputError("no images (give the laser-line image files)")
+    check_outputs([args.output], args.images)
+    found = detect_laser_images(args.images)
+    for path, _, line in found:
+        if not len(line):
+            print(f"tiltcal: {path}: no laser line found", file=sys.stderr)
+    if not any(len(line) for _, _, line in found):
+        raise InputError("no laser line found in any image")
+    write_text(args.output, laser_csv_text([(view, line.uv) for _, view, line in found if len(line)]))
+    n = sum(len(line) for _, _, line in found)
+    n_found = sum(bool(len(line)) for _, _, line in found)
+    print(f"{n_found} of {len(found)} images: {n} laser pixels; wrote {args.output}")
+    return 0
+
+
+def undistort_command(args) -> int:
+    cam = CalibrationFile.load(args.camera)
+    targets = output_paths(args.images, args.output, args.camera)  # refused before the folder is made
+    out = make_output_dir(args.output)
+    size = tuple(cam.image_size)
+    maps = None
+    failed = 0
+    for name, target in zip(args.images, targets):
+        img = read_source(name, size)
+        if isinstance(img, str):
+            print(f"tiltcal: {one_line(name)}: {img}", file=sys.stderr)
+            failed += 1
+            continue
+        if maps is None:
+            maps = undistortion_maps(cam.intrinsics, size)
+        try:
+            write_image(target, undistort_image(img, maps))
+        except OSError as exc:
+            print(f"tiltcal: {one_line(target)}: cannot write: {one_line(exc.strerror or exc)}", file=sys.stderr)
+            failed += 1
+    print(f"undistorted {len(args.images) - failed} of {len(args.images)} images into {out}")
+    return 0 if failed == 0 else 1

@@ -1,0 +1,82 @@
+"""Command-line interface: parses arguments and calls the library; nothing else.
+
+Every failure the user can cause prints one line ``tiltcal: error: ...`` on stderr and exits 2;
+Ctrl-C and SIGTERM print one line and exit 130 and 143 (:func:`main`).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import warnings
+from importlib import import_module
+
+from tiltcal import __version__
+from tiltcal.base.errors import CalibrationError, ClusterError, InputError, one_line
+from tiltcal.cli.signals import Terminated, named_stdout, signals_raise, stopped
+
+# each command's module, imported when it runs: a command loads only the libraries it uses
+COMMANDS = {
+    "calibrate": ("calibrate", "calibrate_command"),
+    "demo": ("calibrate", "demo_command"),
+    "simulate": ("simulate", "simulate_command"),
+    "experiment": ("fleet", "experiment_command"),
+    "batch": ("fleet", "batch_command"),
+    "detect": ("images", "detect_command"),
+    "export": ("files", "export_command"),
+    "undistort": ("images", "undistort_command"),
+    "report": ("files", "report_command"),
+    "import-opencv": ("files", "import_opencv_command"),
+    "compare": ("files", "compare_command"),
+    "laser": ("laser", "laser_command"),
+}
+
+
+def _run(argv: list[str] | None) -> int:
+    # deferred: start-up time (``tiltcal --version`` imports no NumPy; the parser's choices do)
+    import numpy as np
+
+    from tiltcal.base.atomic import os_error_text
+    from tiltcal.cli.parser import EXIT_USAGE, build_parser
+
+    args = build_parser().parse_args(argv)  # --version and --help end here
+
+    module, name = COMMANDS[args.command]
+    command = getattr(import_module(f"tiltcal.cli.{module}"), name)
+    try:
+        # numeric warnings of degenerate data are not for the user's terminal: errors are reported
+        with warnings.catch_warnings(), np.errstate(all="ignore"), named_stdout():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return command(args)
+    except (InputError, CalibrationError, ClusterError) as exc:
+        print(f"tiltcal: error: {one_line(exc)}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:
+        print(f"tiltcal: error: {one_line(os_error_text(exc))}", file=sys.stderr)
+        return EXIT_USAGE
+    except np.linalg.LinAlgError as exc:
+        print(f"tiltcal: error: the data is degenerate ({one_line(exc)})", file=sys.stderr)
+        return EXIT_USAGE
+    except MemoryError:  # what a number of views the solver cannot hold asks for (issue 10 makes it linear)
+        print("tiltcal: error: out of memory: the input is too large for this machine", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one command; its exit code.
+
+    0 success, 1 some items failed (batch, undistort), 2 an error (one line on stderr), 128 + N
+    when stopped by signal N: 130 for Ctrl-C (SIGINT), 143 for SIGTERM, 129 for SIGHUP, after one
+    line on stderr. Errors and signals unwind the command, so its temporary files are removed and
+    an output folder it created and left empty is removed again (:mod:`tiltcal.base.atomic`).
+    """
+    if (sys.argv[1:] if argv is None else argv) == ["--version"]:  # before the parser: its choices import NumPy
+        print(f"tiltcal {__version__}")
+        return 0
+    try:
+        with signals_raise():
+            return _run(argv)
+    except KeyboardInterrupt:
+        return stopped(signal.SIGINT)
+    except Terminated as exc:
+        return stopped(exc.signum)

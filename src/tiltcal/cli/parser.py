@@ -1,0 +1,352 @@
+"""The argument parser: every command's options, their types and defaults."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from tiltcal import __version__
+from tiltcal.formats.export import EXPORT_FORMATS
+from tiltcal.images.detect import DETECTOR_CHOICES, REFINERS
+from tiltcal.model.parameters import lens_model
+from tiltcal.solve.cod import COD_METHODS
+from tiltcal.solve.pipeline import METHODS, SELECTIONS, CalibrationOptions
+
+EXIT_USAGE = 2
+
+
+class Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, no usage dump
+        self.exit(EXIT_USAGE, f"tiltcal: error: {message}\n")
+
+
+def number(kind, low, high, low_open: bool = False, unit: str = ""):
+    """An argparse type: a ``kind`` number in ``[low, high]`` (``(low, high]`` when ``low_open``)."""
+
+    def parse(s: str):
+        try:
+            v = kind(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{s!r} is not {'an integer' if kind is int else 'a number'}") from None
+        if not ((low < v) if low_open else (low <= v)) or not v <= high:  # NaN fails too
+            span = f"{'(' if low_open else '['}{low:g}, {high:g}]{unit}"
+            raise argparse.ArgumentTypeError(f"{s!r} must lie in {span}")
+        return v
+
+    return parse
+
+
+SEED = number(int, 0, 2**32 - 1)
+
+
+NOISE_PX = number(float, 0.0, 100.0, unit=" px")
+
+
+PIXEL_MM = number(float, 0.0, 1e3, low_open=True, unit=" mm")
+
+
+IMAGE_PX = number(int, 1, 2**31 - 1)
+
+
+SQUARE_MM = number(float, 1e-3, 1e6, unit=" mm")  # a micrometre to a kilometre
+
+
+COUNT = number(int, 1, 1_000_000)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(prog="tiltcal", description="Calibrate cameras with a tilted sensor (generalized RAC).")
+    p.add_argument("--version", action="version", version=f"tiltcal {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
+
+    c = sub.add_parser("calibrate", help="calibrate from a CSV of 3-D points and pixels")
+    c.add_argument("points", help="CSV with the header view,X,Y,Z,u,v (mm, px)")
+    c.add_argument(
+        "--pixel-size", nargs=2, type=PIXEL_MM, required=True, metavar=("SX", "SY"), help="pixel pitch in mm"
+    )
+    c.add_argument(
+        "--image-size",
+        nargs=2,
+        type=IMAGE_PX,
+        metavar=("W", "H"),
+        help="image size in pixels (default: the image_size of POINTS.detect.json, which tiltcal detect writes)",
+    )
+    c.add_argument(
+        "--exclude-views",
+        action="append",
+        metavar="A,B",
+        help="leave these views (the CSV's labels, comma-separated; repeatable) out of the calibration",
+    )
+    add_calibration_options(c, METHODS, COD_METHODS, SELECTIONS)
+    c.add_argument("--output", "-o", help="write the calibration JSON here")
+
+    d = sub.add_parser("demo", help="simulate the paper's camera and calibrate it with RAC and gRAC")
+    d.add_argument("--noise", type=NOISE_PX, default=0.1, help="pixel noise, px (default 0.1)")
+    d.add_argument("--seed", type=SEED, default=0)
+
+    s = sub.add_parser("simulate", help="write a simulated points CSV (or checkerboard images) and its truth")
+    s.add_argument("--output", "-o", required=True, help="points CSV to write (with --images: a folder)")
+    s.add_argument("--images", action="store_true", help="render images of the --board target instead of points")
+    s.add_argument(
+        "--planar",
+        action="store_true",
+        help="points: views of a flat board (--board corners, --square-mm pitch; --views default 12) instead "
+        "of the 2.5-D target",
+    )
+    s.add_argument(
+        "--manifest",
+        action="store_true",
+        help="with --images: a 2.5-D capture (board moved along its normal) and its manifest.csv",
+    )
+    s.add_argument(
+        "--board",
+        help="with --planar: inner corners COLSxROWS (default 9x6); with --images: a target (default 9x6), 9x6, "
+        "checkerboard:9x6:10, charuco:11x8:15:11:DICT_5X5_100, circles:4x11:20[:DIAM] or acircles:4x11:20[:DIAM]",
+    )
+    s.add_argument(
+        "--square-mm",
+        type=SQUARE_MM,
+        help="with --images or --planar: square size, mm (default 10, or the size in --board)",
+    )
+    s.add_argument(
+        "--noise-gray", type=number(float, 0.0, 255.0), help="with --images: sensor noise, grey levels (default 1.5)"
+    )
+    s.add_argument(
+        "--laser",
+        action="store_true",
+        help="a laser profile sensor (README, Laser triangulation): a folder with points.csv, laser.csv, "
+        "profile.csv and truth.json; with --images, board and laser-line images instead of the two CSVs of pixels",
+    )
+    s.add_argument(
+        "--saturate",
+        action="store_true",
+        help="with --images --laser: a laser bright enough to clip (a flat-topped line)",
+    )
+    s.add_argument("--truth", help="write the true intrinsics and poses as JSON here")
+    s.add_argument(
+        "--views",
+        type=number(int, 1, 10_000),
+        help="points: 1 (default) the paper's single 2.5-D view, more: camera placements around a 2.5-D board; "
+        "images: board poses (default 8) or, with --manifest, camera placements (default 3); "
+        "--laser: board poses (default 10)",
+    )
+    s.add_argument("--corners", type=number(int, 2, 1000), help="board corners per side (default 21)")
+    s.add_argument("--noise", type=NOISE_PX, default=0.1, help="pixel noise, px")
+    tilt = number(float, -89.0, 89.0, unit=" deg")
+    s.add_argument("--tilt", nargs=2, type=tilt, metavar=("RHO", "SIGMA"), help="sensor tilt in degrees")
+    s.add_argument("--seed", type=SEED, default=0)
+    dt = sub.add_parser("detect", help="find checkerboard corners in images; write the points CSV")
+    dt.add_argument("images", nargs="*", help="image files (with --manifest, optional)")
+    dt.add_argument(
+        "--laser",
+        action="store_true",
+        help="find the laser line's sub-pixel centre instead (Steger's method) and write a laser CSV view,u,v; "
+        "an image's view is its name up to the extension and a '.laser' before it (pose03.laser.png: pose03)",
+    )
+    dt.add_argument(
+        "--board",
+        help="the target (required without --laser): inner corners COLSxROWS (9x6, with --square-mm), "
+        "checkerboard:9x6:10, "
+        "charuco:11x8:15:11:DICT_5X5_100, circles:4x11:20[:DIAM] or acircles:4x11:20[:DIAM] (README, Targets)",
+    )
+    dt.add_argument("--square-mm", type=SQUARE_MM, help="square size, mm (optional when --board gives it)")
+    dt.add_argument("--manifest", help="CSV image,view,z_mm: a 2.5-D capture (images of one view share a pose)")
+    dt.add_argument(
+        "--detector",
+        choices=DETECTOR_CHOICES,
+        default="auto",
+        help="OpenCV detector: auto (default: sb, then classic where sb finds nothing), sb or classic",
+    )
+    dt.add_argument(
+        "--refine",
+        choices=REFINERS,
+        default="saddle",
+        help="corner refinement: saddle (default: tiltcal's blurred-saddle fit) or none (OpenCV's corners)",
+    )
+    dt.add_argument("--output", "-o", required=True, help="points CSV to write (and OUTPUT.detect.json beside it)")
+
+    x = sub.add_parser("export", help="export a calibration for other tools")
+    x.add_argument("camera", help="calibration JSON from tiltcal calibrate")
+    x.add_argument("--format", choices=EXPORT_FORMATS, default=EXPORT_FORMATS[0])
+    x.add_argument("--output", "-o", required=True)
+
+    u = sub.add_parser("undistort", help="write frontal, distortion-free images")
+    u.add_argument("camera", help="calibration JSON from tiltcal calibrate")
+    u.add_argument("images", nargs="+")
+    u.add_argument("--output", "-o", required=True, help="folder for the undistorted images (same names)")
+
+    r = sub.add_parser("report", help="figures and an HTML page of a calibration")
+    r.add_argument("camera", help="calibration JSON from tiltcal calibrate")
+    r.add_argument("points", help="the points CSV it was calibrated from")
+    r.add_argument("--output", "-o", required=True, help="folder for the PNGs and index.html")
+
+    e = sub.add_parser("experiment", help="reproduce the paper's experiments (figures and tables)")
+    esub = e.add_subparsers(dest="experiment", required=True, parser_class=Parser)
+    ns = esub.add_parser("noise-sweep", help="the paper's Fig. 5: error against pixel noise")
+    ns.add_argument("--output", "-o", required=True, help="folder for noise_sweep.csv and noise_sweep.png")
+    ns.add_argument("--trials", type=COUNT, default=100)
+    ns.add_argument("--levels", default="0.05:1.0:0.05", help="START:STOP:STEP or a list, px (default 0.05:1.0:0.05)")
+    ns.add_argument("--seed", type=SEED, default=0)
+    add_cluster_options(ns)
+    rv = esub.add_parser("rac-vs-grac", help="the paper's Table I, simulated and on Zhang's real points")
+    rv.add_argument("--output", "-o", required=True, help="folder for table.md and table.csv")
+    rv.add_argument("--data", help="a folder holding zhang_msr/ (default: the copy shipped with tiltcal)")
+    rv.add_argument("--seed", type=SEED, default=0)
+    cs = esub.add_parser("cod", help="centre-of-distortion study: score maps, search paths, comparison")
+    cs.add_argument("--output", "-o", required=True, help="folder for cod.png, cod_comparison.csv and .md")
+    cs.add_argument("--trials", type=COUNT, default=10)
+    cs.add_argument("--seed", type=SEED, default=0)
+    add_cluster_options(cs)
+
+    io_ = sub.add_parser("import-opencv", help="a tiltcal calibration JSON from an OpenCV calibration file")
+    io_.add_argument("camera", help="OpenCV calibration (YAML, XML or JSON, the keys of OpenCV's tutorial)")
+    io_.add_argument(
+        "--pixel-size",
+        nargs=2,
+        type=PIXEL_MM,
+        metavar=("SX", "SY"),
+        help="pixel pitch in mm (lambda = fy SY; with fx != fy the pitch becomes lambda/fx, SY); required "
+        "unless the file records pixel_size_mm (tiltcal's export)",
+    )
+    io_.add_argument(
+        "--image-size", nargs=2, type=IMAGE_PX, metavar=("W", "H"), help="image size in pixels, if the file lacks it"
+    )
+    io_.add_argument("--output", "-o", required=True, help="calibration JSON to write")
+
+    cm = sub.add_parser("compare", help="the projection difference of two calibrations, px")
+    cm.add_argument("a", help="tiltcal calibration JSON or OpenCV calibration file")
+    cm.add_argument("b", help="tiltcal calibration JSON or OpenCV calibration file")
+    cm.add_argument("--pixels", metavar="POINTS.csv", help="compare at the pixels of this points CSV, not a grid")
+    cm.add_argument(
+        "--step-px", type=number(float, 1.0, 1e6, unit=" px"), default=16.0, help="grid spacing, px (default 16)"
+    )
+    cm.add_argument(
+        "--image-size", nargs=2, type=IMAGE_PX, metavar=("W", "H"), help="image size, if neither file gives it"
+    )
+    cm.add_argument(
+        "--pixel-size",
+        nargs=2,
+        type=PIXEL_MM,
+        metavar=("SX", "SY"),
+        help="pitch of the OpenCV files, mm (the difference in pixels does not depend on it; default: the "
+        "file's pixel_size_mm, else the other file's pitch)",
+    )
+    cm.add_argument("--output", "-o", help="write the comparison JSON here")
+
+    la = sub.add_parser("laser", help="laser triangulation: calibrate the light sheet, measure profiles in mm")
+    lsub = la.add_subparsers(dest="laser_command", required=True, parser_class=Parser)
+    lc = lsub.add_parser("calibrate", help="fit the laser sheet to laser-line pixels of calibration views")
+    lc.add_argument("camera", help="calibration JSON from tiltcal calibrate (the views the laser lines were seen in)")
+    lc.add_argument("laser", help="CSV with the header view,u,v[,z_mm]: laser-line pixels of those views")
+    lc.add_argument(
+        "--method",
+        choices=("joint", "two-step"),
+        default="joint",
+        help="joint (default: camera, poses and sheet refined together) or two-step (rays on the boards, a plane fit)",
+    )
+    lc.add_argument("--output", "-o", required=True, help="write the sheet (PLANE.json) here")
+    lm = lsub.add_parser("measure", help="3-D points (mm, camera frame) of laser-line pixels on an object")
+    lm.add_argument("camera", help="the calibration JSON the sheet was calibrated with")
+    lm.add_argument("plane", help="PLANE.json from tiltcal laser calibrate")
+    lm.add_argument("profile", help="CSV with columns u,v (and any others, passed through)")
+    lm.add_argument("--output", "-o", required=True, help="write the points CSV here (adds x_mm,y_mm,z_mm,sigma_mm)")
+
+    b = sub.add_parser("batch", help="calibrate many cameras (one points CSV each) in parallel")
+    b.add_argument("inputs", nargs="*", help="points CSV files")
+    b.add_argument("--pixel-size", nargs=2, type=PIXEL_MM, metavar=("SX", "SY"), help="shared pixel pitch, mm")
+    b.add_argument("--image-size", nargs=2, type=IMAGE_PX, metavar=("W", "H"), help="shared image size, px")
+    b.add_argument("--manifest", help="CSV file,sx,sy,width,height: per-file sizes")
+    add_calibration_options(b, METHODS, COD_METHODS, SELECTIONS)
+    b.add_argument("--output", "-o", required=True, help="folder for one JSON per camera and summary.csv")
+    add_cluster_options(b)
+    return p
+
+
+def add_calibration_options(p, methods, cod_methods, selections) -> None:
+    """The options of ``calibrate`` that ``batch`` shares (:class:`tiltcal.solve.pipeline.CalibrationOptions`)."""
+    p.add_argument("--method", choices=methods, default="grac", help="grac (tilted sensor, default) or rac (frontal)")
+    p.add_argument("--cod-method", choices=cod_methods, default="residual", help="centre-of-distortion search")
+    p.add_argument("--selection", choices=selections, default="reprojection", help="gRAC hypothesis selection")
+    p.add_argument("--no-outlier-rejection", action="store_true", help="use every point (plain least squares)")
+    p.add_argument(
+        "--outlier-sigma",
+        type=number(float, 3.0, 1e6),
+        default=5.0,
+        help="reject points beyond this many robust sigmas (default 5, at least 3)",
+    )
+    p.add_argument(
+        "--max-tilt-deg",
+        type=number(float, 0, 90, low_open=True, unit=" degrees"),
+        default=45.0,
+        help="refuse a sensor tilt beyond this many degrees (default 45, at most 90)",
+    )
+    p.add_argument(
+        "--model",
+        type=_lens_model_name,
+        default="auto",
+        metavar="NAME",
+        help="lens model: auto (default: chosen from the data) or a radial part k1|k2|k3|rational, then any "
+        "of +tangential +prism +tilt; e.g. k2+tilt (the paper's model), k2 (Tsai's), k3+tangential+tilt",
+    )
+    p.add_argument(
+        "--tilt-prior",
+        nargs=3,
+        action=_TiltPrior,
+        metavar=("RHO", "SIGMA", "SD"),
+        help="a Gaussian prior on the sensor tilt, degrees: means RHO, SIGMA within (-90, 90), one-sigma SD > 0 "
+        "(the model gets the tilt if it lacks it)",
+    )
+    p.add_argument(
+        "--no-tilt-evidence",
+        action="store_true",
+        help="with --model NAME: skip the tilt-against-decentering tests (three fewer fits)",
+    )
+
+
+def _lens_model_name(s: str) -> str:
+    """An argparse type: ``auto`` or a lens model's name (:func:`tiltcal.model.parameters.lens_model`), canonical."""
+    if s == "auto":
+        return s
+
+    try:
+        return lens_model(s).name
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+class _TiltPrior(argparse.Action):
+    """``--tilt-prior RHO SIGMA SD``: three numbers, degrees; RHO and SIGMA within (-90, 90), SD > 0."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        out = []
+        for name, text in zip(("RHO", "SIGMA", "SD"), values):
+            try:
+                v = float(text)
+            except ValueError:
+                parser.error(f"argument {option_string}: {name} {text!r} is not a number")
+            if name == "SD" and not 0 < v < math.inf:
+                parser.error(f"argument {option_string}: SD {text!r} must be positive (degrees)")
+            if name != "SD" and not -90 < v < 90:
+                parser.error(f"argument {option_string}: {name} {text!r} must lie in (-90, 90) deg")
+            out.append(v)
+        setattr(namespace, self.dest, tuple(out))
+
+
+def calibration_options(args):
+    return CalibrationOptions(
+        method=args.method,
+        cod_method=args.cod_method,
+        selection=args.selection,
+        outlier_rejection=not args.no_outlier_rejection,
+        outlier_sigma=args.outlier_sigma,
+        max_tilt_deg=args.max_tilt_deg,
+        model=args.model,
+        tilt_prior=args.tilt_prior,
+        tilt_evidence=not args.no_tilt_evidence,
+    )
+
+
+def add_cluster_options(p) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=number(int, 1, 256), help="start a local dask cluster of N worker processes")
+    g.add_argument("--scheduler", metavar="ADDRESS", help="submit to an existing dask scheduler, tcp://HOST:PORT")

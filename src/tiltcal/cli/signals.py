@@ -1,0 +1,145 @@
+"""Signals and standard output: Ctrl-C and SIGTERM unwind the command; write errors name stdout."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+
+class Terminated(BaseException):
+    """A terminating signal, raised in the main thread so that every ``finally`` runs.
+
+    Not an ``Exception``: no ``except Exception`` of the library (or of dask) swallows it.
+    """
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+_TERMINATING = tuple(getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n))
+
+
+# a signal's exception raised inside a finaliser is printed and dropped by Python (sys.unraisablehook):
+# it is raised again at once; and a command still running GIVE_UP_S after the signal exits there
+GIVE_UP_S = 15.0
+
+
+@contextmanager
+def signals_raise() -> Iterator[None]:
+    """SIGINT raises KeyboardInterrupt, SIGTERM and SIGHUP :class:`Terminated`, during the block.
+
+    Only where their action is Python's default (an ignored signal stays ignored, as under ``nohup``),
+    and only in the main thread, the one that runs signal handlers. An exception Python drops (raised
+    inside a finaliser) is raised again; ``GIVE_UP_S`` after the signal the process exits regardless.
+    """
+    caught: list = []  # [signum, time of the signal]
+
+    def exception(signum: int) -> BaseException:
+        return KeyboardInterrupt() if signum == signal.SIGINT else Terminated(signum)
+
+    def deliver(signum, frame):
+        if not caught:
+            caught[:] = [signum, time.monotonic()]
+            signal.setitimer(signal.ITIMER_REAL, GIVE_UP_S)
+        raise exception(signum)
+
+    def again(_signum, frame):
+        left = GIVE_UP_S - (time.monotonic() - caught[1])
+        if left <= 0:
+            from tiltcal.base.atomic import remove_pending  # deferred: start-up time (it imports NumPy)
+
+            remove_pending()  # the command did not unwind in time: what it created goes all the same
+            os._exit(stopped(caught[0]))
+        signal.setitimer(signal.ITIMER_REAL, left)
+        raise exception(caught[0])
+
+    def dropped(unraisable):
+        if caught and isinstance(unraisable.exc_value, KeyboardInterrupt | Terminated):
+            signal.setitimer(signal.ITIMER_REAL, 0.001)  # raise it again, where it can unwind the command
+        else:
+            hook(unraisable)
+
+    names = [signal.SIGINT, *_TERMINATING]
+    defaults = {signal.SIGINT: signal.default_int_handler}
+    installed = []
+    if threading.current_thread() is threading.main_thread() and hasattr(signal, "setitimer"):
+        installed = [s for s in names if signal.getsignal(s) == defaults.get(s, signal.SIG_DFL)]
+    saved = {s: signal.getsignal(s) for s in [*installed, *([signal.SIGALRM] if installed else [])]}
+    hook = sys.unraisablehook
+    for s in installed:
+        signal.signal(s, deliver)
+    if installed:
+        signal.signal(signal.SIGALRM, again)
+        sys.unraisablehook = dropped
+    try:
+        yield
+    finally:
+        if installed:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            sys.unraisablehook = hook
+        for s, handler in saved.items():
+            signal.signal(s, handler)
+
+
+def stopped(signum: int) -> int:
+    """One line on stderr (if it is still there) and the exit code ``128 + signum``."""
+    what = "interrupted" if signum == signal.SIGINT else "terminated"
+    try:
+        print(f"tiltcal: {what} ({signal.Signals(signum).name})", file=sys.stderr)
+    except OSError:  # the terminal is gone (SIGHUP)
+        pass
+    return 128 + signum
+
+
+class _NamedStdout:
+    """``sys.stdout`` whose write errors (a full disk) name it, as every OSError names its file.
+
+    A reader that closes the pipe early (``| head``) only stops the printing: the command goes on,
+    writes its files and exits with its own code, as the report it prints is not its output.
+    """
+
+    def __init__(self, stream):
+        self._stream = stream
+        self._closed_pipe = False
+
+    def _call(self, method: str, *args):
+        if self._closed_pipe:
+            return len(args[0]) if args else None
+        try:
+            return getattr(self._stream, method)(*args)
+        except BrokenPipeError:
+            self._closed_pipe = True
+            try:  # the interpreter flushes stdout again at exit: point it where a write cannot fail
+                os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
+            except (OSError, ValueError):
+                pass
+            return len(args[0]) if args else None
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, "standard output") from None
+
+    def write(self, text: str) -> int:
+        return self._call("write", text)
+
+    def flush(self) -> None:
+        self._call("flush")
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
+
+
+@contextmanager
+def named_stdout() -> Iterator[None]:
+    """``sys.stdout`` is a :class:`_NamedStdout` during the block, flushed at its end."""
+    saved = sys.stdout
+    sys.stdout = _NamedStdout(saved)
+    try:
+        yield
+        sys.stdout.flush()
+    finally:
+        sys.stdout = saved

@@ -1,0 +1,65 @@
+"""Exporting a calibration for other tools.
+
+``opencv-yaml``: what ``cv2.FileStorage`` reads, with the keys of OpenCV's camera-calibration
+tutorial: ``nr_of_frames``, ``image_width``, ``image_height``, ``camera_matrix`` (3x3),
+``distortion_coefficients`` (1x14, the tilted model's order ``k1 k2 p1 p2 k3 k4 k5 k6 s1 s2 s3 s4
+tauX tauY``), ``avg_reprojection_error`` (px, RMS over the points used), ``per_view_reprojection_errors``
+(Vx1, each view's RMS), ``extrinsic_parameters`` (Vx6, each view's ``rvec`` then ``tvec``, the pose
+``cv2.projectPoints`` takes), ``calibration_flags`` (the ``cv2.calibrateCamera`` flags of the same
+model, OpenCV's names joined by ``" | "``, as :func:`tiltcal.formats.calibration_file.opencv_flags`); plus
+``lens_model`` (tiltcal's model name, e.g. ``k3+tangential+tilt``), ``pixel_size_mm`` and ``rms_px``
+for the record. The 14 coefficients always describe the camera (those outside the model are held, 0).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from tiltcal.base.atomic import write_text
+from tiltcal.formats.calibration_file import CalibrationFile, opencv_flags
+from tiltcal.model.camera import to_opencv
+
+__all__ = ["EXPORT_FORMATS", "opencv_yaml", "write_opencv_yaml", "export"]
+
+EXPORT_FORMATS = ("opencv-yaml",)
+
+
+def write_opencv_yaml(cf: CalibrationFile, path: str | os.PathLike) -> None:
+    """Write ``cf`` for ``cv2.FileStorage`` (atomically: a temporary file beside ``path``, renamed).
+
+    OpenCV formats the document in memory and tiltcal writes the file: OpenCV never opens a path, so
+    none can crash it (a path that is not UTF-8) or make it log to stderr (a file it cannot open),
+    and a write error is the one-line ``OSError`` of :func:`tiltcal.base.atomic.write_text` naming ``path``.
+    """
+    write_text(path, opencv_yaml(cf))
+
+
+def opencv_yaml(cf: CalibrationFile) -> str:
+    """The text of the ``opencv-yaml`` export of ``cf`` (the module docstring lists its keys)."""
+    import cv2  # deferred: start-up time
+
+    k, d = to_opencv(cf.intrinsics)
+    fs = cv2.FileStorage(".yml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY | cv2.FILE_STORAGE_FORMAT_YAML)
+    fs.write("nr_of_frames", len(cf.views))
+    fs.write("image_width", int(cf.image_size[0]))
+    fs.write("image_height", int(cf.image_size[1]))
+    fs.write("camera_matrix", k)
+    fs.write("distortion_coefficients", d.reshape(1, 14))
+    fs.write("calibration_flags", " | ".join(opencv_flags(cf.model)))
+    fs.write("avg_reprojection_error", float(cf.rms_px))
+    if cf.views:
+        fs.write("per_view_reprojection_errors", np.array([[v.rms_px] for v in cf.views], float))
+        fs.write("extrinsic_parameters", np.array([[*v.pose.rvec, *v.pose.tvec_mm] for v in cf.views], float))
+    fs.write("lens_model", cf.model.name)
+    fs.write("pixel_size_mm", np.array(cf.intrinsics.pixel_size_mm, float).reshape(1, 2))
+    fs.write("rms_px", float(cf.rms_px))
+    return fs.releaseAndGetString()
+
+
+def export(cf: CalibrationFile, path: str | os.PathLike, fmt: str = "opencv-yaml") -> None:
+    """Write ``cf`` in the format ``fmt`` (one of ``EXPORT_FORMATS``)."""
+    if fmt not in EXPORT_FORMATS:
+        raise ValueError(f"unknown export format {fmt!r}; choose from {', '.join(EXPORT_FORMATS)}")
+    write_opencv_yaml(cf, path)

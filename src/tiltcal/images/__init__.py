@@ -1,0 +1,1 @@
+"""Images: targets, corner and laser-line detection, saddle refinement, undistortion, image files."""

@@ -1,0 +1,1 @@
+"""Reports: text tables, the HTML report, figures, the projection difference of two cameras."""

@@ -1,0 +1,1 @@
+"""Simulation: synthetic captures, rendered images and the paper's experiments."""

@@ -1,0 +1,143 @@
+"""What the data cannot determine (docs/model.md section 6), said plainly.
+
+:func:`diagnose` returns warnings, each ``{code, message, parameters}``:
+
+``no-distortion``
+    ``(k1, k2)`` is not significantly different from 0: its Mahalanobis distance from 0 (with their
+    2 x 2 covariance) is below ``NO_DISTORTION_Z`` (3.44, the 99.73 % point of a chi with 2 degrees of
+    freedom: "3 sigma" in two dimensions). Without radial distortion a tilted sensor is a frontal
+    camera with a rotated pose, so the tilt and the centre are not identifiable; the acceptance gate
+    refuses the result (:mod:`tiltcal.solve.acceptance`).
+``weak-distortion``
+    The distance is below ``WEAK_DISTORTION_Z`` (20): the centre and the tilt are identified only
+    through a distortion the data barely measure, where the model is far from linear, so their
+    linearised sigmas are too small: by about 1.2 at a distance of 14 (11 views at 5 px noise) and
+    1.7 at 7 (one view at 5 px), ``benchmarks/bench_sigma.py``; at 36 and more (one view at 1 px)
+    they hold within the benchmark's 5 %.
+``little-depth``
+    A 2.5-D view whose depth range (along its thinnest principal direction) is under 5 % of its
+    width: its closed form (which needs depth) is ill-conditioned.
+``single-planar-view``
+    One planar view: the centre, the tilt and the focal length trade against the pose.
+``near-singular``
+    The normal matrix ``J^T J`` (each parameter scaled to unit curvature) has an eigenvalue below
+    ``1e-9`` of its largest: the data leave a combination of parameters free. The message names the
+    combination (the null-space eigenvector, its largest components); its parameters are marked.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tiltcal.base.errors import shorten
+from tiltcal.model.parameters import parameter_names
+from tiltcal.solve.views import view_geometry
+
+__all__ = ["diagnose", "NEAR_SINGULAR", "NO_DISTORTION_Z", "WEAK_DISTORTION_Z", "NEGLIGIBLE_SHIFT_PX"]
+
+NEAR_SINGULAR = 1e-9
+NEGLIGIBLE_SHIFT_PX = 1e-6  # radial terms that move the image corner less than this: no distortion
+NO_DISTORTION_Z = 3.44  # sqrt of the 99.73 % point of chi-square with 2 degrees of freedom (11.83)
+WEAK_DISTORTION_Z = 20.0
+
+
+def diagnose(cal, points_w) -> list[dict]:
+    """Identifiability warnings for a :class:`~tiltcal.solve.pipeline.Calibration` of the world points ``points_w``.
+
+    ``calibrate`` stores them as ``Calibration.warnings``; views are named by their labels.
+    """
+    pw = np.asarray(points_w, float)
+    ids = cal.view_ids
+    out = []
+    free = cal.refinement.free
+    model = cal.refinement.model
+    radial = list(model.radial_idxs)
+    tilt = list(model.tilt_idxs)
+    if free[radial].all():
+        out += _distortion_significance(cal, radial, bool(tilt) and free[tilt].all())
+    used = slice(None) if cal.inliers is None else cal.inliers  # the outliers are not the target
+    geometry = view_geometry(pw[used], None, cal.view_of_point[used], len(ids))
+    planar = geometry.planar
+    extent = geometry.extent_mm  # along the principal axes
+    for v in np.flatnonzero(~planar & (extent[:, 2] < 0.05 * extent[:, 0])):
+        pct = 100 * extent[v, 2] / extent[v, 0]
+        out.append(
+            {
+                "code": "little-depth",
+                "message": f"view {shorten(ids[v])}: its depth range is {pct:.1f} % of its width; "
+                "the closed form needs depth (docs/model.md section 6)",
+                "parameters": [],
+            }
+        )
+    if len(planar) == 1 and planar[0]:
+        out.append(
+            {
+                "code": "single-planar-view",
+                "message": "a single planar view: the centre of distortion, the tilt and the focal length are poorly "
+                "determined; add views of the board in other orientations, or a 2.5-D view",
+                "parameters": ["lambda", "u0", "v0", "rho", "sigma"],
+            }
+        )
+    out += _null_space(cal.refinement, ids)
+    return out
+
+
+def _distortion_significance(cal, radial, tilt_free: bool) -> list[dict]:
+    """``no-distortion`` or ``weak-distortion`` from the Mahalanobis distance of the radial terms from 0."""
+    model = cal.refinement.model
+    k = cal.intrinsics.vector(model.parameter_names)[radial]
+    terms = ", ".join(model.parameter_names[i] for i in radial)
+    cov = cal.refinement.intrinsic_covariance[np.ix_(radial, radial)]
+    try:
+        z = float(np.sqrt(max(k @ np.linalg.solve(cov, k), 0.0)))
+    except np.linalg.LinAlgError:
+        z = 0.0
+    if not np.isfinite(z) or _corner_shift_px(cal, model, k, radial) < NEGLIGIBLE_SHIFT_PX:
+        z = 0.0  # a distortion of rounding size (noise-free data) measures nothing, however small its sigma
+    params = ["u0", "v0"] + (["rho", "sigma"] if tilt_free else [])
+    if z < NO_DISTORTION_Z:
+        message = (
+            f"no measurable radial distortion ({terms} jointly {z:.1f} sigma from 0): {', '.join(params)} are not "
+            "identifiable (a tilt is a homography of the frontal image)"
+        )
+        return [{"code": "no-distortion", "message": message, "parameters": params}]
+    if z < WEAK_DISTORTION_Z:
+        message = (
+            f"weak radial distortion ({terms} jointly {z:.1f} sigma from 0): {', '.join(params)} rest on it, and "
+            "their sigmas may be too small (by 1.2x at 14 sigma, 1.7x at 7; more views or less noise help)"
+        )
+        return [{"code": "weak-distortion", "message": message, "parameters": []}]  # determined, if loosely
+    return []
+
+
+def _corner_shift_px(cal, model, k, radial) -> float:
+    """How far the radial terms move a point at the image corner, px (``sum |k_n| r^(2n+1)``)."""
+    sx, sy = cal.intrinsics.pixel_size_mm
+    r = 0.5 * float(np.hypot(cal.image_size[0] * sx, cal.image_size[1] * sy))
+    powers = np.array([int(model.parameter_names[i][1]) for i in radial])  # k1 -> 1, ..., k6 -> 6 (3 for k4..)
+    powers = np.where(powers > 3, powers - 3, powers)
+    return float(np.sum(np.abs(k) * r ** (2 * powers + 1)) / min(sx, sy))
+
+
+def _null_space(ref, ids) -> list[dict]:
+    """Near-singular directions of the final refinement's normal equations (on the inliers).
+
+    Found on the Schur complement over the poses and on each pose block
+    (:meth:`~tiltcal.solve.normal_equations.FreeNormalEquations.null_directions`): linear in the views.
+    """
+    names = parameter_names(ids, ref.model)
+    out = []
+    for null in ref.normal_equations.free(ref.free).null_directions(NEAR_SINGULAR):
+        comp = np.concatenate([null.intrinsics, null.poses.ravel()])
+        big = np.argsort(-np.abs(comp))[:5]
+        big = [int(i) for i in big if abs(comp[i]) >= 0.2]
+        combo = " ".join(f"{'+' if comp[i] >= 0 else '-'} {abs(comp[i]):.2f} {names[i]}" for i in big).lstrip("+ ")
+        out.append(
+            {
+                "code": "near-singular",
+                "message": f"the data leave a combination of parameters free (normal matrix eigenvalue "
+                f"{null.eigenvalue:.1e} of the largest): {combo} (each scaled to unit curvature)",
+                "parameters": [names[i] for i in big],
+            }
+        )
+    return out

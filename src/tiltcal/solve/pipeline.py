@@ -1,0 +1,898 @@
+"""The calibration pipeline: centre search -> closed form per view -> joint refinement.
+
+``method="grac"`` (default): the paper's pipeline, tilt estimated. ``method="rac"``: Tsai's
+RAC with the Lenz-Tsai centre, the frontal model (tilt fixed at 0): the baseline.
+
+Per view, the closed form gives up to two hypotheses with ``lambda > 0``; when Eq. 36 does not
+settle it (``selection="reprojection"``), each gets the small nonlinear solve of
+``(lambda, tz, k1, k2)`` with the rest fixed (docs/model.md section 3 step 5) and the lower reprojection
+error wins; ``selection="radial-fit"`` keeps the paper's Eq. 36 choice. The views' chosen closed
+forms are combined by the median of each intrinsic, then one small solve over all views (shared
+``lambda, k1, k2``, every view's ``tz``) gives the ``analytic`` result, which initialises the
+joint refinement of all intrinsics and every view's pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from tiltcal.base.errors import CalibrationError, shorten
+from tiltcal.base.threads import single_threaded_blas
+from tiltcal.model.camera import Intrinsics, Pose
+from tiltcal.model.parameters import (
+    COD,
+    DEFAULT_MODEL,
+    LENS_PARAMETER_NAMES,
+    MIN_VIEW_POINTS,
+    TZ,
+    LensModel,
+    intrinsic_mask,
+    lens_model,
+)
+from tiltcal.model.points import label_indices
+from tiltcal.model.rotations import matrix_to_rodrigues, tilt_matrix
+from tiltcal.solve.acceptance import (
+    MAX_TILT_DEG,
+    check_pixels,
+    check_result,
+    systematic_warning,
+    systematic_z,
+    tilt_angle_deg,
+)
+from tiltcal.solve.cod import COD_METHODS, CodResult, search_cod
+from tiltcal.solve.grac import ClosedForm, closed_form
+from tiltcal.solve.identifiability import diagnose
+from tiltcal.solve.model_selection import AUTO, Candidate, ModelSelection, held_out_errors, radial_models, select_radial
+from tiltcal.solve.refine import GaussianPrior, Refinement, refine
+from tiltcal.solve.robust import median, ransac_view, refit_inliers, robust_refine
+from tiltcal.solve.tilt_evidence import ModelSpread, evidence_models, f_test, noise_variance, tilt_evidence
+from tiltcal.solve.view_noise import ViewNoise, view_noise
+from tiltcal.solve.views import ViewGeometry, view_geometry, view_rows
+from tiltcal.solve.zhang import homographies, planar_init, plane_coordinates
+
+__all__ = [
+    "Calibration",
+    "calibrate",
+    "solve_view",
+    "select_hypothesis",
+    "small_solve",
+    "METHODS",
+    "SELECTIONS",
+    "CalibrationError",
+    "CalibrationOptions",
+    "view_rows",
+    "distinct_rows",
+]
+
+METHODS = ("grac", "rac")
+SELECTIONS = ("reprojection", "radial-fit")
+RADIAL_FIT_MARGIN = 1.5
+TILTED_START_DEG = 10.0  # an implied tilt from which planar captures also try the tilted start (_planar_start)
+MIN_OUTLIER_SIGMA = 3.0
+# the model whose residuals decide the outliers before the model is chosen: flexible enough that the edge of a
+# real lens is not model error (23 of OpenCV's 648 sample corners went with k2+tilt), then decided again
+SCREEN_MODEL = "k3+tangential"
+# the candidates' fits stop at a cost within ~0.001 residual variances of their minimum: the tests and the
+# held-out errors compare costs to ~0.1 variance; the final fit runs to the default 1e-6
+CANDIDATE_FTOL = 1e-3
+
+
+@dataclass(frozen=True)
+class CalibrationOptions:
+    """The choices of :func:`calibrate` beyond the data, as one value (``batch`` ships it to workers).
+
+    Its defaults are :func:`calibrate`'s and the command line's (:data:`DEFAULTS`).
+    """
+    method: str = "grac"
+    cod_method: str = "residual"
+    selection: str = "reprojection"
+    outlier_rejection: bool = True
+    outlier_sigma: float = 5.0
+    max_tilt_deg: float = MAX_TILT_DEG
+    model: str = AUTO
+    tilt_prior: tuple[float, float, float] | None = None
+    tilt_evidence: bool = True
+
+
+DEFAULTS = CalibrationOptions()
+
+@dataclass(frozen=True)
+class Calibration:
+    """A complete calibration, as :func:`calibrate` returns it.
+
+    Angles are radians (``intrinsics.rho``, ``intrinsics.sigma``); the files and tables use
+    degrees. :meth:`save` writes the calibration JSON (:mod:`tiltcal.formats.calibration_file`).
+
+    Attributes
+    ----------
+    method : ``"grac"`` or ``"rac"``.
+    image_size : ``(width, height)``, px.
+    intrinsics : the refined :class:`~tiltcal.model.camera.Intrinsics`.
+    poses : one :class:`~tiltcal.model.camera.Pose` per view, in ``view_ids`` order.
+    analytic : the closed-form intrinsics before the refinement (``analytic_poses`` their poses).
+    refinement : the final least-squares pass (covariance, residuals of every point, iterations).
+    cod_search : the centre search, None when every view is planar (no closed form ran).
+    cod_method : the centre criterion that ran (``"residual"`` for ``rac``, whatever was asked).
+    view_rms_px : (V,) RMS of each view over its inliers.
+    view_init : per view ``"grac-closed-form"``, ``"rac-closed-form"`` or ``"zhang-homography"``.
+    inliers : (N,) bool, the points the final fit used (None: outlier rejection was off).
+    view_of_point : (N,) view index (into ``view_ids``) of every input point.
+    view_ids : the view labels, in order of first appearance.
+    warnings : what the data cannot determine (:func:`tiltcal.solve.identifiability.diagnose`).
+    model : the lens model of ``refinement`` (:class:`~tiltcal.model.parameters.LensModel`).
+    model_selection : how ``model="auto"`` chose it (:class:`~tiltcal.solve.model_selection.ModelSelection`),
+        None for a model asked by name.
+    tilt_evidence : the nested-model tests of tilt against decentering
+        (:class:`~tiltcal.solve.tilt_evidence.TiltEvidence`), None for ``method="rac"``.
+    tilt_prior : the prior on the tilt the refinement used (:class:`~tiltcal.solve.refine.GaussianPrior`), or None.
+    model_spread : when tilt and decentering cannot be told apart, the spread between the two explanations
+        (:class:`~tiltcal.solve.tilt_evidence.ModelSpread`), added to every sigma below; else None.
+    view_noise : each view's noise, whether they differ, and the cluster-robust widening of the
+        intrinsics' sigmas (:class:`~tiltcal.solve.view_noise.ViewNoise`).
+    """
+
+    method: str
+    image_size: tuple[int, int]
+    intrinsics: Intrinsics
+    poses: tuple[Pose, ...]
+    analytic: Intrinsics
+    refinement: Refinement
+    cod_search: CodResult | None
+    view_rms_px: np.ndarray
+    analytic_poses: tuple[Pose, ...]
+    view_init: tuple[str, ...]
+    inliers: np.ndarray | None
+    view_of_point: np.ndarray
+    view_ids: tuple[str, ...]
+    cod_method: str = "residual"
+    warnings: tuple[dict, ...] = ()
+    model: LensModel = DEFAULT_MODEL
+    model_selection: object | None = None
+    tilt_evidence: object | None = None
+    tilt_prior: object | None = None
+    model_spread: object | None = None
+    view_noise: ViewNoise | None = None
+
+    @property
+    def outliers(self) -> np.ndarray:
+        """Indices (input order) of the points rejected as outliers."""
+        return np.zeros(0, int) if self.inliers is None else np.flatnonzero(~self.inliers)
+
+    @property
+    def init(self) -> str:
+        """The initialisation that ran: one of ``view_init``'s values, or ``"mixed"``."""
+        kinds = sorted(set(self.view_init))
+        return kinds[0] if len(kinds) == 1 else "mixed"
+
+    @property
+    def rms_px(self) -> float:
+        return self.refinement.rms_px
+
+    @property
+    def intrinsic_covariance(self) -> np.ndarray:
+        """Covariance of ``model.parameter_names`` (C, C): the refinement's, widened where the views' scatter
+        says so (``view_noise.inflation``), plus ``model_spread``'s."""
+        cov = self.refinement.intrinsic_covariance
+        if self.view_noise is not None:
+            cov = self.view_noise.widen(cov)
+        return cov if self.model_spread is None else cov + self.model_spread.intrinsic
+
+    @property
+    def intrinsic_sigma(self) -> np.ndarray:
+        """One-sigma of ``model.parameter_names`` (0 for a parameter held fixed), an array (C,)."""
+        return np.sqrt(np.diag(self.intrinsic_covariance))
+
+    @property
+    def verdict(self) -> str | None:
+        """The tilt evidence in one sentence about this calibration (what the CLI prints), or None.
+
+        For a model asked by name, or a fit with a tilt prior, the evidence describes the data alone: the
+        sentence then says which model the data would choose.
+        """
+        ev = self.tilt_evidence
+        if ev is None:
+            return None
+        if ev.model == self.model and self.tilt_prior is None:
+            return ev.sentence
+        prior = " and without the tilt prior" if self.tilt_prior is not None else ""
+        return f"the data alone{prior} would choose {ev.model.name}, not {self.model.name}: {ev.sentence}"
+
+    def errors(self, truth: Intrinsics) -> np.ndarray:
+        """Estimate minus ``truth`` for each of ``model.parameter_names`` (C,), as ``intrinsic_sigma`` (simulations)."""
+        names = self.model.parameter_names
+        return self.intrinsics.vector(names) - truth.vector(names)
+
+    @property
+    def pose_sigma(self) -> np.ndarray:
+        """One-sigma of every pose, (V, 6) in ``POSE_NAMES`` order (rad, mm), ``model_spread`` included."""
+        sigma = self.refinement.pose_sigma
+        return sigma if self.model_spread is None else np.sqrt(sigma**2 + self.model_spread.pose_variance)
+
+    @property
+    def uncertainty(self) -> dict[str, float]:
+        """One-sigma of each of the model's intrinsics by name: ``{"lambda": mm, "u0": px, ..., "sigma": rad}``."""
+        return dict(zip(self.model.parameter_names, (float(s) for s in self.intrinsic_sigma)))
+
+
+def _thin(view: np.ndarray, max_points: int) -> np.ndarray:
+    """Indices of at most ``max_points`` points of every view, spread over the view.
+
+    Deterministic: the points whose golden-ratio sequence ``frac(i * 0.618...)`` is smallest, a
+    subset that never aligns with the rows of a grid as a stride could.
+    """
+    keep = []
+    for idx in view_rows(view, int(view.max()) + 1):
+        if len(idx) > max_points:
+            idx = np.sort(idx[np.argsort((np.arange(len(idx)) * 0.6180339887498949) % 1.0)[:max_points]])
+        keep.append(idx)
+    return np.concatenate(keep)
+
+
+def small_solve(
+    points_w: np.ndarray,
+    pixels: np.ndarray,
+    view: np.ndarray,
+    intrinsics: Intrinsics,
+    poses,
+    max_points: int = 400,
+) -> Refinement:
+    """``(lambda, k1, k2)`` shared and every view's ``tz``; the rest fixed (docs/model.md section 3 step 5).
+
+    Only an initialiser of the full refinement, so each view is thinned to ``max_points`` points.
+    """
+    keep = _thin(np.asarray(view), max_points)
+    free_pose = np.zeros((len(poses), 6), bool)
+    free_pose[:, TZ] = True
+    return refine(
+        points_w[keep],
+        pixels[keep],
+        view[keep],
+        intrinsics,
+        poses,
+        free_intrinsics=intrinsic_mask("lambda", "k1", "k2"),
+        free_poses=free_pose,
+        max_iterations=15,
+    )
+
+
+def select_hypothesis(
+    points_w: np.ndarray, pixels: np.ndarray, cod_px, pixel_size_mm, tilted: bool = True, selection="reprojection"
+) -> ClosedForm:
+    """The closed form of one view for a known centre, with the hypothesis to keep.
+
+    With ``selection="reprojection"`` every hypothesis with ``lambda > 0`` whose Eq. 36 residual is
+    within ``RADIAL_FIT_MARGIN`` of the best gets the small solve and the lowest reprojection
+    error wins; ``"radial-fit"`` keeps the Eq. 36 choice. Raises ``ValueError`` for a view the
+    closed form cannot solve.
+    """
+    hyps = closed_form(points_w, pixels, cod_px, pixel_size_mm, tilted=tilted)
+    if selection == "reprojection":  # Eq. 36 never chose wrong, its margin at least 1.24 (bench_selection.py)
+        hyps = [h for h in hyps if h.radial_residual_mm <= RADIAL_FIT_MARGIN * hyps[0].radial_residual_mm]
+    if selection == "radial-fit" or len(hyps) == 1:
+        return hyps[0]
+    one = np.zeros(len(points_w), int)
+    rms = [small_solve(points_w, pixels, one, h.intrinsics, [h.pose]).rms_px for h in hyps]
+    return hyps[int(np.argmin(np.where(np.isfinite(rms), rms, np.inf)))]
+
+
+def solve_view(points_w: np.ndarray, pixels: np.ndarray, cod_px, pixel_size_mm, **choices) -> Refinement:
+    """One view: :func:`select_hypothesis` (``choices``: its ``tilted``, ``selection``), then :func:`small_solve`."""
+    h = select_hypothesis(points_w, pixels, cod_px, pixel_size_mm, **choices)
+    return small_solve(points_w, pixels, np.zeros(len(points_w), int), h.intrinsics, [h.pose])
+
+
+def calibrate(
+    points_w: np.ndarray,
+    pixels: np.ndarray,
+    view: np.ndarray,
+    pixel_size_mm: tuple[float, float],
+    image_size: tuple[int, int],
+    method: str = DEFAULTS.method,
+    cod_method: str = DEFAULTS.cod_method,
+    selection: str = DEFAULTS.selection,
+    outlier_rejection: bool = DEFAULTS.outlier_rejection,
+    outlier_sigma: float = DEFAULTS.outlier_sigma,
+    view_ids=None,
+    max_tilt_deg: float = DEFAULTS.max_tilt_deg,
+    acceptance: bool = True,
+    model: str = DEFAULTS.model,
+    tilt_prior: tuple[float, float, float] | None = DEFAULTS.tilt_prior,
+    tilt_evidence: bool = DEFAULTS.tilt_evidence,
+    data_rows=None,
+) -> Calibration:
+    """Calibrate from 3-D target points and their pixels; no initial guess.
+
+    The pipeline (docs/model.md sections 3-6): the centre of distortion is searched, each 2.5-D
+    view gets the (g)RAC closed form and each planar view Zhang's homography method, and a
+    Levenberg-Marquardt refinement estimates every intrinsic and every pose; then the
+    identifiability diagnosis (:func:`tiltcal.solve.identifiability.diagnose`) is stored as ``warnings``.
+    A result is returned only when it passes the acceptance gate (:mod:`tiltcal.solve.acceptance`).
+
+    Exact duplicate rows (same view, world point and pixel) are counted once: the fit, its sigmas
+    and its residual statistics see each point once; the copies share their original's residual
+    and inlier flag, and a ``duplicate-rows`` warning names them.
+
+    Parameters
+    ----------
+    points_w : (N, 3) array
+        World points, mm.
+    pixels : (N, 2) array
+        Measured pixels ``(u, v)``: column, row, origin at the centre of the top-left pixel.
+    view : (N,) array
+        The view of each point: integers ``0..V-1`` or any labels (numbered in the order of first
+        appearance; ``Calibration.view_ids`` keeps them). Points of one view share a camera pose.
+    pixel_size_mm : (sx, sy)
+        Known pixel pitches, mm per pixel. ``(1, 1)`` for an unknown pitch: lengths then come out in px.
+    image_size : (width, height)
+        Pixels. Every pixel must lie in the image (``acceptance.PIXEL_MARGIN_PX`` of slack).
+    method : ``"grac"`` (default; the tilt is estimated) or ``"rac"`` (frontal sensor, tilt fixed at 0).
+    cod_method : ``"residual"`` (default) or ``"paper"``: the centre-of-distortion criterion
+        (:mod:`tiltcal.solve.cod`); ``rac`` always uses ``"residual"`` (Lenz-Tsai).
+    selection : ``"reprojection"`` (default) or ``"radial-fit"``: how a view's gRAC hypothesis is
+        chosen (:func:`select_hypothesis`).
+    outlier_rejection : bool
+        Default True: the closed form runs on the consensus of random samples and the refinement
+        is robust, then rejects points beyond ``outlier_sigma`` robust sigmas (:mod:`tiltcal.solve.robust`);
+        ``Calibration.outliers`` lists them. False: plain least squares on every point (the gate
+        then refuses data with outliers).
+    outlier_sigma : float
+        The rejection threshold in robust sigmas (default 5), at least 3: below, the rejection cuts
+        into the Gaussian noise itself and the sigmas of what is left would be too small.
+    view_ids : sequence of str, optional
+        The labels of views ``0..V-1`` when ``view`` holds indices (as
+        :func:`tiltcal.formats.points_csv.read_points_csv` returns them):
+        ``calibrate(pts.points_w, pts.pixels, pts.view, ..., view_ids=pts.view_ids)``.
+    max_tilt_deg : float
+        The largest sensor tilt accepted (default 45 deg): a larger one raises ``CalibrationError``.
+    model : str
+        The lens model: ``"auto"`` (default) chooses it from the data (:mod:`tiltcal.solve.model_selection`),
+        or a name of :func:`tiltcal.model.parameters.lens_model` such as ``"k2+tilt"`` (the paper's model),
+        ``"k3+tangential+tilt"`` or ``"rational+tangential+prism+tilt"``. ``method="rac"`` takes only
+        models without ``+tilt``. With ``method="grac"`` the tilt evidence (:mod:`tiltcal.solve.tilt_evidence`)
+        is computed for either.
+    tilt_prior : (rho, sigma, sd), degrees, optional
+        A known tilt (a Scheimpflug adapter's angle): a Gaussian term ``N((rho, sigma), sd^2)`` in the
+        final refinement (the model then has the tilt); the evidence is computed without it.
+    tilt_evidence : bool
+        Default True. False skips the evidence for a model asked by name (three fewer fits, as fast as the
+        model alone: for timing against a tool that fits one model); ``"auto"`` always computes it.
+    data_rows : array_like of int, optional
+        (N,) the 0-based data row of each point in its file, default its position: the messages that
+        name a data row then count the file's rows (``tiltcal calibrate --exclude-views`` calibrates
+        some rows of a CSV).
+    acceptance : bool
+        Default True: the acceptance gate. False returns the fit however wrong: only for studies of
+        a method's failure (the RAC baseline of ``tiltcal demo`` and Table I on a tilted sensor),
+        never for a measurement; the input checks still run.
+
+    Returns
+    -------
+    Calibration
+        The refined intrinsics and poses with their covariance, the closed-form start, the
+        outliers and the warnings; ``CalibrationFile.from_calibration(cal).save(path)`` writes the JSON
+        (:mod:`tiltcal.formats.calibration_file`).
+
+    Raises
+    ------
+    CalibrationError
+        With a one-line reason naming the view label or the data row (numbered from 1 in input
+        order), for input the method cannot use and for a result that fails the gate.
+    """
+    pw, pix, view, view_ids, rows = _checked_input(
+        points_w, pixels, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection, outlier_sigma,
+        data_rows,
+    )
+    model, tilt_prior = _checked_model(model, tilt_prior, method)
+    try:
+        max_tilt_deg = float(max_tilt_deg)
+    except (TypeError, ValueError):
+        raise CalibrationError(f"max_tilt_deg must be a number, got {max_tilt_deg!r:.40}") from None
+    if not 0 < max_tilt_deg <= 90:
+        raise CalibrationError(f"max_tilt_deg {max_tilt_deg!r} must lie in (0, 90] degrees")
+    if tilt_prior is not None and tilt_angle_deg(*np.radians(tilt_prior[:2])) >= max_tilt_deg:
+        raise CalibrationError(
+            f"the tilt prior ({tilt_prior[0]:g}, {tilt_prior[1]:g} deg) is beyond max_tilt_deg {max_tilt_deg:g}: "
+            "raise the limit (--max-tilt-deg) if the sensor really is tilted that much"
+        )
+    image_size = (int(image_size[0]), int(image_size[1]))
+    pixel_size_mm = (float(pixel_size_mm[0]), float(pixel_size_mm[1]))
+    check_pixels(pix, view, view_ids, image_size, rows)
+    kept, to_kept, repeats = _unique_rows(view, pw, pix, rows)
+    with single_threaded_blas():
+        try:
+            cal = _calibrate_points(
+                pw[kept], pix[kept], view[kept], view_ids, pixel_size_mm, image_size, method, cod_method, selection,
+                outlier_rejection, outlier_sigma, model, tilt_prior, tilt_evidence,
+            )
+        except np.linalg.LinAlgError as exc:
+            raise CalibrationError(f"the data are degenerate ({exc})") from None
+        diagnosis = diagnose(cal, pw[kept])
+        used = np.ones(len(kept), bool) if cal.inliers is None else cal.inliers
+        ref = cal.refinement
+        z_sys = systematic_z(ref.residuals_px[used], pix[kept][used], view[kept][used], len(view_ids))
+        if acceptance and cal.view_noise is not None and cal.view_noise.undetermined:
+            worst = int(np.nanargmax(cal.view_noise.cluster_ratio))
+            raise CalibrationError(
+                f"the corner errors are correlated within views ({cal.model.parameter_names[worst]}'s scatter between "
+                f"views is {cal.view_noise.cluster_ratio[worst]:.3g} times what independent errors give), and "
+                f"{len(view_ids)} views are too few to measure by how much the sigmas must widen: give 5 views or more"
+            )
+        if acceptance:
+            check_result(
+                ref.intrinsics, ref.poses, ref, pw[kept], view[kept], used, image_size, max_tilt_deg,
+                diagnosis=diagnosis,
+                systematic=z_sys,
+                view_ids=view_ids,
+            )
+    diagnosis += systematic_warning(z_sys)
+    if cal.view_noise is not None:
+        diagnosis += cal.view_noise.warnings(cal.model.parameter_names)
+    if repeats:
+        ref = replace(ref, residuals_px=ref.residuals_px[to_kept])
+        inliers = None if cal.inliers is None else cal.inliers[to_kept]
+        cal = replace(cal, refinement=ref, inliers=inliers, view_of_point=view)
+    return replace(cal, warnings=tuple(repeats + diagnosis))
+
+
+def _checked_input(
+    points_w, pixels, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection, k, data_rows
+):
+    """The arrays of :func:`calibrate` (``view`` as indices) and the labels, or :class:`CalibrationError`."""
+    for name, value, choices in (("method", method, METHODS), ("cod_method", cod_method, COD_METHODS),
+                                 ("selection", selection, SELECTIONS)):
+        if value not in choices:
+            raise CalibrationError(f"unknown {name} {value!r}; choose from {', '.join(choices)}")
+    try:
+        pw = np.asarray(points_w, float)
+        pix = np.asarray(pixels, float)
+        sizes = np.asarray(pixel_size_mm, float), np.asarray(image_size, float)
+        k = float(k)
+    except (TypeError, ValueError) as exc:
+        raise CalibrationError(f"the inputs are not numbers: {exc}") from None
+    if pw.ndim != 2 or pw.shape[1] != 3 or pix.shape != (len(pw), 2) or np.shape(view) != (len(pw),) or not len(pw):
+        raise CalibrationError(
+            f"points_w must be (N, 3), pixels (N, 2) and view (N,): got {pw.shape}, {pix.shape}, {np.shape(view)}"
+        )
+    rows = np.arange(len(pw)) if data_rows is None else np.asarray(data_rows)
+    if rows.shape != (len(pw),) or rows.dtype.kind not in "iu":
+        raise CalibrationError(f"data_rows must be (N,) integers, one per point: got {rows.shape} {rows.dtype}")
+    bad = np.flatnonzero(~np.all(np.isfinite(np.column_stack([pw, pix])), axis=1))
+    if len(bad):
+        raise CalibrationError(
+            f"data row {rows[bad[0]] + 1}: a coordinate is not a finite number ({len(bad)} such rows)"
+        )
+    if sizes[0].shape != (2,) or not np.all(np.isfinite(sizes[0]) & (sizes[0] > 0)):
+        raise CalibrationError(f"pixel_size_mm must be two positive numbers, got {pixel_size_mm!r}")
+    if sizes[1].shape != (2,) or not np.all((sizes[1] >= 1) & (sizes[1] < 2**31) & (sizes[1] == np.round(sizes[1]))):
+        raise CalibrationError(f"image_size must be two positive integers, got {image_size!r}")
+    if not (np.isfinite(k) and k >= MIN_OUTLIER_SIGMA):  # below 3 the rejection truncates the noise itself
+        raise CalibrationError(f"outlier_sigma must be a number of at least {MIN_OUTLIER_SIGMA:g}, got {k!r}")
+    try:
+        view, labels = label_indices(view)
+    except (TypeError, ValueError) as exc:
+        raise CalibrationError(str(exc)) from None
+    if view_ids is None:
+        view_ids = labels
+    elif (
+        not isinstance(view_ids, list | tuple | np.ndarray)
+        or len(view_ids) != len(labels)
+        or labels != tuple(map(str, range(len(labels))))
+    ):
+        raise CalibrationError(
+            f"view_ids must name each of the {len(labels)} views 0..V-1 that view holds, got {view_ids!r:.60}"
+        )
+    view_ids = tuple(str(v) for v in view_ids)
+    if len(set(view_ids)) != len(view_ids):
+        raise CalibrationError("view_ids holds the same label twice")
+    return pw, pix, view, view_ids, rows
+
+
+def _checked_model(model, tilt_prior, method: str):
+    """``(model name or AUTO, (rho, sigma, sd) floats or None)``, or :class:`CalibrationError`."""
+    if model != AUTO:
+        try:
+            model = lens_model(model).name
+        except ValueError as exc:
+            raise CalibrationError(str(exc)) from None
+        if method == "rac" and lens_model(model).has("tilt"):
+            raise CalibrationError(f"method rac is the frontal model: model {model} has a tilt (drop +tilt)")
+    if tilt_prior is None:
+        return model, None
+    if method == "rac":
+        raise CalibrationError("a tilt prior needs method grac (rac is the frontal model)")
+    try:
+        rho, sigma, sd = (float(x) for x in tilt_prior)
+    except (TypeError, ValueError):
+        raise CalibrationError(
+            f"tilt_prior must be three numbers (rho, sigma, sd in degrees), got {tilt_prior!r:.60}"
+        ) from None
+    if not (all(np.isfinite([rho, sigma, sd])) and abs(rho) < 90 and abs(sigma) < 90 and sd > 0):
+        raise CalibrationError(f"tilt_prior ({rho:g}, {sigma:g}, {sd:g}): rho, sigma within (-90, 90) deg, sd > 0")
+    return model, (rho, sigma, sd)
+
+
+def distinct_rows(view, points_w, pixels) -> tuple[np.ndarray, np.ndarray]:
+    """The rows a calibration fits: each distinct ``(view, X, Y, Z, u, v)`` once, in input order.
+
+    Returns ``(kept, to_kept)``: the indices of the first occurrences (sorted) and, for every input
+    row, the index into ``kept`` of the row it repeats (itself for a first occurrence).
+    """
+    key = np.column_stack([view, points_w, pixels])
+    # sort by one number per row (equal rows give equal numbers), stable: equal rows keep their order
+    h = key @ np.array([1.0, 0.7548776662, 0.5698402910, 0.4301597090, 0.3247179572, 0.2451223338])
+    order = np.argsort(h, kind="stable")
+    ordered = key[order]
+    if np.any((h[order][1:] == h[order][:-1]) & np.any(ordered[1:] != ordered[:-1], axis=1)):
+        order = np.lexsort(key.T[::-1])  # distinct rows share the number: sort by every column
+        ordered = key[order]
+    starts = np.r_[True, np.any(ordered[1:] != ordered[:-1], axis=1)]
+    group = np.cumsum(starts) - 1  # of every sorted row
+    first = order[starts]  # each group's first input row
+    rank = np.empty(len(first), int)
+    rank[np.argsort(first)] = np.arange(len(first))  # groups numbered in input order
+    to_kept = np.empty(len(key), int)
+    to_kept[order] = rank[group]
+    return np.sort(first), to_kept
+
+
+def _unique_rows(view, pw, pix, rows) -> tuple[np.ndarray, np.ndarray, list[dict]]:
+    """:func:`distinct_rows` and the ``duplicate-rows`` warning (``[]`` when every row is distinct)."""
+    kept, to_kept = distinct_rows(view, pw, pix)
+    n_copies = len(to_kept) - len(kept)
+    if not n_copies:
+        return kept, to_kept, []
+    copy = int(np.flatnonzero(kept[to_kept] != np.arange(len(to_kept)))[0])
+    message = (
+        f"{n_copies} rows repeat another row exactly "
+        f"(e.g. data row {rows[copy] + 1} = data row {rows[kept[to_kept[copy]]] + 1}); "
+        "each point is counted once"
+    )
+    return kept, to_kept, [{"code": "duplicate-rows", "message": message, "parameters": []}]
+
+
+def _calibrate_points(
+    pw, pix, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection, outlier_rejection, outlier_sigma,
+    model=AUTO, tilt_prior=None, with_evidence=True,
+) -> Calibration:
+    """:func:`calibrate` on checked, distinct rows, before the gate (no warnings yet)."""
+    fixed = None if model == AUTO else lens_model(model)
+    tilted = method == "grac" and (fixed is None or fixed.has("tilt"))
+    centre_method = cod_method if method == "grac" else "residual"
+    geometry = view_geometry(pw, pix, view, len(view_ids))
+    _check_views(view_ids, geometry)
+
+    keep, cod = None, None
+    if outlier_rejection:
+        keep, cod = _initial_inliers(pw, pix, view, geometry, pixel_size_mm, image_size, centre_method)
+    fit = slice(None) if keep is None else keep
+    analytic, poses, cod, view_init = _initialise(
+        pw[fit], pix[fit], view[fit], view_ids, pixel_size_mm, image_size, tilted, centre_method, selection, cod,
+        geometry.planar,
+    )
+    free = intrinsic_mask(*(n for n in DEFAULT_MODEL.parameter_names if tilted or n not in ("rho", "sigma")))
+    if tilted and geometry.planar.all():
+        analytic, poses = _planar_start(pw[fit], pix[fit], view[fit], analytic, poses, image_size, free)
+    # outliers against an adequate model: the one asked for, or (auto) a flexible one, and again after the choice
+    screen = fixed or lens_model(SCREEN_MODEL).with_parts(tilt=method == "grac")
+    if outlier_rejection:
+        ref, inliers = robust_refine(
+            pw, pix, view, analytic, poses, None, outlier_sigma, init_inliers=keep, view_ids=view_ids, model=screen
+        )
+    else:
+        ref, inliers = refine(pw, pix, view, analytic, poses, model=screen), None
+    used = slice(None) if inliers is None else inliers
+    on_used = replace(ref, residuals_px=ref.residuals_px[used])  # robust_refine gives every point's residual
+    chosen, selection_result, evidence, fits = choose_model(
+        pw[used], pix[used], view[used], on_used, method, fixed, with_evidence
+    )
+    prior = None
+    if tilt_prior is not None:
+        chosen = chosen.with_parts(tilt=True)
+        data_fit = fits.get(chosen) or fits.get(evidence.models["both"] if evidence else chosen, ref)
+        prior = tilt_prior_term(tilt_prior, data_fit)
+        _check_prior_agrees(prior, data_fit)
+    if chosen != ref.model or prior is not None or outlier_rejection and selection_result is not None:
+        start = fits.get(chosen, ref)
+        start_intr = restricted(start.intrinsics, chosen)
+        if outlier_rejection:  # the outliers decided again, against the chosen model's residuals
+            ref, inliers = robust_refine(
+                pw, pix, view, start_intr, start.poses, None, outlier_sigma, init_inliers=inliers, view_ids=view_ids,
+                model=chosen, prior=prior,
+            )
+        else:
+            ref = refine(pw, pix, view, start_intr, start.poses, model=chosen, prior=prior)
+    used = slice(None) if inliers is None else inliers
+    noise = view_noise(ref, ref.residuals_px[used], view[used])
+    spread = None
+    if evidence is not None and fixed is None and prior is None:  # the sigmas span the explanations the data allow
+        keys = list(evidence.weights)
+        spread = ModelSpread.between(ref, [fits[evidence.models[k]] for k in keys], [evidence.weights[k] for k in keys])
+    if evidence is not None and evidence.model == ref.model:  # the sentence's sigmas are the table's
+        extra = noise.widen(ref.intrinsic_covariance) - ref.intrinsic_covariance
+        evidence = evidence.with_spread(ref, spread, extra)
+    return Calibration(
+        method,
+        image_size,
+        ref.intrinsics,
+        ref.poses,
+        analytic,
+        ref,
+        cod,
+        ref.view_rms_px,
+        tuple(poses),
+        tuple(view_init),
+        inliers,
+        view,
+        view_ids,
+        centre_method,
+        model=ref.model,
+        model_selection=selection_result,
+        tilt_evidence=evidence,
+        tilt_prior=prior,
+        model_spread=spread,
+        view_noise=noise,
+    )
+
+
+def restricted(intrinsics: Intrinsics, model: LensModel) -> Intrinsics:
+    """``intrinsics`` with every distortion coefficient and tilt outside ``model`` set to 0 (a start for its fit)."""
+    outside = [n for n in LENS_PARAMETER_NAMES[3:] if n not in model.parameter_names]
+    return Intrinsics.from_vector(np.zeros(len(outside)), intrinsics.pixel_size_mm, tuple(outside), intrinsics)
+
+
+def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel | None, with_evidence: bool = True):
+    """The lens model (:mod:`tiltcal.solve.model_selection`) and the tilt evidence (:mod:`tiltcal.solve.tilt_evidence`).
+
+    ``start`` is a fit on these points (the outlier screen's). Returns ``(model, ModelSelection or None,
+    TiltEvidence or None, fits)`` with ``fits`` every refinement made, by model. A model asked by name
+    (``fixed``) is kept; with ``method="grac"`` its evidence is computed all the same, unless ``with_evidence``
+    is False.
+
+    Tilt and decentering trade along a curved valley with more than one minimum (a simulated decentered
+    lens: a spurious one at a 2.8 deg tilt, 16 noise variances above the true one), so each fit of the
+    evidence also starts from the fits nested in it, and the lowest cost is kept.
+    """
+    fits: dict[LensModel, Refinement] = {start.model: start}
+    tried: set[tuple[LensModel, int]] = set()  # (model, id of the origin) already fitted
+
+    def fit(model: LensModel, *origins: Refinement) -> Refinement:
+        tries = [fits[model]] if model in fits else []
+        for o in origins:
+            if (model, id(o)) not in tried and o is not fits.get(model):
+                tried.add((model, id(o)))
+                start_intr = restricted(o.intrinsics, model)
+                tries.append(refine(pw, pix, view, start_intr, o.poses, model=model, ftol=CANDIDATE_FTOL))
+        fits[model] = min(tries, key=_cost)
+        return fits[model]
+
+    def evidence_of(radial_model: LensModel, origin: Refinement):
+        models = evidence_models(radial_model)
+        neither = fit(models["neither"], origin)
+        tilt = fit(models["tilt"], origin)
+        decentering = fit(models["decentering"], neither)  # from a frontal fit: the tilt's turn of the frame undone
+        both = fit(models["both"], origin, tilt, decentering)
+        found = {"neither": neither, "tilt": tilt, "decentering": decentering, "both": both}
+        return tilt_evidence(found, {k: held_out_errors(r, view) for k, r in found.items()})
+
+    tilted = method == "grac"
+    if fixed is not None:
+        return fixed, None, evidence_of(fixed, start) if tilted and with_evidence else None, fits
+    first = radial_models(tilted)[0]  # the simplest, from the fits nested in it: the right minimum of the valley
+    if tilted:
+        neither = fit(first.with_parts(tilt=False, tangential=False), start)
+        nested = (fit(first.with_parts(tangential=False), start), fit(first.with_parts(tilt=False), neither))
+    else:
+        nested = (fit(first.with_parts(tangential=False), start),)
+    origin = fit(first, start, *nested)
+    radial_fits = [origin]
+    for model in radial_models(tilted)[1:]:  # each from the last: the extra terms start at 0
+        radial_fits.append(fit(model, origin))
+        origin = radial_fits[-1]
+
+    def candidates() -> list[Candidate]:
+        return [Candidate(m, r, held_out_errors(r, view), len(view)) for m, r in fits.items()]
+
+    rich = {r.model for r in radial_fits}
+    radial, criterion = select_radial([c for c in candidates() if c.model in rich])
+    if tilted:
+        evidence = evidence_of(radial.model, radial.refinement)
+        chosen = evidence.model
+    else:
+        evidence = None
+        plain = fit(radial.model.with_parts(tangential=False), radial.refinement)
+        s2, dof = noise_variance(radial.refinement)
+        held_out = (held_out_errors(plain, view), held_out_errors(radial.refinement, view))
+        decentering = f_test("decentering against neither", plain, radial.refinement, s2, dof, held_out)
+        chosen = radial.model if decentering.significant else plain.model
+    return chosen, ModelSelection(tuple(candidates()), criterion, radial.model, chosen), evidence, fits
+
+
+def _cost(ref: Refinement) -> float:
+    """The sum of squares of a usable fit; infinite for one that did not converge."""
+    rss = float(np.sum(ref.residuals_px**2))
+    return rss if ref.converged and np.isfinite(rss) else np.inf
+
+
+PRIOR_CONFLICT_Z = 5.0  # a tilt prior this many (joint) sigmas from what the data alone give: refused
+
+
+def _check_prior_agrees(prior: GaussianPrior, data_fit: Refinement) -> None:
+    """:class:`CalibrationError` when the prior's tilt is ``PRIOR_CONFLICT_Z`` sigmas from the data's own estimate."""
+    if not data_fit.model.has("tilt"):
+        return
+    idx = list(data_fit.model.tilt_idxs)
+    estimate = data_fit.intrinsics.vector(data_fit.model.parameter_names)[idx]
+    cov = data_fit.intrinsic_covariance[np.ix_(idx, idx)] + np.diag(np.square(prior.sd))
+    diff = estimate - np.asarray(prior.mean)
+    try:
+        z = float(np.sqrt(max(diff @ np.linalg.solve(cov, diff), 0.0)))
+    except np.linalg.LinAlgError:
+        return
+    if np.isfinite(z) and z > PRIOR_CONFLICT_Z:
+        rho, sigma = np.degrees(estimate)
+        raise CalibrationError(
+            f"the tilt prior (rho {np.degrees(prior.mean[0]):g}, sigma {np.degrees(prior.mean[1]):g} +- "
+            f"{np.degrees(prior.sd[0]):g} deg) contradicts the data, which give rho {rho:.3f}, sigma {sigma:.3f} "
+            f"deg ({z:.0f} sigma apart, at most {PRIOR_CONFLICT_Z:g}): a wrong prior, or not the mount assumed"
+        )
+
+
+def tilt_prior_term(tilt_prior, ref: Refinement) -> GaussianPrior:
+    """The :class:`~tiltcal.solve.refine.GaussianPrior` of ``(rho, sigma, sd)`` degrees, its noise from ``ref``."""
+    rho, sigma, sd = (float(x) for x in tilt_prior)
+    noise = float(np.sqrt(noise_variance(ref)[0]))
+    return GaussianPrior(("rho", "sigma"), (np.radians(rho), np.radians(sigma)), (np.radians(sd),) * 2, noise)
+
+
+def _check_views(view_ids, geometry: ViewGeometry) -> None:
+    """Views the closed forms and the refinement can use, or :class:`CalibrationError` naming the first that is not."""
+    few = geometry.counts < MIN_VIEW_POINTS
+    flat = (geometry.pixel_extent_px.min(axis=1) == 0) | (geometry.spread_mm[:, 0] == 0)
+    line = geometry.collinear
+    bad = np.flatnonzero(few | flat | line)
+    if not len(bad):
+        return
+    v = int(bad[0])
+    name = shorten(view_ids[v])
+    if few[v]:
+        raise CalibrationError(
+            f"view {name}: {geometry.counts[v]} points; the closed form needs at least {MIN_VIEW_POINTS}"
+        )
+    if flat[v]:
+        raise CalibrationError(f"view {name}: all points are identical along an axis; nothing to calibrate")
+    raise CalibrationError(f"view {name}: the points are collinear; a view needs a plane or a volume of points")
+
+
+def _initial_inliers(pw, pix, view, geometry: ViewGeometry, pixel_size_mm, image_size, cod_method="residual"):
+    """Points the closed forms may use: random-sampling consensus per view (:mod:`tiltcal.solve.robust`).
+
+    2.5-D views: the (g)RAC radial-line distance, first at the image centre with a 5 px threshold,
+    then at the centre searched on those inliers with 5 robust sigmas. Planar views: OpenCV's
+    RANSAC homography, 10 px (the homography ignores distortion), run only on a view whose
+    least-squares homography misses a point by more than half that (else every point is an inlier).
+    A view left with fewer than 8 inliers keeps all its points. The final inliers are decided after
+    the refinement. Returns ``(mask, centre search on the inliers or None)``.
+    """
+    keep = np.ones(len(pw), bool)
+    planar = geometry.planar
+    rows = view_rows(view, len(planar))
+    centre = ((image_size[0] - 1) / 2.0, (image_size[1] - 1) / 2.0)
+    deep = np.flatnonzero(~planar)
+    for v in deep:
+        idx = rows[v]
+        m = ransac_view(pw[idx], pix[idx], centre, pixel_size_mm, threshold_px=5.0)
+        keep[idx] = m if m.sum() >= MIN_VIEW_POINTS else True
+    cod = None
+    if len(deep):
+        sel = keep & np.isin(view, deep)
+        cod = search_cod(pw[sel], pix[sel], np.searchsorted(deep, view[sel]), pixel_size_mm, image_size, cod_method)
+        for v in deep:
+            idx = rows[v]
+            m = refit_inliers(pw[idx], pix[idx], cod.cod_px, pixel_size_mm, keep[idx])
+            keep[idx] = m if m.sum() >= MIN_VIEW_POINTS else True
+    if planar.any():
+        keep &= _homography_inliers(pw, pix, view, rows, geometry)
+    return keep, cod
+
+
+def _homography_inliers(pw, pix, view, rows, geometry: ViewGeometry, threshold_px: float = 10.0) -> np.ndarray:
+    """Inliers of the planar views (True for the points of the other views); see :func:`_initial_inliers`."""
+    n_views = len(geometry.planar)
+    keep = np.ones(len(pw), bool)
+    flat = geometry.planar[view]
+    xy = plane_coordinates(pw, view, geometry)
+    sub = np.cumsum(geometry.planar) - 1  # planar view index among the planar views
+    h = homographies(xy[flat], pix[flat], sub[view[flat]], int(geometry.planar.sum()))
+    x1 = np.column_stack([xy[flat], np.ones(int(flat.sum()))])
+    p = np.einsum("nij,nj->ni", h[sub[view[flat]]], x1)
+    miss = np.full(len(pw), 0.0)
+    miss[flat] = np.hypot(*(p[:, :2] / p[:, 2:] - pix[flat]).T)
+    worst = np.zeros(n_views)
+    np.maximum.at(worst, view, miss)
+    for v in np.flatnonzero(geometry.planar & (worst > 0.5 * threshold_px)):
+        import cv2  # only when a view needs sampling (30 ms to import)
+
+        idx = rows[v]
+        _, mask = cv2.findHomography(xy[idx], pix[idx], cv2.RANSAC, threshold_px, maxIters=2000, confidence=0.999)
+        if mask is not None and mask.sum() >= MIN_VIEW_POINTS:
+            keep[idx] = mask.ravel().astype(bool)
+    return keep
+
+
+def _planar_start(pw, pix, view, zhang: Intrinsics, poses, image_size, free):
+    """Zhang's frontal start, or the same homographies read as a tilted sensor when that fits better.
+
+    A tilted sensor images (without distortion) like a frontal camera whose principal point is moved by
+    ``lambda tan(tilt)``: Zhang's method puts it there. Read back as a tilt (docs/model.md section 6),
+    the start is: the centre of distortion at the image centre, ``sigma = atan(-du / fx)``,
+    ``rho = atan(dv / fy)`` for the principal point's offset ``(du, dv)``, ``lambda = f / (cos rho cos
+    sigma)`` and each pose turned by the tilt (``S <- R^T S``, ``T <- R^T T``). From the frontal start a
+    sensor tilted 25-40 deg could end in a wrong minimum (4 of 20 planar captures at 40 deg); when the
+    implied tilt is ``TILTED_START_DEG`` (10 deg) or more, both starts are refined (plain least squares
+    on the consensus) and the start with the lower cost is returned (the ``analytic`` result).
+    """
+    cx, cy = (image_size[0] - 1) / 2.0, (image_size[1] - 1) / 2.0
+    sx, sy = zhang.pixel_size_mm
+    du, dv = zhang.cod_px[0] - cx, zhang.cod_px[1] - cy
+    sigma = float(np.arctan2(-du * sx, zhang.focal_length_mm))
+    rho = float(np.arctan2(dv * sy, zhang.focal_length_mm))
+    if tilt_angle_deg(rho, sigma) < TILTED_START_DEG:
+        return zhang, poses
+    tilt = tilt_matrix(rho, sigma).T
+    lam = zhang.focal_length_mm / (np.cos(rho) * np.cos(sigma))
+    turned = replace(zhang, focal_length_mm=float(lam), cod_px=(cx, cy), rho=rho, sigma=sigma)
+    turned_poses = [Pose.from_arrays(matrix_to_rodrigues(tilt @ p.matrix), tilt @ np.asarray(p.tvec_mm)) for p in poses]
+    starts = ((zhang, poses), (turned, turned_poses))
+    fits = [refine(pw, pix, view, i, p, free_intrinsics=free) for i, p in starts]
+    costs = [float(np.sum(f.residuals_px**2)) if f.converged else np.inf for f in fits]
+    return starts[int(np.argmin(costs))] if np.isfinite(min(costs)) else starts[0]
+
+
+def _initialise(pw, pix, view, view_ids, pixel_size_mm, image_size, tilted, cod_method, selection, cod, planar):
+    """Closed forms for the 2.5-D views, Zhang's method for the planar ones (docs/model.md section 6).
+
+    The intrinsics come from the 2.5-D views when there are any (their closed form has the
+    tilt and the centre), from the planar views otherwise; ``cod`` is a centre already searched
+    (on the consensus of the outlier pass), ``planar`` (V,) which views are planar. Returns
+    ``(intrinsics, poses, cod_result or None, per-view init labels)``.
+    """
+    n_views = len(view_ids)
+    rows = view_rows(view, n_views)
+    poses: list[Pose | None] = [None] * n_views
+    labels = ["zhang-homography" if p else ("grac" if tilted else "rac") + "-closed-form" for p in planar]
+    deep = [v for v in range(n_views) if not planar[v]]
+    analytic = None
+    if deep:
+        m = np.isin(view, deep)
+        sub_view = np.searchsorted(deep, view[m])
+        if cod is None:
+            cod = search_cod(pw[m], pix[m], sub_view, pixel_size_mm, image_size, method=cod_method)
+        chosen = []
+        for v in deep:
+            idx = rows[v]
+            try:
+                chosen.append(select_hypothesis(pw[idx], pix[idx], cod.cod_px, pixel_size_mm, tilted, selection))
+            except ValueError as exc:
+                raise CalibrationError(f"view {shorten(view_ids[v])}: {exc}") from None
+        # the views' closed forms combined: median of each intrinsic, then the shared small solve
+        vec = median(np.stack([h.intrinsics.vector() for h in chosen]), axis=0)
+        vec[list(COD)] = cod.cod_px
+        init = small_solve(
+            pw[m], pix[m], sub_view, Intrinsics.from_vector(vec, pixel_size_mm), [h.pose for h in chosen]
+        )
+        analytic = init.intrinsics
+        for v, p in zip(deep, init.poses):
+            poses[v] = p
+    flat = np.flatnonzero(planar)
+    if len(flat):
+        m = planar[view]
+        try:
+            intr_p, poses_p = planar_init(pw[m], pix[m], np.searchsorted(flat, view[m]), pixel_size_mm, image_size)
+        except ValueError as exc:
+            raise CalibrationError(str(exc)) from None
+        analytic = analytic or intr_p
+        for v, p in zip(flat, poses_p):
+            poses[v] = p
+    return analytic, poses, cod, labels

@@ -1,0 +1,215 @@
+"""The noise of each view, and sigmas that hold when corner errors differ and correlate (docs/model.md section 9).
+
+Corners detected in images do not have the one independent Gaussian noise that the least-squares
+covariance ``s^2 S^-1`` assumes:
+
+- **each image has its own noise** (its blur, its contrast, its distance): :func:`view_variances`
+  estimates it from the view's residuals and Bartlett's test (:func:`bartlett_p`) says whether the
+  views differ more than chance allows;
+- **errors within an image are correlated** (a detector displaces neighbouring corners alike; a lens
+  model slightly wrong bends a whole view).
+
+Both make ``s^2 S^-1`` too small. :func:`cluster_ratios` compares it with the cluster-robust
+(sandwich) covariance over views, ``S^-1 (sum_v b_v b_v^T) S^-1`` with ``b_v`` view ``v``'s share of
+the reduced gradient, which holds whatever the noise of each view and its correlation within the view;
+:func:`inflation` takes the larger of the two variances for each intrinsic.
+
+The fit itself is not reweighted by view: on real data the views' residuals differ mostly by what the
+model misses, not by noise, and weighting then moved Zhang's published focal length by 2.4 of its
+sigmas. The estimate stays the plain least-squares one (OpenCV's and the literature's); its sigmas are
+made to hold.
+
+The sandwich's expectation under independent noise is not ``s^2 S^-1``: at the optimum the views'
+gradients sum to zero, so ``E[sum_v b_v b_v^T] = s^2 (S - sum_v A_v S^-1 A_v)`` (``A_v`` the view's
+share of ``S``), and the ratio is taken against that expectation. It has about ``V - 1`` degrees of
+freedom (``V`` views): with fewer than ``MIN_CLUSTER_VIEWS`` views it is not used. A bias common to
+every view (the same detector error in each image) moves the estimate without any scatter between
+views: no resampling of the views can see it, only a detector without it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import chdtrc
+
+from tiltcal.solve.refine import Refinement
+
+__all__ = [
+    "HETEROGENEITY_P",
+    "MIN_CLUSTER_VIEWS",
+    "CORRELATED_P",
+    "REFUSE_P",
+    "significant",
+    "ViewNoise",
+    "view_variances",
+    "bartlett_p",
+    "cluster_ratios",
+    "inflation",
+    "view_noise",
+]
+
+HETEROGENEITY_P = 1e-3  # Bartlett's p below this: the views' noises differ (reported)
+MIN_CLUSTER_VIEWS = 5  # fewer views: the cluster-robust variance is too noisy to use unless significant
+CORRELATED_P = 1e-3  # a cluster ratio whose chi-square(V - 1) tail is below this is beyond chance
+REFUSE_P = 1e-6  # with 3 views or fewer a ratio this far beyond chance refuses (1e-3 refused clean data:
+# chi-square(2) has a long tail, and a test runs for every intrinsic)
+WARN_P = 0.05  # with fewer than MIN_CLUSTER_VIEWS views, a ratio beyond this and not widened is warned of
+
+
+@dataclass(frozen=True)
+class ViewNoise:
+    """The noise model behind a calibration's sigmas.
+
+    Attributes
+    ----------
+    sigma_px : (V,) array
+        Each view's noise, px per coordinate, from its residuals (degrees of freedom corrected).
+    heterogeneity_p : float
+        Bartlett's p-value of "every view has the same noise" (below ``HETEROGENEITY_P``: they differ).
+    cluster_ratio : (C,) array
+        Cluster-robust over model variance of each of the model's intrinsics (1 in expectation with
+        independent errors; NaN for a fixed parameter).
+    inflation : (C,) array
+        The factor applied to each variance (:func:`inflation`).
+    """
+
+    sigma_px: np.ndarray
+    heterogeneity_p: float
+    cluster_ratio: np.ndarray
+    inflation: np.ndarray
+
+    @property
+    def undetermined(self) -> bool:
+        """The errors are correlated within views beyond chance and 3 views or fewer cannot say how much."""
+        n_views = len(self.sigma_px)
+        return bool(n_views <= 3 and significant(self.cluster_ratio, n_views, REFUSE_P).any())
+
+    def warnings(self, names: tuple[str, ...]) -> list[dict]:
+        """A ``correlated-errors`` warning when, with fewer than ``MIN_CLUSTER_VIEWS`` views, a ratio is beyond
+        chance at 5 % but not widened (with so few views the check is too weak to set the sigmas by)."""
+        n_views = len(self.sigma_px)
+        if n_views >= MIN_CLUSTER_VIEWS:
+            return []
+        # one test over the intrinsics (Bonferroni): 5 % for each of 7 warned a fifth of clean fits
+        doubt = significant(self.cluster_ratio, n_views, WARN_P / len(names)) & (self.inflation == 1.0)
+        if not doubt.any():
+            return []
+        worst = int(np.nanargmax(np.where(doubt, self.cluster_ratio, np.nan)))
+        message = (
+            f"the corner errors may be correlated within views ({names[worst]}'s scatter between views is "
+            f"{self.cluster_ratio[worst]:.3g} times what independent errors give; p < {WARN_P / len(names):.2g}): with "
+            f"{n_views} views the sigmas cannot be widened for it and may be too small; give 5 views or more"
+        )
+        return [{"code": "correlated-errors", "message": message, "parameters": []}]  # not unidentifiable
+
+    def widen(self, covariance: np.ndarray) -> np.ndarray:
+        """A (C, C) covariance of the model's intrinsics with each variance multiplied by its ``inflation``."""
+        f = np.sqrt(self.inflation)
+        return covariance * np.outer(f, f)
+
+    def record(self, names: tuple[str, ...]) -> dict:
+        """The JSON record: per-view sigmas, the test, and per-intrinsic ratio and inflation by name."""
+        return {
+            "view_sigma_px": [float(s) for s in self.sigma_px],
+            "heterogeneity_p": float(self.heterogeneity_p),
+            "views_differ": bool(self.heterogeneity_p < HETEROGENEITY_P),
+            "cluster_ratio": {n: _finite(r) for n, r in zip(names, self.cluster_ratio)},
+            "inflation": {n: float(f) for n, f in zip(names, self.inflation)},
+        }
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def view_variances(
+    residuals_px: np.ndarray, view: np.ndarray, n_views: int, n_free: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each view's noise variance, px^2 per coordinate, and its degrees of freedom, ``(V,)`` each.
+
+    ``RSS_v / d_v`` with ``d_v = 2 n_v - 6 - (n_free - 6 V) n_v / N``: the view's residual count less its
+    pose and its share of the other free parameters (``n_free`` of them in all).
+    """
+    view = np.asarray(view)
+    n_v = np.bincount(view, minlength=n_views).astype(float)
+    rss = np.bincount(view, np.sum(np.asarray(residuals_px, float) ** 2, axis=1), minlength=n_views)
+    shared = max(n_free - 6 * n_views, 0)
+    dof = 2.0 * n_v - 6.0 - shared * n_v / max(n_v.sum(), 1.0)
+    return rss / np.maximum(dof, 1.0), np.maximum(dof, 1.0)
+
+
+def bartlett_p(variances: np.ndarray, dof: np.ndarray) -> float:
+    """Bartlett's test of equal variances: the p-value of the statistic against chi-square(k - 1)."""
+    var, d = np.asarray(variances, float), np.asarray(dof, float)
+    ok = (d > 0) & (var > 0) & np.isfinite(var)
+    var, d = var[ok], d[ok]
+    k = len(var)
+    if k < 2:
+        return 1.0
+    pooled = np.sum(d * var) / np.sum(d)
+    stat = np.sum(d) * math.log(pooled) - np.sum(d * np.log(var))
+    stat /= 1.0 + (np.sum(1.0 / d) - 1.0 / np.sum(d)) / (3.0 * (k - 1))
+    return float(chdtrc(k - 1, stat))
+
+
+def cluster_ratios(ref: Refinement) -> np.ndarray:
+    """Cluster-robust over model variance of each intrinsic (C,), NaN for a fixed one (module docstring)."""
+    eq = ref.normal_equations
+    c = eq.n_intrinsics
+    out = np.full(c, np.nan)
+    if eq.n_views < 2:
+        return out
+    idx, a, b, s = eq.view_shares(ref.free[:c])
+    d = np.sqrt(np.where(np.diag(s) > 0, np.diag(s), 1.0))  # to unit curvature: the intrinsics' units differ by 1e10
+    s, a, b = s / np.outer(d, d), a / np.outer(d, d), b / d
+    s_inv = np.linalg.pinv(s, hermitian=True)
+    robust = s_inv @ (b.T @ b) @ s_inv
+    expected = s_inv @ (s - np.einsum("vij,jk,vkl->il", a, s_inv, a)) @ s_inv
+    s2 = ref.parameter_covariance.noise_variance  # the refinement's own, that of its covariance
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.diag(robust) / (s2 * np.diag(expected))
+    out[idx] = np.where(np.diag(expected) > 0, ratio, np.nan)
+    return out
+
+
+def significant(ratios: np.ndarray, n_views: int, p: float = CORRELATED_P) -> np.ndarray:
+    """Which cluster ratios (C,) exceed 1 beyond chance: ``ratio (V - 1)`` beyond chi-square(V - 1)'s ``1 - p``."""
+    dof = max(n_views - 1, 1)
+    r = np.asarray(ratios, float)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(r) & (r > 1.0) & (chdtrc(dof, np.where(np.isfinite(r), r, 0.0) * dof) < p)
+
+
+def inflation(ratios: np.ndarray, n_views: int) -> np.ndarray:
+    """The variance factor of each intrinsic (C,) from its cluster ratio (module docstring).
+
+    With ``nu = V - 1`` degrees of freedom: ``max(1, ratio)`` with ``MIN_CLUSTER_VIEWS`` views or more;
+    a ratio beyond chance (:func:`significant`) is itself a variance estimated with ``nu`` degrees of
+    freedom, and error / sigma then has Student's spread, ``sqrt(nu / (nu - 2))``: its factor is
+    ``ratio nu / (nu - 2)`` (4 views and more). With fewer views only a significant ratio counts (and
+    :func:`tiltcal.solve.pipeline.calibrate` refuses the result when ``nu <= 2``: see :attr:`ViewNoise.undetermined`).
+
+    On 40 simulated planar captures of 12 views it kept the RMS of error / sigma within 0.79-1.10 for every
+    intrinsic with independent noise and with smooth errors per view of 2 to 5 times the noise (the
+    model's own sigmas alone: up to 1.76).
+    """
+    ratios = np.asarray(ratios, float)
+    nu = n_views - 1
+    out = np.where(np.isfinite(ratios), np.maximum(ratios, 1.0), 1.0)
+    if n_views < MIN_CLUSTER_VIEWS:
+        out = np.ones_like(ratios)
+    if nu > 2:
+        strong = significant(ratios, n_views)
+        out[strong] = ratios[strong] * nu / (nu - 2)
+    return out
+
+
+def view_noise(ref: Refinement, residuals_px: np.ndarray, view: np.ndarray) -> ViewNoise:
+    """The :class:`ViewNoise` of a refinement from the residuals ``(N, 2)`` of the points it fitted and their views."""
+    n_views = ref.normal_equations.n_views
+    var, dof = view_variances(residuals_px, view, n_views, int(np.sum(ref.free)))
+    ratios = cluster_ratios(ref)
+    return ViewNoise(np.sqrt(var), bartlett_p(var, dof), ratios, inflation(ratios, n_views))

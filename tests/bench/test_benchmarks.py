@@ -1,0 +1,112 @@
+"""Miniature runs of the benchmarks, so that they keep working with the library (not timings)."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parents[2] / "benchmarks"))
+
+import bench_accuracy  # noqa: E402
+import bench_cod  # noqa: E402
+import bench_experiments  # noqa: E402
+import bench_io  # noqa: E402
+import bench_models  # noqa: E402
+import bench_outliers  # noqa: E402
+import bench_selection  # noqa: E402
+import bench_speed  # noqa: E402
+
+
+def test_accuracy_benchmark_runs_and_is_near_the_bound():
+    res = bench_accuracy.main(trials=4, levels=(0.2,))
+    r = res[0.2]
+    assert np.all(r["tiltcal"] < 2.5) and np.all(np.abs(r["sigma_over_crlb"] - 1) < 0.05)
+    assert "| sigma |" in bench_accuracy.report(res)
+
+
+def test_cod_and_selection_benchmarks_run():
+    rows = bench_cod.main(trials=1, levels=(0.1,))
+    assert [r[1] for r in rows] == ["residual", "paper"] and all(r[3] < 10 for r in rows)
+    sel = bench_selection.main(trials=2, levels=(0.5,))
+    assert sel[0][2] == 0 and sel[0][3] == 0
+    assert "Eq. 36" in bench_selection.report(sel)
+
+
+def test_speed_benchmark_runs_side_by_side_and_plots(tmp_path):
+    d = bench_speed.dataset(5)
+    assert len(d.poses) == 11 and 900 < len(d.pixels) < 1200
+    res = bench_speed.main(views=(10,), corners=(5,), repeats=1, process_repeats=1, memory_views=12)
+    assert res["views"][0]["views"] == 10 and res["views"][0]["ours"] > 0 and res["views"][0]["ref"] > 0
+    assert all(r["exit"] == 0 and r["peak_mb"] > 0 for r in res["memory"].values())
+    text = bench_speed.report(res)
+    assert "| 10 |" in text and "12 planar views" in text and "peak memory" in text
+    bench_speed.plot(res, tmp_path / "speed.png")
+    assert (tmp_path / "speed.png").stat().st_size > 1000
+
+
+def test_experiments_benchmark_runs_on_local_workers():
+    res = bench_experiments.main(trials=2, levels="0.1,0.2", cameras=3)
+    assert [r[0] for r in res["sweep"]] == [1, 2] and all(r[4] == 3 for r in res["batch"])
+    assert "cameras per second" in bench_experiments.report(res)
+
+
+def test_outlier_and_io_benchmarks_run(tmp_path):
+    rows = bench_outliers.main(trials=2, fractions=(0.0, 0.05))
+    assert rows[1]["outliers_found"] == rows[1]["outliers_planted"] > 0
+    assert rows[1]["tiltcal_z"] < 3 < rows[1]["opencv_z"]
+    bench_outliers.plot(rows, tmp_path / "o.png")
+    assert "OpenCV" in bench_outliers.report(rows) and (tmp_path / "o.png").exists()
+    io = bench_io.main(rows=20_000)
+    assert io["rows"] == 20_000 and io["peak_mb"] > 0
+
+
+def test_sigma_benchmark_runs():
+    import bench_sigma
+
+    rows = bench_sigma.main(trials=3, views=(1,), levels=(1.0,))
+    assert rows[0]["refused"] == 0 and 0.1 < rows[0]["lambda"] < 3.0
+    assert "| views |" in bench_sigma.report(rows)
+
+
+def test_models_benchmark_runs_and_auto_is_right_on_clear_cases(tmp_path):
+    res = bench_models.main(seeds=1, cases=("plain", "tilt"), geometries=("planar",), real_sets=("zhang",),
+                            families=("k1k2", "k1k2+p1p2+tilt"), workers=1)
+    rows = {r["case"]: r for r in res["synthetic"]}
+    assert rows["plain"]["verdict"] == "neither" and rows["tilt"]["verdict"] == "tilt"
+    for r in rows.values():
+        errors = [r[k] for k in ("tiltcal_rot", "tiltcal_norot", "opencv_rot", "opencv_norot")]
+        assert np.all(np.isfinite(errors)) and r["tiltcal_rot"] < 0.5 and r["tiltcal_rot"] < 1.5 * r["opencv_rot"]
+    real = res["real"][0]
+    assert set(real["held_out"]) == {"auto", "k1k2", "k1k2+p1p2+tilt"}
+    assert all(0.2 < h < 0.5 for h in real["held_out"].values())
+    assert real["held_out"]["auto"] <= 1.01 * min(real["held_out"].values())
+    assert all(0.95 < c["linearised"] / c["exact"] < 1.05 for c in real["check"])
+    text = bench_models.report(res)
+    assert "| tiltcal auto |" in text and "| plain | planar | neither |" in text
+    bench_models.plot(res, tmp_path / "m.png")
+    assert (tmp_path / "m.png").stat().st_size > 1000
+
+
+def test_image_benchmark_runs_seeded():
+    """Issue 12's benchmark in miniature: two rendered poses for the corners, one planar capture calibrated."""
+    import bench_images
+
+    cfg = bench_images.Config(cameras=("tilt 5",), blurs=(0.8,), noises=(1.0,), images=2, captures=1, supersample=4,
+                              supersample_cal=4, planar_views=5, workers=1)
+    res = bench_images.main(cfg)
+    stats = {d: bench_images.corner_stats(e) for d, e in res["cells"][0]["errors"].items()}
+    assert set(stats) == {"sb", "classic", "tiltcal"}
+    assert stats["sb"]["missed"] == stats["classic"]["missed"] == stats["tiltcal"]["missed"] == 0
+    assert 0.005 < stats["sb"]["rms"] < 0.06 and 0.005 < stats["classic"]["rms"] < 0.08
+    # OpenCV's own corners (refine="none"), which tiltcal's refiner must beat by half
+    assert stats["tiltcal"]["dropped"] == 0 and stats["tiltcal"]["rms"] < 0.5 * stats["sb"]["rms"]
+    assert 0.5 < res["cells"][0]["z_rms"] < 2
+    cap = res["captures"][0]
+    assert cap["kind"] == "planar" and cap["camera"] == "tilt 5" and cap["images"] == 5
+    assert cap["corner_rms"]["tiltcal"] < 0.5 * cap["corner_rms"]["sb"]
+    ocv = cap["results"]["OpenCV, sb corners"]
+    assert ocv["centre_px"] < 3 and ocv["tilt_deg"] < 0.3 and abs(ocv["f_pct"]) < 0.5
+    fit = cap["results"]["tiltcal k2+tilt, tiltcal corners"]
+    assert fit["centre_px"] < 3 and fit["tilt_deg"] < 0.3
+    text = bench_images.report(res)
+    assert "(a) Corner error" in text and "(c) Sigma honesty" in text and "| planar | tilt 5 | 1 |" in text

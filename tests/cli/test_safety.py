@@ -1,0 +1,345 @@
+"""Never destroy data: inputs are never overwritten, odd destinations are refused, and errors and
+signals leave no temporary file, no half-written set of files and no empty output folder."""
+
+import errno
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from matplotlib.figure import Figure
+
+from tiltcal.base.atomic import UnsafeOutputError, check_outputs, destination, output_dir, output_files, write_text
+from tiltcal.cli.main import main
+from tiltcal.formats.calibration_file import CalibrationFile
+from tiltcal.formats.points_csv import read_points_csv, write_points_csv
+from tiltcal.report import html as rh
+from tiltcal.sim.simulate import multiview_dataset, paper_camera
+from tiltcal.solve.pipeline import calibrate
+
+CAL = ["--pixel-size", "0.01", "0.01", "--image-size", "640", "480"]
+needs_fifo = pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
+posix = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+
+
+def _run(capsys, *argv):
+    rc = main([str(a) for a in argv])
+    return rc, capsys.readouterr().err
+
+
+def _one_error(err: str, *names) -> None:
+    assert err.startswith("tiltcal: error: ") and err.count("\n") == 1 and "Traceback" not in err
+    assert all(str(n) in err for n in names), err
+
+
+def _leftovers(folder: Path) -> list[str]:
+    return [p.name for p in folder.rglob("*") if ".tmp" in p.name]
+
+
+@pytest.fixture
+def points(tmp_path) -> Path:
+    d = multiview_dataset(paper_camera(), n_views=2, noise_px=0.1, seed=1, corners=7)
+    p = tmp_path / "points.csv"
+    write_points_csv(p, ["a", "b"], d.view, d.points_w, d.pixels)
+    return p
+
+
+# --- an input is never an output ----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("spelling", ["same", "dotted", "absolute", "symlink", "hardlink"])
+def test_calibrate_refuses_to_overwrite_its_input(points, tmp_path, monkeypatch, capsys, spelling):
+    monkeypatch.chdir(tmp_path)
+    before = points.read_bytes()
+    out = {"same": "points.csv", "dotted": "./x/../points.csv", "absolute": str(points)}.get(spelling, "other.csv")
+    (tmp_path / "x").mkdir()
+    if spelling == "symlink":
+        os.symlink("points.csv", "other.csv")
+    elif spelling == "hardlink":
+        os.link("points.csv", "other.csv")
+    rc, err = _run(capsys, "calibrate", "points.csv", *CAL, "-o", out)
+    assert rc == 2
+    _one_error(err, out, "refusing to overwrite")
+    assert points.read_bytes() == before and not _leftovers(tmp_path)
+
+
+def test_export_and_report_refuse_their_inputs(tmp_path, capsys):
+    cam = tmp_path / "cal.json"
+    cam.write_text("{}")  # refused before it is read
+    page = tmp_path / "index.html"
+    page.write_text("points")
+    rc, err = _run(capsys, "export", cam, "-o", cam)
+    assert rc == 2
+    _one_error(err, cam, "is also an input")
+    rc, err = _run(capsys, "report", cam, page, "-o", tmp_path)
+    assert rc == 2
+    _one_error(err, page, "is also an input")
+    assert cam.read_text() == "{}" and page.read_text() == "points"
+
+
+def test_two_outputs_must_be_two_files(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    rc, err = _run(capsys, "simulate", "-o", "a.csv", "--truth", "./a.csv")
+    assert rc == 2
+    _one_error(err, "./a.csv", "give different output files")
+    assert not list(tmp_path.iterdir())
+
+
+def test_check_outputs_compares_files_not_spellings(tmp_path):
+    a = tmp_path / "a.csv"
+    a.write_text("a")
+    check_outputs([tmp_path / "b.csv"], [a])  # a new file beside an input
+    with pytest.raises(UnsafeOutputError, match="the same file"):
+        check_outputs([tmp_path / "sub" / ".." / "a.csv"], [a], folders="created")  # not as spelled: resolved
+    with pytest.raises(UnsafeOutputError, match="given twice"):
+        check_outputs([tmp_path / "b.csv", tmp_path / "b.csv"])
+
+
+# --- odd destinations ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "out, reason",
+    [("", "the output path is empty"), (".", ".: names a folder"), ("sub/", "sub/: names a folder")],
+)
+def test_an_output_file_that_is_no_file_name_is_one_clear_line(points, tmp_path, monkeypatch, capsys, out, reason):
+    monkeypatch.chdir(tmp_path)
+    for argv in (["calibrate", points, *CAL, "-o", out], ["simulate", "-o", out]):
+        rc, err = _run(capsys, *argv)
+        assert rc == 2
+        _one_error(err, reason)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["points.csv"]
+
+
+def test_an_existing_folder_is_no_output_file(tmp_path, capsys):
+    rc, err = _run(capsys, "simulate", "-o", tmp_path)
+    assert rc == 2
+    _one_error(err, tmp_path, "is a folder")
+
+
+def test_devices_are_never_replaced():
+    with pytest.raises(UnsafeOutputError, match="not a regular file"):
+        destination(os.devnull)  # a check only: nothing is written
+
+
+@needs_fifo
+def test_a_fifo_is_refused_before_any_work(tmp_path, capsys):
+    fifo = tmp_path / "fifo.csv"
+    os.mkfifo(fifo)
+    rc, err = _run(capsys, "simulate", "-o", fifo)
+    assert rc == 2
+    _one_error(err, fifo, "not a regular file")
+    with pytest.raises(UnsafeOutputError):
+        write_text(fifo, "x")
+    assert Path(fifo).is_fifo() and not _leftovers(tmp_path)
+
+
+def test_a_symlink_is_kept_and_the_file_it_points_to_written(tmp_path, capsys):
+    target = tmp_path / "real.csv"
+    target.write_text("old")
+    link = tmp_path / "link.csv"
+    link.symlink_to(target.name)
+    rc, _ = _run(capsys, "simulate", "-o", link)
+    assert rc == 0
+    assert link.is_symlink() and target.read_text().startswith("view,X,Y,Z,u,v")
+    assert not _leftovers(tmp_path)
+
+
+# --- errors name their file and leave nothing behind ---------------------------------------------
+
+
+def _full_disk(*args, **kwargs):
+    raise OSError(errno.ENOSPC, "No space left on device")  # no file name, as libraries raise it
+
+
+@pytest.mark.parametrize("existing", [False, True])
+def test_a_full_disk_names_the_file_and_leaves_the_folder_as_it_was(tmp_path, monkeypatch, capsys, existing):
+    out = tmp_path / "new" / "sweep"
+    if existing:
+        out.mkdir(parents=True)
+        (out / "noise_sweep.csv").write_text("previous")
+    monkeypatch.setattr(Figure, "savefig", _full_disk)
+    rc, err = _run(capsys, "experiment", "noise-sweep", "--levels", "0.1", "--trials", "1", "-o", out)
+    assert rc == 2
+    _one_error(err, out / "noise_sweep.png", "No space left on device")
+    if existing:
+        assert [p.name for p in out.iterdir()] == ["noise_sweep.csv"]
+        assert (out / "noise_sweep.csv").read_text() == "previous"
+    else:
+        assert not (tmp_path / "new").exists()  # the folders it created, removed again
+
+
+class _FullStream:
+    def write(self, text):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    def flush(self):
+        pass
+
+
+def test_a_full_standard_output_is_named(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "stdout", _FullStream())
+    rc, err = _run(capsys, "simulate", "-o", tmp_path / "p.csv")
+    assert rc == 2
+    _one_error(err, "standard output: No space left on device")
+
+
+def test_a_failed_report_leaves_the_previous_one(tmp_path, monkeypatch):
+    d = multiview_dataset(paper_camera(), n_views=2, noise_px=0.1, seed=1, corners=7)
+    cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
+    write_points_csv(tmp_path / "p.csv", ["0", "1"], d.view, d.points_w, d.pixels)
+    pts = read_points_csv(tmp_path / "p.csv")
+    out = tmp_path / "report"
+    out.mkdir()
+    for name in rh.REPORT_FILES:
+        (out / name).write_text("previous")
+    monkeypatch.setattr(rh, "plot_poses", _full_disk)  # the fifth figure: four are written by then
+    with pytest.raises(OSError, match="No space"):
+        rh.write_report(CalibrationFile.from_calibration(cal), pts, out)
+    assert sorted(p.name for p in out.iterdir()) == sorted(rh.REPORT_FILES)
+    assert all((out / n).read_text() == "previous" for n in rh.REPORT_FILES)
+
+
+def test_output_files_appear_together_in_order(tmp_path, monkeypatch):
+    moved = []
+    real_move = shutil.move
+    monkeypatch.setattr(shutil, "move", lambda src, dst: (moved.append(Path(src).name), real_move(src, dst)))
+    names = ["b.png", "a.png", "index.html"]
+    with output_files(tmp_path / "out", names) as stage:
+        for n in names:
+            write_text(stage / n, n)
+        assert not (tmp_path / "out" / "b.png").exists()  # nothing shows before the block ends
+    assert moved == names
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(names)
+
+
+def test_output_dir_removes_only_what_it_created_and_left_empty(tmp_path):
+    with pytest.raises(KeyboardInterrupt), output_dir(tmp_path / "a" / "b"):
+        raise KeyboardInterrupt
+    assert not (tmp_path / "a").exists()
+    with pytest.raises(ValueError), output_dir(tmp_path / "c" / "d") as out:
+        (out / "kept.txt").write_text("x")
+        raise ValueError
+    assert (tmp_path / "c" / "d" / "kept.txt").exists()
+
+
+# --- signals --------------------------------------------------------------------------------------
+
+
+@posix
+@pytest.mark.parametrize("sig, code, line", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
+def test_a_signal_mid_run_exits_cleanly(tmp_path, sig, code, line):
+    out = tmp_path / "new" / "sweep"
+    cmd = [sys.executable, "-m", "tiltcal.cli", "experiment", "noise-sweep", "--trials", "1000", "-o", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30
+        while not _leftovers(tmp_path):  # the staging folder: the run has begun
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+            time.sleep(0.02)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == code
+    assert err.decode() == f"tiltcal: {line} ({signal.Signals(sig).name})\n"
+    left = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*"))
+    assert left == [], (left, err.decode())  # no temporary file, no folder created by the run
+
+
+def test_signal_handlers_are_restored(capsys, tmp_path):
+    before = signal.getsignal(signal.SIGTERM)
+    assert main(["simulate", "-o", str(tmp_path / "p.csv")]) == 0
+    assert signal.getsignal(signal.SIGTERM) == before
+
+
+@posix
+def test_a_signal_dropped_inside_a_finaliser_is_raised_again():
+    """Python drops an exception raised in ``__del__``: the CLI raises it again (once flaky in CI)."""
+    import threading
+
+    from tiltcal.cli import signals
+
+    class Slow:
+        def __del__(self):
+            time.sleep(0.2)  # the signal arrives here, where Python would drop its exception
+
+    threading.Timer(0.05, lambda: os.kill(os.getpid(), signal.SIGTERM)).start()
+    with pytest.raises(signals.Terminated), signals.signals_raise():
+        for _ in range(100):  # 25 s if the exception stayed dropped
+            Slow()
+            time.sleep(0.05)
+
+
+def test_a_clean_up_interrupted_by_a_second_signal_still_finishes(tmp_path, monkeypatch):
+    import shutil
+
+    from tiltcal.base import atomic
+
+    calls = []
+    real = shutil.rmtree
+
+    def interrupted_once(path, ignore_errors=False):
+        calls.append(path)
+        if len(calls) == 1:
+            raise KeyboardInterrupt  # the second signal lands in the middle of the clean-up
+        real(path, ignore_errors=ignore_errors)
+
+    monkeypatch.setattr(atomic.shutil, "rmtree", interrupted_once)
+    with pytest.raises(KeyboardInterrupt), atomic.output_files(tmp_path / "new" / "out", ["a.txt"]) as stage:
+        (stage / "a.txt").write_text("x")
+        raise KeyboardInterrupt  # the first signal
+    assert len(calls) == 2 and list(tmp_path.iterdir()) == []  # staging folder and created folders all gone
+
+
+def test_a_signal_right_after_the_staging_folder_is_made_leaves_nothing(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from tiltcal.base import atomic
+
+    real_mkdir = Path.mkdir
+
+    def mkdir_then_signal(self, *args, **kwargs):
+        real_mkdir(self, *args, **kwargs)
+        if self.name.startswith(".tiltcal."):
+            raise KeyboardInterrupt  # the folder exists, its name not yet handed back (the CI race)
+
+    monkeypatch.setattr(Path, "mkdir", mkdir_then_signal)
+    with pytest.raises(KeyboardInterrupt), atomic.output_files(tmp_path / "new" / "out", ["a.txt"]):
+        pass
+    real_close = atomic.os.close
+
+    def close_then_signal(fd):
+        real_close(fd)
+        raise KeyboardInterrupt  # the temporary file exists
+
+    monkeypatch.setattr(atomic.os, "close", close_then_signal)
+    with pytest.raises(KeyboardInterrupt), atomic.atomic_path(tmp_path / "b.txt"):
+        pass
+    monkeypatch.undo()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_what_a_run_created_goes_when_the_process_must_exit_at_once(tmp_path):
+    """The give-up path after a signal (os._exit, no unwinding) removes what the blocks created."""
+    from tiltcal.base.atomic import _PENDING, atomic_path, output_files, remove_pending
+
+    out = tmp_path / "new" / "run"
+    assert _PENDING == []  # every block before this one cleaned its entries, however it ended
+    with output_files(out, ["a.txt"]) as stage:
+        (stage / "a.txt").write_text("x")
+        with atomic_path(tmp_path / "other.txt") as tmp:
+            Path(tmp).write_text("y")
+            assert len(_PENDING) == 4  # two new folders, the staging folder, the temporary file
+            remove_pending()
+            assert sorted(p.name for p in tmp_path.rglob("*")) == [] and _PENDING == []
+            Path(tmp).write_text("y")  # the block goes on in this test: let it finish normally
+        (stage / "a.txt").parent.mkdir(parents=True, exist_ok=True)
+        (stage / "a.txt").write_text("x")
+    assert _PENDING == [] and (out / "a.txt").read_text() == "x"

@@ -1,0 +1,126 @@
+"""Per-view noise and the cluster-robust widening of the sigmas (tiltcal.solve.view_noise, docs/model.md section 9)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tiltcal.formats.calibration_file import CalibrationFile
+from tiltcal.sim.simulate import paper_camera, planar_dataset
+from tiltcal.solve.pipeline import calibrate
+from tiltcal.solve.view_noise import HETEROGENEITY_P, bartlett_p, inflation, view_variances
+
+CAM = paper_camera()
+
+
+def smooth_view_errors(data, amplitude_px, rng):
+    """Each view's pixels moved by its own random quadratic field of the target coordinates (correlated errors)."""
+    pix = data.pixels.copy()
+    for v in np.unique(data.view):
+        m = data.view == v
+        x, y = (data.points_w[m, :2] / 100.0).T
+        c = rng.normal(0.0, amplitude_px, (2, 3))
+        pix[m] += np.column_stack([c[k, 0] * x**2 + c[k, 1] * x * y + c[k, 2] * y**2 for k in range(2)])
+    return pix
+
+
+def z_scores(n_captures, amplitude_px, seed0=0):
+    """Error / reported sigma and error / the refinement's own sigma, (n, C) each, over simulated captures."""
+    z, z_plain, ratios = [], [], []
+    for seed in range(seed0, seed0 + n_captures):
+        data = planar_dataset(CAM, n_views=12, noise_px=0.1, seed=seed)
+        pix = smooth_view_errors(data, amplitude_px, np.random.default_rng(1000 + seed))
+        cal = calibrate(data.points_w, pix, data.view, CAM.pixel_size_mm, data.image_size, model="k2+tilt",
+                        tilt_evidence=False)
+        err = cal.errors(CAM)
+        z.append(err / cal.intrinsic_sigma)
+        z_plain.append(err / cal.refinement.intrinsic_sigma)
+        ratios.append(cal.view_noise.cluster_ratio)
+    return np.array(z), np.array(z_plain), np.array(ratios)
+
+
+def rms(z):
+    return np.sqrt(np.mean(z**2, axis=0))
+
+
+def test_cluster_ratio_is_one_in_expectation_with_independent_noise():
+    z, z_plain, ratios = z_scores(12, 0.0)
+    assert 0.75 < np.mean(ratios) < 1.3  # the expectation's leverage correction: without it about 0.5
+    # the widening costs little where it is not needed
+    assert np.all(rms(z) > 0.6 * rms(z_plain))
+
+
+def test_correlated_view_errors_widen_the_sigmas_until_they_hold():
+    z, z_plain, ratios = z_scores(16, 0.05, seed0=100)
+    assert np.median(ratios[:, 0]) > 2.0  # the focal length's scatter, not seen by s^2 S^-1
+    assert rms(z_plain).max() > 1.4  # the model's own sigmas are too small
+    assert rms(z).max() < 1.35  # the widened ones hold (16 captures: 1.35 is 2 standard errors above 1)
+
+
+def test_bartlett_tells_equal_from_unequal_noise():
+    rng = np.random.default_rng(3)
+    dof = np.full(10, 100.0)
+    same = np.array([np.mean(rng.normal(0, 0.1, 100) ** 2) for _ in range(10)])
+    assert bartlett_p(same, dof) > 1e-3
+    differ = same * np.r_[np.ones(5), 4 * np.ones(5)]
+    assert bartlett_p(differ, dof) < HETEROGENEITY_P
+
+
+def test_view_variances_count_the_pose_and_the_shared_parameters():
+    rng = np.random.default_rng(0)
+    view = np.repeat(np.arange(4), 50)
+    r = rng.normal(0, [0.1, 0.1], (200, 2)) * np.repeat([1, 1, 2, 2], 50)[:, None]
+    var, dof = view_variances(r, view, 4, 7 + 24)
+    assert np.allclose(dof, 100 - 6 - 7 / 4)
+    assert var[2] > 2.5 * var[0]
+
+
+def test_inflation_needs_five_views_and_never_narrows():
+    ratios = np.array([0.5, 1.0, 3.0, np.nan])
+    assert np.array_equal(inflation(ratios, 4), np.ones(4))
+    # 3.0 is beyond chance with 11 degrees of freedom: Student's correction 11 / 9 on top
+    assert np.allclose(inflation(ratios, 12), [1.0, 1.0, 3.0 * 11 / 9, 1.0])
+    assert np.allclose(inflation(np.array([1.5]), 12), [1.5])  # within chance: the larger variance
+
+
+def test_the_noise_model_is_in_the_calibration_file(tmp_path):
+    data = planar_dataset(CAM, n_views=6, noise_px=0.1, seed=5)
+    cal = calibrate(data.points_w, data.pixels, data.view, CAM.pixel_size_mm, data.image_size, model="k2+tilt",
+                    tilt_evidence=False)
+    doc = CalibrationFile.from_calibration(cal).to_dict()
+    noise = json.loads(json.dumps(doc))["view_noise"]
+    assert len(noise["view_sigma_px"]) == len(doc["views"])
+    assert noise["view_sigma_px"] == pytest.approx([0.1] * 6, rel=0.35)
+    assert set(noise["inflation"]) == set(cal.model.parameter_names)
+    assert CalibrationFile.from_dict(doc).view_noise == noise
+    # the reported sigma is the widened one
+    sigma = dict(zip(cal.model.parameter_names, cal.intrinsic_sigma))
+    plain = dict(zip(cal.model.parameter_names, cal.refinement.intrinsic_sigma))
+    for name, factor in noise["inflation"].items():
+        assert sigma[name] == pytest.approx(plain[name] * np.sqrt(factor), rel=1e-9)
+
+
+def test_few_views_with_correlated_errors_are_widened_refused_or_warned():
+    from tiltcal.base.errors import CalibrationError
+    from tiltcal.solve.view_noise import ViewNoise
+
+    # 3 views, smooth errors per view of 3 times the noise: the check sees them, the views cannot size them
+    told = 0  # refused, or warned of
+    for seed in range(6):
+        data = planar_dataset(CAM, n_views=3, noise_px=0.1, seed=seed)
+        pix = smooth_view_errors(data, 0.3, np.random.default_rng(500 + seed))
+        try:
+            cal = calibrate(data.points_w, pix, data.view, CAM.pixel_size_mm, data.image_size, model="k2+tilt",
+                            tilt_evidence=False)
+        except CalibrationError as exc:
+            told += "correlated within views" in str(exc) or "systematic" in str(exc)
+        else:
+            told += any(w["code"] in ("correlated-errors", "systematic-residuals") for w in cal.warnings)
+    assert told == 6
+    # 4 views: a significant ratio is applied with Student's correction nu / (nu - 2) = 3
+    assert inflation(np.array([20.0, 1.5]), 4).tolist() == [60.0, 1.0]
+    # below 5 views, a ratio beyond chance at 5 % but not applied is warned of, not silently kept
+    noise = ViewNoise(np.full(4, 0.1), 0.5, np.array([4.0, 1.0]), inflation(np.array([4.0, 1.0]), 4))
+    (warning,) = noise.warnings(("u0", "v0"))
+    assert warning["code"] == "correlated-errors" and "u0" in warning["message"] and warning["parameters"] == []
+    assert not ViewNoise(np.full(12, 0.1), 0.5, np.array([4.0]), np.array([4.0])).warnings(("u0",))
