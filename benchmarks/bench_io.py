@@ -20,7 +20,7 @@ import numpy as np
 CODE = """
 import sys, time
 import numpy as np
-from tiltcal.io import read_points_csv
+from tiltcal.formats.points_csv import read_points_csv
 read = {
     "tiltcal": read_points_csv,
     "numpy": lambda path: np.loadtxt(path, delimiter=",", skiprows=1),

@@ -254,22 +254,22 @@ def test_detect_laser_labels_and_messages(tmp_path, capsys):
     _expect_refusal(capsys, argv, "a second image of view 'pose0'", output=tmp_path / "l2.csv")
 
 
-def test_the_readme_library_example_runs(sensor, tmp_path, monkeypatch):
-    """The README's laser snippet, as printed, on the simulated sensor's files."""
+def test_the_library_page_example_runs(sensor, tmp_path, monkeypatch):
+    """The library page's laser snippet (docs/library.md), as printed, on the simulated sensor's files."""
     import re
     import shutil
     import textwrap
     from pathlib import Path
 
     sim, cam, _ = sensor
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
-    code = re.search(r"- Laser triangulation:\n\n  ```python\n(.*?)\n  ```", readme, re.S).group(1)
+    page = (Path(__file__).resolve().parents[2] / "docs" / "library.md").read_text(encoding="utf-8")
+    code = re.search(r"- Laser triangulation:\n\n  ```python\n(.*?)\n  ```", page, re.S).group(1)
     shutil.copy(cam, tmp_path / "camera.json")
     shutil.copy(sim / "laser.csv", tmp_path / "laser.csv")
     shutil.copy(sim / "profile.csv", tmp_path / "profile.csv")
     monkeypatch.chdir(tmp_path)
     scope = {}
-    exec(textwrap.dedent(code), scope)  # noqa: S102 (the README's own code)
+    exec(textwrap.dedent(code), scope)  # noqa: S102 (the documentation's own code)
     assert len(scope["profile"].points_mm) == len(_rows(sim / "profile.csv")) - 1
     from tiltcal.formats.laser_files import PlaneFile
 

@@ -76,6 +76,24 @@ def test_colliding_inputs_each_get_their_own_json(tmp_path):
     assert len({float(r["rms_px"]) for r in rows}) == 5
 
 
+def test_summary_has_each_sigma_the_verdict_and_the_warning_codes(tmp_path):
+    """A fleet is checked from summary.csv alone: every sigma, the model, the verdict, the warnings of its JSON."""
+    files = _cameras(tmp_path, ["c1.csv", "c2.csv"])
+    out = tmp_path / "out"
+    run_batch(plan_batch(files, (0.01, 0.01), (640, 480)), out, progress=False)
+    for row in _summary(out):
+        doc = json.loads((out / row["json"]).read_text())
+        sig = doc["uncertainty"]
+        assert float(row["focal_length_mm_sigma"]) == pytest.approx(sig["focal_length_mm"], rel=1e-12)
+        assert [float(row["u0_px_sigma"]), float(row["v0_px_sigma"])] == pytest.approx(sig["center_of_distortion_px"])
+        assert float(row["rho_deg_sigma"]) == pytest.approx(sig["tilt_deg"]["rho"], rel=1e-9)
+        assert float(row["sigma_deg_sigma"]) == pytest.approx(sig["tilt_deg"]["sigma"], rel=1e-9)
+        for name in ("k1", "k2", "k3", "p1", "s4"):
+            assert float(row[f"{name}_sigma"]) == pytest.approx(sig["distortion_mm"][name], rel=1e-12, abs=0)
+        assert row["model"] == doc["model"] and row["verdict"] == doc["tilt_evidence"]["verdict"] != ""
+        assert row["warnings"] == " | ".join(w["code"] for w in doc["warnings"])
+
+
 def test_each_json_is_written_when_its_result_arrives(tmp_path, monkeypatch):
     files = _cameras(tmp_path, ["c1.csv", "c2.csv", "c3.csv"])
     out = tmp_path / "out"
@@ -154,8 +172,7 @@ def test_run_tasks_hands_each_result_over_as_it_arrives():
 
 
 def test_statuses_are_documented():
-    readme = (Path(__file__).parents[2] / "README.md").read_text(encoding="utf-8")
-    section = readme.split("### `tiltcal batch`", 1)[1].split("\n## ", 1)[0]
+    section = (Path(__file__).parents[2] / "docs" / "fleet.md").read_text(encoding="utf-8")
     for status in STATUSES:
         assert f"``{status}``" in batch.__doc__ and f"`{status}`" in section
 

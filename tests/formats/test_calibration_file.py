@@ -182,7 +182,7 @@ def test_a_device_a_pipe_or_a_huge_file_is_refused_without_reading_it(tmp_path):
         (tmp_path, "cannot read: a folder, not a file"),
         (big, "larger than 64 MiB, too large for a calibration file"),
     ]
-    code = "import sys\nfrom tiltcal.calibration_file import CalibrationFile\nfor path in sys.argv[1:]:\n"
+    code = "import sys\nfrom tiltcal.formats.calibration_file import CalibrationFile\nfor path in sys.argv[1:]:\n"
     code += " try:\n  CalibrationFile.load(path)\n except ValueError as e:\n  print(e)"
     args = [sys.executable, "-c", code, *(str(path) for path, _ in cases)]
     proc = subprocess.run(args, capture_output=True, text=True, timeout=60)  # a process: a hang is a failure

@@ -180,7 +180,8 @@ def test_manifest_accepts_a_byte_order_mark(tmp_path):
 
 LIMITED_READ = """
 import resource, sys
-from tiltcal.io import InputError, read_points_csv
+from tiltcal.base.errors import InputError
+from tiltcal.formats.points_csv import read_points_csv
 size = int(next(line for line in open("/proc/self/status") if line.startswith("VmSize")).split()[1]) * 1024
 limit = size + int(sys.argv[2]) * 2**20
 resource.setrlimit(resource.RLIMIT_AS, (limit, limit))

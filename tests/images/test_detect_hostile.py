@@ -118,7 +118,7 @@ def test_a_large_image_is_searched_in_bounded_memory(tmp_path):
     code = f"""
 import resource
 resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))  # a regression fails, not the machine
-from tiltcal.detect import detect_images
+from tiltcal.images.detect import detect_images
 r = detect_images([{str(tmp_path / "big.png")!r}], (9, 6))[0]
 print(r.status, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 print(r.corners.tolist())
@@ -274,7 +274,7 @@ def test_detect_refuses_an_output_before_writing_anything(tmp_path, capfd, captu
     assert {p: (tmp_path / p).read_bytes() for p in before} == before
 
 
-@pytest.mark.parametrize("failing", ["tiltcal.formats.points_csv.write_points_csv", "tiltcal.base.atomic.write_json"])
+@pytest.mark.parametrize("failing", ["tiltcal.cli.images.write_points_csv", "tiltcal.cli.images.write_json"])
 def test_detect_writes_the_points_and_the_sidecar_or_neither(tmp_path, capfd, capture, monkeypatch, failing):
     out, sidecar = tmp_path / "p.csv", tmp_path / "p.csv.detect.json"
     assert main(["detect", str(capture / "a.png"), *BOARD, "-o", str(out)]) == 0

@@ -9,9 +9,12 @@ import pytest
 from tiltcal.cli.main import main
 from tiltcal.formats.calibration_file import CalibrationFile
 from tiltcal.images.detect import detect_corners
+from tiltcal.images.image_files import read_image
 from tiltcal.images.targets import Board
 from tiltcal.images.undistort import (
     distort_points,
+    new_camera_matrix,
+    output_camera,
     pinhole_matrix,
     undistort_image,
     undistort_points,
@@ -185,6 +188,78 @@ def test_undistorted_image_is_a_pinhole_image(planar_shots):
     k = pinhole_matrix(intr)
     ideal = pl[:, :2] / pl[:, 2:] * np.diag(k)[:2] + k[:2, 2]
     assert np.sqrt(np.mean(np.sum((c - ideal) ** 2, axis=1))) < 0.1
+
+
+BARREL = Intrinsics(6.0, (322.0, 236.0), -0.004, 0.0, 0.0, 0.0, (0.01, 0.01))  # frontal: OpenCV's model too
+
+
+@pytest.mark.parametrize("intr", [paper_camera(), STRONG, BARREL])
+@pytest.mark.parametrize("new_size", [None, (800, 500)])
+def test_alpha_zero_keeps_only_valid_pixels_and_one_keeps_every_pixel(intr, new_size):
+    """alpha 0: every output pixel sees the input; alpha 1: every input pixel lands in the output."""
+    size = (640, 480)
+    w, h = new_size or size
+    u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    out_px = np.column_stack([u.ravel(), v.ravel()])
+    src = distort_points(intr, out_px, new_camera_matrix(intr, size, 0.0, new_size))
+    inside = (src >= -0.5) & (src <= np.array(size) - 0.5)
+    assert inside.all()
+    # the input's border, every pixel, lands inside the alpha-1 output, and touches its edges
+    s = np.arange(0.0, 640.0)
+    t = np.arange(0.0, 480.0)
+    border = np.vstack(
+        [
+            np.column_stack([s, np.zeros_like(s)]),
+            np.column_stack([s, np.full_like(s, 479.0)]),
+            np.column_stack([np.zeros_like(t), t]),
+            np.column_stack([np.full_like(t, 639.0), t]),
+        ]
+    )
+    k1 = new_camera_matrix(intr, size, 1.0, new_size)
+    n = undistort_points(intr, border)  # the default pinhole's pixels -> the alpha-1 camera's
+    k0 = pinhole_matrix(intr)
+    mapped = (n - k0[:2, 2]) / np.diag(k0)[:2] * np.diag(k1)[:2] + k1[:2, 2]
+    assert (mapped >= -0.5).all() and (mapped <= np.array([w, h]) - 0.5).all()
+    assert mapped.min(axis=0) == pytest.approx([-0.5, -0.5], abs=1.0)  # and it is the smallest such camera
+
+
+def test_alpha_matches_opencvs_optimal_new_camera_matrix_on_a_frontal_lens():
+    """The reference: cv2.getOptimalNewCameraMatrix on the same (frontal, radial) camera, within 1 %."""
+    k, d = to_opencv(BARREL)
+    for alpha in (0.0, 0.5, 1.0):
+        ocv, _ = cv2.getOptimalNewCameraMatrix(k, d, (640, 480), alpha, (640, 480))
+        ours = new_camera_matrix(BARREL, (640, 480), alpha)
+        assert ours[0, 0] == pytest.approx(ocv[0, 0], rel=0.01) and ours[1, 1] == pytest.approx(ocv[1, 1], rel=0.01)
+        assert np.abs(ours[:2, 2] - ocv[:2, 2]).max() < 3.0
+
+
+def test_a_new_size_alone_keeps_the_focal_length_around_the_same_centre():
+    k = output_camera(STRONG, (640, 480), None, (800, 600))
+    assert np.allclose(np.diag(k)[:2], np.diag(pinhole_matrix(STRONG))[:2])
+    assert np.allclose(k[:2, 2], np.array(STRONG.cod_px) + [80, 60])
+    with pytest.raises(ValueError, match="alpha"):
+        new_camera_matrix(STRONG, (640, 480), 1.5)
+
+
+def test_undistort_cli_writes_the_new_camera_beside_the_images(tmp_path, planar_shots):
+    from tiltcal.formats.calibration_file import CalibrationFile as CF
+    from tiltcal.images.image_files import write_image
+
+    intr = paper_camera()
+    pw, pix, view = _points(planar_shots[:6])
+    cal = calibrate(pw, pix, view, intr.pixel_size_mm, (640, 480), model="k2+tilt")
+    cam = tmp_path / "camera.json"
+    CF.from_calibration(cal).save(cam)
+    img = tmp_path / "a.png"
+    write_image(img, planar_shots[0].image)
+    out = tmp_path / "und"
+    assert main(["undistort", str(cam), str(img), "--alpha", "0", "--size", "700", "500", "-o", str(out)]) == 0
+    assert read_image(out / "a.png").shape == (500, 700)
+    fs = cv2.FileStorage(str(out / "camera_matrix.yml"), cv2.FILE_STORAGE_READ)
+    k = fs.getNode("camera_matrix").mat()
+    assert (fs.getNode("image_width").real(), fs.getNode("image_height").real()) == (700, 500)
+    assert np.allclose(k, new_camera_matrix(cal.intrinsics, (640, 480), 0.0, (700, 500)))
+    assert not (read_image(out / "a.png") == 0).all(axis=0).any()  # alpha 0: no black border column
 
 
 def test_unknown_pixel_pitch_calibrates_like_the_true_one():

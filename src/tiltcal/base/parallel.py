@@ -20,44 +20,15 @@ dask.distributed is imported only when a cluster is asked for (the ``cluster`` e
 from __future__ import annotations
 
 import logging
-import sys
-import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import closing, contextmanager, suppress
 
 from tiltcal.base.errors import ClusterError, WorkerLost
+from tiltcal.base.progress import Progress
 
-__all__ = ["ClusterError", "WorkerLost", "Progress", "run_tasks"]
+__all__ = ["ClusterError", "WorkerLost", "run_tasks"]
 
 LOCAL_ALLOWED_FAILURES = 1  # a task whose worker dies is run once more on the local cluster
-
-
-class Progress:
-    """A one-line progress bar on stderr when it is a terminal; silent otherwise."""
-
-    def __init__(self, total: int, label: str, stream=None, enabled: bool | None = None):
-        self.total, self.label, self.done = max(total, 1), label, 0
-        self.stream = stream or sys.stderr
-        self.enabled = self.stream.isatty() if enabled is None else enabled
-        self.t0 = time.perf_counter()
-
-    def advance(self, n: int = 1) -> None:
-        self.done += n
-        if not self.enabled:
-            return
-        frac = self.done / self.total
-        bar = "#" * int(30 * frac)
-        elapsed = time.perf_counter() - self.t0
-        self.stream.write(f"\r{self.label} [{bar:<30}] {self.done}/{self.total} {elapsed:5.1f} s")
-        if self.done >= self.total:
-            self.stream.write("\n")
-        self.stream.flush()
-
-    def stop(self) -> None:
-        """End the bar's line early (a run that failed), so that a message after it has its own line."""
-        if self.enabled and self.done < self.total:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 def _reason(exc: BaseException) -> str:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from tiltcal.base.atomic import check_outputs, write_json
 from tiltcal.base.errors import InputError
+from tiltcal.cli.parser import progress_of
 from tiltcal.formats.calibration_file import CalibrationFile
 from tiltcal.formats.export import export
 from tiltcal.formats.opencv_file import OpenCVCalibration, implied_model
@@ -66,6 +67,6 @@ def report_command(args) -> int:
         check_pair(cf, pts)
     except InputError as exc:
         raise InputError(f"{args.points} is not the points CSV of {args.camera}: {exc}") from None
-    index = write_report(cf, pts, args.output)
+    index = write_report(cf, pts, args.output, progress=progress_of(args))
     print(f"wrote {index}")
     return 0

@@ -8,7 +8,7 @@ from pathlib import Path
 from tiltcal.base.atomic import check_outputs, output_files, write_text
 from tiltcal.base.errors import InputError
 from tiltcal.base.files import rows_to_csv, rows_to_markdown
-from tiltcal.cli.parser import EXIT_USAGE, calibration_options
+from tiltcal.cli.parser import EXIT_USAGE, calibration_options, progress_of
 from tiltcal.fleet.batch import plan_batch, run_batch
 from tiltcal.report import figures
 from tiltcal.sim import experiments as ex
@@ -34,7 +34,7 @@ def experiment_command(args) -> int:
     # the files appear together at its end: an interrupted run leaves the folder as it was
     with output_files(args.output, names) as stage:
         if args.experiment == "noise-sweep":
-            rows = ex.noise_sweep(levels, args.trials, args.seed, args.workers, args.scheduler)
+            rows = ex.noise_sweep(levels, args.trials, args.seed, args.workers, args.scheduler, progress_of(args))
             write_text(stage / "noise_sweep.csv", rows_to_csv(rows))
             figures.plot_noise_sweep(rows, stage / "noise_sweep.png")
             summary = f"wrote {Path(args.output) / 'noise_sweep.csv'} and noise_sweep.png: "
@@ -44,7 +44,13 @@ def experiment_command(args) -> int:
             write_text(stage / "table.md", summary)
             write_text(stage / "table.csv", csv_text)
         else:
-            study = ex.cod_study(trials=args.trials, seed=args.seed, workers=args.workers, scheduler=args.scheduler)
+            study = ex.cod_study(
+                trials=args.trials,
+                seed=args.seed,
+                workers=args.workers,
+                scheduler=args.scheduler,
+                progress=progress_of(args),
+            )
             figures.plot_cod_study(study, stage / "cod.png")
             write_text(stage / "cod_comparison.csv", rows_to_csv(study["comparison"]))
             md = rows_to_markdown(study["comparison"])
@@ -59,7 +65,9 @@ def batch_command(args) -> int:
         raise InputError("no input files (give CSV files or --manifest)")
     cams = plan_batch(args.inputs, args.pixel_size, args.image_size, args.manifest)
     manifest = [args.manifest] if args.manifest else []
-    rows = run_batch(cams, args.output, calibration_options(args), args.workers, args.scheduler, inputs=manifest)
+    rows = run_batch(
+        cams, args.output, calibration_options(args), args.workers, args.scheduler, progress_of(args), inputs=manifest
+    )
     ok = sum(r["status"] == "ok" for r in rows)
     for r in rows:
         if r["status"] == "error":

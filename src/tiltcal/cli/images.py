@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 from tiltcal.base.atomic import atomic_path, check_outputs, write_json, write_text
 from tiltcal.base.errors import InputError, one_line
 from tiltcal.base.files import make_output_dir
+from tiltcal.cli.parser import progress_of
 from tiltcal.formats.calibration_file import CalibrationFile
+from tiltcal.formats.export import UNDISTORTED_CAMERA_FILE, undistorted_camera_yaml
 from tiltcal.formats.laser_files import laser_csv_text
 from tiltcal.formats.points_csv import write_points_csv
 from tiltcal.images.detect import detect_images, detect_outputs, detection_points, summarise_failures
@@ -15,7 +18,7 @@ from tiltcal.images.image_files import write_image
 from tiltcal.images.laser_line import detect_laser_images
 from tiltcal.images.sidecar import points_digest
 from tiltcal.images.targets import parse_target
-from tiltcal.images.undistort import output_paths, read_source, undistort_image, undistortion_maps
+from tiltcal.images.undistort import output_camera, output_paths, read_source, undistort_image, undistortion_maps
 
 
 def detect_command(args) -> int:
@@ -28,7 +31,9 @@ def detect_command(args) -> int:
     if not args.images and not args.manifest:
         raise InputError("no images (give image files or --manifest)")
     out, sidecar = detect_outputs(args.output, args.images, args.manifest)
-    results = detect_images(args.images, target, args.detector, args.manifest, refine=args.refine)
+    results = detect_images(
+        args.images, target, args.detector, args.manifest, progress=progress_of(args), refine=args.refine
+    )
     for r in results:
         if r.status != "found":
             print(f"tiltcal: {one_line(r.message)}", file=sys.stderr)
@@ -88,9 +93,13 @@ def _detect_laser(args) -> int:
 
 def undistort_command(args) -> int:
     cam = CalibrationFile.load(args.camera)
+    record = Path(args.output) / UNDISTORTED_CAMERA_FILE
     targets = output_paths(args.images, args.output, args.camera)  # refused before the folder is made
-    out = make_output_dir(args.output)
+    check_outputs([*targets, record], [*args.images, args.camera], folders="created")
     size = tuple(cam.image_size)
+    new_size = tuple(args.size) if args.size else size
+    k = output_camera(cam.intrinsics, size, args.alpha, new_size)
+    out = make_output_dir(args.output)
     maps = None
     failed = 0
     for name, target in zip(args.images, targets):
@@ -100,11 +109,16 @@ def undistort_command(args) -> int:
             failed += 1
             continue
         if maps is None:
-            maps = undistortion_maps(cam.intrinsics, size)
+            maps = undistortion_maps(cam.intrinsics, new_size, k)
         try:
             write_image(target, undistort_image(img, maps))
         except OSError as exc:
             print(f"tiltcal: {one_line(target)}: cannot write: {one_line(exc.strerror or exc)}", file=sys.stderr)
             failed += 1
-    print(f"undistorted {len(args.images) - failed} of {len(args.images)} images into {out}")
+    write_text(record, undistorted_camera_yaml(k, new_size, args.alpha, args.camera))
+    print(
+        f"undistorted {len(args.images) - failed} of {len(args.images)} images into {out} "
+        f"({new_size[0]} x {new_size[1]} px, fx {k[0, 0]:.6g} fy {k[1, 1]:.6g} cx {k[0, 2]:.6g} cy {k[1, 2]:.6g}; "
+        f"{UNDISTORTED_CAMERA_FILE})"
+    )
     return 0 if failed == 0 else 1

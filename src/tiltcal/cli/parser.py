@@ -15,9 +15,36 @@ from tiltcal.solve.pipeline import METHODS, SELECTIONS, CalibrationOptions
 EXIT_USAGE = 2
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its default, unless the help already names it or there is none."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        unset = any(default is v for v in (None, False, argparse.SUPPRESS))
+        if unset or "default" in text or not action.option_strings:
+            return text
+        shown = " ".join(map(str, default)) if isinstance(default, (list, tuple)) else default
+        return f"{text} (default: {shown})"
+
+
 class Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
     def error(self, message: str):  # one line, no usage dump
         self.exit(EXIT_USAGE, f"tiltcal: error: {message}\n")
+
+
+def add_seed(p) -> None:
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the random numbers (the same seed, the same output)")
+
+
+def add_quiet(p) -> None:
+    p.add_argument(
+        "--quiet", "-q", action="store_true", help="no progress bar (shown on stderr only when it is a terminal)"
+    )
 
 
 def number(kind, low, high, low_open: bool = False, unit: str = ""):
@@ -81,8 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--output", "-o", help="write the calibration JSON here")
 
     d = sub.add_parser("demo", help="simulate the paper's camera and calibrate it with RAC and gRAC")
-    d.add_argument("--noise", type=NOISE_PX, default=0.1, help="pixel noise, px (default 0.1)")
-    d.add_argument("--seed", type=SEED, default=0)
+    d.add_argument("--noise", type=NOISE_PX, default=0.1, help="Gaussian pixel noise per coordinate, px")
+    add_seed(d)
 
     s = sub.add_parser("simulate", help="write a simulated points CSV (or checkerboard images) and its truth")
     s.add_argument("--output", "-o", required=True, help="points CSV to write (with --images: a folder)")
@@ -114,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--laser",
         action="store_true",
-        help="a laser profile sensor (README, Laser triangulation): a folder with points.csv, laser.csv, "
+        help="a laser profile sensor (docs: Laser triangulation): a folder with points.csv, laser.csv, "
         "profile.csv and truth.json; with --images, board and laser-line images instead of the two CSVs of pixels",
     )
     s.add_argument(
@@ -131,11 +158,21 @@ def build_parser() -> argparse.ArgumentParser:
         "--laser: board poses (default 10)",
     )
     s.add_argument("--corners", type=number(int, 2, 1000), help="board corners per side (default 21)")
-    s.add_argument("--noise", type=NOISE_PX, default=0.1, help="pixel noise, px")
+    s.add_argument("--noise", type=NOISE_PX, default=0.1, help="points: Gaussian pixel noise per coordinate, px")
     tilt = number(float, -89.0, 89.0, unit=" deg")
-    s.add_argument("--tilt", nargs=2, type=tilt, metavar=("RHO", "SIGMA"), help="sensor tilt in degrees")
-    s.add_argument("--seed", type=SEED, default=0)
-    dt = sub.add_parser("detect", help="find checkerboard corners in images; write the points CSV")
+    s.add_argument(
+        "--tilt",
+        nargs=2,
+        type=tilt,
+        metavar=("RHO", "SIGMA"),
+        help="sensor tilt in degrees (default: the paper's camera, 0 4; with --laser the profile sensor's, 5 0.5)",
+    )
+    add_seed(s)
+    add_quiet(s)
+    dt = sub.add_parser(
+        "detect",
+        help="find a target's points (checkerboard, ChArUco, circle grid) or laser lines in images; write the CSV",
+    )
     dt.add_argument("images", nargs="*", help="image files (with --manifest, optional)")
     dt.add_argument(
         "--laser",
@@ -147,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--board",
         help="the target (required without --laser): inner corners COLSxROWS (9x6, with --square-mm), "
         "checkerboard:9x6:10, "
-        "charuco:11x8:15:11:DICT_5X5_100, circles:4x11:20[:DIAM] or acircles:4x11:20[:DIAM] (README, Targets)",
+        "charuco:11x8:15:11:DICT_5X5_100, circles:4x11:20[:DIAM] or acircles:4x11:20[:DIAM] (docs: Targets)",
     )
     dt.add_argument("--square-mm", type=SQUARE_MM, help="square size, mm (optional when --board gives it)")
     dt.add_argument("--manifest", help="CSV image,view,z_mm: a 2.5-D capture (images of one view share a pose)")
@@ -164,39 +201,64 @@ def build_parser() -> argparse.ArgumentParser:
         help="corner refinement: saddle (default: tiltcal's blurred-saddle fit) or none (OpenCV's corners)",
     )
     dt.add_argument("--output", "-o", required=True, help="points CSV to write (and OUTPUT.detect.json beside it)")
+    add_quiet(dt)
 
     x = sub.add_parser("export", help="export a calibration for other tools")
     x.add_argument("camera", help="calibration JSON from tiltcal calibrate")
-    x.add_argument("--format", choices=EXPORT_FORMATS, default=EXPORT_FORMATS[0])
-    x.add_argument("--output", "-o", required=True)
+    x.add_argument(
+        "--format", choices=EXPORT_FORMATS, default=EXPORT_FORMATS[0], help="the file to write: OpenCV's YAML"
+    )
+    x.add_argument("--output", "-o", required=True, help="the file to write (cv2.FileStorage reads it)")
 
     u = sub.add_parser("undistort", help="write frontal, distortion-free images")
     u.add_argument("camera", help="calibration JSON from tiltcal calibrate")
-    u.add_argument("images", nargs="+")
-    u.add_argument("--output", "-o", required=True, help="folder for the undistorted images (same names)")
+    u.add_argument("images", nargs="+", help="images of that camera (any size OpenCV reads; depth and channels kept)")
+    u.add_argument(
+        "--alpha",
+        type=number(float, 0.0, 1.0),
+        help="the output camera as OpenCV's getOptimalNewCameraMatrix: 0 keeps only valid pixels (no black "
+        "border), 1 keeps every input pixel (default: the same focal length, principal point at the centre "
+        "of distortion)",
+    )
+    u.add_argument(
+        "--size",
+        nargs=2,
+        type=IMAGE_PX,
+        metavar=("W", "H"),
+        help="size of the undistorted images, px (default: the calibration's image size)",
+    )
+    u.add_argument(
+        "--output",
+        "-o",
+        required=True,
+        help="folder for the undistorted images (same names) and camera_matrix.json, their pinhole camera",
+    )
 
     r = sub.add_parser("report", help="figures and an HTML page of a calibration")
     r.add_argument("camera", help="calibration JSON from tiltcal calibrate")
     r.add_argument("points", help="the points CSV it was calibrated from")
     r.add_argument("--output", "-o", required=True, help="folder for the PNGs and index.html")
+    add_quiet(r)
 
     e = sub.add_parser("experiment", help="reproduce the paper's experiments (figures and tables)")
     esub = e.add_subparsers(dest="experiment", required=True, parser_class=Parser)
     ns = esub.add_parser("noise-sweep", help="the paper's Fig. 5: error against pixel noise")
     ns.add_argument("--output", "-o", required=True, help="folder for noise_sweep.csv and noise_sweep.png")
-    ns.add_argument("--trials", type=COUNT, default=100)
-    ns.add_argument("--levels", default="0.05:1.0:0.05", help="START:STOP:STEP or a list, px (default 0.05:1.0:0.05)")
-    ns.add_argument("--seed", type=SEED, default=0)
+    ns.add_argument("--trials", type=COUNT, default=100, help="simulated captures per noise level")
+    ns.add_argument("--levels", default="0.05:1.0:0.05", help="noise levels, px: START:STOP:STEP or a list A,B,C")
+    add_seed(ns)
     add_cluster_options(ns)
+    add_quiet(ns)
     rv = esub.add_parser("rac-vs-grac", help="the paper's Table I, simulated and on Zhang's real points")
     rv.add_argument("--output", "-o", required=True, help="folder for table.md and table.csv")
     rv.add_argument("--data", help="a folder holding zhang_msr/ (default: the copy shipped with tiltcal)")
-    rv.add_argument("--seed", type=SEED, default=0)
+    add_seed(rv)
     cs = esub.add_parser("cod", help="centre-of-distortion study: score maps, search paths, comparison")
     cs.add_argument("--output", "-o", required=True, help="folder for cod.png, cod_comparison.csv and .md")
-    cs.add_argument("--trials", type=COUNT, default=10)
-    cs.add_argument("--seed", type=SEED, default=0)
+    cs.add_argument("--trials", type=COUNT, default=10, help="simulated captures searched by both criteria")
+    add_seed(cs)
     add_cluster_options(cs)
+    add_quiet(cs)
 
     io_ = sub.add_parser("import-opencv", help="a tiltcal calibration JSON from an OpenCV calibration file")
     io_.add_argument("camera", help="OpenCV calibration (YAML, XML or JSON, the keys of OpenCV's tutorial)")
@@ -217,9 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
     cm.add_argument("a", help="tiltcal calibration JSON or OpenCV calibration file")
     cm.add_argument("b", help="tiltcal calibration JSON or OpenCV calibration file")
     cm.add_argument("--pixels", metavar="POINTS.csv", help="compare at the pixels of this points CSV, not a grid")
-    cm.add_argument(
-        "--step-px", type=number(float, 1.0, 1e6, unit=" px"), default=16.0, help="grid spacing, px (default 16)"
-    )
+    cm.add_argument("--step-px", type=number(float, 1.0, 1e6, unit=" px"), default=16.0, help="grid spacing, px")
     cm.add_argument(
         "--image-size", nargs=2, type=IMAGE_PX, metavar=("W", "H"), help="image size, if neither file gives it"
     )
@@ -259,26 +319,38 @@ def build_parser() -> argparse.ArgumentParser:
     add_calibration_options(b, METHODS, COD_METHODS, SELECTIONS)
     b.add_argument("--output", "-o", required=True, help="folder for one JSON per camera and summary.csv")
     add_cluster_options(b)
+    add_quiet(b)
     return p
 
 
 def add_calibration_options(p, methods, cod_methods, selections) -> None:
     """The options of ``calibrate`` that ``batch`` shares (:class:`tiltcal.solve.pipeline.CalibrationOptions`)."""
-    p.add_argument("--method", choices=methods, default="grac", help="grac (tilted sensor, default) or rac (frontal)")
-    p.add_argument("--cod-method", choices=cod_methods, default="residual", help="centre-of-distortion search")
-    p.add_argument("--selection", choices=selections, default="reprojection", help="gRAC hypothesis selection")
+    p.add_argument("--method", choices=methods, default="grac", help="grac (tilted sensor) or rac (frontal)")
+    p.add_argument(
+        "--cod-method",
+        choices=cod_methods,
+        default="residual",
+        help="centre-of-distortion search: residual (the refined fit's residual) or paper (the paper's score E, "
+        "500-1,000x slower)",
+    )
+    p.add_argument(
+        "--selection",
+        choices=selections,
+        default="reprojection",
+        help="gRAC hypothesis selection: reprojection (a small nonlinear solve on each) or radial-fit (Eq. 36)",
+    )
     p.add_argument("--no-outlier-rejection", action="store_true", help="use every point (plain least squares)")
     p.add_argument(
         "--outlier-sigma",
         type=number(float, 3.0, 1e6),
         default=5.0,
-        help="reject points beyond this many robust sigmas (default 5, at least 3)",
+        help="reject points beyond this many robust sigmas (at least 3)",
     )
     p.add_argument(
         "--max-tilt-deg",
         type=number(float, 0, 90, low_open=True, unit=" degrees"),
         default=45.0,
-        help="refuse a sensor tilt beyond this many degrees (default 45, at most 90)",
+        help="refuse a sensor tilt beyond this many degrees (at most 90)",
     )
     p.add_argument(
         "--model",
@@ -350,3 +422,8 @@ def add_cluster_options(p) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=number(int, 1, 256), help="start a local dask cluster of N worker processes")
     g.add_argument("--scheduler", metavar="ADDRESS", help="submit to an existing dask scheduler, tcp://HOST:PORT")
+
+
+def progress_of(args) -> bool | None:
+    """The library's ``progress`` for a command with ``--quiet``: never with it, else on a terminal only."""
+    return False if args.quiet else None

@@ -10,6 +10,7 @@ from pathlib import Path
 from tiltcal.base.atomic import check_outputs, output_files, write_json, write_text
 from tiltcal.base.errors import InputError
 from tiltcal.base.files import rows_to_csv
+from tiltcal.cli.parser import progress_of
 from tiltcal.formats.laser_files import laser_csv_text
 from tiltcal.formats.points_csv import write_points_csv
 from tiltcal.images.image_files import write_image
@@ -118,7 +119,7 @@ def _simulate_images(args, cam) -> int:
     n_views = args.views or (3 if args.manifest else 8)
     shots = capture(
         cam, board, PAPER_IMAGE_SIZE, kind=kind, n_views=n_views, seed=args.seed,
-        noise_gray=1.5 if args.noise_gray is None else args.noise_gray,
+        noise_gray=1.5 if args.noise_gray is None else args.noise_gray, progress=progress_of(args),
     )
     images = [
         {

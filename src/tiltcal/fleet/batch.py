@@ -57,6 +57,18 @@ __all__ = [
 STATUSES = ("ok", "error", "unfinished")
 SUMMARY_EVERY_S = 1.0  # summary.csv rewrites while results arrive: at most this often
 
+# each intrinsic's one-sigma column in summary.csv, in the order and units of the value columns
+SIGMA_COLUMNS = {
+    "lambda": "focal_length_mm_sigma",
+    "u0": "u0_px_sigma",
+    "v0": "v0_px_sigma",
+    "k1": "k1_sigma",
+    "k2": "k2_sigma",
+    "rho": "rho_deg_sigma",
+    "sigma": "sigma_deg_sigma",
+    **{n: f"{n}_sigma" for n in DISTORTION_NAMES[2:]},
+}
+
 SUMMARY_COLUMNS = (
     "file",
     "status",
@@ -77,6 +89,8 @@ SUMMARY_COLUMNS = (
     "length_unit",
     "model",  # the lens model, then its coefficients beyond k1, k2 (library units; 0 outside the model)
     *DISTORTION_NAMES[2:],
+    "verdict",  # new in 0.3: the tilt evidence's verdict, then each value's one-sigma (0 outside the model)
+    *SIGMA_COLUMNS.values(),
 )
 
 
@@ -159,8 +173,10 @@ def json_names(cams: list[Camera]) -> list[str]:
 
 
 def summary_row(cf: CalibrationFile) -> dict:
-    """The ``summary.csv`` columns of a calibrated camera (angles in degrees)."""
+    """The ``summary.csv`` columns of a calibrated camera (angles in degrees; sigmas blank when unknown)."""
     intr = cf.intrinsics
+    sigma = {} if cf.intrinsic_sigma is None else cf.uncertainty
+    in_degrees = {"rho", "sigma"}
     return {
         "status": "ok",
         "focal_length_mm": intr.focal_length_mm,
@@ -179,6 +195,11 @@ def summary_row(cf: CalibrationFile) -> dict:
         "length_unit": cf.length_unit,
         "model": cf.model.name,
         **{n: intr.value(n) for n in DISTORTION_NAMES[2:]},
+        "verdict": (cf.tilt_evidence or {}).get("verdict", ""),
+        **{
+            col: (float(np.degrees(sigma[n])) if n in in_degrees else sigma[n]) if n in sigma else ""
+            for n, col in SIGMA_COLUMNS.items()
+        },
     }
 
 

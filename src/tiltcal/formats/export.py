@@ -9,6 +9,12 @@ tauX tauY``), ``avg_reprojection_error`` (px, RMS over the points used), ``per_v
 model, OpenCV's names joined by ``" | "``, as :func:`tiltcal.formats.calibration_file.opencv_flags`); plus
 ``lens_model`` (tiltcal's model name, e.g. ``k3+tangential+tilt``), ``pixel_size_mm`` and ``rms_px``
 for the record. The 14 coefficients always describe the camera (those outside the model are held, 0).
+
+``UNDISTORTED_CAMERA_FILE`` (``camera_matrix.yml``, written by ``tiltcal undistort`` beside its images):
+the pinhole camera of the undistorted images in the same keys, ``image_width``, ``image_height``,
+``camera_matrix`` and ``distortion_coefficients`` (1x5 zeros), plus ``alpha`` (``-1`` for the default
+camera) and ``source`` (the calibration it came from): ``cv2.FileStorage`` and ``tiltcal import-opencv``
+read it.
 """
 
 from __future__ import annotations
@@ -21,9 +27,23 @@ from tiltcal.base.atomic import write_text
 from tiltcal.formats.calibration_file import CalibrationFile, opencv_flags
 from tiltcal.model.camera import to_opencv
 
-__all__ = ["EXPORT_FORMATS", "opencv_yaml", "write_opencv_yaml", "export"]
+__all__ = [
+    "EXPORT_FORMATS",
+    "UNDISTORTED_CAMERA_FILE",
+    "opencv_yaml",
+    "write_opencv_yaml",
+    "export",
+    "undistorted_camera_yaml",
+]
 
 EXPORT_FORMATS = ("opencv-yaml",)
+UNDISTORTED_CAMERA_FILE = "camera_matrix.yml"
+
+
+def _memory_yaml():
+    import cv2  # deferred: start-up time
+
+    return cv2.FileStorage(".yml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY | cv2.FILE_STORAGE_FORMAT_YAML)
 
 
 def write_opencv_yaml(cf: CalibrationFile, path: str | os.PathLike) -> None:
@@ -38,10 +58,8 @@ def write_opencv_yaml(cf: CalibrationFile, path: str | os.PathLike) -> None:
 
 def opencv_yaml(cf: CalibrationFile) -> str:
     """The text of the ``opencv-yaml`` export of ``cf`` (the module docstring lists its keys)."""
-    import cv2  # deferred: start-up time
-
     k, d = to_opencv(cf.intrinsics)
-    fs = cv2.FileStorage(".yml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY | cv2.FILE_STORAGE_FORMAT_YAML)
+    fs = _memory_yaml()
     fs.write("nr_of_frames", len(cf.views))
     fs.write("image_width", int(cf.image_size[0]))
     fs.write("image_height", int(cf.image_size[1]))
@@ -63,3 +81,17 @@ def export(cf: CalibrationFile, path: str | os.PathLike, fmt: str = "opencv-yaml
     if fmt not in EXPORT_FORMATS:
         raise ValueError(f"unknown export format {fmt!r}; choose from {', '.join(EXPORT_FORMATS)}")
     write_opencv_yaml(cf, path)
+
+
+def undistorted_camera_yaml(
+    camera_matrix: np.ndarray, image_size: tuple[int, int], alpha: float | None, source: str
+) -> str:
+    """The text of ``UNDISTORTED_CAMERA_FILE``: the pinhole camera (3 x 3) of ``image_size`` undistorted images."""
+    fs = _memory_yaml()
+    fs.write("image_width", int(image_size[0]))
+    fs.write("image_height", int(image_size[1]))
+    fs.write("camera_matrix", np.asarray(camera_matrix, float))
+    fs.write("distortion_coefficients", np.zeros((1, 5)))
+    fs.write("alpha", -1.0 if alpha is None else float(alpha))
+    fs.write("source", str(source))
+    return fs.releaseAndGetString()

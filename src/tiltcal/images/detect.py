@@ -57,7 +57,7 @@ import numpy as np
 from tiltcal.base.atomic import file_identities, same_file_in
 from tiltcal.base.errors import InputError
 from tiltcal.base.files import read_manifest_rows
-from tiltcal.base.parallel import Progress
+from tiltcal.base.progress import Progress
 from tiltcal.images.corners import half_window, refine_corners
 from tiltcal.images.image_files import header_size, read_image
 from tiltcal.images.targets import Target, detect_target

@@ -1,13 +1,16 @@
-"""Undistortion: to a frontal, distortion-free pinhole camera with the same focal length.
+"""Undistortion: to a frontal, distortion-free pinhole camera.
 
-The target camera has ``fx = lambda / sx``, ``fy = lambda / sy`` and its principal point at the
+The default target camera has ``fx = lambda / sx``, ``fy = lambda / sy`` and its principal point at the
 centre of distortion: the image the lens would form on a frontal sensor without radial
-distortion. Points go through the exact inverse of the model (:func:`tiltcal.model.camera.pixels_to_normalized`),
-images through the forward model (each output pixel looks up its source), so neither needs
-OpenCV's fixed-point ``undistortPoints``, which does not converge for strong tilts and distortion
+distortion. :func:`new_camera_matrix` chooses another, as OpenCV's ``getOptimalNewCameraMatrix``: a
+free scaling ``alpha`` between 0 (only valid pixels, no black border) and 1 (every input pixel kept),
+for any output size. Points go through the exact inverse of the model
+(:func:`tiltcal.model.camera.pixels_to_normalized`), images through the forward model (each output
+pixel looks up its source), so neither needs OpenCV's fixed-point ``undistortPoints``, which does not converge for strong tilts and distortion
 (opencv/opencv#27916).
 
-Files (``tiltcal undistort``): each image is written under its own name into the output folder.
+Files (``tiltcal undistort``): each image is written under its own name into the output folder, and
+beside them ``camera_matrix.yml``, their pinhole camera (:mod:`tiltcal.formats.export`).
 :func:`output_paths` refuses, before anything is read or written, a folder where an output would
 replace an input (an image in its own folder, the camera file) and two images of one name (their
 outputs would be one file); :func:`read_source` says in one line why an image is skipped.
@@ -30,6 +33,8 @@ __all__ = [
     "pinhole_matrix",
     "undistort_points",
     "distort_points",
+    "new_camera_matrix",
+    "output_camera",
     "undistortion_maps",
     "undistort_image",
     "output_paths",
@@ -56,18 +61,104 @@ def undistort_points(intr: Intrinsics, pixels: np.ndarray) -> np.ndarray:
     return n * np.diag(k)[:2] + k[:2, 2]
 
 
-def distort_points(intr: Intrinsics, pinhole_pixels: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`undistort_points`: the frontal pinhole's pixels to the camera's pixels."""
-    k = pinhole_matrix(intr)
+def distort_points(
+    intr: Intrinsics, pinhole_pixels: np.ndarray, camera_matrix: np.ndarray | None = None
+) -> np.ndarray:
+    """Inverse of :func:`undistort_points`: the frontal pinhole's pixels to the camera's pixels.
+
+    ``camera_matrix`` (3 x 3) is the pinhole camera's, :func:`pinhole_matrix` by default.
+    """
+    k = pinhole_matrix(intr) if camera_matrix is None else np.asarray(camera_matrix, float)
     n = (np.asarray(pinhole_pixels, float) - k[:2, 2]) / np.diag(k)[:2]
     return project_lens(intr, np.column_stack([n, np.ones(len(n))]))
 
 
-def undistortion_maps(intr: Intrinsics, image_size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """``cv2.remap`` maps (float32, H x W): for every output pixel, where to read the input."""
+BORDER_SAMPLES = 64  # points per side of the image whose rays bound the undistorted image
+
+
+def new_camera_matrix(
+    intr: Intrinsics,
+    image_size: tuple[int, int],
+    alpha: float,
+    new_size: tuple[int, int] | None = None,
+) -> np.ndarray:
+    """The pinhole camera (3 x 3) whose image of ``new_size`` px holds the undistorted image as ``alpha`` says.
+
+    As OpenCV's ``getOptimalNewCameraMatrix``: the rays of ``BORDER_SAMPLES`` points along each side of
+    the ``image_size`` image bound two rectangles of the frontal plane, the largest one inside every
+    side (``alpha = 0``: every output pixel sees the input, no black border) and the smallest one
+    around them all (``alpha = 1``: every input pixel is in the output); the focal lengths and the
+    principal point are interpolated linearly between the two cameras that map each rectangle onto
+    the ``new_size`` image (default ``image_size``), edge to edge (the sides' points are the pixels'
+    outer edges, ``-0.5`` and ``W - 0.5``). Square pixels' aspect is kept only as far as the
+    two rectangles' shapes allow, as OpenCV's.
+
+    Raises
+    ------
+    InputError
+        If the model cannot be inverted at the image's border (a lens model folding over inside the
+        image), or ``alpha`` is outside [0, 1].
+    """
+    if not 0.0 <= alpha <= 1.0:
+        raise InputError(f"alpha {alpha!r} must lie in [0, 1]")
+    w, h = image_size
+    nw, nh = new_size or image_size
+    s = np.linspace(0.0, 1.0, BORDER_SAMPLES)
+    sides = [  # left, right, top, bottom; pixel centres at integers
+        np.column_stack([np.full_like(s, -0.5), s * h - 0.5]),
+        np.column_stack([np.full_like(s, w - 0.5), s * h - 0.5]),
+        np.column_stack([s * w - 0.5, np.full_like(s, -0.5)]),
+        np.column_stack([s * w - 0.5, np.full_like(s, h - 0.5)]),
+    ]
+    left, right, top, bottom = (pixels_to_normalized(intr, side) for side in sides)
+    if not all(np.isfinite(side).all() for side in (left, right, top, bottom)):
+        raise InputError("the lens model cannot be inverted at the image's border: no undistorted image size")
+    every = np.vstack([left, right, top, bottom])
+    outer = (every[:, 0].min(), every[:, 0].max(), every[:, 1].min(), every[:, 1].max())
+    inner = (left[:, 0].max(), right[:, 0].min(), top[:, 1].max(), bottom[:, 1].min())
+
+    def fit(x0, x1, y0, y1):  # the camera mapping [x0, x1] x [y0, y1] onto the output's pixel edges
+        fx, fy = nw / (x1 - x0), nh / (y1 - y0)
+        return np.array([fx, fy, -0.5 - x0 * fx, -0.5 - y0 * fy])
+
+    f = (1.0 - alpha) * fit(*inner) + alpha * fit(*outer)
+    return np.array([[f[0], 0.0, f[2]], [0.0, f[1], f[3]], [0.0, 0.0, 1.0]])
+
+
+def output_camera(
+    intr: Intrinsics,
+    image_size: tuple[int, int],
+    alpha: float | None = None,
+    new_size: tuple[int, int] | None = None,
+) -> np.ndarray:
+    """The pinhole camera (3 x 3) of ``tiltcal undistort``'s images.
+
+    With ``alpha``, :func:`new_camera_matrix`. Without it, :func:`pinhole_matrix` (the same focal
+    length, the principal point at the centre of distortion), its principal point moved by half the
+    difference of ``new_size`` and ``image_size``: a larger image shows more around the same centre,
+    a smaller one crops it.
+    """
+    if alpha is not None:
+        return new_camera_matrix(intr, image_size, alpha, new_size)
+    k = pinhole_matrix(intr)
+    if new_size is not None:
+        k[:2, 2] += (np.asarray(new_size, float) - np.asarray(image_size, float)) / 2.0
+    return k
+
+
+def undistortion_maps(
+    intr: Intrinsics,
+    image_size: tuple[int, int],
+    camera_matrix: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``cv2.remap`` maps (float32, H x W of ``image_size``, the output's): where each output pixel reads the input.
+
+    ``camera_matrix`` is the output's pinhole camera (:func:`new_camera_matrix`), :func:`pinhole_matrix`
+    by default.
+    """
     w, h = image_size
     u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
-    src = distort_points(intr, np.column_stack([u.ravel(), v.ravel()]))
+    src = distort_points(intr, np.column_stack([u.ravel(), v.ravel()]), camera_matrix)
     return src[:, 0].reshape(h, w).astype(np.float32), src[:, 1].reshape(h, w).astype(np.float32)
 
 

@@ -32,6 +32,7 @@ import numpy as np
 
 from tiltcal.base.atomic import output_files, write_text
 from tiltcal.base.errors import InputError, shorten
+from tiltcal.base.progress import Progress
 from tiltcal.formats.calibration_file import CalibrationFile, without_views
 from tiltcal.images.undistort import distort_points
 from tiltcal.model.camera import Intrinsics, Pose, pixels_to_normalized, project
@@ -771,7 +772,9 @@ image {cf.image_size[0]} x {cf.image_size[1]} px, pixel pitch {pitch}.</p>
 """
 
 
-def write_report(cf: CalibrationFile, pts: PointSet, out_dir: str | os.PathLike) -> Path:
+def write_report(
+    cf: CalibrationFile, pts: PointSet, out_dir: str | os.PathLike, progress: bool | None = None
+) -> Path:
     """Check the pair (:func:`check_pair`), then write the six figures and ``index.html`` into ``out_dir``.
 
     The files of ``REPORT_FILES`` appear together once all are written, ``index.html`` last; on any
@@ -782,6 +785,7 @@ def write_report(cf: CalibrationFile, pts: PointSet, out_dir: str | os.PathLike)
     cf : the calibration file.
     pts : the points CSV it was calibrated from.
     out_dir : the output folder, created (with its parents) only once the pair has been checked.
+    progress : a bar on stderr over the figures (:class:`~tiltcal.base.progress.Progress`; None: on a terminal).
 
     Returns
     -------
@@ -798,16 +802,26 @@ def write_report(cf: CalibrationFile, pts: PointSet, out_dir: str | os.PathLike)
     page = html_page(cf, pts.points_w)  # the rows of the whole CSV; the figures show the rows calibrated
     cf, pts = calibrated_points(cf, pts)
     checked = check_pair(cf, pts)
-    with output_files(out_dir, REPORT_FILES) as stage:
-        scatter, vectors, bars, distortion, poses, uncertainty, index = (stage / f for f in REPORT_FILES)
-        n_outliers = np.bincount(pts.view[~checked.inlier], minlength=len(cf.views))
-        plot_residual_scatter(checked.px, pts.view, cf.view_ids, checked.inlier, checked.rms_px, scatter)
-        plot_residual_vectors(
-            pts.pixels, checked.px, checked.inlier, checked.rms_px, cf.intrinsics.cod_px, cf.image_size, vectors
-        )
-        plot_view_rms(cf.view_ids, checked.view_rms_px, n_outliers, checked.rms_px, int(checked.inlier.sum()), bars)
-        plot_distortion(cf.intrinsics, cf.image_size, distortion)
-        plot_poses(cf.poses, cf.view_ids, pts.points_w, cf.intrinsics, cf.image_size, poses)
-        plot_projection_uncertainty(cf.projection_uncertainty, pts.pixels, checked.inlier, cf.image_size, uncertainty)
-        write_text(index, page)
+    n_outliers = np.bincount(pts.view[~checked.inlier], minlength=len(cf.views))
+    figures = [
+        lambda f: plot_residual_scatter(checked.px, pts.view, cf.view_ids, checked.inlier, checked.rms_px, f),
+        lambda f: plot_residual_vectors(
+            pts.pixels, checked.px, checked.inlier, checked.rms_px, cf.intrinsics.cod_px, cf.image_size, f
+        ),
+        lambda f: plot_view_rms(
+            cf.view_ids, checked.view_rms_px, n_outliers, checked.rms_px, int(checked.inlier.sum()), f
+        ),
+        lambda f: plot_distortion(cf.intrinsics, cf.image_size, f),
+        lambda f: plot_poses(cf.poses, cf.view_ids, pts.points_w, cf.intrinsics, cf.image_size, f),
+        lambda f: plot_projection_uncertainty(cf.projection_uncertainty, pts.pixels, checked.inlier, cf.image_size, f),
+        lambda f: write_text(f, page),
+    ]  # in the order of REPORT_FILES, index.html last
+    bar = Progress(len(figures), "report", enabled=progress)
+    try:
+        with output_files(out_dir, REPORT_FILES) as stage:
+            for draw, name in zip(figures, REPORT_FILES, strict=True):
+                draw(stage / name)
+                bar.advance()
+    finally:
+        bar.stop()
     return Path(out_dir) / "index.html"

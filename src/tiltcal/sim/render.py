@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tiltcal.base.progress import Progress
 from tiltcal.images.targets import Board, Target
 from tiltcal.model.camera import Intrinsics, Pose, look_at_pose, pixels_to_normalized, project
 
@@ -209,6 +210,7 @@ def capture(
     distance_mm: float | None = None,
     max_angle_deg: float = 35.0,
     seed: int = 0,
+    progress: bool | None = None,
     **render_kw,
 ) -> list[Shot]:
     """Images of a calibration capture with known truth.
@@ -220,11 +222,10 @@ def capture(
     ``board`` is a :class:`Board` or a :class:`tiltcal.images.targets.Target` (:func:`render_target`). The
     camera looks at the middle of the board's points from ``distance_mm``: by default 220 mm for a
     9x6 board of 10 mm squares (points spanning 80 x 50 mm), and for any other board or target as far
-    as makes its points look as large.
+    as makes its points look as large. ``progress``: a bar on stderr (:class:`~tiltcal.base.progress.Progress`).
     """
     rng = np.random.default_rng(seed)
     if isinstance(board, Board):
-
         board = Target("checkerboard", board.cols, board.rows, board.square_mm)
     xy = board.points_mm()
     centre = np.array([*(xy.min(axis=0) + xy.max(axis=0)) / 2, 0.0])
@@ -232,15 +233,19 @@ def capture(
         span = board.span_mm
         distance_mm = 220.0 * max(span[0] / 80.0, span[1] / 50.0)
     shots = []
+    depths = depths_mm if kind == "2.5d" else (0.0,)
+    bar = Progress(n_views * len(depths), "render", enabled=progress)
     for v in range(n_views):
         ang = np.radians(rng.uniform(10.0, max_angle_deg))
         az = rng.uniform(0, 2 * np.pi)
         direction = np.array([np.sin(ang) * np.cos(az), np.sin(ang) * np.sin(az), -np.cos(ang)])
         pose = look_at_pose(centre + distance_mm * direction, centre, rng.uniform(-0.3, 0.3))
-        for z in depths_mm if kind == "2.5d" else (0.0,):
+        for z in depths:
             img = render_target(intr, pose, board, image_size, z_mm=z, rng=rng, **render_kw)
             name = f"view{v:02d}_z{z:+06.1f}.png" if kind == "2.5d" else f"view{v:02d}.png"
             shots.append(Shot(name, f"view{v:02d}", float(z), pose, img))
+            bar.advance()
+    bar.stop()
     return shots
 
 
