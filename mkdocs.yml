@@ -9,6 +9,8 @@ theme:
     - content.code.copy
 exclude_docs: |
   hooks/
+not_in_nav: |
+  figures/*.md
 hooks:
   - docs/hooks/cli_reference.py
 markdown_extensions:

@@ -6,7 +6,7 @@ top-level one), so the reference cannot drift from the parser.
 
 import re
 
-from tiltcal.cli.parser import build_parser
+from tiltcal.cli.parser import HelpFormatter, build_parser
 
 MARKER = re.compile(r"^<!-- cli: ?([\w -]*) -->$", re.M)
 
@@ -15,6 +15,7 @@ def _help(parser, path: list[str]) -> str:
     for name in path:
         sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
         parser = sub.choices[name]
+    parser.formatter_class = lambda prog: HelpFormatter(prog, width=100)  # the same page on any terminal
     return parser.format_help()
 
 

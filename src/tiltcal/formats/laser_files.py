@@ -1,4 +1,4 @@
-"""The laser files: LASER.csv and PROFILE.csv in, PLANE.json and POINTS.csv out (README, Laser triangulation).
+"""The laser files: LASER.csv and PROFILE.csv in, PLANE.json and POINTS.csv out (docs/formats.md).
 
 * LASER.csv, header ``view,u,v`` and an optional ``z_mm`` (any order): pixels of the laser line in
   calibration views (``view`` a label of the calibration JSON's ``views[].id``), the board surface at

@@ -1,19 +1,18 @@
 """Undistortion: to a frontal, distortion-free pinhole camera.
 
-The default target camera has ``fx = lambda / sx``, ``fy = lambda / sy`` and its principal point at the
-centre of distortion: the image the lens would form on a frontal sensor without radial
-distortion. :func:`new_camera_matrix` chooses another, as OpenCV's ``getOptimalNewCameraMatrix``: a
-free scaling ``alpha`` between 0 (only valid pixels, no black border) and 1 (every input pixel kept),
-for any output size. Points go through the exact inverse of the model
-(:func:`tiltcal.model.camera.pixels_to_normalized`), images through the forward model (each output
-pixel looks up its source), so neither needs OpenCV's fixed-point ``undistortPoints``, which does not converge for strong tilts and distortion
-(opencv/opencv#27916).
+The default target camera has ``fx = lambda / sx``, ``fy = lambda / sy`` and its principal point at the centre
+of distortion: the image the lens would form on a frontal sensor without radial distortion.
+:func:`new_camera_matrix` chooses another, as OpenCV's ``getOptimalNewCameraMatrix``: a free scaling ``alpha``
+between 0 (only valid pixels, no black border) and 1 (every input pixel kept), for any output size. Points go
+through the exact inverse of the model (:func:`tiltcal.model.camera.pixels_to_normalized`), images through the
+forward model (each output pixel looks up its source), so neither needs OpenCV's fixed-point
+``undistortPoints``, which does not converge for strong tilts and distortion (opencv/opencv#27916).
 
-Files (``tiltcal undistort``): each image is written under its own name into the output folder, and
-beside them ``camera_matrix.yml``, their pinhole camera (:mod:`tiltcal.formats.export`).
-:func:`output_paths` refuses, before anything is read or written, a folder where an output would
-replace an input (an image in its own folder, the camera file) and two images of one name (their
-outputs would be one file); :func:`read_source` says in one line why an image is skipped.
+Files (``tiltcal undistort``): each image is written under its own name into the output folder, and beside
+them ``camera_matrix.yml``, their pinhole camera (:mod:`tiltcal.formats.export`). :func:`output_paths`
+refuses, before anything is read or written, a folder where an output would replace an input (an image in its
+own folder, the camera file) and two images of one name (their outputs would be one file); :func:`read_source`
+says in one line why an image is skipped.
 """
 
 from __future__ import annotations

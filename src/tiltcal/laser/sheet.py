@@ -262,8 +262,8 @@ def fit_sheet(
     """Fit the sheet to the laser pixels of calibration views (module docstring).
 
     The joint fit takes the corners' cost as quadratic about the calibration (its covariance): on the
-    README's benchmark its sigmas hold within 10 % up to 0.1 px of noise, are 13-28 % small from 0.2 to 0.5
-    px and about 2x at 1 px, while the two-step's hold. So ``"joint"`` returns the two-step fit (its ``fallback``
+    laser benchmark (docs/benchmarks.md) its sigmas hold within 10 % up to 0.1 px of noise, are 13-28 %
+    small from 0.2 to 0.5 px and about 2x at 1 px, while the two-step's hold. So ``"joint"`` returns the two-step fit (its ``fallback``
     says why) when the laser pixels' noise or ``corner_noise_px`` (the calibration's, per coordinate) is
     over ``JOINT_MAX_NOISE_PX``.
 

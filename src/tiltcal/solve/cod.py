@@ -16,7 +16,7 @@ Two estimators, both searched by a shrinking grid that is vectorised over candid
     when ``E`` or the grid step is below a threshold.
 
 ``benchmarks/bench_cod.py`` compares both; the residual criterion is the default because it
-measured more accurate and faster (see the README).
+measured more accurate and faster (docs/benchmarks.md).
 """
 
 from __future__ import annotations

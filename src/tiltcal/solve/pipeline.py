@@ -576,12 +576,8 @@ def _calibrate_points(
         analytic, poses = _planar_start(pw[fit], pix[fit], view[fit], analytic, poses, image_size, free)
     # outliers against an adequate model: the one asked for, or (auto) a flexible one, and again after the choice
     screen = fixed or lens_model(SCREEN_MODEL).with_parts(tilt=method == "grac")
-    if outlier_rejection:
-        ref, inliers = robust_refine(
-            pw, pix, view, analytic, poses, None, outlier_sigma, init_inliers=keep, view_ids=view_ids, model=screen
-        )
-    else:
-        ref, inliers = refine(pw, pix, view, analytic, poses, model=screen), None
+    rejection = outlier_sigma if outlier_rejection else None
+    ref, inliers = _fit(pw, pix, view, view_ids, analytic, poses, screen, None, rejection, keep)
     used = slice(None) if inliers is None else inliers
     on_used = replace(ref, residuals_px=ref.residuals_px[used])  # robust_refine gives every point's residual
     chosen, selection_result, evidence, fits = choose_model(
@@ -596,13 +592,8 @@ def _calibrate_points(
     if chosen != ref.model or prior is not None or outlier_rejection and selection_result is not None:
         start = fits.get(chosen, ref)
         start_intr = restricted(start.intrinsics, chosen)
-        if outlier_rejection:  # the outliers decided again, against the chosen model's residuals
-            ref, inliers = robust_refine(
-                pw, pix, view, start_intr, start.poses, None, outlier_sigma, init_inliers=inliers, view_ids=view_ids,
-                model=chosen, prior=prior,
-            )
-        else:
-            ref = refine(pw, pix, view, start_intr, start.poses, model=chosen, prior=prior)
+        # the outliers decided again, against the chosen model's residuals
+        ref, inliers = _fit(pw, pix, view, view_ids, start_intr, start.poses, chosen, prior, rejection, inliers)
     used = slice(None) if inliers is None else inliers
     noise = view_noise(ref, ref.residuals_px[used], view[used])
     spread = None
@@ -633,6 +624,21 @@ def _calibrate_points(
         tilt_prior=prior,
         model_spread=spread,
         view_noise=noise,
+    )
+
+
+def _fit(pw, pix, view, view_ids, intrinsics, poses, model, prior, outlier_sigma, inliers):
+    """The calibration's fit of ``model`` from ``(intrinsics, poses)``: the one place that chooses how it is fitted.
+
+    With ``outlier_sigma`` (rejection on), :func:`~tiltcal.solve.robust.robust_refine` from the consensus
+    ``inliers``; without it, one least-squares :func:`~tiltcal.solve.refine.refine` of every point
+    (``inliers`` None). Returns the refinement (residuals of every point) and the inlier mask.
+    """
+    if outlier_sigma is None:
+        return refine(pw, pix, view, intrinsics, poses, model=model, prior=prior), None
+    return robust_refine(
+        pw, pix, view, intrinsics, poses, None, outlier_sigma, init_inliers=inliers, view_ids=view_ids, model=model,
+        prior=prior,
     )
 
 
