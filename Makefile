@@ -2,8 +2,9 @@
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
+export NO_MKDOCS_2_WARNING := 1
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test docs bench lint clean
 
 $(BIN)/tiltcal: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -14,12 +15,19 @@ $(BIN)/tiltcal: pyproject.toml
 demo: $(BIN)/tiltcal
 	$(BIN)/tiltcal demo
 
+# ruff, the import layers (docs/architecture.md), the docs built strictly, then the tests on both cores
 test: $(BIN)/tiltcal
 	$(BIN)/ruff check src tests benchmarks
-	$(BIN)/python -m pytest
+	$(BIN)/lint-imports
+	$(BIN)/mkdocs build --strict --quiet --site-dir $(VENV)/site
+	$(BIN)/python -m pytest -n 2
+
+docs: $(BIN)/tiltcal
+	$(BIN)/mkdocs build --strict
+	@echo "open site/index.html"
 
 bench: $(BIN)/tiltcal
 	$(BIN)/python benchmarks/run_all.py
 
 clean:
-	rm -rf $(VENV) build src/*.egg-info
+	rm -rf $(VENV) build site src/*.egg-info

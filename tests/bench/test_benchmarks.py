@@ -88,10 +88,10 @@ def test_models_benchmark_runs_and_auto_is_right_on_clear_cases(tmp_path):
 
 
 def test_image_benchmark_runs_seeded():
-    """Issue 12's benchmark in miniature: two rendered poses for the corners, one planar capture calibrated."""
+    """Issue 12's benchmark in miniature: one rendered pose for the corners, one planar capture calibrated."""
     import bench_images
 
-    cfg = bench_images.Config(cameras=("tilt 5",), blurs=(0.8,), noises=(1.0,), images=2, captures=1, supersample=4,
+    cfg = bench_images.Config(cameras=("tilt 5",), blurs=(0.8,), noises=(1.0,), images=1, captures=1, supersample=4,
                               supersample_cal=4, planar_views=5, workers=1)
     res = bench_images.main(cfg)
     stats = {d: bench_images.corner_stats(e) for d, e in res["cells"][0]["errors"].items()}

@@ -329,3 +329,12 @@ def test_calibrate_with_a_named_model_prints_the_tilt_evidence(points_csv, tmp_p
     evidence = doc.get("tilt_evidence")
     if evidence:  # the library's sentence, one line on stderr
         assert f"tiltcal: {evidence['sentence']}\n" in err
+
+
+def test_the_verdict_comes_after_the_table(points_csv, tmp_path):
+    """stdout and stderr into one stream (a terminal, a log): the table first, then what to make of it."""
+    args = [sys.executable, "-m", "tiltcal.cli", *_calibrate_args(points_csv[0], "-o", str(tmp_path / "c.json"))]
+    out = subprocess.run(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=120).stdout
+    lines = out.splitlines()
+    verdict = next(i for i, line in enumerate(lines) if line.startswith("tiltcal: ") and "p = " in line)
+    assert lines[0].startswith("tiltcal grac:") and verdict > next(i for i, s in enumerate(lines) if "wrote" in s)

@@ -12,6 +12,7 @@ from tiltcal.base.errors import InputError
 from tiltcal.cli.main import main
 from tiltcal.formats.calibration_file import CalibrationFile, ViewRecord
 from tiltcal.formats.opencv_file import OpenCVCalibration, implied_model, read_camera_file
+from tiltcal.formats.points_csv import write_points_csv
 from tiltcal.model.camera import Intrinsics, Pose, from_opencv, project_lens, to_opencv
 from tiltcal.model.parameters import LENS_PARAMETER_NAMES
 from tiltcal.sim.simulate import paper_dataset
@@ -230,3 +231,17 @@ def test_to_opencv_and_back_through_a_file_is_exact_to_rounding(tmp_path):
     path = _write_fs(tmp_path / "cv.yml", camera_matrix=k, distortion_coefficients=d.reshape(1, 14),
                      image_width=640, image_height=480)
     _assert_same_intrinsics(tiltcal.read_opencv(path, intr.pixel_size_mm).intrinsics, intr)
+
+
+def test_report_of_an_imported_calibration_says_why_it_cannot(calibrated, tmp_path, capsys):
+    """No points, residuals or sigmas: the refusal says so, not that the point counts differ."""
+    _, yml = calibrated
+    back, csv = tmp_path / "back.json", tmp_path / "points.csv"
+    data = paper_dataset(noise_px=0.1, seed=3)
+    write_points_csv(csv, ["0"], data.view, data.points_w, data.pixels)
+    assert main(["import-opencv", str(yml), "-o", str(back)]) == 0
+    capsys.readouterr()
+    assert main(["report", str(back), str(csv), "-o", str(tmp_path / "rep")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "imported from OpenCV" in err and "is not the points CSV" not in err
+    assert "tiltcal compare" in err and not (tmp_path / "rep").exists()

@@ -18,7 +18,7 @@ from tiltcal.images.sidecar import points_digest, sidecar_path
 from tiltcal.images.targets import Board, board_corners
 from tiltcal.model.camera import look_at_pose, project
 from tiltcal.report.html import check_pair, html_page
-from tiltcal.sim.render import render_board
+from tiltcal.sim.render import render_board, render_target
 from tiltcal.sim.simulate import paper_camera, planar_dataset
 
 LEFT = Path(__file__).parents[1] / "data" / "opencv_left" / "images"
@@ -204,7 +204,11 @@ def square_shots():
         pose = _pose(roll)
         images = [
             (
-                render_board(cam, pose, board, (400, 300), z_mm=z, supersample=2, rng=np.random.default_rng(1)),
+                # the order is what is tested, not the corners' last 0.01 px: no edge supersampling
+                render_target(
+                    cam, pose, board, (400, 300), z_mm=z, supersample=2, rng=np.random.default_rng(1),
+                    edge_supersample=None,
+                ),
                 project(cam, pose, board_corners(board, z)),
             )
             for z in (0.0, 30.0)

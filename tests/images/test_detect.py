@@ -98,7 +98,7 @@ def test_images_with_one_name_in_two_folders_are_two_views(tmp_path):
     from tiltcal.sim.render import capture
     from tiltcal.sim.simulate import paper_camera
 
-    shots = capture(paper_camera(), Board(9, 6, 10.0), n_views=2, seed=0, supersample=2)
+    shots = capture(paper_camera(), Board(9, 6, 10.0), n_views=2, seed=0, supersample=2, edge_supersample=None)
     paths = []
     for folder, shot in zip(("a", "b"), shots):
         (tmp_path / folder).mkdir()

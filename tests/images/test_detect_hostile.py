@@ -226,7 +226,7 @@ def test_undistort_prints_only_its_own_lines(tmp_path, capfd, camera, noisy_imag
     assert main(["undistort", camera, *noisy_images, "-o", str(tmp_path / "und")]) == 1
     err = stderr_lines(capfd)
     assert err == [f"tiltcal: {noisy_images[1]}: not a readable image"]
-    assert sorted(p.name for p in (tmp_path / "und").iterdir()) == ["crc.png", "short.jpg"]
+    assert sorted(p.name for p in (tmp_path / "und").iterdir()) == ["camera_matrix.yml", "crc.png", "short.jpg"]
 
 
 # 4. detect's outputs: checked before anything is written, both or neither
@@ -350,7 +350,7 @@ def test_undistort_goes_on_after_an_image_it_cannot_write(tmp_path, capfd, camer
         f"tiltcal: {out / 'no_extension'}: cannot write: an image file name needs an extension (.png, .jpg, ...)",
         f"tiltcal: {out / 'odd.xyz'}: cannot write: OpenCV writes no .xyz images",
     ]
-    assert "undistorted 1 of 3 images" in captured.out and files_under(out) == ["good.png"]
+    assert "undistorted 1 of 3 images" in captured.out and files_under(out) == ["camera_matrix.yml", "good.png"]
 
 
 def test_undistort_knows_a_wrong_size_from_the_header(tmp_path):

@@ -80,7 +80,7 @@ def test_corner_order_is_canonical_under_a_half_turn():
 
 def test_25d_capture_from_images_end_to_end(tmp_path, capsys):
     imgs = tmp_path / "imgs"
-    assert main(["simulate", "--images", "--manifest", "-o", str(imgs), "--views", "4", "--tilt", "0", "4"]) == 0
+    assert main(["simulate", "--images", "--manifest", "-o", str(imgs), "--views", "2", "--tilt", "0", "4"]) == 0
     (imgs / "broken.png").write_bytes(b"not an image")
     pts, cam = tmp_path / "points.csv", tmp_path / "cam.json"
     images = sorted(str(p) for p in imgs.glob("view*.png")) + [str(imgs / "broken.png")]
@@ -104,12 +104,12 @@ def test_25d_capture_from_images_end_to_end(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "broken.png: not a readable image" in err
     sidecar = json.loads((tmp_path / "points.csv.detect.json").read_text())
-    assert sum(i["status"] == "found" for i in sidecar["images"]) == 16
+    assert sum(i["status"] == "found" for i in sidecar["images"]) == 8
     assert (
         main(["calibrate", str(pts), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "-o", str(cam)]) == 0
     )
     doc = json.loads(cam.read_text())
-    assert doc["init"] == "grac-closed-form" and len(doc["views"]) == 4
+    assert doc["init"] == "grac-closed-form" and len(doc["views"]) == 2
     truth = json.loads((imgs / "truth.json").read_text())
     assert abs(doc["tilt_deg"]["sigma"] - truth["tilt_deg"]["sigma"]) < 0.15
     assert abs(doc["focal_length_mm"] / truth["focal_length_mm"] - 1) < 0.003

@@ -170,4 +170,7 @@ def test_experiment_commands_write_their_files(tmp_path, capsys):
     assert main(["experiment", "rac-vs-grac", "-o", str(tmp_path / "t")]) == 0
     md = (tmp_path / "t" / "table.md").read_text()
     assert "gRAC refined" in md and "reprojection error" in md
+    simulated, zhang = md.split("### Real: Zhang")  # the simulated camera in mm, Zhang's points (pitch 1 1) in px
+    assert "| k1 (mm^-2) |" in simulated and "| k1 (px^-2) |" in zhang and "| k2 (px^-4) |" in zhang
+    assert "mm^-" not in zhang.split("\n\n")[1]
     assert main(["experiment", "noise-sweep", "-o", str(tmp_path / "x"), "--levels", "1:0:1"]) == 2

@@ -134,7 +134,9 @@ def test_projection_uncertainty_matches_monte_carlo():
     pixels = []
     for seed in range(40):
         d = paper_dataset(noise_px=0.3, seed=600 + seed)
-        cal = calibrate(d.points_w, d.pixels, d.view, truth.pixel_size_mm, d.image_size)
+        # the paper's model by name: the spread of its fit against its covariance
+        cal = calibrate(d.points_w, d.pixels, d.view, truth.pixel_size_mm, d.image_size, model="k2+tilt",
+                        tilt_evidence=False)
         pixels.append(project_lens(cal.intrinsics, rays))
     spread = np.array([np.sqrt(np.linalg.eigvalsh(np.cov(np.array(pixels)[:, k].T))[-1]) for k in range(2)])
     predicted = projection_at(cal.intrinsics, cal.refinement.intrinsic_covariance, project_lens(truth, rays))

@@ -60,16 +60,17 @@ def calibrate_command(args) -> int:
     cf = CalibrationFile.from_calibration(cal, elapsed_s=time.perf_counter() - t0)
     if excluded:  # rows of the CSV, not of the rows calibrated
         cf = cf.on_rows(rows, excluded)
-    for w in cf.warnings:
-        print(f"tiltcal: warning: {w['message']}", file=sys.stderr)
-    if cal.verdict:
-        print(f"tiltcal: {cal.verdict}", file=sys.stderr)
     if args.output is not None:
         cf.save(args.output)
     print(format_table(cf))
     print(format_views(cf, pts.points_w))
     if args.output is not None:
         print(f"wrote {args.output}")
+    sys.stdout.flush()  # the table, then what to make of it: on a terminal the lines come in this order
+    for w in cf.warnings:
+        print(f"tiltcal: warning: {w['message']}", file=sys.stderr)
+    if cal.verdict:
+        print(f"tiltcal: {cal.verdict}", file=sys.stderr)
     return 0
 
 

@@ -12,7 +12,7 @@ from tiltcal.formats.calibration_file import CalibrationFile
 from tiltcal.formats.export import export
 from tiltcal.formats.opencv_file import OpenCVCalibration, implied_model
 from tiltcal.formats.points_csv import read_points_csv
-from tiltcal.report.html import REPORT_FILES, check_pair, write_report
+from tiltcal.report.html import REPORT_FILES, check_pair, check_reportable, write_report
 from tiltcal.report.projection_diff import compare_files
 
 
@@ -62,7 +62,9 @@ def compare_command(args) -> int:
 
 def report_command(args) -> int:
     check_outputs([Path(args.output) / f for f in REPORT_FILES], [args.camera, args.points], folders="created")
-    cf, pts = CalibrationFile.load(args.camera), read_points_csv(args.points)
+    cf = CalibrationFile.load(args.camera)
+    check_reportable(cf, args.camera)
+    pts = read_points_csv(args.points)
     try:
         check_pair(cf, pts)
     except InputError as exc:

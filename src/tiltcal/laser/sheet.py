@@ -263,9 +263,9 @@ def fit_sheet(
 
     The joint fit takes the corners' cost as quadratic about the calibration (its covariance): on the
     laser benchmark (docs/benchmarks.md) its sigmas hold within 10 % up to 0.1 px of noise, are 13-28 %
-    small from 0.2 to 0.5 px and about 2x at 1 px, while the two-step's hold. So ``"joint"`` returns the two-step fit (its ``fallback``
-    says why) when the laser pixels' noise or ``corner_noise_px`` (the calibration's, per coordinate) is
-    over ``JOINT_MAX_NOISE_PX``.
+    small from 0.2 to 0.5 px and about 2x at 1 px, while the two-step's hold. So ``"joint"`` returns the
+    two-step fit (its ``fallback`` says why) when the laser pixels' noise or ``corner_noise_px`` (the
+    calibration's, per coordinate) is over ``JOINT_MAX_NOISE_PX``.
 
     Parameters
     ----------

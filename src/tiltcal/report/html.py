@@ -168,6 +168,25 @@ def calibrated_points(cf: CalibrationFile, pts: PointSet) -> tuple[CalibrationFi
     return replace(cf, outliers=outliers, views=views, excluded_views=()), sub
 
 
+def check_reportable(cf: CalibrationFile, path: str | os.PathLike) -> None:
+    """Refuse a calibration that holds no fit to report: one imported from OpenCV (``method`` ``opencv``).
+
+    Such a file has the camera and the poses but no points, residuals or sigmas, so no CSV can be "its"
+    points CSV; the message says so and what to do instead, rather than a disagreement of point counts.
+
+    Raises
+    ------
+    InputError
+        Naming ``path``.
+    """
+    if cf.method == "opencv":
+        raise InputError(
+            f"{path}: a calibration imported from OpenCV (tiltcal import-opencv) holds no points, residuals or "
+            "sigmas to report: calibrate the points with tiltcal calibrate, or compare the two cameras with "
+            "tiltcal compare"
+        )
+
+
 def check_pair(cf: CalibrationFile, pts: PointSet) -> CheckedResiduals:
     """Check that ``pts`` is the CSV ``cf`` was calibrated from, and return its residuals.
 
@@ -753,7 +772,7 @@ td:first-child{{text-align:left}}figure{{margin:2em 0}}img{{max-width:100%}}figc
 <p>Method <b>{esc(cf.method)}</b>, initialisation {esc(cf.init or "?")},
 {cf.n_points} points in {len(cf.views)} view(s), {n_used} used ({rejected}),
 image {cf.image_size[0]} x {cf.image_size[1]} px, pixel pitch {pitch}.</p>
-<table><tr><th>parameter</th><th>value</th><th>1-sigma</th><th>unit</th></tr>
+<table><tr><th>parameter</th><th>value</th><th>std. dev.</th><th>unit</th></tr>
 {"".join(rows)}
 </table>
 {pu_text}

@@ -28,8 +28,8 @@ _ROWS = {
     "p1": ("p1", "L^-1", 1.0),
     "p2": ("p2", "L^-1", 1.0),
     **{f"s{i}": (f"s{i}", "L^-1" if i % 2 else "L^-3", 1.0) for i in range(1, 5)},
-    "rho": ("rho", "deg", _DEG),
-    "sigma": ("sigma", "deg", _DEG),
+    "rho": ("tilt rho", "deg", _DEG),  # the paper's tilt angles, named so that "sigma" is never read as an error
+    "sigma": ("tilt sigma", "deg", _DEG),
 }
 
 
@@ -61,9 +61,9 @@ def intrinsic_rows(
 
 
 def format_table(cf: CalibrationFile) -> str:
-    """The intrinsics with one-sigma, and the RMS, as a short text table."""
+    """The intrinsics with their standard deviations, and the RMS, as a short text table."""
     lines = [f"tiltcal {cf.method}: {cf.n_points} points, {len(cf.views)} view(s), lens model {cf.model.name}"]
-    lines.append(f"  {'parameter':<14}{'value':>16}  {'1-sigma':>12}  unit")
+    lines.append(f"  {'parameter':<14}{'value':>16}  {'std. dev.':>12}  unit")
     values = intrinsic_rows(cf.intrinsics.vector(LENS_PARAMETER_NAMES), cf.intrinsics.pixel_size_mm, cf.model)
     sigmas = intrinsic_rows(cf.intrinsic_sigma, cf.intrinsics.pixel_size_mm, cf.model)
     for (name, value, unit), (_, sigma, _) in zip(values, sigmas):

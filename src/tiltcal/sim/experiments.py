@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from tiltcal.base.parallel import run_tasks
+from tiltcal.formats.calibration_file import length_unit
 from tiltcal.formats.datasets import load_zhang_msr
 from tiltcal.model.camera import Intrinsics, Pose, project
 from tiltcal.model.parameters import FOCAL_LENGTH, N_INTRINSICS, POSE_SIZE, TILT
@@ -172,6 +173,11 @@ TABLE_ROWS = (
 )
 
 
+def table_rows(length_unit: str = "mm") -> tuple[str, ...]:
+    """``TABLE_ROWS`` with ``k1``, ``k2`` in the data's length unit (``px^-2`` when the pitch is unknown)."""
+    return tuple(r.replace("(mm^", f"({length_unit}^") for r in TABLE_ROWS)
+
+
 def table1_camera() -> Intrinsics:
     """The paper's real camera (Table I, gRAC refined) as a simulated one: 640x480, 4.2 deg tilt.
 
@@ -205,7 +211,10 @@ def _column(intr: Intrinsics, poses, points_w, pixels, view) -> list[float]:
 def rac_vs_grac(
     points_w, pixels, view, pixel_size_mm, image_size, truth: Intrinsics | None = None, truth_poses=None
 ) -> dict:
-    """Table I for one data set: ``{"columns": [...], "rows": TABLE_ROWS, "values": (9, C)}``."""
+    """Table I for one data set: ``{"columns": [...], "rows": table_rows(unit), "values": (9, C)}``.
+
+    The rows' unit of ``k1``, ``k2`` is the data's: ``mm`` for a known pitch, ``px`` for ``(1, 1)``.
+    """
     cols, vals = [], []
     if truth is not None:
         cols.append("truth")
@@ -227,7 +236,7 @@ def rac_vs_grac(
     sig = {m: c.uncertainty for m, c in cals.items()}
     return {
         "columns": cols,
-        "rows": TABLE_ROWS,
+        "rows": table_rows(length_unit(pixel_size_mm)),
         "values": np.array(vals).T,
         "init": cals["grac"].init,
         "sigma": sig,

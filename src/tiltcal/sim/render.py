@@ -85,6 +85,21 @@ def _corner_rays(intr: Intrinsics, image_size: tuple[int, int]) -> np.ndarray:
     return pixels_to_normalized(intr, uv).reshape(h + 1, w + 1, 2)
 
 
+def _board_homogeneous(intr: Intrinsics, pose: Pose, corners: np.ndarray, z_mm: float) -> np.ndarray:
+    """``(H + 1, W + 1, 3)``: for each pixel corner's ray ``n``, ``(X, Y, W)`` with its board point ``(X / W, Y / W)``.
+
+    The ray ``d = S^T (n, 1)`` from the centre ``c = -S^T T`` meets the plane ``z = z_mm`` at ``c + t d``,
+    ``t = (z_mm - c_z) / d_z``: ``x = (c_x d_z + (z_mm - c_z) d_x) / d_z``, linear in ``(n, 1)`` above and
+    below. A bilinear interpolation of the rays is therefore the same interpolation of these three
+    numbers: :func:`_sample` interpolates them and divides, exactly as if it had interpolated the rays.
+    """
+    s_mat = pose.matrix
+    c = -s_mat.T @ np.asarray(pose.tvec_mm, float)
+    d = corners @ s_mat[:2] + s_mat[2]  # (H+1, W+1, 3): S^T (n, 1)
+    dz = z_mm - c[2]
+    return np.stack([c[0] * d[..., 2] + dz * d[..., 0], c[1] * d[..., 2] + dz * d[..., 1], d[..., 2]], axis=-1)
+
+
 def _sample(
     intr, pose, target, pixels: np.ndarray, n: int, z_mm: float, corners, jitter=None, chunk: int = 1_500_000
 ):
@@ -97,10 +112,12 @@ def _sample(
     jittered). Its ray is interpolated bilinearly between the exact rays of the pixel's ``corners``
     (:func:`_corner_rays`; integer ``pixels``), so the rays meet the board exactly; the
     back-projection, a tilt and a distortion, is so smooth that this is within 1e-4 px of
-    back-projecting every sample (6e-5 px measured, the paper camera).
+    back-projecting every sample (6e-5 px measured, the paper camera). The interpolation is done on
+    the rays' homogeneous board points (:func:`_board_homogeneous`), which is the same and cheaper.
     """
     cell_u, cell_v = np.meshgrid(np.arange(n), np.arange(n))
     cell_u, cell_v = cell_u.ravel(), cell_v.ravel()
+    hom = _board_homogeneous(intr, pose, corners, z_mm)
     out = np.empty((len(pixels), n * n))
     step = max(1, chunk // (n * n))
     for a in range(0, len(pixels), step):
@@ -108,14 +125,23 @@ def _sample(
         shape = (len(p), n * n)
         ju, jv = (jitter.random(shape), jitter.random(shape)) if jitter is not None else (0.5, 0.5)
         fu, fv = (cell_u + ju) / n, (cell_v + jv) / n  # the samples' place in their pixel, 0..1 from its corner
-        fu, fv = np.broadcast_to(fu, shape), np.broadcast_to(fv, shape)
-        weights = np.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv], axis=1)  # (p, 4, n^2)
         iu, iv = p[:, 0].astype(np.int64), p[:, 1].astype(np.int64)
-        c4 = np.stack([corners[iv, iu], corners[iv, iu + 1], corners[iv + 1, iu], corners[iv + 1, iu + 1]], axis=1)
-        rays = np.column_stack([np.einsum("pk,pks->ps", c4[:, :, 0], weights).ravel(),
-                                np.einsum("pk,pks->ps", c4[:, :, 1], weights).ravel()])
-        out[a : a + step] = _shade(target, *_rays_to_board(intr, pose, None, z_mm, rays)).reshape(len(p), n * n)
+        c00, c01, c10, c11 = hom[iv, iu], hom[iv, iu + 1], hom[iv + 1, iu], hom[iv + 1, iu + 1]  # (p, 3) each
+        top = [c00[:, k, None] + (c01 - c00)[:, k, None] * fu for k in range(3)]  # along u, then along v
+        bottom = [c10[:, k, None] + (c11 - c10)[:, k, None] * fu for k in range(3)]
+        x, y, w = (top[k] + (bottom[k] - top[k]) * fv for k in range(3))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            behind = ~(w * (z_mm - _centre_z(pose)) > 0)  # t = (z_mm - c_z) / d_z must be positive
+            x, y = x / w, y / w
+        x[behind] = np.nan
+        y[behind] = np.nan
+        out[a : a + step] = _shade(target, x, y)
     return out.reshape(len(pixels), n, n)
+
+
+def _centre_z(pose: Pose) -> float:
+    """The camera centre's board-frame ``z`` (``-S^T T``)."""
+    return float(-(pose.matrix.T @ np.asarray(pose.tvec_mm, float))[2])
 
 
 # The edge pixels' rays per side in render_target (stratified). The saddle fit's error against the
@@ -155,7 +181,6 @@ def render_target(
     import cv2  # deferred: start-up time
 
     if isinstance(target, Board):
-
         target = Target("checkerboard", target.cols, target.rows, target.square_mm)
     w, h = image_size
     f = int(supersample)
