@@ -1,5 +1,7 @@
 """Detection statuses, their messages, and the points assembled from rendered images."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -107,3 +109,32 @@ def test_images_with_one_name_in_two_folders_are_two_views(tmp_path):
     results = detect_images([str(p) for p in paths], SIZE)
     pts = detection_points(results, SIZE, 10.0)
     assert pts.view_ids == tuple(str(p) for p in paths) and len(pts.pixels) == 2 * 54
+
+
+def test_the_documented_detection_script_runs(tmp_path, monkeypatch):
+    """docs/images.md, "Detection from Python", as printed, on a small rendered 2.5-D capture."""
+    import re
+
+    from tiltcal.images.image_files import write_image
+    from tiltcal.images.targets import Board
+    from tiltcal.sim.render import capture
+    from tiltcal.sim.simulate import paper_camera
+
+    page = (Path(__file__).resolve().parents[2] / "docs" / "images.md").read_text(encoding="utf-8")
+    code = re.search(r"## Detection from Python\n.*?```python\n(.*?)\n```", page, re.S).group(1)
+    folder = tmp_path / "capture"
+    folder.mkdir()
+    shots = capture(
+        paper_camera(), Board(9, 6, 10.0), kind="2.5d", n_views=3, seed=2, depths_mm=(0.0, 30.0), supersample=2,
+        edge_supersample=None,
+    )
+    rows = ["image,view,z_mm"]
+    for s in shots:
+        write_image(folder / s.name, s.image)
+        rows.append(f"{s.name},{s.view},{s.z_mm}")
+    (folder / "manifest.csv").write_text("\n".join(rows) + "\n")
+    monkeypatch.chdir(tmp_path)
+    scope: dict = {}
+    exec(code, scope)  # noqa: S102 (the documentation's own code)
+    assert scope["cal"].rms_px < 0.1 and len(scope["pts"].view_ids) == 3
+    assert (tmp_path / "camera.json").exists() and (tmp_path / "camera.yml").exists()
