@@ -18,7 +18,7 @@ from tiltcal.images.sidecar import points_digest, sidecar_path
 from tiltcal.images.targets import Board, board_corners
 from tiltcal.model.camera import look_at_pose, project
 from tiltcal.report.html import check_pair, html_page
-from tiltcal.sim.render import render_board, render_target
+from tiltcal.sim.render import render_target
 from tiltcal.sim.simulate import paper_camera, planar_dataset
 
 LEFT = Path(__file__).parents[1] / "data" / "opencv_left" / "images"
@@ -142,7 +142,7 @@ def test_batch_takes_the_image_size_from_the_sidecar_too(planar_csv, tmp_path, c
 
 
 def test_images_of_different_sizes_are_refused_naming_the_first_that_differs(tmp_path, capsys):
-    shot = render_board(paper_camera(), _pose(0.0), Board(9, 6, 10.0), (640, 480), supersample=1)
+    shot = render_target(paper_camera(), _pose(0.0), Board(9, 6, 10.0), (640, 480), supersample=1)
     names = []
     for name, img in [("a.png", shot), ("blank.png", np.full((100, 120), 128, np.uint8)), ("b.png", shot)]:
         write_image(tmp_path / name, img)

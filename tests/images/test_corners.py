@@ -39,7 +39,7 @@ def _scene(blur: float, noise: float, tilt_deg: float, k1: float, seed: int, phy
 
     ``physical``: blurred before the pixels integrate it, as in a camera: the board rendered
     ``FINE`` times finer (one ray per fine pixel), blurred there, averaged over each pixel's
-    ``FINE x FINE`` fine pixels, then noise and 8 bits. Else :func:`tiltcal.sim.render.render_board`
+    ``FINE x FINE`` fine pixels, then noise and 8 bits. Else :func:`tiltcal.sim.render.render_target`
     (6 x 6 rays per pixel), which blurs the pixels with a sampled Gaussian after averaging them.
     """
     import cv2
@@ -84,7 +84,7 @@ def test_twice_as_accurate_as_sb_and_unbiased(setting):
 
 
 def test_on_images_blurred_after_the_pixels():
-    # render_board blurs the pixels with a sampled Gaussian after averaging them: the edge profile then
+    # render_target blurs the pixels with a sampled Gaussian after averaging them: the edge profile then
     # depends on where the edge crosses its pixel, which costs about 0.007 px (0.003 px above)
     image, truth, sb = _scene(0.8, 2.0, 5.0, -0.03, 1, physical=False)
     fit = refine_corners(image, sb, half_window(sb.reshape(BOARD.rows, BOARD.cols, 2)))

@@ -21,7 +21,7 @@ from tiltcal.images.undistort import (
     undistortion_maps,
 )
 from tiltcal.model.camera import Intrinsics, look_at_pose, project, to_opencv
-from tiltcal.sim.render import capture, render_board
+from tiltcal.sim.render import capture, render_target
 from tiltcal.sim.simulate import paper_camera, paper_dataset
 from tiltcal.solve.pipeline import calibrate
 
@@ -73,7 +73,7 @@ def test_saddle_fit_beats_both_opencv_detectors_on_rendered_images(planar_shots)
 def test_corner_order_is_canonical_under_a_half_turn():
     truth = paper_camera()
     centre = np.array([40.0, 25.0, 0.0])
-    img = render_board(truth, look_at_pose(centre + [0, 0, -200], centre, np.pi), BOARD, (640, 480), supersample=2)
+    img = render_target(truth, look_at_pose(centre + [0, 0, -200], centre, np.pi), BOARD, (640, 480), supersample=2)
     c = detect_corners(img, (9, 6))
     assert c[0].sum() < c[-1].sum()  # first corner nearest the top-left, whatever OpenCV returned
 

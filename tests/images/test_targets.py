@@ -11,7 +11,7 @@ from tiltcal.cli.main import main
 from tiltcal.images.detect import ImageResult, detection_points
 from tiltcal.images.targets import Board, circle_bias, detect_target, parse_target
 from tiltcal.model.camera import look_at_pose
-from tiltcal.sim.render import render_board, render_target, target_pixels
+from tiltcal.sim.render import render_target, target_pixels
 from tiltcal.sim.simulate import paper_camera
 
 CAM = paper_camera()
@@ -102,9 +102,9 @@ def test_the_charuco_layout_is_opencvs():
     assert differ.mean() < 0.01 and not np.any(differ & ~edges)
 
 
-def test_a_checkerboard_target_renders_as_render_board():
+def test_a_checkerboard_target_renders_as_render_target():
     pose = _pose(parse_target("9x6", 10.0))
-    a = render_board(CAM, pose, Board(9, 6, 10.0), (160, 120), supersample=2, rng=np.random.default_rng(3))
+    a = render_target(CAM, pose, Board(9, 6, 10.0), (160, 120), supersample=2, rng=np.random.default_rng(3))
     b = render_target(CAM, pose, parse_target("9x6", 10.0), (160, 120), supersample=2, edge_supersample=None,
                       rng=np.random.default_rng(3))  # fmt: skip
     assert np.array_equal(a, b)

@@ -231,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--output",
         "-o",
         required=True,
-        help="folder for the undistorted images (same names) and camera_matrix.json, their pinhole camera",
+        help="folder for the undistorted images (same names) and camera_matrix.yml, their pinhole camera",
     )
 
     r = sub.add_parser("report", help="figures and an HTML page of a calibration")

@@ -14,7 +14,7 @@ from tiltcal.cli.parser import progress_of
 from tiltcal.formats.laser_files import laser_csv_text
 from tiltcal.formats.points_csv import write_points_csv
 from tiltcal.images.image_files import write_image
-from tiltcal.images.targets import Board, parse_target
+from tiltcal.images.targets import parse_target
 from tiltcal.sim.render import capture, target_pixels
 from tiltcal.sim.simulate import (
     PAPER_IMAGE_SIZE,
@@ -113,12 +113,10 @@ def _simulate_laser(args) -> int:
 def _simulate_images(args, cam) -> int:
     target = _target(args)
     cols, rows = target.board
-    # a checkerboard as before (render_board); the other targets through render_target
-    board = Board(cols, rows, target.pitch_mm) if target.kind == "checkerboard" else target
     kind = "2.5d" if args.manifest else "planar"
     n_views = args.views or (3 if args.manifest else 8)
     shots = capture(
-        cam, board, PAPER_IMAGE_SIZE, kind=kind, n_views=n_views, seed=args.seed,
+        cam, target, PAPER_IMAGE_SIZE, kind=kind, n_views=n_views, seed=args.seed,
         noise_gray=1.5 if args.noise_gray is None else args.noise_gray, progress=progress_of(args),
     )
     images = [

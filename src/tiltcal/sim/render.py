@@ -1,7 +1,7 @@
 """Synthetic images of calibration targets through the tilted-sensor model.
 
 :func:`render_target` renders any :class:`tiltcal.images.targets.Target` (checkerboard, ChArUco, circle
-grids; :func:`render_board` a checkerboard :class:`Board`): the lens blur on a grid finer than the
+grids) or checkerboard :class:`~tiltcal.images.targets.Board`: the lens blur on a grid finer than the
 pixels, the edge pixels sampled with stratified rays (``EDGE_SUPERSAMPLE``), which keeps the rendered
 truth within about 0.002 px (3 x 3 rays per pixel, blurred on the pixel grid, moved detected points by
 0.01-0.08 px).
@@ -29,7 +29,6 @@ from tiltcal.model.camera import Intrinsics, Pose, look_at_pose, pixels_to_norma
 
 __all__ = [
     "Board",
-    "render_board",
     "render_target",
     "target_pixels",
     "Shot",
@@ -37,21 +36,6 @@ __all__ = [
     "LaserImage",
     "render_laser_line",
 ]
-
-
-def render_board(
-    intr: Intrinsics,
-    pose: Pose,
-    board: Board,
-    image_size: tuple[int, int],
-    z_mm: float = 0.0,
-    supersample: int = 4,
-    blur_px: float = 0.6,
-    noise_gray: float = 1.5,
-    rng: np.random.Generator | None = None,
-) -> np.ndarray:
-    """A ``uint8`` image (H x W) of the checkerboard seen by the camera (:func:`render_target`)."""
-    return render_target(intr, pose, board, image_size, z_mm, supersample, blur_px, noise_gray, rng)
 
 
 def _rays_to_board(
