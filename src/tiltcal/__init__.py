@@ -15,7 +15,10 @@ Modules: :mod:`~tiltcal.model.camera` (model), :mod:`~tiltcal.model.rotations`, 
 :mod:`~tiltcal.report.projection_diff` (the difference of two cameras, px).
 """
 
-__version__ = "0.2.0.dev0"
+from importlib import import_module
+from importlib.util import find_spec
+
+__version__ = "0.3.0.dev0"
 
 __all__ = [
     "Calibration",
@@ -58,9 +61,6 @@ _SOURCE = {
 
 
 def __getattr__(name: str):
-    from importlib import import_module
-    from importlib.util import find_spec
-
     if name in _SOURCE:
         return getattr(import_module(f".{_SOURCE[name]}", __name__), name)
     if not name.startswith("_") and find_spec(f"{__name__}.{name}") is not None:  # a module: tiltcal.model.camera

@@ -818,7 +818,7 @@ def _homography_inliers(pw, pix, view, rows, geometry: ViewGeometry, threshold_p
     worst = np.zeros(n_views)
     np.maximum.at(worst, view, miss)
     for v in np.flatnonzero(geometry.planar & (worst > 0.5 * threshold_px)):
-        import cv2  # only when a view needs sampling (30 ms to import)
+        import cv2  # deferred: start-up time (only when a view needs sampling; 30 ms to import)
 
         idx = rows[v]
         _, mask = cv2.findHomography(xy[idx], pix[idx], cv2.RANSAC, threshold_px, maxIters=2000, confidence=0.999)
