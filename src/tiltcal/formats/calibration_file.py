@@ -3,7 +3,8 @@
 :class:`CalibrationFile` holds what the file holds, as typed fields; :meth:`CalibrationFile.to_dict`
 and :meth:`CalibrationFile.from_dict` sit side by side and are each other's inverse (tested), and
 :meth:`CalibrationFile.from_calibration` is the one way a :class:`~tiltcal.solve.pipeline.Calibration`
-becomes a document (``calibrate``, ``batch`` and the library's ``Calibration.save`` all use it).
+becomes a document (``calibrate``, ``batch`` and a script's
+``CalibrationFile.from_calibration(cal).save(path)`` all use it).
 
 Schema (``tiltcal-calibration/1``; angles in degrees, lengths in mm, pixels in px; with
 ``length_unit = "px"``, i.e. ``pixel_size_mm = [1, 1]`` for an unknown pitch, every "mm" below is a
