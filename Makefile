@@ -2,31 +2,33 @@
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
+# the project and its test extras installed by make (a plain `pip install .` is not enough for test and docs)
+STAMP := $(VENV)/.installed
 export NO_MKDOCS_2_WARNING := 1
 
-.PHONY: demo test docs bench lint clean
+.PHONY: demo test docs bench clean
 
-$(BIN)/tiltcal: pyproject.toml
+$(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q ".[test]"
 	touch $@
 
-demo: $(BIN)/tiltcal
+demo: $(STAMP)
 	$(BIN)/tiltcal demo
 
 # ruff, the import layers (docs/architecture.md), the docs built strictly, then the tests on both cores
-test: $(BIN)/tiltcal
+test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/lint-imports
 	$(BIN)/mkdocs build --strict --quiet --site-dir $(VENV)/site
 	$(BIN)/python -m pytest -n 2
 
-docs: $(BIN)/tiltcal
+docs: $(STAMP)
 	$(BIN)/mkdocs build --strict
 	@echo "open site/index.html"
 
-bench: $(BIN)/tiltcal
+bench: $(STAMP)
 	$(BIN)/python benchmarks/run_all.py
 
 clean:

@@ -6,6 +6,7 @@ In-process (no cluster) unless a test says otherwise; the cluster's failures are
 import csv
 import json
 import re
+import sys
 import unicodedata
 from pathlib import Path
 
@@ -202,3 +203,15 @@ def test_batch_refuses_an_input_given_twice(tmp_path):
     (tmp_path / "cam1.csv").write_text("view,X,Y,Z,u,v\n")
     with pytest.raises(InputError, match=r"given twice \(as .*cam1.csv too\)"):
         plan_batch([tmp_path / "cam1.csv", tmp_path / "sub" / ".." / "cam1.csv"], (0.01, 0.01), (640, 480))
+
+
+def test_workers_without_the_cluster_extra_is_one_line_and_nothing_written(tmp_path, monkeypatch, capsys):
+    files = _cameras(tmp_path, ["c1.csv"])
+    monkeypatch.setitem(sys.modules, "distributed", None)  # as if the cluster extra were not installed
+    out = tmp_path / "fleet"
+    args = ["batch", str(files[0]), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "-o", str(out)]
+    assert main([*args, "--workers", "2"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "pip install 'tiltcal[cluster]'" in err and not out.exists()
+    noise = ["experiment", "noise-sweep", "-o", str(tmp_path / "ns"), "--trials", "1", "--workers", "2"]
+    assert main(noise) == 2 and "tiltcal[cluster]" in capsys.readouterr().err

@@ -188,3 +188,12 @@ def test_a_named_model_can_skip_the_evidence():
     cal = _fit(d, model="k2+tilt", tilt_evidence=False)
     assert cal.tilt_evidence is None and cal.model.name == "k2+tilt"
     assert _fit(d, tilt_evidence=False).tilt_evidence is not None  # auto decides with it
+
+
+def test_a_named_model_with_a_tilt_is_never_said_to_fix_it_at_0():
+    """Decentering by the data, the paper's model by name: the sentence describes the data, not that model."""
+    d = _planar(DECENTERED)
+    cal = _fit(d, model="k2+tangential+tilt")
+    assert cal.tilt_evidence.verdict == "decentering" and cal.model.has("tilt")
+    assert cal.verdict.startswith("the data alone would choose k2+tangential, not k2+tangential+tilt: ")
+    assert "fixed at 0" not in cal.verdict and "fixed at 0" in cal.tilt_evidence.sentence

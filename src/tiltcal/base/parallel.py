@@ -26,7 +26,7 @@ from contextlib import closing, contextmanager, suppress
 from tiltcal.base.errors import ClusterError, WorkerLost
 from tiltcal.base.progress import Progress
 
-__all__ = ["ClusterError", "WorkerLost", "run_tasks"]
+__all__ = ["ClusterError", "WorkerLost", "require_cluster", "run_tasks"]
 
 LOCAL_ALLOWED_FAILURES = 1  # a task whose worker dies is run once more on the local cluster
 
@@ -50,11 +50,22 @@ def _quiet_dask() -> Iterator[None]:
             h.setLevel(level)
 
 
-def _client(workers: int | None, scheduler: str | None):
+def require_cluster() -> None:
+    """Raise :class:`ClusterError` (one line) when dask.distributed, the ``cluster`` extra, is not installed.
+
+    A command that was asked for ``--workers`` or ``--scheduler`` calls it before any work.
+    """
     try:
-        from distributed import Client, LocalCluster  # deferred: start-up time
+        import distributed  # noqa: F401  # deferred: start-up time
     except ImportError:
-        raise ClusterError("dask.distributed is not installed: pip install 'tiltcal[cluster]'") from None
+        raise ClusterError(
+            "--workers and --scheduler need dask.distributed, which is not installed: pip install 'tiltcal[cluster]'"
+        ) from None
+
+
+def _client(workers: int | None, scheduler: str | None):
+    from distributed import Client, LocalCluster  # deferred: start-up time
+
     cluster = None
     try:
         if scheduler:
@@ -109,6 +120,7 @@ def _outcome(fut):
 
 def _on_cluster(func: Callable, args: Sequence[tuple], workers, scheduler) -> Iterator[tuple[int, object]]:
     """``(index, outcome)`` as tasks finish, never more tasks submitted than the cluster has threads."""
+    require_cluster()
     from distributed import as_completed  # deferred: start-up time
 
     with _quiet_dask():

@@ -8,6 +8,7 @@ from pathlib import Path
 from tiltcal.base.atomic import check_outputs, output_files, write_text
 from tiltcal.base.errors import InputError
 from tiltcal.base.files import rows_to_csv, rows_to_markdown
+from tiltcal.base.parallel import require_cluster
 from tiltcal.cli.parser import EXIT_USAGE, calibration_options, progress_of
 from tiltcal.fleet.batch import plan_batch, run_batch
 from tiltcal.report import figures
@@ -25,6 +26,8 @@ def experiment_command(args) -> int:
     data = args.experiment == "rac-vs-grac" and args.data is not None
     inputs = sorted((Path(args.data) / "zhang_msr").rglob("*")) if data else []
     check_outputs([Path(args.output) / n for n in names], inputs, folders="created")
+    if getattr(args, "workers", None) or getattr(args, "scheduler", None):
+        require_cluster()
     if args.experiment == "noise-sweep":
         try:
             levels = ex.parse_levels(args.levels)
@@ -63,6 +66,8 @@ def experiment_command(args) -> int:
 def batch_command(args) -> int:
     if not args.inputs and not args.manifest:
         raise InputError("no input files (give CSV files or --manifest)")
+    if args.workers or args.scheduler:
+        require_cluster()
     cams = plan_batch(args.inputs, args.pixel_size, args.image_size, args.manifest)
     manifest = [args.manifest] if args.manifest else []
     rows = run_batch(

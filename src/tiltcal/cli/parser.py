@@ -89,14 +89,20 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("calibrate", help="calibrate from a CSV of 3-D points and pixels")
     c.add_argument("points", help="CSV with the header view,X,Y,Z,u,v (mm, px)")
     c.add_argument(
-        "--pixel-size", nargs=2, type=PIXEL_MM, required=True, metavar=("SX", "SY"), help="pixel pitch in mm"
+        "--pixel-size",
+        nargs=2,
+        type=PIXEL_MM,
+        required=True,
+        metavar=("SX", "SY"),
+        help="pixel pitch in mm, from the sensor's data sheet; 1 1 when unknown (lengths are then in pixels)",
     )
     c.add_argument(
         "--image-size",
         nargs=2,
         type=IMAGE_PX,
         metavar=("W", "H"),
-        help="image size in pixels (default: the image_size of POINTS.detect.json, which tiltcal detect writes)",
+        help="image size in pixels (default: the image_size of the sidecar tiltcal detect wrote beside the CSV, "
+        "e.g. points.csv.detect.json)",
     )
     c.add_argument(
         "--exclude-views",
@@ -105,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="leave these views (the CSV's labels, comma-separated; repeatable) out of the calibration",
     )
     add_calibration_options(c, METHODS, COD_METHODS, SELECTIONS)
-    c.add_argument("--output", "-o", help="write the calibration JSON here")
+    c.add_argument("--output", "-o", help="write the calibration JSON here (without it, only the table is printed)")
 
     d = sub.add_parser("demo", help="simulate the paper's camera and calibrate it with RAC and gRAC")
     d.add_argument("--noise", type=NOISE_PX, default=0.1, help="Gaussian pixel noise per coordinate, px")
@@ -157,7 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
         "images: board poses (default 8) or, with --manifest, camera placements (default 3); "
         "--laser: board poses (default 10)",
     )
-    s.add_argument("--corners", type=number(int, 2, 1000), help="board corners per side (default 21)")
+    s.add_argument(
+        "--corners", type=number(int, 2, 1000), help="points (2.5-D): board corners per side (default 21)"
+    )
     s.add_argument("--noise", type=NOISE_PX, default=0.1, help="points: Gaussian pixel noise per coordinate, px")
     tilt = number(float, -89.0, 89.0, unit=" deg")
     s.add_argument(
@@ -217,8 +225,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--alpha",
         type=number(float, 0.0, 1.0),
         help="the output camera as OpenCV's getOptimalNewCameraMatrix: 0 keeps only valid pixels (no black "
-        "border), 1 keeps every input pixel (default: the same focal length, principal point at the centre "
-        "of distortion)",
+        "border), 1 keeps every input pixel (default: the same focal length, the principal point at the centre "
+        "of distortion, moved by half the size difference with --size)",
     )
     u.add_argument(
         "--size",
@@ -276,8 +284,8 @@ def build_parser() -> argparse.ArgumentParser:
     io_.add_argument("--output", "-o", required=True, help="calibration JSON to write")
 
     cm = sub.add_parser("compare", help="the projection difference of two calibrations, px")
-    cm.add_argument("a", help="tiltcal calibration JSON or OpenCV calibration file")
-    cm.add_argument("b", help="tiltcal calibration JSON or OpenCV calibration file")
+    cm.add_argument("a", help="the reference: a tiltcal calibration JSON or an OpenCV calibration file (its pixels)")
+    cm.add_argument("b", help="the camera compared with it: a tiltcal calibration JSON or an OpenCV file")
     cm.add_argument("--pixels", metavar="POINTS.csv", help="compare at the pixels of this points CSV, not a grid")
     cm.add_argument("--step-px", type=number(float, 1.0, 1e6, unit=" px"), default=16.0, help="grid spacing, px")
     cm.add_argument(
@@ -420,8 +428,14 @@ def calibration_options(args):
 
 def add_cluster_options(p) -> None:
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=number(int, 1, 256), help="start a local dask cluster of N worker processes")
-    g.add_argument("--scheduler", metavar="ADDRESS", help="submit to an existing dask scheduler, tcp://HOST:PORT")
+    g.add_argument(
+        "--workers",
+        type=number(int, 1, 256),
+        help="start a local dask cluster of N worker processes (the cluster extra: pip install 'tiltcal[cluster]')",
+    )
+    g.add_argument(
+        "--scheduler", metavar="ADDRESS", help="submit to an existing dask scheduler, tcp://HOST:PORT (cluster extra)"
+    )
 
 
 def progress_of(args) -> bool | None:

@@ -28,8 +28,8 @@ _ROWS = {
     "p1": ("p1", "L^-1", 1.0),
     "p2": ("p2", "L^-1", 1.0),
     **{f"s{i}": (f"s{i}", "L^-1" if i % 2 else "L^-3", 1.0) for i in range(1, 5)},
-    "rho": ("tilt rho", "deg", _DEG),  # the paper's tilt angles, named so that "sigma" is never read as an error
-    "sigma": ("tilt sigma", "deg", _DEG),
+    "rho": ("rho", "deg", _DEG),  # the paper's tilt angles; the uncertainty column is "std. dev.", not "sigma"
+    "sigma": ("sigma", "deg", _DEG),
 }
 
 

@@ -197,7 +197,7 @@ class Calibration:
         if ev.model == self.model and self.tilt_prior is None:
             return ev.sentence
         prior = " and without the tilt prior" if self.tilt_prior is not None else ""
-        return f"the data alone{prior} would choose {ev.model.name}, not {self.model.name}: {ev.sentence}"
+        return f"the data alone{prior} would choose {ev.model.name}, not {self.model.name}: {ev.finding}"
 
     def errors(self, truth: Intrinsics) -> np.ndarray:
         """Estimate minus ``truth`` for each of ``model.parameter_names`` (C,), as ``intrinsic_sigma`` (simulations)."""

@@ -151,22 +151,34 @@ class TiltEvidence:
 
     @property
     def sentence(self) -> str:
-        """The verdict in one plain sentence (what ``tiltcal calibrate`` prints on stderr)."""
+        """The verdict in one plain sentence (what ``tiltcal calibrate`` prints on stderr), with what it fixes."""
+        return self._sentence(consequence=True)
+
+    @property
+    def finding(self) -> str:
+        """The sentence about the data alone, without what the verdict's model fixes at 0.
+
+        For a calibration of another model (asked by name, or with a tilt prior), whose own parameters
+        the "fixed at 0" of :attr:`sentence` would misdescribe.
+        """
+        return self._sentence(consequence=False)
+
+    def _sentence(self, consequence: bool) -> str:
         beyond_t, beyond_d = self.test("tilt beyond decentering"), self.test("decentering beyond tilt")
         only_t, only_d = self.test("tilt against neither"), self.test("decentering against neither")
-        tilt = f"{self.tilt_deg:.2f} +- {self.tilt_sigma_deg:.2f} deg"
+        tilt = f"{self.tilt_deg:.2f} +- {_sig(self.tilt_sigma_deg)} deg"
         if self.verdict == "tilt":
             return (f"the data show a sensor tilt of {tilt}; decentering is ruled out (it adds nothing beyond the "
                     f"tilt: p = {beyond_d.p_value:.2g})")
         if self.verdict == "decentering":
             return (f"the data show decentering, not a sensor tilt (a tilt adds nothing beyond it: p = "
-                    f"{beyond_t.p_value:.2g}); the tilt is fixed at 0")
+                    f"{beyond_t.p_value:.2g})" + ("; the tilt is fixed at 0" if consequence else ""))
         if self.verdict == "both":
             return (f"the data show a sensor tilt of {tilt} and decentering, each beyond the other (p = "
                     f"{beyond_t.p_value:.2g} and {beyond_d.p_value:.2g})")
         if self.verdict == "neither":
             return (f"the data show neither a sensor tilt (p = {only_t.p_value:.2g}) nor decentering (p = "
-                    f"{only_d.p_value:.2g}); both are fixed at 0")
+                    f"{only_d.p_value:.2g})" + ("; both are fixed at 0" if consequence else ""))
         return (f"tilt and decentering cannot be told apart with these views (either explains the data, neither "
                 f"adds to the other); both are estimated, so the tilt ({tilt}) and the camera frame's orientation "
                 f"(+- {self.frame_sigma_deg:.2g} deg) carry the {self.frame_difference_deg:.2g} deg between the two "
@@ -187,6 +199,11 @@ class TiltEvidence:
             "frame_sigma_deg": float(self.frame_sigma_deg),
             "weights": {k: float(w) for k, w in (self.weights or {}).items()},
         }
+
+
+def _sig(sigma_deg: float) -> str:
+    """A tilt's sigma with two decimals, or two significant digits when smaller (never "+- 0.00")."""
+    return f"{sigma_deg:.2f}" if sigma_deg >= 0.01 or sigma_deg == 0 else f"{sigma_deg:.2g}"
 
 
 def f_test(
