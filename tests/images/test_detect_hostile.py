@@ -6,6 +6,7 @@ import struct
 import subprocess
 import sys
 import zlib
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -371,3 +372,72 @@ def test_one_image_given_twice_is_refused(tmp_path, capsys):
     args = ["detect", str(img), str(tmp_path / "." / "a.png"), "--board", "9x6", "--square-mm", "10", "-o", str(out)]
     assert main(args) == 2
     assert "given twice" in capsys.readouterr().err and not out.exists()
+
+
+# --- undistort's output camera and folder (issue 21) ---------------------------------------------
+
+
+def _gray_png(path):
+    path.write_bytes(cv2.imencode(".png", np.full((480, 640), 90, np.uint8))[1].tobytes())  # any name
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    "size, reason",
+    [(("32767", "2"), "under 32767 px"), (("20000", "20000"), "400 megapixels, more than 250")],
+)
+def test_undistort_refuses_a_size_remap_or_memory_cannot_hold(tmp_path, capfd, camera, size, reason):
+    img, out = _gray_png(tmp_path / "a.png"), tmp_path / "und"
+    assert main(["undistort", camera, img, "--size", *size, "-o", str(out)]) == 2
+    err = stderr_lines(capfd)
+    assert len(err) == 1 and reason in err[0] and not out.exists()
+
+
+def test_alpha_is_refused_where_the_border_folds_over(tmp_path, capfd, camera):
+    """An extreme tilt folds the image's border: alpha 0 would write a mirrored image with exit 0."""
+    doc = json.loads(Path(camera).read_text())
+    doc["tilt_deg"] = {"rho": 42.5, "sigma": 85.0}
+    folded = tmp_path / "folded.json"
+    folded.write_text(json.dumps(doc))
+    img, out = _gray_png(tmp_path / "a.png"), tmp_path / "und"
+    assert main(["undistort", str(folded), img, "--alpha", "0", "-o", str(out)]) == 2
+    err = stderr_lines(capfd)
+    assert len(err) == 1 and str(folded) in err[0] and "--alpha 1" in err[0] and not out.exists()
+
+
+def test_an_interrupted_undistort_leaves_the_folder_as_it_was(tmp_path, monkeypatch, camera):
+    images = [_gray_png(tmp_path / f"{i}.png") for i in range(3)]
+    out = tmp_path / "und"
+    out.mkdir()
+    (out / "old.png").write_bytes(b"kept")
+    calls = []
+
+    def undistort_then_stop(img, maps):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # Ctrl-C after the first image was written
+        return img
+
+    monkeypatch.setattr("tiltcal.cli.images.undistort_image", undistort_then_stop)
+    assert main(["undistort", camera, *images, "-o", str(out)]) == 130
+    assert files_under(out) == ["old.png"] and (out / "old.png").read_bytes() == b"kept"
+
+
+def test_an_image_named_like_the_camera_file_is_refused_saying_so(tmp_path, capfd, camera):
+    (tmp_path / "odd").mkdir()
+    img = _gray_png(tmp_path / "odd" / "camera_matrix.yml")
+    assert main(["undistort", camera, img, "-o", str(tmp_path / "und")]) == 2
+    err = stderr_lines(capfd)
+    assert len(err) == 1 and "would replace" in err[0] and "camera_matrix.yml" in err[0]
+
+
+def test_an_error_after_a_progress_bar_starts_on_its_own_line(tmp_path, capsys):
+    """The bar is closed before the error (or a signal's line) is printed, not overwritten by it."""
+    from tiltcal.images.detect import detect_images
+
+    for name, width in (("a.png", 640), ("b.png", 700)):
+        cv2.imwrite(str(tmp_path / name), board_image(width)[0])
+    with pytest.raises(InputError, match="one camera, one size"):
+        detect_images([str(tmp_path / "a.png"), str(tmp_path / "b.png")], (9, 6), progress=True)
+    err = capsys.readouterr().err
+    assert "detect" in err and err.endswith("\n")

@@ -277,7 +277,8 @@ def _finish(clean_up: Callable[[], object]) -> None:
 def output_files(folder: str | os.PathLike, names: Sequence[str]) -> Iterator[Path]:
     """A hidden staging folder for the files ``names`` of the output folder ``folder``.
 
-    The block writes each ``stage / name``. When it succeeds, each replaces ``folder / name``
+    The block writes each ``stage / name`` (``names`` may be a list that the block fills as it writes,
+    when the files are known only then). When it succeeds, each replaces ``folder / name``
     atomically, in the order of ``names`` (put an index page last: it never shows files that are
     not there yet); when it fails, nothing in ``folder`` has changed. ``folder`` is created as by
     :func:`output_dir` (and removed again on failure if it was created and is empty); the staging

@@ -5,9 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from tiltcal.base.atomic import atomic_path, check_outputs, write_json, write_text
+from tiltcal.base.atomic import atomic_path, check_outputs, output_files, write_json, write_text
 from tiltcal.base.errors import InputError, one_line
-from tiltcal.base.files import make_output_dir
 from tiltcal.cli.parser import progress_of
 from tiltcal.formats.calibration_file import CalibrationFile
 from tiltcal.formats.export import UNDISTORTED_CAMERA_FILE, undistorted_camera_yaml
@@ -18,7 +17,14 @@ from tiltcal.images.image_files import write_image
 from tiltcal.images.laser_line import detect_laser_images
 from tiltcal.images.sidecar import points_digest
 from tiltcal.images.targets import parse_target
-from tiltcal.images.undistort import output_camera, output_paths, read_source, undistort_image, undistortion_maps
+from tiltcal.images.undistort import (
+    check_output_size,
+    output_camera,
+    output_paths,
+    read_source,
+    undistort_image,
+    undistortion_maps,
+)
 
 
 def detect_command(args) -> int:
@@ -95,30 +101,40 @@ def undistort_command(args) -> int:
     cam = CalibrationFile.load(args.camera)
     record = Path(args.output) / UNDISTORTED_CAMERA_FILE
     targets = output_paths(args.images, args.output, args.camera)  # refused before the folder is made
+    for image, target in zip(args.images, targets):
+        if target.name == record.name:
+            raise InputError(f"{image}: its undistorted image would replace {record}, the camera undistort writes")
     check_outputs([*targets, record], [*args.images, args.camera], folders="created")
     size = tuple(cam.image_size)
     new_size = tuple(args.size) if args.size else size
-    k = output_camera(cam.intrinsics, size, args.alpha, new_size)
-    out = make_output_dir(args.output)
+    check_output_size(new_size)
+    try:
+        k = output_camera(cam.intrinsics, size, args.alpha, new_size)
+    except InputError as exc:
+        raise InputError(f"{args.camera}: {exc}") from None
     maps = None
-    failed = 0
-    for name, target in zip(args.images, targets):
-        img = read_source(name, size)
-        if isinstance(img, str):
-            print(f"tiltcal: {one_line(name)}: {img}", file=sys.stderr)
-            failed += 1
-            continue
-        if maps is None:
-            maps = undistortion_maps(cam.intrinsics, new_size, k)
-        try:
-            write_image(target, undistort_image(img, maps))
-        except OSError as exc:
-            print(f"tiltcal: {one_line(target)}: cannot write: {one_line(exc.strerror or exc)}", file=sys.stderr)
-            failed += 1
-    write_text(record, undistorted_camera_yaml(k, new_size, args.alpha, args.camera))
+    written: list[str] = []  # the files of the folder, known as they are written (output_files moves them)
+    # every image and camera_matrix.yml appear together at the end: a killed run leaves the folder as it was
+    with output_files(args.output, written) as stage:
+        for name, target in zip(args.images, targets):
+            img = read_source(name, size)
+            if isinstance(img, str):
+                print(f"tiltcal: {one_line(name)}: {img}", file=sys.stderr)
+                continue
+            if maps is None:
+                maps = undistortion_maps(cam.intrinsics, new_size, k)
+            try:
+                write_image(stage / target.name, undistort_image(img, maps))
+            except OSError as exc:
+                print(f"tiltcal: {one_line(target)}: cannot write: {one_line(exc.strerror or exc)}", file=sys.stderr)
+                continue
+            written.append(target.name)
+        write_text(stage / record.name, undistorted_camera_yaml(k, new_size, args.alpha, args.camera))
+        written.append(record.name)
+    n_images = len(written) - 1
     print(
-        f"undistorted {len(args.images) - failed} of {len(args.images)} images into {out} "
+        f"undistorted {n_images} of {len(args.images)} images into {args.output} "
         f"({new_size[0]} x {new_size[1]} px, fx {k[0, 0]:.6g} fy {k[1, 1]:.6g} cx {k[0, 2]:.6g} cy {k[1, 2]:.6g}; "
         f"{UNDISTORTED_CAMERA_FILE})"
     )
-    return 0 if failed == 0 else 1
+    return 0 if n_images == len(args.images) else 1

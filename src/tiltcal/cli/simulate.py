@@ -15,7 +15,7 @@ from tiltcal.formats.laser_files import laser_csv_text
 from tiltcal.formats.points_csv import write_points_csv
 from tiltcal.images.image_files import write_image
 from tiltcal.images.targets import parse_target
-from tiltcal.sim.render import capture, target_pixels
+from tiltcal.sim.render import capture, capture_names, target_pixels
 from tiltcal.sim.simulate import (
     PAPER_IMAGE_SIZE,
     laser_scene,
@@ -83,19 +83,17 @@ def _simulate_laser(args) -> int:
         [{"point": i, "u": repr(u), "v": repr(v)} for i, (u, v) in enumerate(scene.profile_pixels.tolist())]
     )
     truth = laser_truth(scene, ids, noise_px=args.noise)
+    images_of = [f"{i}.png" for i in ids] + [f"{i}.laser.png" for i in ids]
+    names = (images_of if args.images else ["points.csv", "laser.csv"]) + ["profile.csv", "truth.json"]
+    check_outputs([os.path.join(args.output, n) for n in names], folders="created")  # before any rendering
+    pixels = []
     if args.images:
         gray = 1.5 if args.noise_gray is None else args.noise_gray
-        images = render_laser_scene(scene, gray, args.seed, saturate=args.saturate)
-        names = [f"{i}.png" for i in ids] + [f"{i}.laser.png" for i in ids]
+        images = render_laser_scene(scene, gray, args.seed, saturate=args.saturate, progress=progress_of(args))
         truth["laser_truth_px"] = {i: img.truth_uv.round(6).tolist() for i, (_, img) in zip(ids, images)}
         pixels = [board for board, _ in images] + [img.image for _, img in images]
-    else:
-        names, pixels = ["points.csv", "laser.csv"], []
-    names += ["profile.csv", "truth.json"]
-    check_outputs([os.path.join(args.output, n) for n in names], folders="created")
     with output_files(args.output, names) as stage:
         if args.images:
-
             for name, image in zip(names, pixels):
                 write_image(stage / name, image)
         else:
@@ -115,6 +113,8 @@ def _simulate_images(args, cam) -> int:
     cols, rows = target.board
     kind = "2.5d" if args.manifest else "planar"
     n_views = args.views or (3 if args.manifest else 8)
+    names = capture_names(kind, n_views) + ["truth.json"] + (["manifest.csv"] if args.manifest else [])
+    check_outputs([Path(args.output) / n for n in names], folders="created")  # before any rendering
     shots = capture(
         cam, target, PAPER_IMAGE_SIZE, kind=kind, n_views=n_views, seed=args.seed,
         noise_gray=1.5 if args.noise_gray is None else args.noise_gray, progress=progress_of(args),
@@ -134,8 +134,6 @@ def _simulate_images(args, cam) -> int:
     board_doc = {"cols": cols, "rows": rows, "square_mm": target.pitch_mm, "target": target.spec}
     truth = truth_dict(cam, PAPER_IMAGE_SIZE, board=board_doc, kind=kind, images=images)
     manifest = [{"image": s.name, "view": s.view, "z_mm": s.z_mm} for s in shots]
-    names = [s.name for s in shots] + ["truth.json"] + (["manifest.csv"] if args.manifest else [])
-    check_outputs([Path(args.output) / n for n in names], folders="created")
     with output_files(args.output, names) as stage:
         for shot in shots:
             write_image(stage / shot.name, shot.image)

@@ -484,15 +484,17 @@ def detect_images(
     bar = Progress(len(plan), "detect", enabled=progress)
     out: list[ImageResult] = []
     sized = None  # the first image where the board was found: the points' image size is its
-    for path, view, z in plan:
-        status, corners, used, size, ids = _detect_one(str(path), target or board, method, refine)
-        if status == "found" and sized is not None and size != sized.image_size:
-            bar.stop()
-            raise InputError(
-                f"{path}: {size[0]} x {size[1]} px, but {sized.image} is {sized.image_size[0]} x "
-                f"{sized.image_size[1]} px: the images of one detect run are of one camera, one size"
-            )
-        out.append(ImageResult(str(path), view, z, status, corners, board, used, size, ids, target))
-        sized = out[-1] if sized is None and status == "found" else sized
-        bar.advance()
+    try:
+        for path, view, z in plan:
+            status, corners, used, size, ids = _detect_one(str(path), target or board, method, refine)
+            if status == "found" and sized is not None and size != sized.image_size:
+                raise InputError(
+                    f"{path}: {size[0]} x {size[1]} px, but {sized.image} is {sized.image_size[0]} x "
+                    f"{sized.image_size[1]} px: the images of one detect run are of one camera, one size"
+                )
+            out.append(ImageResult(str(path), view, z, status, corners, board, used, size, ids, target))
+            sized = out[-1] if sized is None and status == "found" else sized
+            bar.advance()
+    finally:
+        bar.stop()  # a message after it (an error, a signal) starts on its own line
     return out

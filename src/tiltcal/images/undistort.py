@@ -34,6 +34,7 @@ __all__ = [
     "distort_points",
     "new_camera_matrix",
     "output_camera",
+    "check_output_size",
     "undistortion_maps",
     "undistort_image",
     "output_paths",
@@ -73,6 +74,9 @@ def distort_points(
 
 
 BORDER_SAMPLES = 64  # points per side of the image whose rays bound the undistorted image
+MAP_STRIP_PIXELS = 1 << 20  # output pixels whose source is computed at once (about 100 MB of float64 work)
+MAX_OUTPUT_SIDE = 32767  # cv2.remap: each side of its output under SHRT_MAX
+MAX_OUTPUT_PIXELS = 250_000_000  # as tiltcal detect's largest image: 2 GB of maps
 
 
 def new_camera_matrix(
@@ -115,6 +119,13 @@ def new_camera_matrix(
     every = np.vstack([left, right, top, bottom])
     outer = (every[:, 0].min(), every[:, 0].max(), every[:, 1].min(), every[:, 1].max())
     inner = (left[:, 0].max(), right[:, 0].min(), top[:, 1].max(), bottom[:, 1].min())
+    # a border that folds over (an extreme tilt): no rectangle lies inside it, and alpha 0 would mirror the image
+    in_order = [np.all(np.diff(side[:, k]) > 0) for side, k in ((left, 1), (right, 1), (top, 0), (bottom, 0))]
+    if alpha < 1.0 and not (all(in_order) and inner[1] > inner[0] and inner[3] > inner[2]):
+        raise InputError(
+            "no rectangle of the undistorted image lies inside the image's border (the tilt or distortion folds "
+            "it): --alpha 1 keeps every pixel, or leave --alpha out for the default camera"
+        )
 
     def fit(x0, x1, y0, y1):  # the camera mapping [x0, x1] x [y0, y1] onto the output's pixel edges
         fx, fy = nw / (x1 - x0), nh / (y1 - y0)
@@ -156,9 +167,34 @@ def undistortion_maps(
     by default.
     """
     w, h = image_size
-    u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
-    src = distort_points(intr, np.column_stack([u.ravel(), v.ravel()]), camera_matrix)
-    return src[:, 0].reshape(h, w).astype(np.float32), src[:, 1].reshape(h, w).astype(np.float32)
+    map_u, map_v = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
+    rows = max(1, MAP_STRIP_PIXELS // w)  # in strips: the float64 work stays small for any image size
+    u = np.arange(w, dtype=float)
+    for r0 in range(0, h, rows):
+        vv, uu = np.meshgrid(np.arange(r0, min(h, r0 + rows), dtype=float), u, indexing="ij")
+        src = distort_points(intr, np.column_stack([uu.ravel(), vv.ravel()]), camera_matrix)
+        map_u[r0 : r0 + rows] = src[:, 0].reshape(-1, w)
+        map_v[r0 : r0 + rows] = src[:, 1].reshape(-1, w)
+    return map_u, map_v
+
+
+def check_output_size(size: tuple[int, int]) -> None:
+    """Refuse an undistorted image size that ``cv2.remap`` cannot make or memory cannot hold.
+
+    Raises
+    ------
+    InputError
+        A side of ``MAX_OUTPUT_SIDE`` px or more (OpenCV's ``remap`` limit, ``SHRT_MAX``), or more than
+        ``MAX_OUTPUT_PIXELS`` (the maps take 8 bytes per pixel, the image its own).
+    """
+    w, h = (int(s) for s in size)
+    if max(w, h) >= MAX_OUTPUT_SIDE:
+        raise InputError(f"--size {w} {h}: OpenCV's remap makes images of sides under {MAX_OUTPUT_SIDE} px only")
+    if w * h > MAX_OUTPUT_PIXELS:
+        raise InputError(
+            f"--size {w} {h}: {w * h / 1e6:.0f} megapixels, more than {MAX_OUTPUT_PIXELS / 1e6:.0f} (the maps alone "
+            f"would take {8 * w * h / 2**30:.1f} GiB)"
+        )
 
 
 def undistort_image(image: np.ndarray, maps: tuple[np.ndarray, np.ndarray]) -> np.ndarray:

@@ -35,6 +35,8 @@ __all__ = [
     "capture",
     "LaserImage",
     "render_laser_line",
+    "capture_names",
+    "shot_name",
 ]
 
 
@@ -128,6 +130,9 @@ def _centre_z(pose: Pose) -> float:
     return float(-(pose.matrix.T @ np.asarray(pose.tvec_mm, float))[2])
 
 
+DEPTHS_MM = (0.0, 15.0, 30.0, 45.0)  # a 2.5-D capture's board offsets along its normal
+
+
 # The edge pixels' rays per side in render_target (stratified). The saddle fit's error against the
 # truth on noise-free 640x480 checkerboards (0.8 px blur, the fine grid 4x): 16: 0.0025 px RMS, 24:
 # 0.0016 px (0.0015 at an 8x fine grid); a regular 16 x 16 grid instead: 0.0012 px in general but
@@ -209,13 +214,23 @@ class Shot:
     image: np.ndarray
 
 
+def shot_name(kind: str, view: int, z_mm: float) -> str:
+    """The file name of a :func:`capture` image: ``view03.png``, or ``view03_z+015.0.png`` for a 2.5-D capture."""
+    return f"view{view:02d}_z{z_mm:+06.1f}.png" if kind == "2.5d" else f"view{view:02d}.png"
+
+
+def capture_names(kind: str, n_views: int, depths_mm=DEPTHS_MM) -> list[str]:
+    """The file names :func:`capture` gives its images, in its order (known before anything is rendered)."""
+    return [shot_name(kind, v, z) for v in range(n_views) for z in (depths_mm if kind == "2.5d" else (0.0,))]
+
+
 def capture(
     intr: Intrinsics,
     board: Board,
     image_size: tuple[int, int] = (640, 480),
     kind: str = "planar",
     n_views: int = 8,
-    depths_mm=(0.0, 15.0, 30.0, 45.0),
+    depths_mm=DEPTHS_MM,
     distance_mm: float | None = None,
     max_angle_deg: float = 35.0,
     seed: int = 0,
@@ -244,17 +259,18 @@ def capture(
     shots = []
     depths = depths_mm if kind == "2.5d" else (0.0,)
     bar = Progress(n_views * len(depths), "render", enabled=progress)
-    for v in range(n_views):
-        ang = np.radians(rng.uniform(10.0, max_angle_deg))
-        az = rng.uniform(0, 2 * np.pi)
-        direction = np.array([np.sin(ang) * np.cos(az), np.sin(ang) * np.sin(az), -np.cos(ang)])
-        pose = look_at_pose(centre + distance_mm * direction, centre, rng.uniform(-0.3, 0.3))
-        for z in depths:
-            img = render_target(intr, pose, board, image_size, z_mm=z, rng=rng, **render_kw)
-            name = f"view{v:02d}_z{z:+06.1f}.png" if kind == "2.5d" else f"view{v:02d}.png"
-            shots.append(Shot(name, f"view{v:02d}", float(z), pose, img))
-            bar.advance()
-    bar.stop()
+    try:
+        for v in range(n_views):
+            ang = np.radians(rng.uniform(10.0, max_angle_deg))
+            az = rng.uniform(0, 2 * np.pi)
+            direction = np.array([np.sin(ang) * np.cos(az), np.sin(ang) * np.sin(az), -np.cos(ang)])
+            pose = look_at_pose(centre + distance_mm * direction, centre, rng.uniform(-0.3, 0.3))
+            for z in depths:
+                img = render_target(intr, pose, board, image_size, z_mm=z, rng=rng, **render_kw)
+                shots.append(Shot(shot_name(kind, v, z), f"view{v:02d}", float(z), pose, img))
+                bar.advance()
+    finally:
+        bar.stop()  # a message after it (an error, a signal) starts on its own line
     return shots
 
 

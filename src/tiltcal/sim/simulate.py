@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tiltcal.base.progress import Progress
 from tiltcal.formats.calibration_file import intrinsics_to_dict
 from tiltcal.images.targets import Target
 from tiltcal.laser.sheet import Sheet
@@ -393,22 +394,35 @@ def laser_truth(scene: LaserScene, view_ids, **extra) -> dict:
     )
 
 
-def render_laser_scene(scene: LaserScene, noise_gray: float, seed: int, saturate: bool = False, square_mm: float = 7.0):
+def render_laser_scene(
+    scene: LaserScene,
+    noise_gray: float,
+    seed: int,
+    saturate: bool = False,
+    square_mm: float = 7.0,
+    progress: bool | None = None,
+):
     """Images of each calibration view: ``(board image, LaserImage)`` pairs (:mod:`tiltcal.sim.render`).
 
     The board is :func:`laser_scene`'s (11 x 8 inner corners of ``square_mm``); the laser line is drawn
     with speckle, its peak 150 grey above the background, or 400 (clipped at 255) with ``saturate``.
+    ``progress``: a bar on stderr (:class:`~tiltcal.base.progress.Progress`; None: on a terminal).
     """
     b = scene.boards
     target = Target("checkerboard", 11, 8, square_mm)
     rng = np.random.default_rng(seed)
     out = []
-    for pose in b.poses:
-        board = render_target(b.intrinsics, pose, target, b.image_size, noise_gray=noise_gray, rng=rng)
-        line = render_laser_line(
-            b.intrinsics, pose, scene.sheet.normal, scene.sheet.distance_mm, b.image_size,
-            peak_grey=400.0 if saturate else 150.0, noise_gray=noise_gray, rng=rng,
-            extent_mm=(-square_mm, -square_mm, 11 * square_mm, 8 * square_mm),
-        )
-        out.append((board, line))
+    bar = Progress(len(b.poses), "render", enabled=progress)
+    try:
+        for pose in b.poses:
+            board = render_target(b.intrinsics, pose, target, b.image_size, noise_gray=noise_gray, rng=rng)
+            line = render_laser_line(
+                b.intrinsics, pose, scene.sheet.normal, scene.sheet.distance_mm, b.image_size,
+                peak_grey=400.0 if saturate else 150.0, noise_gray=noise_gray, rng=rng,
+                extent_mm=(-square_mm, -square_mm, 11 * square_mm, 8 * square_mm),
+            )
+            out.append((board, line))
+            bar.advance()
+    finally:
+        bar.stop()
     return out
