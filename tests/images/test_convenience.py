@@ -21,6 +21,9 @@ from tiltcal.report.html import check_pair, html_page
 from tiltcal.sim.render import render_target
 from tiltcal.sim.simulate import paper_camera, planar_dataset
 
+# one worker runs this module (pytest -n 2 --dist loadgroup): its module fixtures are made once, not per worker
+pytestmark = pytest.mark.xdist_group("convenience")
+
 LEFT = Path(__file__).parents[1] / "data" / "opencv_left" / "images"
 PIXELS = ["--pixel-size", "0.01", "0.01"]
 FAST = ["--model", "k2+tilt", "--no-tilt-evidence"]

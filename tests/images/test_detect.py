@@ -13,6 +13,9 @@ from tiltcal.model.camera import project
 from tiltcal.sim.render import capture
 from tiltcal.sim.simulate import paper_camera
 
+# one worker runs this module (pytest -n 2 --dist loadgroup): its module fixtures are made once, not per worker
+pytestmark = pytest.mark.xdist_group("detect")
+
 BOARD = Board(9, 6, 10.0)
 SIZE = (BOARD.cols, BOARD.rows)
 

@@ -25,6 +25,9 @@ from tiltcal.sim.render import capture, render_target
 from tiltcal.sim.simulate import paper_camera, paper_dataset
 from tiltcal.solve.pipeline import calibrate
 
+# one worker runs this module (pytest -n 2 --dist loadgroup): its module fixtures are made once, not per worker
+pytestmark = pytest.mark.xdist_group("planar_shots")
+
 BOARD = Board(9, 6, 10.0)
 
 

@@ -29,6 +29,9 @@ from tiltcal.sim.simulate import (
 from tiltcal.solve.pipeline import calibrate
 from tiltcal.solve.refine import cramer_rao_bound, refine
 
+# one worker runs this module (pytest -n 2 --dist loadgroup): its module fixtures are made once, not per worker
+pytestmark = pytest.mark.xdist_group("laser")
+
 cv2 = pytest.importorskip("cv2")
 
 NAMES = lens_model("k2+tilt").parameter_names

@@ -11,6 +11,9 @@ from tiltcal.formats.datasets import ZHANG_OPENCV_NO_SKEW, load_zhang_msr
 from tiltcal.model.camera import to_opencv
 from tiltcal.solve.pipeline import calibrate
 
+# one worker runs this module (pytest -n 2 --dist loadgroup): its module fixtures are made once, not per worker
+pytestmark = pytest.mark.xdist_group("real_data")
+
 OPENCV_LEFT = Path(__file__).resolve().parents[1] / "data" / "opencv_left"
 
 

@@ -13,6 +13,9 @@ from tiltcal.report.figures import plot_cod_study
 from tiltcal.sim.experiments import SWEEP_PARAMETERS, cod_study, noise_sweep, parse_levels, simulated_table1
 from tiltcal.sim.simulate import multiview_dataset, random_camera
 
+# one worker runs this module (pytest -n 2 --dist loadgroup): its module fixtures are made once, not per worker
+pytestmark = pytest.mark.xdist_group("experiments")
+
 LEVELS = (0.1, 0.5, 1.0)
 
 
