@@ -179,10 +179,12 @@ class Target:
         with np.errstate(invalid="ignore"):
             on = (x >= x0) & (x < x1) & (y >= y0) & (y < y1)
             out = np.ones(np.broadcast(x, y).shape)
-            if self.kind == "checkerboard":
+            if self.kind == "checkerboard":  # the renderer's hot path: integer parity, no float modulo
                 a, b = np.floor(x / s), np.floor(y / s)
-                black = ((a + b) % 2 == 0) & (a >= -1) & (a < self.cols) & (b >= -1) & (b < self.rows)
-                out[black] = 0.0
+                with np.errstate(invalid="ignore"):  # NaN (no hit) casts to garbage, masked by ``on`` below
+                    even = ((a.astype(np.int64) + b.astype(np.int64)) & 1) == 0
+                black = even & (a >= -1) & (a < self.cols) & (b >= -1) & (b < self.rows)
+                out = np.where(black, 0.0, out)
             elif self.kind == "charuco":
                 a, b = np.floor(x / s), np.floor(y / s)
                 inside = on & (a >= 0) & (a < self.cols) & (b >= 0) & (b < self.rows)
@@ -210,8 +212,7 @@ class Target:
                 j = np.clip(np.round((x / s - shift) / step), 0, self.cols - 1)
                 cx, cy = (j * step + shift) * s, i * s
                 out[(x - cx) ** 2 + (y - cy) ** 2 < r2] = 0.0
-            out[~on] = np.nan
-        return out
+        return np.where(on, out, np.nan)
 
 
 MIN_SIZE_MM = 1e-3  # a micrometre: below, a board's points and its rendering lose their meaning
