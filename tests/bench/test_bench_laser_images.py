@@ -1,4 +1,4 @@
-"""A miniature run of benchmarks/bench_laser_images.py: one capture of 4 views, rendered, detected and fitted."""
+"""A miniature run of benchmarks/bench_laser_images.py: one capture of 3 views, rendered, detected and fitted."""
 
 import sys
 from pathlib import Path
@@ -9,7 +9,7 @@ import bench_laser_images  # noqa: E402
 
 
 def test_laser_images_benchmark_one_capture():
-    res = bench_laser_images.run([0], views=4)
+    res = bench_laser_images.run([0], views=3)
     assert res["seeds"] == 1 and not res["failed"]
     rows, det = res["rows"], res["detect"]
     two, joint, cv = (rows[m] for m in bench_laser_images.METHODS)

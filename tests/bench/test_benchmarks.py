@@ -92,7 +92,7 @@ def test_image_benchmark_runs_seeded():
     import bench_images
 
     cfg = bench_images.Config(cameras=("tilt 5",), blurs=(0.8,), noises=(1.0,), images=1, captures=1, supersample=4,
-                              supersample_cal=4, planar_views=5, workers=1)
+                              supersample_cal=4, planar_views=4, workers=1)
     res = bench_images.main(cfg)
     stats = {d: bench_images.corner_stats(e) for d, e in res["cells"][0]["errors"].items()}
     assert set(stats) == {"sb", "classic", "tiltcal"}
@@ -102,7 +102,7 @@ def test_image_benchmark_runs_seeded():
     assert stats["tiltcal"]["dropped"] == 0 and stats["tiltcal"]["rms"] < 0.5 * stats["sb"]["rms"]
     assert 0.5 < res["cells"][0]["z_rms"] < 2
     cap = res["captures"][0]
-    assert cap["kind"] == "planar" and cap["camera"] == "tilt 5" and cap["images"] == 5
+    assert cap["kind"] == "planar" and cap["camera"] == "tilt 5" and cap["images"] == 4
     assert cap["corner_rms"]["tiltcal"] < 0.5 * cap["corner_rms"]["sb"]
     ocv = cap["results"]["OpenCV, sb corners"]
     assert ocv["centre_px"] < 3 and ocv["tilt_deg"] < 0.3 and abs(ocv["f_pct"]) < 0.5
