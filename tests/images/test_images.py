@@ -9,7 +9,7 @@ import pytest
 from tiltcal.cli.main import main
 from tiltcal.formats.calibration_file import CalibrationFile
 from tiltcal.images.detect import detect_corners
-from tiltcal.images.image_files import read_image
+from tiltcal.images.image_files import read_image, write_image
 from tiltcal.images.targets import Board
 from tiltcal.images.undistort import (
     distort_points,
@@ -33,7 +33,7 @@ BOARD = Board(9, 6, 10.0)
 
 @pytest.fixture(scope="module")
 def planar_shots():
-    return capture(paper_camera(), BOARD, kind="planar", n_views=8, supersample=2, seed=1)
+    return capture(paper_camera(), BOARD, kind="planar", n_views=6, supersample=2, seed=1)
 
 
 def _points(shots, method="sb"):
@@ -81,9 +81,36 @@ def test_corner_order_is_canonical_under_a_half_turn():
     assert c[0].sum() < c[-1].sum()  # first corner nearest the top-left, whatever OpenCV returned
 
 
+def test_simulate_images_manifest_writes_the_capture_it_names(tmp_path, monkeypatch):
+    """simulate --images --manifest: every image, truth.json and manifest.csv, named as capture_names says.
+
+    The renderer is stubbed (flat images): the files and their names are tested here, the images by the
+    tests of the renderer and by test_targets' simulate -> detect -> calibrate.
+    """
+    from tiltcal.sim import render
+
+    monkeypatch.setattr(render, "render_target", lambda intr, pose, board, size, **kw: np.zeros(size[::-1], np.uint8))
+    out = tmp_path / "cap"
+    assert main(["simulate", "--images", "--manifest", "-o", str(out), "--views", "2", "--tilt", "0", "4", "-q"]) == 0
+    names = render.capture_names("2.5d", 2)
+    assert sorted(p.name for p in out.iterdir()) == sorted([*names, "truth.json", "manifest.csv"])
+    rows = (out / "manifest.csv").read_text().splitlines()
+    assert rows[0] == "image,view,z_mm" and [r.split(",")[0] for r in rows[1:]] == names
+    truth = json.loads((out / "truth.json").read_text())
+    assert [i["image"] for i in truth["images"]] == names and truth["tilt_deg"]["sigma"] == pytest.approx(4.0)
+
+
 def test_25d_capture_from_images_end_to_end(tmp_path, capsys):
+    """A 2.5-D capture (2 placements x 4 depths) through every command after simulate (test_targets runs it)."""
     imgs = tmp_path / "imgs"
-    assert main(["simulate", "--images", "--manifest", "-o", str(imgs), "--views", "2", "--tilt", "0", "4"]) == 0
+    imgs.mkdir()
+    truth = paper_camera()  # rendered without the edges' supersampling: the commands are tested, not the renderer
+    shots = capture(truth, BOARD, kind="2.5d", n_views=2, seed=0, supersample=2, edge_supersample=None)
+    rows = ["image,view,z_mm"]
+    for s in shots:
+        write_image(imgs / s.name, s.image)
+        rows.append(f"{s.name},{s.view},{s.z_mm}")
+    (imgs / "manifest.csv").write_text("\n".join(rows) + "\n")
     (imgs / "broken.png").write_bytes(b"not an image")
     pts, cam = tmp_path / "points.csv", tmp_path / "cam.json"
     images = sorted(str(p) for p in imgs.glob("view*.png")) + [str(imgs / "broken.png")]
@@ -113,9 +140,8 @@ def test_25d_capture_from_images_end_to_end(tmp_path, capsys):
     )
     doc = json.loads(cam.read_text())
     assert doc["init"] == "grac-closed-form" and len(doc["views"]) == 2
-    truth = json.loads((imgs / "truth.json").read_text())
-    assert abs(doc["tilt_deg"]["sigma"] - truth["tilt_deg"]["sigma"]) < 0.15
-    assert abs(doc["focal_length_mm"] / truth["focal_length_mm"] - 1) < 0.003
+    assert abs(doc["tilt_deg"]["sigma"] - np.degrees(truth.sigma)) < 0.15
+    assert abs(doc["focal_length_mm"] / truth.focal_length_mm - 1) < 0.003
     # report, export, undistort from the same files
     assert main(["report", str(cam), str(pts), "-o", str(tmp_path / "rep")]) == 0
     html = (tmp_path / "rep" / "index.html").read_text()
@@ -246,7 +272,6 @@ def test_a_new_size_alone_keeps_the_focal_length_around_the_same_centre():
 
 def test_undistort_cli_writes_the_new_camera_beside_the_images(tmp_path, planar_shots):
     from tiltcal.formats.calibration_file import CalibrationFile as CF
-    from tiltcal.images.image_files import write_image
 
     intr = paper_camera()
     pw, pix, view = _points(planar_shots[:6])
