@@ -18,10 +18,10 @@ from tiltcal.sim.experiments import noise_sweep, parse_levels
 from tiltcal.sim.simulate import multiview_dataset, random_camera
 
 
-def main(trials: int = 100, levels: str = "0.05:1.0:0.05", cameras: int = 60) -> dict:
+def main(trials: int = 100, levels: str = "0.05:1.0:0.05", cameras: int = 60, workers_tried=(1, 2)) -> dict:
     res = {"sweep": [], "batch": []}
     lv = parse_levels(levels)
-    for workers in (1, 2):
+    for workers in workers_tried:
         t0 = time.perf_counter()
         noise_sweep(lv, trials, 0, workers=workers, progress=False)
         res["sweep"].append((workers, trials, len(lv), time.perf_counter() - t0))
@@ -33,7 +33,7 @@ def main(trials: int = 100, levels: str = "0.05:1.0:0.05", cameras: int = 60) ->
             files.append(Path(tmp) / f"cam{i:03d}.csv")
             write_points_csv(files[-1], [str(v) for v in range(5)], d.view, d.points_w, d.pixels)
         n_points = len(d.pixels)
-        for workers in (1, 2):
+        for workers in workers_tried:
             t0 = time.perf_counter()
             rows = run_batch(
                 plan_batch(files, (0.01, 0.01), (640, 480)),

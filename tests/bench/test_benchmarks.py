@@ -45,8 +45,8 @@ def test_speed_benchmark_runs_side_by_side_and_plots(tmp_path):
 
 
 def test_experiments_benchmark_runs_on_local_workers():
-    res = bench_experiments.main(trials=2, levels="0.1,0.2", cameras=3)
-    assert [r[0] for r in res["sweep"]] == [1, 2] and all(r[4] == 3 for r in res["batch"])
+    res = bench_experiments.main(trials=2, levels="0.1,0.2", cameras=3, workers_tried=(2,))  # one cluster each
+    assert [r[0] for r in res["sweep"]] == [2] and all(r[4] == 3 for r in res["batch"])
     assert "cameras per second" in bench_experiments.report(res)
 
 

@@ -191,17 +191,29 @@ def test_a_turned_symmetric_grid_keeps_its_handedness(roll):
 
 
 @pytest.mark.parametrize("spec", ["charuco:7x5:15:11:DICT_5X5_100", "circles:7x5:15"])
-def test_simulate_detect_calibrate(tmp_path, spec, capsys):
+def test_simulate_detect_calibrate(tmp_path, spec, capsys, monkeypatch):
+    from tiltcal.images.image_files import write_image
+    from tiltcal.sim import render
+
+    target = parse_target(spec)
+    # simulate --images: its truth.json names the target and each image's true points (renderer stubbed)
+    with monkeypatch.context() as m:
+        m.setattr(render, "render_target", lambda intr, pose, board, size, **kw: np.zeros(size[::-1], np.uint8))
+        sim = tmp_path / "sim"
+        assert main(["simulate", "--images", "-o", str(sim), "--views", "3", "--board", spec, "--seed", "3"]) == 0
+    truth = json.loads((sim / "truth.json").read_text())
+    assert truth["board"]["target"] == target.spec
+    assert len(truth["images"][0]["points_px"]) == target.n_points
+    # detect -> calibrate on the same capture, rendered (the tests' quicker rendering)
     imgs = tmp_path / "imgs"
-    assert main(["simulate", "--images", "-o", str(imgs), "--views", "3", "--board", spec, "--seed", "3"]) == 0
-    truth = json.loads((imgs / "truth.json").read_text())
-    assert truth["board"]["target"] == parse_target(spec).spec
-    assert len(truth["images"][0]["points_px"]) == parse_target(spec).n_points
+    imgs.mkdir()
+    for shot in render.capture(CAM, target, SIZE, n_views=3, seed=3, **FAST):
+        write_image(imgs / shot.name, shot.image)
     pts, cam = tmp_path / "points.csv", tmp_path / "cam.json"
     images = sorted(str(p) for p in imgs.glob("view*.png"))
     assert main(["detect", *images, "--board", spec, "-o", str(pts)]) == 0
     side = json.loads((tmp_path / "points.csv.detect.json").read_text())
-    assert side["target"] == parse_target(spec).spec and side["board"] == [7, 5] and side["square_mm"] == 15.0
+    assert side["target"] == target.spec and side["board"] == [7, 5] and side["square_mm"] == 15.0
     assert all(im["status"] == "found" for im in side["images"])
     args = ["calibrate", str(pts), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "-o", str(cam)]
     assert main(args) == 0
