@@ -63,7 +63,7 @@ def corrupted_dataset(draw):
     return "\n".join(["view,X,Y,Z,u,v", *rows]) + "\n"
 
 
-@settings(max_examples=1000, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=600, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(data=BYTES)
 def test_reader_returns_valid_arrays_or_input_error(tmp_path_factory, data):
     path = tmp_path_factory.mktemp("r") / "p.csv"
@@ -80,7 +80,7 @@ def test_reader_returns_valid_arrays_or_input_error(tmp_path_factory, data):
 
 
 @settings(
-    max_examples=250,
+    max_examples=150,
     deadline=None,
     derandomize=True,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],

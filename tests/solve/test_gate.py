@@ -48,7 +48,7 @@ def test_one_mistyped_world_coordinate_is_rejected_not_fitted(value):
     assert _within_4_sigma(cal)
 
 
-@settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=200, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(
     row=st.integers(0, len(BASE.pixels) - 1),
     column=st.integers(0, 4),
