@@ -113,9 +113,7 @@ def _sample(
         fu, fv = (cell_u + ju) / n, (cell_v + jv) / n  # the samples' place in their pixel, 0..1 from its corner
         iu, iv = p[:, 0].astype(np.int64), p[:, 1].astype(np.int64)
         c00, c01, c10, c11 = hom[iv, iu], hom[iv, iu + 1], hom[iv + 1, iu], hom[iv + 1, iu + 1]  # (p, 3) each
-        top = [c00[:, k, None] + (c01 - c00)[:, k, None] * fu for k in range(3)]  # along u, then along v
-        bottom = [c10[:, k, None] + (c11 - c10)[:, k, None] * fu for k in range(3)]
-        x, y, w = (top[k] + (bottom[k] - top[k]) * fv for k in range(3))
+        x, y, w = (_bilinear(c00[:, k], c01[:, k], c10[:, k], c11[:, k], fu, fv) for k in range(3))
         with np.errstate(divide="ignore", invalid="ignore"):
             behind = ~(w * (z_mm - _centre_z(pose)) > 0)  # t = (z_mm - c_z) / d_z must be positive
             x, y = x / w, y / w
@@ -123,6 +121,22 @@ def _sample(
         y[behind] = np.nan
         out[a : a + step] = _shade(target, x, y)
     return out.reshape(len(pixels), n, n)
+
+
+def _bilinear(c00, c01, c10, c11, fu, fv) -> np.ndarray:
+    """``top + (bottom - top) fv`` with ``top = c00 + (c01 - c00) fu`` (and ``bottom`` of ``c1.``): ``(P, S)``.
+
+    The corners' values ``(P,)`` at the samples' places ``fu``, ``fv`` ``(P, S)`` (or ``(S,)``), in place in
+    two buffers: the same numbers as the expression, without its temporaries (the renderer's hot path).
+    """
+    top = np.multiply(fu, (c01 - c00)[:, None])
+    top += c00[:, None]
+    out = np.multiply(fu, (c11 - c10)[:, None])
+    out += c10[:, None]
+    out -= top
+    out *= fv
+    out += top
+    return out
 
 
 def _centre_z(pose: Pose) -> float:
