@@ -14,6 +14,9 @@ from tiltcal.model.camera import project
 from tiltcal.sim.render import capture
 from tiltcal.sim.simulate import paper_camera
 
+# one worker runs this module (pytest -n 2 --dist loadgroup): its cached scenes are rendered once
+pytestmark = pytest.mark.xdist_group("corners")
+
 BOARD = Board(5, 4, 10.0)
 SIZE = (240, 180)
 # (blur px, noise grey levels, sensor tilt deg, k1 mm^-2): k1 = -0.03 bends the image's corners by 7 %
@@ -34,6 +37,7 @@ def _camera(tilt_deg: float, k1: float, scale: int = 1):
 
 
 @cache
+@cache  # several tests read one scene: rendered once (read-only arrays)
 def _scene(blur: float, noise: float, tilt_deg: float, k1: float, seed: int, physical: bool = True):
     """A rendered 240 x 180 board (40 deg off the optic axis at most), its true corners and sb's.
 
@@ -63,6 +67,8 @@ def _scene(blur: float, noise: float, tilt_deg: float, k1: float, seed: int, phy
     assert found
     sb = sb.reshape(-1, 2).astype(float)
     sb = sb[np.argmin(np.linalg.norm(truth[:, None] - sb[None], axis=2), axis=1)]  # in the truth's order
+    for a in (image, truth, sb):
+        a.flags.writeable = False
     return image, truth, sb
 
 
