@@ -36,7 +36,6 @@ def _camera(tilt_deg: float, k1: float, scale: int = 1):
     return dataclasses.replace(cam, cod_px=cod, pixel_size_mm=tuple(p / scale for p in cam.pixel_size_mm))
 
 
-@cache
 @cache  # several tests read one scene: rendered once (read-only arrays)
 def _scene(blur: float, noise: float, tilt_deg: float, k1: float, seed: int, physical: bool = True):
     """A rendered 240 x 180 board (40 deg off the optic axis at most), its true corners and sb's.
