@@ -37,3 +37,11 @@ def test_nothing_cites_a_file_outside_the_repository():
             if path.suffix in (".py", ".md") and path != Path(__file__).resolve():
                 assert "SPEC.md" not in path.read_text(encoding="utf-8"), f"{path} cites SPEC.md (not in the repo)"
     assert "SPEC.md" not in (ROOT / "README.md").read_text(encoding="utf-8")
+
+
+def test_the_readme_is_a_short_doorway_whose_links_resolve():
+    """The README stays short (about 300 lines at most) and every relative link in it names a file."""
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert len(readme.splitlines()) <= 300
+    links = re.findall(r"\]\(([^)#:]+)(?:#[^)]*)?\)", readme)
+    assert links and all((ROOT / link).is_file() for link in links), [x for x in links if not (ROOT / x).is_file()]
