@@ -37,6 +37,14 @@ class Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"tiltcal: error: {message}\n")
 
 
+def add_pixel_size(p, help: str, required: bool = False) -> None:
+    p.add_argument("--pixel-size", nargs=2, type=PIXEL_MM, required=required, metavar=("SX", "SY"), help=help)
+
+
+def add_image_size(p, help: str, flag: str = "--image-size") -> None:
+    p.add_argument(flag, nargs=2, type=IMAGE_PX, metavar=("W", "H"), help=help)
+
+
 def add_seed(p) -> None:
     p.add_argument("--seed", type=SEED, default=0, help="seed of the random numbers (the same seed, the same output)")
 
@@ -88,20 +96,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("calibrate", help="calibrate from a CSV of 3-D points and pixels")
     c.add_argument("points", help="CSV with the header view,X,Y,Z,u,v (mm, px)")
-    c.add_argument(
-        "--pixel-size",
-        nargs=2,
-        type=PIXEL_MM,
-        required=True,
-        metavar=("SX", "SY"),
-        help="pixel pitch in mm, from the sensor's data sheet; 1 1 when unknown (lengths are then in pixels)",
+    add_pixel_size(
+        c, "pixel pitch in mm, from the sensor's data sheet; 1 1 when unknown (lengths are then in pixels)", True
     )
-    c.add_argument(
-        "--image-size",
-        nargs=2,
-        type=IMAGE_PX,
-        metavar=("W", "H"),
-        help="image size in pixels (default: the image_size of the sidecar tiltcal detect wrote beside the CSV, "
+    add_image_size(
+        c,
+        "image size in pixels (default: the image_size of the sidecar tiltcal detect wrote beside the CSV, "
         "e.g. points.csv.detect.json)",
     )
     c.add_argument(
@@ -228,13 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
         "border), 1 keeps every input pixel (default: the same focal length, the principal point at the centre "
         "of distortion, moved by half the size difference with --size)",
     )
-    u.add_argument(
-        "--size",
-        nargs=2,
-        type=IMAGE_PX,
-        metavar=("W", "H"),
-        help="size of the undistorted images, px (default: the calibration's image size)",
-    )
+    add_image_size(u, "size of the undistorted images, px (default: the calibration's image size)", "--size")
     u.add_argument(
         "--output",
         "-o",
@@ -270,17 +264,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     io_ = sub.add_parser("import-opencv", help="a tiltcal calibration JSON from an OpenCV calibration file")
     io_.add_argument("camera", help="OpenCV calibration (YAML, XML or JSON, the keys of OpenCV's tutorial)")
-    io_.add_argument(
-        "--pixel-size",
-        nargs=2,
-        type=PIXEL_MM,
-        metavar=("SX", "SY"),
-        help="pixel pitch in mm (lambda = fy SY; with fx != fy the pitch becomes lambda/fx, SY); required "
+    add_pixel_size(
+        io_,
+        "pixel pitch in mm (lambda = fy SY; with fx != fy the pitch becomes lambda/fx, SY); required "
         "unless the file records pixel_size_mm (tiltcal's export)",
     )
-    io_.add_argument(
-        "--image-size", nargs=2, type=IMAGE_PX, metavar=("W", "H"), help="image size in pixels, if the file lacks it"
-    )
+    add_image_size(io_, "image size in pixels, if the file lacks it")
     io_.add_argument("--output", "-o", required=True, help="calibration JSON to write")
 
     cm = sub.add_parser("compare", help="the projection difference of two calibrations, px")
@@ -288,15 +277,10 @@ def build_parser() -> argparse.ArgumentParser:
     cm.add_argument("b", help="the camera compared with it: a tiltcal calibration JSON or an OpenCV file")
     cm.add_argument("--pixels", metavar="POINTS.csv", help="compare at the pixels of this points CSV, not a grid")
     cm.add_argument("--step-px", type=number(float, 1.0, 1e6, unit=" px"), default=16.0, help="grid spacing, px")
-    cm.add_argument(
-        "--image-size", nargs=2, type=IMAGE_PX, metavar=("W", "H"), help="image size, if neither file gives it"
-    )
-    cm.add_argument(
-        "--pixel-size",
-        nargs=2,
-        type=PIXEL_MM,
-        metavar=("SX", "SY"),
-        help="pitch of the OpenCV files, mm (the difference in pixels does not depend on it; default: the "
+    add_image_size(cm, "image size, if neither file gives it")
+    add_pixel_size(
+        cm,
+        "pitch of the OpenCV files, mm (the difference in pixels does not depend on it; default: the "
         "file's pixel_size_mm, else the other file's pitch)",
     )
     cm.add_argument("--output", "-o", help="write the comparison JSON here")
@@ -321,8 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("batch", help="calibrate many cameras (one points CSV each) in parallel")
     b.add_argument("inputs", nargs="*", help="points CSV files")
-    b.add_argument("--pixel-size", nargs=2, type=PIXEL_MM, metavar=("SX", "SY"), help="shared pixel pitch, mm")
-    b.add_argument("--image-size", nargs=2, type=IMAGE_PX, metavar=("W", "H"), help="shared image size, px")
+    add_pixel_size(b, "shared pixel pitch, mm")
+    add_image_size(b, "shared image size, px")
     b.add_argument("--manifest", help="CSV file,sx,sy,width,height: per-file sizes")
     add_calibration_options(b, METHODS, COD_METHODS, SELECTIONS)
     b.add_argument("--output", "-o", required=True, help="folder for one JSON per camera and summary.csv")
