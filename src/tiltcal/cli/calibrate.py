@@ -57,7 +57,9 @@ def calibrate_command(args) -> int:
         )
     except CalibrationError as exc:  # the library names the row or view; the file is the CLI's to add
         raise CalibrationError(f"{args.points}: {exc}") from None
-    cf = CalibrationFile.from_calibration(cal, elapsed_s=time.perf_counter() - t0)
+    cf = CalibrationFile.from_calibration(
+        cal, elapsed_s=time.perf_counter() - t0, uncertainty_distance_mm=args.uncertainty_distance
+    )
     if excluded:  # rows of the CSV, not of the rows calibrated
         cf = cf.on_rows(rows, excluded)
     if args.output is not None:

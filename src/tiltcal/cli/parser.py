@@ -84,6 +84,7 @@ IMAGE_PX = number(int, 1, 2**31 - 1)
 
 
 SQUARE_MM = number(float, 1e-3, 1e6, unit=" mm")  # a micrometre to a kilometre
+DISTANCE_MM = number(float, 0.0, 1e9, low_open=True, unit=" mm")
 
 
 COUNT = number(int, 1, 1_000_000)
@@ -111,6 +112,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="leave these views (the CSV's labels, comma-separated; repeatable) out of the calibration",
     )
     add_calibration_options(c, METHODS, COD_METHODS, SELECTIONS)
+    c.add_argument(
+        "--uncertainty-distance",
+        type=DISTANCE_MM,
+        metavar="MM",
+        help="the projection uncertainty of the points at this range along each ray (default: of directions, "
+        "points at infinity); mm, or px for an unknown pitch",
+    )
     c.add_argument("--output", "-o", help="write the calibration JSON here (without it, only the table is printed)")
 
     d = sub.add_parser("demo", help="simulate the paper's camera and calibrate it with RAC and gRAC")

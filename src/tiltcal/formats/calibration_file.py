@@ -61,7 +61,11 @@ pixel and the distortion coefficients are in px^-n; the key names stay, as scrip
                              (by intrinsic name)}, or null (older files)
     outlier_rejection        bool
     n_outliers, outliers     [{view (label), row (0-based data row), residual_px}]
-    projection_uncertainty   {u, v (grid axes), sigma_px (rows x cols), max_px, median_px, at_centre_px}
+    projection_uncertainty   {definition ("targets-frame": mrcal's, the points fixed in the targets' frames),
+                             definition_text, distance_mm (null: directions), u, v (grid axes), sigma_px (rows x
+                             cols), max_px, median_px, at_centre_px} (tiltcal.solve.uncertainty)
+    projection_uncertainty_camera_frame   the same keys, definition "camera-frame": a ray fixed in the lens
+                             frame, the intrinsics alone (what rigs and hand-eye calibrations need)
     warnings                 [{code, message, parameters}]
     unidentifiable           the intrinsics the warnings name
     elapsed_s                wall time of the calibration (optional)
@@ -94,7 +98,7 @@ from tiltcal.model.covariance import CameraCovariance
 from tiltcal.model.parameters import DEFAULT_MODEL, LENS_PARAMETER_NAMES, LensModel, lens_model
 from tiltcal.model.points import PointSet
 from tiltcal.model.rotations import matrix_to_euler
-from tiltcal.solve.uncertainty import projection_uncertainty
+from tiltcal.solve.uncertainty import DEFINITIONS
 
 if TYPE_CHECKING:
     from tiltcal.solve.pipeline import Calibration
@@ -268,6 +272,7 @@ class CalibrationFile:
     outliers: tuple[OutlierRecord, ...] = ()
     warnings: tuple[dict, ...] = ()
     projection_uncertainty: dict | None = field(default=None, compare=False)
+    projection_uncertainty_camera_frame: dict | None = field(default=None, compare=False)
     elapsed_s: float | None = None
     model: LensModel = DEFAULT_MODEL
     model_selection: dict | None = None
@@ -314,8 +319,13 @@ class CalibrationFile:
     # --- from a calibration -------------------------------------------------------------------
 
     @classmethod
-    def from_calibration(cls, cal: Calibration, elapsed_s: float | None = None) -> CalibrationFile:
-        """The document of a :class:`~tiltcal.solve.pipeline.Calibration` (the projection-uncertainty map included)."""
+    def from_calibration(
+        cls, cal: Calibration, elapsed_s: float | None = None, uncertainty_distance_mm: float | None = None
+    ) -> CalibrationFile:
+        """The document of a :class:`~tiltcal.solve.pipeline.Calibration` (the projection-uncertainty maps included).
+
+        ``uncertainty_distance_mm``: the map is of the points at that range along each ray (default: directions).
+        """
         counts = np.bincount(cal.view_of_point, minlength=len(cal.poses))
         pose_sigma = cal.pose_sigma  # (V, 6), every view at once (a model spread included)
         res = cal.refinement.residuals_px
@@ -352,9 +362,8 @@ class CalibrationFile:
             outlier_rejection=cal.inliers is not None,
             outliers=outliers,
             warnings=tuple(cal.warnings),
-            projection_uncertainty=projection_uncertainty(
-                cal.intrinsics, cal.intrinsic_covariance, cal.image_size, names=model.parameter_names
-            ),
+            projection_uncertainty=cal.projection_uncertainty(uncertainty_distance_mm),
+            projection_uncertainty_camera_frame=cal.projection_uncertainty_camera_frame(),
             elapsed_s=elapsed_s,
             model=model,
             model_selection=None if cal.model_selection is None else cal.model_selection.record(),
@@ -430,6 +439,7 @@ class CalibrationFile:
                 {"view": o.view, "row": int(o.row), "residual_px": float(o.residual_px)} for o in self.outliers
             ],
             "projection_uncertainty": self.projection_uncertainty,
+            "projection_uncertainty_camera_frame": self.projection_uncertainty_camera_frame,
             "warnings": [dict(w) for w in self.warnings],
             "unidentifiable": self.unidentifiable,
             "excluded_views": list(self.excluded_views),
@@ -488,6 +498,9 @@ class CalibrationFile:
             outliers=tuple(_outlier(o, f"outliers[{i}]") for i, o in enumerate(outliers)),
             warnings=tuple(_warning(w, f"warnings[{i}]") for i, w in enumerate(warnings)),
             projection_uncertainty=_uncertainty_map(doc.get("projection_uncertainty")),
+            projection_uncertainty_camera_frame=_uncertainty_map(
+                doc.get("projection_uncertainty_camera_frame"), "projection_uncertainty_camera_frame"
+            ),
             elapsed_s=None if doc.get("elapsed_s") is None else jv.nonnegative(doc["elapsed_s"], "elapsed_s"),
             model=model,
             model_selection=_model_selection(doc.get("model_selection")),
@@ -721,12 +734,19 @@ def _tilt_prior(tp) -> dict | None:
     return dict(tp)
 
 
-def _uncertainty_map(pu) -> dict | None:
-    """The ``projection_uncertainty`` block, checked: grid axes, a rows x cols grid of numbers or nulls."""
+def _uncertainty_map(pu, key: str = "projection_uncertainty") -> dict | None:
+    """A projection-uncertainty block, checked: grid axes, a rows x cols grid of numbers or nulls, its definition.
+
+    A file without ``definition`` (before 0.3) holds the camera-frame map.
+    """
     if pu is None:
         return None
-    key = "projection_uncertainty"
     pu = jv.json_object(pu, key)
+    definition = pu.get("definition", "camera-frame")
+    if definition not in DEFINITIONS:
+        raise ValueError(f"{key}.definition: {shorten(str(definition))!r}, expected one of {', '.join(DEFINITIONS)}")
+    if pu.get("distance_mm") is not None:
+        jv.nonnegative(pu["distance_mm"], f"{key}.distance_mm")
     u, v, grid = jv.member(pu, "u", key), jv.member(pu, "v", key), jv.member(pu, "sigma_px", key)
     if not (isinstance(u, list) and isinstance(v, list) and isinstance(grid, list) and len(u) >= 2 and len(v) >= 2):
         raise ValueError(f"{key}: u, v and sigma_px must be lists (a grid of at least 2 x 2)")

@@ -103,13 +103,15 @@ class CameraCovariance:
         return b, self.pose - b @ self.cross.transpose(0, 2, 1)
 
     def propagate(self, d_intrinsic: np.ndarray, d_pose: np.ndarray) -> np.ndarray:
-        """Covariance of ``y = A_k dk + sum_v A_v dp_v``: ``d_intrinsic`` (M, C), ``d_pose`` (V, M, 6) -> (M, M).
+        """Covariance of ``y = A_k dk + sum_v A_v dp_v``: ``d_intrinsic`` (..., M, C), ``d_pose`` (..., V, M, 6) ->
+        (..., M, M), for each of any leading (batch) dimensions.
 
         Through the blocks: ``(A_k + sum_v A_v B_v) K (...)^T + sum_v A_v C_v A_v^T``, linear in the views.
         """
         b, cond = self.conditional()
-        a = d_intrinsic + np.einsum("vmj,vjc->mc", d_pose, b)
-        return a @ self.intrinsic @ a.T + np.einsum("vmi,vij,vnj->mn", d_pose, cond, d_pose)
+        a = d_intrinsic + np.einsum("...vmj,vjc->...mc", d_pose, b)
+        own = np.einsum("...vmi,vij,...vnj->...mn", d_pose, cond, d_pose)
+        return np.einsum("...mc,cd,...nd->...mn", a, self.intrinsic, a) + own
 
     def cross_with_intrinsics(self, d_intrinsic: np.ndarray, d_pose: np.ndarray) -> np.ndarray:
         """``Cov(y, intrinsics)`` (M, C) of the ``y`` of :meth:`propagate`."""

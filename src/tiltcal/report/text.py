@@ -71,8 +71,11 @@ def format_table(cf: CalibrationFile) -> str:
     lines.append(f"  {'rms':<14}{cf.rms_px:>16.5f}  {'':>12}  px")
     if cf.projection_uncertainty:
         pu = cf.projection_uncertainty
+        what = "directions" if pu.get("distance_mm") is None else f"points at {pu['distance_mm']:g} mm"
+        frame = "the targets' frame" if pu.get("definition") == "targets-frame" else "the camera frame"
         lines.append(
-            f"  projection uncertainty: {pu['at_centre_px']:.3f} px at the centre, {pu['max_px']:.3f} px at worst"
+            f"  projection uncertainty ({what}, in {frame}): {pu['at_centre_px']:.3f} px at the centre, "
+            f"{pu['median_px']:.3f} px median, {pu['max_px']:.3f} px at worst"
         )
     if cf.outlier_rejection:
         lines.append(f"  outliers rejected: {len(cf.outliers)} of {cf.n_points} points")

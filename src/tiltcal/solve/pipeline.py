@@ -21,6 +21,7 @@ import numpy as np
 from tiltcal.base.errors import CalibrationError, shorten
 from tiltcal.base.threads import single_threaded_blas
 from tiltcal.model.camera import Intrinsics, Pose
+from tiltcal.model.covariance import CameraCovariance
 from tiltcal.model.parameters import (
     COD,
     DEFAULT_MODEL,
@@ -47,6 +48,7 @@ from tiltcal.solve.identifiability import diagnose
 from tiltcal.solve.model_selection import AUTO, Candidate, ModelSelection, held_out_errors, radial_models, select_radial
 from tiltcal.solve.refine import GaussianPrior, Refinement, refine
 from tiltcal.solve.robust import median, ransac_view, refit_inliers, robust_refine
+from tiltcal.solve.uncertainty import aligned_errors, projection_uncertainty
 from tiltcal.solve.tilt_evidence import ModelSpread, evidence_models, f_test, noise_variance, tilt_evidence
 from tiltcal.solve.view_noise import ViewNoise, view_noise
 from tiltcal.solve.views import ViewGeometry, view_geometry, view_rows
@@ -171,12 +173,23 @@ class Calibration:
         return self.refinement.rms_px
 
     @property
-    def intrinsic_covariance(self) -> np.ndarray:
-        """Covariance of ``model.parameter_names`` (C, C): the refinement's, widened where the views' scatter
-        says so (``view_noise.inflation``), plus ``model_spread``'s."""
+    def fit_covariance(self) -> np.ndarray:
+        """Covariance of ``model.parameter_names`` (C, C) of the one fit: the refinement's, widened where the views'
+        scatter says so (``view_noise.inflation``)."""
         cov = self.refinement.intrinsic_covariance
-        if self.view_noise is not None:
-            cov = self.view_noise.widen(cov)
+        return cov if self.view_noise is None else self.view_noise.widen(cov)
+
+    @property
+    def fit_camera_covariance(self) -> CameraCovariance:
+        """The joint covariance of the intrinsics (:attr:`fit_covariance`) and the poses following them."""
+        return CameraCovariance.from_parameter_covariance(
+            self.model.parameter_names, self.refinement.parameter_covariance, self.fit_covariance
+        )
+
+    @property
+    def intrinsic_covariance(self) -> np.ndarray:
+        """Covariance of ``model.parameter_names`` (C, C): :attr:`fit_covariance` plus ``model_spread``'s."""
+        cov = self.fit_covariance
         return cov if self.model_spread is None else cov + self.model_spread.intrinsic
 
     @property
@@ -207,8 +220,31 @@ class Calibration:
     @property
     def pose_sigma(self) -> np.ndarray:
         """One-sigma of every pose, (V, 6) in ``POSE_NAMES`` order (rad, mm), ``model_spread`` included."""
-        sigma = self.refinement.pose_sigma
+        sigma = np.sqrt(np.diagonal(self.fit_camera_covariance.pose, axis1=1, axis2=2))
         return sigma if self.model_spread is None else np.sqrt(sigma**2 + self.model_spread.pose_variance)
+
+    def projection_uncertainty(self, distance_mm: float | None = None, grid=(17, 13)) -> dict:
+        """The ``"frame-aligned"`` projection-uncertainty map (:mod:`tiltcal.solve.uncertainty`), px.
+
+        Of directions, or of the points at ``distance_mm`` along each pixel's ray. The widening of
+        ``view_noise`` is in; ``model_spread`` adds the spread of each explanation's own projection of the
+        same points (its poses with it), not its intrinsics' alone.
+        """
+        cov = self.fit_covariance
+        spread = self.model_spread
+        extra = None if spread is None else lambda pix, fit: spread.spread_of(
+            lambda i, p: aligned_errors(self.intrinsics, self.poses, i, p, pix, distance_mm, fit)
+        )
+        return projection_uncertainty(
+            self.intrinsics, cov, self.image_size, grid, self.model.parameter_names, self.poses,
+            self.fit_camera_covariance, distance_mm, extra,
+        )
+
+    def projection_uncertainty_camera_frame(self, grid=(17, 13)) -> dict:
+        """The ``"camera-frame"`` map: a ray fixed in the lens frame, the intrinsics' covariance alone."""
+        return projection_uncertainty(
+            self.intrinsics, self.intrinsic_covariance, self.image_size, grid, self.model.parameter_names
+        )
 
     @property
     def uncertainty(self) -> dict[str, float]:
@@ -417,7 +453,8 @@ def calibrate(
             raise CalibrationError(
                 f"the corner errors are correlated within views ({cal.model.parameter_names[worst]}'s scatter between "
                 f"views is {cal.view_noise.cluster_ratio[worst]:.3g} times what independent errors give), and "
-                f"{len(view_ids)} views are too few to measure by how much the sigmas must widen: give 5 views or more"
+                f"{cal.view_noise.n_groups} distinct poses are too few to measure by how much the sigmas must widen: "
+                "give 5 views or more"
             )
         if acceptance:
             check_result(
@@ -428,7 +465,7 @@ def calibrate(
             )
     diagnosis += systematic_warning(z_sys)
     if cal.view_noise is not None:
-        diagnosis += cal.view_noise.warnings(cal.model.parameter_names)
+        diagnosis += cal.view_noise.warnings(cal.model.parameter_names, view_ids)
     if repeats:
         ref = replace(ref, residuals_px=ref.residuals_px[to_kept])
         inliers = None if cal.inliers is None else cal.inliers[to_kept]

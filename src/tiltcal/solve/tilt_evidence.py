@@ -331,6 +331,8 @@ class ModelSpread:
 
     intrinsic: np.ndarray
     pose_variance: np.ndarray
+    explanations: tuple = ()  # ((Intrinsics, poses), ...): the fits, for a spread of other quantities
+    weights: tuple[float, ...] = ()
 
     @classmethod
     def between(cls, final: Refinement, explanations, weights) -> ModelSpread:
@@ -341,7 +343,18 @@ class ModelSpread:
         w = np.asarray(weights, float)
         d_c = np.array([e.intrinsics.vector(names) - x for e in explanations])
         d_p = np.array([[q.vector() for q in e.poses] for e in explanations]) - p
-        return cls((d_c * w[:, None]).T @ d_c, np.einsum("m,mvk->vk", w, d_p**2))
+        return cls(
+            (d_c * w[:, None]).T @ d_c,
+            np.einsum("m,mvk->vk", w, d_p**2),
+            tuple((e.intrinsics, e.poses) for e in explanations),
+            tuple(float(x) for x in w),
+        )
+
+    def spread_of(self, value_of) -> np.ndarray:
+        """``sum_m w_m d_m d_m^T`` of any quantity: ``value_of(intrinsics, poses)`` (..., K) of each explanation,
+        ``d_m`` its difference from the final fit's (``value_of`` returns that difference). (..., K, K)."""
+        d = [np.asarray(value_of(i, p), float) for i, p in self.explanations]
+        return sum(w * np.einsum("...k,...l->...kl", x, x) for w, x in zip(self.weights, d))
 
     def frame_sigma_deg(self, final: Refinement) -> float:
         """:func:`frame_sigma_deg` of ``final`` with this spread added to its rotations' variances."""

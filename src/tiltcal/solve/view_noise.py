@@ -33,8 +33,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import chdtrc
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.special import chdtrc, chdtri
 
+from tiltcal.base.errors import shorten
 from tiltcal.solve.refine import Refinement
 
 __all__ = [
@@ -47,6 +50,8 @@ __all__ = [
     "view_variances",
     "bartlett_p",
     "cluster_ratios",
+    "same_pose_groups",
+    "sandwich",
     "inflation",
     "view_noise",
 ]
@@ -56,6 +61,7 @@ MIN_CLUSTER_VIEWS = 5  # fewer views: the cluster-robust variance is too noisy t
 CORRELATED_P = 1e-3  # a cluster ratio whose chi-square(V - 1) tail is below this is beyond chance
 REFUSE_P = 1e-6  # with 3 views or fewer a ratio this far beyond chance refuses (1e-3 refused clean data:
 # chi-square(2) has a long tail, and a test runs for every intrinsic)
+SAME_POSE_CHI2 = float(chdtri(6, 1e-6))  # two views' poses closer than this (6-D, in their sigmas): one pose
 WARN_P = 0.05  # with fewer than MIN_CLUSTER_VIEWS views, a ratio beyond this and not widened is warned of
 
 
@@ -74,25 +80,34 @@ class ViewNoise:
         independent errors; NaN for a fixed parameter).
     inflation : (C,) array
         The factor applied to each variance (:func:`inflation`).
+    groups : (V,) int array
+        The pose of each view (:func:`same_pose_groups`): views of one pose count as one in the ratios.
     """
 
     sigma_px: np.ndarray
     heterogeneity_p: float
     cluster_ratio: np.ndarray
     inflation: np.ndarray
+    groups: np.ndarray | None = None
+
+    @property
+    def n_groups(self) -> int:
+        """The distinct poses: the independent views the cluster-robust check counts."""
+        return len(self.sigma_px) if self.groups is None else int(np.max(self.groups)) + 1
 
     @property
     def undetermined(self) -> bool:
-        """The errors are correlated within views beyond chance and 3 views or fewer cannot say how much."""
-        n_views = len(self.sigma_px)
-        return bool(n_views <= 3 and significant(self.cluster_ratio, n_views, REFUSE_P).any())
+        """The errors are correlated within views beyond chance and 3 poses or fewer cannot say how much."""
+        return bool(self.n_groups <= 3 and significant(self.cluster_ratio, self.n_groups, REFUSE_P).any())
 
-    def warnings(self, names: tuple[str, ...]) -> list[dict]:
-        """A ``correlated-errors`` warning when, with fewer than ``MIN_CLUSTER_VIEWS`` views, a ratio is beyond
-        chance at 5 % but not widened (with so few views the check is too weak to set the sigmas by)."""
-        n_views = len(self.sigma_px)
+    def warnings(self, names: tuple[str, ...], view_ids=None) -> list[dict]:
+        """A ``same-pose`` warning naming views that hold one pose, and a ``correlated-errors`` one when, with
+        fewer than ``MIN_CLUSTER_VIEWS`` poses, a ratio is beyond chance at 5 % but not widened (with so few
+        views the check is too weak to set the sigmas by)."""
+        out = self._same_pose_warning(view_ids)
+        n_views = self.n_groups
         if n_views >= MIN_CLUSTER_VIEWS:
-            return []
+            return out
         # one test over the intrinsics (Bonferroni): 5 % for each of 7 warned a fifth of clean fits
         doubt = significant(self.cluster_ratio, n_views, WARN_P / len(names)) & (self.inflation == 1.0)
         if not doubt.any():
@@ -103,7 +118,22 @@ class ViewNoise:
             f"{self.cluster_ratio[worst]:.3g} times what independent errors give; p < {WARN_P / len(names):.2g}): with "
             f"{n_views} views the sigmas cannot be widened for it and may be too small; give 5 views or more"
         )
-        return [{"code": "correlated-errors", "message": message, "parameters": []}]  # not unidentifiable
+        return out + [{"code": "correlated-errors", "message": message, "parameters": []}]  # not unidentifiable
+
+    def _same_pose_warning(self, view_ids) -> list[dict]:
+        if self.groups is None or self.n_groups == len(self.groups):
+            return []
+        ids = [str(v) for v in (view_ids if view_ids is not None else range(len(self.groups)))]
+        sizes = np.bincount(self.groups)
+        first = int(np.argmax(sizes > 1))
+        members = [shorten(ids[v]) for v in np.flatnonzero(self.groups == first)]
+        example = ", ".join(members[:4]) + (", ..." if len(members) > 4 else "")
+        message = (
+            f"{len(self.groups)} views hold {self.n_groups} distinct poses (views {example} are one pose within "
+            "their noise, as video stills are): their errors are taken as shared, each pose counting as one "
+            "view in the sigmas and the tilt evidence"
+        )
+        return [{"code": "same-pose", "message": message, "parameters": []}]
 
     def widen(self, covariance: np.ndarray) -> np.ndarray:
         """A (C, C) covariance of the model's intrinsics with each variance multiplied by its ``inflation``."""
@@ -118,6 +148,8 @@ class ViewNoise:
             "views_differ": bool(self.heterogeneity_p < HETEROGENEITY_P),
             "cluster_ratio": {n: _finite(r) for n, r in zip(names, self.cluster_ratio)},
             "inflation": {n: float(f) for n, f in zip(names, self.inflation)},
+            "distinct_poses": self.n_groups,
+            "pose_group": None if self.groups is None else [int(g) for g in self.groups],
         }
 
 
@@ -155,19 +187,72 @@ def bartlett_p(variances: np.ndarray, dof: np.ndarray) -> float:
     return float(chdtrc(k - 1, stat))
 
 
-def cluster_ratios(ref: Refinement) -> np.ndarray:
-    """Cluster-robust over model variance of each intrinsic (C,), NaN for a fixed one (module docstring)."""
+def same_pose_groups(ref: Refinement) -> np.ndarray:
+    """The group (V,) of each view, numbered in order of first appearance: views whose poses agree within their noise.
+
+    Two views are one pose when every pose coordinate agrees within their sigmas: ``sum_k (p_uk - p_vk)^2 /
+    (s_uk^2 + s_vk^2)`` below ``SAME_POSE_CHI2`` (chi-square with 6 degrees of freedom at ``1 - 1e-6``);
+    groups are the connected sets. Video stills of one pose (the board did not move between frames) share
+    their detector errors, and counted as independent views they make every sigma too small by the square
+    root of the frames per pose. Distinct placements of a board differ by thousands of sigmas. Views
+    grouped that do have independent errors only cost the cluster-robust check its degrees of freedom.
+    """
+    p = np.array([q.vector() for q in ref.poses])
+    var = ref.pose_sigma**2
+    n = len(p)
+    if n < 2 or not np.all(np.isfinite(var)):
+        return np.arange(n)
+    rows, cols = [], []
+    for start in range(0, n, 256):  # the pairs in blocks of rows: (256, V, 6) at a time
+        d2 = np.sum((p[start : start + 256, None] - p[None]) ** 2 / (var[start : start + 256, None] + var[None]), axis=-1)
+        r, c = np.nonzero(d2 < SAME_POSE_CHI2)
+        rows.append(r + start)
+        cols.append(c)
+    graph = coo_matrix((np.ones(sum(map(len, rows))), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    _, first, inverse = np.unique(label, return_index=True, return_inverse=True)
+    return np.argsort(np.argsort(first))[inverse]  # numbered by first view
+
+
+def sandwich(ref: Refinement, groups: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(idx, robust, expected)``: the cluster-robust covariance of the free intrinsics ``idx`` and its expectation.
+
+    ``robust = S^-1 (sum_g b_g b_g^T) S^-1`` over the groups of views ``groups`` (default each view its own),
+    ``b_g`` the group's share of the reduced gradient; ``expected = S^-1 (S - sum_g A_g S^-1 A_g) S^-1`` is
+    its expectation over ``s^2`` under independent errors (module docstring). Library units, (c, c) each.
+    """
     eq = ref.normal_equations
     c = eq.n_intrinsics
-    out = np.full(c, np.nan)
-    if eq.n_views < 2:
-        return out
     idx, a, b, s = eq.view_shares(ref.free[:c])
+    if groups is not None:
+        n_groups = int(np.max(groups)) + 1
+        a = _summed(a, groups, n_groups)
+        b = _summed(b, groups, n_groups)
     d = np.sqrt(np.where(np.diag(s) > 0, np.diag(s), 1.0))  # to unit curvature: the intrinsics' units differ by 1e10
     s, a, b = s / np.outer(d, d), a / np.outer(d, d), b / d
     s_inv = np.linalg.pinv(s, hermitian=True)
     robust = s_inv @ (b.T @ b) @ s_inv
     expected = s_inv @ (s - np.einsum("vij,jk,vkl->il", a, s_inv, a)) @ s_inv
+    return idx, robust / np.outer(d, d), expected / np.outer(d, d)
+
+
+def _summed(x: np.ndarray, groups: np.ndarray, n_groups: int) -> np.ndarray:
+    out = np.zeros((n_groups,) + x.shape[1:])
+    np.add.at(out, np.asarray(groups, int), x)
+    return out
+
+
+def cluster_ratios(ref: Refinement, groups: np.ndarray | None = None) -> np.ndarray:
+    """Cluster-robust over model variance of each intrinsic (C,), NaN for a fixed one (module docstring).
+
+    Over the groups of views ``groups`` (:func:`same_pose_groups`; default each view its own).
+    """
+    c = ref.normal_equations.n_intrinsics
+    out = np.full(c, np.nan)
+    n_groups = ref.normal_equations.n_views if groups is None else int(np.max(groups)) + 1
+    if n_groups < 2:
+        return out
+    idx, robust, expected = sandwich(ref, groups)
     s2 = ref.parameter_covariance.noise_variance  # the refinement's own, that of its covariance
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.diag(robust) / (s2 * np.diag(expected))
@@ -211,5 +296,7 @@ def view_noise(ref: Refinement, residuals_px: np.ndarray, view: np.ndarray) -> V
     """The :class:`ViewNoise` of a refinement from the residuals ``(N, 2)`` of the points it fitted and their views."""
     n_views = ref.normal_equations.n_views
     var, dof = view_variances(residuals_px, view, n_views, int(np.sum(ref.free)))
-    ratios = cluster_ratios(ref)
-    return ViewNoise(np.sqrt(var), bartlett_p(var, dof), ratios, inflation(ratios, n_views))
+    groups = same_pose_groups(ref)
+    n_groups = int(np.max(groups)) + 1 if len(groups) else 0
+    ratios = cluster_ratios(ref, groups)
+    return ViewNoise(np.sqrt(var), bartlett_p(var, dof), ratios, inflation(ratios, n_groups), groups)
