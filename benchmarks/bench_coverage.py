@@ -130,9 +130,7 @@ def _rotation_z(cal, truth_poses) -> np.ndarray:
     est = np.array([p.rvec for p in cal.poses])
     tru = np.array([p.rvec for p in truth_poses])
     err = matrix_to_rodrigues(rodrigues(est) @ rodrigues(tru).transpose(0, 2, 1))
-    cov = cal.fit_camera_covariance.pose[:, :3, :3]
-    if cal.model_spread is not None:
-        cov = cov + cal.model_spread.pose_variance[:, :3, None] * np.eye(3)
+    cov = cal.camera_covariance.pose[:, :3, :3]
     jl = left_jacobian(est)
     sig = np.sqrt(np.diagonal(jl @ cov @ jl.transpose(0, 2, 1), axis1=1, axis2=2))
     return err.reshape(-1, 3) / sig
@@ -159,11 +157,7 @@ def trial(args) -> dict:
     _, _, grid = grid_pixels(IMAGE_SIZE, (17, 13))
     near = _near_data(grid, cap.pixels)
     err = aligned_errors(cal.intrinsics, cal.poses, cap.intrinsics, poses, grid)
-    cov = projection_covariance(cal.intrinsics, cal.poses, grid, cal.fit_camera_covariance)
-    if cal.model_spread is not None:
-        cov = cov + cal.model_spread.spread_of(
-            lambda i, p: aligned_errors(cal.intrinsics, cal.poses, i, p, grid)
-        )
+    cov = projection_covariance(cal.intrinsics, cal.poses, grid, cal.camera_covariance)
     vals, vecs = np.linalg.eigh(cov)
     major = vecs[..., -1]
     ev = cal.tilt_evidence
@@ -208,6 +202,8 @@ def cell(truth, geometry, errors, model, seeds, pool=None) -> dict:
         row["proj_ratio"] = round(float(np.sqrt(np.mean(pred**2)) / np.sqrt(np.mean(err**2))), 2)
         row["proj_ratio_data"] = round(float(np.sqrt(np.mean(pred[near] ** 2)) / np.sqrt(np.mean(err[near] ** 2))), 2)
         row["proj_mahal"] = round(float(np.sqrt(np.mean(np.concatenate([r["proj_mahalanobis2"] for r in done]) / 2))), 2)
+    reasons = [r["refused"][:48] for r in results if "refused" in r]
+    row["refusals"] = "; ".join(f"{x} ({reasons.count(x)})" for x in sorted(set(reasons)))
     verdicts = [r["verdict"] for r in done if r["verdict"]]
     row["verdicts"] = " ".join(f"{v}:{verdicts.count(v)}" for v in sorted(set(verdicts)))
     return row

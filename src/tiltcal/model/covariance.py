@@ -77,9 +77,8 @@ class CameraCovariance:
     def from_calibration(cls, cal) -> CameraCovariance:
         """The blocks of a :class:`~tiltcal.solve.pipeline.Calibration`: its widened intrinsic covariance, and
         the poses following it through the refinement's least-squares blocks (module docstring)."""
-        spread = None if cal.model_spread is None else cal.model_spread.intrinsic
         return cls.from_parameter_covariance(
-            cal.model.parameter_names, cal.refinement.parameter_covariance, cal.intrinsic_covariance, spread
+            cal.model.parameter_names, cal.refinement.parameter_covariance, cal.intrinsic_covariance
         )
 
     @classmethod

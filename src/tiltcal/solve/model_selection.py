@@ -45,6 +45,7 @@ __all__ = [
     "Candidate",
     "ModelSelection",
     "held_out_errors",
+    "group_sums",
     "select_radial",
     "radial_models",
 ]
@@ -55,8 +56,12 @@ MIN_CV_VIEWS = 3
 _ILL_CONDITIONED = 1e-12  # an eigenvalue of the scaled system without a view below this: that view was needed
 
 
-def held_out_errors(ref: Refinement, view: np.ndarray) -> np.ndarray:
+def held_out_errors(ref: Refinement, view: np.ndarray, groups: np.ndarray | None = None) -> np.ndarray:
     """Linearised leave-one-view-out held-out sums of squares (V,), px^2, of a converged refinement.
+
+    With ``groups`` (V,) (:func:`tiltcal.solve.view_noise.same_pose_groups`) a whole group of views is
+    left out at once, one sum per group (G,): views of one pose share their errors, and one left out
+    alone is still in the fit through the others.
 
     ``view`` (N,) is the view of each point ``ref`` fitted (``ref.residuals_px`` order). With
     ``A_v = U_v - W_v V_v^-1 W_v^T`` and ``b_v = g_v - W_v V_v^-1 g_pv`` view ``v``'s share of the reduced
@@ -68,6 +73,9 @@ def held_out_errors(ref: Refinement, view: np.ndarray) -> np.ndarray:
     """
     eq = ref.normal_equations
     _, a, b, s = eq.view_shares(ref.free[: eq.n_intrinsics])
+    r2 = np.bincount(view, np.sum(np.asarray(ref.residuals_px, float) ** 2, axis=1), minlength=len(b))
+    if groups is not None:
+        a, b, r2 = (group_sums(x, groups) for x in (a, b, r2))
     diag = np.diag(s)
     d = np.sqrt(np.where(diag > 0, diag, 1.0))
     with np.errstate(over="ignore", invalid="ignore"):
@@ -78,9 +86,15 @@ def held_out_errors(ref: Refinement, view: np.ndarray) -> np.ndarray:
         ok[ok] = np.linalg.eigvalsh(rest[ok])[:, 0] > _ILL_CONDITIONED * top
     step = np.zeros_like(b)
     step[ok] = -np.linalg.solve(rest[ok], (b / d)[ok][..., None])[..., 0] / d
-    r2 = np.bincount(view, np.sum(np.asarray(ref.residuals_px, float) ** 2, axis=1), minlength=len(b))
     sse = r2 - 2.0 * np.sum(step * b, axis=1) + np.einsum("vi,vij,vj->v", step, a, step)
     return np.where(ok, np.maximum(sse, r2), np.inf)
+
+
+def group_sums(x: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """``x`` (V, ...) summed over the views of each group (G, ...), groups numbered ``0..G-1``."""
+    out = np.zeros((int(np.max(groups)) + 1,) + np.shape(x)[1:])
+    np.add.at(out, np.asarray(groups, int), x)
+    return out
 
 
 @dataclass(frozen=True)

@@ -46,11 +46,12 @@ from tiltcal.solve.cod import COD_METHODS, CodResult, search_cod
 from tiltcal.solve.grac import ClosedForm, closed_form
 from tiltcal.solve.identifiability import diagnose
 from tiltcal.solve.model_selection import AUTO, Candidate, ModelSelection, held_out_errors, radial_models, select_radial
+from tiltcal.solve.profile import Profile, needs_profile, profile_widening
 from tiltcal.solve.refine import GaussianPrior, Refinement, refine
 from tiltcal.solve.robust import median, ransac_view, refit_inliers, robust_refine
-from tiltcal.solve.uncertainty import aligned_errors, projection_uncertainty
-from tiltcal.solve.tilt_evidence import ModelSpread, evidence_models, f_test, noise_variance, tilt_evidence
-from tiltcal.solve.view_noise import ViewNoise, view_noise
+from tiltcal.solve.uncertainty import projection_uncertainty
+from tiltcal.solve.tilt_evidence import evidence_models, f_test, noise_variance, tilt_evidence
+from tiltcal.solve.view_noise import ViewNoise, same_pose_groups, view_noise
 from tiltcal.solve.views import ViewGeometry, view_geometry, view_rows
 from tiltcal.solve.zhang import homographies, planar_init, plane_coordinates
 
@@ -129,10 +130,10 @@ class Calibration:
     tilt_evidence : the nested-model tests of tilt against decentering
         (:class:`~tiltcal.solve.tilt_evidence.TiltEvidence`), None for ``method="rac"``.
     tilt_prior : the prior on the tilt the refinement used (:class:`~tiltcal.solve.refine.GaussianPrior`), or None.
-    model_spread : when tilt and decentering cannot be told apart, the spread between the two explanations
-        (:class:`~tiltcal.solve.tilt_evidence.ModelSpread`), added to every sigma below; else None.
     view_noise : each view's noise, whether they differ, and the cluster-robust widening of the
         intrinsics' sigmas (:class:`~tiltcal.solve.view_noise.ViewNoise`).
+    profile : where tilt and decentering are both in the model, the profile of the tilt and the widening it
+        gives (:class:`~tiltcal.solve.profile.Profile`); else None.
     """
 
     method: str
@@ -154,8 +155,8 @@ class Calibration:
     model_selection: object | None = None
     tilt_evidence: object | None = None
     tilt_prior: object | None = None
-    model_spread: object | None = None
     view_noise: ViewNoise | None = None
+    profile: Profile | None = None
 
     @property
     def outliers(self) -> np.ndarray:
@@ -173,24 +174,13 @@ class Calibration:
         return self.refinement.rms_px
 
     @property
-    def fit_covariance(self) -> np.ndarray:
-        """Covariance of ``model.parameter_names`` (C, C) of the one fit: the refinement's, widened where the views'
-        scatter says so (``view_noise.inflation``)."""
-        cov = self.refinement.intrinsic_covariance
-        return cov if self.view_noise is None else self.view_noise.widen(cov)
-
-    @property
-    def fit_camera_covariance(self) -> CameraCovariance:
-        """The joint covariance of the intrinsics (:attr:`fit_covariance`) and the poses following them."""
-        return CameraCovariance.from_parameter_covariance(
-            self.model.parameter_names, self.refinement.parameter_covariance, self.fit_covariance
-        )
-
-    @property
     def intrinsic_covariance(self) -> np.ndarray:
-        """Covariance of ``model.parameter_names`` (C, C): :attr:`fit_covariance` plus ``model_spread``'s."""
-        cov = self.fit_covariance
-        return cov if self.model_spread is None else cov + self.model_spread.intrinsic
+        """Covariance of ``model.parameter_names`` (C, C): the refinement's, widened where the views' scatter says so
+        (``view_noise.inflation``) and where the tilt's profile does (``profile``)."""
+        cov = self.refinement.intrinsic_covariance
+        if self.view_noise is not None:
+            cov = self.view_noise.widen(cov)
+        return cov if self.profile is None else cov + self.profile.extra
 
     @property
     def intrinsic_sigma(self) -> np.ndarray:
@@ -218,26 +208,25 @@ class Calibration:
         return self.intrinsics.vector(names) - truth.vector(names)
 
     @property
+    def camera_covariance(self) -> CameraCovariance:
+        """The joint covariance of the intrinsics (:attr:`intrinsic_covariance`) and the poses following them."""
+        return CameraCovariance.from_parameter_covariance(
+            self.model.parameter_names, self.refinement.parameter_covariance, self.intrinsic_covariance
+        )
+
+    @property
     def pose_sigma(self) -> np.ndarray:
-        """One-sigma of every pose, (V, 6) in ``POSE_NAMES`` order (rad, mm), ``model_spread`` included."""
-        sigma = np.sqrt(np.diagonal(self.fit_camera_covariance.pose, axis1=1, axis2=2))
-        return sigma if self.model_spread is None else np.sqrt(sigma**2 + self.model_spread.pose_variance)
+        """One-sigma of every pose, (V, 6) in ``POSE_NAMES`` order (rad, mm), following :attr:`intrinsic_covariance`."""
+        return np.sqrt(np.diagonal(self.camera_covariance.pose, axis1=1, axis2=2))
 
     def projection_uncertainty(self, distance_mm: float | None = None, grid=(17, 13)) -> dict:
         """The ``"frame-aligned"`` projection-uncertainty map (:mod:`tiltcal.solve.uncertainty`), px.
 
-        Of directions, or of the points at ``distance_mm`` along each pixel's ray. The widening of
-        ``view_noise`` is in; ``model_spread`` adds the spread of each explanation's own projection of the
-        same points (its poses with it), not its intrinsics' alone.
+        Of directions, or of the points at ``distance_mm`` along each pixel's ray; from :attr:`camera_covariance`.
         """
-        cov = self.fit_covariance
-        spread = self.model_spread
-        extra = None if spread is None else lambda pix, fit: spread.spread_of(
-            lambda i, p: aligned_errors(self.intrinsics, self.poses, i, p, pix, distance_mm, fit)
-        )
         return projection_uncertainty(
-            self.intrinsics, cov, self.image_size, grid, self.model.parameter_names, self.poses,
-            self.fit_camera_covariance, distance_mm, extra,
+            self.intrinsics, self.intrinsic_covariance, self.image_size, grid, self.model.parameter_names, self.poses,
+            self.camera_covariance, distance_mm,
         )
 
     def projection_uncertainty_camera_frame(self, grid=(17, 13)) -> dict:
@@ -633,14 +622,17 @@ def _calibrate_points(
         ref, inliers = _fit(pw, pix, view, view_ids, start_intr, start.poses, chosen, prior, rejection, inliers)
     used = slice(None) if inliers is None else inliers
     noise = view_noise(ref, ref.residuals_px[used], view[used])
-    spread = None
-    if evidence is not None and fixed is None and prior is None:  # the sigmas span the explanations the data allow
-        keys = list(evidence.weights)
-        spread = ModelSpread.between(ref, [fits[evidence.models[k]] for k in keys], [evidence.weights[k] for k in keys])
-    if evidence is not None and evidence.model == ref.model:  # the sentence's sigmas are the table's
-        extra = noise.widen(ref.intrinsic_covariance) - ref.intrinsic_covariance
-        evidence = evidence.with_spread(ref, spread, extra)
-    return Calibration(
+    profile = None
+    if needs_profile(ref):  # the tilt-decentering valley: the tilt's sigmas from its profile
+        profile = profile_widening(ref, pw[used], pix[used], view[used], noise.widen(ref.intrinsic_covariance))
+        if profile.lower is not None:  # a lower minimum on the profile: the fit from there, then its profile
+            lower = profile.lower
+            ref, inliers = _fit(pw, pix, view, view_ids, lower.intrinsics, lower.poses, ref.model, prior, rejection,
+                                inliers)
+            used = slice(None) if inliers is None else inliers
+            noise = view_noise(ref, ref.residuals_px[used], view[used])
+            profile = profile_widening(ref, pw[used], pix[used], view[used], noise.widen(ref.intrinsic_covariance))
+    cal = Calibration(
         method,
         image_size,
         ref.intrinsics,
@@ -659,9 +651,12 @@ def _calibrate_points(
         model_selection=selection_result,
         tilt_evidence=evidence,
         tilt_prior=prior,
-        model_spread=spread,
         view_noise=noise,
+        profile=profile,
     )
+    if evidence is not None and evidence.model == ref.model:  # the sentence's sigmas are the table's
+        cal = replace(cal, tilt_evidence=evidence.with_sigmas(ref, cal.intrinsic_covariance, cal.camera_covariance.pose))
+    return cal
 
 
 def _fit(pw, pix, view, view_ids, intrinsics, poses, model, prior, outlier_sigma, inliers):
@@ -698,6 +693,7 @@ def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel
     evidence also starts from the fits nested in it, and the lowest cost is kept.
     """
     fits: dict[LensModel, Refinement] = {start.model: start}
+    groups = same_pose_groups(start)  # views of one pose: one unit of the held-out errors and the tests
     tried: set[tuple[LensModel, int]] = set()  # (model, id of the origin) already fitted
 
     def fit(model: LensModel, *origins: Refinement) -> Refinement:
@@ -717,7 +713,7 @@ def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel
         decentering = fit(models["decentering"], neither)  # from a frontal fit: the tilt's turn of the frame undone
         both = fit(models["both"], origin, tilt, decentering)
         found = {"neither": neither, "tilt": tilt, "decentering": decentering, "both": both}
-        return tilt_evidence(found, {k: held_out_errors(r, view) for k, r in found.items()})
+        return tilt_evidence(found, {k: held_out_errors(r, view, groups) for k, r in found.items()}, groups)
 
     tilted = method == "grac"
     if fixed is not None:
@@ -735,7 +731,7 @@ def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel
         origin = radial_fits[-1]
 
     def candidates() -> list[Candidate]:
-        return [Candidate(m, r, held_out_errors(r, view), len(view)) for m, r in fits.items()]
+        return [Candidate(m, r, held_out_errors(r, view, groups), len(view)) for m, r in fits.items()]
 
     rich = {r.model for r in radial_fits}
     radial, criterion = select_radial([c for c in candidates() if c.model in rich])
@@ -746,8 +742,8 @@ def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel
         evidence = None
         plain = fit(radial.model.with_parts(tangential=False), radial.refinement)
         s2, dof = noise_variance(radial.refinement)
-        held_out = (held_out_errors(plain, view), held_out_errors(radial.refinement, view))
-        decentering = f_test("decentering against neither", plain, radial.refinement, s2, dof, held_out)
+        held_out = (held_out_errors(plain, view, groups), held_out_errors(radial.refinement, view, groups))
+        decentering = f_test("decentering against neither", plain, radial.refinement, s2, dof, held_out, groups)
         chosen = radial.model if decentering.significant else plain.model
     return chosen, ModelSelection(tuple(candidates()), criterion, radial.model, chosen), evidence, fits
 

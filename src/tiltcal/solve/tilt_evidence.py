@@ -26,17 +26,25 @@ errors does not predict the others. The verdict: both beyond-tests significant,
 ``"indistinguishable"`` (either explains the data, the data cannot say which); none, ``"neither"``.
 The calibration then uses the verdict's model, and ``"both"`` for ``"indistinguishable"``.
 
-**Sigmas over the four explanations.** The linearised covariance of the chosen fit need not span
-the others the data allow: tilt and decentering trade along a curved valley (on Zhang's points the
-tilt-alone and decentering-alone frames differ where the fit's own orientation sigma is smaller), and
-on flat boards a decentering at p = 0.06 beyond a tilt, dropped by the verdict, turns the camera frame by
-1.5 deg against a linearised sigma of 0.07 deg. So with ``model="auto"`` the sigmas are averaged over the
-four fits (model averaging, Burnham & Anderson): each has the Akaike weight
-``w_m ~ exp(-AIC_m / 2)``, ``AIC_m = RSS_m / s^2 + 2 p_m``, and the covariance about the final fit gains
-``sum_m w_m d_m d_m^T`` (``d_m`` the difference of fit ``m`` from the final one, parameter by parameter,
-0 for a parameter it lacks): :class:`ModelSpread`. A fit the data reject gets a weight of about 0; a
-term that the data cannot rule out widens the sigmas by the movement it causes. A model asked by name
-keeps the sigmas conditional on it.
+**The verdict under correlated errors.** The F test counts every corner as independent. Corner errors are
+correlated within an image, and video stills of one pose share theirs: on the video stills of
+``benchmarks/bench_coverage.py`` (12 poses x 8 frames) the plain test called a frontal sensor tilted and
+decentered in 9 of 30 captures. So each test is also run cluster-robustly (:func:`correlation_factor`):
+``F`` divided by how much the correlation widens the two extra parameters' covariance (when it does beyond
+chance), referred to ``F(2, G - 1)`` over the ``G`` distinct poses (:func:`tiltcal.solve.view_noise.same_pose_groups`), and
+the held-out errors leave out a pose's views together. A test is significant only when both versions
+are. With fewer than ``MIN_CLUSTER_VIEWS`` (5) poses the robust version has too few degrees of freedom to
+detect anything (with 3 it dropped a 4 degree tilt) and only the plain test runs.
+
+**Sigmas.** The sigmas are those of the verdict's model, conditional on it (plus the widening for
+correlated errors and, where the cost is not quadratic, the profile: :mod:`tiltcal.solve.profile`). They
+are not averaged over the four explanations: Akaike-weighted averaging widened the sigmas of a plain or
+tilted lens 3-7 times (a two-parameter extension the data do not need keeps about a quarter of the
+weight, and its valley is wide), and it did not make a lens with both right (its errors were still 2-4
+sigmas RMS: a decentering the data cannot detect moves the tilt along the valley, and nothing in the data
+says by how much). When the data cannot rule out a term the verdict drops, the sentence says the sigmas
+are conditional on its absence ("if present, ..."), and the verdict ``both`` (asked by name:
+``--model k2+tangential+tilt``) gives the sigmas that hold either way.
 """
 
 from __future__ import annotations
@@ -49,13 +57,13 @@ from tiltcal.model.parameters import LensModel
 from tiltcal.model.rotations import left_jacobian, matrix_to_rodrigues, nearest_rotation, rodrigues
 from tiltcal.solve.model_selection import MIN_CV_VIEWS
 from tiltcal.solve.refine import Refinement
+from tiltcal.solve.view_noise import MIN_CLUSTER_VIEWS, sandwich, significant
 
 __all__ = [
     "ALPHA",
     "VERDICTS",
     "NestedTest",
     "TiltEvidence",
-    "ModelSpread",
     "tilt_evidence",
     "evidence_models",
     "noise_variance",
@@ -89,6 +97,8 @@ class NestedTest:
     p_value: float
     held_out_gain: float | None = None  # sum over views of held-out SSE_null - SSE_alternative, px^2
     held_out_se: float | None = None  # its standard error over views
+    robust_p_value: float = 0.0  # the test again, its statistic over the correlation factor (robust_test)
+    correlation_factor: float = 1.0
 
     @property
     def generalises(self) -> bool:
@@ -97,7 +107,8 @@ class NestedTest:
 
     @property
     def significant(self) -> bool:
-        return self.p_value < ALPHA and self.generalises
+        """Beyond chance by the F test and by its cluster-robust version, and predicting held-out views better."""
+        return self.p_value < ALPHA and self.robust_p_value < ALPHA and self.generalises
 
     def record(self) -> dict:
         return {
@@ -109,6 +120,8 @@ class NestedTest:
             "p_value": float(self.p_value),
             "held_out_gain_px2": self.held_out_gain,
             "held_out_se_px2": self.held_out_se,
+            "robust_p_value": float(self.robust_p_value),
+            "correlation_factor": float(self.correlation_factor),
             "significant": bool(self.significant),
         }
 
@@ -125,26 +138,21 @@ class TiltEvidence:
     tilt_sigma_deg: float
     frame_difference_deg: float  # between the camera frames of the tilt-only and decentering-only fits
     frame_sigma_deg: float  # median over views of the orientation's largest one-sigma, verdict's fit
-    weights: dict | None = None  # evidence name -> Akaike weight of its fit (module docstring)
+    weights: dict | None = None  # evidence name -> Akaike weight of its fit (reported, not used in the sigmas)
+    tilt_if_decentered: tuple[float, float] | None = None  # the both fit's tilt and its sigma, degrees
 
     @property
     def model(self) -> LensModel:
         """The model the calibration uses: the verdict's (``both`` when indistinguishable)."""
         return self.models["both" if self.verdict == "indistinguishable" else self.verdict]
 
-    def with_spread(
-        self, final: Refinement, spread: ModelSpread | None, extra_covariance: np.ndarray | None = None
-    ) -> TiltEvidence:
-        """The evidence with the tilt's and the frame's sigmas of ``final`` plus ``spread`` (what is reported).
+    def with_sigmas(self, final: Refinement, intrinsic: np.ndarray, pose: np.ndarray) -> TiltEvidence:
+        """The evidence with the tilt's and the frame's sigmas from the calibration's covariances (what is reported).
 
-        ``extra_covariance`` (C, C) is added to the intrinsics' too (the widening of
-        :mod:`tiltcal.solve.view_noise`), so that the sentence's sigma is the calibration's.
+        ``intrinsic`` (C, C) of ``final``'s model and ``pose`` (V, 6, 6): the sentence's sigmas are the table's.
         """
-        extra = 0.0 if spread is None else spread.intrinsic
-        extra = extra + (0.0 if extra_covariance is None else extra_covariance)
-        tilt, tilt_sigma = _tilt_deg(final, extra) if final.model.has("tilt") else (0.0, 0.0)
-        frame = frame_sigma_deg(final) if spread is None else spread.frame_sigma_deg(final)
-        return replace(self, tilt_deg=tilt, tilt_sigma_deg=tilt_sigma, frame_sigma_deg=frame)
+        tilt, tilt_sigma = _tilt_deg(final, intrinsic) if final.model.has("tilt") else (0.0, 0.0)
+        return replace(self, tilt_deg=tilt, tilt_sigma_deg=tilt_sigma, frame_sigma_deg=frame_sigma_deg(final, pose))
 
     def test(self, name: str) -> NestedTest:
         return next(t for t in self.tests if t.name == name)
@@ -168,8 +176,11 @@ class TiltEvidence:
         only_t, only_d = self.test("tilt against neither"), self.test("decentering against neither")
         tilt = f"{self.tilt_deg:.2f} +- {_sig(self.tilt_sigma_deg)} deg"
         if self.verdict == "tilt":
-            return (f"the data show a sensor tilt of {tilt}; decentering is ruled out (it adds nothing beyond the "
-                    f"tilt: p = {beyond_d.p_value:.2g})")
+            free = ""
+            if self.tilt_if_decentered is not None:
+                free = f"; with decentering free: {self.tilt_if_decentered[0]:.2f} +- {_sig(self.tilt_if_decentered[1])} deg"
+            return (f"the data show a sensor tilt of {tilt}; decentering is not detected beyond it (p = "
+                    f"{beyond_d.p_value:.2g}), and the sigmas assume there is none{free}")
         if self.verdict == "decentering":
             return (f"the data show decentering, not a sensor tilt (a tilt adds nothing beyond it: p = "
                     f"{beyond_t.p_value:.2g})" + ("; the tilt is fixed at 0" if consequence else ""))
@@ -198,6 +209,7 @@ class TiltEvidence:
             "frame_difference_deg": float(self.frame_difference_deg),
             "frame_sigma_deg": float(self.frame_sigma_deg),
             "weights": {k: float(w) for k, w in (self.weights or {}).items()},
+            "tilt_with_decentering_deg": None if self.tilt_if_decentered is None else list(self.tilt_if_decentered),
         }
 
 
@@ -206,13 +218,49 @@ def _sig(sigma_deg: float) -> str:
     return f"{sigma_deg:.2f}" if sigma_deg >= 0.01 or sigma_deg == 0 else f"{sigma_deg:.2g}"
 
 
+def _f_tail(f: float, q: int, dof: int) -> float:
+    """``P(F(q, dof) > f)`` for ``q = 2``: exactly ``(1 + 2 f / dof)^(-dof / 2)``."""
+    return float((1.0 + q * max(f, 0.0) / max(dof, 1)) ** (-max(dof, 1) / 2.0))
+
+
+def correlation_factor(null: Refinement, alt: Refinement, groups: np.ndarray | None) -> tuple[float, int]:
+    """``(kappa, G)``: how much the errors' correlation within views widens the two extra parameters' covariance.
+
+    With ``R`` the cluster-robust covariance of ``alt``'s intrinsics over the groups of views ``groups`` (each
+    view its own when None) and ``E`` its expectation under independent errors
+    (:func:`tiltcal.solve.view_noise.sandwich`), ``kappa`` is the larger of ``tr(E^-1 R) / 2`` over the two
+    parameters ``null`` lacks and the mean over every intrinsic of ``R_ii / E_ii``: the first alone, from
+    ``G - 1`` degrees of freedom, is noisy (on video stills of 12 poses x 8 frames it gave 2.5 where the
+    frames' shared errors make 8), the second pools the evidence. ``kappa`` is 1 (the errors taken as
+    independent) unless the pooled ratio exceeds 1 beyond chance (:func:`tiltcal.solve.view_noise.significant`,
+    the rule that widens the sigmas), and with fewer than ``MIN_CLUSTER_VIEWS`` groups.
+    """
+    n_groups = alt.normal_equations.n_views if groups is None else int(np.max(groups)) + 1
+    extra = [i for i, n in enumerate(alt.model.parameter_names) if n not in null.model.parameter_names]
+    if n_groups < MIN_CLUSTER_VIEWS or len(extra) != 2:
+        return 1.0, n_groups
+    idx, robust, expected = sandwich(alt, groups)
+    pos = [int(np.searchsorted(idx, i)) for i in extra]
+    if not all(p < len(idx) and idx[p] == i for p, i in zip(pos, extra)):
+        return 1.0, n_groups
+    s2 = alt.parameter_covariance.noise_variance
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pooled = float(np.nanmean(np.diag(robust) / (s2 * np.diag(expected))))
+        own = float(np.trace(np.linalg.pinv(expected[np.ix_(pos, pos)] * s2) @ robust[np.ix_(pos, pos)])) / 2.0
+    if not (np.isfinite(pooled) and significant(np.array([pooled]), n_groups)[0]):
+        return 1.0, n_groups  # no evidence of correlation beyond chance: the plain test stands
+    return max(pooled, own if np.isfinite(own) else 0.0), n_groups
+
+
 def f_test(
-    name: str, null: Refinement, alt: Refinement, noise_variance: float, dof: int, held_out=None
+    name: str, null: Refinement, alt: Refinement, noise_variance: float, dof: int, held_out=None, groups=None
 ) -> NestedTest:
     """``F = ((RSS_null - RSS_alt) / 2) / s^2`` and its exact ``F(2, dof)`` tail probability.
 
     ``held_out`` ``(null's, alternative's)`` held-out sums of squares per view (V,), optional: the gain
     and its standard error over views (module docstring); infinite or fewer than ``MIN_CV_VIEWS``, none.
+    The robust version divides ``F`` by :func:`correlation_factor` over the groups of views ``groups`` and
+    refers it to ``F(2, G - 1)``: the views (the poses), not the corners, are the independent units.
     """
     q = int(np.sum(alt.free)) - int(np.sum(null.free))
     if q != 2:
@@ -223,8 +271,9 @@ def f_test(
     if held_out is not None and len(held_out[0]) >= MIN_CV_VIEWS and np.all(np.isfinite(held_out)):
         diff = np.asarray(held_out[0]) - np.asarray(held_out[1])
         gain, se = float(np.sum(diff)), float(np.sqrt(len(diff)) * np.std(diff, ddof=1))
-    p = float((1.0 + q * f / dof) ** (-dof / 2.0))
-    return NestedTest(name, null.model.name, alt.model.name, f, (q, dof), p, gain, se)
+    kappa, n_groups = correlation_factor(null, alt, groups)
+    robust = _f_tail(f / kappa, q, n_groups - 1) if kappa > 1.0 else _f_tail(f, q, dof)
+    return NestedTest(name, null.model.name, alt.model.name, f, (q, dof), _f_tail(f, q, dof), gain, se, robust, kappa)
 
 
 def noise_variance(ref: Refinement) -> tuple[float, int]:
@@ -234,10 +283,13 @@ def noise_variance(ref: Refinement) -> tuple[float, int]:
     return max(float(np.sum(ref.residuals_px**2)) / dof, NOISE_FLOOR_PX**2), dof
 
 
-def tilt_evidence(fits: dict[str, Refinement], held_out: dict[str, np.ndarray] | None = None) -> TiltEvidence:
+def tilt_evidence(
+    fits: dict[str, Refinement], held_out: dict[str, np.ndarray] | None = None, groups: np.ndarray | None = None
+) -> TiltEvidence:
     """The evidence from the four fits (keys of :func:`evidence_models`), each on the same points.
 
-    ``held_out``: each fit's held-out sums of squares per view, by the same keys (optional).
+    ``held_out``: each fit's held-out sums of squares per view (or per group), by the same keys (optional);
+    ``groups`` (V,) the views of one pose (:func:`tiltcal.solve.view_noise.same_pose_groups`).
     """
     s2, dof = noise_variance(fits["both"])
     pairs = (
@@ -247,7 +299,7 @@ def tilt_evidence(fits: dict[str, Refinement], held_out: dict[str, np.ndarray] |
         ("decentering against neither", "neither", "decentering"),
     )
     tests = tuple(
-        f_test(name, fits[a], fits[b], s2, dof, None if held_out is None else (held_out[a], held_out[b]))
+        f_test(name, fits[a], fits[b], s2, dof, None if held_out is None else (held_out[a], held_out[b]), groups)
         for name, a, b in pairs
     )
     t, d = tests[0].significant, tests[1].significant
@@ -273,20 +325,21 @@ def tilt_evidence(fits: dict[str, Refinement], held_out: dict[str, np.ndarray] |
         frame_difference_deg(fits["tilt"], fits["decentering"]),
         frame_sigma_deg(used),
         weights,
+        _tilt_deg(fits["both"]),
     )
 
 
-def _tilt_deg(ref: Refinement, extra_covariance: np.ndarray | None = None) -> tuple[float, float]:
+def _tilt_deg(ref: Refinement, covariance: np.ndarray | None = None) -> tuple[float, float]:
     """The tilt angle ``acos(r33)`` of a fit and its one-sigma (delta method), degrees; 0, 0 without a tilt.
 
-    ``extra_covariance`` (C, C) is added to the fit's (a :class:`ModelSpread`).
+    ``covariance`` (C, C) replaces the fit's own.
     """
     if not ref.model.has("tilt"):
         return 0.0, 0.0
     rho, sigma = ref.intrinsics.rho, ref.intrinsics.sigma
     angle = float(np.arccos(np.clip(np.cos(rho) * np.cos(sigma), -1.0, 1.0)))
     idx = list(ref.model.tilt_idxs)
-    full = ref.intrinsic_covariance if extra_covariance is None else ref.intrinsic_covariance + extra_covariance
+    full = ref.intrinsic_covariance if covariance is None else np.asarray(covariance, float)
     cov = full[np.ix_(idx, idx)]
     if angle < 1e-9:  # at 0 the angle is |(rho, sigma)|: its sigma is the covariance's largest
         return 0.0, float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(cov)[-1], 0.0))))
@@ -303,59 +356,15 @@ def frame_difference_deg(a: Refinement, b: Refinement) -> float:
     return float(np.degrees(np.linalg.norm(matrix_to_rodrigues(mean))))
 
 
-def frame_sigma_deg(ref: Refinement, extra_variance: np.ndarray | None = None) -> float:
+def frame_sigma_deg(ref: Refinement, pose_covariance: np.ndarray | None = None) -> float:
     """Median over views of the largest one-sigma of the camera frame's orientation (rotation angle), degrees.
 
-    ``extra_variance`` (V, 3) is added to the variances of each view's Rodrigues vector (a :class:`ModelSpread`).
+    ``pose_covariance`` (V, 6, 6) replaces the fit's own poses' covariance.
     """
     rvec = np.array([p.rvec for p in ref.poses])
-    cov = ref.parameter_covariance.pose()[:, :3, :3]
-    if extra_variance is not None:
-        cov = cov + extra_variance[:, :, None] * np.eye(3)
+    cov = (ref.parameter_covariance.pose() if pose_covariance is None else np.asarray(pose_covariance))[:, :3, :3]
     jl = left_jacobian(rvec)  # a change of rvec turns the frame by J_l drvec
     if not np.all(np.isfinite(cov)):
         return float("inf")
     top = np.sqrt(np.maximum(np.linalg.eigvalsh(jl @ cov @ jl.transpose(0, 2, 1))[:, -1], 0.0))
     return float(np.degrees(np.median(top)))
-
-
-@dataclass(frozen=True)
-class ModelSpread:
-    """The uncertainty between the explanations of the evidence, added to the final fit's own.
-
-    With ``d_m`` the difference between fit ``m`` and the final fit, parameter by parameter (0 for a
-    parameter ``m`` lacks), and ``w_m`` its Akaike weight, ``B = sum_m w_m d_m d_m^T``: the between-model
-    term of model averaging (module docstring). ``intrinsic`` (C, C) in the final model's order,
-    ``pose_variance`` (V, 6) the diagonal of each pose's block.
-    """
-
-    intrinsic: np.ndarray
-    pose_variance: np.ndarray
-    explanations: tuple = ()  # ((Intrinsics, poses), ...): the fits, for a spread of other quantities
-    weights: tuple[float, ...] = ()
-
-    @classmethod
-    def between(cls, final: Refinement, explanations, weights) -> ModelSpread:
-        """From the fits ``explanations`` and their weights ``weights`` (same order)."""
-        names = final.model.parameter_names
-        x = final.intrinsics.vector(names)
-        p = np.array([q.vector() for q in final.poses])
-        w = np.asarray(weights, float)
-        d_c = np.array([e.intrinsics.vector(names) - x for e in explanations])
-        d_p = np.array([[q.vector() for q in e.poses] for e in explanations]) - p
-        return cls(
-            (d_c * w[:, None]).T @ d_c,
-            np.einsum("m,mvk->vk", w, d_p**2),
-            tuple((e.intrinsics, e.poses) for e in explanations),
-            tuple(float(x) for x in w),
-        )
-
-    def spread_of(self, value_of) -> np.ndarray:
-        """``sum_m w_m d_m d_m^T`` of any quantity: ``value_of(intrinsics, poses)`` (..., K) of each explanation,
-        ``d_m`` its difference from the final fit's (``value_of`` returns that difference). (..., K, K)."""
-        d = [np.asarray(value_of(i, p), float) for i, p in self.explanations]
-        return sum(w * np.einsum("...k,...l->...kl", x, x) for w, x in zip(self.weights, d))
-
-    def frame_sigma_deg(self, final: Refinement) -> float:
-        """:func:`frame_sigma_deg` of ``final`` with this spread added to its rotations' variances."""
-        return frame_sigma_deg(final, self.pose_variance[:, :3])

@@ -184,15 +184,13 @@ def projection_uncertainty(
     poses=None,
     camera_covariance: CameraCovariance | None = None,
     distance_mm: float | None = None,
-    extra=None,
 ) -> dict:
     """The map ``{definition, distance_mm, u, v, sigma_px (rows x cols), max_px, median_px, at_centre_px}``.
 
     With ``poses`` and ``camera_covariance`` (their joint covariance with the intrinsics), the
     ``"frame-aligned"`` definition; without them the ``"camera-frame"`` one from ``covariance`` alone (module
     docstring). ``covariance`` is (C, C) of the intrinsics ``names``; ``distance_mm`` None
-    projects directions (points at infinity). ``extra``, a function of the pixels (P, 2) and the mask of
-    those the rotation is fitted on, returns a covariance (P, 2, 2) to add (frame-aligned only: the spread between explanations of the data).
+    projects directions (points at infinity).
     """
     names = tuple(names)
     covariance = _checked(covariance, names)
@@ -206,7 +204,7 @@ def projection_uncertainty(
         definition = "frame-aligned"
         fit = np.arange(len(every)) < len(pix)  # the rotation is the grid's
         cov = projection_covariance(intrinsics, poses, every, camera_covariance, distance_mm, fit)
-        sig = _major_sigma(cov if extra is None else cov + extra(every, fit))
+        sig = _major_sigma(cov)
     grid_sig, centre = sig[:-1], sig[-1]
     finite = grid_sig[np.isfinite(grid_sig)]
     return {

@@ -38,6 +38,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.special import chdtrc, chdtri
 
 from tiltcal.base.errors import shorten
+from tiltcal.solve.model_selection import group_sums
 from tiltcal.solve.refine import Refinement
 
 __all__ = [
@@ -225,21 +226,13 @@ def sandwich(ref: Refinement, groups: np.ndarray | None = None) -> tuple[np.ndar
     c = eq.n_intrinsics
     idx, a, b, s = eq.view_shares(ref.free[:c])
     if groups is not None:
-        n_groups = int(np.max(groups)) + 1
-        a = _summed(a, groups, n_groups)
-        b = _summed(b, groups, n_groups)
+        a, b = group_sums(a, groups), group_sums(b, groups)
     d = np.sqrt(np.where(np.diag(s) > 0, np.diag(s), 1.0))  # to unit curvature: the intrinsics' units differ by 1e10
     s, a, b = s / np.outer(d, d), a / np.outer(d, d), b / d
     s_inv = np.linalg.pinv(s, hermitian=True)
     robust = s_inv @ (b.T @ b) @ s_inv
     expected = s_inv @ (s - np.einsum("vij,jk,vkl->il", a, s_inv, a)) @ s_inv
     return idx, robust / np.outer(d, d), expected / np.outer(d, d)
-
-
-def _summed(x: np.ndarray, groups: np.ndarray, n_groups: int) -> np.ndarray:
-    out = np.zeros((n_groups,) + x.shape[1:])
-    np.add.at(out, np.asarray(groups, int), x)
-    return out
 
 
 def cluster_ratios(ref: Refinement, groups: np.ndarray | None = None) -> np.ndarray:
