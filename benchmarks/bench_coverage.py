@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tiltcal.model.camera import Intrinsics, Pose, project
+from tiltcal.model.camera import Intrinsics, Pose
 from tiltcal.model.rotations import left_jacobian, matrix_to_rodrigues, rodrigues
 from tiltcal.sim.simulate import board_points, look_at_pose, simulate_view
 from tiltcal.solve.pipeline import CalibrationError, calibrate

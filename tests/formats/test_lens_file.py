@@ -187,9 +187,13 @@ def test_a_real_calibration_of_another_model_round_trips(tmp_path):
     by_model = projection_at(cal.intrinsics, cov, pix, names=cal.model.parameter_names)
     by_all = projection_at(cal.intrinsics, cal.model.expand_covariance(cov), pix, names=LENS_PARAMETER_NAMES)
     assert np.allclose(by_model, by_all, rtol=1e-10) and np.all(by_model > 0)
-    assert cf.projection_uncertainty["at_centre_px"] == pytest.approx(
-        projection_at(cal.intrinsics, cov, [(319.5, 239.5)], names=cal.model.parameter_names)[0], rel=1e-12
+    camera_frame = cf.projection_uncertainty_camera_frame
+    assert camera_frame["definition"] == "camera-frame" and camera_frame["at_centre_px"] == pytest.approx(
+        projection_at(cal.intrinsics, cal.intrinsic_covariance, [(319.5, 239.5)], names=cal.model.parameter_names)[0],
+        rel=1e-12,
     )
+    aligned = cf.projection_uncertainty
+    assert aligned["definition"] == "frame-aligned" and 0 < aligned["at_centre_px"] < camera_frame["at_centre_px"]
 
 
 def test_projection_uncertainty_keeps_its_positional_use_and_checks_the_order():
@@ -230,7 +234,7 @@ OLD_KEYS = {  # what a file written before the other lens models holds (tiltcal 
 }
 NEW_KEYS = {
     "model", "distortion_mm", "model_selection", "tilt_evidence", "tilt_prior", "excluded_views", "view_noise",
-    "covariance",
+    "covariance", "projection_uncertainty_camera_frame",
 }
 
 

@@ -66,7 +66,7 @@ def test_decentering_is_not_reported_as_a_rotated_camera():
     # the paper's model by name reads decentering as a tilt and a rotated frame, far beyond its sigmas
     # (conditional on that model), and its evidence says the data do not support it alone
     assert _frame_error_deg(paper, d) > 5 * frame_sigma_deg(paper.refinement)
-    assert paper.tilt_evidence.verdict == "indistinguishable" and paper.model_spread is None
+    assert paper.tilt_evidence.verdict == "indistinguishable" and paper.bias is None
     assert auto.tilt_evidence.verdict in ("decentering", "indistinguishable")  # this seed: p = 0.002 for the tilt
     assert _frame_error_deg(auto, d) < 3 * auto.tilt_evidence.frame_sigma_deg  # within its own uncertainty
     assert _frame_error_deg(auto, d) < 0.5 * _frame_error_deg(paper, d)
@@ -116,11 +116,11 @@ def test_indistinguishable_sigmas_cover_both_explanations():
     z = load_zhang_msr()
     cal = calibrate(z.points_w, z.pixels, z.view, (1.0, 1.0), (640, 480))
     ev = cal.tilt_evidence
-    assert ev.verdict == "indistinguishable" and cal.model_spread is not None
+    assert ev.verdict == "indistinguishable" and cal.profile is not None
     assert ev.frame_difference_deg < 2 * ev.frame_sigma_deg  # the reported orientation sigma spans both
     assert "cannot be told apart" in ev.sentence and "corners" in ev.sentence
     rho = list(cal.model.parameter_names).index("rho")
-    assert cal.intrinsic_sigma[rho] > cal.refinement.intrinsic_sigma[rho]  # the spread added
+    assert cal.intrinsic_sigma[rho] >= cal.refinement.intrinsic_sigma[rho]  # never narrower than the fit's
     doc = CalibrationFile.from_calibration(cal).to_dict()
     assert doc["tilt_evidence"]["verdict"] == "indistinguishable" and len(doc["tilt_evidence"]["tests"]) == 4
     sig = np.array([v["rvec_sigma"] for v in doc["views"]])
@@ -174,10 +174,10 @@ def test_rac_takes_only_frontal_models():
 @pytest.mark.parametrize("seed", [4, 9])
 def test_a_term_dropped_on_weak_evidence_still_widens_the_frame_sigma(seed):
     """Tilt + decentering on flat boards: decentering at p = 0.06 beyond the tilt is dropped, and the frame
-    turns 1.5 deg; the sigmas averaged over the explanations cover it (linearised: 0.07 deg, 21 sigma)."""
+    turns 1.5 deg; the bias term of the ambiguous evidence covers it (linearised: 0.07 deg, 21 sigma)."""
     d = planar_dataset(replace(CAM, p1=3e-3 / LAM, p2=-3e-3 / LAM), n_views=15, noise_px=0.1, seed=seed)
     cal = _fit(d)
-    assert cal.tilt_evidence.verdict == "tilt" and cal.model_spread is not None
+    assert cal.tilt_evidence.verdict == "tilt" and cal.bias is not None
     assert _frame_error_deg(cal, d) > 5 * frame_sigma_deg(cal.refinement)
     assert _frame_error_deg(cal, d) < 3 * cal.tilt_evidence.frame_sigma_deg
     assert 0.0 < cal.tilt_evidence.weights["both"] < 1.0 and abs(sum(cal.tilt_evidence.weights.values()) - 1) < 1e-12

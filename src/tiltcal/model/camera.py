@@ -409,6 +409,18 @@ def project_jacobian(intr: Intrinsics, pose: Pose, points_w: np.ndarray, names: 
 # --- backward projection -------------------------------------------------------------------
 
 
+def _positive_quadratic_roots(a: float, b: float, c: float) -> list[float]:
+    """The real positive roots of ``a s^2 + b s + c`` (``c != 0``), by the stable form ``q = -(b + sign(b) sqrt(D)) / 2``,
+    roots ``q / a`` and ``c / q``: a leading coefficient as small as a denormal gives an infinite root, not an error."""
+    disc = b * b - 4.0 * a * c
+    if disc < 0 or not (a or b):
+        return []
+    q = -0.5 * (b + np.copysign(np.sqrt(disc), b))
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        roots = [q / a if a else np.inf, c / q if q else np.inf]
+    return [float(r) for r in roots if np.isfinite(r) and r > 0]
+
+
 def undistort_radius(r_distorted: np.ndarray, k1: float, k2: float, tol: float = 1e-15) -> np.ndarray:
     """Exact inverse of ``r_d = r (1 + k1 r^2 + k2 r^4)`` on its monotonic branch.
 
@@ -419,8 +431,7 @@ def undistort_radius(r_distorted: np.ndarray, k1: float, k2: float, tol: float =
     rd = np.abs(np.asarray(r_distorted, float))
     f = lambda r: r * (1.0 + r * r * (k1 + k2 * r * r))  # noqa: E731
     # first positive root of the derivative 1 + 3 k1 s + 5 k2 s^2 (s = r^2)
-    roots = np.roots([5.0 * k2, 3.0 * k1, 1.0]) if (k1 or k2) else np.array([])
-    s = [x.real for x in np.atleast_1d(roots) if abs(x.imag) < 1e-12 * max(1.0, abs(x)) and x.real > 0]
+    s = _positive_quadratic_roots(5.0 * k2, 3.0 * k1, 1.0)
     r_max = np.sqrt(min(s)) if s else np.inf
     if np.isfinite(r_max):
         hi = np.full_like(rd, r_max)

@@ -78,7 +78,7 @@ class CameraCovariance:
         """The blocks of a :class:`~tiltcal.solve.pipeline.Calibration`: its widened intrinsic covariance, and
         the poses following it through the refinement's least-squares blocks (module docstring)."""
         return cls.from_parameter_covariance(
-            cal.model.parameter_names, cal.refinement.parameter_covariance, cal.intrinsic_covariance
+            cal.model.parameter_names, cal.refinement.parameter_covariance, cal.intrinsic_covariance, cal.bias
         )
 
     @classmethod

@@ -49,8 +49,8 @@ from tiltcal.solve.model_selection import AUTO, Candidate, ModelSelection, held_
 from tiltcal.solve.profile import Profile, needs_profile, profile_widening
 from tiltcal.solve.refine import GaussianPrior, Refinement, refine
 from tiltcal.solve.robust import median, ransac_view, refit_inliers, robust_refine
-from tiltcal.solve.uncertainty import projection_uncertainty
 from tiltcal.solve.tilt_evidence import evidence_models, f_test, noise_variance, tilt_evidence
+from tiltcal.solve.uncertainty import projection_uncertainty
 from tiltcal.solve.view_noise import ViewNoise, same_pose_groups, view_noise
 from tiltcal.solve.views import ViewGeometry, view_geometry, view_rows
 from tiltcal.solve.zhang import homographies, planar_init, plane_coordinates
@@ -134,6 +134,8 @@ class Calibration:
         intrinsics' sigmas (:class:`~tiltcal.solve.view_noise.ViewNoise`).
     profile : where tilt and decentering are both in the model, the profile of the tilt and the widening it
         gives (:class:`~tiltcal.solve.profile.Profile`); else None.
+    bias : (C, C), the covariance of a term dropped on ambiguous evidence
+        (:meth:`~tiltcal.solve.tilt_evidence.TiltEvidence.ambiguous`), added to every sigma; else None.
     """
 
     method: str
@@ -157,6 +159,7 @@ class Calibration:
     tilt_prior: object | None = None
     view_noise: ViewNoise | None = None
     profile: Profile | None = None
+    bias: np.ndarray | None = None
 
     @property
     def outliers(self) -> np.ndarray:
@@ -176,11 +179,13 @@ class Calibration:
     @property
     def intrinsic_covariance(self) -> np.ndarray:
         """Covariance of ``model.parameter_names`` (C, C): the refinement's, widened where the views' scatter says so
-        (``view_noise.inflation``) and where the tilt's profile does (``profile``)."""
+        (``view_noise.inflation``) and where the tilt's profile does (``profile``), plus ``bias``."""
         cov = self.refinement.intrinsic_covariance
         if self.view_noise is not None:
             cov = self.view_noise.widen(cov)
-        return cov if self.profile is None else cov + self.profile.extra
+        if self.profile is not None:
+            cov = cov + self.profile.extra
+        return cov if self.bias is None else cov + self.bias
 
     @property
     def intrinsic_sigma(self) -> np.ndarray:
@@ -208,22 +213,30 @@ class Calibration:
         return self.intrinsics.vector(names) - truth.vector(names)
 
     @property
+    def determined(self) -> bool:
+        """Every sigma finite: the data determine every estimated intrinsic (the gate refuses a fit that is not)."""
+        return bool(np.all(np.isfinite(self.intrinsic_covariance)))
+
+    @property
     def camera_covariance(self) -> CameraCovariance:
         """The joint covariance of the intrinsics (:attr:`intrinsic_covariance`) and the poses following them."""
-        return CameraCovariance.from_parameter_covariance(
-            self.model.parameter_names, self.refinement.parameter_covariance, self.intrinsic_covariance
-        )
+        return CameraCovariance.from_calibration(self)
 
     @property
     def pose_sigma(self) -> np.ndarray:
         """One-sigma of every pose, (V, 6) in ``POSE_NAMES`` order (rad, mm), following :attr:`intrinsic_covariance`."""
+        if not self.determined:  # only with acceptance=False: the least-squares poses', NaN where undetermined
+            return self.refinement.pose_sigma
         return np.sqrt(np.diagonal(self.camera_covariance.pose, axis1=1, axis2=2))
 
     def projection_uncertainty(self, distance_mm: float | None = None, grid=(17, 13)) -> dict:
         """The ``"frame-aligned"`` projection-uncertainty map (:mod:`tiltcal.solve.uncertainty`), px.
 
         Of directions, or of the points at ``distance_mm`` along each pixel's ray; from :attr:`camera_covariance`.
+        Not :attr:`determined` (only with ``acceptance=False``): the camera-frame map, NaN where undetermined.
         """
+        if not self.determined:
+            return self.projection_uncertainty_camera_frame(grid)
         return projection_uncertainty(
             self.intrinsics, self.intrinsic_covariance, self.image_size, grid, self.model.parameter_names, self.poses,
             self.camera_covariance, distance_mm,
@@ -623,7 +636,7 @@ def _calibrate_points(
     used = slice(None) if inliers is None else inliers
     noise = view_noise(ref, ref.residuals_px[used], view[used])
     profile = None
-    if needs_profile(ref):  # the tilt-decentering valley: the tilt's sigmas from its profile
+    if needs_profile(ref) and np.all(np.isfinite(ref.intrinsic_covariance)):  # the valley: the tilt's profile
         profile = profile_widening(ref, pw[used], pix[used], view[used], noise.widen(ref.intrinsic_covariance))
         if profile.lower is not None:  # a lower minimum on the profile: the fit from there, then its profile
             lower = profile.lower
@@ -632,6 +645,12 @@ def _calibrate_points(
             used = slice(None) if inliers is None else inliers
             noise = view_noise(ref, ref.residuals_px[used], view[used])
             profile = profile_widening(ref, pw[used], pix[used], view[used], noise.widen(ref.intrinsic_covariance))
+    bias = None
+    if evidence is not None and fixed is None and prior is None and evidence.ambiguous():
+        names = ref.model.parameter_names
+        x = ref.intrinsics.vector(names)
+        d = np.array([fits[evidence.models[k]].intrinsics.vector(names) - x for k in evidence.ambiguous()])
+        bias = d.T @ d
     cal = Calibration(
         method,
         image_size,
@@ -653,8 +672,9 @@ def _calibrate_points(
         tilt_prior=prior,
         view_noise=noise,
         profile=profile,
+        bias=bias,
     )
-    if evidence is not None and evidence.model == ref.model:  # the sentence's sigmas are the table's
+    if evidence is not None and evidence.model == ref.model and cal.determined:  # the sentence's sigmas: the table's
         cal = replace(cal, tilt_evidence=evidence.with_sigmas(ref, cal.intrinsic_covariance, cal.camera_covariance.pose))
     return cal
 

@@ -33,18 +33,27 @@ decentered in 9 of 30 captures. So each test is also run cluster-robustly (:func
 ``F`` divided by how much the correlation widens the two extra parameters' covariance (when it does beyond
 chance), referred to ``F(2, G - 1)`` over the ``G`` distinct poses (:func:`tiltcal.solve.view_noise.same_pose_groups`), and
 the held-out errors leave out a pose's views together. A test is significant only when both versions
-are. With fewer than ``MIN_CLUSTER_VIEWS`` (5) poses the robust version has too few degrees of freedom to
+are. When neither tilt nor decentering is confirmed against neither so, but one passes the plain test and
+predicts the held-out views better by more than a standard error of the gain (:attr:`NestedTest.predicts`:
+OpenCV's left sample camera, whose corner errors are 3-6 times more correlated within an image than
+independent ones, with a 5 % lower held-out error), the verdict is ``indistinguishable``: an asymmetric term
+is kept in the model (``both``) without a claim that the sensor is tilted. With fewer than
+``MIN_CLUSTER_VIEWS`` (5) poses the robust version has too few degrees of freedom to
 detect anything (with 3 it dropped a 4 degree tilt) and only the plain test runs.
 
 **Sigmas.** The sigmas are those of the verdict's model, conditional on it (plus the widening for
-correlated errors and, where the cost is not quadratic, the profile: :mod:`tiltcal.solve.profile`). They
-are not averaged over the four explanations: Akaike-weighted averaging widened the sigmas of a plain or
-tilted lens 3-7 times (a two-parameter extension the data do not need keeps about a quarter of the
-weight, and its valley is wide), and it did not make a lens with both right (its errors were still 2-4
-sigmas RMS: a decentering the data cannot detect moves the tilt along the valley, and nothing in the data
-says by how much). When the data cannot rule out a term the verdict drops, the sentence says the sigmas
-are conditional on its absence ("if present, ..."), and the verdict ``both`` (asked by name:
-``--model k2+tangential+tilt``) gives the sigmas that hold either way.
+correlated errors and, where the cost is not quadratic, the profile: :mod:`tiltcal.solve.profile`), with one
+addition: a term the verdict dropped on ambiguous evidence, its test's ``p`` below ``AMBIGUOUS_P`` (0.1),
+adds ``d d^T`` to the covariance, ``d`` the difference its fit makes to the model's parameters (a bias the
+data lean towards: on flat boards a decentering dropped at p = 0.06 turns the camera frame by 1.5 deg
+against a conditional sigma of 0.07 deg). The sigmas are not averaged over the four explanations:
+Akaike-weighted averaging widened the sigmas of a plain or tilted lens 3-7 times (a two-parameter
+extension the data do not need keeps about a quarter of the weight, and its valley is wide). What no rule
+can do: a decentering the data cannot detect (on ``bench_coverage``'s lens with both, its test gave p =
+0.08-0.84) still moves the tilt of a model without it along the valley, by several of its conditional
+sigmas, and nothing in the data says by how much. So the ``tilt`` sentence says that its sigmas assume no
+decentering and gives the tilt with decentering free (``tilt_with_decentering_deg``); ``--model
+k2+tangential+tilt`` gives the sigmas that hold either way.
 """
 
 from __future__ import annotations
@@ -61,6 +70,7 @@ from tiltcal.solve.view_noise import MIN_CLUSTER_VIEWS, sandwich, significant
 
 __all__ = [
     "ALPHA",
+    "AMBIGUOUS_P",
     "VERDICTS",
     "NestedTest",
     "TiltEvidence",
@@ -70,6 +80,7 @@ __all__ = [
 ]
 
 ALPHA = 1e-4
+AMBIGUOUS_P = 0.1  # a term dropped with its test below this: the data lean to it, and the sigmas cover it
 NOISE_FLOOR_PX = 1e-9  # a residual scale below this (noise-free data) is rounding: the tests use this instead
 VERDICTS = ("tilt", "decentering", "both", "neither", "indistinguishable")
 _HOW_TO_SEPARATE = "add views whose target reaches the corners and edges of the image, where the two differ most"
@@ -104,6 +115,15 @@ class NestedTest:
     def generalises(self) -> bool:
         """The richer model predicts held-out views better (True without enough views to tell)."""
         return self.held_out_gain is None or self.held_out_gain > 0.0
+
+    @property
+    def predicts(self) -> bool:
+        """Beyond chance by the plain test, and the held-out views gain more than one standard error: the richer
+        model predicts measurably better where the robust test cannot confirm it (module docstring)."""
+        return (
+            self.p_value < ALPHA and self.held_out_gain is not None and self.held_out_se is not None
+            and self.held_out_gain > self.held_out_se
+        )
 
     @property
     def significant(self) -> bool:
@@ -153,6 +173,19 @@ class TiltEvidence:
         """
         tilt, tilt_sigma = _tilt_deg(final, intrinsic) if final.model.has("tilt") else (0.0, 0.0)
         return replace(self, tilt_deg=tilt, tilt_sigma_deg=tilt_sigma, frame_sigma_deg=frame_sigma_deg(final, pose))
+
+    def ambiguous(self) -> tuple[str, ...]:
+        """The explanations whose term the verdict dropped on ambiguous evidence: its test below ``AMBIGUOUS_P``.
+
+        ``"both"`` for a ``tilt`` or ``decentering`` verdict, ``"tilt"`` and/or ``"decentering"`` for ``neither``
+        (module docstring, Sigmas).
+        """
+        dropped = {
+            "tilt": (("decentering beyond tilt", "both"),),
+            "decentering": (("tilt beyond decentering", "both"),),
+            "neither": (("tilt against neither", "tilt"), ("decentering against neither", "decentering")),
+        }.get(self.verdict, ())
+        return tuple(fit for name, fit in dropped if self.test(name).p_value < AMBIGUOUS_P)
 
     def test(self, name: str) -> NestedTest:
         return next(t for t in self.tests if t.name == name)
@@ -308,7 +341,7 @@ def tilt_evidence(
     elif t or d:
         verdict = "tilt" if t else "decentering"
     else:
-        verdict = "indistinguishable" if tests[2].significant or tests[3].significant else "neither"
+        verdict = "indistinguishable" if any(t.significant or t.predicts for t in tests[2:]) else "neither"
     used = fits["both" if verdict == "indistinguishable" else verdict]
     tilt, tilt_sigma = _tilt_deg(used)
     aic = {k: float(np.sum(r.residuals_px**2)) / s2 + 2 * int(np.sum(r.free)) for k, r in fits.items()}

@@ -31,8 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tiltcal.model.covariance import CameraCovariance
 from tiltcal.model.camera import Intrinsics, pixels_to_normalized, project_lens, project_lens_jacobian
+from tiltcal.model.covariance import CameraCovariance
 from tiltcal.model.parameters import INTRINSIC_NAMES
 from tiltcal.model.rotations import _skew_stack, left_jacobian, rodrigues
 from tiltcal.solve.robust import median

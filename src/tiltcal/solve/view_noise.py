@@ -191,9 +191,10 @@ def bartlett_p(variances: np.ndarray, dof: np.ndarray) -> float:
 def same_pose_groups(ref: Refinement) -> np.ndarray:
     """The group (V,) of each view, numbered in order of first appearance: views whose poses agree within their noise.
 
-    Two views are one pose when every pose coordinate agrees within their sigmas: ``sum_k (p_uk - p_vk)^2 /
-    (s_uk^2 + s_vk^2)`` below ``SAME_POSE_CHI2`` (chi-square with 6 degrees of freedom at ``1 - 1e-6``);
-    groups are the connected sets. Video stills of one pose (the board did not move between frames) share
+    Two views are one pose when every pose coordinate agrees within their noise: ``sum_k (p_uk - p_vk)^2 /
+    (2 min(s_uk^2, s_vk^2))`` below ``SAME_POSE_CHI2`` (chi-square with 6 degrees of freedom at ``1 - 1e-6``);
+    groups are the connected sets. The smaller sigma of each coordinate, not their sum: a view of garbage
+    has huge sigmas and would otherwise join every view into one group. Video stills of one pose (the board did not move between frames) share
     their detector errors, and counted as independent views they make every sigma too small by the square
     root of the frames per pose. Distinct placements of a board differ by thousands of sigmas. Views
     grouped that do have independent errors only cost the cluster-robust check its degrees of freedom.
@@ -205,7 +206,8 @@ def same_pose_groups(ref: Refinement) -> np.ndarray:
         return np.arange(n)
     rows, cols = [], []
     for start in range(0, n, 256):  # the pairs in blocks of rows: (256, V, 6) at a time
-        d2 = np.sum((p[start : start + 256, None] - p[None]) ** 2 / (var[start : start + 256, None] + var[None]), axis=-1)
+        pair_var = 2.0 * np.minimum(var[start : start + 256, None], var[None])  # the more precise view's noise
+        d2 = np.sum((p[start : start + 256, None] - p[None]) ** 2 / pair_var, axis=-1)
         r, c = np.nonzero(d2 < SAME_POSE_CHI2)
         rows.append(r + start)
         cols.append(c)
