@@ -10,6 +10,7 @@ sys.path.insert(0, str(HERE))
 
 import bench_accuracy  # noqa: E402
 import bench_cod  # noqa: E402
+import bench_coverage  # noqa: E402
 import bench_experiments  # noqa: E402
 import bench_images  # noqa: E402
 import bench_io  # noqa: E402
@@ -28,6 +29,7 @@ def main():
     ]
     parts.append("## Accuracy against the Cramér-Rao bound\n\n" + bench_accuracy.report(bench_accuracy.main()))
     parts.append("## Are the sigmas true?\n\n" + bench_sigma.report(bench_sigma.main(300)))
+    parts.append("## Coverage over a panel of truths\n\n" + bench_coverage.report(bench_coverage.main(50)))
     speed = bench_speed.main()
     bench_speed.plot(speed, HERE.parent / "docs" / "figures" / "speed.png")
     parts.append("## Speed against OpenCV\n\n" + bench_speed.report(speed))

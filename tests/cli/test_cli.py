@@ -338,3 +338,19 @@ def test_the_verdict_comes_after_the_table(points_csv, tmp_path):
     lines = out.splitlines()
     verdict = next(i for i, line in enumerate(lines) if line.startswith("tiltcal: ") and "p = " in line)
     assert lines[0].startswith("tiltcal grac:") and verdict > next(i for i, s in enumerate(lines) if "wrote" in s)
+
+
+def test_uncertainty_distance_maps_points_at_a_range(tmp_path, capsys):
+    from tiltcal.sim.simulate import paper_camera, planar_dataset
+
+    d = planar_dataset(paper_camera(), 6, 0.1, seed=2)
+    csv = tmp_path / "p.csv"
+    write_points_csv(csv, [str(v) for v in range(6)], d.view, d.points_w, d.pixels)
+    out = tmp_path / "c.json"
+    args = ["calibrate", str(csv), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "--model", "k2+tilt"]
+    assert main([*args, "--uncertainty-distance", "300", "-o", str(out)]) == 0
+    assert "projection uncertainty (points at 300 mm, camera frame aligned)" in capsys.readouterr().out
+    assert json.loads(out.read_text())["projection_uncertainty"]["distance_mm"] == 300.0
+    with pytest.raises(SystemExit) as exit_:  # argparse's own exit: one line, status 2
+        main([*args, "--uncertainty-distance", "-5"])
+    assert exit_.value.code == 2 and "--uncertainty-distance: '-5' must lie in" in capsys.readouterr().err

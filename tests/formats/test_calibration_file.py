@@ -304,3 +304,21 @@ def test_batch_output_names_are_unique_for_any_inputs(tmp_path):
     cams = [Camera(tmp_path / p, None, None) for p in ("good1.csv", "sub/good1.csv", "good1-2.csv", "x/good1.csv")]
     names = json_names(cams)
     assert len(set(names)) == 4 and names[0] == "good1.json" and "good1-2.json" in names
+
+
+def test_the_projection_maps_read_back_and_a_bad_definition_is_named(tmp_path):
+    from tiltcal.sim.simulate import paper_camera, planar_dataset
+
+    d = planar_dataset(paper_camera(), 6, 0.1, seed=1)
+    cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size, model="k2+tilt", tilt_evidence=False)
+    path = tmp_path / "c.json"
+    CalibrationFile.from_calibration(cal, uncertainty_distance_mm=250.0).save(path)
+    back = CalibrationFile.load(path)
+    assert back.projection_uncertainty["definition"] == "frame-aligned"
+    assert back.projection_uncertainty["distance_mm"] == 250.0
+    assert back.projection_uncertainty_camera_frame["definition"] == "camera-frame"
+    doc = json.loads(path.read_text())
+    doc["projection_uncertainty"]["definition"] = "wobbly"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=r"projection_uncertainty\.definition: 'wobbly', expected one of frame-aligned"):
+        CalibrationFile.load(path)

@@ -59,9 +59,12 @@ pixel and the distortion coefficients are in px^-n; the key names stay, as scrip
     view_noise               the noise model of the sigmas (tiltcal.solve.view_noise): {view_sigma_px (per view,
                              in views' order), heterogeneity_p, views_differ, cluster_ratio and inflation
                              (by intrinsic name)}, or null (older files)
+    profile                  {variance_factor: {rho, sigma}}: the tilt's profile where the model has tilt and
+                             decentering (tiltcal.solve.profile), or null
     outlier_rejection        bool
     n_outliers, outliers     [{view (label), row (0-based data row), residual_px}]
-    projection_uncertainty   {definition ("targets-frame": mrcal's, the points fixed in the targets' frames),
+    projection_uncertainty   {definition ("frame-aligned": mrcal's, points fixed in the targets' frames after the
+                             aligning rotation of the camera frame),
                              definition_text, distance_mm (null: directions), u, v (grid axes), sigma_px (rows x
                              cols), max_px, median_px, at_centre_px} (tiltcal.solve.uncertainty)
     projection_uncertainty_camera_frame   the same keys, definition "camera-frame": a ray fixed in the lens
@@ -280,6 +283,7 @@ class CalibrationFile:
     tilt_prior: dict | None = None
     excluded_views: tuple[str, ...] = ()
     view_noise: dict | None = None
+    profile: dict | None = None
     camera_covariance: CameraCovariance | None = field(default=None, compare=False)
 
     def __post_init__(self):
@@ -370,6 +374,7 @@ class CalibrationFile:
             tilt_evidence=_evidence_record(cal),
             tilt_prior=prior_record(cal.tilt_prior),
             view_noise=None if cal.view_noise is None else cal.view_noise.record(model.parameter_names),
+            profile=None if cal.profile is None else cal.profile.record(),
             camera_covariance=_camera_covariance(cal),
         )
 
@@ -432,6 +437,7 @@ class CalibrationFile:
             "tilt_evidence": self.tilt_evidence,
             "tilt_prior": self.tilt_prior,
             "view_noise": self.view_noise,
+            "profile": self.profile,
             "covariance": _covariance_record(self.camera_covariance),
             "outlier_rejection": bool(self.outlier_rejection),
             "n_outliers": len(self.outliers),
@@ -507,6 +513,7 @@ class CalibrationFile:
             tilt_evidence=_tilt_evidence(doc.get("tilt_evidence")),
             tilt_prior=_tilt_prior(doc.get("tilt_prior")),
             view_noise=None if doc.get("view_noise") is None else dict(jv.json_object(doc["view_noise"], "view_noise")),
+            profile=None if doc.get("profile") is None else dict(jv.json_object(doc["profile"], "profile")),
             excluded_views=tuple(
                 jv.label(x, f"excluded_views[{i}]")
                 for i, x in enumerate(jv.json_list(doc.get("excluded_views", []), "excluded_views"))

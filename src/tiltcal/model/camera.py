@@ -410,8 +410,9 @@ def project_jacobian(intr: Intrinsics, pose: Pose, points_w: np.ndarray, names: 
 
 
 def _positive_quadratic_roots(a: float, b: float, c: float) -> list[float]:
-    """The real positive roots of ``a s^2 + b s + c`` (``c != 0``), by the stable form ``q = -(b + sign(b) sqrt(D)) / 2``,
-    roots ``q / a`` and ``c / q``: a leading coefficient as small as a denormal gives an infinite root, not an error."""
+    """The real positive roots of ``a s^2 + b s + c`` (``c != 0``), by the stable form
+    ``q = -(b + sign(b) sqrt(D)) / 2``, roots ``q / a`` and ``c / q``: a leading coefficient as small as a
+    denormal gives an infinite root, not an error."""
     disc = b * b - 4.0 * a * c
     if disc < 0 or not (a or b):
         return []

@@ -72,9 +72,9 @@ def format_table(cf: CalibrationFile) -> str:
     if cf.projection_uncertainty:
         pu = cf.projection_uncertainty
         what = "directions" if pu.get("distance_mm") is None else f"points at {pu['distance_mm']:g} mm"
-        frame = "the targets' frame" if pu.get("definition") == "targets-frame" else "the camera frame"
+        frame = "camera frame aligned" if pu.get("definition") == "frame-aligned" else "camera frame fixed"
         lines.append(
-            f"  projection uncertainty ({what}, in {frame}): {pu['at_centre_px']:.3f} px at the centre, "
+            f"  projection uncertainty ({what}, {frame}): {pu['at_centre_px']:.3f} px at the centre, "
             f"{pu['median_px']:.3f} px median, {pu['max_px']:.3f} px at worst"
         )
     if cf.outlier_rejection:

@@ -675,7 +675,8 @@ def _calibrate_points(
         bias=bias,
     )
     if evidence is not None and evidence.model == ref.model and cal.determined:  # the sentence's sigmas: the table's
-        cal = replace(cal, tilt_evidence=evidence.with_sigmas(ref, cal.intrinsic_covariance, cal.camera_covariance.pose))
+        sigmas = evidence.with_sigmas(ref, cal.intrinsic_covariance, cal.camera_covariance.pose)
+        cal = replace(cal, tilt_evidence=sigmas)
     return cal
 
 

@@ -31,7 +31,8 @@ correlated within an image, and video stills of one pose share theirs: on the vi
 ``benchmarks/bench_coverage.py`` (12 poses x 8 frames) the plain test called a frontal sensor tilted and
 decentered in 9 of 30 captures. So each test is also run cluster-robustly (:func:`correlation_factor`):
 ``F`` divided by how much the correlation widens the two extra parameters' covariance (when it does beyond
-chance), referred to ``F(2, G - 1)`` over the ``G`` distinct poses (:func:`tiltcal.solve.view_noise.same_pose_groups`), and
+chance), referred to ``F(2, G - 1)`` over the ``G`` distinct poses
+(:func:`tiltcal.solve.view_noise.same_pose_groups`), and
 the held-out errors leave out a pose's views together. A test is significant only when both versions
 are. When neither tilt nor decentering is confirmed against neither so, but one passes the plain test and
 predicts the held-out views better by more than a standard error of the gain (:attr:`NestedTest.predicts`:
@@ -211,7 +212,8 @@ class TiltEvidence:
         if self.verdict == "tilt":
             free = ""
             if self.tilt_if_decentered is not None:
-                free = f"; with decentering free: {self.tilt_if_decentered[0]:.2f} +- {_sig(self.tilt_if_decentered[1])} deg"
+                both, both_sigma = self.tilt_if_decentered
+                free = f"; with decentering free: {both:.2f} +- {_sig(both_sigma)} deg"
             return (f"the data show a sensor tilt of {tilt}; decentering is not detected beyond it (p = "
                     f"{beyond_d.p_value:.2g}), and the sigmas assume there is none{free}")
         if self.verdict == "decentering":

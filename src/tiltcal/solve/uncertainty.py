@@ -20,7 +20,7 @@ two calibrations (an estimate and the truth, in ``benchmarks/bench_coverage.py``
 * ``"frame-aligned"``: the above (``projection_uncertainty`` in the calibration file);
 * ``"camera-frame"``: the ray held fixed in the lens frame, the intrinsics alone, no rotation (the poses
   marginalised): how the lens alone may move a ray. It carries the unobserved turn of the frame, and is
-  10-300 times the aligned number on ordinary captures; it is what a rig or a hand-eye calibration, which
+  10-100 times the aligned number on ordinary captures; it is what a rig or a hand-eye calibration, which
   pins the camera frame by other means, needs (``projection_uncertainty_camera_frame``).
 
 The covariances are of the intrinsics ``names`` (any of ``LENS_PARAMETER_NAMES``, in that order: a lens
