@@ -213,7 +213,7 @@ def projection_uncertainty(
         "distance_mm": None if distance_mm is None or definition == "camera-frame" else float(distance_mm),
         "u": u.tolist(),
         "v": v.tolist(),
-        "sigma_px": [[None if not np.isfinite(x) else float(x) for x in row] for row in grid_sig.reshape(len(v), len(u))],
+        "sigma_px": [[float(x) if np.isfinite(x) else None for x in row] for row in grid_sig.reshape(len(v), len(u))],
         "max_px": float(np.max(finite)) if finite.size else float("nan"),
         "median_px": float(median(finite)) if finite.size else float("nan"),
         "at_centre_px": float(centre),

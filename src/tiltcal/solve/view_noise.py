@@ -194,10 +194,11 @@ def same_pose_groups(ref: Refinement) -> np.ndarray:
     Two views are one pose when every pose coordinate agrees within their noise: ``sum_k (p_uk - p_vk)^2 /
     (2 min(s_uk^2, s_vk^2))`` below ``SAME_POSE_CHI2`` (chi-square with 6 degrees of freedom at ``1 - 1e-6``);
     groups are the connected sets. The smaller sigma of each coordinate, not their sum: a view of garbage
-    has huge sigmas and would otherwise join every view into one group. Video stills of one pose (the board did not move between frames) share
-    their detector errors, and counted as independent views they make every sigma too small by the square
-    root of the frames per pose. Distinct placements of a board differ by thousands of sigmas. Views
-    grouped that do have independent errors only cost the cluster-robust check its degrees of freedom.
+    has huge sigmas and would otherwise join every view into one group. Video stills of one pose (the board
+    did not move between frames) share their detector errors, and counted as independent views they make
+    every sigma too small by the square root of the frames per pose. Distinct placements of a board differ
+    by thousands of sigmas. Views grouped that do have independent errors only cost the cluster-robust check
+    its degrees of freedom.
     """
     p = np.array([q.vector() for q in ref.poses])
     var = ref.pose_sigma**2
