@@ -7,7 +7,8 @@ the tilt ``rho, sigma``, ``k1`` and the three angles of each view's camera orien
 true, above 1 overconfident, below 1 too wide), the ratio of the reported projection uncertainty
 (``projection_uncertainty``, frame-aligned) to the RMS actual error of the same projection
 (:func:`tiltcal.solve.uncertainty.aligned_errors` of the estimate against the truth, along the map's major
-axis, over the map's grid; ``proj_ratio_data`` where the data are), the fraction refused, and the verdicts.
+axis, over the map's grid; ``proj_ratio_data`` where the data are), the captures refused and why, those whose model
+held a true tilt at 0 (``tilt_dropped``, not in the tilt's RMS), and the verdicts.
 
 The panel (issue 22): a lens with k1 -0.12, k2 0.05 (OpenCV's normalised units), f 2400 px, 1280 x 1024 px,
 
@@ -157,7 +158,7 @@ def trial(args) -> dict:
     _, _, grid = grid_pixels(IMAGE_SIZE, (17, 13))
     near = _near_data(grid, cap.pixels)
     err = aligned_errors(cal.intrinsics, cal.poses, cap.intrinsics, poses, grid)
-    cov = projection_covariance(cal.intrinsics, cal.poses, grid, cal.camera_covariance)
+    cov = projection_covariance(cal.intrinsics, cal.poses, grid, cal.fit_camera_covariance)  # the map's
     vals, vecs = np.linalg.eigh(cov)
     major = vecs[..., -1]
     ev = cal.tilt_evidence
@@ -180,7 +181,8 @@ def _near_data(grid: np.ndarray, pixels: np.ndarray, radius_px: float = 48.0) ->
 
 
 def _rms(x) -> float:
-    x = np.asarray([v for v in x if not np.isnan(v)], float)
+    """RMS over the seeds that estimate the parameter (NaN: held at a true 0; inf: held at 0, not the truth)."""
+    x = np.asarray([v for v in x if np.isfinite(v)], float)
     return float(np.sqrt(np.mean(x**2))) if len(x) else float("nan")
 
 
@@ -192,6 +194,7 @@ def cell(truth, geometry, errors, model, seeds, pool=None) -> dict:
            "refused": len(results) - len(done)}
     for n in SCORED:
         row[n if n != "lambda" else "f"] = round(_rms([r["z"][n] for r in done]), 2)
+    row["tilt_dropped"] = sum(np.isinf(r["z"]["rho"]) or np.isinf(r["z"]["sigma"]) for r in done)
     rot = np.concatenate([r["rot_z"] for r in done]) if done else np.zeros((0, 3))
     for k, axis in enumerate("xyz"):
         row[f"frame_{axis}"] = round(_rms(rot[:, k]), 2)

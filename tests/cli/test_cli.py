@@ -349,7 +349,7 @@ def test_uncertainty_distance_maps_points_at_a_range(tmp_path, capsys):
     out = tmp_path / "c.json"
     args = ["calibrate", str(csv), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "--model", "k2+tilt"]
     assert main([*args, "--uncertainty-distance", "300", "-o", str(out)]) == 0
-    assert "projection uncertainty (points at 300 mm, camera frame aligned)" in capsys.readouterr().out
+    assert "projection uncertainty (points at 300 mm, frame-aligned)" in capsys.readouterr().out
     assert json.loads(out.read_text())["projection_uncertainty"]["distance_mm"] == 300.0
     with pytest.raises(SystemExit) as exit_:  # argparse's own exit: one line, status 2
         main([*args, "--uncertainty-distance", "-5"])

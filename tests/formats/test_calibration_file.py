@@ -322,3 +322,24 @@ def test_the_projection_maps_read_back_and_a_bad_definition_is_named(tmp_path):
     path.write_text(json.dumps(doc))
     with pytest.raises(InputError, match=r"projection_uncertainty\.definition: 'wobbly', expected one of frame-"):
         CalibrationFile.load(path)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda pu: pu.update(definition=["frame-aligned"]), "projection_uncertainty.definition"),
+        (lambda pu: pu["sigma_px"][0].__setitem__(0, -1.0), "projection_uncertainty.sigma_px: -1.0 is negative"),
+        (lambda pu: pu.update(median_px=-0.5), "projection_uncertainty.median_px: -0.5 is negative"),
+    ],
+)
+def test_a_hand_edited_map_is_named(tmp_path, change, message):
+    from tiltcal.sim.simulate import paper_camera, planar_dataset
+
+    d = planar_dataset(paper_camera(), 6, 0.1, seed=1)
+    cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size, model="k2+tilt", tilt_evidence=False)
+    doc = CalibrationFile.from_calibration(cal).to_dict()
+    change(doc["projection_uncertainty"])
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=re.escape(message)):
+        CalibrationFile.load(path)

@@ -308,3 +308,20 @@ def test_a_mismatched_pair_names_both_files(case, tmp_path, capsys):
     assert main(["report", str(cam), str(csv), "-o", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"tiltcal: error: {csv} is not the points CSV of {cam}: the RMS") and err.count("\n") == 1
+
+
+def test_an_undetermined_map_is_said_not_formatted(tmp_path):
+    """A map with no finite value (null in the file) reads "undetermined" in the table and the report."""
+    from tiltcal.report.text import format_table
+    from tiltcal.sim.simulate import planar_dataset
+    from tiltcal.solve.pipeline import calibrate
+
+    d = planar_dataset(paper_camera(), 6, 0.1, seed=1)
+    cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size, model="k2+tilt", tilt_evidence=False)
+    cf = CalibrationFile.from_calibration(cal)
+    pu = dict(cf.projection_uncertainty, at_centre_px=None, median_px=None, max_px=None)
+    pu["sigma_px"] = [[None] * len(pu["u"]) for _ in pu["v"]]
+    blank = replace(cf, projection_uncertainty=pu)
+    assert "undetermined at the centre, undetermined median" in format_table(blank)
+    rh.plot_projection_uncertainty(pu, d.pixels, np.ones(len(d.pixels), bool), d.image_size, tmp_path / "u.png")
+    assert (tmp_path / "u.png").stat().st_size > 0

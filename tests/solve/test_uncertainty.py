@@ -35,7 +35,7 @@ def test_the_aligned_map_predicts_the_actual_error_of_repeated_calibrations(repe
     for d, cal in repeated:
         fit = np.ones(len(grid), bool)
         errors.append(aligned_errors(cal.intrinsics, cal.poses, d.intrinsics, d.poses, grid, fit=fit))
-        predicted.append(projection_covariance(cal.intrinsics, cal.poses, grid, cal.camera_covariance, fit=fit))
+        predicted.append(projection_covariance(cal.intrinsics, cal.poses, grid, cal.fit_camera_covariance, fit=fit))
     errors, predicted = np.array(errors), np.array(predicted)
     mahalanobis = np.einsum("spi,spij,spj->sp", errors, np.linalg.inv(predicted), errors)
     assert 0.75 < np.sqrt(np.mean(mahalanobis) / 2) < 1.25  # 1 when the covariance is the errors'
@@ -120,3 +120,15 @@ def test_a_lens_with_tilt_and_decentering_gets_its_profile_in_the_sigmas():
     plain = calibrate(d.points_w, d.pixels, d.view, CAM.pixel_size_mm, d.image_size, model="k2+tilt",
                       tilt_evidence=False)
     assert plain.profile is None  # no valley without decentering in the model
+
+
+def test_few_poses_copied_keep_their_warning_and_one_planar_pose_is_refused():
+    from tiltcal.solve.pipeline import CalibrationError
+
+    video = _video(CAM, poses=3, frames=3)
+    cal = calibrate(video.points_w, video.pixels, video.view, CAM.pixel_size_mm, video.image_size, model="k2+tilt")
+    assert cal.view_noise.n_groups == 3 and any(w["code"] == "same-pose" for w in cal.warnings)
+    assert cal.view_noise.shared == pytest.approx(3.0, rel=0.05)  # the stills share their errors: 3 per pose
+    one = _video(CAM, poses=1, frames=5)
+    with pytest.raises(CalibrationError, match="5 planar views of a single pose"):
+        calibrate(one.points_w, one.pixels, one.view, CAM.pixel_size_mm, one.image_size)

@@ -84,7 +84,7 @@ IMAGE_PX = number(int, 1, 2**31 - 1)
 
 
 SQUARE_MM = number(float, 1e-3, 1e6, unit=" mm")  # a micrometre to a kilometre
-DISTANCE_MM = number(float, 0.0, 1e9, low_open=True, unit=" mm")
+DISTANCE_MM = number(float, 1e-3, 1e9, unit=" mm")  # a micrometre to a thousand kilometres
 
 
 COUNT = number(int, 1, 1_000_000)

@@ -750,7 +750,7 @@ def _uncertainty_map(pu, key: str = "projection_uncertainty") -> dict | None:
         return None
     pu = jv.json_object(pu, key)
     definition = pu.get("definition", "camera-frame")
-    if definition not in DEFINITIONS:
+    if not isinstance(definition, str) or definition not in DEFINITIONS:
         raise ValueError(f"{key}.definition: {shorten(str(definition))!r}, expected one of {', '.join(DEFINITIONS)}")
     if pu.get("distance_mm") is not None:
         jv.nonnegative(pu["distance_mm"], f"{key}.distance_mm")
@@ -763,8 +763,10 @@ def _uncertainty_map(pu, key: str = "projection_uncertainty") -> dict | None:
         raise ValueError(f"{key}: sigma_px must be {len(v)} rows of {len(u)} values")
     for row in grid:
         jv.numbers(row, len(u), f"{key}.sigma_px")
+        for x in row:
+            jv.nonnegative(x, f"{key}.sigma_px")
     for name in ("max_px", "median_px", "at_centre_px"):
-        jv.number(jv.member(pu, name, key), f"{key}.{name}")
+        jv.nonnegative(jv.member(pu, name, key), f"{key}.{name}")
     return pu
 
 

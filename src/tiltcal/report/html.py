@@ -39,7 +39,7 @@ from tiltcal.model.camera import Intrinsics, Pose, pixels_to_normalized, project
 from tiltcal.model.parameters import LENS_PARAMETER_NAMES
 from tiltcal.model.points import PointSet
 from tiltcal.report.figures import pyplot, save_figure, view_styles
-from tiltcal.report.text import intrinsic_rows
+from tiltcal.report.text import intrinsic_rows, px
 from tiltcal.solve.pipeline import distinct_rows
 
 __all__ = [
@@ -69,7 +69,8 @@ FIGURES = (
     ("view_rms.png", "RMS reprojection error of each view over its points used (outliers excluded)"),
     ("distortion.png", "Distortion field: where the lens and tilt move each pixel of a frontal pinhole image"),
     ("poses.png", "The target and the cameras (frustums along each optic axis; world frame, mm)"),
-    ("projection_uncertainty.png", "Projection uncertainty: how far each pixel's ray may move (1 sigma, px)"),
+    ("projection_uncertainty.png", "Projection uncertainty: how far the point each pixel sees may move (1 sigma, px; "
+     "low where the data are)"),
 )
 MAX_LABELLED_VIEWS = 80  # up to this many views, each bar of view_rms.png has its label
 
@@ -602,17 +603,19 @@ def plot_projection_uncertainty(
     w, h = image_size
     pix, inlier = np.asarray(pixels, float), np.asarray(inlier, bool)
     fig, ax = plt.subplots(figsize=(8.5, 6.6), layout="constrained")
-    if uncertainty:
-        z = np.array([[np.nan if x is None else x for x in row] for row in uncertainty["sigma_px"]], float)
+    grid = [] if not uncertainty else uncertainty["sigma_px"]
+    z = None if not uncertainty else np.array([[np.nan if x is None else x for x in row] for row in grid], float)
+    if z is not None and np.isfinite(z).any():
         cs = ax.contourf(uncertainty["u"], uncertainty["v"], z, levels=12, cmap="magma")
         fig.colorbar(cs, ax=ax, label="1 sigma, major axis (px)", shrink=0.85)
         ax.set_title(
-            f"Projection uncertainty: {uncertainty['at_centre_px']:.3f} px at the centre, "
-            f"{uncertainty['max_px']:.3f} px at worst",
+            f"Projection uncertainty: {px(uncertainty['at_centre_px'])} at the centre, "
+            f"{px(uncertainty['max_px'])} at worst",
             fontsize=10,
         )
     else:
-        ax.text(0.5, 0.5, "no projection_uncertainty in this calibration file", ha="center", transform=ax.transAxes)
+        what = "undetermined everywhere" if uncertainty else "not in this calibration file"
+        ax.text(0.5, 0.5, f"projection uncertainty {what}", ha="center", transform=ax.transAxes)
     ax.plot(
         pix[inlier, 0],
         pix[inlier, 1],
@@ -752,8 +755,9 @@ def html_page(cf: CalibrationFile, points_w: np.ndarray | None = None) -> str:
     warning_list = f'<h2>Warnings</h2><ul class="warnings">{warnings}</ul>' if warnings else ""
     pu = cf.projection_uncertainty
     pu_text = (
-        f"<p>Projection uncertainty (1 sigma): {pu['at_centre_px']:.3f} px at the image centre, median "
-        f"{pu['median_px']:.3f} px, {pu['max_px']:.3f} px at worst.</p>"
+        f"<p>Projection uncertainty (1 sigma; {esc(pu.get('definition_text', 'camera frame fixed'))}): "
+        f"{px(pu['at_centre_px'])} at the image centre, median {px(pu['median_px'])}, "
+        f"{px(pu['max_px'])} at worst.</p>"
         if pu
         else ""
     )

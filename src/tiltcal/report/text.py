@@ -60,6 +60,11 @@ def intrinsic_rows(
     return _rows(model.parameter_names, v, pixel_size_mm)
 
 
+def px(value) -> str:
+    """A map's number in px, or ``undetermined`` (null in the file: no finite value)."""
+    return "undetermined" if value is None or not np.isfinite(value) else f"{value:.3f} px"
+
+
 def format_table(cf: CalibrationFile) -> str:
     """The intrinsics with their standard deviations, and the RMS, as a short text table."""
     lines = [f"tiltcal {cf.method}: {cf.n_points} points, {len(cf.views)} view(s), lens model {cf.model.name}"]
@@ -71,11 +76,11 @@ def format_table(cf: CalibrationFile) -> str:
     lines.append(f"  {'rms':<14}{cf.rms_px:>16.5f}  {'':>12}  px")
     if cf.projection_uncertainty:
         pu = cf.projection_uncertainty
-        what = "directions" if pu.get("distance_mm") is None else f"points at {pu['distance_mm']:g} mm"
-        frame = "camera frame aligned" if pu.get("definition") == "frame-aligned" else "camera frame fixed"
+        what = "directions" if pu.get("distance_mm") is None else f"points at {pu['distance_mm']:g} {cf.length_unit}"
+        frame = "frame-aligned" if pu.get("definition") == "frame-aligned" else "camera frame fixed"
         lines.append(
-            f"  projection uncertainty ({what}, {frame}): {pu['at_centre_px']:.3f} px at the centre, "
-            f"{pu['median_px']:.3f} px median, {pu['max_px']:.3f} px at worst"
+            f"  projection uncertainty ({what}, {frame}): {px(pu['at_centre_px'])} at the centre, "
+            f"{px(pu['median_px'])} median, {px(pu['max_px'])} at worst"
         )
     if cf.outlier_rejection:
         lines.append(f"  outliers rejected: {len(cf.outliers)} of {cf.n_points} points")

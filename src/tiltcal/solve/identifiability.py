@@ -69,11 +69,13 @@ def diagnose(cal, points_w) -> list[dict]:
                 "parameters": [],
             }
         )
-    if len(planar) == 1 and planar[0]:
+    poses = len(planar) if cal.view_noise is None else cal.view_noise.n_groups  # views of one pose count once
+    if poses == 1 and planar.all():
+        what = "a single planar view" if len(planar) == 1 else f"{len(planar)} planar views of a single pose"
         out.append(
             {
                 "code": "single-planar-view",
-                "message": "a single planar view: the centre of distortion, the tilt and the focal length are poorly "
+                "message": f"{what}: the centre of distortion, the tilt and the focal length are poorly "
                 "determined; add views of the board in other orientations, or a 2.5-D view",
                 "parameters": ["lambda", "u0", "v0", "rho", "sigma"],
             }

@@ -223,6 +223,17 @@ class Calibration:
         return CameraCovariance.from_calibration(self)
 
     @property
+    def fit_camera_covariance(self) -> CameraCovariance:
+        """The joint covariance of the one fit: the refinement's, widened for the views' scatter (``view_noise``),
+        without ``profile`` and ``bias``. The projection uncertainty's: those two widen along the tilt-decentering
+        valley, where the cost (the projection's misfit) is flat, and carried linearly into the projection they
+        move it where it does not move (1.5-1.7 times the actual error on the panel's planar captures)."""
+        cov = self.refinement.intrinsic_covariance
+        cov = cov if self.view_noise is None else self.view_noise.widen(cov)
+        names, ls = self.model.parameter_names, self.refinement.parameter_covariance
+        return CameraCovariance.from_parameter_covariance(names, ls, cov)
+
+    @property
     def pose_sigma(self) -> np.ndarray:
         """One-sigma of every pose, (V, 6) in ``POSE_NAMES`` order (rad, mm), following :attr:`intrinsic_covariance`."""
         if not self.determined:  # only with acceptance=False: the least-squares poses', NaN where undetermined
@@ -232,14 +243,14 @@ class Calibration:
     def projection_uncertainty(self, distance_mm: float | None = None, grid=(17, 13)) -> dict:
         """The ``"frame-aligned"`` projection-uncertainty map (:mod:`tiltcal.solve.uncertainty`), px.
 
-        Of directions, or of the points at ``distance_mm`` along each pixel's ray; from :attr:`camera_covariance`.
+        Of directions, or of the points at ``distance_mm`` along each pixel's ray; from :attr:`fit_camera_covariance`.
         Not :attr:`determined` (only with ``acceptance=False``): the camera-frame map, NaN where undetermined.
         """
         if not self.determined:
             return self.projection_uncertainty_camera_frame(grid)
         return projection_uncertainty(
             self.intrinsics, self.intrinsic_covariance, self.image_size, grid, self.model.parameter_names, self.poses,
-            self.camera_covariance, distance_mm,
+            self.fit_camera_covariance, distance_mm,
         )
 
     def projection_uncertainty_camera_frame(self, grid=(17, 13)) -> dict:
@@ -634,7 +645,7 @@ def _calibrate_points(
         # the outliers decided again, against the chosen model's residuals
         ref, inliers = _fit(pw, pix, view, view_ids, start_intr, start.poses, chosen, prior, rejection, inliers)
     used = slice(None) if inliers is None else inliers
-    noise = view_noise(ref, ref.residuals_px[used], view[used])
+    noise = view_noise(ref, ref.residuals_px[used], view[used], pw[used])
     profile = None
     if needs_profile(ref) and np.all(np.isfinite(ref.intrinsic_covariance)):  # the valley: the tilt's profile
         profile = profile_widening(ref, pw[used], pix[used], view[used], noise.widen(ref.intrinsic_covariance))
@@ -643,7 +654,7 @@ def _calibrate_points(
             ref, inliers = _fit(pw, pix, view, view_ids, lower.intrinsics, lower.poses, ref.model, prior, rejection,
                                 inliers)
             used = slice(None) if inliers is None else inliers
-            noise = view_noise(ref, ref.residuals_px[used], view[used])
+            noise = view_noise(ref, ref.residuals_px[used], view[used], pw[used])
             profile = profile_widening(ref, pw[used], pix[used], view[used], noise.widen(ref.intrinsic_covariance))
     bias = None
     if evidence is not None and fixed is None and prior is None and evidence.ambiguous():

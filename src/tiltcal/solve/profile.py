@@ -61,9 +61,9 @@ def _mean_square(t: np.ndarray, rise: np.ndarray) -> float:
 def profile_widening(ref: Refinement, points_w, pixels, view, covariance: np.ndarray, names=PROFILED) -> Profile:
     """The :class:`Profile` of ``ref`` (fitted on these points) for the free parameters ``names``.
 
-    ``covariance`` (C, C) is the one to widen (the fit's, perhaps already widened for correlated errors);
-    the grid is in the curvature's own sigmas (``ref.intrinsic_covariance``) and the rises in its noise
-    variance, so that a quadratic cost gives a factor of 1.
+    ``covariance`` (C, C) is the one to widen (the fit's, widened for correlated errors): the grid is in its
+    sigmas and the rises in the noise variance widened alike (correlated errors raise the cost by that much
+    more), so that a quadratic cost gives a factor of 1.
     """
     model = ref.model
     own = ref.intrinsic_covariance
@@ -78,10 +78,11 @@ def profile_widening(ref: Refinement, points_w, pixels, view, covariance: np.nda
     factor, lower = {}, None
     for name in names:
         i = model.parameter_names.index(name) if name in model.parameter_names else -1
-        sd = float(np.sqrt(own[i, i])) if i >= 0 else 0.0
-        if i < 0 or not (free_c[i] and np.isfinite(sd) and sd > 0):
+        sd = float(np.sqrt(cov[i, i])) if i >= 0 else 0.0
+        if i < 0 or not (free_c[i] and np.isfinite(sd) and sd > 0 and own[i, i] > 0):
             continue
-        slope = own[:, i] / own[i, i]  # the others' linear path along the valley: a start near its floor
+        widened = cov[i, i] / own[i, i]  # the cost's rise over a widened sigma: in widened noise variances
+        slope = cov[:, i] / cov[i, i]  # the others' linear path along the valley: a start near its floor
         free = free_c.copy()
         free[i] = False
         t_done, rises = [0.0], [0.0]
@@ -92,7 +93,7 @@ def profile_widening(ref: Refinement, points_w, pixels, view, covariance: np.nda
             fit = refine(points_w, pixels, view, start, ref.poses, free_intrinsics=free, model=model, ftol=1e-4)
             if not fit.converged:
                 continue
-            rise = (float(np.sum(fit.residuals_px**2)) - rss0) / s2
+            rise = (float(np.sum(fit.residuals_px**2)) - rss0) / (s2 * widened)
             t_done.append(t)
             rises.append(rise)
             if rise < -LOWER_BY and (lower is None or np.sum(fit.residuals_px**2) < np.sum(lower.residuals_px**2)):

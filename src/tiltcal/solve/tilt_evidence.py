@@ -186,7 +186,8 @@ class TiltEvidence:
             "decentering": (("tilt beyond decentering", "both"),),
             "neither": (("tilt against neither", "tilt"), ("decentering against neither", "decentering")),
         }.get(self.verdict, ())
-        return tuple(fit for name, fit in dropped if self.test(name).p_value < AMBIGUOUS_P)
+        tests = [(fit, self.test(name)) for name, fit in dropped]
+        return tuple(fit for fit, t in tests if max(t.p_value, t.robust_p_value) < AMBIGUOUS_P)
 
     def test(self, name: str) -> NestedTest:
         return next(t for t in self.tests if t.name == name)
@@ -205,26 +206,41 @@ class TiltEvidence:
         """
         return self._sentence(consequence=False)
 
+    def _ambiguity(self) -> str:
+        """What the sigmas hold of a term dropped on ambiguous evidence, for a sentence (or nothing)."""
+        terms = {"tilt": "a tilt", "decentering": "decentering", "both": "a tilt"}
+        if self.verdict == "tilt":
+            terms["both"] = "decentering"
+        dropped = " or ".join(terms[k] for k in self.ambiguous())
+        if not dropped:
+            return ""
+        return f", but {dropped} is not ruled out (p < {AMBIGUOUS_P:g}): the sigmas include the change it would make"
+
     def _sentence(self, consequence: bool) -> str:
         beyond_t, beyond_d = self.test("tilt beyond decentering"), self.test("decentering beyond tilt")
         only_t, only_d = self.test("tilt against neither"), self.test("decentering against neither")
         tilt = f"{self.tilt_deg:.2f} +- {_sig(self.tilt_sigma_deg)} deg"
         if self.verdict == "tilt":
-            free = ""
-            if self.tilt_if_decentered is not None:
-                both, both_sigma = self.tilt_if_decentered
-                free = f"; with decentering free: {both:.2f} +- {_sig(both_sigma)} deg"
-            return (f"the data show a sensor tilt of {tilt}; decentering is not detected beyond it (p = "
-                    f"{beyond_d.p_value:.2g}), and the sigmas assume there is none{free}")
+            found = f"the data show a sensor tilt of {tilt}; decentering is {_not_shown(beyond_d)} beyond it"
+            if not consequence:
+                return found
+            free = "" if self.tilt_if_decentered is None else (
+                f" (with decentering free the tilt is {self.tilt_if_decentered[0]:.2f} deg)"
+            )
+            if "both" in self.ambiguous():
+                return (f"{found} but not ruled out (p < {AMBIGUOUS_P:g}): the sigmas include the change it would "
+                        f"make{free}")
+            return f"{found}, and the sigmas assume there is none{free}"
         if self.verdict == "decentering":
             return (f"the data show decentering, not a sensor tilt (a tilt adds nothing beyond it: p = "
-                    f"{beyond_t.p_value:.2g})" + ("; the tilt is fixed at 0" if consequence else ""))
+                    f"{beyond_t.p_value:.2g})" + (f"; the tilt is fixed at 0{self._ambiguity()}" if consequence else "")
+                    )
         if self.verdict == "both":
             return (f"the data show a sensor tilt of {tilt} and decentering, each beyond the other (p = "
                     f"{beyond_t.p_value:.2g} and {beyond_d.p_value:.2g})")
         if self.verdict == "neither":
             return (f"the data show neither a sensor tilt (p = {only_t.p_value:.2g}) nor decentering (p = "
-                    f"{only_d.p_value:.2g})" + ("; both are fixed at 0" if consequence else ""))
+                    f"{only_d.p_value:.2g})" + (f"; both are fixed at 0{self._ambiguity()}" if consequence else ""))
         return (f"tilt and decentering cannot be told apart with these views (either explains the data, neither "
                 f"adds to the other); both are estimated, so the tilt ({tilt}) and the camera frame's orientation "
                 f"(+- {self.frame_sigma_deg:.2g} deg) carry the {self.frame_difference_deg:.2g} deg between the two "
@@ -246,6 +262,16 @@ class TiltEvidence:
             "weights": {k: float(w) for k, w in (self.weights or {}).items()},
             "tilt_with_decentering_deg": None if self.tilt_if_decentered is None else list(self.tilt_if_decentered),
         }
+
+
+def _not_shown(test: NestedTest) -> str:
+    """Why a test's term is not in the verdict, for a sentence: not detected, or detected but not confirmed."""
+    if test.p_value >= ALPHA:
+        return f"not detected (p = {test.p_value:.2g})"
+    if test.robust_p_value >= ALPHA:
+        return (f"not confirmed (p = {test.p_value:.2g}, but {test.robust_p_value:.2g} with the errors' correlation "
+                "within views counted)")
+    return f"not confirmed (p = {test.p_value:.2g}, but it does not predict held-out views better)"
 
 
 def _sig(sigma_deg: float) -> str:

@@ -52,6 +52,7 @@ __all__ = [
     "bartlett_p",
     "cluster_ratios",
     "same_pose_groups",
+    "shared_errors",
     "sandwich",
     "inflation",
     "view_noise",
@@ -77,12 +78,15 @@ class ViewNoise:
     heterogeneity_p : float
         Bartlett's p-value of "every view has the same noise" (below ``HETEROGENEITY_P``: they differ).
     cluster_ratio : (C,) array
-        Cluster-robust over model variance of each of the model's intrinsics (1 in expectation with
-        independent errors; NaN for a fixed parameter).
+        Cluster-robust over model variance of each of the model's intrinsics, over ``shared`` (1 in expectation
+        with independent errors; NaN for a fixed parameter).
     inflation : (C,) array
         The factor applied to each variance (:func:`inflation`).
     groups : (V,) int array
         The pose of each view (:func:`same_pose_groups`): views of one pose count as one in the ratios.
+    shared : float
+        :func:`shared_errors`: every variance is widened by this factor, then by :func:`inflation` of the
+        ratios beyond it.
     """
 
     sigma_px: np.ndarray
@@ -90,6 +94,7 @@ class ViewNoise:
     cluster_ratio: np.ndarray
     inflation: np.ndarray
     groups: np.ndarray | None = None
+    shared: float = 1.0  # the design effect of views of one pose (shared_errors)
 
     @property
     def n_groups(self) -> int:
@@ -112,7 +117,7 @@ class ViewNoise:
         # one test over the intrinsics (Bonferroni): 5 % for each of 7 warned a fifth of clean fits
         doubt = significant(self.cluster_ratio, n_views, WARN_P / len(names)) & (self.inflation == 1.0)
         if not doubt.any():
-            return []
+            return out
         worst = int(np.nanargmax(np.where(doubt, self.cluster_ratio, np.nan)))
         message = (
             f"the corner errors may be correlated within views ({names[worst]}'s scatter between views is "
@@ -150,6 +155,7 @@ class ViewNoise:
             "cluster_ratio": {n: _finite(r) for n, r in zip(names, self.cluster_ratio)},
             "inflation": {n: float(f) for n, f in zip(names, self.inflation)},
             "distinct_poses": self.n_groups,
+            "shared_errors": float(self.shared),
             "pose_group": None if self.groups is None else [int(g) for g in self.groups],
         }
 
@@ -288,11 +294,51 @@ def inflation(ratios: np.ndarray, n_views: int) -> np.ndarray:
     return out
 
 
-def view_noise(ref: Refinement, residuals_px: np.ndarray, view: np.ndarray) -> ViewNoise:
-    """The :class:`ViewNoise` of a refinement from the residuals ``(N, 2)`` of the points it fitted and their views."""
+def shared_errors(residuals_px: np.ndarray, view: np.ndarray, points_w: np.ndarray, groups: np.ndarray) -> float:
+    """The design effect of views of one pose: how many times too small their shared errors make each variance.
+
+    For each group of views of one pose (:func:`same_pose_groups`) the residuals of the target points seen in
+    two or more of its views give the fraction ``rho`` of their variance the views share, ``1 - W / T`` (``W``
+    the variance about each point's mean over the views, ``T`` the residuals' mean square); the group's effect
+    is ``1 + (n_g - 1) rho`` (Kish's design effect) and the capture's ``V / sum_g n_g / deff_g``: the group
+    size for stills that share their detector errors exactly, 1 for stills with errors of their own. Unlike
+    the cluster-robust ratio it needs no degrees of freedom between poses: it is exact with 2 poses.
+    """
+    groups = np.asarray(groups, int)
+    sizes = np.bincount(groups)
+    if sizes.max() < 2:
+        return 1.0
+    res = np.asarray(residuals_px, float)
+    group_of = groups[np.asarray(view, int)]
+    # one id per (group, target point): the same corner seen in the views of one pose
+    _, point = np.unique(np.round(np.asarray(points_w, float), 6), axis=0, return_inverse=True)
+    key = group_of * (int(point.max()) + 1) + point.ravel()
+    ids, inverse, copies = np.unique(key, return_inverse=True, return_counts=True)
+    mean = np.zeros((len(ids), 2))
+    np.add.at(mean, inverse, res)
+    mean /= copies[:, None]
+    within = np.sum((res - mean[inverse]) ** 2, axis=1)
+    seen = copies[inverse] > 1
+    effect = np.ones(len(sizes))
+    dof = (copies[inverse] - 1) / copies[inverse]  # each row's share of its point's c - 1 degrees of freedom
+    for g in np.flatnonzero(sizes > 1):
+        rows = seen & (group_of == g)
+        if not rows.any():
+            continue
+        w = np.sum(within[rows]) / np.sum(dof[rows])  # about each point's mean over the views
+        t = np.mean(np.sum(res[rows] ** 2, axis=1))
+        rho = float(np.clip(1.0 - w / t, 0.0, 1.0)) if t > 0 else 0.0
+        effect[g] = 1.0 + (sizes[g] - 1) * rho
+    return float(len(groups) / np.sum(sizes / effect))
+
+
+def view_noise(ref: Refinement, residuals_px: np.ndarray, view: np.ndarray, points_w: np.ndarray) -> ViewNoise:
+    """The :class:`ViewNoise` of a refinement from the residuals ``(N, 2)`` of the points it fitted, their views and
+    target points: :func:`shared_errors`' design effect times :func:`inflation` of the ratios beyond it."""
     n_views = ref.normal_equations.n_views
     var, dof = view_variances(residuals_px, view, n_views, int(np.sum(ref.free)))
     groups = same_pose_groups(ref)
     n_groups = int(np.max(groups)) + 1 if len(groups) else 0
-    ratios = cluster_ratios(ref, groups)
-    return ViewNoise(np.sqrt(var), bartlett_p(var, dof), ratios, inflation(ratios, n_groups), groups)
+    shared = shared_errors(residuals_px, view, points_w, groups)
+    ratios = cluster_ratios(ref, groups) / shared  # beyond what the views of one pose share
+    return ViewNoise(np.sqrt(var), bartlett_p(var, dof), ratios, shared * inflation(ratios, n_groups), groups, shared)
