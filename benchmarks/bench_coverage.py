@@ -194,7 +194,7 @@ def cell(truth, geometry, errors, model, seeds, pool=None) -> dict:
            "refused": len(results) - len(done)}
     for n in SCORED:
         row[n if n != "lambda" else "f"] = round(_rms([r["z"][n] for r in done]), 2)
-    row["tilt_dropped"] = sum(np.isinf(r["z"]["rho"]) or np.isinf(r["z"]["sigma"]) for r in done)
+    row["tilt_dropped"] = int(sum(np.isinf(r["z"]["rho"]) or np.isinf(r["z"]["sigma"]) for r in done))
     rot = np.concatenate([r["rot_z"] for r in done]) if done else np.zeros((0, 3))
     for k, axis in enumerate("xyz"):
         row[f"frame_{axis}"] = round(_rms(rot[:, k]), 2)

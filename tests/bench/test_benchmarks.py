@@ -110,3 +110,13 @@ def test_image_benchmark_runs_seeded():
     assert fit["centre_px"] < 3 and fit["tilt_deg"] < 0.3
     text = bench_images.report(res)
     assert "(a) Corner error" in text and "(c) Sigma honesty" in text and "| planar | tilt 5 | 1 |" in text
+
+
+def test_coverage_benchmark_runs_and_scores_a_cell():
+    import bench_coverage
+
+    row = bench_coverage.cell("tilt", "planar", "white", "k2+tilt", range(3))
+    assert row["seeds"] == 3 and row["refused"] == 0 and 0 < row["rho"] < 4 and row["proj_ratio"] > 0
+    assert row["verdicts"] == "tilt:3" and "| truth |" in bench_coverage.report([row])
+    video = bench_coverage.capture("plain", "planar", "video", 0)
+    assert len(np.unique(video.view)) == 96 and len(video.poses) == 96

@@ -647,7 +647,8 @@ def _calibrate_points(
     used = slice(None) if inliers is None else inliers
     noise = view_noise(ref, ref.residuals_px[used], view[used], pw[used])
     profile = None
-    if needs_profile(ref) and np.all(np.isfinite(ref.intrinsic_covariance)):  # the valley: the tilt's profile
+    # the valley: the tilt's profile (a tilt prior holds the tilt itself: its covariance already says so)
+    if needs_profile(ref) and prior is None and np.all(np.isfinite(ref.intrinsic_covariance)):
         profile = profile_widening(ref, pw[used], pix[used], view[used], noise.widen(ref.intrinsic_covariance))
         if profile.lower is not None:  # a lower minimum on the profile: the fit from there, then its profile
             lower = profile.lower

@@ -47,7 +47,8 @@ class Profile:
 
 
 def needs_profile(ref: Refinement) -> bool:
-    """Whether the model has the valley (module docstring): the tilt and the tangential terms both free."""
+    """Whether the model has the valley (module docstring): the tilt and the tangential terms both free (the
+    pipeline does not profile a fit with a tilt prior, which holds the tilt itself)."""
     return ref.model.has("tilt") and ref.model.has("tangential")
 
 
