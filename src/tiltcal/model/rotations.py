@@ -22,6 +22,7 @@ __all__ = [
     "tilt_matrix",
     "tilt_matrix_derivatives",
     "skew",
+    "skew_stack",
     "rodrigues",
     "rodrigues_jacobian",
     "left_jacobian",
@@ -69,7 +70,7 @@ def skew(w) -> np.ndarray:
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
-def _skew_stack(v: np.ndarray) -> np.ndarray:
+def skew_stack(v: np.ndarray) -> np.ndarray:
     """``[v]x`` of every vector of a ``(..., 3)`` array, ``(..., 3, 3)``."""
     k = np.zeros(v.shape[:-1] + (3, 3))
     k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
@@ -88,7 +89,7 @@ def rodrigues(rvec: np.ndarray) -> np.ndarray:
     t = np.sqrt(np.where(small, 1.0, t2))
     a = np.where(small, 1.0 - t2 / 6.0, np.sin(t) / t)
     b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(t)) / np.where(small, 1.0, t2))
-    k = _skew_stack(v)
+    k = skew_stack(v)
     return np.eye(3) + a * k + b * (k @ k)
 
 
@@ -128,7 +129,7 @@ def left_jacobian(rvec: np.ndarray) -> np.ndarray:
     t = np.sqrt(t2s)
     a = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(t)) / t2s)
     b = np.where(small, 1.0 / 6.0 - t2 / 120.0, (t - np.sin(t)) / (t2s * t))
-    k = _skew_stack(v)
+    k = skew_stack(v)
     return np.eye(3) + a * k + b * (k @ k)
 
 

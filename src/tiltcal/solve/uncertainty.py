@@ -34,7 +34,7 @@ import numpy as np
 from tiltcal.model.camera import Intrinsics, pixels_to_normalized, project_lens, project_lens_jacobian
 from tiltcal.model.covariance import CameraCovariance
 from tiltcal.model.parameters import INTRINSIC_NAMES
-from tiltcal.model.rotations import _skew_stack, left_jacobian, rodrigues
+from tiltcal.model.rotations import left_jacobian, rodrigues, skew_stack
 from tiltcal.solve.robust import median
 
 __all__ = [
@@ -153,12 +153,13 @@ def projection_covariance(
     def align(d: np.ndarray) -> np.ndarray:  # d (P, 2, ...) less the turn that best explains its fit rows
         w = np.tensordot(solve, d[ok].reshape(len(k), *d.shape[2:]), 1)
         return d - np.einsum("pki,i...->pk...", turn, w)
+
     a = align(np.where(np.isfinite(d_int), d_int, 0.0))
     if distance_mm is None:  # a direction: the poses' mean turn is a rotation, aligned away (module docstring)
         b = np.zeros(a.shape[:2] + (n_views, 6))
     else:  # X' = mean_v (X + w_v x (X - T_v) + dT_v), w_v = J_l(rvec_v) drvec_v
         jl = left_jacobian(rvec)
-        arm = _skew_stack(x[:, None, :] - tvec[None])  # (P, V, 3, 3)
+        arm = skew_stack(x[:, None, :] - tvec[None])  # (P, V, 3, 3)
         move = np.broadcast_to(d_point[:, :, None, :], (len(x), 2, n_views, 3))
         b = np.concatenate([-np.einsum("pki,pvij,vjl->pkvl", d_point, arm, jl), move], axis=-1) / n_views
         b = align(np.where(np.isfinite(b), b, 0.0))
