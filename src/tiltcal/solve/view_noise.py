@@ -319,16 +319,13 @@ def shared_errors(residuals_px: np.ndarray, view: np.ndarray, points_w: np.ndarr
     mean /= copies[:, None]
     within = np.sum((res - mean[inverse]) ** 2, axis=1)
     seen = copies[inverse] > 1
-    effect = np.ones(len(sizes))
     dof = (copies[inverse] - 1) / copies[inverse]  # each row's share of its point's c - 1 degrees of freedom
-    for g in np.flatnonzero(sizes > 1):
-        rows = seen & (group_of == g)
-        if not rows.any():
-            continue
-        w = np.sum(within[rows]) / np.sum(dof[rows])  # about each point's mean over the views
-        t = np.mean(np.sum(res[rows] ** 2, axis=1))
-        rho = float(np.clip(1.0 - w / t, 0.0, 1.0)) if t > 0 else 0.0
-        effect[g] = 1.0 + (sizes[g] - 1) * rho
+    g, n = group_of[seen], len(sizes)
+    w = np.bincount(g, within[seen], n) / np.maximum(np.bincount(g, dof[seen], n), 1e-300)  # about each mean
+    t = np.bincount(g, np.sum(res[seen] ** 2, axis=1), n) / np.maximum(np.bincount(g, minlength=n), 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = np.where(t > 0, np.clip(1.0 - w / t, 0.0, 1.0), 0.0)
+    effect = np.where(sizes > 1, 1.0 + (sizes - 1) * rho, 1.0)
     return float(len(groups) / np.sum(sizes / effect))
 
 
