@@ -96,10 +96,13 @@ def test_the_tilt_limit_and_the_image_border():
         _calibrate(BASE.points_w, pix)
 
 
-def test_data_in_one_corner_is_refused_without_a_traceback():
+def test_data_in_one_corner_give_wide_sigmas_that_cover_the_truth():
+    """31 points in a 128 x 96 px corner: no measurable distortion, a frontal model, and sigmas that say so."""
     corner = (BASE.pixels[:, 0] < 128) & (BASE.pixels[:, 1] < 96)
-    with pytest.raises(CalibrationError, match="no measurable radial distortion"):  # unconverged or refused
-        _calibrate(BASE.points_w[corner], BASE.pixels[corner], BASE.view[corner])
+    cal = _calibrate(BASE.points_w[corner], BASE.pixels[corner], BASE.view[corner])
+    assert "no-distortion" in [w["code"] for w in cal.warnings] and not cal.model.has("tilt")
+    assert np.all(cal.intrinsic_sigma[1:3] > 50)  # the centre from perspective over a small patch: loose
+    assert np.all(np.abs(cal.errors(TRUTH) / cal.intrinsic_sigma) < 3)
 
 
 def test_duplicate_rows_are_counted_once_and_reported():
@@ -168,14 +171,22 @@ def test_cli_refuses_a_failed_fit_and_writes_nothing(tmp_path, capsys):
     assert json.loads(out.read_text())["n_outliers"] == 1
 
 
-def test_rac_without_distortion_on_a_tilted_sensor_is_refused():
-    """A frontal model fits a tilted, distortion-free camera to the noise floor with u0 far off."""
-    from tiltcal.model.camera import Intrinsics
+def test_rac_without_distortion_on_a_tilted_sensor_is_the_equivalent_frontal_camera():
+    """A frontal model fits a tilted, distortion-free camera to the noise floor: the principal point moves by
+    f tan(tilt) (a tilt is a homography of the frontal image), the warning says so, and the projection is exact."""
+    from tiltcal.model.camera import Intrinsics, project
 
     cam = Intrinsics(8.4, (320.0, 240.0), 0.0, 0.0, 0.0, np.radians(4.0), (0.01, 0.01))
     d = multiview_dataset(cam, n_views=11, noise_px=0.1, seed=2, corners=13)
-    with pytest.raises(CalibrationError, match="no measurable radial distortion.*u0, v0 are not identifiable"):
-        calibrate(d.points_w, d.pixels, d.view, cam.pixel_size_mm, d.image_size, method="rac")
+    cal = calibrate(d.points_w, d.pixels, d.view, cam.pixel_size_mm, d.image_size, method="rac")
+    (w,) = [w for w in cal.warnings if w["code"] == "no-distortion"]
+    assert "a sensor tilt is not identifiable" in w["message"] and w["parameters"] == []
+    shift = cam.focal_length_mm / 0.01 * np.tan(np.radians(4.0))  # about 59 px
+    assert abs(np.hypot(*(np.subtract(cal.intrinsics.cod_px, cam.cod_px))) - shift) < 2.0
+    views = np.unique(d.view)
+    exact = np.vstack([project(cam, d.poses[v], d.points_w[d.view == v]) for v in views])
+    fitted = np.vstack([project(cal.intrinsics, cal.poses[v], d.points_w[d.view == v]) for v in views])
+    assert np.sqrt(np.mean((fitted - exact) ** 2)) < 0.05  # the projection, not the centre, is what is determined
 
 
 def test_views_of_different_noise_are_each_judged_by_their_own():

@@ -87,13 +87,17 @@ def test_no_distortion_makes_tilt_and_centre_unidentifiable():
     # the refinement wanders along the free directions: refused, with the diagnosis as the reason
     with pytest.raises(CalibrationError, match="did not converge.*no measurable radial distortion.*u0, v0, rho, sig"):
         calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size, model="k2+tilt")
-    with pytest.raises(CalibrationError, match="no measurable radial distortion .*u0, v0"):  # whatever model fits
-        calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
+    # auto: the frontal camera, its principal point from perspective, the tilt said not identifiable
+    cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
+    assert not cal.model.has("tilt") and cal.tilt_evidence.verdict == "indistinguishable"
+    assert cal.tilt_evidence.sentence.startswith("without measurable radial distortion")
+    assert cal.tilt_evidence.record()["radial_distortion_z"] < 3.44
+    assert "no-distortion" in [w["code"] for w in cal.warnings] and cal.rms_px < 0.15
     d = paper_dataset(noise_px=0.0, seed=1, intrinsics=cam)  # noise-free: an exact fit anywhere on the valley
     with pytest.raises(CalibrationError, match="do not determine .*u0, v0.*leave a combination of parameters free"):
         calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size, model="k2+tilt")
-    with pytest.raises(CalibrationError, match="no measurable radial distortion .*: u0, v0 are not identifiable"):
-        calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)  # auto: a frontal exact fit
+    exact = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)  # auto: a frontal exact fit
+    assert not exact.model.has("tilt") and exact.rms_px < 1e-6
     # with the paper's distortion: no warning
     d = paper_dataset(noise_px=0.1, seed=1)
     cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)

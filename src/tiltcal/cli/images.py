@@ -38,7 +38,8 @@ def detect_command(args) -> int:
         raise InputError("no images (give image files or --manifest)")
     out, sidecar = detect_outputs(args.output, args.images, args.manifest)
     results = detect_images(
-        args.images, target, args.detector, args.manifest, progress=progress_of(args), refine=args.refine
+        args.images, target, args.detector, args.manifest, progress=progress_of(args), refine=args.refine,
+        strict=args.strict,
     )
     for r in results:
         if r.status != "found":

@@ -216,6 +216,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="saddle",
         help="corner refinement: saddle (default: tiltcal's blurred-saddle fit) or none (OpenCV's corners)",
     )
+    dt.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse the run when the images where the board is found differ in size (default: keep those of "
+        "the size most have, name the others and leave them out)",
+    )
     dt.add_argument("--output", "-o", required=True, help="points CSV to write (and OUTPUT.detect.json beside it)")
     add_quiet(dt)
 
@@ -373,6 +379,12 @@ def add_calibration_options(p, methods, cod_methods, selections) -> None:
         action="store_true",
         help="with --model NAME: skip the tilt-against-decentering tests (three fewer fits)",
     )
+    p.add_argument(
+        "--free-aspect",
+        action="store_true",
+        help="estimate the pixel pitch ratio sx/sy (OpenCV's fx != fy) instead of checking the one given "
+        "against the data (a ratio the data refute beyond 5 sigma is refused)",
+    )
 
 
 def _lens_model_name(s: str) -> str:
@@ -415,6 +427,7 @@ def calibration_options(args):
         model=args.model,
         tilt_prior=args.tilt_prior,
         tilt_evidence=not args.no_tilt_evidence,
+        free_aspect=args.free_aspect,
     )
 
 

@@ -61,6 +61,8 @@ pixel and the distortion coefficients are in px^-n; the key names stay, as scrip
                              (by intrinsic name)}, or null (older files)
     profile                  {variance_factor: {rho, sigma}}: the tilt's profile where the model has tilt and
                              decentering (tiltcal.solve.profile), or null
+    pixel_aspect             {given_ratio, ratio, sigma, z, estimated}: the pitch ratio sx/sy the data show
+                             against the one given (tiltcal.solve.pixel_aspect); estimated with --free-aspect
     outlier_rejection        bool
     n_outliers, outliers     [{view (label), row (0-based data row), residual_px}]
     projection_uncertainty   {definition ("frame-aligned": mrcal's, points fixed in the targets' frames after the
@@ -285,6 +287,7 @@ class CalibrationFile:
     view_noise: dict | None = None
     profile: dict | None = None
     camera_covariance: CameraCovariance | None = field(default=None, compare=False)
+    pixel_aspect: dict | None = None
 
     def __post_init__(self):
         sigma = np.asarray(self.intrinsic_sigma, float)
@@ -376,6 +379,7 @@ class CalibrationFile:
             view_noise=None if cal.view_noise is None else cal.view_noise.record(model.parameter_names),
             profile=None if cal.profile is None else cal.profile.record(),
             camera_covariance=_camera_covariance(cal),
+            pixel_aspect=None if cal.pixel_aspect is None else cal.pixel_aspect.record(),
         )
 
     # --- the JSON document ------------------------------------------------------------------
@@ -438,6 +442,7 @@ class CalibrationFile:
             "tilt_prior": self.tilt_prior,
             "view_noise": self.view_noise,
             "profile": self.profile,
+            "pixel_aspect": self.pixel_aspect,
             "covariance": _covariance_record(self.camera_covariance),
             "outlier_rejection": bool(self.outlier_rejection),
             "n_outliers": len(self.outliers),
@@ -514,6 +519,9 @@ class CalibrationFile:
             tilt_prior=_tilt_prior(doc.get("tilt_prior")),
             view_noise=None if doc.get("view_noise") is None else dict(jv.json_object(doc["view_noise"], "view_noise")),
             profile=None if doc.get("profile") is None else dict(jv.json_object(doc["profile"], "profile")),
+            pixel_aspect=None if doc.get("pixel_aspect") is None else dict(
+                jv.json_object(doc["pixel_aspect"], "pixel_aspect")
+            ),
             excluded_views=tuple(
                 jv.label(x, f"excluded_views[{i}]")
                 for i, x in enumerate(jv.json_list(doc.get("excluded_views", []), "excluded_views"))

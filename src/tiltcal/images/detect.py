@@ -49,7 +49,7 @@ import math
 import os
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -86,7 +86,7 @@ __all__ = [
 DETECTORS = ("sb", "classic")  # OpenCV's detectors
 DETECTOR_CHOICES = ("auto", *DETECTORS)  # auto: the sector-based one, then the classic one where it fails
 REFINERS = ("saddle", "none")  # the corners fitted by tiltcal.images.corners, or OpenCV's as they are
-STATUSES = ("found", "not found", "missing", "unreadable", "too large")
+STATUSES = ("found", "not found", "missing", "unreadable", "too large", "other size")
 MIN_SIDE_PX = 16
 MAX_SEARCH_PIXELS = 4_000_000
 MAX_PIXELS = 250_000_000
@@ -226,7 +226,8 @@ class ImageResult:
     status : str
         One of :data:`STATUSES`: ``"found"``, ``"not found"`` (a readable image without the
         board), ``"missing"`` (no such file), ``"unreadable"`` (not an image OpenCV reads),
-        ``"too large"`` (more than :data:`MAX_PIXELS` pixels).
+        ``"too large"`` (more than :data:`MAX_PIXELS` pixels), ``"other size"`` (the board found, in an
+        image of another size than most: another camera's, or a crop; left out).
     corners : ndarray or None
         ``(cols * rows, 2)`` pixels in canonical order when found, else None.
     board : tuple of int
@@ -252,6 +253,7 @@ class ImageResult:
     image_size: tuple[int, int] | None = None
     ids: np.ndarray | None = None
     target: Target | None = None
+    expected_size: tuple[int, int] | None = None  # the size of most images, for an "other size" one
 
     @property
     def board_name(self) -> str:
@@ -270,7 +272,34 @@ class ImageResult:
             "missing": f"{self.image}: no such file",
             "unreadable": f"{self.image}: not a readable image",
             "too large": f"{self.image}: too large (more than {MAX_PIXELS // 1_000_000} megapixels)",
+            "other size": f"{self.image}: {_size(self.image_size)} px, not the {_size(self.expected_size)} px of "
+            "most images (another camera, or a crop?): left out",
         }[self.status]
+
+
+def _size(size) -> str:
+    return "?" if size is None else f"{size[0]} x {size[1]}"
+
+
+def _one_size(results: list[ImageResult], strict: bool) -> list[ImageResult]:
+    """The results with every found image of another size than most marked ``"other size"`` (ties: the first
+    found's size wins), or, with ``strict``, an :class:`~tiltcal.base.errors.InputError` naming the first."""
+    sizes = Counter(r.image_size for r in results if r.status == "found")
+    if len(sizes) < 2:
+        return results
+    first = next(r.image_size for r in results if r.status == "found")
+    common = max(sizes, key=lambda size: (sizes[size], size == first))
+    odd = [i for i, r in enumerate(results) if r.status == "found" and r.image_size != common]
+    if strict:
+        r = results[odd[0]]
+        raise InputError(
+            f"{r.image}: {_size(r.image_size)} px, but {sizes[common]} images are {_size(common)} px: the images of "
+            "one detect run are of one camera, one size (without --strict the others are left out)"
+        )
+    out = list(results)
+    for i in odd:
+        out[i] = replace(out[i], status="other size", corners=None, ids=None, expected_size=common)
+    return out
 
 
 def summarise_failures(results: Sequence[ImageResult]) -> str | None:
@@ -452,14 +481,15 @@ def detect_images(
     manifest: str | os.PathLike | None = None,
     progress: bool | None = None,
     refine: str = "saddle",
+    strict: bool = False,
 ) -> list[ImageResult]:
     """Detect the board in every image. Without a manifest each image is its own view at ``z = 0``.
 
     Images listed in the manifest come first (in its order), then the other ``images``. A missing
     or unreadable image is a result with that status, never an exception. The images where the
-    board is found must be of one size (one camera): an :class:`~tiltcal.base.errors.InputError` names the
-    first whose size differs from the first one's, and detection stops there (an image without the
-    board gives no points: its size does not matter).
+    board is found are of one camera, one size: those of another size than most (:func:`_one_size`) are
+    ``"other size"`` and left out or, with ``strict``, an :class:`~tiltcal.base.errors.InputError` names the
+    first (an image without the board gives no points: its size does not matter).
 
     ``board`` is a checkerboard's ``(cols, rows)`` or a :class:`~tiltcal.images.targets.Target` (each
     result then has its ``target`` and, for a ChArUco board or circle grid, the ``ids`` found).
@@ -483,18 +513,12 @@ def detect_images(
         plan = [(Path(i), stem if count[stem] == 1 else str(i), 0.0) for i, stem in zip(images, stems)]
     bar = Progress(len(plan), "detect", enabled=progress)
     out: list[ImageResult] = []
-    sized = None  # the first image where the board was found: the points' image size is its
     try:
         for path, view, z in plan:
             status, corners, used, size, ids = _detect_one(str(path), target or board, method, refine)
-            if status == "found" and sized is not None and size != sized.image_size:
-                raise InputError(
-                    f"{path}: {size[0]} x {size[1]} px, but {sized.image} is {sized.image_size[0]} x "
-                    f"{sized.image_size[1]} px: the images of one detect run are of one camera, one size"
-                )
             out.append(ImageResult(str(path), view, z, status, corners, board, used, size, ids, target))
-            sized = out[-1] if sized is None and status == "found" else sized
             bar.advance()
     finally:
         bar.stop()  # a message after it (an error, a signal) starts on its own line
+    return _one_size(out, strict)
     return out

@@ -9,8 +9,8 @@ The limits, and why:
   run from 0 to ``W - 1``; a point outside is a wrong image size or a wrong row);
 - the last least-squares pass converged, and it determines every intrinsic it estimated: a finite
   sigma, and no warning of :func:`~tiltcal.solve.identifiability.diagnose` marks one as unidentifiable
-  (``no-distortion``, ``single-planar-view``, ``near-singular`` naming an intrinsic: the linearised
-  sigmas are then not to be trusted, however small);
+  (``no-distortion`` of a model with the tilt free, ``single-planar-view``, ``near-singular`` naming an
+  intrinsic: the linearised sigmas are then not to be trusted, however small);
 - the residuals of the points kept agree with the robust noise estimate of those points: each
   divided by the median-based sigma of its view (views may differ in noise), their RMS is at most
   ``MAX_RMS_OVER_ROBUST`` times their median-based sigma (Gaussian noise gives 1; a fit pulled by
@@ -207,8 +207,8 @@ def check_result(
         raise CalibrationError(f"the data do not determine {names}{why}")
     names = [n for n, f in zip(model_names, free) if f]
     hints = {
-        "no-distortion": "cover more of the image with the target (the distortion is what makes the centre "
-        "and the tilt measurable)",
+        "no-distortion": "without distortion a tilt cannot be measured: use a model without +tilt (auto does), "
+        "or cover more of the image with the target (the distortion is what makes the tilt measurable)",
         "near-singular": "add views in other orientations, or a 2.5-D view",
     }
     for warning in diagnosis:

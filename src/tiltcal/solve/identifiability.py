@@ -6,14 +6,18 @@
     ``(k1, k2)`` is not significantly different from 0: its Mahalanobis distance from 0 (with their
     2 x 2 covariance) is below ``NO_DISTORTION_Z`` (3.44, the 99.73 % point of a chi with 2 degrees of
     freedom: "3 sigma" in two dimensions). Without radial distortion a tilted sensor is a frontal
-    camera with a rotated pose, so the tilt and the centre are not identifiable; the acceptance gate
-    refuses the result (:mod:`tiltcal.solve.acceptance`).
+    camera with a rotated pose and a shifted principal point: a model with the tilt free cannot
+    determine the tilt nor the centre (both marked, and the gate refuses it), while a frontal model's
+    principal point rests on perspective alone, as in Zhang's method (nothing marked: a sensor tilt,
+    if there is one, is then in ``u0, v0`` and the poses, the projection exact). ``model="auto"``
+    chooses the frontal model then (:func:`tiltcal.solve.pipeline.calibrate`).
 ``weak-distortion``
     The distance is below ``WEAK_DISTORTION_Z`` (20): the centre and the tilt are identified only
     through a distortion the data barely measure, where the model is far from linear, so their
     linearised sigmas are too small: by about 1.2 at a distance of 14 (11 views at 5 px noise) and
     1.7 at 7 (one view at 5 px), ``benchmarks/bench_sigma.py``; at 36 and more (one view at 1 px)
-    they hold within the benchmark's 5 %.
+    they hold within the benchmark's 5 %. Only for a model with the tilt free: a frontal model's centre
+    has perspective besides.
 ``little-depth``
     A 2.5-D view whose depth range (along its thinnest principal direction) is under 5 % of its
     width: its closed form (which needs depth) is ill-conditioned.
@@ -33,7 +37,7 @@ from tiltcal.base.errors import shorten
 from tiltcal.model.parameters import parameter_names
 from tiltcal.solve.views import view_geometry
 
-__all__ = ["diagnose", "NEAR_SINGULAR", "NO_DISTORTION_Z", "WEAK_DISTORTION_Z", "NEGLIGIBLE_SHIFT_PX"]
+__all__ = ["diagnose", "radial_distortion_z", "NEAR_SINGULAR", "NO_DISTORTION_Z", "WEAK_DISTORTION_Z", "NEGLIGIBLE_SHIFT_PX"]
 
 NEAR_SINGULAR = 1e-9
 NEGLIGIBLE_SHIFT_PX = 1e-6  # radial terms that move the image corner less than this: no distortion
@@ -84,38 +88,58 @@ def diagnose(cal, points_w) -> list[dict]:
     return out
 
 
-def _distortion_significance(cal, radial, tilt_free: bool) -> list[dict]:
-    """``no-distortion`` or ``weak-distortion`` from the Mahalanobis distance of the radial terms from 0."""
-    model = cal.refinement.model
-    k = cal.intrinsics.vector(model.parameter_names)[radial]
-    terms = ", ".join(model.parameter_names[i] for i in radial)
-    cov = cal.refinement.intrinsic_covariance[np.ix_(radial, radial)]
+def radial_distortion_z(ref, image_size) -> float:
+    """How many (joint, Mahalanobis) sigmas a fit's radial terms lie from 0; 0 for a model without them.
+
+    ``ref`` a :class:`~tiltcal.solve.refine.Refinement`, ``image_size`` (W, H) px. A distortion that moves the
+    image corner less than ``NEGLIGIBLE_SHIFT_PX`` counts as 0 (noise-free data: rounding measures nothing).
+    """
+    model = ref.model
+    radial = list(model.radial_idxs)
+    if not radial:
+        return 0.0
+    k = ref.intrinsics.vector(model.parameter_names)[radial]
+    cov = ref.intrinsic_covariance[np.ix_(radial, radial)]
     try:
         z = float(np.sqrt(max(k @ np.linalg.solve(cov, k), 0.0)))
     except np.linalg.LinAlgError:
         z = 0.0
-    if not np.isfinite(z) or _corner_shift_px(cal, model, k, radial) < NEGLIGIBLE_SHIFT_PX:
-        z = 0.0  # a distortion of rounding size (noise-free data) measures nothing, however small its sigma
-    params = ["u0", "v0"] + (["rho", "sigma"] if tilt_free else [])
+    if not np.isfinite(z) or _corner_shift_px(ref.intrinsics, image_size, model, k, radial) < NEGLIGIBLE_SHIFT_PX:
+        z = 0.0
+    return z
+
+
+def _distortion_significance(cal, radial, tilt_free: bool) -> list[dict]:
+    """``no-distortion`` or ``weak-distortion`` from the Mahalanobis distance of the radial terms from 0."""
+    model = cal.refinement.model
+    terms = ", ".join(model.parameter_names[i] for i in radial)
+    z = radial_distortion_z(cal.refinement, cal.image_size)
     if z < NO_DISTORTION_Z:
+        if not tilt_free:  # a frontal model: the principal point from perspective (Zhang), nothing marked
+            message = (
+                f"no measurable radial distortion ({terms} jointly {z:.1f} sigma from 0): the principal point "
+                "rests on perspective alone, and a sensor tilt is not identifiable (a tilt is a homography of "
+                "the frontal image): if the sensor is tilted, u0, v0 and the poses hold it; the projection is exact"
+            )
+            return [{"code": "no-distortion", "message": message, "parameters": []}]
         message = (
-            f"no measurable radial distortion ({terms} jointly {z:.1f} sigma from 0): {', '.join(params)} are not "
+            f"no measurable radial distortion ({terms} jointly {z:.1f} sigma from 0): u0, v0, rho, sigma are not "
             "identifiable (a tilt is a homography of the frontal image)"
         )
-        return [{"code": "no-distortion", "message": message, "parameters": params}]
-    if z < WEAK_DISTORTION_Z:
+        return [{"code": "no-distortion", "message": message, "parameters": ["u0", "v0", "rho", "sigma"]}]
+    if z < WEAK_DISTORTION_Z and tilt_free:  # a frontal model's centre has perspective besides
         message = (
-            f"weak radial distortion ({terms} jointly {z:.1f} sigma from 0): {', '.join(params)} rest on it, and "
+            f"weak radial distortion ({terms} jointly {z:.1f} sigma from 0): u0, v0, rho, sigma rest on it, and "
             "their sigmas may be too small (by 1.2x at 14 sigma, 1.7x at 7; more views or less noise help)"
         )
         return [{"code": "weak-distortion", "message": message, "parameters": []}]  # determined, if loosely
     return []
 
 
-def _corner_shift_px(cal, model, k, radial) -> float:
+def _corner_shift_px(intrinsics, image_size, model, k, radial) -> float:
     """How far the radial terms move a point at the image corner, px (``sum |k_n| r^(2n+1)``)."""
-    sx, sy = cal.intrinsics.pixel_size_mm
-    r = 0.5 * float(np.hypot(cal.image_size[0] * sx, cal.image_size[1] * sy))
+    sx, sy = intrinsics.pixel_size_mm
+    r = 0.5 * float(np.hypot(image_size[0] * sx, image_size[1] * sy))
     powers = np.array([int(model.parameter_names[i][1]) for i in radial])  # k1 -> 1, ..., k6 -> 6 (3 for k4..)
     powers = np.where(powers > 3, powers - 3, powers)
     return float(np.sum(np.abs(k) * r ** (2 * powers + 1)) / min(sx, sy))

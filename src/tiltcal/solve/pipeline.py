@@ -36,6 +36,7 @@ from tiltcal.model.points import label_indices
 from tiltcal.model.rotations import matrix_to_rodrigues, tilt_matrix
 from tiltcal.solve.acceptance import (
     MAX_TILT_DEG,
+    WARN_SYSTEMATIC_Z,
     check_pixels,
     check_result,
     systematic_warning,
@@ -44,14 +45,15 @@ from tiltcal.solve.acceptance import (
 )
 from tiltcal.solve.cod import COD_METHODS, CodResult, search_cod
 from tiltcal.solve.grac import ClosedForm, closed_form
-from tiltcal.solve.identifiability import diagnose
+from tiltcal.solve.identifiability import NO_DISTORTION_Z, diagnose, radial_distortion_z
 from tiltcal.solve.model_selection import AUTO, Candidate, ModelSelection, held_out_errors, radial_models, select_radial
+from tiltcal.solve.pixel_aspect import PixelAspect, measure_aspect, with_sensitivity
 from tiltcal.solve.profile import Profile, needs_profile, profile_widening
 from tiltcal.solve.refine import GaussianPrior, Refinement, refine
 from tiltcal.solve.robust import median, ransac_view, refit_inliers, robust_refine
 from tiltcal.solve.tilt_evidence import evidence_models, f_test, noise_variance, tilt_evidence
 from tiltcal.solve.uncertainty import projection_uncertainty
-from tiltcal.solve.view_noise import ViewNoise, same_pose_groups, view_noise
+from tiltcal.solve.view_noise import MIN_CLUSTER_VIEWS, ViewNoise, same_pose_groups, view_noise
 from tiltcal.solve.views import ViewGeometry, view_geometry, view_rows
 from tiltcal.solve.zhang import homographies, planar_init, plane_coordinates
 
@@ -77,6 +79,8 @@ MIN_OUTLIER_SIGMA = 3.0
 # the model whose residuals decide the outliers before the model is chosen: flexible enough that the edge of a
 # real lens is not model error (23 of OpenCV's 648 sample corners went with k2+tilt), then decided again
 SCREEN_MODEL = "k3+tangential"
+ASPECT_MODEL = "k3+tilt"  # the pitch ratio's check (_pixel_aspect)
+MIN_ASPECT_POSES = MIN_CLUSTER_VIEWS  # fewer: errors correlated within views fit a ratio, unsized (_pixel_aspect)
 # the candidates' fits stop at a cost within ~0.001 residual variances of their minimum: the tests and the
 # held-out errors compare costs to ~0.1 variance; the final fit runs to the default 1e-6
 CANDIDATE_FTOL = 1e-3
@@ -97,6 +101,7 @@ class CalibrationOptions:
     model: str = AUTO
     tilt_prior: tuple[float, float, float] | None = None
     tilt_evidence: bool = True
+    free_aspect: bool = False
 
 
 DEFAULTS = CalibrationOptions()
@@ -136,6 +141,9 @@ class Calibration:
         gives (:class:`~tiltcal.solve.profile.Profile`); else None.
     bias : (C, C), the covariance of a term dropped on ambiguous evidence
         (:meth:`~tiltcal.solve.tilt_evidence.TiltEvidence.ambiguous`), added to every sigma; else None.
+    pixel_aspect : the pitch ratio the data show against the one given (:class:`~tiltcal.solve.pixel_aspect.PixelAspect`);
+        estimated with ``free_aspect``, its variance then carried into every sigma. None for ``acceptance=False``
+        studies that skipped it.
     """
 
     method: str
@@ -160,6 +168,7 @@ class Calibration:
     view_noise: ViewNoise | None = None
     profile: Profile | None = None
     bias: np.ndarray | None = None
+    pixel_aspect: PixelAspect | None = None
 
     @property
     def outliers(self) -> np.ndarray:
@@ -179,12 +188,14 @@ class Calibration:
     @property
     def intrinsic_covariance(self) -> np.ndarray:
         """Covariance of ``model.parameter_names`` (C, C): the refinement's, widened where the views' scatter says so
-        (``view_noise.inflation``) and where the tilt's profile does (``profile``), plus ``bias``."""
+        (``view_noise.inflation``) and where the tilt's profile does (``profile``), plus ``bias`` and an estimated
+        pixel aspect's share (``pixel_aspect.extra``)."""
         cov = self.refinement.intrinsic_covariance
         if self.view_noise is not None:
             cov = self.view_noise.widen(cov)
         if self.profile is not None:
             cov = cov + self.profile.extra
+        cov = cov if self.pixel_aspect is None or self.pixel_aspect.extra is None else cov + self.pixel_aspect.extra
         return cov if self.bias is None else cov + self.bias
 
     @property
@@ -225,11 +236,14 @@ class Calibration:
     @property
     def fit_camera_covariance(self) -> CameraCovariance:
         """The joint covariance of the one fit: the refinement's, widened for the views' scatter (``view_noise``),
-        without ``profile`` and ``bias``. The projection uncertainty's: those two widen along the tilt-decentering
+        without ``profile`` and ``bias`` (with an estimated pixel aspect's share). The projection uncertainty's:
+        those two widen along the tilt-decentering
         valley, where the cost (the projection's misfit) is flat, and carried linearly into the projection they
         move it where it does not move (1.5-1.7 times the actual error on the panel's planar captures)."""
         cov = self.refinement.intrinsic_covariance
         cov = cov if self.view_noise is None else self.view_noise.widen(cov)
+        if self.pixel_aspect is not None and self.pixel_aspect.extra is not None:
+            cov = cov + self.pixel_aspect.extra
         names, ls = self.model.parameter_names, self.refinement.parameter_covariance
         return CameraCovariance.from_parameter_covariance(names, ls, cov)
 
@@ -350,6 +364,7 @@ def calibrate(
     tilt_prior: tuple[float, float, float] | None = DEFAULTS.tilt_prior,
     tilt_evidence: bool = DEFAULTS.tilt_evidence,
     data_rows=None,
+    free_aspect: bool = DEFAULTS.free_aspect,
 ) -> Calibration:
     """Calibrate from 3-D target points and their pixels; no initial guess.
 
@@ -407,6 +422,12 @@ def calibrate(
     tilt_evidence : bool
         Default True. False skips the evidence for a model asked by name (three fewer fits, as fast as the
         model alone: for timing against a tool that fits one model); ``"auto"`` always computes it.
+    free_aspect : bool
+        Default False: the pitch ratio ``sx / sy`` given is checked against the one the data show
+        (:mod:`tiltcal.solve.pixel_aspect`), and a calibration it refutes (beyond 5 sigma: a pitch typed
+        wrong, which a fit would take for a tilt and decentering) is refused. True: the ratio is estimated
+        (as OpenCV's ``fx != fy``), the calibration runs at it (``intrinsics.pixel_size_mm[0]`` is then
+        ``sy`` times the ratio found) and its variance enters every sigma.
     data_rows : array_like of int, optional
         (N,) the 0-based data row of each point in its file, default its position: the messages that
         name a data row then count the file's rows (``tiltcal calibrate --exclude-views`` calibrates
@@ -449,14 +470,21 @@ def calibrate(
     pixel_size_mm = (float(pixel_size_mm[0]), float(pixel_size_mm[1]))
     check_pixels(pix, view, view_ids, image_size, rows)
     kept, to_kept, repeats = _unique_rows(view, pw, pix, rows)
+    repeats += repeated_points(view[kept], pw[kept], rows[kept], view_ids)
     with single_threaded_blas():
         try:
             cal = _calibrate_points(
                 pw[kept], pix[kept], view[kept], view_ids, pixel_size_mm, image_size, method, cod_method, selection,
-                outlier_rejection, outlier_sigma, model, tilt_prior, tilt_evidence,
+                outlier_rejection, outlier_sigma, model, tilt_prior, tilt_evidence, free_aspect,
             )
         except np.linalg.LinAlgError as exc:
             raise CalibrationError(f"the data are degenerate ({exc})") from None
+        aspect = cal.pixel_aspect
+        if acceptance and aspect is not None and aspect.wrong and not aspect.estimated:
+            raise CalibrationError(
+                f"{aspect.sentence}: a fit at the given ratio takes it for a sensor tilt and decentering; check the "
+                "pixel size, or estimate the ratio (--free-aspect)"
+            )
         diagnosis = diagnose(cal, pw[kept])
         used = np.ones(len(kept), bool) if cal.inliers is None else cal.inliers
         ref = cal.refinement
@@ -477,6 +505,8 @@ def calibrate(
                 view_ids=view_ids,
             )
     diagnosis += systematic_warning(z_sys)
+    if cal.pixel_aspect is not None:
+        diagnosis += cal.pixel_aspect.warnings()
     if cal.view_noise is not None:
         diagnosis += cal.view_noise.warnings(cal.model.parameter_names, view_ids)
     if repeats:
@@ -602,9 +632,47 @@ def _unique_rows(view, pw, pix, rows) -> tuple[np.ndarray, np.ndarray, list[dict
     return kept, to_kept, [{"code": "duplicate-rows", "message": message, "parameters": []}]
 
 
+TWO_POSES_FRACTION = 0.25  # a view with this share of its target points twice (at other pixels) holds two images
+
+
+def repeated_points(view, points_w, rows, view_ids) -> list[dict]:
+    """A ``repeated-points`` warning for target points a view has twice at different pixels, or a
+    :class:`CalibrationError` when a view has at least ``MIN_VIEW_POINTS`` of them and ``TWO_POSES_FRACTION``
+    of its points: one label then holds two images (two sessions appended, their labels restarting at 0),
+    and a fit of one pose drops one image's points as outliers (616 of 1,320).
+
+    A few repeats (a detector that found one corner twice) are left to the outlier rejection.
+    """
+    key = np.column_stack([view, points_w])
+    order = np.lexsort(key.T[::-1])
+    same = np.all(key[order][1:] == key[order][:-1], axis=1)
+    if not same.any():
+        return []
+    second = order[1:][same]  # each repeat (after the first of its group, in sorted order)
+    first = order[:-1][same]
+    counts = np.bincount(view[second], minlength=len(view_ids))
+    sizes = np.bincount(view, minlength=len(view_ids))
+    worst = int(np.argmax(counts / np.maximum(sizes, 1)))
+    rows_of = view == worst
+    pair = int(np.flatnonzero(view[second] == worst)[0])
+    a, b = sorted((int(rows[first[pair]]) + 1, int(rows[second[pair]]) + 1))
+    verb = "appears" if counts[worst] == 1 else "appear"
+    what = (f"view {shorten(view_ids[worst])}: {counts[worst]} of its {int(rows_of.sum())} target points {verb} "
+            f"twice at different pixels (e.g. data rows {a} and {b})")
+    if counts[worst] >= MIN_VIEW_POINTS and counts[worst] >= TWO_POSES_FRACTION * sizes[worst]:
+        raise CalibrationError(
+            f"{what}: one label holds two images (sessions appended with labels restarting?); give each image "
+            "its own view label"
+        )
+    views = int(np.count_nonzero(counts))
+    also = f" (and in {views - 1} other views)" if views > 1 else ""
+    message = f"{what}{also}: the outlier rejection keeps the one that fits"
+    return [{"code": "repeated-points", "message": message, "parameters": []}]
+
+
 def _calibrate_points(
     pw, pix, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection, outlier_rejection, outlier_sigma,
-    model=AUTO, tilt_prior=None, with_evidence=True,
+    model=AUTO, tilt_prior=None, with_evidence=True, free_aspect=False,
 ) -> Calibration:
     """:func:`calibrate` on checked, distinct rows, before the gate (no warnings yet)."""
     fixed = None if model == AUTO else lens_model(model)
@@ -630,9 +698,24 @@ def _calibrate_points(
     ref, inliers = _fit(pw, pix, view, view_ids, analytic, poses, screen, None, rejection, keep)
     used = slice(None) if inliers is None else inliers
     on_used = replace(ref, residuals_px=ref.residuals_px[used])  # robust_refine gives every point's residual
+    aspect = _pixel_aspect(pw[used], pix[used], view[used], on_used)
+    if free_aspect:  # the whole calibration again at the ratio the data show, its variance carried
+        pitch = (aspect.ratio * pixel_size_mm[1], pixel_size_mm[1])
+        cal = _calibrate_points(
+            pw, pix, view, view_ids, pitch, image_size, method, cod_method, selection, outlier_rejection,
+            outlier_sigma, model, tilt_prior, with_evidence,
+        )
+        kept = slice(None) if cal.inliers is None else cal.inliers
+        return replace(cal, pixel_aspect=with_sensitivity(aspect, cal.refinement, pw[kept], pix[kept], view[kept]))
     chosen, selection_result, evidence, fits = choose_model(
         pw[used], pix[used], view[used], on_used, method, fixed, with_evidence
     )
+    if fixed is None and tilt_prior is None and evidence is not None:
+        z = radial_distortion_z(fits[evidence.models["tilt"]], image_size)
+        if z < NO_DISTORTION_Z:  # no distortion: a tilt is a homography of the frontal image (docs/model.md s. 6)
+            evidence = evidence.without_distortion(z)
+            chosen = evidence.model
+            selection_result = replace(selection_result, chosen=chosen)
     prior = None
     if tilt_prior is not None:
         chosen = chosen.with_parts(tilt=True)
@@ -685,11 +768,36 @@ def _calibrate_points(
         view_noise=noise,
         profile=profile,
         bias=bias,
+        pixel_aspect=aspect,
     )
     if evidence is not None and evidence.model == ref.model and cal.determined:  # the sentence's sigmas: the table's
         sigmas = evidence.with_sigmas(ref, cal.intrinsic_covariance, cal.camera_covariance.pose)
         cal = replace(cal, tilt_evidence=sigmas)
     return cal
+
+
+def _pixel_aspect(pw, pix, view, screen: Refinement) -> PixelAspect:
+    """The pitch ratio the data show (:func:`~tiltcal.solve.pixel_aspect.measure_aspect`), measured with
+    ``ASPECT_MODEL`` from the outlier screen's fit: with a tilt, whose own change of aspect (``1 - cos tilt``)
+    biased a frontal model's ratio by 3-5 sigma on a 5 deg tilt, and without decentering, which with a tilt
+    absorbs a wrong ratio (its sigma 30 times wider). The ratio explains the misfit
+    (:attr:`~tiltcal.solve.pixel_aspect.PixelAspect.explains`) when the fit at it leaves residuals that are
+    not systematic (``WARN_SYSTEMATIC_Z``) and the views hold ``MIN_ASPECT_POSES`` (5) distinct poses, the
+    fewest that size errors correlated within views (:mod:`tiltcal.solve.view_noise`): with 3 views, smooth
+    errors of 3 times the noise fit a ratio 8 sigma from the right one, and in one 2.5-D view a target 0.2 %
+    too large in x and y, or a camera bumped by 3 px at one depth, fit one too (0.9992, 1.0076); the gate's
+    other rules name those. With fewer poses a wrong ratio is not detected."""
+    model = lens_model(ASPECT_MODEL)  # with the tilt for rac too: the check is of the data, not of the model asked
+    base = refine(pw, pix, view, restricted(screen.intrinsics, model), screen.poses, model=model)
+    aspect, at_ratio = measure_aspect(base, pw, pix, view)
+    if not np.isfinite(aspect.sigma):
+        return aspect
+    noise = view_noise(at_ratio, at_ratio.residuals_px, view, pw)  # widened as the focal length is
+    n_views = at_ratio.normal_equations.n_views
+    clean = (systematic_z(at_ratio.residuals_px, pix, view, n_views) <= WARN_SYSTEMATIC_Z and not noise.undetermined
+             and noise.n_groups >= MIN_ASPECT_POSES)
+    widen = float(np.sqrt(max(noise.inflation[model.focal_length_idxs[0]], 1.0)))
+    return replace(aspect, sigma=aspect.sigma * widen, explains=bool(clean))
 
 
 def _fit(pw, pix, view, view_ids, intrinsics, poses, model, prior, outlier_sigma, inliers):

@@ -161,11 +161,25 @@ class TiltEvidence:
     frame_sigma_deg: float  # median over views of the orientation's largest one-sigma, verdict's fit
     weights: dict | None = None  # evidence name -> Akaike weight of its fit (reported, not used in the sigmas)
     tilt_if_decentered: tuple[float, float] | None = None  # the both fit's tilt and its sigma, degrees
+    distortion_z: float | None = None  # set by without_distortion: the radial terms' distance from 0, sigmas
 
     @property
     def model(self) -> LensModel:
-        """The model the calibration uses: the verdict's (``both`` when indistinguishable)."""
+        """The model the calibration uses: the verdict's (``both`` when indistinguishable; frontal without distortion)."""
+        if self.distortion_z is not None:
+            significant = self.test("decentering against neither").significant
+            return self.models["decentering" if significant else "neither"]
         return self.models["both" if self.verdict == "indistinguishable" else self.verdict]
+
+    def without_distortion(self, distortion_z: float) -> TiltEvidence:
+        """The evidence when the radial distortion is not measurable (``distortion_z`` sigmas from 0).
+
+        A tilt is then a homography of the frontal image (a turn of the camera frame and a shift of the principal
+        point) and cannot be identified: the verdict is ``indistinguishable`` and :attr:`model` the frontal one
+        (with decentering when its test against neither is significant), its principal point from perspective.
+        """
+        return replace(self, verdict="indistinguishable", distortion_z=float(distortion_z), tilt_deg=0.0,
+                       tilt_sigma_deg=0.0)
 
     def with_sigmas(self, final: Refinement, intrinsic: np.ndarray, pose: np.ndarray) -> TiltEvidence:
         """The evidence with the tilt's and the frame's sigmas from the calibration's covariances (what is reported).
@@ -181,6 +195,11 @@ class TiltEvidence:
         ``"both"`` for a ``tilt`` or ``decentering`` verdict, ``"tilt"`` and/or ``"decentering"`` for ``neither``
         (module docstring, Sigmas).
         """
+        if self.distortion_z is not None:  # no tilt to drop: it is not identifiable
+            frontal = self.model == self.models["neither"]
+            dropped = (("decentering against neither", "decentering"),) if frontal else ()
+            tests = [(fit, self.test(name)) for name, fit in dropped]
+            return tuple(fit for fit, t in tests if max(t.p_value, t.robust_p_value) < AMBIGUOUS_P)
         dropped = {
             "tilt": (("decentering beyond tilt", "both"),),
             "decentering": (("tilt beyond decentering", "both"),),
@@ -217,6 +236,11 @@ class TiltEvidence:
         return f", but {dropped} is not ruled out (p < {AMBIGUOUS_P:g}): the sigmas include the change it would make"
 
     def _sentence(self, consequence: bool) -> str:
+        if self.distortion_z is not None:
+            return (f"without measurable radial distortion ({self.distortion_z:.1f} sigma from 0) a sensor tilt is "
+                    "not identifiable (it is a turn of the camera frame and a shift of the principal point)"
+                    + ("; the frontal model is used, its principal point from perspective: a tilt, if there is one, "
+                       "is in u0, v0 and the poses, and the projection is exact" if consequence else ""))
         beyond_t, beyond_d = self.test("tilt beyond decentering"), self.test("decentering beyond tilt")
         only_t, only_d = self.test("tilt against neither"), self.test("decentering against neither")
         tilt = f"{self.tilt_deg:.2f} +- {_sig(self.tilt_sigma_deg)} deg"
@@ -261,6 +285,7 @@ class TiltEvidence:
             "frame_sigma_deg": float(self.frame_sigma_deg),
             "weights": {k: float(w) for k, w in (self.weights or {}).items()},
             "tilt_with_decentering_deg": None if self.tilt_if_decentered is None else list(self.tilt_if_decentered),
+            "radial_distortion_z": self.distortion_z,
         }
 
 
