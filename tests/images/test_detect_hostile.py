@@ -444,7 +444,7 @@ def test_an_error_after_a_progress_bar_starts_on_its_own_line(tmp_path, capsys):
 
 
 def test_images_of_another_size_are_named_and_left_out(tmp_path, capfd):
-    """Two of five images 700 px wide: the three of the common size are kept, the others named (or, --strict, refused)."""
+    """Two of five images 700 px wide: the three of the common size kept, the others named (--strict: refused)."""
     for name, width in (("a.png", 640), ("b.png", 700), ("c.png", 640), ("d.png", 700), ("e.png", 640)):
         cv2.imwrite(str(tmp_path / name), board_image(width)[0])
     images = [str(tmp_path / n) for n in ("a.png", "b.png", "c.png", "d.png", "e.png")]

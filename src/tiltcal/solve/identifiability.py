@@ -37,7 +37,9 @@ from tiltcal.base.errors import shorten
 from tiltcal.model.parameters import parameter_names
 from tiltcal.solve.views import view_geometry
 
-__all__ = ["diagnose", "radial_distortion_z", "NEAR_SINGULAR", "NO_DISTORTION_Z", "WEAK_DISTORTION_Z", "NEGLIGIBLE_SHIFT_PX"]
+__all__ = [
+    "diagnose", "radial_distortion_z", "NEAR_SINGULAR", "NO_DISTORTION_Z", "WEAK_DISTORTION_Z", "NEGLIGIBLE_SHIFT_PX",
+]
 
 NEAR_SINGULAR = 1e-9
 NEGLIGIBLE_SHIFT_PX = 1e-6  # radial terms that move the image corner less than this: no distortion

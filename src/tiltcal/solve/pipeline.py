@@ -141,9 +141,9 @@ class Calibration:
         gives (:class:`~tiltcal.solve.profile.Profile`); else None.
     bias : (C, C), the covariance of a term dropped on ambiguous evidence
         (:meth:`~tiltcal.solve.tilt_evidence.TiltEvidence.ambiguous`), added to every sigma; else None.
-    pixel_aspect : the pitch ratio the data show against the one given (:class:`~tiltcal.solve.pixel_aspect.PixelAspect`);
-        estimated with ``free_aspect``, its variance then carried into every sigma. None for ``acceptance=False``
-        studies that skipped it.
+    pixel_aspect : the pitch ratio the data show against the one given
+        (:class:`~tiltcal.solve.pixel_aspect.PixelAspect`); estimated with ``free_aspect``, its variance then
+        carried into every sigma.
     """
 
     method: str

@@ -25,7 +25,9 @@ import numpy as np
 
 from tiltcal.solve.refine import Refinement, refine
 
-__all__ = ["ASPECT_STEP", "ASPECT_Z", "WARN_ASPECT_Z", "PixelAspect", "measure_aspect", "with_pitch", "with_sensitivity"]
+__all__ = [
+    "ASPECT_STEP", "ASPECT_Z", "WARN_ASPECT_Z", "PixelAspect", "measure_aspect", "with_pitch", "with_sensitivity",
+]
 
 NOISE_FLOOR_PX = 1e-9  # as the tilt evidence's: a residual scale below this is rounding
 ASPECT_STEP = 2e-3  # the profile's step in e = relative change of sx
@@ -66,7 +68,7 @@ class PixelAspect:
 
     @property
     def wrong(self) -> bool:
-        """The given ratio is refuted by the data: beyond ``ASPECT_Z`` sigmas, and the ratio found explains the misfit."""
+        """The given ratio is refuted: beyond ``ASPECT_Z`` sigmas, and the ratio found explains the misfit."""
         return bool(self.explains and np.isfinite(self.z) and self.z > ASPECT_Z)
 
     @property

@@ -165,7 +165,7 @@ class TiltEvidence:
 
     @property
     def model(self) -> LensModel:
-        """The model the calibration uses: the verdict's (``both`` when indistinguishable; frontal without distortion)."""
+        """The model the calibration uses: the verdict's (``both`` if indistinguishable, frontal without distortion)."""
         if self.distortion_z is not None:
             significant = self.test("decentering against neither").significant
             return self.models["decentering" if significant else "neither"]
