@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from tiltcal.cli.main import main
 from tiltcal.formats.points_csv import write_points_csv
-from tiltcal.sim.simulate import multiview_dataset, paper_camera, paper_dataset
+from tiltcal.sim.simulate import multiview_dataset, paper_camera, paper_dataset, planar_dataset
 from tiltcal.solve.acceptance import tilt_angle_deg
 from tiltcal.solve.pipeline import CalibrationError, calibrate
 from tiltcal.solve.refine import cramer_rao_bound
@@ -368,3 +368,19 @@ def test_a_strongly_tilted_sensor_seen_on_a_flat_board_is_not_a_wrong_minimum(rh
     d = planar_dataset(cam, 12, 0.1, seed)  # from the frontal start alone: 28.7 deg for 40, 46 sigma off at 25, 25
     cal = calibrate(d.points_w, d.pixels, d.view, cam.pixel_size_mm, d.image_size)
     assert np.all(np.abs(cal.errors(cam)) < 4 * cal.intrinsic_sigma)
+
+
+def test_two_images_under_one_label_are_refused_naming_it():
+    """Two sessions appended, their labels restarting at 0: every board point twice in each label."""
+    cam = BASE.intrinsics
+    a, b = (planar_dataset(cam, n_views=6, noise_px=0.1, seed=s) for s in (1, 2))
+    pw, pix, view = np.vstack([a.points_w, b.points_w]), np.vstack([a.pixels, b.pixels]), np.r_[a.view, b.view]
+    with pytest.raises(CalibrationError, match=r"view 0: \d+ of its \d+ target points appear twice at different "
+                       r"pixels \(e\.g\. data rows 1 and \d+\): one label holds two images"):
+        calibrate(pw, pix, view, cam.pixel_size_mm, a.image_size)
+    one = np.r_[np.arange(len(a.view)), 0]  # a corner found twice: warned, the outlier rejection decides
+    pix1 = a.pixels[one] + np.r_[np.zeros((len(a.view), 2)), [[4.0, 0.0]]]
+    cal = calibrate(a.points_w[one], pix1, a.view[one], cam.pixel_size_mm, a.image_size)
+    (w,) = [w for w in cal.warnings if w["code"] == "repeated-points"]
+    assert w["message"].startswith("view 0: 1 of its") and "appears twice" in w["message"]
+    assert len(a.view) in cal.outliers

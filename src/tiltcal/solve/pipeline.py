@@ -46,6 +46,7 @@ from tiltcal.solve.acceptance import (
 from tiltcal.solve.cod import COD_METHODS, CodResult, search_cod
 from tiltcal.solve.grac import ClosedForm, closed_form
 from tiltcal.solve.identifiability import NO_DISTORTION_Z, diagnose, radial_distortion_z
+from tiltcal.solve.mirror import mirror_ambiguity, mirror_fits
 from tiltcal.solve.model_selection import AUTO, Candidate, ModelSelection, held_out_errors, radial_models, select_radial
 from tiltcal.solve.pixel_aspect import PixelAspect, measure_aspect, with_sensitivity
 from tiltcal.solve.profile import Profile, needs_profile, profile_widening
@@ -144,6 +145,8 @@ class Calibration:
     pixel_aspect : the pitch ratio the data show against the one given
         (:class:`~tiltcal.solve.pixel_aspect.PixelAspect`); estimated with ``free_aspect``, its variance then
         carried into every sigma.
+    mirror : the tilt's other minimum, a mirror image within the noise (:func:`~tiltcal.solve.mirror.mirror_ambiguity`:
+        the tilt's direction is undetermined, and ``bias`` covers both), or None.
     """
 
     method: str
@@ -169,6 +172,7 @@ class Calibration:
     profile: Profile | None = None
     bias: np.ndarray | None = None
     pixel_aspect: PixelAspect | None = None
+    mirror: Refinement | None = None
 
     @property
     def outliers(self) -> np.ndarray:
@@ -507,6 +511,8 @@ def calibrate(
     diagnosis += systematic_warning(z_sys)
     if cal.pixel_aspect is not None:
         diagnosis += cal.pixel_aspect.warnings()
+    if cal.mirror is not None:
+        diagnosis += mirror_warning(cal)
     if cal.view_noise is not None:
         diagnosis += cal.view_noise.warnings(cal.model.parameter_names, view_ids)
     if repeats:
@@ -728,7 +734,20 @@ def _calibrate_points(
         # the outliers decided again, against the chosen model's residuals
         ref, inliers = _fit(pw, pix, view, view_ids, start_intr, start.poses, chosen, prior, rejection, inliers)
     used = slice(None) if inliers is None else inliers
+    mirrors = []
+    if ref.model.has("tilt") and prior is None:  # the global minimum: from the tilt's mirror images (solve/mirror)
+        on_used = replace(ref, residuals_px=ref.residuals_px[used])
+        mirrors = mirror_fits(on_used, pw[used], pix[used], view[used])
+        lowest = min(mirrors, key=_cost, default=None)
+        if lowest is not None and _cost(lowest) < _cost(on_used):
+            mirrors = [on_used] + [m for m in mirrors if m is not lowest]
+            ref, inliers = _fit(pw, pix, view, view_ids, lowest.intrinsics, lowest.poses, ref.model, prior,
+                                rejection, inliers)
+            used = slice(None) if inliers is None else inliers
     noise = view_noise(ref, ref.residuals_px[used], view[used], pw[used])
+    tilt = list(ref.model.tilt_idxs)
+    scale = float(np.max(noise.inflation[tilt])) if tilt else 1.0  # correlated errors: a cost difference shrinks
+    mirror = mirror_ambiguity(replace(ref, residuals_px=ref.residuals_px[used]), mirrors, scale)
     profile = None
     # the valley: the tilt's profile (a tilt prior holds the tilt itself: its covariance already says so)
     if needs_profile(ref) and prior is None and np.all(np.isfinite(ref.intrinsic_covariance)):
@@ -741,11 +760,14 @@ def _calibrate_points(
             noise = view_noise(ref, ref.residuals_px[used], view[used], pw[used])
             profile = profile_widening(ref, pw[used], pix[used], view[used], noise.widen(ref.intrinsic_covariance))
     bias = None
+    names = ref.model.parameter_names
     if evidence is not None and fixed is None and prior is None and evidence.ambiguous():
-        names = ref.model.parameter_names
         x = ref.intrinsics.vector(names)
         d = np.array([fits[evidence.models[k]].intrinsics.vector(names) - x for k in evidence.ambiguous()])
         bias = d.T @ d
+    if mirror is not None:  # two mirror minima within the noise: the sigmas cover both
+        d = mirror.intrinsics.vector(names) - ref.intrinsics.vector(names)
+        bias = np.outer(d, d) if bias is None else bias + np.outer(d, d)
     cal = Calibration(
         method,
         image_size,
@@ -769,11 +791,25 @@ def _calibrate_points(
         profile=profile,
         bias=bias,
         pixel_aspect=aspect,
+        mirror=mirror,
     )
     if evidence is not None and evidence.model == ref.model and cal.determined:  # the sentence's sigmas: the table's
         sigmas = evidence.with_sigmas(ref, cal.intrinsic_covariance, cal.camera_covariance.pose)
         cal = replace(cal, tilt_evidence=sigmas)
     return cal
+
+
+def mirror_warning(cal: Calibration) -> list[dict]:
+    """The ``tilt-direction`` warning of a calibration with two mirror minima within the noise."""
+    m, intr = cal.mirror, cal.intrinsics
+    other = m.intrinsics
+    message = (
+        f"the tilt's direction is undetermined: a mirror minimum (rho {np.degrees(other.rho):.2f}, sigma "
+        f"{np.degrees(other.sigma):.2f} deg, centre ({other.cod_px[0]:.1f}, {other.cod_px[1]:.1f}) px, RMS "
+        f"{m.rms_px:.5f} px) fits within the noise of this one (rho {np.degrees(intr.rho):.2f}, sigma "
+        f"{np.degrees(intr.sigma):.2f} deg, RMS {cal.rms_px:.5f} px); the sigmas cover both"
+    )
+    return [{"code": "tilt-direction", "message": message, "parameters": []}]
 
 
 def _pixel_aspect(pw, pix, view, screen: Refinement) -> PixelAspect:
