@@ -144,7 +144,7 @@ def test_batch_takes_the_image_size_from_the_sidecar_too(planar_csv, tmp_path, c
     assert rc == 1 and "--image-size 800 600 disagrees" in capsys.readouterr().err
 
 
-def test_images_of_different_sizes_are_refused_naming_the_first_that_differs(tmp_path, capsys):
+def test_images_of_another_size_are_left_out_or_refused_with_strict(tmp_path, capsys):
     shot = render_target(paper_camera(), _pose(0.0), Board(9, 6, 10.0), (640, 480), supersample=1)
     names = []
     for name, img in [("a.png", shot), ("blank.png", np.full((100, 120), 128, np.uint8)), ("b.png", shot)]:
@@ -153,10 +153,14 @@ def test_images_of_different_sizes_are_refused_naming_the_first_that_differs(tmp
     names.append(str(tmp_path / "c.png"))
     write_image(tmp_path / "c.png", np.pad(shot, ((0, 20), (0, 40)), constant_values=115))  # 680 x 500
     out = tmp_path / "pts.csv"
-    assert main(["detect", *names, "--board", "9x6", "--square-mm", "10", "-o", str(out)]) == 2
+    assert main(["detect", *names, "--board", "9x6", "--square-mm", "10", "-o", str(out), "--strict"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and not out.exists() and not sidecar_path(out).exists(), err
-    assert err[0].startswith(f"tiltcal: error: {tmp_path / 'c.png'}: 680 x 500 px, but {tmp_path / 'a.png'} is 640 x")
+    assert err[0].startswith(f"tiltcal: error: {tmp_path / 'c.png'}: 680 x 500 px, but 2 images are 640 x 480 px")
+    assert main(["detect", *names, "--board", "9x6", "--square-mm", "10", "-o", str(out)]) == 1  # left out
+    err = capsys.readouterr().err.splitlines()
+    assert err[-1].startswith(f"tiltcal: {tmp_path / 'c.png'}: 680 x 500 px, not the 640 x 480 px of most images")
+    assert [i["status"] for i in _doc(sidecar_path(out))["images"]] == ["found", "not found", "found", "other size"]
     # a board-less image of another size gives no points: it does not stop the run, its size is recorded
     assert main(["detect", *names[:3], "--board", "9x6", "--square-mm", "10", "-o", str(out)]) == 0
     side = _doc(sidecar_path(out))

@@ -1,13 +1,18 @@
 """The tilt's mirror minima (tiltcal.solve.mirror) on a real wide-angle camera."""
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tiltcal.formats.points_csv import read_points_csv
+from tiltcal.model.camera import Intrinsics
+from tiltcal.model.parameters import lens_model
+from tiltcal.sim.simulate import planar_dataset
 from tiltcal.solve.mirror import mirror_starts
 from tiltcal.solve.pipeline import calibrate
+from tiltcal.solve.refine import refine
 
 DASH = Path(__file__).parents[1] / "data" / "udacity_dashcam" / "corners.csv"
 
@@ -33,17 +38,36 @@ def test_the_lower_of_two_mirror_minima_is_found_and_both_are_covered(dash):
     assert np.all(apart <= 1.01 * np.array([sigma[n] for n in names]))  # each sigma covers the other minimum
 
 
-def test_mirror_starts_flip_each_significant_axis_both_ways(dash):
+def test_mirror_starts_flip_each_significant_axis_keeping_the_frontal_centre(dash):
     intr = dash.intrinsics
     starts = mirror_starts(dash.refinement)
-    assert len(starts) in (2, 4) and any(s.sigma == -intr.sigma for s in starts)
+    assert len(starts) in (1, 2) and any(s.sigma == -intr.sigma for s in starts)
     for start in starts:
-        axis, centre = ("sigma", 0) if start.sigma == -intr.sigma else ("rho", 1)
-        assert getattr(start, axis) == -getattr(intr, axis)
+        axis, centre, side = ("sigma", 0, -1) if start.sigma == -intr.sigma else ("rho", 1, 1)
         kept = "rho" if axis == "sigma" else "sigma"
-        assert getattr(start, kept) == getattr(intr, kept)
-        shift = 2 * intr.focal_length_mm * np.tan(getattr(intr, axis))
-        assert abs(start.cod_px[centre] - intr.cod_px[centre]) == pytest.approx(abs(shift))
+        assert getattr(start, axis) == -getattr(intr, axis) and getattr(start, kept) == getattr(intr, kept)
+        shift = side * 2 * intr.focal_length_mm * np.tan(getattr(intr, axis))
+        assert start.cod_px[centre] - intr.cod_px[centre] == pytest.approx(shift)
         assert start.cod_px[1 - centre] == intr.cod_px[1 - centre]
-    flipped = [s.cod_px[0] - intr.cod_px[0] for s in starts if s.sigma == -intr.sigma]
-    assert sorted(np.sign(flipped)) == [-1, 1]  # both ways
+
+
+@pytest.mark.parametrize("axis", ["rho", "sigma"])
+def test_without_distortion_the_mirror_image_is_the_same_camera(axis):
+    """A (nearly) pinhole camera's tilt flipped with the centre moved as mirror_starts moves it: the poses turn."""
+    tau = np.radians(5.0)
+    cam = replace(Intrinsics(8.4, (320.0, 240.0), -1e-5, 0.0, 0.0, 0.0, (0.01, 0.01)), **{axis: tau})
+    d = planar_dataset(cam, n_views=6, noise_px=0.0, seed=0)  # noise-free, a trace of distortion: a measured tilt
+    model = lens_model("k2+tilt")
+    ref = refine(d.points_w, d.pixels, d.view, cam, d.poses, model=model)
+    (start,) = [s for s in mirror_starts(ref) if getattr(s, axis) == -tau]
+    hold = np.zeros(model.n_parameters, bool)
+    poses_only = refine(d.points_w, d.pixels, d.view, start, d.poses, free_intrinsics=hold, model=model)
+    assert poses_only.rms_px < 0.5  # the other sign of the shift leaves 5-6 px
+
+
+def test_a_tilt_prior_is_judged_against_the_nearest_minimum():
+    """A prior at the other mirror minimum (sigma -4.4 deg) is a calibration there, not a conflict."""
+    pts = read_points_csv(DASH)
+    cal = calibrate(pts.points_w, pts.pixels, pts.view, (1.0, 1.0), (1280, 720), view_ids=pts.view_ids,
+                    model="k2+tangential+tilt", tilt_prior=(0.9, -4.4, 1.0), tilt_evidence=False)
+    assert np.degrees(cal.intrinsics.sigma) < -3.5 and cal.intrinsics.cod_px[0] < 650

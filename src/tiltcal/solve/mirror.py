@@ -9,10 +9,12 @@ they lie 177 px apart, their RMS 0.0012 px apart, and a fit from the closed form
 
 :func:`mirror_fits` refits from each mirror image of a fit: per axis whose tilt is ``MIRROR_SIGMAS``
 sigmas from 0 (nearer, the two images are one basin), the tilt flipped and the centre moved by ``2 f tan``
-of it either way (its sign depends on the tilt convention's handedness, so both are tried), the poses
-first refitted alone (the frame's turn), then everything. :func:`mirror_ambiguity` says when the lowest
+of it (``v0 + 2 f tan(rho)``, ``u0 - 2 f tan(sigma)``: the frontal image's centre kept; without distortion the
+mirror then fits to 0.01 px where the other sign leaves 5-6 px), the poses first refitted alone (the
+frame's turn), then everything. :func:`mirror_ambiguity` says when the lowest
 two are within the noise (``MIRROR_CHI2``, the 95 % point of a chi-square with one degree of freedom: the
 data cannot choose between them): their difference then widens every sigma as a bias term ``d d^T``.
+A tilt prior is judged against the nearest of the minima within the noise (:func:`nearest_minimum`).
 """
 
 from __future__ import annotations
@@ -23,10 +25,13 @@ import numpy as np
 
 from tiltcal.solve.refine import Refinement, refine
 
-__all__ = ["MIRROR_SIGMAS", "MIRROR_CHI2", "mirror_starts", "mirror_fits", "mirror_ambiguity"]
+__all__ = [
+    "MIRROR_SIGMAS", "MIRROR_CHI2", "mirror_starts", "mirror_fits", "mirror_ambiguity", "nearest_minimum",
+]
 
 MIRROR_SIGMAS = 2.0
 MIRROR_CHI2 = 3.84  # a cost difference below this many noise variances: the data cannot choose
+SEARCH_FTOL = 1e-3  # noise variances: far below MIRROR_CHI2 (the lowest is refitted to the default's)
 
 
 def _cost(ref: Refinement) -> float:
@@ -35,23 +40,22 @@ def _cost(ref: Refinement) -> float:
 
 
 def mirror_starts(ref: Refinement) -> list:
-    """The mirror images of a fit's intrinsics (module docstring): up to four, each an ``Intrinsics``."""
+    """The mirror images of a fit's intrinsics (module docstring): one per axis, each an ``Intrinsics``."""
     intr = ref.intrinsics
     names = ref.model.parameter_names
     sigma = ref.intrinsic_sigma
     sx, sy = intr.pixel_size_mm
     starts = []
-    # rho turns about the sensor's x axis (the centre moves in v), sigma about its y axis (in u)
-    for axis, centre, pitch in (("rho", 1, sy), ("sigma", 0, sx)):
+    # rho turns about the sensor's x axis: the frontal image's centre is at v0 + f tan(rho); sigma about its y axis:
+    # at u0 - f tan(sigma) (R = Ry(sigma) Rx(rho)); the mirror keeps that centre with the tilt flipped
+    for axis, centre, pitch, side in (("rho", 1, sy, 1.0), ("sigma", 0, sx, -1.0)):
         tau = intr.rho if axis == "rho" else intr.sigma
         s = sigma[names.index(axis)]
         if not (np.isfinite(s) and abs(tau) > MIRROR_SIGMAS * s):
             continue
-        shift = 2.0 * intr.focal_length_mm * np.tan(tau) / pitch
-        for sign in (1.0, -1.0):
-            cod = list(intr.cod_px)
-            cod[centre] += sign * shift
-            starts.append(replace(intr, cod_px=(cod[0], cod[1]), **{axis: -tau}))
+        cod = list(intr.cod_px)
+        cod[centre] += side * 2.0 * intr.focal_length_mm * np.tan(tau) / pitch
+        starts.append(replace(intr, cod_px=(cod[0], cod[1]), **{axis: -tau}))
     return starts
 
 
@@ -60,8 +64,8 @@ def mirror_fits(ref: Refinement, pw, pix, view) -> list[Refinement]:
     out = []
     hold = np.zeros(ref.model.n_parameters, bool)
     for start in mirror_starts(ref):
-        poses = refine(pw, pix, view, start, ref.poses, free_intrinsics=hold, model=ref.model).poses
-        fit = refine(pw, pix, view, start, poses, model=ref.model, prior=ref.prior)
+        poses = refine(pw, pix, view, start, ref.poses, free_intrinsics=hold, model=ref.model, ftol=SEARCH_FTOL).poses
+        fit = refine(pw, pix, view, start, poses, model=ref.model, prior=ref.prior, ftol=SEARCH_FTOL)
         if np.isfinite(_cost(fit)):
             out.append(fit)
     return out
@@ -81,3 +85,14 @@ def mirror_ambiguity(best: Refinement, others: list[Refinement], inflation: floa
         if apart.any() and (_cost(other) - _cost(best)) / max(s2, 1e-300) < MIRROR_CHI2:
             return other
     return None
+
+
+def nearest_minimum(best: Refinement, others: list[Refinement], tilt_rad, inflation: float = 1.0) -> Refinement:
+    """Of ``best`` and the minima within the noise of the lowest (``MIRROR_CHI2`` noise variances times
+    ``inflation``, as :func:`mirror_ambiguity`), the one whose tilt ``(rho, sigma)`` is nearest ``tilt_rad``: what
+    a tilt prior is judged against (a prior at the other mirror minimum was refused as 21 sigma apart)."""
+    fits = [best, *others]
+    low = min(_cost(f) for f in fits)
+    s2 = best.parameter_covariance.noise_variance * max(inflation, 1.0)
+    near = [f for f in fits if (_cost(f) - low) / max(s2, 1e-300) < MIRROR_CHI2]
+    return min(near, key=lambda f: float(np.hypot(f.intrinsics.rho - tilt_rad[0], f.intrinsics.sigma - tilt_rad[1])))

@@ -46,7 +46,7 @@ from tiltcal.solve.acceptance import (
 from tiltcal.solve.cod import COD_METHODS, CodResult, search_cod
 from tiltcal.solve.grac import ClosedForm, closed_form
 from tiltcal.solve.identifiability import NO_DISTORTION_Z, diagnose, radial_distortion_z
-from tiltcal.solve.mirror import mirror_ambiguity, mirror_fits
+from tiltcal.solve.mirror import mirror_ambiguity, mirror_fits, nearest_minimum
 from tiltcal.solve.model_selection import AUTO, Candidate, ModelSelection, held_out_errors, radial_models, select_radial
 from tiltcal.solve.pixel_aspect import PixelAspect, measure_aspect, with_sensitivity
 from tiltcal.solve.profile import Profile, needs_profile, profile_widening
@@ -726,6 +726,13 @@ def _calibrate_points(
     if tilt_prior is not None:
         chosen = chosen.with_parts(tilt=True)
         data_fit = fits.get(chosen) or fits.get(evidence.models["both"] if evidence else chosen, ref)
+        if data_fit.model.has("tilt"):  # judged against the nearest minimum within the noise (solve/mirror)
+            mirrors = mirror_fits(data_fit, pw[used], pix[used], view[used])
+            noise = view_noise(data_fit, data_fit.residuals_px, view[used], pw[used])
+            scale = float(np.max(noise.inflation[list(data_fit.model.tilt_idxs)]))
+            data_fit = nearest_minimum(data_fit, mirrors, np.radians(tilt_prior[:2]), scale)
+            if data_fit.model == chosen:
+                fits[chosen] = data_fit  # the final fit starts there
         prior = tilt_prior_term(tilt_prior, data_fit)
         _check_prior_agrees(prior, data_fit)
     if chosen != ref.model or prior is not None or outlier_rejection and selection_result is not None:

@@ -112,8 +112,11 @@ def with_pitch(ref: Refinement, e: float):
     return replace(ref.intrinsics, pixel_size_mm=(sx * (1.0 + e), sy))
 
 
+PROFILE_FTOL = 1e-3  # noise variances: the costs differ by 4 or more between the profile's points (h = 2 sigma)
+
+
 def _refit(ref: Refinement, pw, pix, view, e: float) -> Refinement:
-    return refine(pw, pix, view, with_pitch(ref, e), ref.poses, model=ref.model, prior=ref.prior)
+    return refine(pw, pix, view, with_pitch(ref, e), ref.poses, model=ref.model, prior=ref.prior, ftol=PROFILE_FTOL)
 
 
 def measure_aspect(ref: Refinement, pw, pix, view) -> tuple[PixelAspect, Refinement]:
