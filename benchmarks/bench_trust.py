@@ -53,7 +53,6 @@ HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE))
 
 import bench_coverage as cov  # noqa: E402
-
 from tiltcal.base.errors import CalibrationError, InputError  # noqa: E402
 from tiltcal.model.camera import Intrinsics, Pose, project  # noqa: E402
 from tiltcal.solve.pipeline import calibrate  # noqa: E402
@@ -287,7 +286,6 @@ def cell(case: Case, seeds, pool=None) -> dict:
 def real_sets(workdir: str) -> dict:
     """name -> (PointSet, pixel size, image size)."""
     import bench_models
-
     from tiltcal.formats.points_csv import read_points_csv
 
     out = {}
