@@ -63,6 +63,8 @@ pixel and the distortion coefficients are in px^-n; the key names stay, as scrip
                              decentering (tiltcal.solve.profile), or null
     pixel_aspect             {given_ratio, ratio, sigma, z, estimated}: the pitch ratio sx/sy the data show
                              against the one given (tiltcal.solve.pixel_aspect); estimated with --free-aspect
+    target_warp              {coefficients_mm, sigma_mm, chi2, estimated, extent_mm}: a planar board's bow
+                             (tiltcal.solve.target_warp), null for a 2.5-D target; estimated when fitted
     outlier_rejection        bool
     n_outliers, outliers     [{view (label), row (0-based data row), residual_px}]
     projection_uncertainty   {definition ("frame-aligned": mrcal's, points fixed in the targets' frames after the
@@ -288,6 +290,7 @@ class CalibrationFile:
     profile: dict | None = None
     camera_covariance: CameraCovariance | None = field(default=None, compare=False)
     pixel_aspect: dict | None = None
+    target_warp: dict | None = None
 
     def __post_init__(self):
         sigma = np.asarray(self.intrinsic_sigma, float)
@@ -380,6 +383,7 @@ class CalibrationFile:
             profile=None if cal.profile is None else cal.profile.record(),
             camera_covariance=_camera_covariance(cal),
             pixel_aspect=None if cal.pixel_aspect is None else cal.pixel_aspect.record(),
+            target_warp=None if cal.target_warp is None else cal.target_warp.record(),
         )
 
     # --- the JSON document ------------------------------------------------------------------
@@ -443,6 +447,7 @@ class CalibrationFile:
             "view_noise": self.view_noise,
             "profile": self.profile,
             "pixel_aspect": self.pixel_aspect,
+            "target_warp": self.target_warp,
             "covariance": _covariance_record(self.camera_covariance),
             "outlier_rejection": bool(self.outlier_rejection),
             "n_outliers": len(self.outliers),
@@ -521,6 +526,9 @@ class CalibrationFile:
             profile=None if doc.get("profile") is None else dict(jv.json_object(doc["profile"], "profile")),
             pixel_aspect=None if doc.get("pixel_aspect") is None else dict(
                 jv.json_object(doc["pixel_aspect"], "pixel_aspect")
+            ),
+            target_warp=None if doc.get("target_warp") is None else dict(
+                jv.json_object(doc["target_warp"], "target_warp")
             ),
             excluded_views=tuple(
                 jv.label(x, f"excluded_views[{i}]")

@@ -52,6 +52,7 @@ from tiltcal.solve.pixel_aspect import PixelAspect, measure_aspect, with_sensiti
 from tiltcal.solve.profile import Profile, needs_profile, profile_widening
 from tiltcal.solve.refine import GaussianPrior, Refinement, refine
 from tiltcal.solve.robust import median, ransac_view, refit_inliers, robust_refine
+from tiltcal.solve.target_warp import TargetWarp, board_extent, measure_warp, warped, with_warp_sensitivity
 from tiltcal.solve.tilt_evidence import evidence_models, f_test, noise_variance, tilt_evidence
 from tiltcal.solve.uncertainty import projection_uncertainty
 from tiltcal.solve.view_noise import MIN_CLUSTER_VIEWS, ViewNoise, same_pose_groups, view_noise
@@ -145,6 +146,8 @@ class Calibration:
     pixel_aspect : the pitch ratio the data show against the one given
         (:class:`~tiltcal.solve.pixel_aspect.PixelAspect`); estimated with ``free_aspect``, its variance then
         carried into every sigma.
+    target_warp : the board's warp (:class:`~tiltcal.solve.target_warp.TargetWarp`) when the data show one
+        (then fitted: ``estimated``, its covariance in every sigma), or None (not a planar target, or flat).
     mirror : the tilt's other minimum, a mirror image within the noise (:func:`~tiltcal.solve.mirror.mirror_ambiguity`:
         the tilt's direction is undetermined, and ``bias`` covers both), or None.
     """
@@ -173,6 +176,7 @@ class Calibration:
     bias: np.ndarray | None = None
     pixel_aspect: PixelAspect | None = None
     mirror: Refinement | None = None
+    target_warp: TargetWarp | None = None
 
     @property
     def outliers(self) -> np.ndarray:
@@ -192,15 +196,19 @@ class Calibration:
     @property
     def intrinsic_covariance(self) -> np.ndarray:
         """Covariance of ``model.parameter_names`` (C, C): the refinement's, widened where the views' scatter says so
-        (``view_noise.inflation``) and where the tilt's profile does (``profile``), plus ``bias`` and an estimated
-        pixel aspect's share (``pixel_aspect.extra``)."""
+        (``view_noise.inflation``) and where the tilt's profile does (``profile``), plus ``bias`` and the share of
+        an estimated pixel aspect and board warp (``pixel_aspect.extra``, ``target_warp.extra``)."""
         cov = self.refinement.intrinsic_covariance
         if self.view_noise is not None:
             cov = self.view_noise.widen(cov)
         if self.profile is not None:
             cov = cov + self.profile.extra
-        cov = cov if self.pixel_aspect is None or self.pixel_aspect.extra is None else cov + self.pixel_aspect.extra
-        return cov if self.bias is None else cov + self.bias
+        return cov + self._nuisance_extra() if self.bias is None else cov + self._nuisance_extra() + self.bias
+
+    def _nuisance_extra(self) -> np.ndarray | float:
+        """What an estimated pixel aspect and board warp add to the intrinsics' covariance (C, C), or 0."""
+        extra = [x.extra for x in (self.pixel_aspect, self.target_warp) if x is not None and x.extra is not None]
+        return sum(extra) if extra else 0.0
 
     @property
     def intrinsic_sigma(self) -> np.ndarray:
@@ -240,14 +248,13 @@ class Calibration:
     @property
     def fit_camera_covariance(self) -> CameraCovariance:
         """The joint covariance of the one fit: the refinement's, widened for the views' scatter (``view_noise``),
-        without ``profile`` and ``bias`` (with an estimated pixel aspect's share). The projection uncertainty's:
-        those two widen along the tilt-decentering
-        valley, where the cost (the projection's misfit) is flat, and carried linearly into the projection they
-        move it where it does not move (1.5-1.7 times the actual error on the panel's planar captures)."""
+        without ``profile`` and ``bias`` (with an estimated pixel aspect's and board warp's share). The projection
+        uncertainty's: those two widen along the tilt-decentering valley, where the cost (the projection's misfit)
+        is flat, and carried linearly into the projection they move it where it does not move (1.5-1.7 times the
+        actual error on the panel's planar captures)."""
         cov = self.refinement.intrinsic_covariance
         cov = cov if self.view_noise is None else self.view_noise.widen(cov)
-        if self.pixel_aspect is not None and self.pixel_aspect.extra is not None:
-            cov = cov + self.pixel_aspect.extra
+        cov = cov + self._nuisance_extra()
         names, ls = self.model.parameter_names, self.refinement.parameter_covariance
         return CameraCovariance.from_parameter_covariance(names, ls, cov)
 
@@ -513,6 +520,8 @@ def calibrate(
         diagnosis += cal.pixel_aspect.warnings()
     if cal.mirror is not None:
         diagnosis += mirror_warning(cal)
+    if cal.target_warp is not None:
+        diagnosis += cal.target_warp.warnings()
     if cal.view_noise is not None:
         diagnosis += cal.view_noise.warnings(cal.model.parameter_names, view_ids)
     if repeats:
@@ -678,9 +687,13 @@ def repeated_points(view, points_w, rows, view_ids) -> list[dict]:
 
 def _calibrate_points(
     pw, pix, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection, outlier_rejection, outlier_sigma,
-    model=AUTO, tilt_prior=None, with_evidence=True, free_aspect=False,
+    model=AUTO, tilt_prior=None, with_evidence=True, free_aspect=False, board_warp=None,
 ) -> Calibration:
-    """:func:`calibrate` on checked, distinct rows, before the gate (no warnings yet)."""
+    """:func:`calibrate` on checked, distinct rows, before the gate (no warnings yet).
+
+    ``board_warp`` (:class:`~tiltcal.solve.target_warp.TargetWarp`): fit the board warped so (the closed forms
+    from the flat one); None: fit the warp too when the data show one (a planar target).
+    """
     fixed = None if model == AUTO else lens_model(model)
     tilted = method == "grac" and (fixed is None or fixed.has("tilt"))
     centre_method = cod_method if method == "grac" else "residual"
@@ -698,6 +711,8 @@ def _calibrate_points(
     free = intrinsic_mask(*(n for n in DEFAULT_MODEL.parameter_names if tilted or n not in ("rho", "sigma")))
     if tilted and geometry.planar.all():
         analytic, poses = _planar_start(pw[fit], pix[fit], view[fit], analytic, poses, image_size, free)
+    if board_warp is not None:  # the closed forms start from the flat board, the fits are of the bowed one
+        pw = warped(pw, board_warp.coefficients_mm, board_warp.extent_mm)
     # outliers against an adequate model: the one asked for, or (auto) a flexible one, and again after the choice
     screen = fixed or lens_model(SCREEN_MODEL).with_parts(tilt=method == "grac")
     rejection = outlier_sigma if outlier_rejection else None
@@ -709,10 +724,21 @@ def _calibrate_points(
         pitch = (aspect.ratio * pixel_size_mm[1], pixel_size_mm[1])
         cal = _calibrate_points(
             pw, pix, view, view_ids, pitch, image_size, method, cod_method, selection, outlier_rejection,
-            outlier_sigma, model, tilt_prior, with_evidence,
+            outlier_sigma, model, tilt_prior, with_evidence, board_warp=board_warp,
         )
         kept = slice(None) if cal.inliers is None else cal.inliers
-        return replace(cal, pixel_aspect=with_sensitivity(aspect, cal.refinement, pw[kept], pix[kept], view[kept]))
+        fitted = _fitted_points(cal, pw)
+        return replace(cal, pixel_aspect=with_sensitivity(aspect, cal.refinement, fitted[kept], pix[kept], view[kept]))
+    extent = board_extent(pw[used]) if board_warp is None else None
+    if extent is not None:  # a bowed board (solve/target_warp): fitted when the data show it
+        warp = _target_warp(pw[used], pix[used], view[used], on_used, extent)
+        if warp.significant:
+            cal = _calibrate_points(
+                pw, pix, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection,
+                outlier_rejection, outlier_sigma, model, tilt_prior, with_evidence, board_warp=warp,
+            )
+            kept = slice(None) if cal.inliers is None else cal.inliers
+            return replace(cal, target_warp=with_warp_sensitivity(warp, cal.refinement, pw[kept], view[kept]))
     chosen, selection_result, evidence, fits = choose_model(
         pw[used], pix[used], view[used], on_used, method, fixed, with_evidence
     )
@@ -817,6 +843,24 @@ def mirror_warning(cal: Calibration) -> list[dict]:
         f"{np.degrees(intr.sigma):.2f} deg, RMS {cal.rms_px:.5f} px); the sigmas cover both"
     )
     return [{"code": "tilt-direction", "message": message, "parameters": []}]
+
+
+def _fitted_points(cal: Calibration, points_w: np.ndarray) -> np.ndarray:
+    """The target points the calibration fitted: ``points_w``, or on the warped board when it fits one."""
+    warp = cal.target_warp
+    return points_w if warp is None or not warp.estimated else warped(points_w, warp.coefficients_mm, warp.extent_mm)
+
+
+def _target_warp(pw, pix, view, screen: Refinement, extent) -> TargetWarp:
+    """The board's warp (:func:`~tiltcal.solve.target_warp.measure_warp`) at the outlier screen's fit, its covariance
+    widened as the focal length's for correlated errors; never significant with fewer than ``MIN_CLUSTER_VIEWS``
+    distinct poses (their errors' correlation, which a warp could fit, is not measurable)."""
+    warp, _ = measure_warp(screen, pw, pix, view, extent)
+    noise = view_noise(screen, screen.residuals_px, view, pw)
+    if noise.n_groups < MIN_CLUSTER_VIEWS or noise.undetermined:
+        return replace(warp, covariance=warp.covariance * np.inf)
+    widen = float(max(noise.inflation[screen.model.focal_length_idxs[0]], 1.0))
+    return replace(warp, covariance=warp.covariance * widen)
 
 
 def _pixel_aspect(pw, pix, view, screen: Refinement) -> PixelAspect:

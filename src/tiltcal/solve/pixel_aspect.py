@@ -7,14 +7,14 @@ tilt 70-116 sigma off on 12 planar views). The ratio is identified to first orde
 OpenCV's ``fx != fy``), the tilt's own change of aspect is of second order (``1 - cos tilt``), so the data
 measure it beside a tilt.
 
-:func:`measure_aspect` profiles the cost over ``sx``: the fit again at ``sx (1 - STEP)`` and ``sx (1 + STEP)``,
-every parameter refitted, and a parabola through the three costs. With ``RSS(e) = RSS_min + a (e - e^)^2``
-(``e`` the relative change of ``sx``) the estimate is ``e^`` and its variance ``s^2 / a`` (the profile
-likelihood's, which for a linear model is the marginal), widened as the focal length's variance is for
-errors correlated within views (:mod:`tiltcal.solve.view_noise`): an aspect scales the image as the focal
-length does, along one axis. :attr:`PixelAspect.wrong` (``z`` beyond ``ASPECT_Z``) refuses the calibration,
-unless the aspect is estimated (``free_aspect``): then the calibration runs at the measured pitch and every
-intrinsic's covariance gains ``g g^T var(e)``, ``g`` its change per unit ``e`` (:func:`with_sensitivity`).
+:func:`measure_aspect` takes the Gauss-Newton step on ``e``, the relative change of ``sx``, with every other
+parameter refitted to first order (:mod:`tiltcal.solve.nuisance`: the Schur complement of the fit's own normal
+equations, no refit when the ratio given is right): the estimate, its variance (the profile likelihood's, which
+for a linear model is the marginal) and each intrinsic's sensitivity to it. Its variance is widened as the focal
+length's variance is for errors correlated within views (:mod:`tiltcal.solve.view_noise`): an aspect scales the
+image as the focal length does, along one axis. :attr:`PixelAspect.wrong` (``z`` beyond ``ASPECT_Z``) refuses the
+calibration, unless the aspect is estimated (``free_aspect``): then the calibration runs at the measured pitch and
+every intrinsic's covariance gains ``g g^T var(e)``, ``g`` its change per unit ``e``.
 """
 
 from __future__ import annotations
@@ -23,17 +23,16 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from tiltcal.solve.nuisance import NuisanceStep, nuisance_step, view_jacobians
 from tiltcal.solve.refine import Refinement, refine
 
 __all__ = [
-    "ASPECT_STEP", "ASPECT_Z", "WARN_ASPECT_Z", "PixelAspect", "measure_aspect", "with_pitch", "with_sensitivity",
+    "ASPECT_Z", "WARN_ASPECT_Z", "PixelAspect", "aspect_step", "measure_aspect", "with_pitch", "with_sensitivity",
 ]
 
-NOISE_FLOOR_PX = 1e-9  # as the tilt evidence's: a residual scale below this is rounding
-ASPECT_STEP = 2e-3  # the profile's step in e = relative change of sx
-MIN_ASPECT_STEP = 1e-7
-MAX_ASPECT_MOVE = 0.01  # the longest Newton step of the profile, in e
-MAX_ASPECT_STEPS = 8
+LINEAR_Z = 3.0  # a step this many sigmas long or less is taken as it is (linear); a longer one is refitted
+MAX_ASPECT_MOVE = 0.02  # the longest step refitted at once, in e
+MAX_ASPECT_STEPS = 6
 ASPECT_Z = 5.0  # an aspect this many sigmas from the given one refuses the calibration (docs/model.md s. 6)
 WARN_ASPECT_Z = 3.5  # ... and this many gives a pixel-aspect warning
 
@@ -112,54 +111,47 @@ def with_pitch(ref: Refinement, e: float):
     return replace(ref.intrinsics, pixel_size_mm=(sx * (1.0 + e), sy))
 
 
-PROFILE_FTOL = 1e-3  # noise variances: the costs differ by 4 or more between the profile's points (h = 2 sigma)
-
-
 def _refit(ref: Refinement, pw, pix, view, e: float) -> Refinement:
-    return refine(pw, pix, view, with_pitch(ref, e), ref.poses, model=ref.model, prior=ref.prior, ftol=PROFILE_FTOL)
+    return refine(pw, pix, view, with_pitch(ref, e), ref.poses, model=ref.model, prior=ref.prior)
+
+
+def aspect_step(ref: Refinement, points_w, view) -> NuisanceStep:
+    """The :func:`~tiltcal.solve.nuisance.nuisance_step` on ``e``, the relative change of ``sx``: the predicted
+    ``u = x / (sx (1 + e)) + u0`` moves by ``-(u - u0)`` per unit ``e``, ``v`` not at all."""
+    jac = list(view_jacobians(ref, points_w, view))
+    columns = np.zeros((len(view), 2, 1))
+    for rows, _, _, _, pix in jac:
+        columns[rows, 0, 0] = -(pix[:, 0] - ref.intrinsics.cod_px[0])
+    return nuisance_step(ref, points_w, view, columns, jac)
 
 
 def measure_aspect(ref: Refinement, pw, pix, view) -> tuple[PixelAspect, Refinement]:
     """The :class:`PixelAspect` of a converged fit ``ref`` of the points ``(pw, pix, view)`` (module docstring),
-    for independent errors, and the fit at the ratio found (whose view noise widens it).
+    for independent errors, and the fit nearest the ratio found (``ref`` itself unless the ratio is far off).
 
-    Newton steps on the profile, each from the fits at ``+-h`` around the last estimate and at most
-    ``MAX_ASPECT_MOVE`` long; ``h`` starts at ``ASPECT_STEP`` and shrinks to twice the sigma found (a wide
-    step's parabola is biased by the profile's cubic term: 4-6 sigma on the paper's view), until a step is
-    shorter than ``h / 2`` at that resolution. About five refits when the given ratio is right.
+    The step of :func:`aspect_step`; while it is more than ``LINEAR_Z`` sigmas long (the model is not linear
+    that far: a pitch 1 % off), the fit again at its end (at most ``MAX_ASPECT_MOVE`` away) and another step.
+    No refit when the given ratio is right.
     """
     sx, sy = ref.intrinsics.pixel_size_mm
     given = sx / sy
-    s2 = max(ref.parameter_covariance.noise_variance, NOISE_FLOOR_PX**2)  # noise-free data: rounding is no evidence
-    if not np.isfinite(s2):
-        return PixelAspect(given, given, np.inf), ref
-    h, centre, fit = ASPECT_STEP, 0.0, ref
+    centre, fit = 0.0, ref
     for _ in range(MAX_ASPECT_STEPS):
-        cost = [float(np.sum(r.residuals_px**2)) for r in (_refit(fit, pw, pix, view, -h), fit,
-                                                            _refit(fit, pw, pix, view, h))]
-        curvature = (cost[0] + cost[2] - 2.0 * cost[1]) / (2.0 * h**2)  # a of RSS(e) = RSS_min + a (e - e^)^2
-        if not np.all(np.isfinite(cost)) or cost[0] == cost[2] and curvature <= 0:
+        step = aspect_step(fit, pw, view)
+        e, var = float(step.step[0]), float(step.covariance[0, 0])
+        if not (np.isfinite(e) and np.isfinite(var) and var > 0):
             return PixelAspect(given, given, np.inf), ref  # the data do not measure it
-        if curvature > 0:
-            step = -(cost[2] - cost[0]) / (4.0 * h * curvature)
-            h_next = float(np.clip(2.0 * np.sqrt(s2 / curvature), MIN_ASPECT_STEP, ASPECT_STEP))
-        else:  # not convex here (a large tilt mimics the aspect, 1 - cos tilt): downhill by the longest step
-            step, h_next = -np.sign(cost[2] - cost[0]) * MAX_ASPECT_MOVE, h
-        step = float(np.clip(step, -MAX_ASPECT_MOVE, MAX_ASPECT_MOVE))
-        centre = (1.0 + centre) * (1.0 + step) - 1.0  # e compounds: sx (1 + centre) (1 + step)
-        fit = _refit(fit, pw, pix, view, step)
-        if abs(step) < 0.5 * h and h_next >= 0.5 * h:
+        if abs(e) <= LINEAR_Z * np.sqrt(var):
             break
-        h = h_next
-    if curvature <= 0:
-        return PixelAspect(given, given, np.inf), ref
-    s2 = max(fit.parameter_covariance.noise_variance, NOISE_FLOOR_PX**2)  # the noise at the ratio found
-    return PixelAspect(given, given * (1.0 + centre), given * float(np.sqrt(s2 / curvature))), fit
+        e = float(np.clip(e, -MAX_ASPECT_MOVE, MAX_ASPECT_MOVE))
+        centre = (1.0 + centre) * (1.0 + e) - 1.0  # e compounds: sx (1 + centre) (1 + e)
+        fit = _refit(fit, pw, pix, view, e)
+        e = 0.0
+    ratio = given * (1.0 + centre) * (1.0 + e)
+    return PixelAspect(given, ratio, given * float(np.sqrt(var))), fit
 
 
 def with_sensitivity(aspect: PixelAspect, ref: Refinement, pw, pix, view) -> PixelAspect:
-    """``aspect`` estimated by ``ref`` (a fit at its ratio): with each intrinsic's change per unit ``e``
-    (central differences over two refits), for :attr:`PixelAspect.extra`."""
-    names = ref.model.parameter_names
-    plus, minus = (_refit(ref, pw, pix, view, s * ASPECT_STEP).intrinsics.vector(names) for s in (1.0, -1.0))
-    return replace(aspect, estimated=True, sensitivity=(plus - minus) / (2.0 * ASPECT_STEP))
+    """``aspect`` estimated by ``ref`` (a fit at its ratio): with each intrinsic's change per unit ``e``, for
+    :attr:`PixelAspect.extra` (:func:`aspect_step`'s sensitivity)."""
+    return replace(aspect, estimated=True, sensitivity=aspect_step(ref, pw, view).sensitivity[0])

@@ -1,0 +1,91 @@
+"""Parameters beside the lens: a step on them with every other parameter refitted (docs/model.md section 6).
+
+An imperfection of the capture (a pixel pitch ratio typed wrong, a board that is not flat) is a parameter
+``e`` (k,) the fit does not hold free. At a converged fit with Jacobian ``J`` (every intrinsic and pose) and
+the columns ``j = d prediction / d e`` (2N, k), the Gauss-Newton step on ``(x, e)`` together gives, with
+``D = (J^T J)^-1 J^T j`` (P, k) and the Schur complement ``S = j^T j - j^T J D`` (k, k):
+
+    e^ = S^-1 (j^T r - D^T J^T r),   cov(e^) = s^2 S^-1,   d x / d e = -D,
+
+the estimate of ``e`` with everything else refitted to first order, its covariance (the profile's, which for a
+linear model is the marginal) and how every intrinsic moves with it. One solve of the fit's own normal
+equations (:class:`~tiltcal.solve.normal_equations.NormalEquations`, a right-hand side per column) and one pass
+over the views for ``J^T j``: no refit. :mod:`tiltcal.solve.pixel_aspect` and :mod:`tiltcal.solve.target_warp`
+iterate it with a refit at the estimate while the step is large (the model is not linear that far).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from tiltcal.model.camera import project_lens_jacobian
+from tiltcal.model.rotations import rodrigues, rodrigues_jacobian
+from tiltcal.solve.refine import Refinement
+
+__all__ = ["NuisanceStep", "view_jacobians", "nuisance_step"]
+
+NOISE_FLOOR_PX = 1e-9  # as the tilt evidence's: a residual scale below this is rounding
+
+
+@dataclass(frozen=True)
+class NuisanceStep:
+    """:func:`nuisance_step`'s result: ``step`` (k,), its ``covariance`` (k, k) and ``sensitivity`` (k, C), the
+    change of each of the fit's intrinsics per unit of each parameter (``-D``'s intrinsic rows)."""
+
+    step: np.ndarray
+    covariance: np.ndarray
+    sensitivity: np.ndarray
+
+    @property
+    def z(self) -> float:
+        """The step's Mahalanobis length: how many (joint) sigmas from the value it was taken at."""
+        try:
+            return float(np.sqrt(max(self.step @ np.linalg.solve(self.covariance, self.step), 0.0)))
+        except np.linalg.LinAlgError:
+            return 0.0
+
+
+def view_jacobians(ref: Refinement, points_w: np.ndarray, view: np.ndarray):
+    """Per view ``v`` (in order): ``(rows, d_intrinsics (n, 2, C), d_pose (n, 2, 6), d_world (n, 2, 3), pixels)``,
+    the derivatives of the predicted pixels of its points ``rows`` at ``ref`` (``d_world`` by the world point)."""
+    names = ref.model.parameter_names
+    pw = np.asarray(points_w, float)
+    for v, pose in enumerate(ref.poses):
+        rows = np.flatnonzero(view == v)
+        rot = rodrigues(np.asarray(pose.rvec))
+        lens = pw[rows] @ rot.T + np.asarray(pose.tvec_mm)
+        pix, d_int, d_pts = project_lens_jacobian(ref.intrinsics, lens, names=names)
+        d_rot = d_pts @ np.einsum("kij,nj->nik", rodrigues_jacobian(np.asarray(pose.rvec)), pw[rows])
+        yield rows, d_int, np.concatenate([d_rot, d_pts], axis=2), d_pts @ rot, pix
+
+
+def nuisance_step(ref: Refinement, points_w, view, columns: np.ndarray, jacobians=None) -> NuisanceStep:
+    """The Gauss-Newton step on the parameters whose prediction derivatives are ``columns`` (N, 2, k) (module
+    docstring), at the converged fit ``ref`` of ``points_w`` with the views ``view`` (the fit's own points and
+    order: its residuals and normal equations). ``jacobians``: :func:`view_jacobians`' output, if at hand."""
+    columns = np.asarray(columns, float)
+    k = columns.shape[-1]
+    eq = ref.normal_equations
+    n_c = eq.n_intrinsics
+    g_c = np.zeros((k, n_c))
+    g_p = np.zeros((k, eq.n_views, 6))
+    for v, (rows, d_int, d_pose, _, _) in enumerate(jacobians or view_jacobians(ref, points_w, view)):
+        g_c += np.einsum("nac,nak->kc", d_int, columns[rows])
+        g_p[:, v] = np.einsum("nap,nak->kp", d_pose, columns[rows])
+    free = ref.free
+    d = np.array([
+        replace(eq, g_c=g_c[i], g_p=g_p[i], u_views=None, g_views=None).free(free).step(0.0)[0] for i in range(k)
+    ])  # (k, P): (J^T J)^-1 J^T j
+    g = np.concatenate([g_c, g_p.reshape(k, -1)], axis=1) * free  # J^T j over the free parameters
+    schur = np.einsum("nak,nal->kl", columns, columns) - g @ d.T
+    jr = np.einsum("nak,na->k", columns, ref.residuals_px)
+    jtr = np.concatenate([eq.g_c, eq.g_p.ravel()]) * free  # J^T r of the fit (0 at its minimum, kept for rigour)
+    s2 = max(ref.parameter_covariance.noise_variance, NOISE_FLOOR_PX**2)  # noise-free data: rounding is no evidence
+    try:
+        inv = np.linalg.inv(0.5 * (schur + schur.T))
+    except np.linalg.LinAlgError:
+        inv = np.full((k, k), np.inf)
+    step = inv @ (jr - d @ jtr)
+    return NuisanceStep(step, s2 * inv, -d[:, :n_c])
