@@ -139,7 +139,7 @@ def test_opencv_left_images_against_the_published_calibrations(left_points):
 def test_opencv_left_grac_tilt_is_opencvs_tilted_fit(left_points):
     cal = calibrate(
         left_points.points_w, left_points.pixels, left_points.view, (1.0, 1.0), (640, 480), outlier_rejection=False,
-        model="k2+tilt",
+        model="k2+tilt", target_warp=False,  # OpenCV holds the board flat
     )
     flags = (
         cv2.CALIB_TILTED_MODEL
@@ -182,3 +182,12 @@ def test_auto_on_opencvs_samples_predicts_held_out_views_as_well_as_any_candidat
     assert all(t.held_out_gain is not None for t in cal.tilt_evidence.tests)
     cv = {c.model.name: c.cv_rms_px for c in cal.model_selection.candidates if c.determined}
     assert cv[cal.model.name] <= 1.005 * min(cv.values()), cv
+
+
+def test_opencvs_printed_board_is_bowed_and_the_warp_is_fitted(left_points):
+    """The board of OpenCV's samples is not flat (chi-square far beyond 18.4): the warp is fitted and said."""
+    args = (left_points.points_w, left_points.pixels, left_points.view, (1.0, 1.0), (640, 480))
+    bowed, flat = calibrate(*args, model="k2+tilt"), calibrate(*args, model="k2+tilt", target_warp=False)
+    warp = bowed.target_warp
+    assert warp.estimated and warp.chi2 > 18.42 and bowed.rms_px < 0.97 * flat.rms_px
+    assert "target-warp" in [w["code"] for w in bowed.warnings] and flat.target_warp is None

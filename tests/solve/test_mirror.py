@@ -21,7 +21,7 @@ DASH = Path(__file__).parents[1] / "data" / "udacity_dashcam" / "corners.csv"
 def dash():
     pts = read_points_csv(DASH)
     return calibrate(pts.points_w, pts.pixels, pts.view, (1.0, 1.0), (1280, 720), view_ids=pts.view_ids,
-                     model="k2+tangential+tilt", tilt_evidence=False)
+                     model="k2+tangential+tilt", tilt_evidence=False, target_warp=False)
 
 
 def test_the_lower_of_two_mirror_minima_is_found_and_both_are_covered(dash):
@@ -69,5 +69,5 @@ def test_a_tilt_prior_is_judged_against_the_nearest_minimum():
     """A prior at the other mirror minimum (sigma -4.4 deg) is a calibration there, not a conflict."""
     pts = read_points_csv(DASH)
     cal = calibrate(pts.points_w, pts.pixels, pts.view, (1.0, 1.0), (1280, 720), view_ids=pts.view_ids,
-                    model="k2+tangential+tilt", tilt_prior=(0.9, -4.4, 1.0), tilt_evidence=False)
+                    model="k2+tangential+tilt", tilt_prior=(0.9, -4.4, 1.0), tilt_evidence=False, target_warp=False)
     assert np.degrees(cal.intrinsics.sigma) < -3.5 and cal.intrinsics.cod_px[0] < 650

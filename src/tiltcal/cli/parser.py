@@ -380,6 +380,12 @@ def add_calibration_options(p, methods, cod_methods, selections) -> None:
         help="with --model NAME: skip the tilt-against-decentering tests (three fewer fits)",
     )
     p.add_argument(
+        "--flat-target",
+        action="store_true",
+        help="hold a planar board flat (default: its bow, mrcal's two-parameter warp, is fitted when the data "
+        "show one; flat compares with tools that assume it, such as OpenCV)",
+    )
+    p.add_argument(
         "--free-aspect",
         action="store_true",
         help="estimate the pixel pitch ratio sx/sy (OpenCV's fx != fy) instead of checking the one given "
@@ -428,6 +434,7 @@ def calibration_options(args):
         tilt_prior=args.tilt_prior,
         tilt_evidence=not args.no_tilt_evidence,
         free_aspect=args.free_aspect,
+        target_warp=not args.flat_target,
     )
 
 

@@ -82,6 +82,7 @@ MIN_OUTLIER_SIGMA = 3.0
 # real lens is not model error (23 of OpenCV's 648 sample corners went with k2+tilt), then decided again
 SCREEN_MODEL = "k3+tangential"
 ASPECT_MODEL = "k3+tilt"  # the pitch ratio's check (_pixel_aspect)
+FLAT = TargetWarp(np.zeros(2), np.zeros((2, 2)), (0.0, 1.0, 0.0, 1.0))  # board_warp: held flat, not fitted
 MIN_ASPECT_POSES = MIN_CLUSTER_VIEWS  # fewer: errors correlated within views fit a ratio, unsized (_pixel_aspect)
 # the candidates' fits stop at a cost within ~0.001 residual variances of their minimum: the tests and the
 # held-out errors compare costs to ~0.1 variance; the final fit runs to the default 1e-6
@@ -104,6 +105,7 @@ class CalibrationOptions:
     tilt_prior: tuple[float, float, float] | None = None
     tilt_evidence: bool = True
     free_aspect: bool = False
+    target_warp: bool = True
 
 
 DEFAULTS = CalibrationOptions()
@@ -146,8 +148,9 @@ class Calibration:
     pixel_aspect : the pitch ratio the data show against the one given
         (:class:`~tiltcal.solve.pixel_aspect.PixelAspect`); estimated with ``free_aspect``, its variance then
         carried into every sigma.
-    target_warp : the board's warp (:class:`~tiltcal.solve.target_warp.TargetWarp`) when the data show one
-        (then fitted: ``estimated``, its covariance in every sigma), or None (not a planar target, or flat).
+    target_warp : a planar board's warp (:class:`~tiltcal.solve.target_warp.TargetWarp`): fitted (``estimated``,
+        its covariance in every sigma) when the data show one, else the check; None for a 2.5-D target or
+        ``target_warp=False``.
     mirror : the tilt's other minimum, a mirror image within the noise (:func:`~tiltcal.solve.mirror.mirror_ambiguity`:
         the tilt's direction is undetermined, and ``bias`` covers both), or None.
     """
@@ -376,6 +379,7 @@ def calibrate(
     tilt_evidence: bool = DEFAULTS.tilt_evidence,
     data_rows=None,
     free_aspect: bool = DEFAULTS.free_aspect,
+    target_warp: bool = DEFAULTS.target_warp,
 ) -> Calibration:
     """Calibrate from 3-D target points and their pixels; no initial guess.
 
@@ -439,6 +443,10 @@ def calibrate(
         wrong, which a fit would take for a tilt and decentering) is refused. True: the ratio is estimated
         (as OpenCV's ``fx != fy``), the calibration runs at it (``intrinsics.pixel_size_mm[0]`` is then
         ``sy`` times the ratio found) and its variance enters every sigma.
+    target_warp : bool
+        Default True: a planar target's bow (mrcal's two-parameter warp, :mod:`tiltcal.solve.target_warp`) is fitted
+        when the data show one (``Calibration.target_warp``, a ``target-warp`` warning). False holds the board
+        flat (``tiltcal calibrate --flat-target``: to compare with a tool that does, such as OpenCV).
     data_rows : array_like of int, optional
         (N,) the 0-based data row of each point in its file, default its position: the messages that
         name a data row then count the file's rows (``tiltcal calibrate --exclude-views`` calibrates
@@ -487,6 +495,7 @@ def calibrate(
             cal = _calibrate_points(
                 pw[kept], pix[kept], view[kept], view_ids, pixel_size_mm, image_size, method, cod_method, selection,
                 outlier_rejection, outlier_sigma, model, tilt_prior, tilt_evidence, free_aspect,
+                None if target_warp else FLAT,
             )
         except np.linalg.LinAlgError as exc:
             raise CalibrationError(f"the data are degenerate ({exc})") from None
@@ -711,7 +720,7 @@ def _calibrate_points(
     free = intrinsic_mask(*(n for n in DEFAULT_MODEL.parameter_names if tilted or n not in ("rho", "sigma")))
     if tilted and geometry.planar.all():
         analytic, poses = _planar_start(pw[fit], pix[fit], view[fit], analytic, poses, image_size, free)
-    if board_warp is not None:  # the closed forms start from the flat board, the fits are of the bowed one
+    if board_warp is not None and board_warp is not FLAT:  # closed forms from the flat board, fits of the bowed one
         pw = warped(pw, board_warp.coefficients_mm, board_warp.extent_mm)
     # outliers against an adequate model: the one asked for, or (auto) a flexible one, and again after the choice
     screen = fixed or lens_model(SCREEN_MODEL).with_parts(tilt=method == "grac")
@@ -728,8 +737,10 @@ def _calibrate_points(
         )
         kept = slice(None) if cal.inliers is None else cal.inliers
         fitted = _fitted_points(cal, pw)
-        return replace(cal, pixel_aspect=with_sensitivity(aspect, cal.refinement, fitted[kept], pix[kept], view[kept]))
-    extent = board_extent(pw[used]) if board_warp is None else None
+        final = replace(cal.refinement, residuals_px=cal.refinement.residuals_px[kept])  # of the points it fitted
+        return replace(cal, pixel_aspect=with_sensitivity(aspect, final, fitted[kept], pix[kept], view[kept]))
+    extent = board_extent(pw[used]) if board_warp is None else None  # FLAT: held flat
+    warp = None
     if extent is not None:  # a bowed board (solve/target_warp): fitted when the data show it
         warp = _target_warp(pw[used], pix[used], view[used], on_used, extent)
         if warp.significant:
@@ -738,7 +749,8 @@ def _calibrate_points(
                 outlier_rejection, outlier_sigma, model, tilt_prior, with_evidence, board_warp=warp,
             )
             kept = slice(None) if cal.inliers is None else cal.inliers
-            return replace(cal, target_warp=with_warp_sensitivity(warp, cal.refinement, pw[kept], view[kept]))
+            final = replace(cal.refinement, residuals_px=cal.refinement.residuals_px[kept])
+            return replace(cal, target_warp=with_warp_sensitivity(warp, final, pw[kept], view[kept]))
     chosen, selection_result, evidence, fits = choose_model(
         pw[used], pix[used], view[used], on_used, method, fixed, with_evidence
     )
@@ -825,6 +837,7 @@ def _calibrate_points(
         bias=bias,
         pixel_aspect=aspect,
         mirror=mirror,
+        target_warp=warp,  # checked and flat; a fitted one is attached by the caller above
     )
     if evidence is not None and evidence.model == ref.model and cal.determined:  # the sentence's sigmas: the table's
         sigmas = evidence.with_sigmas(ref, cal.intrinsic_covariance, cal.camera_covariance.pose)

@@ -1,0 +1,66 @@
+"""The board warp (tiltcal.solve.target_warp): a bowed board is fitted, a flat one left flat."""
+
+import numpy as np
+import pytest
+
+from tiltcal.formats.calibration_file import CalibrationFile
+from tiltcal.model.camera import Intrinsics, project
+from tiltcal.sim.simulate import look_at_pose
+from tiltcal.solve.pipeline import calibrate
+from tiltcal.solve.target_warp import board_extent, warp_basis, warped
+
+CAM = Intrinsics(12.0, (652.0, 498.0), -0.12 / 12.0**2, 0.05 / 12.0**4, 0.0, 0.0, (0.005, 0.005))
+SIZE = (1280, 1024)
+
+
+def _capture(sag_mm, seed, n_views=15):
+    """15 planar views of an 11 x 8 board (20 mm) bowed by ``sag_mm`` along x, declared flat."""
+    rng = np.random.default_rng(seed)
+    gx, gy = np.meshgrid(np.arange(11) * 20.0, np.arange(8) * 20.0)
+    flat = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    real = warped(flat, (sag_mm, 0.0), board_extent(flat))
+    centre = np.array([100.0, 70.0, 0.0])
+    pts, pix, view, poses = [], [], [], []
+    for v in range(n_views):
+        ang, az = np.radians(rng.uniform(5, 40)), rng.uniform(0, 2 * np.pi)
+        d = np.array([np.sin(ang) * np.cos(az), np.sin(ang) * np.sin(az), -np.cos(ang)])
+        pose = look_at_pose(centre + 700.0 * d, centre, rng.uniform(-0.5, 0.5))
+        p = project(CAM, pose, real) + rng.normal(0, 0.1, (len(real), 2))
+        keep = (p[:, 0] > 1) & (p[:, 0] < SIZE[0] - 2) & (p[:, 1] > 1) & (p[:, 1] < SIZE[1] - 2)
+        pts.append(flat[keep])
+        pix.append(p[keep])
+        view.append(np.full(int(keep.sum()), v))
+        poses.append(pose)
+    return np.vstack(pts), np.vstack(pix), np.concatenate(view)
+
+
+def test_the_basis_is_mrcals_and_zero_at_the_edges():
+    flat = np.array([[0.0, 0.0, 0.0], [100.0, 35.0, 0.0], [200.0, 70.0, 0.0], [200.0, 0.0, 0.0]])
+    basis = warp_basis(flat, board_extent(flat))
+    assert basis[:, 0].tolist() == [0.0, 1.0, 0.0, 0.0] and basis[:, 1].tolist() == [0.0, 1.0, 0.0, 0.0]
+    assert board_extent(flat + [0, 0, 1.0]) is None  # not at Z = 0: no warp (a 2.5-D target)
+
+
+def test_a_bowed_board_is_fitted_and_its_sigmas_cover_the_truth():
+    pw, pix, view = _capture(0.5, seed=3)
+    flat = calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE, target_warp=False)
+    cal = calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE)
+    warp = cal.target_warp
+    assert warp.estimated and abs(warp.coefficients_mm[0] - 0.5) < 4 * warp.sigma_mm[0]
+    assert abs(warp.coefficients_mm[1]) < 4 * warp.sigma_mm[1]
+    z_flat = np.abs(flat.errors(CAM)[:3] / flat.intrinsic_sigma[:3])
+    z = np.abs(cal.errors(CAM)[:3] / cal.intrinsic_sigma[:3])
+    assert z.max() < 4 and z_flat.max() > z.max()  # held flat, the focal length is sigmas off
+    assert cal.rms_px < 0.145 and cal.rms_px < flat.rms_px  # the noise (0.1 px per axis), not the bow
+    record = CalibrationFile.from_calibration(cal).to_dict()["target_warp"]
+    assert record["estimated"] is True and record["extent_mm"] == [0.0, 200.0, 0.0, 140.0]
+    (w,) = [w for w in cal.warnings if w["code"] == "target-warp"]
+    assert w["message"].startswith("the board is not flat: it bows by 0.")
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_flat_board_is_checked_and_left_flat(seed):
+    pw, pix, view = _capture(0.0, seed=seed)
+    cal = calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE)
+    assert not cal.target_warp.estimated and cal.target_warp.chi2 < 18.42
+    assert "target-warp" not in [w["code"] for w in cal.warnings]
