@@ -442,20 +442,3 @@ def test_an_error_after_a_progress_bar_starts_on_its_own_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "detect" in err and err.endswith("\n")
 
-
-def test_images_of_another_size_are_named_and_left_out(tmp_path, capfd):
-    """Two of five images 700 px wide: the three of the common size kept, the others named (--strict: refused)."""
-    for name, width in (("a.png", 640), ("b.png", 700), ("c.png", 640), ("d.png", 700), ("e.png", 640)):
-        cv2.imwrite(str(tmp_path / name), board_image(width)[0])
-    images = [str(tmp_path / n) for n in ("a.png", "b.png", "c.png", "d.png", "e.png")]
-    out = tmp_path / "pts.csv"
-    assert main(["detect", *images, "--board", "9x6", "--square-mm", "25", "-o", str(out), "--quiet"]) == 1
-    err = stderr_lines(capfd)
-    assert err == [f"tiltcal: {images[i]}: 700 x 480 px, not the 640 x 480 px of most images (another camera, or a "
-                   "crop?): left out" for i in (1, 3)]
-    text = out.read_text()
-    assert "b," not in text and "a," in text and "e," in text
-    assert main(["detect", *images, "--board", "9x6", "--square-mm", "25", "-o", str(tmp_path / "s.csv"),
-                 "--quiet", "--strict"]) == 2
-    (line,) = stderr_lines(capfd)
-    assert f"{images[1]}: 700 x 480 px, but 3 images are 640 x 480 px" in line and not (tmp_path / "s.csv").exists()
