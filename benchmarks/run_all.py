@@ -20,6 +20,7 @@ import bench_outliers  # noqa: E402
 import bench_selection  # noqa: E402
 import bench_sigma  # noqa: E402
 import bench_speed  # noqa: E402
+import bench_trust  # noqa: E402
 
 
 def main():
@@ -30,6 +31,8 @@ def main():
     parts.append("## Accuracy against the Cramér-Rao bound\n\n" + bench_accuracy.report(bench_accuracy.main()))
     parts.append("## Are the sigmas true?\n\n" + bench_sigma.report(bench_sigma.main(300)))
     parts.append("## Coverage over a panel of truths\n\n" + bench_coverage.report(bench_coverage.main(50)))
+    parts.append("## Trust: good captures refused, wrong answers let through\n\n"
+                 + bench_trust.report(bench_trust.main(20, rendered_seeds=5)))
     speed = bench_speed.main()
     bench_speed.plot(speed, HERE.parent / "docs" / "figures" / "speed.png")
     parts.append("## Speed against OpenCV\n\n" + bench_speed.report(speed))

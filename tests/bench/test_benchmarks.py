@@ -120,3 +120,15 @@ def test_coverage_benchmark_runs_and_scores_a_cell():
     assert row["verdicts"] == "tilt:3" and "| truth |" in bench_coverage.report([row])
     video = bench_coverage.capture("plain", "planar", "video", 0)
     assert len(np.unique(video.view)) == 96 and len(video.poses) == 96
+
+
+def test_trust_benchmark_sorts_outcomes():
+    import bench_trust
+
+    cases = {c.name: c for c in bench_trust.CASES}
+    rows = [bench_trust.cell(cases[n], range(1)) for n in ("clean plain", "pitch 0.3 % off", "bowed 0.5 mm")]
+    assert [r["right"] for r in rows] == [1, 0, 0]
+    assert rows[1]["refused"] == 1 and "pixel pitch ratio" in rows[1]["refusals"]
+    assert rows[2]["warned"] == 1 and "target-warp:1" in rows[2]["warnings"]
+    text = bench_trust.report({"cases": rows, "real": [], "seconds": 1})
+    assert "Good captures" in text and "| pitch 0.3 % off | 1 | 1 |" in text
