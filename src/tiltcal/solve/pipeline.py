@@ -701,7 +701,7 @@ def _calibrate_points(
     """:func:`calibrate` on checked, distinct rows, before the gate (no warnings yet).
 
     ``board_warp`` (:class:`~tiltcal.solve.target_warp.TargetWarp`): fit the board warped so (the closed forms
-    from the flat one); None: fit the warp too when the data show one (a planar target).
+    from the flat one); ``FLAT``: hold it flat; None: fit the warp when the data show one (a planar target).
     """
     fixed = None if model == AUTO else lens_model(model)
     tilted = method == "grac" and (fixed is None or fixed.has("tilt"))
@@ -720,37 +720,37 @@ def _calibrate_points(
     free = intrinsic_mask(*(n for n in DEFAULT_MODEL.parameter_names if tilted or n not in ("rho", "sigma")))
     if tilted and geometry.planar.all():
         analytic, poses = _planar_start(pw[fit], pix[fit], view[fit], analytic, poses, image_size, free)
+    flat = pw  # the target as declared; pw is the one fitted (bowed, when a warp is fitted)
     if board_warp is not None and board_warp is not FLAT:  # closed forms from the flat board, fits of the bowed one
-        pw = warped(pw, board_warp.coefficients_mm, board_warp.extent_mm)
+        pw = warped(flat, board_warp.coefficients_mm, board_warp.extent_mm)
     # outliers against an adequate model: the one asked for, or (auto) a flexible one, and again after the choice
     screen = fixed or lens_model(SCREEN_MODEL).with_parts(tilt=method == "grac")
     rejection = outlier_sigma if outlier_rejection else None
     ref, inliers = _fit(pw, pix, view, view_ids, analytic, poses, screen, None, rejection, keep)
     used = slice(None) if inliers is None else inliers
     on_used = replace(ref, residuals_px=ref.residuals_px[used])  # robust_refine gives every point's residual
+    extent = board_extent(pw[used]) if board_warp is None else None  # FLAT: held flat
+    warp = None
+    if extent is not None:  # a bowed board (solve/target_warp): fitted when the data show it, like a lens term
+        warp = _target_warp(pw[used], pix[used], view[used], on_used, extent)
+        if warp.significant:  # the fits from here on are of the bowed board, from the flat one's
+            pw = warped(flat, warp.coefficients_mm, extent)
+            ref, inliers = _fit(pw, pix, view, view_ids, ref.intrinsics, ref.poses, screen, None, rejection, inliers)
+            used = slice(None) if inliers is None else inliers
+            on_used = replace(ref, residuals_px=ref.residuals_px[used])
     aspect = _pixel_aspect(pw[used], pix[used], view[used], on_used)
     if free_aspect:  # the whole calibration again at the ratio the data show, its variance carried
         pitch = (aspect.ratio * pixel_size_mm[1], pixel_size_mm[1])
+        inner = warp if warp is not None and warp.significant else board_warp
         cal = _calibrate_points(
-            pw, pix, view, view_ids, pitch, image_size, method, cod_method, selection, outlier_rejection,
-            outlier_sigma, model, tilt_prior, with_evidence, board_warp=board_warp,
+            flat, pix, view, view_ids, pitch, image_size, method, cod_method, selection, outlier_rejection,
+            outlier_sigma, model, tilt_prior, with_evidence, board_warp=inner,
         )
+        if inner is not None and inner is not FLAT:
+            cal = replace(cal, target_warp=_fitted_warp(inner, cal, flat, view))
         kept = slice(None) if cal.inliers is None else cal.inliers
-        fitted = _fitted_points(cal, pw)
         final = replace(cal.refinement, residuals_px=cal.refinement.residuals_px[kept])  # of the points it fitted
-        return replace(cal, pixel_aspect=with_sensitivity(aspect, final, fitted[kept], pix[kept], view[kept]))
-    extent = board_extent(pw[used]) if board_warp is None else None  # FLAT: held flat
-    warp = None
-    if extent is not None:  # a bowed board (solve/target_warp): fitted when the data show it
-        warp = _target_warp(pw[used], pix[used], view[used], on_used, extent)
-        if warp.significant:
-            cal = _calibrate_points(
-                pw, pix, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection,
-                outlier_rejection, outlier_sigma, model, tilt_prior, with_evidence, board_warp=warp,
-            )
-            kept = slice(None) if cal.inliers is None else cal.inliers
-            final = replace(cal.refinement, residuals_px=cal.refinement.residuals_px[kept])
-            return replace(cal, target_warp=with_warp_sensitivity(warp, final, pw[kept], view[kept]))
+        return replace(cal, pixel_aspect=with_sensitivity(aspect, final, pw[kept], pix[kept], view[kept]))
     chosen, selection_result, evidence, fits = choose_model(
         pw[used], pix[used], view[used], on_used, method, fixed, with_evidence
     )
@@ -837,8 +837,10 @@ def _calibrate_points(
         bias=bias,
         pixel_aspect=aspect,
         mirror=mirror,
-        target_warp=warp,  # checked and flat; a fitted one is attached by the caller above
+        target_warp=warp,  # the check; a fitted one with its sensitivity below
     )
+    if warp is not None and warp.significant:
+        cal = replace(cal, target_warp=_fitted_warp(warp, cal, flat, view))
     if evidence is not None and evidence.model == ref.model and cal.determined:  # the sentence's sigmas: the table's
         sigmas = evidence.with_sigmas(ref, cal.intrinsic_covariance, cal.camera_covariance.pose)
         cal = replace(cal, tilt_evidence=sigmas)
@@ -858,10 +860,11 @@ def mirror_warning(cal: Calibration) -> list[dict]:
     return [{"code": "tilt-direction", "message": message, "parameters": []}]
 
 
-def _fitted_points(cal: Calibration, points_w: np.ndarray) -> np.ndarray:
-    """The target points the calibration fitted: ``points_w``, or on the warped board when it fits one."""
-    warp = cal.target_warp
-    return points_w if warp is None or not warp.estimated else warped(points_w, warp.coefficients_mm, warp.extent_mm)
+def _fitted_warp(warp: TargetWarp, cal: Calibration, flat: np.ndarray, view: np.ndarray) -> TargetWarp:
+    """``warp`` as the calibration ``cal`` fitted it (on the flat points ``flat`` warped): with its sensitivity."""
+    kept = slice(None) if cal.inliers is None else cal.inliers
+    final = replace(cal.refinement, residuals_px=cal.refinement.residuals_px[kept])  # of the points it fitted
+    return with_warp_sensitivity(warp, final, flat[kept], view[kept])
 
 
 def _target_warp(pw, pix, view, screen: Refinement, extent) -> TargetWarp:
