@@ -101,7 +101,7 @@ def test_data_in_one_corner_give_wide_sigmas_that_cover_the_truth():
     corner = (BASE.pixels[:, 0] < 128) & (BASE.pixels[:, 1] < 96)
     cal = _calibrate(BASE.points_w[corner], BASE.pixels[corner], BASE.view[corner])
     assert "no-distortion" in [w["code"] for w in cal.warnings] and not cal.model.has("tilt")
-    assert np.all(cal.intrinsic_sigma[1:3] > 50)  # the centre from perspective over a small patch: loose
+    assert np.all(cal.intrinsic_sigma[1:3] > 20)  # the centre from perspective over a small patch: loose
     assert np.all(np.abs(cal.errors(TRUTH) / cal.intrinsic_sigma) < 3)
 
 

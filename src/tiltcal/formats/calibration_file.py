@@ -105,6 +105,7 @@ from tiltcal.model.covariance import CameraCovariance
 from tiltcal.model.parameters import DEFAULT_MODEL, LENS_PARAMETER_NAMES, LensModel, lens_model
 from tiltcal.model.points import PointSet
 from tiltcal.model.rotations import matrix_to_euler
+from tiltcal.solve.target_warp import warped
 from tiltcal.solve.uncertainty import DEFINITIONS
 
 if TYPE_CHECKING:
@@ -159,23 +160,26 @@ def without_views(pts: PointSet, labels) -> tuple[PointSet, np.ndarray]:
 
 
 def length_unit(pixel_size_mm) -> str:
-    """``"px"`` for the unknown-pitch convention ``pixel_size_mm = (1, 1)``, else ``"mm"``."""
-    return "px" if tuple(float(s) for s in pixel_size_mm) == (1.0, 1.0) else "mm"
+    """``"px"`` for the unknown-pitch convention ``pixel_size_mm = (1, 1)`` (also ``(r, 1)``, ``r`` the pitch ratio
+    ``--free-aspect`` found: within 0.5-2), else ``"mm"``."""
+    sx, sy = (float(s) for s in pixel_size_mm)
+    return "px" if sy == 1.0 and 0.5 < sx < 2.0 else "mm"
 
 
-def opencv_flags(model: LensModel | str) -> list[str]:
+def opencv_flags(model: LensModel | str, free_aspect: bool = False) -> list[str]:
     """The ``cv2.calibrateCamera`` flags that fit the same model as ``model``, by name, in OpenCV's bit order.
 
     ``CALIB_FIX_ASPECT_RATIO`` (one focal length: ``fx / fy = sy / sx``, the ratio of the camera matrix
-    given), ``CALIB_ZERO_TANGENT_DIST`` without ``+tangential``, the radial part (``k1``: ``CALIB_FIX_K2,
-    CALIB_FIX_K3``; ``k2``: ``CALIB_FIX_K3``; ``k3``: none; ``rational``: ``CALIB_RATIONAL_MODEL``), then
+    given; not with ``free_aspect``, the ratio estimated), ``CALIB_ZERO_TANGENT_DIST`` without ``+tangential``,
+    the radial part (``k1``: ``CALIB_FIX_K2, CALIB_FIX_K3``; ``k2``: ``CALIB_FIX_K3``; ``k3``: none;
+    ``rational``: ``CALIB_RATIONAL_MODEL``), then
     ``CALIB_THIN_PRISM_MODEL`` for ``+prism`` and ``CALIB_TILTED_MODEL`` for ``+tilt``. OpenCV holds
     ``k4..k6`` without the rational flag, ``s1..s4`` without the prism flag and ``tauX, tauY`` without
     the tilted flag; the last three enlarge the coefficient vector it returns (at most the 14 of
     ``OPENCV_MODEL``). Combine them with ``functools.reduce(operator.or_, (getattr(cv2, f) for f in flags))``.
     """
     model = lens_model(model)
-    flags = ["CALIB_FIX_ASPECT_RATIO"]
+    flags = [] if free_aspect else ["CALIB_FIX_ASPECT_RATIO"]
     if not model.has("tangential"):
         flags.append("CALIB_ZERO_TANGENT_DIST")
     flags += _OPENCV_RADIAL_FLAGS[model.radial]
@@ -317,6 +321,19 @@ class CalibrationFile:
         return length_unit(self.intrinsics.pixel_size_mm)
 
     @property
+    def aspect_estimated(self) -> bool:
+        """Whether the calibration estimated the pixel pitch ratio (``--free-aspect``)."""
+        return bool(self.pixel_aspect and self.pixel_aspect.get("estimated"))
+
+    def fitted_points(self, points_w: np.ndarray) -> np.ndarray:
+        """The target points the calibration fitted: ``points_w`` (N, 3) as given, or on the bowed board when it
+        fitted one (``target_warp.estimated``: :func:`tiltcal.solve.target_warp.warped`)."""
+        warp = self.target_warp
+        if not warp or not warp.get("estimated"):
+            return np.asarray(points_w, float)
+        return warped(points_w, warp["coefficients_mm"], warp["extent_mm"])
+
+    @property
     def uncertainty(self) -> dict[str, float]:
         """One-sigma of every intrinsic by name (``LENS_PARAMETER_NAMES``; rad for the tilt; 0 outside the model)."""
         return dict(zip(LENS_PARAMETER_NAMES, (float(s) for s in self.intrinsic_sigma)))
@@ -426,7 +443,7 @@ class CalibrationFile:
                 "dist_coeffs": d.tolist(),
                 "image_size": [int(s) for s in self.image_size],
                 "model": OPENCV_MODEL,
-                "flags": opencv_flags(self.model),
+                "flags": opencv_flags(self.model, self.aspect_estimated),
             },
             "analytic": None if self.analytic is None else intrinsics_to_dict(self.analytic),
             "uncertainty": _values_to_dict(sig),

@@ -65,7 +65,7 @@ def opencv_yaml(cf: CalibrationFile) -> str:
     fs.write("image_height", int(cf.image_size[1]))
     fs.write("camera_matrix", k)
     fs.write("distortion_coefficients", d.reshape(1, 14))
-    fs.write("calibration_flags", " | ".join(opencv_flags(cf.model)))
+    fs.write("calibration_flags", " | ".join(opencv_flags(cf.model, cf.aspect_estimated)))
     fs.write("avg_reprojection_error", float(cf.rms_px))
     if cf.views:
         fs.write("per_view_reprojection_errors", np.array([[v.rms_px] for v in cf.views], float))

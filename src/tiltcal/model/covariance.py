@@ -89,7 +89,8 @@ class CameraCovariance:
         b = _regression(ls.cross().transpose(0, 2, 1), ls.intrinsic)
         cond = ls.pose() - b @ ls.cross()
         k = ls.intrinsic if intrinsic is None else np.asarray(intrinsic, float)
-        return cls(tuple(names), k, b @ k, cond + b @ k @ b.transpose(0, 2, 1), spread)
+        pose = cond + b @ k @ b.transpose(0, 2, 1)
+        return cls(tuple(names), k, b @ k, 0.5 * (pose + pose.transpose(0, 2, 1)), spread)  # symmetric to rounding
 
     @property
     def information_covariance(self) -> np.ndarray:

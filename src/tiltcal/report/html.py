@@ -112,7 +112,7 @@ class CheckedResiduals:
 
 
 def residuals(cf: CalibrationFile, pts: PointSet) -> np.ndarray:
-    """Measured minus projected pixels ``(N, 2)`` with the file's intrinsics and poses.
+    """Measured minus projected pixels ``(N, 2)`` with the file's intrinsics, poses and board warp.
 
     Raises
     ------
@@ -128,9 +128,10 @@ def residuals(cf: CalibrationFile, pts: PointSet) -> np.ndarray:
         if rec.n_points != n:
             raise InputError(f"view {shorten(rec.id)!r} has {n} points in the CSV, {rec.n_points} in the calibration")
     res = np.empty_like(pts.pixels)
+    fitted = cf.fitted_points(pts.points_w)  # on the bowed board, when the calibration fitted one
     for v, pose in enumerate(cf.poses):
         m = pts.view == v
-        res[m] = pts.pixels[m] - project(cf.intrinsics, pose, pts.points_w[m])
+        res[m] = pts.pixels[m] - project(cf.intrinsics, pose, fitted[m])
     return res
 
 

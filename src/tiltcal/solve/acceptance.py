@@ -78,6 +78,11 @@ SYSTEMATIC_CELL_POINTS = 10
 MAX_RMS_FRACTION = 0.02
 MAX_VIEW_NOISE_RATIO = 20.0
 MIN_NOISE_DOF = 30
+HINTS = {  # what to do about a warning that refuses the result
+    "no-distortion": "without distortion a tilt cannot be measured: use a model without +tilt (auto does), "
+    "or cover more of the image with the target (the distortion is what makes the tilt measurable)",
+    "near-singular": "add views in other orientations, or a 2.5-D view",
+}
 MIN_INLIER_FRACTION = 0.5
 FOCAL_RANGE = (0.1, 100.0)
 COD_MARGIN = 0.5
@@ -188,6 +193,8 @@ def check_result(
     rms = float(np.sqrt(np.mean(r**2)))  # per axis
     if not (refinement.converged and np.isfinite(rms) and np.all(np.isfinite(intrinsics.vector(LENS_PARAMETER_NAMES)))):
         why = because[0] if because else "the data do not determine a calibration (too little depth, or views?)"
+        if diagnosis and diagnosis[0]["code"] in HINTS:
+            why = f"{why}; {HINTS[diagnosis[0]['code']]}"
         raise CalibrationError(f"the refinement did not converge ({refinement.iterations} iterations): {why}")
     dof = r.size - int(np.sum(refinement.free))
     if dof < MIN_NOISE_DOF:
@@ -206,15 +213,10 @@ def check_result(
         why = f": {free_combination[0]}" if free_combination else ""
         raise CalibrationError(f"the data do not determine {names}{why}")
     names = [n for n, f in zip(model_names, free) if f]
-    hints = {
-        "no-distortion": "without distortion a tilt cannot be measured: use a model without +tilt (auto does), "
-        "or cover more of the image with the target (the distortion is what makes the tilt measurable)",
-        "near-singular": "add views in other orientations, or a 2.5-D view",
-    }
     for warning in diagnosis:
         if any(p in names for p in warning["parameters"]):  # the data leave an estimated intrinsic free
             code = warning["code"]
-            hint = f": {hints[code]}" if code in hints else ""  # single-planar-view says what to add
+            hint = f": {HINTS[code]}" if code in HINTS else ""  # single-planar-view says what to add
             if code == "near-singular" and all(p[0] in "kps" and p[1:].isdigit() for p in warning["parameters"]):
                 hint = (": the model's own distortion terms trade against each other (the rational model's "
                         "numerator against its denominator, or prism against decentering); use fewer terms")

@@ -681,7 +681,8 @@ def repeated_points(view, points_w, rows, view_ids) -> list[dict]:
     pair = int(np.flatnonzero(view[second] == worst)[0])
     a, b = sorted((int(rows[first[pair]]) + 1, int(rows[second[pair]]) + 1))
     verb = "appears" if counts[worst] == 1 else "appear"
-    what = (f"view {shorten(view_ids[worst])}: {counts[worst]} of its {int(rows_of.sum())} target points {verb} "
+    distinct = int(rows_of.sum()) - int(counts[worst])
+    what = (f"view {shorten(view_ids[worst])}: {counts[worst]} of its {distinct} target points {verb} "
             f"twice at different pixels (e.g. data rows {a} and {b})")
     if counts[worst] >= MIN_VIEW_POINTS and counts[worst] >= TWO_POSES_FRACTION * sizes[worst]:
         raise CalibrationError(
@@ -690,7 +691,8 @@ def repeated_points(view, points_w, rows, view_ids) -> list[dict]:
         )
     views = int(np.count_nonzero(counts))
     also = f" (and in {views - 1} other views)" if views > 1 else ""
-    message = f"{what}{also}: the outlier rejection keeps the one that fits"
+    message = (f"{what}{also}: both copies are fitted unless the outlier rejection drops one (a copy that moves "
+               "with its neighbours is kept); check the detection")
     return [{"code": "repeated-points", "message": message, "parameters": []}]
 
 
@@ -738,7 +740,7 @@ def _calibrate_points(
             ref, inliers = _fit(pw, pix, view, view_ids, ref.intrinsics, ref.poses, screen, None, rejection, inliers)
             used = slice(None) if inliers is None else inliers
             on_used = replace(ref, residuals_px=ref.residuals_px[used])
-    aspect = _pixel_aspect(pw[used], pix[used], view[used], on_used)
+    aspect = _pixel_aspect(pw[used], pix[used], view[used], on_used, image_size)
     if free_aspect:  # the whole calibration again at the ratio the data show, its variance carried
         pitch = (aspect.ratio * pixel_size_mm[1], pixel_size_mm[1])
         inner = warp if warp is not None and warp.significant else board_warp
@@ -746,16 +748,17 @@ def _calibrate_points(
             flat, pix, view, view_ids, pitch, image_size, method, cod_method, selection, outlier_rejection,
             outlier_sigma, model, tilt_prior, with_evidence, board_warp=inner,
         )
-        if inner is not None and inner is not FLAT:
+        if inner is not None and inner is not FLAT and (cal.target_warp is None or not cal.target_warp.estimated):
             cal = replace(cal, target_warp=_fitted_warp(inner, cal, flat, view))
         kept = slice(None) if cal.inliers is None else cal.inliers
         final = replace(cal.refinement, residuals_px=cal.refinement.residuals_px[kept])  # of the points it fitted
-        return replace(cal, pixel_aspect=with_sensitivity(aspect, final, pw[kept], pix[kept], view[kept]))
+        cal = replace(cal, pixel_aspect=with_sensitivity(aspect, final, pw[kept], pix[kept], view[kept]))
+        return _with_sentence_sigmas(cal)
     chosen, selection_result, evidence, fits = choose_model(
         pw[used], pix[used], view[used], on_used, method, fixed, with_evidence
     )
     if fixed is None and tilt_prior is None and evidence is not None:
-        z = radial_distortion_z(fits[evidence.models["tilt"]], image_size)
+        z = min(radial_distortion_z(fits[m], image_size) for m in {evidence.models["tilt"], chosen} if m in fits)
         if z < NO_DISTORTION_Z:  # no distortion: a tilt is a homography of the frontal image (docs/model.md s. 6)
             evidence = evidence.without_distortion(z)
             chosen = evidence.model
@@ -839,12 +842,20 @@ def _calibrate_points(
         mirror=mirror,
         target_warp=warp,  # the check; a fitted one with its sensitivity below
     )
+    if evidence is not None and evidence.distortion_z is not None:  # the sentence's distance: the warning's
+        cal = replace(cal, tilt_evidence=replace(evidence, distortion_z=radial_distortion_z(ref, image_size)))
     if warp is not None and warp.significant:
         cal = replace(cal, target_warp=_fitted_warp(warp, cal, flat, view))
-    if evidence is not None and evidence.model == ref.model and cal.determined:  # the sentence's sigmas: the table's
-        sigmas = evidence.with_sigmas(ref, cal.intrinsic_covariance, cal.camera_covariance.pose)
-        cal = replace(cal, tilt_evidence=sigmas)
-    return cal
+    return _with_sentence_sigmas(cal)
+
+
+def _with_sentence_sigmas(cal: Calibration) -> Calibration:
+    """The calibration with its tilt evidence's sigmas those of its table (its covariance, all terms included)."""
+    evidence = cal.tilt_evidence
+    if evidence is None or evidence.model != cal.model or not cal.determined:
+        return cal
+    return replace(cal, tilt_evidence=evidence.with_sigmas(cal.refinement, cal.intrinsic_covariance,
+                                                           cal.camera_covariance.pose))
 
 
 def mirror_warning(cal: Calibration) -> list[dict]:
@@ -879,7 +890,7 @@ def _target_warp(pw, pix, view, screen: Refinement, extent) -> TargetWarp:
     return replace(warp, covariance=warp.covariance * widen)
 
 
-def _pixel_aspect(pw, pix, view, screen: Refinement) -> PixelAspect:
+def _pixel_aspect(pw, pix, view, screen: Refinement, image_size) -> PixelAspect:
     """The pitch ratio the data show (:func:`~tiltcal.solve.pixel_aspect.measure_aspect`), measured with
     ``ASPECT_MODEL`` from the outlier screen's fit: with a tilt, whose own change of aspect (``1 - cos tilt``)
     biased a frontal model's ratio by 3-5 sigma on a 5 deg tilt, and without decentering, which with a tilt
@@ -889,9 +900,14 @@ def _pixel_aspect(pw, pix, view, screen: Refinement) -> PixelAspect:
     fewest that size errors correlated within views (:mod:`tiltcal.solve.view_noise`): with 3 views, smooth
     errors of 3 times the noise fit a ratio 8 sigma from the right one, and in one 2.5-D view a target 0.2 %
     too large in x and y, or a camera bumped by 3 px at one depth, fit one too (0.9992, 1.0076); the gate's
-    other rules name those. With fewer poses a wrong ratio is not detected."""
+    other rules name those. With fewer poses a wrong ratio is not detected. Without measurable distortion the
+    ratio is measured with the frontal model and reported, not refused (``PixelAspect.frontal``)."""
     model = lens_model(ASPECT_MODEL)  # with the tilt for rac too: the check is of the data, not of the model asked
     base = refine(pw, pix, view, restricted(screen.intrinsics, model), screen.poses, model=model)
+    frontal = radial_distortion_z(base, image_size) < NO_DISTORTION_Z
+    if frontal:  # no distortion: the tilt is not identifiable, the frontal camera is (with its aspect)
+        model = model.with_parts(tilt=False)
+        base = refine(pw, pix, view, restricted(screen.intrinsics, model), screen.poses, model=model)
     aspect, at_ratio = measure_aspect(base, pw, pix, view)
     if not np.isfinite(aspect.sigma):
         return aspect
@@ -900,7 +916,7 @@ def _pixel_aspect(pw, pix, view, screen: Refinement) -> PixelAspect:
     clean = (systematic_z(at_ratio.residuals_px, pix, view, n_views) <= WARN_SYSTEMATIC_Z and not noise.undetermined
              and noise.n_groups >= MIN_ASPECT_POSES)
     widen = float(np.sqrt(max(noise.inflation[model.focal_length_idxs[0]], 1.0)))
-    return replace(aspect, sigma=aspect.sigma * widen, explains=bool(clean))
+    return replace(aspect, sigma=aspect.sigma * widen, explains=bool(clean) and not frontal, frontal=bool(frontal))
 
 
 def _fit(pw, pix, view, view_ids, intrinsics, poses, model, prior, outlier_sigma, inliers):

@@ -51,6 +51,8 @@ class PixelAspect:
         the views can size): a wrong ratio is then what the data show, not a symptom of another error (a
         camera that moved between the images of a view also changes the ratio a fit finds, and the gate's
         other rules name it).
+    frontal : measured with a frontal model, the radial distortion not being measurable: a sensor tilt then
+        changes the frontal camera's aspect too (``1 - cos tilt``), so the ratio is reported, never refused.
     """
 
     given: float
@@ -59,6 +61,7 @@ class PixelAspect:
     estimated: bool = False
     sensitivity: np.ndarray | None = None
     explains: bool = True  # the fit at the ratio found leaves noise: the misfit is the aspect's, not another's
+    frontal: bool = False  # measured with a frontal model: the distortion is not measurable (a tilt would bias it)
 
     @property
     def z(self) -> float:
@@ -88,6 +91,9 @@ class PixelAspect:
         if self.estimated:
             message = (f"the pixel pitch ratio sx/sy is estimated: {self.ratio:.5f} +- {self.sigma:.2g} "
                        f"({self.given:.5f} given; its variance is in every sigma)")
+        elif self.frontal and np.isfinite(self.z) and self.z >= WARN_ASPECT_Z:
+            message = (f"{self.sentence}: without measurable distortion a sensor tilt changes the frontal camera's "
+                       "aspect too (1 - cos tilt); check the pixel size; --free-aspect fits the camera the data show")
         elif self.explains and np.isfinite(self.z) and self.z >= WARN_ASPECT_Z:
             message = f"{self.sentence}: check the pixel size, or estimate the ratio (--free-aspect)"
         else:
@@ -102,6 +108,7 @@ class PixelAspect:
             "sigma": float(self.sigma),
             "z": float(self.z),
             "estimated": bool(self.estimated),
+            "frontal": bool(self.frontal),
         }
 
 
