@@ -56,6 +56,7 @@ import bench_coverage as cov  # noqa: E402
 from tiltcal.base.errors import CalibrationError, InputError  # noqa: E402
 from tiltcal.model.camera import Intrinsics, Pose, project  # noqa: E402
 from tiltcal.solve.pipeline import calibrate  # noqa: E402
+from tiltcal.solve.target_warp import warped  # noqa: E402
 from tiltcal.solve.uncertainty import aligned_errors, grid_pixels, projection_covariance  # noqa: E402
 
 WRONG_Z = 4.0
@@ -309,7 +310,10 @@ def real_fold(args) -> dict:
             cal = calibrate(p, q, w, px, size)
         except CalibrationError as exc:
             return {"sse": np.nan, "n": int(sel.sum()), "refused": str(exc)[:80]}
-        sse = bench_models.pose_refit_sse(cal.intrinsics, cal.model, pw[sel], pix[sel])
+        board = pw[sel]  # the held-out view sees the board the calibration fitted (bowed, if it fitted a warp)
+        if cal.target_warp is not None and cal.target_warp.estimated:
+            board = warped(board, cal.target_warp.coefficients_mm, cal.target_warp.extent_mm)
+        sse = bench_models.pose_refit_sse(cal.intrinsics, cal.model, board, pix[sel])
         return {"sse": sse, "n": int(sel.sum()), "sigma_sign": float(np.sign(cal.intrinsics.sigma)),
                 "tilted": cal.model.has("tilt"), "mirror": cal.mirror is not None}
     return bench_models.fold_opencv(pw, pix, view, v, size, who)

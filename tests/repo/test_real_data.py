@@ -190,4 +190,4 @@ def test_opencvs_printed_board_is_bowed_and_the_warp_is_fitted(left_points):
     bowed, flat = calibrate(*args, model="k2+tilt"), calibrate(*args, model="k2+tilt", target_warp=False)
     warp = bowed.target_warp
     assert warp.estimated and warp.chi2 > 18.42 and bowed.rms_px < 0.97 * flat.rms_px
-    assert "target-warp" in [w["code"] for w in bowed.warnings] and flat.target_warp is None
+    assert "target-warp" in [w["code"] for w in bowed.warnings] and flat.target_warp.held_flat

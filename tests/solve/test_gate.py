@@ -248,7 +248,9 @@ def test_a_smooth_misfit_is_refused_not_fitted(case):
         keep = pix[:, 0] <= 639
         pw, pix = pw[keep], pix[keep]
     # the paper's model: a richer one absorbs these misfits into its extra terms (docs/model.md section 8)
-    with pytest.raises(CalibrationError, match="the residuals are systematic, not noise"):
+    # one view: the misfit is named as systematic, or as the pitch ratio that would fit it (with the other causes)
+    named = "the residuals are systematic, not noise|the data do not fit the pixel pitch and the target as given"
+    with pytest.raises(CalibrationError, match=named):
         calibrate(pw, pix, np.zeros(len(pw), int), pitch, BASE.image_size, model="k2+tilt")
 
 
@@ -375,12 +377,12 @@ def test_two_images_under_one_label_are_refused_naming_it():
     cam = BASE.intrinsics
     a, b = (planar_dataset(cam, n_views=6, noise_px=0.1, seed=s) for s in (1, 2))
     pw, pix, view = np.vstack([a.points_w, b.points_w]), np.vstack([a.pixels, b.pixels]), np.r_[a.view, b.view]
-    with pytest.raises(CalibrationError, match=r"view 0: \d+ of its \d+ target points appear twice at different "
-                       r"pixels \(e\.g\. data rows 1 and \d+\): one label holds two images"):
+    with pytest.raises(CalibrationError, match=r"view 0: (\d+) of its \1 target points appear more than once at "
+                       r"different pixels \(e\.g\. data rows 1 and \d+\): one label holds two images"):
         calibrate(pw, pix, view, cam.pixel_size_mm, a.image_size)
     one = np.r_[np.arange(len(a.view)), 0]  # a corner found twice: warned, the outlier rejection decides
     pix1 = a.pixels[one] + np.r_[np.zeros((len(a.view), 2)), [[4.0, 0.0]]]
     cal = calibrate(a.points_w[one], pix1, a.view[one], cam.pixel_size_mm, a.image_size)
     (w,) = [w for w in cal.warnings if w["code"] == "repeated-points"]
-    assert w["message"].startswith("view 0: 1 of its") and "appears twice" in w["message"]
+    assert w["message"].startswith("view 0: 1 of its") and "appears more than once" in w["message"]
     assert len(a.view) in cal.outliers

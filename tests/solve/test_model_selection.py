@@ -138,7 +138,7 @@ def test_a_tilt_prior_is_used_and_reported(tmp_path):
         _fit(d, tilt_prior=(0.0, 3.0, 0.001))
     with pytest.raises(CalibrationError, match="beyond max_tilt_deg"):
         _fit(d, tilt_prior=(0.0, 50.0, 1.0))
-    assert known.verdict.startswith("the data alone and without the tilt prior would choose k2+tilt")
+    assert known.verdict.startswith("without the tilt prior, the data show a sensor tilt")
     assert CalibrationFile.from_calibration(known).to_dict()["tilt_prior"]["sigma_deg"] == pytest.approx(4.0)
     with pytest.raises(CalibrationError, match="sd > 0"):
         _fit(d, tilt_prior=(0.0, 4.0, 0.0))

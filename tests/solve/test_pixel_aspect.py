@@ -36,11 +36,11 @@ def test_a_pitch_typed_0_3_percent_off_is_named_not_taken_for_a_tilt(cam):
     assert record["estimated"] is True and record["given_ratio"] == pytest.approx(1.003)
 
 
-def test_few_poses_are_not_judged():
-    """Below 5 poses errors correlated within views cannot be sized, and would fit a ratio: no claim."""
+def test_few_poses_are_judged_only_far_off():
+    """Below 5 poses errors correlated within views cannot be sized and fit a ratio: refused only beyond 20 sigma."""
     d = planar_dataset(PLAIN, n_views=3, noise_px=0.1, seed=0)
     cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)
-    assert not cal.pixel_aspect.explains and not cal.pixel_aspect.wrong
+    assert cal.pixel_aspect.few_poses and cal.pixel_aspect.limit_z == 20 and not cal.pixel_aspect.wrong
 
 
 def test_the_command_line_estimates_the_ratio(tmp_path, capsys):

@@ -78,6 +78,7 @@ SYSTEMATIC_CELL_POINTS = 10
 MAX_RMS_FRACTION = 0.02
 MAX_VIEW_NOISE_RATIO = 20.0
 MIN_NOISE_DOF = 30
+ROUNDING_PX = 1e-6  # residuals this small are the rounding of the input (a CSV's 10 digits): no pattern is judged
 HINTS = {  # what to do about a warning that refuses the result
     "no-distortion": "without distortion a tilt cannot be measured: use a model without +tilt (auto does), "
     "or cover more of the image with the target (the distortion is what makes the tilt measurable)",
@@ -121,13 +122,14 @@ def systematic_z(residuals_px: np.ndarray, pixels: np.ndarray, view: np.ndarray,
     a chi-square with 2 degrees of freedom when the residuals are noise. Over the ``C`` cells holding
     at least 3 points the sum ``T`` is ``chi^2(2C)``; returns ``(T - 2C) / sqrt(4C)``, about N(0, 1) for
     noise (less, as the fit absorbs some), 0 when no cell qualifies. A model error (wrong pixel size,
-    target scale, a moved camera) is smooth over the image and shows as a large value.
+    target scale, a moved camera) is smooth over the image and shows as a large value. A view's sigma
+    counts as at least ``ROUNDING_PX``: noise-free data written to a CSV keep a rounding pattern of 3e-8 px.
 
     Parameters
     ----------
     residuals_px, pixels : (N, 2) arrays, px. view : (N,) view indices below ``n_views``.
     """
-    s = np.maximum(view_scales(residuals_px, view, n_views), 1e-12)[view]
+    s = np.maximum(view_scales(residuals_px, view, n_views), ROUNDING_PX)[view]  # below: rounding, not a misfit
     counts = np.bincount(view, minlength=n_views)
     grid = np.clip(np.floor(np.sqrt(counts / SYSTEMATIC_CELL_POINTS)), 1, SYSTEMATIC_GRID).astype(int)[view]
     lo = np.full((n_views, 2), np.inf)

@@ -16,8 +16,9 @@
     through a distortion the data barely measure, where the model is far from linear, so their
     linearised sigmas are too small: by about 1.2 at a distance of 14 (11 views at 5 px noise) and
     1.7 at 7 (one view at 5 px), ``benchmarks/bench_sigma.py``; at 36 and more (one view at 1 px)
-    they hold within the benchmark's 5 %. Only for a model with the tilt free: a frontal model's centre
-    has perspective besides.
+    they hold within the benchmark's 5 %. For a frontal model the warning says that a tilt is barely
+    measurable and would be held by the centre and the poses (a 10 deg tilt with the radial terms 3.95
+    sigma from 0 was taken as frontal, u0 moved by f tan(10 deg)).
 ``little-depth``
     A 2.5-D view whose depth range (along its thinnest principal direction) is under 5 % of its
     width: its closed form (which needs depth) is ill-conditioned.
@@ -129,7 +130,14 @@ def _distortion_significance(cal, radial, tilt_free: bool) -> list[dict]:
             "identifiable (a tilt is a homography of the frontal image)"
         )
         return [{"code": "no-distortion", "message": message, "parameters": ["u0", "v0", "rho", "sigma"]}]
-    if z < WEAK_DISTORTION_Z and tilt_free:  # a frontal model's centre has perspective besides
+    if z < WEAK_DISTORTION_Z and not tilt_free:  # the centre from perspective; a tilt barely measurable
+        message = (
+            f"weak radial distortion ({terms} jointly {z:.1f} sigma from 0): a sensor tilt is barely measurable, and "
+            "if the sensor is tilted, u0, v0 and the poses hold it (a 10 deg tilt moves the centre by f tan(10 deg)); "
+            "the projection is what these data determine"
+        )
+        return [{"code": "weak-distortion", "message": message, "parameters": []}]
+    if z < WEAK_DISTORTION_Z:
         message = (
             f"weak radial distortion ({terms} jointly {z:.1f} sigma from 0): u0, v0, rho, sigma rest on it, and "
             "their sigmas may be too small (by 1.2x at 14 sigma, 1.7x at 7; more views or less noise help)"

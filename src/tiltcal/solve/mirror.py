@@ -31,6 +31,7 @@ __all__ = [
 
 MIRROR_SIGMAS = 2.0
 MIRROR_CHI2 = 3.84  # a cost difference below this many noise variances: the data cannot choose
+SAME_TILT_RAD = 1e-6  # two fits whose tilts differ by less are one minimum
 SEARCH_FTOL = 1e-3  # noise variances: far below MIRROR_CHI2 (the lowest is refitted to the default's)
 
 
@@ -81,7 +82,8 @@ def mirror_ambiguity(best: Refinement, others: list[Refinement], inflation: floa
     x = best.intrinsics.vector(names)
     sigma = best.intrinsic_sigma
     for other in sorted(others, key=_cost):
-        apart = np.abs(other.intrinsics.vector(names)[tilt] - x[tilt]) > MIRROR_SIGMAS * sigma[tilt]
+        gap = np.abs(other.intrinsics.vector(names)[tilt] - x[tilt])
+        apart = (gap > MIRROR_SIGMAS * sigma[tilt]) & (gap > SAME_TILT_RAD)  # noise-free: rounding is one minimum
         if apart.any() and (_cost(other) - _cost(best)) / max(s2, 1e-300) < MIRROR_CHI2:
             return other
     return None

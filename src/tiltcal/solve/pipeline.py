@@ -84,6 +84,7 @@ SCREEN_MODEL = "k3+tangential"
 ASPECT_MODEL = "k3+tilt"  # the pitch ratio's check (_pixel_aspect)
 FLAT = TargetWarp(np.zeros(2), np.zeros((2, 2)), (0.0, 1.0, 0.0, 1.0))  # board_warp: held flat, not fitted
 MIN_ASPECT_POSES = MIN_CLUSTER_VIEWS  # fewer: errors correlated within views fit a ratio, unsized (_pixel_aspect)
+MAX_ASPECT_ROUNDS = 4  # free_aspect: calibrations at the ratio measured, until it agrees with the one used
 # the candidates' fits stop at a cost within ~0.001 residual variances of their minimum: the tests and the
 # held-out errors compare costs to ~0.1 variance; the final fit runs to the default 1e-6
 CANDIDATE_FTOL = 1e-3
@@ -230,6 +231,8 @@ class Calibration:
             return None
         if ev.model == self.model and self.tilt_prior is None:
             return ev.sentence
+        if ev.model == self.model:  # the prior's model is the data's: what the data say without it
+            return f"without the tilt prior, {ev.finding}"
         prior = " and without the tilt prior" if self.tilt_prior is not None else ""
         return f"the data alone{prior} would choose {ev.model.name}, not {self.model.name}: {ev.finding}"
 
@@ -672,25 +675,28 @@ def repeated_points(view, points_w, rows, view_ids) -> list[dict]:
     same = np.all(key[order][1:] == key[order][:-1], axis=1)
     if not same.any():
         return []
-    second = order[1:][same]  # each repeat (after the first of its group, in sorted order)
-    first = order[:-1][same]
-    counts = np.bincount(view[second], minlength=len(view_ids))
-    sizes = np.bincount(view, minlength=len(view_ids))
-    worst = int(np.argmax(counts / np.maximum(sizes, 1)))
-    rows_of = view == worst
+    second, first = order[1:][same], order[:-1][same]  # each repeat and the row before it in its group
+    starts = np.r_[True, ~same]  # the first row of each distinct (view, point), in sorted order
+    n_views = len(view_ids)
+    points = np.bincount(view[order][starts], minlength=n_views)  # distinct target points per view
+    group_start = np.flatnonzero(starts[:-1])  # a group of one row at the very end repeats nothing
+    twice = np.zeros(len(order), bool)
+    twice[group_start] = same[group_start]  # the group's next row is the same point
+    repeated = np.bincount(view[order][twice], minlength=n_views)  # target points held more than once
+    two_images = (repeated >= MIN_VIEW_POINTS) & (repeated >= TWO_POSES_FRACTION * np.maximum(points, 1))
+    worst = int(np.flatnonzero(two_images)[0]) if two_images.any() else int(np.argmax(repeated / np.maximum(points, 1)))
     pair = int(np.flatnonzero(view[second] == worst)[0])
     a, b = sorted((int(rows[first[pair]]) + 1, int(rows[second[pair]]) + 1))
-    verb = "appears" if counts[worst] == 1 else "appear"
-    distinct = int(rows_of.sum()) - int(counts[worst])
-    what = (f"view {shorten(view_ids[worst])}: {counts[worst]} of its {distinct} target points {verb} "
-            f"twice at different pixels (e.g. data rows {a} and {b})")
-    if counts[worst] >= MIN_VIEW_POINTS and counts[worst] >= TWO_POSES_FRACTION * sizes[worst]:
+    verb = "appears" if repeated[worst] == 1 else "appear"
+    what = (f"view {shorten(view_ids[worst])}: {repeated[worst]} of its {points[worst]} target points {verb} "
+            f"more than once at different pixels (e.g. data rows {a} and {b})")
+    if two_images.any():
         raise CalibrationError(
             f"{what}: one label holds two images (sessions appended with labels restarting?); give each image "
             "its own view label"
         )
-    views = int(np.count_nonzero(counts))
-    also = f" (and in {views - 1} other views)" if views > 1 else ""
+    views = int(np.count_nonzero(repeated))
+    also = f" (and in {views - 1} other view{'s' if views > 2 else ''})" if views > 1 else ""
     message = (f"{what}{also}: both copies are fitted unless the outlier rejection drops one (a copy that moves "
                "with its neighbours is kept); check the detection")
     return [{"code": "repeated-points", "message": message, "parameters": []}]
@@ -731,23 +737,30 @@ def _calibrate_points(
     ref, inliers = _fit(pw, pix, view, view_ids, analytic, poses, screen, None, rejection, keep)
     used = slice(None) if inliers is None else inliers
     on_used = replace(ref, residuals_px=ref.residuals_px[used])  # robust_refine gives every point's residual
-    extent = board_extent(pw[used]) if board_warp is None else None  # FLAT: held flat
+    extent = board_extent(pw[used]) if board_warp is None or board_warp is FLAT else None
     warp = None
     if extent is not None:  # a bowed board (solve/target_warp): fitted when the data show it, like a lens term
-        warp = _target_warp(pw[used], pix[used], view[used], on_used, extent)
+        warp = replace(_target_warp(pw[used], pix[used], view[used], on_used, extent), held_flat=board_warp is FLAT)
         if warp.significant:  # the fits from here on are of the bowed board, from the flat one's
             pw = warped(flat, warp.coefficients_mm, extent)
             ref, inliers = _fit(pw, pix, view, view_ids, ref.intrinsics, ref.poses, screen, None, rejection, inliers)
             used = slice(None) if inliers is None else inliers
             on_used = replace(ref, residuals_px=ref.residuals_px[used])
     aspect = _pixel_aspect(pw[used], pix[used], view[used], on_used, image_size)
-    if free_aspect:  # the whole calibration again at the ratio the data show, its variance carried
-        pitch = (aspect.ratio * pixel_size_mm[1], pixel_size_mm[1])
+    if free_aspect:  # the whole calibration again at the ratio the data show, until they agree; its variance carried
         inner = warp if warp is not None and warp.significant else board_warp
-        cal = _calibrate_points(
-            flat, pix, view, view_ids, pitch, image_size, method, cod_method, selection, outlier_rejection,
-            outlier_sigma, model, tilt_prior, with_evidence, board_warp=inner,
-        )
+        ratio = aspect.ratio
+        for _ in range(MAX_ASPECT_ROUNDS):  # far from the given ratio the first measure is not the last (5 % off)
+            pitch = (ratio * pixel_size_mm[1], pixel_size_mm[1])
+            cal = _calibrate_points(
+                flat, pix, view, view_ids, pitch, image_size, method, cod_method, selection, outlier_rejection,
+                outlier_sigma, model, tilt_prior, with_evidence, board_warp=inner,
+            )
+            there = cal.pixel_aspect
+            if not np.isfinite(there.sigma) or abs(there.ratio - ratio) <= there.sigma:
+                break
+            ratio = there.ratio
+        aspect = replace(there, given=aspect.given, ratio=ratio) if np.isfinite(there.sigma) else aspect
         if inner is not None and inner is not FLAT and (cal.target_warp is None or not cal.target_warp.estimated):
             cal = replace(cal, target_warp=_fitted_warp(inner, cal, flat, view))
         kept = slice(None) if cal.inliers is None else cal.inliers
@@ -880,14 +893,13 @@ def _fitted_warp(warp: TargetWarp, cal: Calibration, flat: np.ndarray, view: np.
 
 def _target_warp(pw, pix, view, screen: Refinement, extent) -> TargetWarp:
     """The board's warp (:func:`~tiltcal.solve.target_warp.measure_warp`) at the outlier screen's fit, its covariance
-    widened as the focal length's for correlated errors; never significant with fewer than ``MIN_CLUSTER_VIEWS``
-    distinct poses (their errors' correlation, which a warp could fit, is not measurable)."""
+    widened as the focal length's for correlated errors; never fitted with fewer than ``MIN_CLUSTER_VIEWS``
+    distinct poses (their errors' correlation, which a warp could fit, is not measurable): warned of."""
     warp, _ = measure_warp(screen, pw, pix, view, extent)
     noise = view_noise(screen, screen.residuals_px, view, pw)
-    if noise.n_groups < MIN_CLUSTER_VIEWS or noise.undetermined:
-        return replace(warp, covariance=warp.covariance * np.inf)
     widen = float(max(noise.inflation[screen.model.focal_length_idxs[0]], 1.0))
-    return replace(warp, covariance=warp.covariance * widen)
+    few = noise.n_groups < MIN_CLUSTER_VIEWS or noise.undetermined
+    return replace(warp, covariance=warp.covariance * widen, few_poses=bool(few))
 
 
 def _pixel_aspect(pw, pix, view, screen: Refinement, image_size) -> PixelAspect:
@@ -896,27 +908,36 @@ def _pixel_aspect(pw, pix, view, screen: Refinement, image_size) -> PixelAspect:
     biased a frontal model's ratio by 3-5 sigma on a 5 deg tilt, and without decentering, which with a tilt
     absorbs a wrong ratio (its sigma 30 times wider). The ratio explains the misfit
     (:attr:`~tiltcal.solve.pixel_aspect.PixelAspect.explains`) when the fit at it leaves residuals that are
-    not systematic (``WARN_SYSTEMATIC_Z``) and the views hold ``MIN_ASPECT_POSES`` (5) distinct poses, the
-    fewest that size errors correlated within views (:mod:`tiltcal.solve.view_noise`): with 3 views, smooth
-    errors of 3 times the noise fit a ratio 8 sigma from the right one, and in one 2.5-D view a target 0.2 %
-    too large in x and y, or a camera bumped by 3 px at one depth, fit one too (0.9992, 1.0076); the gate's
-    other rules name those. With fewer poses a wrong ratio is not detected. Without measurable distortion the
+    not systematic (``WARN_SYSTEMATIC_Z``). With fewer than ``MIN_ASPECT_POSES`` (5) distinct poses, the fewest
+    that size errors correlated within views (:mod:`tiltcal.solve.view_noise`), a ratio is refused only beyond
+    ``FEW_POSES_ASPECT_Z`` (20) sigmas, with a message that names wrong target dimensions too: with 3 views,
+    smooth errors of 3 times the noise fit a ratio 8 sigma from the right one, and in one 2.5-D view a target
+    0.2 % too large in x and y fits one 23 sigma off. Without measurable distortion the
     ratio is measured with the frontal model and reported, not refused (``PixelAspect.frontal``)."""
     model = lens_model(ASPECT_MODEL)  # with the tilt for rac too: the check is of the data, not of the model asked
+    flat_model = model.with_parts(tilt=False)
     base = refine(pw, pix, view, restricted(screen.intrinsics, model), screen.poses, model=model)
+    front = refine(pw, pix, view, restricted(screen.intrinsics, flat_model), screen.poses, model=flat_model)
     frontal = radial_distortion_z(base, image_size) < NO_DISTORTION_Z
     if frontal:  # no distortion: the tilt is not identifiable, the frontal camera is (with its aspect)
-        model = model.with_parts(tilt=False)
-        base = refine(pw, pix, view, restricted(screen.intrinsics, model), screen.poses, model=model)
-    aspect, at_ratio = measure_aspect(base, pw, pix, view)
+        model = flat_model
+        aspect, at_ratio = measure_aspect(front, pw, pix, view)
+    else:  # a large tilt mimics a wrong ratio (1 - cos tilt: 9 deg for 1 %): also from the frontal camera's ratio
+        aspect, at_ratio = measure_aspect(base, pw, pix, view)
+        _, front_at = measure_aspect(front, pw, pix, view)
+        other = refine(pw, pix, view, restricted(front_at.intrinsics, model), front_at.poses, model=model)
+        if _cost(other) < _cost(at_ratio):
+            aspect, at_ratio = measure_aspect(other, pw, pix, view)
+            aspect = replace(aspect, given=base.intrinsics.pixel_size_mm[0] / base.intrinsics.pixel_size_mm[1],
+                             ratio=aspect.ratio)
     if not np.isfinite(aspect.sigma):
         return aspect
     noise = view_noise(at_ratio, at_ratio.residuals_px, view, pw)  # widened as the focal length is
     n_views = at_ratio.normal_equations.n_views
-    clean = (systematic_z(at_ratio.residuals_px, pix, view, n_views) <= WARN_SYSTEMATIC_Z and not noise.undetermined
-             and noise.n_groups >= MIN_ASPECT_POSES)
+    clean = systematic_z(at_ratio.residuals_px, pix, view, n_views) <= WARN_SYSTEMATIC_Z and not noise.undetermined
     widen = float(np.sqrt(max(noise.inflation[model.focal_length_idxs[0]], 1.0)))
-    return replace(aspect, sigma=aspect.sigma * widen, explains=bool(clean) and not frontal, frontal=bool(frontal))
+    return replace(aspect, sigma=aspect.sigma * widen, explains=bool(clean) and not frontal, frontal=bool(frontal),
+                   few_poses=noise.n_groups < MIN_ASPECT_POSES)
 
 
 def _fit(pw, pix, view, view_ids, intrinsics, poses, model, prior, outlier_sigma, inliers):

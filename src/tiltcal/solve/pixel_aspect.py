@@ -31,10 +31,11 @@ __all__ = [
 ]
 
 LINEAR_Z = 3.0  # a step this many sigmas long or less is taken as it is (linear); a longer one is refitted
-MAX_ASPECT_MOVE = 0.02  # the longest step refitted at once, in e
-MAX_ASPECT_STEPS = 6
+MAX_ASPECT_MOVE = 0.05  # the longest step refitted at once, in e
+MAX_ASPECT_STEPS = 8
 ASPECT_Z = 5.0  # an aspect this many sigmas from the given one refuses the calibration (docs/model.md s. 6)
 WARN_ASPECT_Z = 3.5  # ... and this many gives a pixel-aspect warning
+FEW_POSES_ASPECT_Z = 20.0  # the refusal with fewer than 5 distinct poses (their errors' correlation unsized)
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,7 @@ class PixelAspect:
     sensitivity: np.ndarray | None = None
     explains: bool = True  # the fit at the ratio found leaves noise: the misfit is the aspect's, not another's
     frontal: bool = False  # measured with a frontal model: the distortion is not measurable (a tilt would bias it)
+    few_poses: bool = False  # fewer than 5 distinct poses: correlated errors unsized, refused beyond FEW_POSES_ASPECT_Z
 
     @property
     def z(self) -> float:
@@ -69,9 +71,14 @@ class PixelAspect:
         return abs(self.ratio - self.given) / self.sigma if self.sigma > 0 else 0.0
 
     @property
+    def limit_z(self) -> float:
+        """The distance that refuses the given ratio: ``ASPECT_Z``, or ``FEW_POSES_ASPECT_Z`` with few poses."""
+        return FEW_POSES_ASPECT_Z if self.few_poses else ASPECT_Z
+
+    @property
     def wrong(self) -> bool:
-        """The given ratio is refuted: beyond ``ASPECT_Z`` sigmas, and the ratio found explains the misfit."""
-        return bool(self.explains and np.isfinite(self.z) and self.z > ASPECT_Z)
+        """The given ratio is refuted: beyond :attr:`limit_z` sigmas, and the ratio found explains the misfit."""
+        return bool(self.explains and not self.frontal and np.isfinite(self.z) and self.z > self.limit_z)
 
     @property
     def extra(self) -> np.ndarray | None:
@@ -83,6 +90,10 @@ class PixelAspect:
 
     @property
     def sentence(self) -> str:
+        if self.few_poses:  # one or few poses: other errors of the data fit a ratio too
+            return (f"the data do not fit the pixel pitch and the target as given: a pitch ratio sx/sy of "
+                    f"{self.ratio:.4f} +- {self.sigma:.2g} would, {self.z:.0f} sigma from the {self.given:.4f} given "
+                    "(a wrong pixel pitch, wrong target dimensions, or a camera that moved between images)")
         return (f"the data say the pixel pitch ratio sx/sy is {self.ratio:.4f} +- {self.sigma:.2g}, not the "
                 f"{self.given:.4f} given ({self.z:.0f} sigma; or the target is stretched along one axis)")
 
@@ -94,6 +105,9 @@ class PixelAspect:
         elif self.frontal and np.isfinite(self.z) and self.z >= WARN_ASPECT_Z:
             message = (f"{self.sentence}: without measurable distortion a sensor tilt changes the frontal camera's "
                        "aspect too (1 - cos tilt); check the pixel size; --free-aspect fits the camera the data show")
+        elif self.explains and self.few_poses and np.isfinite(self.z) and self.z >= WARN_ASPECT_Z:
+            message = (f"{self.sentence}: with fewer than 5 distinct poses the errors' correlation within views cannot "
+                       "be sized, so this is not refused; check the pixel size, or estimate the ratio (--free-aspect)")
         elif self.explains and np.isfinite(self.z) and self.z >= WARN_ASPECT_Z:
             message = f"{self.sentence}: check the pixel size, or estimate the ratio (--free-aspect)"
         else:

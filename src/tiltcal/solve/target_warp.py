@@ -43,6 +43,8 @@ class TargetWarp:
     extent_mm: tuple[float, float, float, float]
     estimated: bool = False
     sensitivity: np.ndarray | None = None
+    few_poses: bool = False  # fewer than 5 distinct poses: measured, never fitted (correlated errors unsized)
+    held_flat: bool = False  # target_warp=False (--flat-target): measured, not fitted
 
     @property
     def chi2(self) -> float:
@@ -54,9 +56,14 @@ class TargetWarp:
             return 0.0
 
     @property
-    def significant(self) -> bool:
+    def shown(self) -> bool:
         """Beyond chance: ``chi2`` above ``WARP_CHI2``."""
         return bool(np.isfinite(self.chi2) and self.chi2 > WARP_CHI2)
+
+    @property
+    def significant(self) -> bool:
+        """Shown by the data, and to be fitted: not held flat, 5 distinct poses or more."""
+        return self.shown and not (self.few_poses or self.held_flat)
 
     @property
     def sigma_mm(self) -> np.ndarray:
@@ -70,10 +77,16 @@ class TargetWarp:
         return self.sensitivity.T @ self.covariance @ self.sensitivity
 
     def warnings(self) -> list[dict]:
-        """A ``target-warp`` warning when the calibration fits the warped board."""
+        """A ``target-warp`` warning when the calibration fits the warped board, or the data show a bow it does not."""
+        (cx, cy), (sx, sy) = self.coefficients_mm, self.sigma_mm
+        if not self.estimated and self.shown:
+            why = "held flat (--flat-target)" if self.held_flat else "not fitted with fewer than 5 distinct poses"
+            message = (f"the board may not be flat: the data show a bow of {cx:.3f} +- {sx:.2g} mm along x and "
+                       f"{cy:.3f} +- {sy:.2g} mm along y (chi-square {self.chi2:.0f}), {why}: the sigmas do not "
+                       "include it")
+            return [{"code": "target-warp", "message": message, "parameters": []}]
         if not self.estimated:
             return []
-        (cx, cy), (sx, sy) = self.coefficients_mm, self.sigma_mm
         message = (f"the board is not flat: it bows by {cx:.3f} +- {sx:.2g} mm along x and {cy:.3f} +- {sy:.2g} mm "
                    f"along y at its centre (chi-square {self.chi2:.0f}); the calibration fits the bowed board, and "
                    "the sigmas include the warp's")
@@ -86,6 +99,8 @@ class TargetWarp:
             "sigma_mm": [float(s) for s in self.sigma_mm],
             "chi2": float(self.chi2),
             "estimated": bool(self.estimated),
+            "held_flat": bool(self.held_flat),
+            "few_poses": bool(self.few_poses),
             "extent_mm": [float(e) for e in self.extent_mm],
         }
 
