@@ -48,7 +48,7 @@ from tiltcal.solve.grac import ClosedForm, closed_form
 from tiltcal.solve.identifiability import NO_DISTORTION_Z, diagnose, radial_distortion_z
 from tiltcal.solve.mirror import mirror_ambiguity, mirror_fits, nearest_minimum
 from tiltcal.solve.model_selection import AUTO, Candidate, ModelSelection, held_out_errors, radial_models, select_radial
-from tiltcal.solve.pixel_aspect import PixelAspect, measure_aspect, with_sensitivity
+from tiltcal.solve.pixel_aspect import LINEAR_Z, PixelAspect, measure_aspect, with_sensitivity
 from tiltcal.solve.profile import Profile, needs_profile, profile_widening
 from tiltcal.solve.refine import GaussianPrior, Refinement, refine
 from tiltcal.solve.robust import median, ransac_view, refit_inliers, robust_refine
@@ -924,9 +924,11 @@ def _pixel_aspect(pw, pix, view, screen: Refinement, image_size) -> PixelAspect:
         aspect, at_ratio = measure_aspect(front, pw, pix, view)
     else:  # a large tilt mimics a wrong ratio (1 - cos tilt: 9 deg for 1 %): also from the frontal camera's ratio
         aspect, at_ratio = measure_aspect(base, pw, pix, view)
-        _, front_at = measure_aspect(front, pw, pix, view)
-        other = refine(pw, pix, view, restricted(front_at.intrinsics, model), front_at.poses, model=model)
-        if _cost(other) < _cost(at_ratio):
+        seen, front_at = measure_aspect(front, pw, pix, view)
+        other = None
+        if abs(seen.ratio - aspect.ratio) > LINEAR_Z * aspect.sigma:  # the two cameras disagree: which basin?
+            other = refine(pw, pix, view, restricted(front_at.intrinsics, model), front_at.poses, model=model)
+        if other is not None and _cost(other) < _cost(at_ratio):
             aspect, at_ratio = measure_aspect(other, pw, pix, view)
             aspect = replace(aspect, given=base.intrinsics.pixel_size_mm[0] / base.intrinsics.pixel_size_mm[1],
                              ratio=aspect.ratio)
