@@ -40,6 +40,7 @@ OpenCV's model families (``bench_models.FAMILIES``).
 
 from __future__ import annotations
 
+import re
 import sys
 import tempfile
 import time
@@ -271,7 +272,7 @@ def cell(case: Case, seeds, pool=None) -> dict:
     n = len(results)
     count = {k: sum(r["outcome"] == k for r in results) for k in ("refused", "wrong", "warned", "right")}
     unwarned = sum(r["outcome"] == "wrong" and not r["named"] for r in results)
-    reasons = [r["reason"][:60] for r in results if r["outcome"] == "refused"]
+    reasons = [re.sub(r"\d[\d.e+-]*", "#", r["reason"])[:60] for r in results if r["outcome"] == "refused"]
     codes = [c for r in results for c in r.get("codes", ())]
     return {
         "case": case.name, "good": case.good, "seeds": n, **count, "wrong_unwarned": unwarned,
