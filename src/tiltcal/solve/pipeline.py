@@ -746,7 +746,7 @@ def _calibrate_points(
             ref, inliers = _fit(pw, pix, view, view_ids, ref.intrinsics, ref.poses, screen, None, rejection, inliers)
             used = slice(None) if inliers is None else inliers
             on_used = replace(ref, residuals_px=ref.residuals_px[used])
-    aspect = _pixel_aspect(pw[used], pix[used], view[used], on_used, image_size)
+    aspect = _pixel_aspect(pw[used], pix[used], view[used], on_used, image_size) if free_aspect else None
     if free_aspect:  # the whole calibration again at the ratio the data show, until they agree; its variance carried
         inner = warp if warp is not None and warp.significant else board_warp
         ratio = aspect.ratio
@@ -770,6 +770,11 @@ def _calibrate_points(
     chosen, selection_result, evidence, fits = choose_model(
         pw[used], pix[used], view[used], on_used, method, fixed, with_evidence
     )
+    if aspect is None:  # from the tilt evidence's tilt-only and frontal fits when there are some
+        tilt_fit, front_fit = (None, None) if evidence is None else (
+            fits.get(evidence.models["tilt"]), fits.get(evidence.models["neither"])
+        )
+        aspect = _pixel_aspect(pw[used], pix[used], view[used], on_used, image_size, tilt_fit, front_fit)
     if fixed is None and tilt_prior is None and evidence is not None:
         z = min(radial_distortion_z(fits[m], image_size) for m in {evidence.models["tilt"], chosen} if m in fits)
         if z < NO_DISTORTION_Z:  # no distortion: a tilt is a homography of the frontal image (docs/model.md s. 6)
@@ -902,11 +907,12 @@ def _target_warp(pw, pix, view, screen: Refinement, extent) -> TargetWarp:
     return replace(warp, covariance=warp.covariance * widen, few_poses=bool(few))
 
 
-def _pixel_aspect(pw, pix, view, screen: Refinement, image_size) -> PixelAspect:
-    """The pitch ratio the data show (:func:`~tiltcal.solve.pixel_aspect.measure_aspect`), measured with
-    ``ASPECT_MODEL`` from the outlier screen's fit: with a tilt, whose own change of aspect (``1 - cos tilt``)
-    biased a frontal model's ratio by 3-5 sigma on a 5 deg tilt, and without decentering, which with a tilt
-    absorbs a wrong ratio (its sigma 30 times wider). The ratio explains the misfit
+def _pixel_aspect(pw, pix, view, screen: Refinement, image_size, base=None, front=None) -> PixelAspect:
+    """The pitch ratio the data show (:func:`~tiltcal.solve.pixel_aspect.measure_aspect`), measured on the tilt
+    evidence's tilt-only and frontal fits ``base`` and ``front`` (the chosen radial part), or else with
+    ``ASPECT_MODEL`` and its frontal part refitted from the outlier screen's fit: with a tilt, whose own change
+    of aspect (``1 - cos tilt``) biased a frontal model's ratio by 3-5 sigma on a 5 deg tilt, and without
+    decentering, which with a tilt absorbs a wrong ratio (its sigma 30 times wider). The ratio explains the misfit
     (:attr:`~tiltcal.solve.pixel_aspect.PixelAspect.explains`) when the fit at it leaves residuals that are
     not systematic (``WARN_SYSTEMATIC_Z``). With fewer than ``MIN_ASPECT_POSES`` (5) distinct poses, the fewest
     that size errors correlated within views (:mod:`tiltcal.solve.view_noise`), a ratio is refused only beyond
@@ -914,10 +920,12 @@ def _pixel_aspect(pw, pix, view, screen: Refinement, image_size) -> PixelAspect:
     smooth errors of 3 times the noise fit a ratio 8 sigma from the right one, and in one 2.5-D view a target
     0.2 % too large in x and y fits one 23 sigma off. Without measurable distortion the
     ratio is measured with the frontal model and reported, not refused (``PixelAspect.frontal``)."""
-    model = lens_model(ASPECT_MODEL)  # with the tilt for rac too: the check is of the data, not of the model asked
+    model = lens_model(ASPECT_MODEL) if base is None else base.model  # with the tilt for rac too
     flat_model = model.with_parts(tilt=False)
-    base = refine(pw, pix, view, restricted(screen.intrinsics, model), screen.poses, model=model)
-    front = refine(pw, pix, view, restricted(screen.intrinsics, flat_model), screen.poses, model=flat_model)
+    if base is None or front is None:  # the check is of the data, not of the model asked
+        model, flat_model = lens_model(ASPECT_MODEL), lens_model(ASPECT_MODEL).with_parts(tilt=False)
+        base = refine(pw, pix, view, restricted(screen.intrinsics, model), screen.poses, model=model)
+        front = refine(pw, pix, view, restricted(screen.intrinsics, flat_model), screen.poses, model=flat_model)
     frontal = radial_distortion_z(base, image_size) < NO_DISTORTION_Z
     if frontal:  # no distortion: the tilt is not identifiable, the frontal camera is (with its aspect)
         model = flat_model
