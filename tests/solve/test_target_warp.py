@@ -38,7 +38,8 @@ def test_the_basis_is_mrcals_and_zero_at_the_edges():
     flat = np.array([[0.0, 0.0, 0.0], [100.0, 35.0, 0.0], [200.0, 70.0, 0.0], [200.0, 0.0, 0.0]])
     basis = warp_basis(flat, board_extent(flat))
     assert basis[:, 0].tolist() == [0.0, 1.0, 0.0, 0.0] and basis[:, 1].tolist() == [0.0, 1.0, 0.0, 0.0]
-    assert board_extent(flat + [0, 0, 1.0]) is None  # not at Z = 0: no warp (a 2.5-D target)
+    assert board_extent(flat + [0, 0, 5.0]) == board_extent(flat)  # any one Z
+    assert board_extent(np.vstack([flat, flat + [0, 0, 5.0]])) is None  # two depths: a 2.5-D target, no warp
 
 
 def test_a_bowed_board_is_fitted_and_its_sigmas_cover_the_truth():

@@ -13,7 +13,7 @@ distance squared above ``WARP_CHI2`` (18.4, a chi-square with 2 degrees of freed
 evidence's ``ALPHA``), their covariance widened as the focal length's for errors correlated within views.
 The calibration then fits the warped board (``Calibration.target_warp``), and every sigma gains
 ``G^T cov(c) G``, ``G`` (2, C) each intrinsic's change per unit of each coefficient. Only for a planar target
-(every point at ``Z = 0``).
+declared in a plane ``Z = constant`` (a board declared in another plane, ``X = 0``, is not checked).
 """
 
 from __future__ import annotations
@@ -106,9 +106,9 @@ class TargetWarp:
 
 
 def board_extent(points_w: np.ndarray) -> tuple[float, float, float, float] | None:
-    """``(x_min, x_max, y_min, y_max)`` of a planar target (every ``Z = 0``, a non-zero extent), else None."""
+    """``(x_min, x_max, y_min, y_max)`` of a planar target (every point at one ``Z``, a non-zero extent), else None."""
     pw = np.asarray(points_w, float)
-    if not len(pw) or np.any(pw[:, 2] != 0):
+    if not len(pw) or np.any(pw[:, 2] != pw[0, 2]):
         return None
     x0, y0 = pw[:, :2].min(axis=0)
     x1, y1 = pw[:, :2].max(axis=0)
