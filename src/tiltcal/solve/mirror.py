@@ -26,7 +26,7 @@ import numpy as np
 from tiltcal.solve.refine import Refinement, refine
 
 __all__ = [
-    "MIRROR_SIGMAS", "MIRROR_CHI2", "mirror_starts", "mirror_fits", "mirror_ambiguity", "nearest_minimum",
+    "MIRROR_SIGMAS", "MIRROR_CHI2", "fit_cost", "mirror_starts", "mirror_fits", "mirror_ambiguity", "nearest_minimum",
 ]
 
 MIRROR_SIGMAS = 2.0
@@ -35,7 +35,8 @@ SAME_TILT_RAD = 1e-6  # two fits whose tilts differ by less are one minimum
 SEARCH_FTOL = 1e-3  # noise variances: far below MIRROR_CHI2 (the lowest is refitted to the default's)
 
 
-def _cost(ref: Refinement) -> float:
+def fit_cost(ref: Refinement) -> float:
+    """The sum of squares of a usable fit; infinite for one that did not converge."""
     rss = float(np.sum(ref.residuals_px**2))
     return rss if ref.converged and np.isfinite(rss) else np.inf
 
@@ -67,7 +68,7 @@ def mirror_fits(ref: Refinement, pw, pix, view) -> list[Refinement]:
     for start in mirror_starts(ref):
         poses = refine(pw, pix, view, start, ref.poses, free_intrinsics=hold, model=ref.model, ftol=SEARCH_FTOL).poses
         fit = refine(pw, pix, view, start, poses, model=ref.model, prior=ref.prior, ftol=SEARCH_FTOL)
-        if np.isfinite(_cost(fit)):
+        if np.isfinite(fit_cost(fit)):
             out.append(fit)
     return out
 
@@ -81,10 +82,10 @@ def mirror_ambiguity(best: Refinement, others: list[Refinement], inflation: floa
     tilt = list(best.model.tilt_idxs)
     x = best.intrinsics.vector(names)
     sigma = best.intrinsic_sigma
-    for other in sorted(others, key=_cost):
+    for other in sorted(others, key=fit_cost):
         gap = np.abs(other.intrinsics.vector(names)[tilt] - x[tilt])
         apart = (gap > MIRROR_SIGMAS * sigma[tilt]) & (gap > SAME_TILT_RAD)  # noise-free: rounding is one minimum
-        if apart.any() and (_cost(other) - _cost(best)) / max(s2, 1e-300) < MIRROR_CHI2:
+        if apart.any() and (fit_cost(other) - fit_cost(best)) / max(s2, 1e-300) < MIRROR_CHI2:
             return other
     return None
 
@@ -94,7 +95,7 @@ def nearest_minimum(best: Refinement, others: list[Refinement], tilt_rad, inflat
     ``inflation``, as :func:`mirror_ambiguity`), the one whose tilt ``(rho, sigma)`` is nearest ``tilt_rad``: what
     a tilt prior is judged against (a prior at the other mirror minimum was refused as 21 sigma apart)."""
     fits = [best, *others]
-    low = min(_cost(f) for f in fits)
+    low = min(fit_cost(f) for f in fits)
     s2 = best.parameter_covariance.noise_variance * max(inflation, 1.0)
-    near = [f for f in fits if (_cost(f) - low) / max(s2, 1e-300) < MIRROR_CHI2]
+    near = [f for f in fits if (fit_cost(f) - low) / max(s2, 1e-300) < MIRROR_CHI2]
     return min(near, key=lambda f: float(np.hypot(f.intrinsics.rho - tilt_rad[0], f.intrinsics.sigma - tilt_rad[1])))

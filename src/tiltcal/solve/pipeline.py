@@ -46,6 +46,7 @@ from tiltcal.solve.acceptance import (
 from tiltcal.solve.cod import COD_METHODS, CodResult, search_cod
 from tiltcal.solve.grac import ClosedForm, closed_form
 from tiltcal.solve.identifiability import NO_DISTORTION_Z, diagnose, radial_distortion_z
+from tiltcal.solve.mirror import fit_cost as _cost
 from tiltcal.solve.mirror import mirror_ambiguity, mirror_fits, nearest_minimum
 from tiltcal.solve.model_selection import AUTO, Candidate, ModelSelection, held_out_errors, radial_models, select_radial
 from tiltcal.solve.pixel_aspect import LINEAR_Z, PixelAspect, measure_aspect, with_sensitivity
@@ -1037,12 +1038,6 @@ def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel
         decentering = f_test("decentering against neither", plain, radial.refinement, s2, dof, held_out, groups)
         chosen = radial.model if decentering.significant else plain.model
     return chosen, ModelSelection(tuple(candidates()), criterion, radial.model, chosen), evidence, fits
-
-
-def _cost(ref: Refinement) -> float:
-    """The sum of squares of a usable fit; infinite for one that did not converge."""
-    rss = float(np.sum(ref.residuals_px**2))
-    return rss if ref.converged and np.isfinite(rss) else np.inf
 
 
 PRIOR_CONFLICT_Z = 5.0  # a tilt prior this many (joint) sigmas from what the data alone give: refused

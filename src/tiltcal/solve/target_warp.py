@@ -25,7 +25,10 @@ import numpy as np
 from tiltcal.solve.nuisance import NuisanceStep, nuisance_step, view_jacobians
 from tiltcal.solve.refine import Refinement, refine
 
-__all__ = ["WARP_CHI2", "TargetWarp", "board_extent", "warp_basis", "warped", "warp_step", "measure_warp"]
+__all__ = [
+    "WARP_CHI2", "TargetWarp", "board_extent", "warp_basis", "warped", "warp_step", "measure_warp",
+    "with_warp_sensitivity",
+]
 
 WARP_CHI2 = 18.42  # chi-square with 2 degrees of freedom at p = 1e-4
 LINEAR_Z = 3.0  # a step this many sigmas long or less is taken as it is; a longer one is refitted
