@@ -34,7 +34,8 @@ dash camera's corners (``tests/data/udacity_dashcam``), calibrated whole and in 
 the folds refused, the folds whose tilt lies in the other mirror minimum, and the held-out RMS against the best of
 OpenCV's model families (``bench_models.FAMILIES``).
 
-``python benchmarks/bench_trust.py [seeds] [--quick]`` (default 20 seeds; ``--quick`` 3 seeds, no real sets);
+``python benchmarks/bench_trust.py [seeds] [rendered seeds] [--quick]`` (default 20 and 5; ``--quick`` 3 and 1,
+no real sets);
 ``make bench`` runs it.
 """
 
@@ -392,4 +393,5 @@ if __name__ == "__main__":
     quick = "--quick" in sys.argv
     numbers = [int(a) for a in sys.argv[1:] if a.isdigit()]
     seeds = 3 if quick else (numbers[0] if numbers else 20)
-    print(report(main(seeds, with_real=not quick)))
+    rendered = 1 if quick else (numbers[1] if len(numbers) > 1 else 5)  # a rendered capture takes 15-70 s
+    print(report(main(seeds, with_real=not quick, rendered_seeds=rendered)))

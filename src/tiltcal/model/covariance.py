@@ -29,7 +29,7 @@ import numpy as np
 
 from tiltcal.model.parameters import POSE_SIZE
 
-__all__ = ["CameraCovariance", "check_covariance"]
+__all__ = ["CameraCovariance", "check_covariance", "mahalanobis"]
 
 
 @dataclass(frozen=True)
@@ -151,3 +151,13 @@ def check_covariance(a: np.ndarray, name: str) -> None:
         corr = np.nan_to_num(a / (d[..., :, None] * d[..., None, :]))  # correlations: scale-free eigenvalues
     if np.any(np.diagonal(a, axis1=-2, axis2=-1) < 0) or np.any(np.linalg.eigvalsh(corr) < -1e-8):
         raise ValueError(f"{name}: not positive semi-definite, not a covariance")
+
+
+def mahalanobis(x: np.ndarray, covariance: np.ndarray) -> float:
+    """``sqrt(x^T C^-1 x)``: how many (joint) sigmas ``x`` (k,) lies from 0 under ``covariance`` (k, k); 0 when
+    ``C`` is singular (the data do not measure ``x``: no evidence of it)."""
+    x = np.asarray(x, float)
+    try:
+        return float(np.sqrt(max(x @ np.linalg.solve(covariance, x), 0.0)))
+    except np.linalg.LinAlgError:
+        return 0.0

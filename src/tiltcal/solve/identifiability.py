@@ -35,6 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from tiltcal.base.errors import shorten
+from tiltcal.model.covariance import mahalanobis
 from tiltcal.model.parameters import parameter_names
 from tiltcal.solve.views import view_geometry
 
@@ -103,10 +104,7 @@ def radial_distortion_z(ref, image_size) -> float:
         return 0.0
     k = ref.intrinsics.vector(model.parameter_names)[radial]
     cov = ref.intrinsic_covariance[np.ix_(radial, radial)]
-    try:
-        z = float(np.sqrt(max(k @ np.linalg.solve(cov, k), 0.0)))
-    except np.linalg.LinAlgError:
-        z = 0.0
+    z = mahalanobis(k, cov)
     if not np.isfinite(z) or _corner_shift_px(ref.intrinsics, image_size, model, k, radial) < NEGLIGIBLE_SHIFT_PX:
         z = 0.0
     return z

@@ -21,6 +21,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from tiltcal.model.camera import project_lens_jacobian
+from tiltcal.model.covariance import mahalanobis
 from tiltcal.model.rotations import rodrigues, rodrigues_jacobian
 from tiltcal.solve.refine import Refinement
 
@@ -41,10 +42,7 @@ class NuisanceStep:
     @property
     def z(self) -> float:
         """The step's Mahalanobis length: how many (joint) sigmas from the value it was taken at."""
-        try:
-            return float(np.sqrt(max(self.step @ np.linalg.solve(self.covariance, self.step), 0.0)))
-        except np.linalg.LinAlgError:
-            return 0.0
+        return mahalanobis(self.step, self.covariance)
 
 
 def view_jacobians(ref: Refinement, points_w: np.ndarray, view: np.ndarray):

@@ -21,7 +21,7 @@ import numpy as np
 from tiltcal.base.errors import CalibrationError, shorten
 from tiltcal.base.threads import single_threaded_blas
 from tiltcal.model.camera import Intrinsics, Pose
-from tiltcal.model.covariance import CameraCovariance
+from tiltcal.model.covariance import CameraCovariance, mahalanobis
 from tiltcal.model.parameters import (
     COD,
     DEFAULT_MODEL,
@@ -766,7 +766,7 @@ def _calibrate_points(
             cal = replace(cal, target_warp=_fitted_warp(inner, cal, flat, view))
         kept = slice(None) if cal.inliers is None else cal.inliers
         final = replace(cal.refinement, residuals_px=cal.refinement.residuals_px[kept])  # of the points it fitted
-        cal = replace(cal, pixel_aspect=with_sensitivity(aspect, final, pw[kept], pix[kept], view[kept]))
+        cal = replace(cal, pixel_aspect=with_sensitivity(aspect, final, pw[kept], view[kept]))
         return _with_sentence_sigmas(cal)
     chosen, selection_result, evidence, fits = choose_model(
         pw[used], pix[used], view[used], on_used, method, fixed, with_evidence
@@ -1051,10 +1051,7 @@ def _check_prior_agrees(prior: GaussianPrior, data_fit: Refinement) -> None:
     estimate = data_fit.intrinsics.vector(data_fit.model.parameter_names)[idx]
     cov = data_fit.intrinsic_covariance[np.ix_(idx, idx)] + np.diag(np.square(prior.sd))
     diff = estimate - np.asarray(prior.mean)
-    try:
-        z = float(np.sqrt(max(diff @ np.linalg.solve(cov, diff), 0.0)))
-    except np.linalg.LinAlgError:
-        return
+    z = mahalanobis(diff, cov)  # 0 when singular: no evidence against the prior
     if np.isfinite(z) and z > PRIOR_CONFLICT_Z:
         rho, sigma = np.degrees(estimate)
         raise CalibrationError(

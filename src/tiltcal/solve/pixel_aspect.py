@@ -172,7 +172,7 @@ def measure_aspect(ref: Refinement, pw, pix, view) -> tuple[PixelAspect, Refinem
     return PixelAspect(given, ratio, given * float(np.sqrt(var))), fit
 
 
-def with_sensitivity(aspect: PixelAspect, ref: Refinement, pw, pix, view) -> PixelAspect:
+def with_sensitivity(aspect: PixelAspect, ref: Refinement, pw, view) -> PixelAspect:
     """``aspect`` estimated by ``ref`` (a fit at its ratio): with each intrinsic's change per unit ``e``, for
     :attr:`PixelAspect.extra` (:func:`aspect_step`'s sensitivity)."""
     return replace(aspect, estimated=True, sensitivity=aspect_step(ref, pw, view).sensitivity[0])

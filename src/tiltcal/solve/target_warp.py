@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from tiltcal.model.covariance import mahalanobis
 from tiltcal.solve.nuisance import NuisanceStep, nuisance_step, view_jacobians
 from tiltcal.solve.refine import Refinement, refine
 
@@ -52,11 +53,7 @@ class TargetWarp:
     @property
     def chi2(self) -> float:
         """The coefficients' Mahalanobis distance from a flat board, squared."""
-        c = np.asarray(self.coefficients_mm, float)
-        try:
-            return float(max(c @ np.linalg.solve(self.covariance, c), 0.0))
-        except np.linalg.LinAlgError:
-            return 0.0
+        return mahalanobis(self.coefficients_mm, self.covariance) ** 2
 
     @property
     def shown(self) -> bool:
