@@ -247,27 +247,65 @@ def test_model_jacobian_columns_equal_the_full_ones(model):
 
 
 @pytest.mark.parametrize("model", MODELS[::3] + [FULL], ids=[m.name for m in MODELS[::3] + [FULL]])
-def test_parameter_major_out_writes_the_same_numbers(model):
-    rng = np.random.default_rng(4000 + sum(map(ord, model.name)))
+@pytest.mark.parametrize("weighted", [False, True], ids=["unweighted", "weighted"])
+def test_the_compiled_kernel_gives_the_numpy_references_blocks(model, weighted):
+    # the refinement's kernel (_reprojection.c) against J from project_jacobian, view by view: J^T J, J^T r, r
+    from tiltcal.model.camera import Pose, project_jacobian
+    from tiltcal.solve.refine import ReprojectionProblem
+
+    rng = np.random.default_rng(5000 + sum(map(ord, model.name)) + weighted)
     intr = random_camera(model, rng)
-    k, c, n_c = 3, 16, model.n_parameters
-    pl = fov_points(intr, rng, k * c).reshape(k, c, 3)  # leading shape (K, c) as the refinement's chunks
-    pix, d_int, d_pts = project_lens_jacobian(intr, pl, names=model.parameter_names)
-    assert pix.shape == (k, c, 2) and d_int.shape == (k, c, 2, n_c) and d_pts.shape == (k, c, 2, 3)
-    # the refinement's layout: one (C + 6, 2, K, c) buffer, intrinsic rows then 3 rotation rows then 3 point rows
-    buffer = np.full((k, n_c + 6, 2, c), np.nan).transpose(1, 2, 0, 3)
-    out = (buffer[:n_c], buffer[n_c + 3:])
-    pix_pm, d_int_pm, d_pts_pm = project_lens_jacobian(intr, pl, "parameter-major", out, model.parameter_names)
-    assert d_int_pm is out[0] and d_pts_pm is out[1]
-    np.testing.assert_array_equal(pix_pm, pix)
-    np.testing.assert_array_equal(np.moveaxis(d_int_pm, (0, 1), (-1, -2)), d_int)
-    np.testing.assert_array_equal(np.moveaxis(d_pts_pm, (0, 1), (-1, -2)), d_pts)
-    assert np.isnan(buffer[n_c:n_c + 3]).all()  # the rows between are not touched
-    # without out: fresh arrays of the same numbers
-    _, fresh_int, fresh_pts = project_lens_jacobian(intr, pl, "parameter-major", names=model.parameter_names)
-    assert fresh_int.shape == (n_c, 2, k, c) and fresh_pts.shape == (3, 2, k, c)
-    np.testing.assert_array_equal(fresh_int, d_int_pm)
-    np.testing.assert_array_equal(fresh_pts, d_pts_pm)
+    counts = (1, 7, 40)  # unequal views, one of a single point
+    # rotations small, none (the Taylor series of both rotations) and large; translations of a few mm
+    poses = [Pose.from_arrays(rng.uniform(-0.4, 0.4, 3) * (v != 1), rng.uniform(-5, 5, 3)) for v in range(3)]
+    lens = [fov_points(intr, rng, n) for n in counts]
+    world = [(pl - np.asarray(p.tvec_mm)) @ p.matrix for p, pl in zip(poses, lens)]
+    view = np.repeat(np.arange(3), counts)
+    order = rng.permutation(len(view))  # the caller's order is not the view order
+    pw = np.concatenate(world)[order]
+    pix = np.concatenate([project_lens(intr, pl) for pl in lens])[order] + rng.normal(0, 0.3, (len(view), 2))
+    weights = rng.uniform(0.2, 3.0, len(view)) if weighted else None
+    problem = ReprojectionProblem.from_points(pw, pix, view[order], intr.pixel_size_mm, model, intr)
+    x = problem.pack(intr, poses)
+    w_sorted = None if weights is None else weights[problem.order]
+    r, eq = problem.evaluate(x, True, w_sorted)
+    r_only, none = problem.evaluate(x, False, w_sorted)
+    assert none is None
+    np.testing.assert_array_equal(r_only, r)
+    sw = np.ones(len(view)) if weights is None else np.sqrt(weights)
+    for v in range(3):
+        sorted_rows = np.flatnonzero(problem.view == v)
+        rows = problem.order[sorted_rows]  # the same points in the caller's order
+        assert np.all(view[order][rows] == v)
+        p_hat, d_int, d_pose = project_jacobian(intr, poses[v], pw[rows], names=model.parameter_names)
+        # project_jacobian's rotation columns are by the Rodrigues vector already (no left Jacobian needed)
+        jac = np.concatenate([d_int, d_pose], axis=2) * sw[rows, None, None]
+        res = (pix[rows] - p_hat) * sw[rows, None]
+        np.testing.assert_allclose(r[sorted_rows], res, rtol=1e-9, atol=1e-9)
+        jtj = np.einsum("nai,naj->ij", jac, jac)
+        jtr = np.einsum("nai,na->i", jac, res)
+        n_c = model.n_parameters
+        scale = np.abs(jtj).max()
+        np.testing.assert_allclose(eq.v[v], jtj[n_c:, n_c:], rtol=1e-7, atol=1e-10 * scale)
+        np.testing.assert_allclose(eq.w[v], jtj[:n_c, n_c:], rtol=1e-7, atol=1e-10 * scale)
+        np.testing.assert_allclose(eq.u_views[v], jtj[:n_c, :n_c], rtol=1e-7, atol=1e-10 * scale)
+        np.testing.assert_allclose(eq.g_p[v], jtr[n_c:], rtol=1e-7, atol=1e-10 * np.abs(jtr).max())
+        np.testing.assert_allclose(eq.g_views[v], jtr[:n_c], rtol=1e-7, atol=1e-10 * np.abs(jtr).max())
+
+
+def test_the_compiled_kernel_refuses_arrays_of_the_wrong_size():
+    from tiltcal.solve import _reprojection
+
+    pw, pix, starts, poses, lens = np.zeros((4, 3)), np.zeros((4, 2)), np.array([0, 4]), np.zeros(6), np.zeros(19)
+    columns, r, empty = np.array([0, 1]), np.empty((4, 2)), np.empty(0)
+    with pytest.raises(ValueError, match="points_w"):
+        _reprojection.evaluate(np.zeros((3, 3)), pix, starts, poses, lens, columns, empty, r, empty, empty)
+    with pytest.raises(ValueError, match="column"):
+        _reprojection.evaluate(pw, pix, starts, poses, lens, np.array([17]), empty, r, empty, empty)
+    with pytest.raises(ValueError, match="starts"):
+        _reprojection.evaluate(pw, pix, np.array([1, 4]), poses, lens, columns, empty, r, empty, empty)
+    with pytest.raises(ValueError, match="blocks"):
+        _reprojection.evaluate(pw, pix, starts, poses, lens, columns, empty, r, np.empty(3), empty)
 
 
 def test_jacobian_names_default_and_unknown():

@@ -175,8 +175,8 @@ def test_the_deprecated_dense_names_still_answer_and_warn():
     assert np.allclose(old, cramer_rao_bound(d.points_w, d.view, d.intrinsics, d.poses, 0.1).dense())
 
 
-def test_unequal_views_and_chunks_give_the_same_blocks_as_one_view_at_a_time():
-    # views of 9 .. 300 points: several chunk sizes and pads; each view alone is its own block
+def test_unequal_views_give_the_same_blocks_as_one_view_at_a_time():
+    # views of 9 .. 300 points, not in view order: each view alone is its own block
     rng = np.random.default_rng(4)
     d = multiview_dataset(paper_camera(), 3, 0.1, 0, corners=13, pitch_mm=8.0)
     keep = np.concatenate([np.flatnonzero(d.view == v)[: n] for v, n in zip(range(3), (9, 120, 300))])

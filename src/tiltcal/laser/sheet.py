@@ -135,7 +135,7 @@ def rays(intr: Intrinsics, pixels: np.ndarray, names: tuple[str, ...] = ()):
     m = np.column_stack([pixels_to_normalized(intr, np.asarray(pixels, float)), np.ones(len(pixels))])
     if not names:
         return m, None, None
-    _, d_intr, d_pts = project_lens_jacobian(intr, m, True, None, names)
+    _, d_intr, d_pts = project_lens_jacobian(intr, m, True, names)
     j_inv = np.linalg.inv(d_pts[:, :, :2])
     return m, -j_inv @ d_intr, j_inv
 

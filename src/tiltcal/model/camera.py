@@ -282,8 +282,7 @@ def _distortion(intr: Intrinsics, qx, qy, jacobian: bool, rational=None, tangent
 
 
 def project_lens_jacobian(
-    intr: Intrinsics, points_lens: np.ndarray, jacobian: bool | str = True, out=None,
-    names: tuple[str, ...] = INTRINSIC_NAMES,
+    intr: Intrinsics, points_lens: np.ndarray, jacobian: bool = True, names: tuple[str, ...] = INTRINSIC_NAMES,
 ):
     """Project lens-frame points and, optionally, the analytic Jacobians.
 
@@ -298,8 +297,8 @@ def project_lens_jacobian(
     d_points : (N, 2, 3) array or None
         Derivatives with respect to the lens-frame point.
 
-    With ``jacobian="parameter-major"`` the Jacobians come as (C, 2, N) and (3, 2, N) arrays, written
-    into ``out = (d_intrinsics, d_points)`` when given (any arrays of those shapes, views included).
+    The refinement's compiled kernel (``tiltcal/solve/_reprojection.c``) computes the same numbers; this
+    is its reference.
     """
     p = np.asarray(points_lens, float)
     lam = intr.focal_length_mm
@@ -342,7 +341,7 @@ def project_lens_jacobian(
 
     shape = p.shape[:-1]
     # parameter-major storage (contiguous writes); returned as (N, 2, k) views
-    d_int, d_pts = out if out is not None else (np.empty((len(names), 2) + shape), np.empty((3, 2) + shape))
+    d_int, d_pts = np.empty((len(names), 2) + shape), np.empty((3, 2) + shape)
     tilt_derivatives = None
     for i, name in enumerate(names):
         col = d_int[i]
@@ -386,8 +385,6 @@ def project_lens_jacobian(
     d_pts[0, 1] = ey0 * li / sy
     d_pts[1, 1] = ey1 * li / sy
     d_pts[2, 1] = -(ey0 * nx + ey1 * ny) * li / sy
-    if jacobian == "parameter-major":
-        return pixels, d_int, d_pts
     return pixels, np.moveaxis(d_int, (0, 1), (-1, -2)), np.moveaxis(d_pts, (0, 1), (-1, -2))
 
 

@@ -19,9 +19,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tiltcal.model.camera import Intrinsics, Pose, project_lens_jacobian
-from tiltcal.model.parameters import DEFAULT_MODEL, POSE_SIZE, ROTATION, LensModel, lens_model
-from tiltcal.model.rotations import left_jacobian, rodrigues
+from tiltcal.model.camera import Intrinsics, Pose
+from tiltcal.model.parameters import DEFAULT_MODEL, LENS_PARAMETER_NAMES, POSE_SIZE, LensModel, lens_model
+from tiltcal.solve import _reprojection
 from tiltcal.solve.normal_equations import NormalEquations, ParameterCovariance
 from tiltcal.solve.views import view_order
 
@@ -35,11 +35,6 @@ __all__ = [
     "cramer_rao",
     "levenberg_marquardt",
 ]
-
-# a chunk of padding costs about as much as this many points of work (batched products, reductions)
-_CHUNK_COST_POINTS = 16
-_CHUNK_SIZES = (8, 16, 32, 64, 128, 256, 512)
-
 
 @dataclass(frozen=True)
 class GaussianPrior:
@@ -133,12 +128,8 @@ class ReprojectionProblem:
 
     Build it with :meth:`from_points`; ``order`` maps the sorted rows to the caller's rows
     (``sorted = input[order]``), ``segments`` are the ``(start, stop)`` rows of each view in the
-    sorted arrays, ``view`` the view index of every sorted row.
-
-    For the normal equations each view's points are cut into chunks of ``chunk`` points, the last
-    one padded (``slot`` places the sorted row ``i`` at row ``slot[i]`` of the padded arrays; a pad
-    repeats its view's first point with weight 0), so that ``J^T J`` of every chunk is one product
-    of a batch and each view's block the sum of its chunks (``chunk_starts``).
+    sorted arrays, ``view`` the view index of every sorted row. The residuals and each view's block of the
+    normal equations come from one pass of the compiled kernel (``_reprojection.c``) over the sorted points.
     """
 
     points_w: np.ndarray  # (N, 3), sorted by view
@@ -149,13 +140,9 @@ class ReprojectionProblem:
     pixel_size_mm: tuple[float, float]
     model: LensModel
     base: Intrinsics | None  # the values of the parameters outside the model (None: 0)
-    chunk: int
-    slot: np.ndarray  # (N,) row of each sorted point in the padded arrays
-    chunk_view: np.ndarray  # (K,) view of each chunk
-    chunk_starts: np.ndarray  # (V,) first chunk of each view
-    padded_points_w: np.ndarray  # (K * chunk, 3)
-    padded_pixels: np.ndarray  # (K * chunk, 2)
-    pad_slots: np.ndarray  # rows of the padded arrays that hold no point
+    starts: np.ndarray  # (V + 1,) int64: the first sorted row of each view, then N
+    columns: np.ndarray  # (C,) int64: each intrinsic's index in LENS_PARAMETER_NAMES
+    lens: np.ndarray  # (19,): the 17 lens parameters (base's, 0 without) then sx, sy
 
     @classmethod
     def from_points(
@@ -168,33 +155,20 @@ class ReprojectionProblem:
         v_sorted = view[order]
         starts = np.flatnonzero(np.r_[True, v_sorted[1:] != v_sorted[:-1]])
         stops = np.r_[starts[1:], len(v_sorted)]
-        counts = stops - starts
         pix = np.zeros((len(view), 2)) if pixels is None else np.asarray(pixels, float)[order]
-        pw = np.asarray(points_w, float)[order]
-        cost = [np.sum(-(-counts // c)) * (c + _CHUNK_COST_POINTS) for c in _CHUNK_SIZES]
-        chunk = _CHUNK_SIZES[int(np.argmin(cost))]
-        n_chunks = -(-counts // chunk)
-        chunk_starts = np.cumsum(n_chunks) - n_chunks
-        view_index = np.repeat(np.arange(len(starts)), counts)
-        slot = chunk_starts[view_index] * chunk + np.arange(len(view)) - starts[view_index]
-        source = np.repeat(starts, n_chunks * chunk)  # every padded row: its view's first point ...
-        source[slot] = np.arange(len(view))  # ... unless it holds a point
         return cls(
-            pw,
-            pix,
-            view_index,
+            np.ascontiguousarray(np.asarray(points_w, float)[order]),
+            np.ascontiguousarray(pix),
+            np.repeat(np.arange(len(starts)), stops - starts),
             order,
             tuple((int(a), int(b)) for a, b in zip(starts, stops)),
             (float(pixel_size_mm[0]), float(pixel_size_mm[1])),
             model,
             base,
-            chunk,
-            slot,
-            np.repeat(np.arange(len(starts)), n_chunks),
-            chunk_starts,
-            pw[source],
-            pix[source],
-            np.setdiff1d(np.arange(len(source)), slot, assume_unique=True),
+            np.r_[starts, len(v_sorted)].astype(np.int64),
+            np.array([LENS_PARAMETER_NAMES.index(n) for n in model.parameter_names], np.int64),
+            np.r_[np.zeros(len(LENS_PARAMETER_NAMES)) if base is None else base.vector(LENS_PARAMETER_NAMES),
+                  pixel_size_mm].astype(float),
         )
 
     @property
@@ -252,55 +226,21 @@ class ReprojectionProblem:
         With ``weights`` (N, sorted) the residual and the Jacobian rows of point ``i`` are scaled by
         ``sqrt(w_i)`` (iteratively reweighted least squares for a robust loss).
 
-        The rotation columns are first taken in the local form ``d(S P)/dw = -[S P]x`` for
-        ``S <- exp([w]x) S``, then mapped to the Rodrigues vector by the left Jacobian of each view
-        (``dw = J_l(v) dv``) on the view's blocks, so no per-point 3 x 3 products are needed.
+        The projection and its derivatives are :func:`~tiltcal.model.camera.project_lens_jacobian`'s, computed
+        with each view's ``(C + 6)^2`` block of ``J^T J`` in one pass of the compiled kernel: the rotation
+        columns in the local form ``d(S P)/dw = -[S P]x`` for ``S <- exp([w]x) S``, mapped to the Rodrigues
+        vector by the view's left Jacobian (``dw = J_l(v) dv``).
         """
-        intr = self.intrinsics(x)
-        n_c = self.n_intrinsics
-        poses = self.pose_blocks(x)
-        k, c = len(self.chunk_view), self.chunk
-        rot = rodrigues(poses[:, :3])[self.chunk_view]  # (K, 3, 3)
-        q = self.padded_points_w.reshape(k, c, 3) @ rot.transpose(0, 2, 1)  # S P_w of every chunk, (K, c, 3)
-        n_block = n_c + POSE_SIZE
-        # each chunk's Jacobian is one contiguous (C + 6, 2 c) matrix; jac is its parameter-major view
-        chunks = np.empty((k, n_block, 2, c)) if jacobian else None
-        jac = None if chunks is None else chunks.transpose(1, 2, 0, 3)  # (C + 6, 2, K, c)
-        mode = "parameter-major" if jacobian else False
-        out = None if jac is None else (jac[:n_c], jac[n_c + 3 :])
-        pix, _, d_pts = project_lens_jacobian(
-            intr, q + poses[self.chunk_view, None, 3:], mode, out, self.model.parameter_names
-        )
-        r_pad = (self.padded_pixels.reshape(k, c, 2) - pix).reshape(-1, 2)
-        if weights is not None:
-            sw = np.sqrt(np.asarray(weights, float))
-            r_pad[self.slot] *= sw[:, None]
-        r_pad[self.pad_slots] = 0.0
-        r = r_pad[self.slot]
-        if not jacobian:
-            return r, None
-        rot_rows = n_c + np.array(ROTATION)
-        # row a of d_pts times -[q]x is (q x a): the local rotation columns, for every point at once
-        qx, qy, qz = q[..., 0], q[..., 1], q[..., 2]
-        ax, ay, az = d_pts
-        jac[rot_rows[0]] = qy * az - qz * ay
-        jac[rot_rows[1]] = qz * ax - qx * az
-        jac[rot_rows[2]] = qx * ay - qy * ax
-        if weights is not None:
-            w_pad = np.zeros(k * c)
-            w_pad[self.slot] = sw
-            chunks *= w_pad.reshape(k, 1, 1, c)
-        chunks[self.pad_slots // c, :, :, self.pad_slots % c] = 0.0
-        b = chunks.reshape(k, n_block, 2 * c)
-        blocks = np.add.reduceat(b @ b.transpose(0, 2, 1), self.chunk_starts, axis=0)
-        r_cols = r_pad.reshape(k, c, 2).transpose(0, 2, 1).reshape(k, 2 * c, 1)  # columns in b's (axis, point) order
-        grads = np.add.reduceat((b @ r_cols)[..., 0], self.chunk_starts, axis=0)
-        # local rotation -> Rodrigues vector: columns and rows of each view's block times J_l
-        jl = left_jacobian(poses[:, :3])
-        blocks[:, :, rot_rows] = blocks[:, :, rot_rows] @ jl
-        blocks[:, rot_rows, :] = jl.transpose(0, 2, 1) @ blocks[:, rot_rows, :]
-        grads[:, rot_rows] = (jl.transpose(0, 2, 1) @ grads[:, rot_rows, None])[..., 0]
-        return r, NormalEquations.from_view_blocks(blocks, grads, n_c)
+        n_c, n_v = self.n_intrinsics, self.n_views
+        lens = self.lens.copy()  # the 17 lens parameters then sx, sy: the model's from x, the others from base
+        lens[self.columns] = x[:n_c]
+        r = np.empty_like(self.pixels)
+        blocks = np.empty((n_v, n_c + POSE_SIZE, n_c + POSE_SIZE) if jacobian else 0)
+        grads = np.empty((n_v, n_c + POSE_SIZE) if jacobian else 0)
+        w = np.empty(0) if weights is None else np.ascontiguousarray(weights, float)
+        poses = np.ascontiguousarray(x[n_c:], float)
+        _reprojection.evaluate(self.points_w, self.pixels, self.starts, poses, lens, self.columns, w, r, blocks, grads)
+        return r, NormalEquations.from_view_blocks(blocks, grads, n_c) if jacobian else None
 
     def residuals(self, intrinsics: Intrinsics, poses) -> np.ndarray:
         """Measured minus projected pixels ``(N, 2)`` in the caller's order."""
