@@ -1,12 +1,13 @@
-"""The compiled reprojection kernel (``src/tiltcal/solve/_reprojection.c``); everything else is in pyproject.toml.
+"""The compiled kernels (``src/tiltcal/solve/_reprojection.c``, ``_schur.c``); everything else is in pyproject.toml.
 
-It needs only a C99 compiler and CPython's headers, which ``pip install .`` finds on the machine.
+They need only a C99 compiler and CPython's headers, which ``pip install .`` finds on the machine.
 """
 
 from setuptools import Extension, setup
 
 setup(
     ext_modules=[
-        Extension("tiltcal.solve._reprojection", ["src/tiltcal/solve/_reprojection.c"], extra_compile_args=["-O3"])
+        Extension(f"tiltcal.solve.{name}", [f"src/tiltcal/solve/{name}.c"], extra_compile_args=["-O3"])
+        for name in ("_reprojection", "_schur")
     ]
 )

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tiltcal.model.parameters import POSE_SIZE
+from tiltcal.solve import _schur
 
 __all__ = [
     "NormalEquations",
@@ -148,11 +149,10 @@ class FreeNormalEquations:
         ``2 h^T g - h^T A h = h'^T g' + mu |h'|^2`` in scaled units (``(A' + mu I) h' = g'``).
         Raises ``numpy.linalg.LinAlgError`` when the damped system is singular.
         """
-        v_inv = np.linalg.inv(self.v + mu * np.eye(POSE_SIZE))  # (V, 6, 6)
-        y = self.w @ v_inv  # W V^-1, (V, C, 6)
-        s = self.u + mu * np.eye(len(self.u)) - np.einsum("vij,vkj->ik", y, self.w)
-        dc = np.linalg.solve(s, self.g_c - np.einsum("vij,vj->i", y, self.g_p))
-        dp = np.einsum("vij,vj->vi", v_inv, self.g_p - np.einsum("vij,i->vj", self.w, dc))
+        dc, dp = np.empty_like(self.g_c), np.empty_like(self.g_p)
+        # the module docstring's reduced system with the damping on both blocks (compiled: _schur.c)
+        if not _schur.damped_step(self.u, self.w, self.v, self.g_c, self.g_p, float(mu), dc, dp):
+            raise np.linalg.LinAlgError("the damped normal equations are singular")
         predicted = float(dc @ self.g_c + np.sum(dp * self.g_p) + mu * (dc @ dc + np.sum(dp * dp)))
         return np.concatenate([dc / self.d_c * self.free_c, (dp / self.d_p * self.free_p).ravel()]), predicted
 

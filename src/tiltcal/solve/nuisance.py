@@ -22,10 +22,10 @@ import numpy as np
 
 from tiltcal.model.camera import project_lens_jacobian
 from tiltcal.model.covariance import mahalanobis
-from tiltcal.model.rotations import rodrigues, rodrigues_jacobian
+from tiltcal.model.rotations import left_jacobian, rodrigues
 from tiltcal.solve.refine import Refinement
 
-__all__ = ["NuisanceStep", "view_jacobians", "nuisance_step"]
+__all__ = ["NuisanceStep", "PointJacobians", "point_jacobians", "nuisance_step"]
 
 NOISE_FLOOR_PX = 1e-9  # as the tilt evidence's: a residual scale below this is rounding
 
@@ -45,33 +45,48 @@ class NuisanceStep:
         return mahalanobis(self.step, self.covariance)
 
 
-def view_jacobians(ref: Refinement, points_w: np.ndarray, view: np.ndarray):
-    """Per view ``v`` (in order): ``(rows, d_intrinsics (n, 2, C), d_pose (n, 2, 6), d_world (n, 2, 3), pixels)``,
-    the derivatives of the predicted pixels of its points ``rows`` at ``ref`` (``d_world`` by the world point)."""
-    names = ref.model.parameter_names
+@dataclass(frozen=True)
+class PointJacobians:
+    """The derivatives of every point's predicted pixel at a fit (:func:`point_jacobians`), in the fit's point order:
+    ``d_intrinsics`` (N, 2, C), ``d_pose`` (N, 2, 6) of its view's pose (rvec, tvec), ``d_world`` (N, 2, 3) of the
+    world point, ``pixels`` (N, 2) the prediction."""
+
+    d_intrinsics: np.ndarray
+    d_pose: np.ndarray
+    d_world: np.ndarray
+    pixels: np.ndarray
+
+
+def point_jacobians(ref: Refinement, points_w: np.ndarray, view: np.ndarray) -> PointJacobians:
+    """:class:`PointJacobians` of the points ``points_w`` of the views ``view`` (N,) at ``ref``, all views at once.
+
+    The rotation columns are ``d(S P)/dv = -[S P]x J_l(v)`` (the left Jacobian of the view's rvec).
+    """
     pw = np.asarray(points_w, float)
-    for v, pose in enumerate(ref.poses):
-        rows = np.flatnonzero(view == v)
-        rot = rodrigues(np.asarray(pose.rvec))
-        lens = pw[rows] @ rot.T + np.asarray(pose.tvec_mm)
-        pix, d_int, d_pts = project_lens_jacobian(ref.intrinsics, lens, names=names)
-        d_rot = d_pts @ np.einsum("kij,nj->nik", rodrigues_jacobian(np.asarray(pose.rvec)), pw[rows])
-        yield rows, d_int, np.concatenate([d_rot, d_pts], axis=2), d_pts @ rot, pix
+    poses = np.array([p.vector() for p in ref.poses]).reshape(-1, 6)
+    rot = rodrigues(poses[:, :3])[view]  # (N, 3, 3)
+    q = np.einsum("nij,nj->ni", rot, pw)  # S P_w
+    pix, d_int, d_pts = project_lens_jacobian(ref.intrinsics, q + poses[view, 3:], names=ref.model.parameter_names)
+    # row a of d_pts times -[q]x is (q x a); then the Rodrigues vector through J_l
+    d_rot = np.cross(q[:, None, :], d_pts) @ left_jacobian(poses[:, :3])[view]
+    return PointJacobians(d_int, np.concatenate([d_rot, d_pts], axis=2), d_pts @ rot, pix)
 
 
-def nuisance_step(ref: Refinement, points_w, view, columns: np.ndarray, jacobians=None) -> NuisanceStep:
+def nuisance_step(
+    ref: Refinement, points_w, view, columns: np.ndarray, jacobians: PointJacobians | None = None
+) -> NuisanceStep:
     """The Gauss-Newton step on the parameters whose prediction derivatives are ``columns`` (N, 2, k) (module
     docstring), at the converged fit ``ref`` of ``points_w`` with the views ``view`` (the fit's own points and
-    order: its residuals and normal equations). ``jacobians``: :func:`view_jacobians`' output, if at hand."""
+    order: its residuals and normal equations). ``jacobians``: :func:`point_jacobians`' output, if at hand."""
     columns = np.asarray(columns, float)
     k = columns.shape[-1]
     eq = ref.normal_equations
     n_c = eq.n_intrinsics
-    g_c = np.zeros((k, n_c))
-    g_p = np.zeros((k, eq.n_views, 6))
-    for v, (rows, d_int, d_pose, _, _) in enumerate(jacobians or view_jacobians(ref, points_w, view)):
-        g_c += np.einsum("nac,nak->kc", d_int, columns[rows])
-        g_p[:, v] = np.einsum("nap,nak->kp", d_pose, columns[rows])
+    jac = jacobians or point_jacobians(ref, points_w, view)
+    g_c = np.einsum("nac,nak->kc", jac.d_intrinsics, columns)
+    g_p = np.zeros((eq.n_views, 6, k))
+    np.add.at(g_p, np.asarray(view), np.einsum("nap,nak->npk", jac.d_pose, columns))  # each view's J_p^T j
+    g_p = g_p.transpose(2, 0, 1)  # (k, V, 6)
     free = ref.free
     d = np.array([
         replace(eq, g_c=g_c[i], g_p=g_p[i], u_views=None, g_views=None).free(free).step(0.0)[0] for i in range(k)

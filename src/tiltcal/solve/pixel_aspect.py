@@ -23,7 +23,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tiltcal.solve.nuisance import NuisanceStep, nuisance_step, view_jacobians
+from tiltcal.solve.nuisance import NuisanceStep, nuisance_step, point_jacobians
 from tiltcal.solve.refine import Refinement, refine
 
 __all__ = [
@@ -139,10 +139,9 @@ def _refit(ref: Refinement, pw, pix, view, e: float) -> Refinement:
 def aspect_step(ref: Refinement, points_w, view) -> NuisanceStep:
     """The :func:`~tiltcal.solve.nuisance.nuisance_step` on ``e``, the relative change of ``sx``: the predicted
     ``u = x / (sx (1 + e)) + u0`` moves by ``-(u - u0)`` per unit ``e``, ``v`` not at all."""
-    jac = list(view_jacobians(ref, points_w, view))
+    jac = point_jacobians(ref, points_w, view)
     columns = np.zeros((len(view), 2, 1))
-    for rows, _, _, _, pix in jac:
-        columns[rows, 0, 0] = -(pix[:, 0] - ref.intrinsics.cod_px[0])
+    columns[:, 0, 0] = -(jac.pixels[:, 0] - ref.intrinsics.cod_px[0])
     return nuisance_step(ref, points_w, view, columns, jac)
 
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from tiltcal.model.covariance import mahalanobis
-from tiltcal.solve.nuisance import NuisanceStep, nuisance_step, view_jacobians
+from tiltcal.solve.nuisance import NuisanceStep, nuisance_step, point_jacobians
 from tiltcal.solve.refine import Refinement, refine
 
 __all__ = [
@@ -134,10 +134,8 @@ def warped(points_w: np.ndarray, coefficients_mm, extent) -> np.ndarray:
 def warp_step(ref: Refinement, points_w, view, basis: np.ndarray) -> NuisanceStep:
     """The :func:`~tiltcal.solve.nuisance.nuisance_step` on ``(c_x, c_y)`` at the fit ``ref`` of ``points_w``
     (warped or not): a point moves along the board's normal (its world ``Z``) by ``basis`` (N, 2) per mm."""
-    jac = list(view_jacobians(ref, points_w, view))
-    columns = np.zeros((len(view), 2, 2))
-    for rows, _, _, d_world, _ in jac:
-        columns[rows] = d_world[:, :, 2:3] * basis[rows, None, :]
+    jac = point_jacobians(ref, points_w, view)
+    columns = jac.d_world[:, :, 2:3] * np.asarray(basis, float)[:, None, :]
     return nuisance_step(ref, points_w, view, columns, jac)
 
 
