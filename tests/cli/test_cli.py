@@ -354,3 +354,26 @@ def test_uncertainty_distance_maps_points_at_a_range(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_:  # argparse's own exit: one line, status 2
         main([*args, "--uncertainty-distance", "-5"])
     assert exit_.value.code == 2 and "--uncertainty-distance: '-5' must lie in" in capsys.readouterr().err
+
+
+def test_a_calibration_from_a_csv_loads_no_module_it_does_not_use(tmp_path):
+    # start-up time (issue 24): scipy (0.3-0.5 s), tqdm and matplotlib are for images, laser sheets and reports
+    import subprocess
+    import sys
+
+    from tiltcal.formats.points_csv import write_points_csv
+    from tiltcal.sim.simulate import paper_camera, planar_dataset
+
+    d = planar_dataset(paper_camera(), 6, 0.1, 0)
+    csv = tmp_path / "p.csv"
+    write_points_csv(csv, [str(i) for i in range(6)], d.view, d.points_w, d.pixels)
+    script = (
+        "import sys\nfrom tiltcal.cli.main import main\n"
+        f"sys.argv = ['tiltcal', 'calibrate', {str(csv)!r}, '--pixel-size', '0.01', '0.01', '--image-size', "
+        f"'640', '480', '-o', {str(tmp_path / 'c.json')!r}]\n"
+        "try:\n    main()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+        "print(sorted({m.split('.')[0] for m in sys.modules} & {'scipy', 'tqdm', 'matplotlib'}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout[-300:]
+    assert (tmp_path / "c.json").exists()

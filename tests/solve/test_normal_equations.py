@@ -80,6 +80,8 @@ def test_a_damped_step_equals_the_dense_solve(mu):
     want = np.zeros(a.shape[0])
     want[idx] = np.linalg.solve(af + mu * np.diag(np.diag(af)), g[idx])
     got, predicted = eq.free(free).step(mu)
+    fused, fused_predicted = eq.damped_step(free, mu)  # the loop's one call: the same step
+    assert np.max(np.abs(fused - got)) <= 1e-9 * np.max(np.abs(got)) and np.isclose(fused_predicted, predicted)
     r0 = problem.evaluate(_perturbed(problem, d))[0]
     r1 = problem.evaluate(_perturbed(problem, d) + got, False)[0]
     linear = np.sum(r0**2) - np.sum(r1**2)
@@ -119,18 +121,12 @@ def test_refine_reaches_the_same_answer_as_dense_levenberg_marquardt():
         def __init__(self, eq):
             self.a, self.g = eq.dense()
 
-        def free(self, mask):
+        def damped_step(self, mask, mu):
             idx = np.flatnonzero(mask)
             af, gf = self.a[np.ix_(idx, idx)], self.g[idx]
-
-            class Step:
-                @staticmethod
-                def step(mu):
-                    out = np.zeros(len(self.g))
-                    out[idx] = h = np.linalg.solve(af + mu * np.diag(np.diag(af)), gf)
-                    return out, 2 * h @ gf - h @ af @ h
-
-            return Step
+            out = np.zeros(len(self.g))
+            out[idx] = h = np.linalg.solve(af + mu * np.diag(np.diag(af)), gf)
+            return out, 2 * h @ gf - h @ af @ h
 
     def dense_eval(x, jac):
         r, eq = problem.evaluate(x, jac)
@@ -293,3 +289,5 @@ def test_a_free_parameter_the_data_do_not_touch_has_an_infinite_sigma():
     assert np.isinf(sigma[k2]) and np.all(np.isfinite(np.delete(sigma, k2)))
     step, _ = blind.free(problem.free_mask(np.ones(N_INTRINSICS, bool))).step(1e-3)
     assert np.all(np.isfinite(step)) and step[k2] == 0
+    fused, _ = blind.damped_step(problem.free_mask(np.ones(N_INTRINSICS, bool)), 1e-3)
+    assert np.allclose(fused, step, rtol=1e-9, atol=0) and fused[k2] == 0

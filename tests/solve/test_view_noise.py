@@ -124,3 +124,21 @@ def test_few_views_with_correlated_errors_are_widened_refused_or_warned():
     (warning,) = noise.warnings(("u0", "v0"))
     assert warning["code"] == "correlated-errors" and "u0" in warning["message"] and warning["parameters"] == []
     assert not ViewNoise(np.full(12, 0.1), 0.5, np.array([4.0]), np.array([4.0])).warnings(("u0",))
+
+
+@pytest.mark.parametrize("dof", [1, 2, 3, 6, 7, 50, 51, 999, 2000])
+def test_the_chi_square_tail_is_scipys(dof):
+    from scipy.special import chdtrc, chdtri
+
+    from tiltcal.solve.view_noise import SAME_POSE_CHI2, chi2_tail
+
+    x = np.concatenate([[0.0, 1e-12, 0.3], np.linspace(0.5, 6.0 * dof + 60.0, 300)])
+    want = chdtrc(dof, x)
+    got = chi2_tail(dof, x)
+    big = want > 1e-290
+    assert np.allclose(got[big], want[big], rtol=1e-10, atol=0)
+    assert np.all(got[~big] < 1e-280)
+    assert chi2_tail(dof, 5.0).shape == ()
+    assert SAME_POSE_CHI2 == pytest.approx(chdtri(6, 1e-6), rel=1e-12)
+    with pytest.raises(ValueError, match="dof"):
+        chi2_tail(2.5, x)

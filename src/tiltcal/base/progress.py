@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import sys
 
-from tqdm import tqdm
-
 
 class Progress:
     """A one-line progress bar of ``total`` steps on ``stream`` (stderr).
@@ -17,6 +15,8 @@ class Progress:
     def __init__(self, total: int, label: str, stream=None, enabled: bool | None = None):
         stream = stream or sys.stderr
         shown = stream.isatty() if enabled is None else enabled
+        from tqdm import tqdm  # deferred: start-up time (a calibration from a CSV shows no bar)
+
         self._bar = tqdm(total=total, desc=label, file=stream, disable=not shown, leave=True, dynamic_ncols=True)
 
     def advance(self, n: int = 1) -> None:

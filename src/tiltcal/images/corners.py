@@ -43,7 +43,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import erf, owens_t
 
 __all__ = [
     "CornerFit",
@@ -128,6 +127,8 @@ def _saddle(h: np.ndarray, k: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, ..
     ``g = 1 - 4 (T(h, a_h) + T(k, a_k) + beta)``, ``a_h = (k - r h) / (h sqrt(1 - r^2))``,
     ``beta = 1/2`` where ``h k < 0``, else 0.
     """
+    from scipy.special import erf, owens_t  # deferred: start-up time (a calibration from a CSV needs neither)
+
     h = np.where(np.abs(h) < 1e-9, 1e-9, h)
     k = np.where(np.abs(k) < 1e-9, 1e-9, k)
     q = np.sqrt(1.0 - r * r)
@@ -208,6 +209,8 @@ def _start(patch: np.ndarray, dx: np.ndarray, dy: np.ndarray, w: np.ndarray, xy:
     by linear least squares), each candidate scored with the product of two erf (the model for
     perpendicular edges).
     """
+    from scipy.special import erf  # deferred: start-up time
+
     qx, qy = dx - xy[:, :1], dy - xy[:, 1:2]
     basis = np.stack([np.ones_like(qx), qx, qy, qx * qx, qx * qy, qy * qy], axis=2)
     coef = _solve(np.einsum("npi,np,npj->nij", basis, w, basis), np.einsum("npi,np,np->ni", basis, w, patch))

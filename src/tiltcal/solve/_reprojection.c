@@ -13,16 +13,21 @@
 /* LENS_PARAMETER_NAMES: lambda u0 v0 k1 k2 k3 k4 k5 k6 p1 p2 s1 s2 s3 s4 rho sigma */
 enum { N_LENS = 17, POSE = 6, MAX_BLOCK = N_LENS + POSE };
 
-/* Pixel (x, y) of a lens-frame point, and when d_lens is not NULL its derivatives with respect to every lens
- * parameter (d_lens[k][axis]) and to the point (d_point[k][axis]). lens: the 17 parameters, then sx, sy; tilt:
- * R, dR/drho, dR/dsigma (row-major 3x3 each). */
+/* Which groups of lens parameters a fit estimates (their derivatives are computed, the others are not). */
+typedef struct {
+    int radial, rational, tangential, prism, tilt;
+} Wanted;
+
+/* Pixel (x, y) of a lens-frame point, and when d_lens is not NULL its derivatives with respect to the lens
+ * parameters of the groups wanted (d_lens[k][axis]; lambda, u0, v0 always) and to the point (d_point[k][axis]).
+ * lens: the 17 parameters, then sx, sy; tilt: R, dR/drho, dR/dsigma (row-major 3x3 each). */
 static void project(const double *lens, const double *tilt, const double *p, double *pixel,
-                    double (*d_lens)[2], double (*d_point)[2])
+                    double (*d_lens)[2], double (*d_point)[2], Wanted want)
 {
     const double lam = lens[0], u0 = lens[1], v0 = lens[2];
     const double k1 = lens[3], k2 = lens[4], k3 = lens[5], k4 = lens[6], k5 = lens[7], k6 = lens[8];
     const double p1 = lens[9], p2 = lens[10], s1 = lens[11], s2 = lens[12], s3 = lens[13], s4 = lens[14];
-    const double sx = lens[17], sy = lens[18];
+    const double sx = lens[17], sy = lens[18], isx = 1.0 / sx, isy = 1.0 / sy;
     const double *r = tilt;
     const double iz = 1.0 / p[2], nx = p[0] * iz, ny = p[1] * iz;
     const double qx = lam * nx, qy = lam * ny;  /* the ideal frontal point Q_f */
@@ -59,42 +64,50 @@ static void project(const double *lens, const double *tilt, const double *p, dou
 #define THROUGH_PF(k, ax, ay)                                  \
     do {                                                       \
         const double ax_ = (ax), ay_ = (ay);                   \
-        d_lens[k][0] = (dx0 * ax_ + dx1 * ay_) / sx;           \
-        d_lens[k][1] = (dy0 * ax_ + dy1 * ay_) / sy;           \
+        d_lens[k][0] = (dx0 * ax_ + dx1 * ay_) * isx;          \
+        d_lens[k][1] = (dy0 * ax_ + dy1 * ay_) * isy;          \
     } while (0)
-    d_lens[0][0] = (ex0 * nx + ex1 * ny + c * (r[2] - rx * r[8]) + x / lam) / sx;
-    d_lens[0][1] = (ey0 * nx + ey1 * ny + c * (r[5] - ry * r[8]) + y / lam) / sy;
+    d_lens[0][0] = (ex0 * nx + ex1 * ny + c * (r[2] - rx * r[8]) + x / lam) * isx;
+    d_lens[0][1] = (ey0 * nx + ey1 * ny + c * (r[5] - ry * r[8]) + y / lam) * isy;
     d_lens[1][0] = 1.0, d_lens[1][1] = 0.0;
     d_lens[2][0] = 0.0, d_lens[2][1] = 1.0;
-    double power = inv_b;
-    for (int n = 0; n < 3; n++) { /* k1..k3: dP_f = Q r^(2n) / b */
-        power *= r2;
-        THROUGH_PF(3 + n, qx * power, qy * power);
+    if (want.radial) {
+        double power = inv_b;
+        for (int n = 0; n < 3; n++) { /* k1..k3: dP_f = Q r^(2n) / b */
+            power *= r2;
+            THROUGH_PF(3 + n, qx * power, qy * power);
+        }
     }
-    power = -rad * inv_b;
-    for (int n = 0; n < 3; n++) { /* k4..k6: dP_f = -Q rad r^(2n) / b */
-        power *= r2;
-        THROUGH_PF(6 + n, qx * power, qy * power);
+    if (want.rational) {
+        double power = -rad * inv_b;
+        for (int n = 0; n < 3; n++) { /* k4..k6: dP_f = -Q rad r^(2n) / b */
+            power *= r2;
+            THROUGH_PF(6 + n, qx * power, qy * power);
+        }
     }
-    THROUGH_PF(9, xy2, r2 + 2.0 * qy * qy);
-    THROUGH_PF(10, r2 + 2.0 * qx * qx, xy2);
-    THROUGH_PF(11, r2, 0.0);
-    THROUGH_PF(12, r4, 0.0);
-    THROUGH_PF(13, 0.0, r2);
-    THROUGH_PF(14, 0.0, r4);
+    if (want.tangential) {
+        THROUGH_PF(9, xy2, r2 + 2.0 * qy * qy);
+        THROUGH_PF(10, r2 + 2.0 * qx * qx, xy2);
+    }
+    if (want.prism) {
+        THROUGH_PF(11, r2, 0.0);
+        THROUGH_PF(12, r4, 0.0);
+        THROUGH_PF(13, 0.0, r2);
+        THROUGH_PF(14, 0.0, r4);
+    }
 #undef THROUGH_PF
-    for (int t = 0; t < 2; t++) { /* rho, sigma */
+    for (int t = 0; t < 2 * want.tilt; t++) { /* rho, sigma */
         const double *dr = tilt + 9 * (t + 1);
         const double e0 = dr[0] * pfx + dr[1] * pfy + dr[2] * lam;
         const double e1 = dr[3] * pfx + dr[4] * pfy + dr[5] * lam;
         const double e2 = dr[6] * pfx + dr[7] * pfy + dr[8] * lam;
-        d_lens[15 + t][0] = (c * (e0 - rx * e2) + lam * (dr[8] * rx - dr[2])) / sx;
-        d_lens[15 + t][1] = (c * (e1 - ry * e2) + lam * (dr[8] * ry - dr[5])) / sy;
+        d_lens[15 + t][0] = (c * (e0 - rx * e2) + lam * (dr[8] * rx - dr[2])) * isx;
+        d_lens[15 + t][1] = (c * (e1 - ry * e2) + lam * (dr[8] * ry - dr[5])) * isy;
     }
     /* d(x, y) / dP_l = E dQ/dP_l, dQ/dP_l = (lambda / z) [[1, 0, -nx], [0, 1, -ny]] */
-    const double li = lam * iz;
-    d_point[0][0] = ex0 * li / sx, d_point[1][0] = ex1 * li / sx, d_point[2][0] = -(ex0 * nx + ex1 * ny) * li / sx;
-    d_point[0][1] = ey0 * li / sy, d_point[1][1] = ey1 * li / sy, d_point[2][1] = -(ey0 * nx + ey1 * ny) * li / sy;
+    const double lx = lam * iz * isx, ly = lam * iz * isy;
+    d_point[0][0] = ex0 * lx, d_point[1][0] = ex1 * lx, d_point[2][0] = -(ex0 * nx + ex1 * ny) * lx;
+    d_point[0][1] = ey0 * ly, d_point[1][1] = ey1 * ly, d_point[2][1] = -(ey0 * nx + ey1 * ny) * ly;
 }
 
 /* R = I + a K + b K^2 with K = [v]x: Rodrigues' rotation (a = sin t / t, b = (1 - cos t) / t^2) or the left
@@ -226,6 +239,12 @@ static PyObject *evaluate(PyObject *self, PyObject *args)
     Py_BEGIN_ALLOW_THREADS
     double tilt[27], s[9], jl[9], d_lens[N_LENS][2], d_point[3][2], row[2][MAX_BLOCK], pl[3], q[3], projected[2];
     tilt_matrices(lens[15], lens[16], tilt);
+    Wanted want = {0, 0, 0, 0, 0};
+    for (Py_ssize_t k = 0; k < n_cols; k++) {
+        const long long col = columns[k];
+        want.radial |= col >= 3 && col <= 5, want.rational |= col >= 6 && col <= 8;
+        want.tangential |= col == 9 || col == 10, want.prism |= col >= 11 && col <= 14, want.tilt |= col >= 15;
+    }
     for (Py_ssize_t v = 0; v < n_views; v++) {
         const double *t = poses + POSE * v + 3;
         rotation_and_left_jacobian(poses + POSE * v, s, jl);
@@ -240,7 +259,7 @@ static PyObject *evaluate(PyObject *self, PyObject *args)
                 q[a] = s[3 * a] * w[0] + s[3 * a + 1] * w[1] + s[3 * a + 2] * w[2];  /* S P_w */
                 pl[a] = q[a] + t[a];
             }
-            project(lens, tilt, pl, projected, blk ? d_lens : NULL, d_point);
+            project(lens, tilt, pl, projected, blk ? d_lens : NULL, d_point, want);
             const double sw = weighted ? sqrt(weights[i]) : 1.0;
             const double r0 = (pix[2 * i] - projected[0]) * sw, r1 = (pix[2 * i + 1] - projected[1]) * sw;
             res[2 * i] = r0, res[2 * i + 1] = r1;

@@ -101,6 +101,22 @@ class NormalEquations:
         a[idx[:, :, None], idx[:, None, :]] = self.v
         return a, np.concatenate([self.g_c, self.g_p.ravel()])
 
+    def damped_step(self, free: np.ndarray, mu: float) -> tuple[np.ndarray, float]:
+        """``self.free(free).step(mu)`` in one compiled call (``_schur.c``): the Levenberg-Marquardt loop's step.
+
+        Raises ``numpy.linalg.LinAlgError`` when the damped system is singular.
+        """
+        c = self.n_intrinsics
+        free = np.asarray(free, float)
+        step = np.empty(len(free))
+        predicted = _schur.scaled_step(
+            *(np.ascontiguousarray(a, float) for a in (self.u, self.w, self.v, self.g_c, self.g_p)),
+            free[:c], free[c:], float(mu), step,
+        )
+        if predicted is None:
+            raise np.linalg.LinAlgError("the damped normal equations are singular")
+        return step, predicted
+
     def free(self, free: np.ndarray) -> FreeNormalEquations:
         """The system of the free parameters (``free`` (P,) over the whole vector), Jacobi-scaled."""
         c, n = self.n_intrinsics, self.n_views

@@ -262,7 +262,7 @@ def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=
     step lowers the cost (converged to machine precision, e.g. on noise-free data).
 
     ``evaluate(x, jacobian)`` returns ``(r, normal_equations)`` where the normal equations (an
-    object with ``.free(mask).step(mu) -> (step, predicted decrease)``,
+    object with ``.damped_step(mask, mu) -> (step, predicted decrease)``,
     :class:`~tiltcal.solve.normal_equations.NormalEquations`) are those of ``J = dr/dx`` of the model
     *prediction* (so the Gauss-Newton step is ``+(JtJ)^-1 Jtr`` for ``r = data - prediction``).
     Returns ``(x, normal_equations, r, iterations, converged)``.
@@ -276,11 +276,10 @@ def levenberg_marquardt(evaluate, x0, free, max_iterations=100, ftol=1e-6, xtol=
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):  # noqa: B007 (the count is returned)
-        system = eq.free(free)
         improved = False
         for trial in range(40):
             try:
-                step, predicted = system.step(mu)
+                step, predicted = eq.damped_step(free, mu)
             except np.linalg.LinAlgError:
                 mu, nu = mu * nu, nu * 2.0
                 continue

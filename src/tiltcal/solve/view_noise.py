@@ -33,9 +33,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.special import chdtrc, chdtri
 
 from tiltcal.base.errors import shorten
 from tiltcal.solve.model_selection import group_sums
@@ -63,7 +60,7 @@ MIN_CLUSTER_VIEWS = 5  # fewer views: the cluster-robust variance is too noisy t
 CORRELATED_P = 1e-3  # a cluster ratio whose chi-square(V - 1) tail is below this is beyond chance
 REFUSE_P = 1e-6  # with 3 views or fewer a ratio this far beyond chance refuses (1e-3 refused clean data:
 # chi-square(2) has a long tail, and a test runs for every intrinsic)
-SAME_POSE_CHI2 = float(chdtri(6, 1e-6))  # two views' poses closer than this (6-D, in their sigmas): one pose
+SAME_POSE_CHI2 = 38.25833637720969  # chi-square(6)'s 1 - 1e-6 quantile: poses closer (6-D, in sigmas) are one
 WARN_P = 0.05  # with fewer than MIN_CLUSTER_VIEWS views, a ratio beyond this and not widened is warned of
 
 
@@ -191,7 +188,37 @@ def bartlett_p(variances: np.ndarray, dof: np.ndarray) -> float:
     pooled = np.sum(d * var) / np.sum(d)
     stat = np.sum(d) * math.log(pooled) - np.sum(d * np.log(var))
     stat /= 1.0 + (np.sum(1.0 / d) - 1.0 / np.sum(d)) / (3.0 * (k - 1))
-    return float(chdtrc(k - 1, stat))
+    return float(chi2_tail(k - 1, stat))
+
+
+def chi2_tail(dof: int, x) -> np.ndarray:
+    """``P(chi-square(dof) > x)`` for an integer ``dof >= 1`` (Abramowitz & Stegun 26.4.4 and 26.4.5), ``x`` any shape.
+
+    Even ``dof``: ``exp(-x/2) sum_{i < dof/2} (x/2)^i / i!``; odd: ``erfc(sqrt(x/2))`` plus
+    ``exp(-x/2) sum_{i=1}^{(dof-1)/2} (x/2)^(i-1/2) / Gamma(i + 1/2)``; each term summed from its logarithm, so
+    that neither a large ``dof`` nor a large ``x`` over- or underflows. Here rather than scipy.special's: that
+    import costs 0.3-0.5 s, more than a calibration (checked against it to 1e-12 in the tests).
+    """
+    if int(dof) != dof or dof < 1:
+        raise ValueError(f"dof must be a positive integer, not {dof}")
+    dof = int(dof)
+    x = np.maximum(np.asarray(x, float), 0.0)
+    half = x / 2.0
+    with np.errstate(divide="ignore"):
+        log_half = np.log(half)[..., None]
+    if dof % 2 == 0:
+        i = np.arange(dof // 2, dtype=float)
+        log_gamma = np.concatenate([[0.0], np.cumsum(np.log(i[1:]))])  # log i!
+        base = np.zeros(x.shape)
+    else:
+        i = np.arange(1, (dof - 1) // 2 + 1, dtype=float) - 0.5
+        log_gamma = 0.5 * np.log(np.pi) + np.cumsum(np.log(i))  # log Gamma(i + 1/2), i = 1/2, 3/2, ...
+        base = np.vectorize(math.erfc, otypes=[float])(np.sqrt(half))
+    if not len(i):
+        return base
+    with np.errstate(invalid="ignore"):
+        log_terms = -half[..., None] + np.where(i > 0, i * log_half, 0.0) - log_gamma
+    return base + np.sum(np.exp(log_terms), axis=-1)
 
 
 def same_pose_groups(ref: Refinement) -> np.ndarray:
@@ -218,7 +245,14 @@ def same_pose_groups(ref: Refinement) -> np.ndarray:
         r, c = np.nonzero(d2 < SAME_POSE_CHI2)
         rows.append(r + start)
         cols.append(c)
-    graph = coo_matrix((np.ones(sum(map(len, rows))), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    pairs = rows != cols
+    if not pairs.any():  # every view its own pose (the usual capture): no graph needed
+        return np.arange(n)
+    from scipy.sparse import coo_matrix  # deferred: start-up time
+    from scipy.sparse.csgraph import connected_components
+
+    graph = coo_matrix((np.ones(int(pairs.sum())), (rows[pairs], cols[pairs])), shape=(n, n))
     _, label = connected_components(graph, directed=False)
     _, first, inverse = np.unique(label, return_index=True, return_inverse=True)
     return np.argsort(np.argsort(first))[inverse]  # numbered by first view
@@ -267,7 +301,7 @@ def significant(ratios: np.ndarray, n_views: int, p: float = CORRELATED_P) -> np
     dof = max(n_views - 1, 1)
     r = np.asarray(ratios, float)
     with np.errstate(invalid="ignore"):
-        return np.isfinite(r) & (r > 1.0) & (chdtrc(dof, np.where(np.isfinite(r), r, 0.0) * dof) < p)
+        return np.isfinite(r) & (r > 1.0) & (chi2_tail(dof, np.where(np.isfinite(r), r, 0.0) * dof) < p)
 
 
 def inflation(ratios: np.ndarray, n_views: int) -> np.ndarray:
