@@ -186,6 +186,12 @@ def _weights(p: np.ndarray, dx: np.ndarray, dy: np.ndarray, radius: np.ndarray) 
     return np.where(u < 1.0, (1.0 - u**3) ** 2, 0.0)
 
 
+def _weighted_gram(jac: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``sum_p w_p J_p J_p^T`` (N, K, K) of ``jac`` (N, P, K) and ``w`` (N, P): one batched product (a three-operand
+    einsum is not one and took a third of the corner fit)."""
+    return (jac * w[..., None]).transpose(0, 2, 1) @ jac
+
+
 def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Batched ``a x = b``: ``a`` (N, K, K) positive semi-definite, ``b`` (N, K) or (N, K, M).
 
@@ -213,7 +219,7 @@ def _start(patch: np.ndarray, dx: np.ndarray, dy: np.ndarray, w: np.ndarray, xy:
 
     qx, qy = dx - xy[:, :1], dy - xy[:, 1:2]
     basis = np.stack([np.ones_like(qx), qx, qy, qx * qx, qx * qy, qy * qy], axis=2)
-    coef = _solve(np.einsum("npi,np,npj->nij", basis, w, basis), np.einsum("npi,np,np->ni", basis, w, patch))
+    coef = _solve(_weighted_gram(basis, w), np.einsum("npi,np->ni", basis, w * patch))
     bisector = 0.5 * np.arctan2(coef[:, 4], coef[:, 3] - coef[:, 5])
     best_cost = np.full(len(xy), np.inf)
     best = np.zeros((len(xy), _N_PARAM))
@@ -315,8 +321,8 @@ def _fit(patch, dx, dy, radius, start, centre, usable) -> CornerFit:
         w = _weights(p, dx, dy, radius)
         res = patch - value
         cost = (w * res * res).sum(1)
-        hess = np.einsum("npi,np,npj->nij", jac, w, jac)
-        grad = np.einsum("npi,np,np->ni", jac, w, res)
+        hess = _weighted_gram(jac, w)
+        grad = np.einsum("npi,np->ni", jac, w * res)
         diag = np.einsum("nii->ni", hess)
         step = _solve(hess + (lam[:, None] * diag)[:, :, None] * np.eye(_N_PARAM), grad)
         trial = p + step
@@ -335,8 +341,8 @@ def _fit(patch, dx, dy, radius, start, centre, usable) -> CornerFit:
     # the covariance of the weighted least squares (sandwich) and the residual noise
     w = _weights(p, dx, dy, radius)
     res = patch - value
-    hess = np.einsum("npi,np,npj->nij", jac, w, jac)
-    meat = np.einsum("npi,np,npj->nij", jac, w * w, jac)
+    hess = _weighted_gram(jac, w)
+    meat = _weighted_gram(jac, w * w)
     inv = _solve(hess, np.broadcast_to(np.eye(_N_PARAM), hess.shape))
     cov_p = inv @ meat @ inv
     dof = w.sum(1) - np.einsum("nij,nji->n", inv, meat)
