@@ -35,11 +35,16 @@ def test_cod_and_selection_benchmarks_run():
 def test_speed_benchmark_runs_side_by_side_and_plots(tmp_path):
     d = bench_speed.dataset(5)
     assert len(d.poses) == 11 and 900 < len(d.pixels) < 1200
-    res = bench_speed.main(views=(10,), corners=(5,), repeats=1, process_repeats=1, memory_views=12)
-    assert res["views"][0]["views"] == 10 and res["views"][0]["ours"] > 0 and res["views"][0]["ref"] > 0
+    res = bench_speed.main(views=(10,), corners=(5,), repeats=1, process_repeats=1, memory_views=12,
+                           detect_repeats=1, detect_images=1)
+    first = res["views"][0]
+    assert first["views"] == 10 and first["ref"] > 0
+    assert all(first[k] > 0 for k in bench_speed.CONFIGS) and res["views"][-1]["data"] == "11-view 2.5-D"
     assert all(r["exit"] == 0 and r["peak_mb"] > 0 for r in res["memory"].values())
+    assert res["detect"]["images"] == 1 and res["detect"]["ours"] > 0 and res["detect"]["ref"] > 0
+    assert all(r["default_first"] > 0 and r["k2+tilt"] > 0 for r in res["process"].values())
     text = bench_speed.report(res)
-    assert "| 10 |" in text and "12 planar views" in text and "peak memory" in text
+    assert "| 10 views |" in text and "12 planar views" in text and "peak memory" in text and "cornerSubPix" in text
     bench_speed.plot(res, tmp_path / "speed.png")
     assert (tmp_path / "speed.png").stat().st_size > 1000
 
