@@ -258,8 +258,9 @@ def test_poses_figure_has_frustums_equal_scale_and_labels(case, report):
     spans = np.array([np.ptp(ax.get_xlim3d()), np.ptp(ax.get_ylim3d()), np.ptp(ax.get_zlim3d())])
     aspect = np.asarray(ax.get_box_aspect())
     assert np.allclose(aspect / aspect[0], spans / spans[0])  # one mm as long on every axis
-    # per camera: 4 edges from the centre, the base, the optic axis
-    assert len(ax.get_lines()) == 6 * len(case.cf.views)
+    # per camera: 4 edges from the centre, the 4 sides of the base, the optic axis (three collections)
+    segments = [len(c.get_segments()) for c in ax.collections if hasattr(c, "get_segments")]
+    assert sorted(segments) == sorted([4 * len(case.cf.views), 4 * len(case.cf.views), len(case.cf.views)])
     assert sorted(t.get_text() for t in ax.texts) == sorted(LABELS)
 
 

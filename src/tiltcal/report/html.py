@@ -35,7 +35,7 @@ from tiltcal.base.errors import InputError, shorten
 from tiltcal.base.progress import Progress
 from tiltcal.formats.calibration_file import CalibrationFile, without_views
 from tiltcal.images.undistort import distort_points
-from tiltcal.model.camera import Intrinsics, Pose, pixels_to_normalized, project
+from tiltcal.model.camera import Intrinsics, Pose, pixels_to_normalized, project_lens, to_lens_views
 from tiltcal.model.parameters import LENS_PARAMETER_NAMES
 from tiltcal.model.points import PointSet
 from tiltcal.report.figures import pyplot, save_figure, view_styles
@@ -53,6 +53,7 @@ __all__ = [
     "check_pair",
     "camera_centre",
     "camera_frustum",
+    "camera_frusta",
     "plot_residual_scatter",
     "plot_residual_vectors",
     "plot_view_rms",
@@ -127,12 +128,8 @@ def residuals(cf: CalibrationFile, pts: PointSet) -> np.ndarray:
     for rec, n in zip(cf.views, counts):
         if rec.n_points != n:
             raise InputError(f"view {shorten(rec.id)!r} has {n} points in the CSV, {rec.n_points} in the calibration")
-    res = np.empty_like(pts.pixels)
     fitted = cf.fitted_points(pts.points_w)  # on the bowed board, when the calibration fitted one
-    for v, pose in enumerate(cf.poses):
-        m = pts.view == v
-        res[m] = pts.pixels[m] - project(cf.intrinsics, pose, fitted[m])
-    return res
+    return pts.pixels - project_lens(cf.intrinsics, to_lens_views(fitted, pts.view, cf.poses))
 
 
 def _rms(res: np.ndarray) -> float:
@@ -222,8 +219,13 @@ def check_pair(cf: CalibrationFile, pts: PointSet) -> CheckedResiduals:
             f"the RMS over the points used is {rms:.6g} px with this CSV, the calibration says {cf.rms_px:.6g} px"
         )
     view_rms = np.array([v.rms_px for v in cf.views], float)
+    n_v = len(cf.views)
+    used = np.bincount(pts.view[inlier], minlength=n_v)
+    sq = np.bincount(pts.view[inlier], weights=np.sum(res[inlier] ** 2, axis=1), minlength=n_v)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms_views = np.where(used > 0, np.sqrt(sq / np.maximum(used, 1)), np.nan)  # as _rms of each view's rows
     for v, rec in enumerate(cf.views):
-        r = _rms(res[inlier & (pts.view == v)])
+        r = float(rms_views[v])
         if not _agrees(r, rec.rms_px):
             raise InputError(
                 f"view {shorten(rec.id)!r}: RMS {r:.6g} px with this CSV, the calibration says {rec.rms_px:.6g} px"
@@ -256,13 +258,20 @@ def camera_frustum(intrinsics: Intrinsics, pose: Pose, image_size: tuple[int, in
     the optic axis. A corner whose ray the model cannot invert (extreme distortion) takes its
     pinhole ray instead.
     """
+    return camera_frusta(intrinsics, [pose], image_size, depth_mm)[0]
+
+
+def camera_frusta(intrinsics: Intrinsics, poses: Sequence[Pose], image_size: tuple[int, int], depth_mm: float):
+    """:func:`camera_frustum` of every pose ``(V, 5, 3)``: the corners' rays back-projected once."""
     w, h = image_size
     corners = np.array([[0.0, 0.0], [w - 1.0, 0.0], [w - 1.0, h - 1.0], [0.0, h - 1.0]])
     n = pixels_to_normalized(intrinsics, corners)
     pinhole = (corners - np.asarray(intrinsics.cod_px)) * np.asarray(intrinsics.pixel_size_mm)
     n = np.where(np.isfinite(n), n, pinhole / intrinsics.focal_length_mm)
     lens = np.vstack([np.zeros(3), np.column_stack([n * depth_mm, np.full(4, depth_mm)])])
-    return (lens - np.asarray(pose.tvec_mm)) @ pose.matrix  # P_w = S^T (P_l - T)
+    rot = np.array([p.matrix for p in poses]).reshape(-1, 3, 3)
+    tvec = np.array([p.tvec_mm for p in poses], float).reshape(-1, 1, 3)
+    return (lens[None] - tvec) @ rot  # P_w = S^T (P_l - T)
 
 
 # --- the figures -------------------------------------------------------------------------------
@@ -303,10 +312,16 @@ def plot_residual_scatter(
     res, view, inlier = np.asarray(residuals_px, float), np.asarray(view), np.asarray(inlier, bool)
     lim = _scatter_limit(res, inlier, rms_px)
     fig, ax = plt.subplots(figsize=(8.2, 6.2), layout="constrained")
-    for v, (colour, marker) in enumerate(view_styles(len(view_ids))):
-        m = inlier & (view == v)
-        label = str(view_ids[v]) if len(view_ids) <= MAX_LEGEND_VIEWS else None
-        ax.plot(res[m, 0], res[m, 1], marker, ls="none", ms=3, mew=0, color=colour, label=label)
+    styles = view_styles(len(view_ids))
+    if len(view_ids) <= MAX_LEGEND_VIEWS:  # one series a view, for the legend
+        for v, (colour, marker) in enumerate(styles):
+            m = inlier & (view == v)
+            ax.plot(res[m, 0], res[m, 1], marker, ls="none", ms=3, mew=0, color=colour, label=str(view_ids[v]))
+    else:  # one series a marker, each point its view's colour: a thousand views drew in 3 s
+        colours, markers = np.array([c for c, _ in styles]), np.array([m for _, m in styles])
+        for marker in dict.fromkeys(markers):
+            m = inlier & (markers[view] == marker)
+            ax.scatter(res[m, 0], res[m, 1], s=9, marker=marker, c=colours[view[m]], linewidths=0)
     out = ~inlier
     if out.any():
         ax.plot(res[out, 0], res[out, 1], label=f"{OUTLIER_LABEL}: {int(out.sum())}", **_OUTLIER_STYLE)
@@ -429,7 +444,12 @@ def plot_view_rms(
     width_in = 0.35 * n_views + 2.5 if labelled else 0.35 * MAX_LABELLED_VIEWS + 2.5
     fig, ax = plt.subplots(figsize=(max(6.0, width_in), 4.4), layout="constrained")
     x = np.arange(n_views)
-    ax.bar(x, heights, color=[c for c, _ in view_styles(n_views)], width=0.7 if labelled else 1.0)
+    colours = [c for c, _ in view_styles(n_views)]
+    if labelled:
+        ax.bar(x, heights, color=colours, width=0.7)
+    else:  # bars narrower than a pixel: one collection of lines, not a thousand rectangles
+        bar_pt = (max(6.0, width_in) - 1.0) * 72.0 / max(n_views, 1)  # the axes' width shared out, points
+        ax.vlines(x, 0.0, np.nan_to_num(heights), colors=colours, lw=max(0.5, bar_pt))
     ax.axhline(rms_px, color="k", ls="--", lw=1, label=f"all views: {rms_px:.3f} px over the {n_used} points used")
     top = max(float(np.nanmax(heights, initial=0.0)), rms_px)
     if labelled:
@@ -515,17 +535,22 @@ def plot_poses(
     fig = plt.figure(figsize=(8.0, 7.2), layout="constrained")
     ax = fig.add_subplot(projection="3d")
     ax.scatter(pw[:, 0], pw[:, 1], pw[:, 2], s=2, c="0.45", depthshade=False, label="target points")
-    drawn = [pw, label_at]
-    for pose, (colour, _) in zip(poses, styles):
-        f = camera_frustum(intrinsics, pose, image_size, depth)
-        drawn.append(f)
-        for corner in f[1:]:
-            ax.plot(*np.column_stack([f[0], corner]), color=colour, lw=1.0)
-        ax.plot(*np.vstack([f[1:], f[1]]).T, color=colour, lw=1.6)
-        # the optic axis on to the depth of the target's centroid
-        axis = pose.matrix[2]
-        ax.plot(*np.column_stack([f[0], f[0] + axis * float(axis @ (centroid - f[0]))]), ":", color=colour, lw=0.8)
-    everything = np.vstack(drawn)
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection  # deferred: start-up time
+
+    frusta = camera_frusta(intrinsics, poses, image_size, depth)
+    colours = [c for c, _ in styles]
+    # three collections, not six lines a camera (a thousand cameras drew in 30 s): the edges from the centre,
+    # the image rectangle, and the optic axis on to the depth of the target's centroid
+    edges = np.stack([np.repeat(frusta[:, :1], 4, axis=1), frusta[:, 1:]], axis=2).reshape(-1, 2, 3)
+    rectangle = np.stack([frusta[:, 1:], np.roll(frusta[:, 1:], -1, axis=1)], axis=2).reshape(-1, 2, 3)
+    axes_dir = np.array([p.matrix[2] for p in poses]).reshape(-1, 3)
+    reach = np.einsum("vk,vk->v", axes_dir, centroid - frusta[:, 0])
+    optic = np.stack([frusta[:, 0], frusta[:, 0] + axes_dir * reach[:, None]], axis=1)
+    for segments, per_view, width, line in ((edges, 4, 1.0, "solid"), (rectangle, 4, 1.6, "solid"),
+                                            (optic, 1, 0.8, "dotted")):
+        ax.add_collection3d(Line3DCollection(segments, colors=np.repeat(colours, per_view, axis=0).reshape(-1, 4)
+                                             if n_views else "k", linewidths=width, linestyles=line))
+    everything = np.vstack([pw, label_at, frusta.reshape(-1, 3)])
     lo, hi = everything.min(axis=0), everything.max(axis=0)
     span = np.maximum(hi - lo, 0.05 * float(np.max(hi - lo)) + 1e-9) * 1.08
     mid = 0.5 * (lo + hi)
@@ -548,7 +573,8 @@ def _place_pose_labels(fig, ax, label_at: np.ndarray, view_ids: Sequence[str], c
     The labels are 2-D texts at the projections of ``label_at`` (the layout is settled first),
     so their real boxes on the canvas can be compared. A label that would overlap one already
     placed is tried one label height above or below, one width to a side, or diagonally, and
-    left out if all overlap. Every k-th view is tried first, at most ``MAX_POSE_LABELS`` placed.
+    left out if all overlap. Every k-th view is tried first, at most ``MAX_POSE_LABELS`` placed and
+    ``4 MAX_POSE_LABELS`` views tried.
     """
     from matplotlib.transforms import offset_copy  # deferred: start-up time
     from mpl_toolkits.mplot3d import proj3d  # deferred: start-up time
@@ -561,8 +587,8 @@ def _place_pose_labels(fig, ax, label_at: np.ndarray, view_ids: Sequence[str], c
     style = {"fontsize": 9, "weight": "bold", "ha": "center", "va": "center"}
     style["bbox"] = {"fc": "white", "ec": "none", "alpha": 0.75, "pad": 1.0}
     boxes = []
-    for v in sorted(range(n_views), key=lambda i: (i % step != 0, i)):
-        if len(boxes) == MAX_POSE_LABELS:
+    for tried, v in enumerate(sorted(range(n_views), key=lambda i: (i % step != 0, i))):
+        if len(boxes) == MAX_POSE_LABELS or tried == 4 * MAX_POSE_LABELS:  # crowded: a few labels, not minutes
             break
         size = None
         for sx, sy in ((0, 0), (0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (-1, 1), (1, -1), (-1, -1)):
