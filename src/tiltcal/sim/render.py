@@ -26,6 +26,7 @@ import numpy as np
 from tiltcal.base.progress import Progress
 from tiltcal.images.targets import Board, Target
 from tiltcal.model.camera import Intrinsics, Pose, look_at_pose, pixels_to_normalized, project
+from tiltcal.sim import _render
 
 __all__ = [
     "Board",
@@ -106,10 +107,14 @@ def _sample(
     hom = _board_homogeneous(intr, pose, corners, z_mm)
     out = np.empty((len(pixels), n * n))
     step = max(1, chunk // (n * n))
+    compiled = getattr(target, "kind", None) == "checkerboard"
     for a in range(0, len(pixels), step):
         p = pixels[a : a + step]
         shape = (len(p), n * n)
         ju, jv = (jitter.random(shape), jitter.random(shape)) if jitter is not None else (0.5, 0.5)
+        if compiled:  # the same numbers from the compiled loop (_render.c): a checkerboard's hot path
+            _checker_grey(target, hom, p, n, ju, jv, z_mm - _centre_z(pose), out[a : a + step])
+            continue
         fu, fv = (cell_u + ju) / n, (cell_v + jv) / n  # the samples' place in their pixel, 0..1 from its corner
         iu, iv = p[:, 0].astype(np.int64), p[:, 1].astype(np.int64)
         c00, c01, c10, c11 = hom[iv, iu], hom[iv, iu + 1], hom[iv + 1, iu], hom[iv + 1, iu + 1]  # (p, 3) each
@@ -121,6 +126,16 @@ def _sample(
         y[behind] = np.nan
         out[a : a + step] = _shade(target, x, y)
     return out.reshape(len(pixels), n, n)
+
+
+def _checker_grey(target, hom, pixels, n: int, ju, jv, depth_sign: float, out: np.ndarray) -> None:
+    """:func:`_sample`'s grey of a checkerboard's samples into ``out`` (P, n n), by the compiled kernel."""
+    x0, y0, x1, y1 = target.extent_mm
+    board = (float(target.pitch_mm), float(x0), float(y0), float(x1), float(y1), int(target.cols), int(target.rows))
+    jitter = [np.ascontiguousarray(j, float) if np.ndim(j) else np.empty(0) for j in (ju, jv)]
+    h, w = hom.shape[0] - 1, hom.shape[1] - 1
+    _render.checker_grey(np.ascontiguousarray(hom, float), h, w, np.ascontiguousarray(pixels, np.int64), n, *jitter,
+                         float(depth_sign), board, out)
 
 
 def _bilinear(c00, c01, c10, c11, fu, fv) -> np.ndarray:
