@@ -146,9 +146,10 @@ def peak_mb(cmd) -> tuple[float, int]:
 
 
 def main(views=VIEWS, corners=CORNERS, repeats: int = 5, process_repeats: int = 7, memory_views: int = 1000,
-         detect_repeats: int = 3, detect_images: int | None = None) -> dict:
+         detect_repeats: int = 3, detect_images: int | None = None, full_25d: bool = True) -> dict:
+    """Every table (module docstring); ``full_25d=False`` (the tests' miniature) leaves out the 11-view 2.5-D set."""
     res: dict = {"views": [], "points": [], "process": {}, "memory": {}}
-    sets = [(f"{n}", planar(n)) for n in views] + [("11-view 2.5-D", dataset(19))]
+    sets = [(f"{n}", planar(n)) for n in views] + ([("11-view 2.5-D", dataset(19))] if full_25d else [])
     for name, d in sets:
         calls = {k: (lambda d=d, o=o: _library(d, o)) for k, o in CONFIGS.items()}
         calls["ref"] = lambda d=d: _opencv(d)
@@ -160,7 +161,7 @@ def main(views=VIEWS, corners=CORNERS, repeats: int = 5, process_repeats: int = 
         r = side_by_side(lambda d=d: _library(d), lambda d=d: _opencv(d), repeats)
         res["points"].append({"corners": c, "points": len(d.pixels), **r})
     with tempfile.TemporaryDirectory() as tmp:
-        for name, d in (("11-view 2.5-D", dataset(19)), ("12 planar views", planar(12))):
+        for name, d in (("11-view 2.5-D", dataset(19)),) * full_25d + (("12 planar views", planar(12)),):
             default, ref = _commands(_write(d, Path(tmp) / "p.csv"), Path(tmp) / "c.json")
             named = [*default, "--model", "k2+tilt"]
             r = alternating({"default": lambda c=default: _run(c), "k2+tilt": lambda c=named: _run(c),

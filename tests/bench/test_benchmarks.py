@@ -36,10 +36,10 @@ def test_speed_benchmark_runs_side_by_side_and_plots(tmp_path):
     d = bench_speed.dataset(5)
     assert len(d.poses) == 11 and 900 < len(d.pixels) < 1200
     res = bench_speed.main(views=(10,), corners=(5,), repeats=1, process_repeats=1, memory_views=12,
-                           detect_repeats=1, detect_images=1)
+                           detect_repeats=1, detect_images=1, full_25d=False)
     first = res["views"][0]
     assert first["views"] == 10 and first["ref"] > 0
-    assert all(first[k] > 0 for k in bench_speed.CONFIGS) and res["views"][-1]["data"] == "11-view 2.5-D"
+    assert all(first[k] > 0 for k in bench_speed.CONFIGS) and [r["data"] for r in res["views"]] == ["10"]
     assert all(r["exit"] == 0 and r["peak_mb"] > 0 for r in res["memory"].values())
     assert res["detect"]["images"] == 1 and res["detect"]["ours"] > 0 and res["detect"]["ref"] > 0
     assert all(r["default_first"] > 0 and r["k2+tilt"] > 0 for r in res["process"].values())
