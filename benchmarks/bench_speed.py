@@ -160,6 +160,8 @@ def main(views=VIEWS, corners=CORNERS, repeats: int = 5, process_repeats: int = 
         d = dataset(c)
         r = side_by_side(lambda d=d: _library(d), lambda d=d: _opencv(d), repeats)
         res["points"].append({"corners": c, "points": len(d.pixels), **r})
+    if not process_repeats:  # the library's tables alone
+        return res
     with tempfile.TemporaryDirectory() as tmp:
         for name, d in (("11-view 2.5-D", dataset(19)),) * full_25d + (("12 planar views", planar(12)),):
             default, ref = _commands(_write(d, Path(tmp) / "p.csv"), Path(tmp) / "c.json")
@@ -260,7 +262,16 @@ def plot(res: dict, path: Path) -> None:
     plt.close(fig)
 
 
-if __name__ == "__main__":
+def library_only(repeats: int = 3) -> str:
+    """The library table alone (``python benchmarks/bench_speed.py library``): run it from two installations,
+    alternately, to compare them (docs/benchmarks.md's before and after)."""
+    res = main(views=VIEWS[:3], corners=(), repeats=repeats, process_repeats=0, memory_views=0, detect_repeats=0)
+    return report({"views": res["views"], "points": [], "process": {}, "memory": {}})
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["library"]:
+    print(library_only())
+elif __name__ == "__main__":
     result = main()
     print(report(result))
     plot(result, HERE.parent / "docs" / "figures" / "speed.png")
