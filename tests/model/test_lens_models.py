@@ -306,6 +306,12 @@ def test_the_compiled_kernel_refuses_arrays_of_the_wrong_size():
         _reprojection.evaluate(pw, pix, np.array([1, 4]), poses, lens, columns, empty, r, empty, empty)
     with pytest.raises(ValueError, match="blocks"):
         _reprojection.evaluate(pw, pix, starts, poses, lens, columns, empty, r, np.empty(3), empty)
+    with pytest.raises(TypeError, match="points_w: expected float64"):
+        _reprojection.evaluate(pw.astype(np.float32), pix, starts, poses, lens, columns, empty, r, empty, empty)
+    with pytest.raises(TypeError, match="starts: expected int64"):
+        _reprojection.evaluate(pw, pix, starts.astype(float), poses, lens, columns, empty, r, empty, empty)
+    with pytest.raises(ValueError, match="contiguous"):  # two columns of a matrix are not one buffer
+        _reprojection.evaluate(pw, np.zeros((4, 4))[:, :2], starts, poses, lens, columns, empty, r, empty, empty)
 
 
 def test_jacobian_names_default_and_unknown():

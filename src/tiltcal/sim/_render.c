@@ -6,8 +6,7 @@
  * reference the tests hold this kernel to (the same image, bit for bit: built with -ffp-contract=off). Plain
  * C99 and CPython's buffer API.
  */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
+#include "../_buffers.h"
 #include <math.h>
 
 typedef struct {
@@ -68,18 +67,6 @@ TARGET_CLONES static void sample_all(const double *hom, Py_ssize_t width, const 
     }
 }
 
-static int get(PyObject *obj, Py_buffer *view, int writable, Py_ssize_t bytes, const char *name)
-{
-    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | (writable ? PyBUF_WRITABLE : 0)) < 0)
-        return -1;
-    if (bytes >= 0 && view->len != bytes) {
-        PyErr_Format(PyExc_ValueError, "%s: %zd bytes, expected %zd", name, view->len, bytes);
-        PyBuffer_Release(view);
-        return -1;
-    }
-    return 0;
-}
-
 PyDoc_STRVAR(checker_grey_doc,
 "checker_grey(hom, height, width, pixels, n, jitter_u, jitter_v, depth_sign, board, out)\n\n"
 "hom (height + 1, width + 1, 3) float64: the homogeneous board points of the pixels' corner rays; pixels (P, 2)\n"
@@ -99,28 +86,32 @@ static PyObject *checker_grey(PyObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "OnnOnOOd(dddddLL)O", &o_hom, &height, &width, &o_pix, &n, &o_ju, &o_jv, &depth_sign,
                           &b.pitch, &b.x0, &b.y0, &b.x1, &b.y1, &b.cols, &b.rows, &o_out))
         return NULL;
-    if (height < 1 || width < 1 || n < 1 || !(b.pitch > 0.0)) {
-        PyErr_SetString(PyExc_ValueError, "the image, the samples and the pitch must be positive");
+    if (height < 1 || width < 1 || n < 1 || n > 4096 || !(b.pitch > 0.0)) {
+        PyErr_SetString(PyExc_ValueError, "the image and the pitch must be positive, the samples 1 to 4096 a side");
         return NULL;
     }
     Py_buffer buf[N_BUF];
     int got = 0;
     PyObject *result = NULL;
-    if (get(o_hom, &buf[0], 0, (height + 1) * (width + 1) * 3 * 8, "hom") < 0) goto done;
+    if (get_buffer(o_hom, &buf[0], 0, (height + 1) * (width + 1) * 3, FLOAT64, "hom") < 0) goto done;
     got |= 1;
-    if (get(o_pix, &buf[1], 0, -1, "pixels") < 0) goto done;
+    if (get_buffer(o_pix, &buf[1], 0, -1, INT64, "pixels") < 0) goto done;
     got |= 2;
     const Py_ssize_t n_pix = buf[1].len / 16, per = n * n;
-    if (get(o_ju, &buf[2], 0, -1, "jitter_u") < 0) goto done;
+    if (buf[1].len % 16) {
+        PyErr_SetString(PyExc_ValueError, "pixels: (P, 2)");
+        goto done;
+    }
+    if (get_buffer(o_ju, &buf[2], 0, -1, FLOAT64, "jitter_u") < 0) goto done;
     got |= 4;
-    if (get(o_jv, &buf[3], 0, buf[2].len, "jitter_v") < 0) goto done;
+    if (get_buffer(o_jv, &buf[3], 0, buf[2].len / 8, FLOAT64, "jitter_v") < 0) goto done;
     got |= 8;
     const int jittered = buf[2].len != 0;
     if (jittered && buf[2].len != n_pix * per * 8) {
         PyErr_SetString(PyExc_ValueError, "jitter: one per sample or none");
         goto done;
     }
-    if (get(o_out, &buf[4], 1, n_pix * per * 8, "out") < 0) goto done;
+    if (get_buffer(o_out, &buf[4], 1, n_pix * per, FLOAT64, "out") < 0) goto done;
     got |= 16;
     const long long *pix = buf[1].buf;
     for (Py_ssize_t p = 0; p < n_pix; p++)

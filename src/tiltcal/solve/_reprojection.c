@@ -5,10 +5,8 @@
  * section 2), which is the NumPy reference the tests hold this kernel to. Plain C99 and the CPython API
  * (buffers, no NumPy headers): `pip install .` builds it with the system's C compiler.
  */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
+#include "../_buffers.h"
 #include <math.h>
-#include <string.h>
 
 /* LENS_PARAMETER_NAMES: lambda u0 v0 k1 k2 k3 k4 k5 k6 p1 p2 s1 s2 s3 s4 rho sigma */
 enum { N_LENS = 17, POSE = 6, MAX_BLOCK = N_LENS + POSE };
@@ -232,18 +230,6 @@ TARGET_CLONES static void accumulate(const Problem *pb)
     }
 }
 
-static int get(PyObject *obj, Py_buffer *view, int writable, Py_ssize_t items, Py_ssize_t size, const char *name)
-{
-    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | (writable ? PyBUF_WRITABLE : 0)) < 0)
-        return -1;
-    if (view->len != items * size) {
-        PyErr_Format(PyExc_ValueError, "%s: %zd bytes, expected %zd", name, view->len, items * size);
-        PyBuffer_Release(view);
-        return -1;
-    }
-    return 0;
-}
-
 PyDoc_STRVAR(evaluate_doc,
 "evaluate(points_w, pixels, starts, poses, lens, columns, weights, residuals, blocks, gradients)\n\n"
 "Residuals (N, 2) = pixels - projection (times sqrt(weights) when weights has N entries), written into\n"
@@ -266,10 +252,10 @@ static PyObject *evaluate(PyObject *self, PyObject *args)
     int got = 0;
     PyObject *result = NULL;
     /* the sizes come from starts and columns: read them first */
-    if (PyObject_GetBuffer(o[2], &b[2], PyBUF_C_CONTIGUOUS) < 0)
+    if (get_buffer(o[2], &b[2], 0, -1, INT64, "starts") < 0)
         return NULL;
     got |= 1 << 2;
-    if (PyObject_GetBuffer(o[5], &b[5], PyBUF_C_CONTIGUOUS) < 0)
+    if (get_buffer(o[5], &b[5], 0, -1, INT64, "columns") < 0)
         goto done;
     got |= 1 << 5;
     const Py_ssize_t n_views = b[2].len / 8 - 1, n_cols = b[5].len / 8;
@@ -289,31 +275,31 @@ static PyObject *evaluate(PyObject *self, PyObject *args)
         if (starts[v] > starts[v + 1])
             goto bad_starts;
     const Py_ssize_t n = starts[n_views], nb = n_cols + POSE;
-    if (get(o[0], &b[0], 0, n * 3, 8, "points_w") < 0) goto done;
+    if (get_buffer(o[0], &b[0], 0, n * 3, FLOAT64, "points_w") < 0) goto done;
     got |= 1 << 0;
-    if (get(o[1], &b[1], 0, n * 2, 8, "pixels") < 0) goto done;
+    if (get_buffer(o[1], &b[1], 0, n * 2, FLOAT64, "pixels") < 0) goto done;
     got |= 1 << 1;
-    if (get(o[3], &b[3], 0, n_views * POSE, 8, "poses") < 0) goto done;
+    if (get_buffer(o[3], &b[3], 0, n_views * POSE, FLOAT64, "poses") < 0) goto done;
     got |= 1 << 3;
-    if (get(o[4], &b[4], 0, N_LENS + 2, 8, "lens") < 0) goto done;
+    if (get_buffer(o[4], &b[4], 0, N_LENS + 2, FLOAT64, "lens") < 0) goto done;
     got |= 1 << 4;
-    if (PyObject_GetBuffer(o[6], &b[6], PyBUF_C_CONTIGUOUS) < 0) goto done;
+    if (get_buffer(o[6], &b[6], 0, -1, FLOAT64, "weights") < 0) goto done;
     got |= 1 << 6;
     const int weighted = b[6].len != 0;
     if (weighted && b[6].len != n * 8) {
         PyErr_SetString(PyExc_ValueError, "weights: one per point or none");
         goto done;
     }
-    if (get(o[7], &b[7], 1, n * 2, 8, "residuals") < 0) goto done;
+    if (get_buffer(o[7], &b[7], 1, n * 2, FLOAT64, "residuals") < 0) goto done;
     got |= 1 << 7;
-    if (PyObject_GetBuffer(o[8], &b[8], PyBUF_C_CONTIGUOUS | PyBUF_WRITABLE) < 0) goto done;
+    if (get_buffer(o[8], &b[8], 1, -1, FLOAT64, "blocks") < 0) goto done;
     got |= 1 << 8;
     const int with_jacobian = b[8].len != 0;
     if (with_jacobian && b[8].len != n_views * nb * nb * 8) {
         PyErr_SetString(PyExc_ValueError, "blocks: (V, C + 6, C + 6) or empty");
         goto done;
     }
-    if (get(o[9], &b[9], 1, with_jacobian ? n_views * nb : 0, 8, "gradients") < 0) goto done;
+    if (get_buffer(o[9], &b[9], 1, with_jacobian ? n_views * nb : 0, FLOAT64, "gradients") < 0) goto done;
     got |= 1 << 9;
 
     const double *pw = b[0].buf, *pix = b[1].buf, *poses = b[3].buf, *lens = b[4].buf, *weights = b[6].buf;

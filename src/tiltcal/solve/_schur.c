@@ -7,11 +7,9 @@
  * Every solve is an LU factorisation with partial pivoting (LAPACK's gesv, as numpy.linalg.solve), so a system
  * is refused only where NumPy's would be. Plain C99 and CPython's buffer API.
  */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
+#include "../_buffers.h"
 #include <math.h>
 #include <stdlib.h>
-#include <string.h>
 
 enum { POSE = 6 };
 
@@ -56,18 +54,6 @@ static void lu_solve(const double *a, int n, const int *piv, double *b)
             b[k] -= a[k * n + j] * b[j];
         b[k] /= a[k * n + k];
     }
-}
-
-static int get(PyObject *obj, Py_buffer *view, int writable, Py_ssize_t items, const char *name)
-{
-    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | (writable ? PyBUF_WRITABLE : 0)) < 0)
-        return -1;
-    if (view->len != items * (Py_ssize_t)sizeof(double)) {
-        PyErr_Format(PyExc_ValueError, "%s: %zd bytes, expected %zd", name, view->len, items * 8);
-        PyBuffer_Release(view);
-        return -1;
-    }
-    return 0;
 }
 
 /* The step of the damped system (file comment) on u (c, c), w (V, c, 6), v (V, 6, 6), g_c, g_p into dc, dp; work
@@ -156,10 +142,10 @@ static void release(Buffers *bufs)
 static int get_system(PyObject **o, Buffers *bufs, Py_ssize_t *c, Py_ssize_t *n_views)
 {
     Py_buffer *b = bufs->b;
-    if (PyObject_GetBuffer(o[3], &b[3], PyBUF_C_CONTIGUOUS) < 0)
+    if (get_buffer(o[3], &b[3], 0, -1, FLOAT64, "g_c") < 0)
         return -1;
     bufs->got |= 1 << 3;
-    if (PyObject_GetBuffer(o[4], &b[4], PyBUF_C_CONTIGUOUS) < 0)
+    if (get_buffer(o[4], &b[4], 0, -1, FLOAT64, "g_p") < 0)
         return -1;
     bufs->got |= 1 << 4;
     *c = b[3].len / 8, *n_views = b[4].len / (8 * POSE);
@@ -167,11 +153,11 @@ static int get_system(PyObject **o, Buffers *bufs, Py_ssize_t *c, Py_ssize_t *n_
         PyErr_SetString(PyExc_ValueError, "g_c needs an intrinsic and g_p 6 entries a view");
         return -1;
     }
-    if (get(o[0], &b[0], 0, *c * *c, "u") < 0) return -1;
+    if (get_buffer(o[0], &b[0], 0, *c * *c, FLOAT64, "u") < 0) return -1;
     bufs->got |= 1 << 0;
-    if (get(o[1], &b[1], 0, *n_views * *c * POSE, "w") < 0) return -1;
+    if (get_buffer(o[1], &b[1], 0, *n_views * *c * POSE, FLOAT64, "w") < 0) return -1;
     bufs->got |= 1 << 1;
-    if (get(o[2], &b[2], 0, *n_views * POSE * POSE, "v") < 0) return -1;
+    if (get_buffer(o[2], &b[2], 0, *n_views * POSE * POSE, FLOAT64, "v") < 0) return -1;
     bufs->got |= 1 << 2;
     return 0;
 }
@@ -196,9 +182,9 @@ static PyObject *damped_step(PyObject *self, PyObject *args)
     int *pivots = NULL;
     Py_ssize_t c, n_views;
     if (get_system(o, &bufs, &c, &n_views) < 0) goto done;
-    if (get(o[5], &b[5], 1, c, "dc") < 0) goto done;
+    if (get_buffer(o[5], &b[5], 1, c, FLOAT64, "dc") < 0) goto done;
     bufs.got |= 1 << 5;
-    if (get(o[6], &b[6], 1, n_views * POSE, "dp") < 0) goto done;
+    if (get_buffer(o[6], &b[6], 1, n_views * POSE, FLOAT64, "dp") < 0) goto done;
     bufs.got |= 1 << 6;
     work = malloc(sizeof(double) * (n_views * (POSE * POSE + POSE * c) + c * c + c + POSE + 1));
     pivots = malloc(sizeof(int) * (n_views * POSE + c + 1));
@@ -240,11 +226,11 @@ static PyObject *scaled_step(PyObject *self, PyObject *args)
     int *pivots = NULL;
     Py_ssize_t c, n_views;
     if (get_system(o, &bufs, &c, &n_views) < 0) goto done;
-    if (get(o[5], &b[5], 0, c, "free_c") < 0) goto done;
+    if (get_buffer(o[5], &b[5], 0, c, FLOAT64, "free_c") < 0) goto done;
     bufs.got |= 1 << 5;
-    if (get(o[6], &b[6], 0, n_views * POSE, "free_p") < 0) goto done;
+    if (get_buffer(o[6], &b[6], 0, n_views * POSE, FLOAT64, "free_p") < 0) goto done;
     bufs.got |= 1 << 6;
-    if (get(o[7], &b[7], 1, c + n_views * POSE, "step") < 0) goto done;
+    if (get_buffer(o[7], &b[7], 1, c + n_views * POSE, FLOAT64, "step") < 0) goto done;
     bufs.got |= 1 << 7;
     /* the scaled system (u w v g_c g_p), its scales (d_c, d_p), then the solver's work */
     const Py_ssize_t n_p = n_views * POSE, system = c * c + n_views * c * POSE + n_views * POSE * POSE + c + n_p;
