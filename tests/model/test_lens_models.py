@@ -273,6 +273,7 @@ def test_the_compiled_kernel_gives_the_numpy_references_blocks(model, weighted):
     assert none is None
     np.testing.assert_array_equal(r_only, r)
     sw = np.ones(len(view)) if weights is None else np.sqrt(weights)
+    r_rows, point_rows = problem.jacobian_rows(x)  # every point's rows, unweighted
     for v in range(3):
         sorted_rows = np.flatnonzero(problem.view == v)
         rows = problem.order[sorted_rows]  # the same points in the caller's order
@@ -282,6 +283,9 @@ def test_the_compiled_kernel_gives_the_numpy_references_blocks(model, weighted):
         jac = np.concatenate([d_int, d_pose], axis=2) * sw[rows, None, None]
         res = (pix[rows] - p_hat) * sw[rows, None]
         np.testing.assert_allclose(r[sorted_rows], res, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(point_rows[sorted_rows], jac / sw[rows, None, None], rtol=1e-7,
+                                   atol=1e-10 * np.abs(jac).max())
+        np.testing.assert_allclose(r_rows[sorted_rows], res / sw[rows, None], rtol=1e-9, atol=1e-9)
         jtj = np.einsum("nai,naj->ij", jac, jac)
         jtr = np.einsum("nai,na->i", jac, res)
         n_c = model.n_parameters

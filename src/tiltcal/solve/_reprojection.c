@@ -158,6 +158,7 @@ typedef struct {
     Py_ssize_t n_views, n_cols;
     int with_jacobian;
     double *res, *blocks, *grads;
+    double *rows; /* NULL, or every point's two rows of J (N, 2, C + 6) */
 } Problem;
 
 /* GCC builds the loop twice, for AVX2 with FMA and for the baseline, and picks one when the module loads (1.6
@@ -214,6 +215,8 @@ TARGET_CLONES static void accumulate(const Problem *pb)
                     jr[n_cols + k] = (lw[0] * jl[k] + lw[1] * jl[3 + k] + lw[2] * jl[6 + k]) * sw;
                     jr[n_cols + 3 + k] = d_point[k][a] * sw;
                 }
+                if (pb->rows)
+                    memcpy(pb->rows + (2 * i + a) * nb, jr, sizeof(double) * nb);
             }
             for (Py_ssize_t a = 0; a < nb; a++) {
                 const double x0 = row[0][a], x1 = row[1][a];
@@ -231,22 +234,24 @@ TARGET_CLONES static void accumulate(const Problem *pb)
 }
 
 PyDoc_STRVAR(evaluate_doc,
-"evaluate(points_w, pixels, starts, poses, lens, columns, weights, residuals, blocks, gradients)\n\n"
+"evaluate(points_w, pixels, starts, poses, lens, columns, weights, residuals, blocks, gradients[, rows])\n\n"
 "Residuals (N, 2) = pixels - projection (times sqrt(weights) when weights has N entries), written into\n"
 "``residuals``; when ``blocks`` is not empty, each view's (C + 6)^2 block of J^T J and (C + 6) of J^T r of\n"
 "the projection (J of the prediction; the rotation columns by the Rodrigues vector), written into ``blocks``\n"
 "(V, C+6, C+6) and ``gradients`` (V, C+6). ``poses`` (V, 6): rvec, tvec; ``lens``: the 17 lens parameters\n"
 "(LENS_PARAMETER_NAMES) then sx, sy. Every array float64 and C-contiguous except ``starts`` (V + 1,) and\n"
-"``columns`` (C,), int64: each view's first row then N, and the lens parameter of each intrinsic column.");
+"``columns`` (C,), int64: each view's first row then N, and the lens parameter of each intrinsic column.\n"
+"``rows`` (N, 2, C+6), optional (with blocks): every point's two rows of J are written there too.");
 
-enum { N_ARGS = 10 };
+enum { N_ARGS = 11 };
 
 static PyObject *evaluate(PyObject *self, PyObject *args)
 {
     (void)self;
     PyObject *o[N_ARGS];
-    if (!PyArg_UnpackTuple(args, "evaluate", N_ARGS, N_ARGS, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6],
-                           &o[7], &o[8], &o[9]))
+    o[10] = NULL;
+    if (!PyArg_UnpackTuple(args, "evaluate", N_ARGS - 1, N_ARGS, &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6],
+                           &o[7], &o[8], &o[9], &o[10]))
         return NULL;
     Py_buffer b[N_ARGS];
     int got = 0;
@@ -301,11 +306,17 @@ static PyObject *evaluate(PyObject *self, PyObject *args)
     }
     if (get_buffer(o[9], &b[9], 1, with_jacobian ? n_views * nb : 0, FLOAT64, "gradients") < 0) goto done;
     got |= 1 << 9;
+    double *rows = NULL;
+    if (o[10]) {
+        if (get_buffer(o[10], &b[10], 1, with_jacobian ? n * 2 * nb : 0, FLOAT64, "rows") < 0) goto done;
+        got |= 1 << 10;
+        rows = b[10].len ? b[10].buf : NULL;
+    }
 
     const double *pw = b[0].buf, *pix = b[1].buf, *poses = b[3].buf, *lens = b[4].buf, *weights = b[6].buf;
     double *res = b[7].buf, *blocks = b[8].buf, *grads = b[9].buf;
     const Problem problem = {pw, pix, starts, poses, lens, columns, weighted ? weights : NULL, n_views, n_cols,
-                             with_jacobian, res, blocks, grads};
+                             with_jacobian, res, blocks, grads, rows};
     Py_BEGIN_ALLOW_THREADS
     accumulate(&problem);
     Py_END_ALLOW_THREADS

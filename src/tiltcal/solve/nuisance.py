@@ -20,10 +20,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tiltcal.model.camera import project_lens_jacobian
 from tiltcal.model.covariance import mahalanobis
-from tiltcal.model.rotations import left_jacobian, rodrigues
-from tiltcal.solve.refine import Refinement
+from tiltcal.model.rotations import rodrigues
+from tiltcal.solve.refine import Refinement, ReprojectionProblem
 
 __all__ = ["NuisanceStep", "PointJacobians", "point_jacobians", "nuisance_step"]
 
@@ -58,18 +57,16 @@ class PointJacobians:
 
 
 def point_jacobians(ref: Refinement, points_w: np.ndarray, view: np.ndarray) -> PointJacobians:
-    """:class:`PointJacobians` of the points ``points_w`` of the views ``view`` (N,) at ``ref``, all views at once.
-
-    The rotation columns are ``d(S P)/dv = -[S P]x J_l(v)`` (the left Jacobian of the view's rvec).
-    """
-    pw = np.asarray(points_w, float)
-    poses = np.array([p.vector() for p in ref.poses]).reshape(-1, 6)
-    rot = rodrigues(poses[:, :3])[view]  # (N, 3, 3)
-    q = np.einsum("nij,nj->ni", rot, pw)  # S P_w
-    pix, d_int, d_pts = project_lens_jacobian(ref.intrinsics, q + poses[view, 3:], names=ref.model.parameter_names)
-    # row a of d_pts times -[q]x is (q x a); then the Rodrigues vector through J_l
-    d_rot = np.cross(q[:, None, :], d_pts) @ left_jacobian(poses[:, :3])[view]
-    return PointJacobians(d_int, np.concatenate([d_rot, d_pts], axis=2), d_pts @ rot, pix)
+    """:class:`PointJacobians` of the points ``points_w`` of the views ``view`` (N,) at ``ref``, all views at once:
+    the refinement's own rows (:meth:`~tiltcal.solve.refine.ReprojectionProblem.jacobian_rows`), the world point's
+    by ``d/dP_w = d/dt S`` (``P_l = S P_w + t``)."""
+    pw, view = np.asarray(points_w, float), np.asarray(view)
+    problem = ReprojectionProblem.from_points(pw, None, view, ref.intrinsics.pixel_size_mm, ref.model, ref.intrinsics)
+    r, rows = problem.jacobian_rows(problem.pack(ref.intrinsics, ref.poses))
+    rows, predicted = problem.to_input_order(rows), problem.to_input_order(-r)  # r = 0 - prediction
+    n_c = ref.model.n_parameters
+    rot = rodrigues(np.array([p.rvec for p in ref.poses], float).reshape(-1, 3))[view]
+    return PointJacobians(rows[:, :, :n_c], rows[:, :, n_c:], rows[:, :, n_c + 3 :] @ rot, predicted)
 
 
 def nuisance_step(

@@ -242,6 +242,21 @@ class ReprojectionProblem:
         _reprojection.evaluate(self.points_w, self.pixels, self.starts, poses, lens, self.columns, w, r, blocks, grads)
         return r, NormalEquations.from_view_blocks(blocks, grads, n_c) if jacobian else None
 
+    def jacobian_rows(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(r, J)``: the residuals (N, 2) and every point's two rows of the prediction's Jacobian (N, 2, C + 6: the
+        model's intrinsics, then its view's rvec and tvec), sorted; the rows :meth:`evaluate`'s blocks are made of."""
+        n_c, n_v = self.n_intrinsics, self.n_views
+        lens = self.lens.copy()
+        lens[self.columns] = x[:n_c]
+        r = np.empty_like(self.pixels)
+        rows = np.empty((len(self.view), 2, n_c + POSE_SIZE))
+        blocks, grads = np.empty((n_v, n_c + POSE_SIZE, n_c + POSE_SIZE)), np.empty((n_v, n_c + POSE_SIZE))
+        poses = np.ascontiguousarray(x[n_c:], float)
+        _reprojection.evaluate(
+            self.points_w, self.pixels, self.starts, poses, lens, self.columns, np.empty(0), r, blocks, grads, rows
+        )
+        return r, rows
+
     def residuals(self, intrinsics: Intrinsics, poses) -> np.ndarray:
         """Measured minus projected pixels ``(N, 2)`` in the caller's order."""
         return self.to_input_order(self.evaluate(self.pack(intrinsics, poses), False)[0])
