@@ -8,8 +8,11 @@ export NO_MKDOCS_2_WARNING := 1
 
 .PHONY: demo test docs bench clean
 
-$(STAMP): pyproject.toml
-	$(PYTHON) -m venv $(VENV)
+# reinstalled (a regular install, the C kernels compiled) whenever the project or any of its sources changes
+SOURCES := pyproject.toml setup.py MANIFEST.in $(shell find src -name '*.py' -o -name '*.c' -o -name '*.h')
+
+$(STAMP): $(SOURCES)
+	test -x $(BIN)/pip || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q ".[test]"
 	touch $@
 

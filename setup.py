@@ -1,21 +1,37 @@
 """The compiled kernels (``src/tiltcal/solve/_reprojection.c``, ``_schur.c``, ``src/tiltcal/sim/_render.c``);
 everything else is in pyproject.toml.
 
-They need only a C99 compiler and CPython's headers, which ``pip install .`` finds on the machine.
+They need only a C99 compiler and CPython's headers, which ``pip install .`` finds on the machine. Built without
+fused multiply-adds (``-ffp-contract=off``): the same numbers from the AVX2 and the baseline builds of a loop (GCC's
+``target_clones``), so a calibration does not depend on the machine's instruction set (they cost 5-10 %), and the
+renderer's image is the NumPy path's bit for bit.
 """
 
 from setuptools import Extension, setup
+from setuptools.command.build_ext import build_ext
 
 BUFFERS = "src/tiltcal/_buffers.h"  # the kernels' shared buffer checks (in the sdist by MANIFEST.in)
+FLAGS = ["-O3", "-ffp-contract=off"]
+
+
+class BuildKernels(build_ext):
+    """``build_ext`` whose failure says what the kernels need."""
+
+    def build_extension(self, ext):
+        try:
+            super().build_extension(ext)
+        except Exception as e:
+            raise SystemExit(
+                f"tiltcal: building its C kernel {ext.name} failed ({e}); it needs a C compiler (gcc or clang) and "
+                "Python's headers (Debian and Ubuntu: the python3-dev package)"
+            ) from e
+
 
 setup(
+    cmdclass={"build_ext": BuildKernels},
     ext_modules=[
-        Extension(
-            f"tiltcal.solve.{name}", [f"src/tiltcal/solve/{name}.c"], depends=[BUFFERS], extra_compile_args=["-O3"]
-        )
-        for name in ("_reprojection", "_schur")
-    ]
-    # the renderer's: bit for bit the NumPy path's numbers, so no fused multiply-adds
-    + [Extension("tiltcal.sim._render", ["src/tiltcal/sim/_render.c"], depends=[BUFFERS],
-                 extra_compile_args=["-O3", "-ffp-contract=off"])]
+        Extension(f"tiltcal.{package}.{name}", [f"src/tiltcal/{package}/{name}.c"], depends=[BUFFERS],
+                  extra_compile_args=FLAGS)
+        for package, name in (("solve", "_reprojection"), ("solve", "_schur"), ("sim", "_render"))
+    ],
 )

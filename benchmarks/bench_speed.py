@@ -85,7 +85,8 @@ def side_by_side(ours, ref, repeats: int) -> dict:
 
 
 def alternating(calls: dict, repeats: int) -> dict:
-    """Each callable of ``calls`` in turn, ``repeats`` rounds: ``{name: median, name_range, name_first}`` (s)."""
+    """Each callable of ``calls`` in turn, ``repeats`` rounds: ``{name_first: the first run, name: the median of the
+    others, name_range: their min and max}`` (s; with one round, that run's time for all three)."""
     times: dict = {k: [] for k in calls}
     for _ in range(repeats):
         for name, f in calls.items():
@@ -94,7 +95,8 @@ def alternating(calls: dict, repeats: int) -> dict:
             times[name].append(time.perf_counter() - t0)
     out: dict = {}
     for name, t in times.items():
-        out[name], out[f"{name}_range"], out[f"{name}_first"] = statistics.median(t), (min(t), max(t)), t[0]
+        warm = t[1:] or t  # the first run warms caches and imports: it is the cold figure, not a warm one
+        out[name], out[f"{name}_range"], out[f"{name}_first"] = statistics.median(warm), (min(warm), max(warm)), t[0]
     return out
 
 
@@ -153,12 +155,12 @@ def main(views=VIEWS, corners=CORNERS, repeats: int = 5, process_repeats: int = 
     for name, d in sets:
         calls = {k: (lambda d=d, o=o: _library(d, o)) for k, o in CONFIGS.items()}
         calls["ref"] = lambda d=d: _opencv(d)
-        r = alternating(calls, repeats if len(d.pixels) < 50_000 else 3)
+        r = alternating(calls, (repeats if len(d.pixels) < 50_000 else 3) + 1)  # and a first, warming run
         res["views"].append({"data": name, "views": len(d.poses), "points": len(d.pixels), **r,
                              "ours": r["k2+tilt, no evidence"], "ours_range": r["k2+tilt, no evidence_range"]})
     for c in corners:
         d = dataset(c)
-        r = side_by_side(lambda d=d: _library(d), lambda d=d: _opencv(d), repeats)
+        r = side_by_side(lambda d=d: _library(d), lambda d=d: _opencv(d), repeats + 1)
         res["points"].append({"corners": c, "points": len(d.pixels), **r})
     if not process_repeats:  # the library's tables alone
         return res
@@ -210,8 +212,9 @@ def report(res: dict) -> str:
               f"{r['ours'] / r['ref']:.2f} |" for r in res["points"]]
     lines += ["", "Whole process (`tiltcal calibrate` vs `benchmarks/opencv_calibrate.py`, numpy reads the CSV): "
               "the first run (cold) and the median of the others (warm):", "",
-              "| data | points | default, cold | warm | ratio cold / warm | `--model k2+tilt`, cold | warm | "
-              "ratio cold / warm | OpenCV script, cold | warm |", "|---|---|---|---|---|---|---|---|---|---|"]
+              "| data | points | default, cold | warm | ratio to OpenCV, cold / warm | `--model k2+tilt`, cold | "
+              "warm | ratio to OpenCV, cold / warm | OpenCV script, cold | warm |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in res["process"].items():
         cells = []
         for key in ("default", "k2+tilt"):

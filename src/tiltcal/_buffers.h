@@ -2,6 +2,7 @@
  *
  * get_buffer: a C-contiguous buffer of `obj` of 8-byte items, float64 ('d') or int64 ('q', 'l'), holding `items`
  * of them (any number when `items` < 0), writable when asked; else a Python exception naming the argument, -1.
+ * A caller computing `items` from sizes it was given bounds those first (MAX_ITEMS), so the product cannot wrap.
  */
 #ifndef TILTCAL_BUFFERS_H
 #define TILTCAL_BUFFERS_H
@@ -11,6 +12,8 @@
 #include <string.h>
 
 typedef enum { FLOAT64, INT64 } ItemKind;
+
+#define MAX_ITEMS ((Py_ssize_t)1 << 40) /* a bound on any count a kernel is given: products of two stay finite */
 
 static int get_buffer(PyObject *obj, Py_buffer *view, int writable, Py_ssize_t items, ItemKind kind,
                       const char *name)
@@ -25,6 +28,11 @@ static int get_buffer(PyObject *obj, Py_buffer *view, int writable, Py_ssize_t i
     if (!ok_kind || view->itemsize != 8) {
         PyErr_Format(PyExc_TypeError, "%s: expected %s items, got format '%s'", name,
                      kind == FLOAT64 ? "float64" : "int64", view->format ? view->format : "B");
+        PyBuffer_Release(view);
+        return -1;
+    }
+    if (items > PY_SSIZE_T_MAX / 8) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd items, more than any buffer holds", name, items);
         PyBuffer_Release(view);
         return -1;
     }

@@ -358,10 +358,6 @@ def test_uncertainty_distance_maps_points_at_a_range(tmp_path, capsys):
 
 def test_a_calibration_from_a_csv_loads_no_module_it_does_not_use(tmp_path):
     # start-up time (issue 24): scipy (0.3-0.5 s), tqdm and matplotlib are for images, laser sheets and reports
-    import subprocess
-    import sys
-
-    from tiltcal.formats.points_csv import write_points_csv
     from tiltcal.sim.simulate import paper_camera, planar_dataset
 
     d = planar_dataset(paper_camera(), 6, 0.1, 0)
@@ -377,3 +373,14 @@ def test_a_calibration_from_a_csv_loads_no_module_it_does_not_use(tmp_path):
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout[-300:]
     assert (tmp_path / "c.json").exists()
+
+
+def test_noise_free_points_read_from_a_csv_are_calibrated_not_refused(tmp_path):
+    # their residuals are the CSV's rounding: a pitch ratio 5e-10 off was refused at 44 sigma
+    from tiltcal.formats.calibration_file import CalibrationFile
+
+    csv, out = tmp_path / "p.csv", tmp_path / "c.json"
+    assert main(["simulate", "--noise", "0", "-o", str(csv)]) == 0
+    assert main(["calibrate", str(csv), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "-o", str(out)]) == 0
+    cf = CalibrationFile.load(out)
+    assert abs(cf.intrinsics.sigma - np.radians(4.0)) < 1e-6 and cf.rms_px < 1e-5

@@ -48,3 +48,11 @@ def test_the_top_level_help_says_what_detect_finds(capsys):
         main(["--help"])
     out = " ".join(capsys.readouterr().out.split())
     assert "ChArUco" in out and "circle grid" in out and "laser lines" in out
+
+
+def test_python_m_tiltcal_is_the_command_line():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "tiltcal", "--version"], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().startswith("tiltcal")

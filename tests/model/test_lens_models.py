@@ -682,3 +682,12 @@ def test_refine_recovers_the_truth(name, dataset):
     # the coefficients outside the model are held at their value (0)
     outside = tuple(n for n in LENS_PARAMETER_NAMES if n not in model.parameter_names)
     assert not np.any(result.intrinsics.vector(outside))
+
+
+def test_a_kernel_that_is_not_built_says_how_to_build_it():
+    from tiltcal.base.compiled import kernel
+    from tiltcal.solve import _reprojection
+
+    assert kernel("tiltcal.solve._reprojection") is _reprojection
+    with pytest.raises(ImportError, match=r"tiltcal.solve._missing is not built: .*pip install \."):
+        kernel("tiltcal.solve._missing")

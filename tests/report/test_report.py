@@ -262,6 +262,9 @@ def test_poses_figure_has_frustums_equal_scale_and_labels(case, report):
     segments = [len(c.get_segments()) for c in ax.collections if hasattr(c, "get_segments")]
     assert sorted(segments) == sorted([4 * len(case.cf.views), 4 * len(case.cf.views), len(case.cf.views)])
     assert sorted(t.get_text() for t in ax.texts) == sorted(LABELS)
+    # drawn over the frusta: mplot3d gives its collections zorders by depth when it draws
+    FigureCanvasAgg(report[1]["poses.png"]).draw()
+    assert min(t.get_zorder() for t in ax.texts) > max(c.get_zorder() for c in ax.collections)
 
 
 def test_camera_frustum_reaches_the_image_corners(case):
@@ -326,3 +329,22 @@ def test_an_undetermined_map_is_said_not_formatted(tmp_path):
     assert "undetermined at the centre, undetermined median" in format_table(blank)
     rh.plot_projection_uncertainty(pu, d.pixels, np.ones(len(d.pixels), bool), d.image_size, tmp_path / "u.png")
     assert (tmp_path / "u.png").stat().st_size > 0
+
+
+def test_a_figure_of_very_many_points_draws_every_kth_and_says_so(tmp_path, monkeypatch):
+    figs = []
+    monkeypatch.setattr(rh, "save_figure", lambda fig, path: figs.append(fig))
+    monkeypatch.setattr(rh, "MAX_ARROWS", 100)
+    rng = np.random.default_rng(0)
+    n = 1000
+    pix, res = rng.uniform(0, 600, (n, 2)), rng.normal(0, 0.1, (n, 2))
+    inlier = np.ones(n, bool)
+    inlier[::97] = False
+    rh.plot_residual_vectors(pix, res, inlier, 0.14, (320.0, 240.0), (640, 480), tmp_path / "v.png")
+    ax = figs[-1].axes[0]
+    quiver = next(c for c in ax.collections if hasattr(c, "U"))
+    assert 90 <= len(quiver.U) <= 100 and "every 10th of 989 points drawn" in ax.get_title(loc="left")
+    mask, k = rh.every_kth(inlier, 5000)
+    assert k == 1 and np.array_equal(mask, inlier)  # few points: all of them
+    mask, k = rh.every_kth(inlier, 100)
+    assert k == 10 and mask.sum() == 99 and not mask[~inlier].any()

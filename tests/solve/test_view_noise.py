@@ -138,7 +138,7 @@ def test_the_chi_square_tail_is_scipys(dof):
     big = want > 1e-290
     assert np.allclose(got[big], want[big], rtol=1e-10, atol=0)
     assert np.all(got[~big] < 1e-280)
-    assert chi2_tail(dof, 5.0).shape == ()
+    assert chi2_tail(dof, 5.0).shape == () and chi2_tail(dof, np.inf) == 0.0
     assert SAME_POSE_CHI2 == pytest.approx(chdtri(6, 1e-6), rel=1e-12)
     with pytest.raises(ValueError, match="dof"):
         chi2_tail(2.5, x)

@@ -54,6 +54,7 @@ __all__ = [
     "camera_centre",
     "camera_frustum",
     "camera_frusta",
+    "every_kth",
     "plot_residual_scatter",
     "plot_residual_vectors",
     "plot_view_rms",
@@ -85,6 +86,8 @@ RMS_RTOL = 1e-6  # recomputed against the file's RMS, relative ...
 RMS_ATOL_PX = 1e-6  # ... plus absolute (noise-free data), px: CSV rounding is far below both
 
 MAX_LEGEND_VIEWS = 12  # more views: no per-view legend in the scatter
+MAX_ARROWS = 20_000  # residual vectors and observed-point markers drawn at most (every k-th point beyond)
+MAX_SCATTER_POINTS = 100_000  # residuals drawn at most in the scatter (every k-th point beyond)
 MAX_POSE_LABELS = 12  # at most this many cameras are labelled in the poses figure
 FRUSTUM_DEPTH = 0.2  # frustum depth over the median camera-to-target distance
 MAX_OUTLIER_ROWS = 50  # outliers listed in the HTML (the JSON has them all)
@@ -282,6 +285,24 @@ def _scatter_limit(res: np.ndarray, inlier: np.ndarray, rms_px: float) -> float:
     return 1.1 * max(4.0 * rms_px, float(np.max(np.abs(res[inlier]), initial=0.0)), 1e-6)
 
 
+def every_kth(mask: np.ndarray, limit: int) -> tuple[np.ndarray, int]:
+    """``(mask', k)``: the rows of ``mask`` thinned to every ``k``-th one (in order), at most about ``limit`` of them.
+
+    A figure of half a million arrows or markers is a solid blob that takes a quarter of a minute to draw; every
+    k-th point keeps the pattern (the captions say which fraction is drawn).
+    """
+    rows = np.flatnonzero(mask)
+    k = max(1, math.ceil(len(rows) / max(limit, 1)))
+    out = np.zeros(len(mask), bool)
+    out[rows[::k]] = True
+    return out, k
+
+
+def _drawn(k: int, n: int) -> str:
+    """The caption's note of a thinned figure: empty when every point is drawn."""
+    return "" if k == 1 else f"; every {k}th of {n:,} points drawn"
+
+
 def plot_residual_scatter(
     residuals_px: np.ndarray,
     view: np.ndarray,
@@ -313,14 +334,15 @@ def plot_residual_scatter(
     lim = _scatter_limit(res, inlier, rms_px)
     fig, ax = plt.subplots(figsize=(8.2, 6.2), layout="constrained")
     styles = view_styles(len(view_ids))
+    drawn, k = every_kth(inlier, MAX_SCATTER_POINTS)
     if len(view_ids) <= MAX_LEGEND_VIEWS:  # one series a view, for the legend
         for v, (colour, marker) in enumerate(styles):
-            m = inlier & (view == v)
+            m = drawn & (view == v)
             ax.plot(res[m, 0], res[m, 1], marker, ls="none", ms=3, mew=0, color=colour, label=str(view_ids[v]))
     else:  # one series a marker, each point its view's colour: a thousand views drew in 3 s
         colours, markers = np.array([c for c, _ in styles]), np.array([m for _, m in styles])
         for marker in dict.fromkeys(markers):
-            m = inlier & (markers[view] == marker)
+            m = drawn & (markers[view] == marker)
             ax.scatter(res[m, 0], res[m, 1], s=9, marker=marker, c=colours[view[m]], linewidths=0)
     out = ~inlier
     if out.any():
@@ -343,7 +365,8 @@ def plot_residual_scatter(
     ax.axhline(0, color="0.7", lw=0.5, zorder=0)
     ax.axvline(0, color="0.7", lw=0.5, zorder=0)
     ax.set(xlim=(-lim, lim), ylim=(-lim, lim), xlabel="du (px)", ylabel="dv (px)", aspect="equal")
-    ax.set_title("Residuals, measured - projected (every point used is inside the axes)", fontsize=10)
+    ax.set_title(f"Residuals, measured - projected (every point used is inside the axes{_drawn(k, int(inlier.sum()))})",
+                 fontsize=10)
     title = "view" if len(view_ids) <= MAX_LEGEND_VIEWS else f"{len(view_ids)} views (not listed)"
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), markerscale=1.5, title=title)
     save_figure(fig, path)
@@ -382,11 +405,12 @@ def plot_residual_vectors(
     norm = np.hypot(res[:, 0], res[:, 1])
     scale = 0.05 * max(w, h) / max(float(np.percentile(norm[inlier], 95)), 1e-12)
     fig, ax = plt.subplots(figsize=(8.5, 7.0), layout="constrained")
+    drawn, k = every_kth(inlier, MAX_ARROWS)
     q = ax.quiver(
-        pix[inlier, 0],
-        pix[inlier, 1],
-        res[inlier, 0],
-        res[inlier, 1],
+        pix[drawn, 0],
+        pix[drawn, 1],
+        res[drawn, 0],
+        res[drawn, 1],
         angles="xy",
         scale_units="xy",
         scale=1.0 / scale,
@@ -403,7 +427,8 @@ def plot_residual_vectors(
     ax.plot(*cod_px, "+", color="tab:red", ms=14, mew=2, ls="none", label="centre of distortion")
     ax.set(xlim=(0, w - 1), ylim=(h - 1, 0), xlabel="u (px)", ylabel="v (px)", aspect="equal")
     ax.set_title(
-        f"Residual vectors, magnified {scale:.0f}x (a systematic pattern means a model error)", loc="left", fontsize=10
+        f"Residual vectors, magnified {scale:.0f}x (a systematic pattern means a model error"
+        f"{_drawn(k, int(inlier.sum()))})", loc="left", fontsize=10
     )
     fig.legend(loc="outside lower center", ncol=2, fontsize=8)
     save_figure(fig, path)
@@ -594,7 +619,8 @@ def _place_pose_labels(fig, ax, label_at: np.ndarray, view_ids: Sequence[str], c
         for sx, sy in ((0, 0), (0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (-1, 1), (1, -1), (-1, -1)):
             dx, dy = (0.0, 0.0) if size is None else (sx * size[0], sy * size[1])
             at = offset_copy(ax.transData, fig=fig, x=dx, y=dy, units="points")
-            text = ax.text2D(xs[v], ys[v], str(view_ids[v]), transform=at, color=colours[v], **style)
+            # above every collection (mplot3d orders those by depth, up to zorder 1 + their count)
+            text = ax.text2D(xs[v], ys[v], str(view_ids[v]), transform=at, color=colours[v], zorder=1e6, **style)
             box = text.get_window_extent(renderer).padded(3)
             if not any(box.overlaps(b) for b in boxes):
                 boxes.append(box)
@@ -643,16 +669,17 @@ def plot_projection_uncertainty(
     else:
         what = "undetermined everywhere" if uncertainty else "not in this calibration file"
         ax.text(0.5, 0.5, f"projection uncertainty {what}", ha="center", transform=ax.transAxes)
+    drawn, k = every_kth(inlier, MAX_ARROWS)
     ax.plot(
-        pix[inlier, 0],
-        pix[inlier, 1],
+        pix[drawn, 0],
+        pix[drawn, 1],
         "o",
         ms=3.5,
         mfc="cyan",
         mec="black",
         mew=0.5,
         ls="none",
-        label=f"observed point used ({int(inlier.sum())})",
+        label=f"observed point used ({int(inlier.sum())}{_drawn(k, int(inlier.sum()))})",
     )
     if (~inlier).any():
         ax.plot(pix[~inlier, 0], pix[~inlier, 1], label=f"{OUTLIER_LABEL}: {int((~inlier).sum())}", **_OUTLIER_STYLE)

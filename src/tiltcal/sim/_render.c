@@ -86,8 +86,9 @@ static PyObject *checker_grey(PyObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "OnnOnOOd(dddddLL)O", &o_hom, &height, &width, &o_pix, &n, &o_ju, &o_jv, &depth_sign,
                           &b.pitch, &b.x0, &b.y0, &b.x1, &b.y1, &b.cols, &b.rows, &o_out))
         return NULL;
-    if (height < 1 || width < 1 || n < 1 || n > 4096 || !(b.pitch > 0.0)) {
-        PyErr_SetString(PyExc_ValueError, "the image and the pitch must be positive, the samples 1 to 4096 a side");
+    if (height < 1 || width < 1 || height > 1 << 20 || width > 1 << 20 || n < 1 || n > 4096 || !(b.pitch > 0.0)) {
+        PyErr_SetString(PyExc_ValueError,
+                        "the image 1 to 2^20 pixels a side, the samples 1 to 4096 a side, the pitch positive");
         return NULL;
     }
     Py_buffer buf[N_BUF];

@@ -23,10 +23,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tiltcal.base.compiled import kernel
 from tiltcal.base.progress import Progress
 from tiltcal.images.targets import Board, Target
 from tiltcal.model.camera import Intrinsics, Pose, look_at_pose, pixels_to_normalized, project
-from tiltcal.sim import _render
+
+_render = kernel("tiltcal.sim._render")
 
 __all__ = [
     "Board",

@@ -279,6 +279,10 @@ static PyObject *evaluate(PyObject *self, PyObject *args)
     for (Py_ssize_t v = 0; v < n_views; v++)
         if (starts[v] > starts[v + 1])
             goto bad_starts;
+    if (n_views > MAX_ITEMS || starts[n_views] > MAX_ITEMS) {
+        PyErr_SetString(PyExc_ValueError, "starts: more points or views than any buffer holds");
+        goto done;
+    }
     const Py_ssize_t n = starts[n_views], nb = n_cols + POSE;
     if (get_buffer(o[0], &b[0], 0, n * 3, FLOAT64, "points_w") < 0) goto done;
     got |= 1 << 0;

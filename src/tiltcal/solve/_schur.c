@@ -149,8 +149,8 @@ static int get_system(PyObject **o, Buffers *bufs, Py_ssize_t *c, Py_ssize_t *n_
         return -1;
     bufs->got |= 1 << 4;
     *c = b[3].len / 8, *n_views = b[4].len / (8 * POSE);
-    if (*c < 1 || b[4].len != *n_views * POSE * 8) {
-        PyErr_SetString(PyExc_ValueError, "g_c needs an intrinsic and g_p 6 entries a view");
+    if (*c < 1 || *c > 4096 || b[4].len != *n_views * POSE * 8) {
+        PyErr_SetString(PyExc_ValueError, "g_c needs 1 to 4096 intrinsics and g_p 6 entries a view");
         return -1;
     }
     if (get_buffer(o[0], &b[0], 0, *c * *c, FLOAT64, "u") < 0) return -1;

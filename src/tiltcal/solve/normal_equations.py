@@ -29,8 +29,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tiltcal.base.compiled import kernel
 from tiltcal.model.parameters import POSE_SIZE
-from tiltcal.solve import _schur
+
+_schur = kernel("tiltcal.solve._schur")
 
 __all__ = [
     "NormalEquations",
@@ -165,9 +167,10 @@ class FreeNormalEquations:
         ``2 h^T g - h^T A h = h'^T g' + mu |h'|^2`` in scaled units (``(A' + mu I) h' = g'``).
         Raises ``numpy.linalg.LinAlgError`` when the damped system is singular.
         """
-        dc, dp = np.empty_like(self.g_c), np.empty_like(self.g_p)
+        u, w, v, g_c, g_p = (np.ascontiguousarray(a, float) for a in (self.u, self.w, self.v, self.g_c, self.g_p))
+        dc, dp = np.empty_like(g_c), np.empty_like(g_p)
         # the module docstring's reduced system with the damping on both blocks (compiled: _schur.c)
-        if not _schur.damped_step(self.u, self.w, self.v, self.g_c, self.g_p, float(mu), dc, dp):
+        if not _schur.damped_step(u, w, v, g_c, g_p, float(mu), dc, dp):
             raise np.linalg.LinAlgError("the damped normal equations are singular")
         predicted = float(dc @ self.g_c + np.sum(dp * self.g_p) + mu * (dc @ dc + np.sum(dp * dp)))
         return np.concatenate([dc / self.d_c * self.free_c, (dp / self.d_p * self.free_p).ravel()]), predicted

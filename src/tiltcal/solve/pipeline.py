@@ -36,6 +36,7 @@ from tiltcal.model.points import label_indices
 from tiltcal.model.rotations import matrix_to_rodrigues, tilt_matrix
 from tiltcal.solve.acceptance import (
     MAX_TILT_DEG,
+    ROUNDING_PX,
     WARN_SYSTEMATIC_Z,
     check_pixels,
     check_result,
@@ -947,8 +948,12 @@ def _pixel_aspect(pw, pix, view, screen: Refinement, image_size, base=None, fron
     n_views = at_ratio.normal_equations.n_views
     clean = systematic_z(at_ratio.residuals_px, pix, view, n_views) <= WARN_SYSTEMATIC_Z and not noise.undetermined
     widen = float(np.sqrt(max(noise.inflation[model.focal_length_idxs[0]], 1.0)))
-    return replace(aspect, sigma=aspect.sigma * widen, explains=bool(clean) and not frontal, frontal=bool(frontal),
-                   few_poses=noise.n_groups < MIN_ASPECT_POSES)
+    # a ratio change that moves no pixel by more than the input's rounding is not measured (noise-free CSV data
+    # gave a ratio 5e-10 off at 44 sigma): the sigma is at least ROUNDING_PX over the image's half width
+    width = float(image_size[0]) if image_size else float(np.ptp(np.asarray(pix, float)[:, 0]))
+    rounding = ROUNDING_PX * aspect.given / (0.5 * max(width, 1.0))
+    return replace(aspect, sigma=max(aspect.sigma * widen, rounding), explains=bool(clean) and not frontal,
+                   frontal=bool(frontal), few_poses=noise.n_groups < MIN_ASPECT_POSES)
 
 
 def _fit(pw, pix, view, view_ids, intrinsics, poses, model, prior, outlier_sigma, inliers):

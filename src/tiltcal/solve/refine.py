@@ -19,11 +19,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from tiltcal.base.compiled import kernel
 from tiltcal.model.camera import Intrinsics, Pose
 from tiltcal.model.parameters import DEFAULT_MODEL, LENS_PARAMETER_NAMES, POSE_SIZE, LensModel, lens_model
-from tiltcal.solve import _reprojection
 from tiltcal.solve.normal_equations import NormalEquations, ParameterCovariance
 from tiltcal.solve.views import view_order
+
+_reprojection = kernel("tiltcal.solve._reprojection")
 
 __all__ = [
     "GaussianPrior",

@@ -196,8 +196,9 @@ def chi2_tail(dof: int, x) -> np.ndarray:
 
     Even ``dof``: ``exp(-x/2) sum_{i < dof/2} (x/2)^i / i!``; odd: ``erfc(sqrt(x/2))`` plus
     ``exp(-x/2) sum_{i=1}^{(dof-1)/2} (x/2)^(i-1/2) / Gamma(i + 1/2)``; each term summed from its logarithm, so
-    that neither a large ``dof`` nor a large ``x`` over- or underflows. Here rather than scipy.special's: that
-    import costs 0.3-0.5 s, more than a calibration (checked against it to 1e-12 in the tests).
+    that neither a large ``dof`` nor a large ``x`` over- or underflows; 0 at ``x = inf``. Here rather than
+    scipy.special's: that import costs 0.3-0.5 s, more than a calibration. Against it: within 1e-13 relative up to
+    ``dof = 100``, 1e-11 at 1,000 and 1e-9 at 100,000 (the sum of ``dof / 2`` terms); the tests check 1e-10 to 2,000.
     """
     if int(dof) != dof or dof < 1:
         raise ValueError(f"dof must be a positive integer, not {dof}")
@@ -218,7 +219,7 @@ def chi2_tail(dof: int, x) -> np.ndarray:
         return base
     with np.errstate(invalid="ignore"):
         log_terms = -half[..., None] + np.where(i > 0, i * log_half, 0.0) - log_gamma
-    return base + np.sum(np.exp(log_terms), axis=-1)
+    return np.where(np.isinf(x), 0.0, base + np.sum(np.exp(np.nan_to_num(log_terms, nan=-np.inf)), axis=-1))
 
 
 def same_pose_groups(ref: Refinement) -> np.ndarray:
