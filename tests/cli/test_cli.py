@@ -381,6 +381,7 @@ def test_noise_free_points_read_from_a_csv_are_calibrated_not_refused(tmp_path):
 
     csv, out = tmp_path / "p.csv", tmp_path / "c.json"
     assert main(["simulate", "--noise", "0", "-o", str(csv)]) == 0
-    assert main(["calibrate", str(csv), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "-o", str(out)]) == 0
+    options = ["--pixel-size", "0.01", "0.01", "--image-size", "640", "480"]
+    assert main(["calibrate", str(csv), *options, "-o", str(out)]) == 0
     cf = CalibrationFile.load(out)
     assert abs(cf.intrinsics.sigma - np.radians(4.0)) < 1e-6 and cf.rms_px < 1e-5
