@@ -318,23 +318,25 @@ def _fit(patch, dx, dy, radius, start, centre, usable) -> CornerFit:
     done = np.zeros(n, dtype=bool)
     value, jac = _model(p, dx, dy, jacobian=True)
     for _ in range(_MAX_ITER):
-        w = _weights(p, dx, dy, radius)
-        res = patch - value
+        # only the corners still moving: a corner once done is never changed again (each row is its own fit)
+        a = np.flatnonzero(~done)
+        pa, la, da_x, da_y, patch_a = p[a], lam[a], dx[a], dy[a], patch[a]
+        w = _weights(pa, da_x, da_y, radius[a])
+        res = patch_a - value[a]
         cost = (w * res * res).sum(1)
-        hess = _weighted_gram(jac, w)
-        grad = np.einsum("npi,np->ni", jac, w * res)
+        hess = _weighted_gram(jac[a], w)
+        grad = np.einsum("npi,np->ni", jac[a], w * res)
         diag = np.einsum("nii->ni", hess)
-        step = _solve(hess + (lam[:, None] * diag)[:, :, None] * np.eye(_N_PARAM), grad)
-        trial = p + step
-        trial_value, trial_jac = _model(trial, dx, dy, jacobian=True)
-        trial_cost = (w * (patch - trial_value) ** 2).sum(1)
-        accept = np.isfinite(trial_cost) & (trial_cost <= cost) & ~done
+        step = _solve(hess + (la[:, None] * diag)[:, :, None] * np.eye(_N_PARAM), grad)
+        trial = pa + step
+        trial_value, trial_jac = _model(trial, da_x, da_y, jacobian=True)
+        trial_cost = (w * (patch_a - trial_value) ** 2).sum(1)
+        accept = np.isfinite(trial_cost) & (trial_cost <= cost)
         small = np.all(np.abs(step[:, :2]) < _STEP_TOL_PX, axis=1)
-        done |= small & (trial_cost <= cost * (1 + 1e-12))
-        p = np.where(accept[:, None], trial, p)
-        value = np.where(accept[:, None], trial_value, value)
-        jac = np.where(accept[:, None, None], trial_jac, jac)
-        lam = np.where(accept, lam / 3.0, np.minimum(lam * 4.0, 1e8))
+        done[a] = small & (trial_cost <= cost * (1 + 1e-12))
+        take = a[accept]
+        p[take], value[take], jac[take] = trial[accept], trial_value[accept], trial_jac[accept]
+        lam[a] = np.where(accept, la / 3.0, np.minimum(la * 4.0, 1e8))
         if done.all():
             break
 
