@@ -240,8 +240,14 @@ def report(rows: list[dict]) -> str:
 
     return (
         "RMS of (estimate - truth) / reported sigma over the seeds (1.00 = true sigmas; target 0.8-1.25); proj_ratio "
-        "= reported projection uncertainty / RMS actual error (target 0.8-1.25):\n\n" + rows_to_markdown(rows)
+        "= reported projection uncertainty / RMS actual error (target 0.8-1.25):\n\n" + rows_to_markdown(_aligned(rows))
     )
+
+
+def _aligned(rows: list[dict]) -> list[dict]:
+    """Every row with every column (a cell whose captures were all refused has no projection figures: NaN)."""
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    return [{k: r.get(k, float("nan")) for k in keys} for r in rows]
 
 
 if __name__ == "__main__":

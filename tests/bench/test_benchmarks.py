@@ -123,6 +123,8 @@ def test_coverage_benchmark_runs_and_scores_a_cell():
     row = bench_coverage.cell("tilt", "planar", "white", "k2+tilt", range(3))
     assert row["seeds"] == 3 and row["refused"] == 0 and 0 < row["rho"] < 4 and row["proj_ratio"] > 0
     assert row["verdicts"] == "tilt:3" and "| truth |" in bench_coverage.report([row])
+    refused = {k: v for k, v in row.items() if not k.startswith("proj_")}  # a cell whose captures were all refused
+    assert bench_coverage.report([row, refused]).splitlines()[-1].count("nan") >= 3
     video = bench_coverage.capture("plain", "planar", "video", 0)
     assert len(np.unique(video.view)) == 96 and len(video.poses) == 96
 
