@@ -234,29 +234,29 @@ class ReprojectionProblem:
         vector by the view's left Jacobian (``dw = J_l(v) dv``).
         """
         n_c, n_v = self.n_intrinsics, self.n_views
-        lens = self.lens.copy()  # the 17 lens parameters then sx, sy: the model's from x, the others from base
-        lens[self.columns] = x[:n_c]
         r = np.empty_like(self.pixels)
         blocks = np.empty((n_v, n_c + POSE_SIZE, n_c + POSE_SIZE) if jacobian else 0)
         grads = np.empty((n_v, n_c + POSE_SIZE) if jacobian else 0)
         w = np.empty(0) if weights is None else np.ascontiguousarray(weights, float)
-        poses = np.ascontiguousarray(x[n_c:], float)
-        _reprojection.evaluate(self.points_w, self.pixels, self.starts, poses, lens, self.columns, w, r, blocks, grads)
+        _reprojection.evaluate(*self._kernel_inputs(x), w, r, blocks, grads)
         return r, NormalEquations.from_view_blocks(blocks, grads, n_c) if jacobian else None
+
+    def _kernel_inputs(self, x: np.ndarray) -> tuple:
+        """The kernel's points, pixels, starts, poses (V, 6), lens (the model's parameters from ``x``, the others
+        from ``base``, then sx, sy) and columns."""
+        lens = self.lens.copy()
+        lens[self.columns] = x[: self.n_intrinsics]
+        poses = np.ascontiguousarray(x[self.n_intrinsics :], float)
+        return self.points_w, self.pixels, self.starts, poses, lens, self.columns
 
     def jacobian_rows(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(r, J)``: the residuals (N, 2) and every point's two rows of the prediction's Jacobian (N, 2, C + 6: the
         model's intrinsics, then its view's rvec and tvec), sorted; the rows :meth:`evaluate`'s blocks are made of."""
         n_c, n_v = self.n_intrinsics, self.n_views
-        lens = self.lens.copy()
-        lens[self.columns] = x[:n_c]
         r = np.empty_like(self.pixels)
         rows = np.empty((len(self.view), 2, n_c + POSE_SIZE))
         blocks, grads = np.empty((n_v, n_c + POSE_SIZE, n_c + POSE_SIZE)), np.empty((n_v, n_c + POSE_SIZE))
-        poses = np.ascontiguousarray(x[n_c:], float)
-        _reprojection.evaluate(
-            self.points_w, self.pixels, self.starts, poses, lens, self.columns, np.empty(0), r, blocks, grads, rows
-        )
+        _reprojection.evaluate(*self._kernel_inputs(x), np.empty(0), r, blocks, grads, rows)
         return r, rows
 
     def residuals(self, intrinsics: Intrinsics, poses) -> np.ndarray:
