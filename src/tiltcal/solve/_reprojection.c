@@ -161,8 +161,9 @@ typedef struct {
     double *rows; /* NULL, or every point's two rows of J (N, 2, C + 6) */
 } Problem;
 
-/* GCC builds the loop twice, for AVX2 with FMA and for the baseline, and picks one when the module loads (1.6
- * times faster where the machine has AVX2): nothing but the compiler is needed. */
+/* GCC builds the loop twice, for AVX2 and for the baseline, and picks one when the module loads (about 1.4 times
+ * faster where the machine has AVX2; the same numbers, as setup.py forbids fused multiply-adds): nothing but the
+ * compiler is needed. */
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
 #define TARGET_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
 #else
