@@ -56,8 +56,14 @@ static void lu_solve(const double *a, int n, const int *piv, double *b)
     }
 }
 
+/* The doubles schur_solve's work holds: each view's LU and Y^T, then S, its right-hand side and a 6-vector. */
+static Py_ssize_t work_doubles(Py_ssize_t c, Py_ssize_t n_views)
+{
+    return n_views * (POSE * POSE + POSE * c) + c * c + c + POSE + 1;
+}
+
 /* The step of the damped system (file comment) on u (c, c), w (V, c, 6), v (V, 6, 6), g_c, g_p into dc, dp; work
- * holds V (36 + 6 c) + c^2 + c + 6 doubles, pivots V 6 + c ints. 0 when a damped block or S is singular. */
+ * holds work_doubles(c, V) doubles, pivots V 6 + c ints. 0 when a damped block or S is singular. */
 static int schur_solve(const double *u, const double *w, const double *v, const double *g_c, const double *g_p,
                        Py_ssize_t c, Py_ssize_t n_views, double mu, double *dc, double *dp, double *work, int *pivots)
 {
@@ -186,7 +192,7 @@ static PyObject *damped_step(PyObject *self, PyObject *args)
     bufs.got |= 1 << 5;
     if (get_buffer(o[6], &b[6], 1, n_views * POSE, FLOAT64, "dp") < 0) goto done;
     bufs.got |= 1 << 6;
-    work = malloc(sizeof(double) * (n_views * (POSE * POSE + POSE * c) + c * c + c + POSE + 1));
+    work = malloc(sizeof(double) * work_doubles(c, n_views));
     pivots = malloc(sizeof(int) * (n_views * POSE + c + 1));
     if (!work || !pivots) {
         PyErr_NoMemory();
@@ -234,7 +240,7 @@ static PyObject *scaled_step(PyObject *self, PyObject *args)
     bufs.got |= 1 << 7;
     /* the scaled system (u w v g_c g_p), its scales (d_c, d_p), then the solver's work */
     const Py_ssize_t n_p = n_views * POSE, system = c * c + n_views * c * POSE + n_views * POSE * POSE + c + n_p;
-    mem = malloc(sizeof(double) * (system + c + n_p + n_views * (POSE * POSE + POSE * c) + c * c + c + POSE + 1));
+    mem = malloc(sizeof(double) * (system + c + n_p + work_doubles(c, n_views)));
     pivots = malloc(sizeof(int) * (n_views * POSE + c + 1));
     if (!mem || !pivots) {
         PyErr_NoMemory();
