@@ -12,8 +12,10 @@ from tiltcal.formats.calibration_file import CalibrationFile
 from tiltcal.formats.export import export
 from tiltcal.formats.opencv_file import OpenCVCalibration, implied_model
 from tiltcal.formats.points_csv import read_points_csv
+from tiltcal.formats.rig_file import RigFile, is_rig_file
 from tiltcal.report.html import REPORT_FILES, check_pair, check_reportable, write_report
 from tiltcal.report.projection_diff import compare_files
+from tiltcal.report.rig import RIG_FILES, camera_folder, write_rig_report
 
 
 def export_command(args) -> int:
@@ -61,6 +63,11 @@ def compare_command(args) -> int:
 
 
 def report_command(args) -> int:
+    if is_rig_file(args.camera):
+        return _rig_report(args)
+    if len(args.points) != 1:
+        raise InputError(f"{args.camera} is one camera's calibration: give its one points CSV")
+    args.points = args.points[0]
     check_outputs([Path(args.output) / f for f in REPORT_FILES], [args.camera, args.points], folders="created")
     cf = CalibrationFile.load(args.camera)
     check_reportable(cf, args.camera)
@@ -70,5 +77,20 @@ def report_command(args) -> int:
     except InputError as exc:
         raise InputError(f"{args.points} is not the points CSV of {args.camera}: {exc}") from None
     index = write_report(cf, pts, args.output, progress=progress_of(args))
+    print(f"wrote {index}")
+    return 0
+
+
+def _rig_report(args) -> int:
+    rig = RigFile.load(args.camera)
+    outputs = [Path(args.output) / f for f in RIG_FILES] + [
+        Path(args.output) / camera_folder(i) / f for i in range(len(rig.cameras)) for f in REPORT_FILES
+    ]
+    check_outputs(outputs, [args.camera, *args.points], folders="created")
+    captures = [read_points_csv(p) for p in args.points]
+    try:
+        index = write_rig_report(rig, captures, args.output, progress=progress_of(args))
+    except InputError as exc:
+        raise InputError(f"{args.camera}: {exc}") from None
     print(f"wrote {index}")
     return 0

@@ -29,6 +29,7 @@ COMMANDS = {
     "import-opencv": ("files", "import_opencv_command"),
     "compare": ("files", "compare_command"),
     "laser": ("laser", "laser_command"),
+    "rig": ("rig", "rig_command"),
 }
 
 

@@ -106,7 +106,7 @@ from tiltcal.model.parameters import DEFAULT_MODEL, LENS_PARAMETER_NAMES, LensMo
 from tiltcal.model.points import PointSet
 from tiltcal.model.rotations import matrix_to_euler
 from tiltcal.solve.target_warp import warped
-from tiltcal.solve.uncertainty import DEFINITIONS
+from tiltcal.solve.uncertainty import DEFINITIONS, projection_uncertainty
 
 if TYPE_CHECKING:
     from tiltcal.solve.pipeline import Calibration
@@ -401,6 +401,47 @@ class CalibrationFile:
             camera_covariance=_camera_covariance(cal),
             pixel_aspect=None if cal.pixel_aspect is None else cal.pixel_aspect.record(),
             target_warp=None if cal.target_warp is None else cal.target_warp.record(),
+        )
+
+    def refitted(
+        self, intrinsics: Intrinsics, poses, residuals_px: np.ndarray, view_of_point: np.ndarray,
+        inliers: np.ndarray | None, covariance: CameraCovariance, iterations: int, converged: bool,
+        uncertainty_distance_mm: float | None = None,
+    ) -> CalibrationFile:
+        """This file with another fit of the same points: its intrinsics, poses (one per view), residuals (N, 2) of
+        every point (input order), the points used, and the joint covariance of intrinsics and poses (sigmas, the
+        projection-uncertainty maps). The rest (model choice, evidence, warnings) stays: a rig's camera
+        (:mod:`tiltcal.formats.rig_file`)."""
+        model = self.model
+        used = np.ones(len(view_of_point), bool) if inliers is None else np.asarray(inliers, bool)
+        n = len(self.views)
+        sq = np.bincount(view_of_point[used], np.sum(residuals_px[used] ** 2, axis=1), n)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rms = np.sqrt(sq / np.bincount(view_of_point[used], minlength=n))
+        sigma = np.sqrt(np.diagonal(covariance.pose, axis1=1, axis2=2))
+        worst = _worst_points(residuals_px, view_of_point, inliers, n)
+        views = tuple(
+            replace(v, pose=p, rms_px=float(r), pose_sigma=tuple(float(t) for t in s), worst_row=w[0],
+                    worst_residual_px=w[1])
+            for v, p, r, s, w in zip(self.views, poses, rms, sigma, worst)
+        )
+        outliers = tuple(replace(o, residual_px=float(np.hypot(*residuals_px[o.row]))) for o in self.outliers)
+        names, k = model.parameter_names, covariance.intrinsic
+        return replace(
+            self,
+            intrinsics=intrinsics,
+            intrinsic_sigma=model.expand(np.sqrt(np.diag(k)), fill=0.0),
+            rms_px=float(np.sqrt(np.mean(np.sum(residuals_px[used] ** 2, axis=1)))),
+            views=views,
+            outliers=outliers,
+            iterations=int(iterations),
+            converged=bool(converged),
+            camera_covariance=covariance,
+            projection_uncertainty=projection_uncertainty(
+                intrinsics, k, self.image_size, names=names, poses=poses, camera_covariance=covariance,
+                distance_mm=uncertainty_distance_mm,
+            ),
+            projection_uncertainty_camera_frame=projection_uncertainty(intrinsics, k, self.image_size, names=names),
         )
 
     # --- the JSON document ------------------------------------------------------------------

@@ -15,6 +15,12 @@ the pinhole camera of the undistorted images in the same keys, ``image_width``, 
 ``camera_matrix`` and ``distortion_coefficients`` (1x5 zeros), plus ``alpha`` (``-1`` for the default
 camera) and ``source`` (the calibration it came from): ``cv2.FileStorage`` and ``tiltcal import-opencv``
 read it.
+
+``tiltcal rig export --format opencv`` (:func:`stereo_yaml`): OpenCV's stereo calibration file of two cameras of
+a rig, ``M1 D1 M2 D2 R T E F`` as ``cv2.stereoCalibrate`` returns them (camera 2 from camera 1: ``P_2 = R P_1 +
+T``; ``D`` the 14 coefficients above) and ``R1 R2 P1 P2 Q`` as ``cv2.stereoRectify`` returns them for the first
+camera's image size and ``alpha``, plus ``image_width``, ``image_height``, ``camera_1``, ``camera_2`` (the names),
+``alpha``.
 """
 
 from __future__ import annotations
@@ -25,7 +31,9 @@ import numpy as np
 
 from tiltcal.base.atomic import write_text
 from tiltcal.formats.calibration_file import CalibrationFile, opencv_flags
-from tiltcal.model.camera import to_opencv
+from tiltcal.formats.rig_file import RigFile, opencv_stereo
+from tiltcal.model.camera import Pose, to_opencv
+from tiltcal.solve.rig import compose, invert
 
 __all__ = [
     "EXPORT_FORMATS",
@@ -34,9 +42,12 @@ __all__ = [
     "write_opencv_yaml",
     "export",
     "undistorted_camera_yaml",
+    "RIG_EXPORT_FORMATS",
+    "stereo_yaml",
 ]
 
 EXPORT_FORMATS = ("opencv-yaml",)
+RIG_EXPORT_FORMATS = ("opencv",)
 UNDISTORTED_CAMERA_FILE = "camera_matrix.yml"
 
 
@@ -94,4 +105,29 @@ def undistorted_camera_yaml(
     fs.write("distortion_coefficients", np.zeros((1, 5)))
     fs.write("alpha", -1.0 if alpha is None else float(alpha))
     fs.write("source", str(source))
+    return fs.releaseAndGetString()
+
+
+def stereo_yaml(rig: RigFile, first: int, second: int, alpha: float = -1.0) -> str:
+    """OpenCV's stereo calibration file (module docstring) of cameras ``first`` and ``second`` of ``rig``, as text."""
+    import cv2  # deferred: start-up time
+
+    cams = rig.cameras[first], rig.cameras[second]
+    (k1, d1), (k2, d2) = (to_opencv(c.calibration.intrinsics) for c in cams)
+    relative = compose(cams[1].rig_pose.vector(), invert(cams[0].rig_pose.vector()))[0]  # camera 2 from camera 1
+    stereo = opencv_stereo(k1, k2, Pose.from_arrays(relative[:3], relative[3:]))
+    size = tuple(int(s) for s in cams[0].calibration.image_size)
+    r1, r2, p1, p2, q, _, _ = cv2.stereoRectify(k1, d1, k2, d2, size, stereo["R"], stereo["T"], alpha=alpha)
+    fs = _memory_yaml()
+    fs.write("camera_1", cams[0].name)
+    fs.write("camera_2", cams[1].name)
+    fs.write("image_width", size[0])
+    fs.write("image_height", size[1])
+    for key, value in (("M1", k1), ("D1", d1.reshape(1, 14)), ("M2", k2), ("D2", d2.reshape(1, 14))):
+        fs.write(key, value)
+    for key in ("R", "T", "E", "F"):
+        fs.write(key, stereo[key])
+    for key, value in (("R1", r1), ("R2", r2), ("P1", p1), ("P2", p2), ("Q", q)):
+        fs.write(key, value)
+    fs.write("alpha", float(alpha))
     return fs.releaseAndGetString()

@@ -86,11 +86,12 @@ class CameraCovariance:
         """The blocks of a least-squares :class:`~tiltcal.solve.normal_equations.ParameterCovariance` ``ls`` (e.g.
         :func:`~tiltcal.solve.refine.cramer_rao_bound`'s), the intrinsics' block replaced by ``intrinsic`` when given
         (``spread`` the model spread within it)."""
-        b = _regression(ls.cross().transpose(0, 2, 1), ls.intrinsic)
-        cond = ls.pose() - b @ ls.cross()
-        k = ls.intrinsic if intrinsic is None else np.asarray(intrinsic, float)
-        pose = cond + b @ k @ b.transpose(0, 2, 1)
-        return cls(tuple(names), k, b @ k, 0.5 * (pose + pose.transpose(0, 2, 1)), spread)  # symmetric to rounding
+        return _following(tuple(names), ls.intrinsic, ls.cross().transpose(0, 2, 1), ls.pose(), intrinsic, spread)
+
+    def with_intrinsic(self, intrinsic: np.ndarray, spread: np.ndarray | None = None) -> CameraCovariance:
+        """The intrinsics' block replaced by ``intrinsic`` (C, C) (``spread`` the model spread within it), the poses
+        following it through this covariance's regressions ``B_v`` (module docstring)."""
+        return _following(self.names, self.intrinsic, self.cross, self.pose, intrinsic, spread)
 
     @property
     def information_covariance(self) -> np.ndarray:
@@ -131,6 +132,16 @@ class CameraCovariance:
         lk = np.linalg.cholesky(self.information_covariance[np.ix_(idx, idx)])
         lv = np.linalg.cholesky(0.5 * (cond + cond.transpose(0, 2, 1)))
         return idx, np.linalg.inv(lk), np.linalg.inv(lv), b
+
+
+def _following(names, k_ls, cross, pose, intrinsic=None, spread=None) -> CameraCovariance:
+    """The blocks with the intrinsics' ``k_ls`` replaced by ``intrinsic``: ``X_v = B_v K``, ``P_v = C_v + B_v K B_v^T``
+    (module docstring)."""
+    b = _regression(cross, k_ls)
+    cond = pose - b @ np.swapaxes(cross, 1, 2)
+    k = k_ls if intrinsic is None else np.asarray(intrinsic, float)
+    pose = cond + b @ k @ np.swapaxes(b, 1, 2)
+    return CameraCovariance(names, k, b @ k, 0.5 * (pose + np.swapaxes(pose, 1, 2)), spread)  # symmetric to rounding
 
 
 def _regression(cross: np.ndarray, intrinsic: np.ndarray) -> np.ndarray:

@@ -523,8 +523,8 @@ def plot_poses(
     poses: Sequence[Pose],
     view_ids: Sequence[str],
     points_w: np.ndarray,
-    intrinsics: Intrinsics,
-    image_size: tuple[int, int],
+    intrinsics: Intrinsics | Sequence[Intrinsics],
+    image_size: tuple[int, int] | Sequence[tuple[int, int]],
     path: str | os.PathLike,
 ) -> None:
     """The target points and a frustum per camera, in 3-D with equal scaling on the three axes.
@@ -537,8 +537,8 @@ def plot_poses(
         The view labels (V,).
     points_w : (N, 3) array
         The target points, world mm.
-    intrinsics : the calibrated camera (the frustums' field of view).
-    image_size : ``(W, H)``, px.
+    intrinsics : the calibrated camera (the frustums' field of view), or one per pose (a rig's cameras).
+    image_size : ``(W, H)``, px, or one per pose.
     path : path of the PNG.
 
     Each frustum (:func:`camera_frustum`) points from the camera's centre along its optic axis,
@@ -562,7 +562,10 @@ def plot_poses(
     ax.scatter(pw[:, 0], pw[:, 1], pw[:, 2], s=2, c="0.45", depthshade=False, label="target points")
     from mpl_toolkits.mplot3d.art3d import Line3DCollection  # deferred: start-up time
 
-    frusta = camera_frusta(intrinsics, poses, image_size, depth)
+    if isinstance(intrinsics, Intrinsics):
+        frusta = camera_frusta(intrinsics, poses, image_size, depth)
+    else:  # a rig: each camera its own
+        frusta = np.concatenate([camera_frusta(i, [p], s, depth) for i, p, s in zip(intrinsics, poses, image_size)])
     colours = [c for c, _ in styles]
     # three collections, not six lines a camera (a thousand cameras drew in 30 s): the edges from the centre,
     # the image rectangle, and the optic axis on to the depth of the target's centroid

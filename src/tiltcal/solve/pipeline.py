@@ -46,7 +46,7 @@ from tiltcal.solve.acceptance import (
 )
 from tiltcal.solve.cod import COD_METHODS, CodResult, search_cod
 from tiltcal.solve.grac import ClosedForm, closed_form
-from tiltcal.solve.identifiability import NO_DISTORTION_Z, diagnose, radial_distortion_z
+from tiltcal.solve.identifiability import NEAR_SINGULAR, NO_DISTORTION_Z, diagnose, radial_distortion_z
 from tiltcal.solve.mirror import fit_cost as _cost
 from tiltcal.solve.mirror import mirror_ambiguity, mirror_fits, nearest_minimum
 from tiltcal.solve.model_selection import AUTO, Candidate, ModelSelection, held_out_errors, radial_models, select_radial
@@ -781,6 +781,9 @@ def _calibrate_points(
         z = min(radial_distortion_z(fits[m], image_size) for m in {evidence.models["tilt"], chosen} if m in fits)
         if z < NO_DISTORTION_Z:  # no distortion: a tilt is a homography of the frontal image (docs/model.md s. 6)
             evidence = evidence.without_distortion(z)
+        elif evidence.verdict == "indistinguishable" and _leaves_free(fits[chosen]):
+            evidence = evidence.with_both_free()  # a degenerate candidate dropped, not the calibration refused
+        if evidence.model != chosen:
             chosen = evidence.model
             selection_result = replace(selection_result, chosen=chosen)
     prior = None
@@ -867,6 +870,11 @@ def _calibrate_points(
     if warp is not None and warp.significant:
         cal = replace(cal, target_warp=_fitted_warp(warp, cal, flat, view))
     return _with_sentence_sigmas(cal)
+
+
+def _leaves_free(fit: Refinement) -> bool:
+    """Whether a fit leaves a combination of its parameters free: what the gate refuses (``NEAR_SINGULAR``)."""
+    return bool(fit.normal_equations.free(fit.free).null_directions(NEAR_SINGULAR))
 
 
 def _with_sentence_sigmas(cal: Calibration) -> Calibration:

@@ -162,6 +162,7 @@ class TiltEvidence:
     weights: dict | None = None  # evidence name -> Akaike weight of its fit (reported, not used in the sigmas)
     tilt_if_decentered: tuple[float, float] | None = None  # the both fit's tilt and its sigma, degrees
     distortion_z: float | None = None  # set by without_distortion: the radial terms' distance from 0, sigmas
+    both_free: bool = False  # set by with_both_free: indistinguishable, and the both model leaves a direction free
 
     @property
     def model(self) -> LensModel:
@@ -169,7 +170,16 @@ class TiltEvidence:
         if self.distortion_z is not None:
             significant = self.test("decentering against neither").significant
             return self.models["decentering" if significant else "neither"]
-        return self.models["both" if self.verdict == "indistinguishable" else self.verdict]
+        if self.verdict == "indistinguishable":
+            return self.models["tilt" if self.both_free else "both"]
+        return self.models[self.verdict]
+
+    def with_both_free(self) -> TiltEvidence:
+        """The evidence when tilt and decentering are indistinguishable and the model with both leaves a combination
+        of parameters free (near-singular: a narrow field, weak distortion): :attr:`model` is then the tilt-only
+        one, and :meth:`ambiguous` gives its sigmas the decentering-only explanation's change (a degenerate
+        candidate dropped, not the calibration refused: issue 23)."""
+        return replace(self, both_free=True)
 
     def without_distortion(self, distortion_z: float) -> TiltEvidence:
         """The evidence when the radial distortion is not measurable (``distortion_z`` sigmas from 0).
@@ -200,6 +210,8 @@ class TiltEvidence:
             dropped = (("decentering against neither", "decentering"),) if frontal else ()
             tests = [(fit, self.test(name)) for name, fit in dropped]
             return tuple(fit for fit, t in tests if max(t.p_value, t.robust_p_value) < AMBIGUOUS_P)
+        if self.verdict == "indistinguishable" and self.both_free:
+            return ("decentering",)
         dropped = {
             "tilt": (("decentering beyond tilt", "both"),),
             "decentering": (("tilt beyond decentering", "both"),),
@@ -265,6 +277,12 @@ class TiltEvidence:
         if self.verdict == "neither":
             return (f"the data show neither a sensor tilt (p = {only_t.p_value:.2g}) nor decentering (p = "
                     f"{only_d.p_value:.2g})" + (f"; both are fixed at 0{self._ambiguity()}" if consequence else ""))
+        if self.both_free:
+            return (f"tilt and decentering cannot be told apart with these views (either explains the data), and "
+                    f"estimating both leaves a combination free; the tilt ({tilt}) is estimated"
+                    + (", the decentering fixed at 0, and the sigmas include the change the decentering-only "
+                       f"explanation would make ({self.frame_difference_deg:.2g} deg of the camera frame); to "
+                       f"separate them, {_HOW_TO_SEPARATE}" if consequence else ""))
         return (f"tilt and decentering cannot be told apart with these views (either explains the data, neither "
                 f"adds to the other); both are estimated, so the tilt ({tilt}) and the camera frame's orientation "
                 f"(+- {self.frame_sigma_deg:.2g} deg) carry the {self.frame_difference_deg:.2g} deg between the two "
@@ -286,6 +304,7 @@ class TiltEvidence:
             "weights": {k: float(w) for k, w in (self.weights or {}).items()},
             "tilt_with_decentering_deg": None if self.tilt_if_decentered is None else list(self.tilt_if_decentered),
             "radial_distortion_z": self.distortion_z,
+            "both_free": bool(self.both_free),
         }
 
 
