@@ -1,8 +1,8 @@
 """A stereo PIV rig calibrated by tiltcal and by OpenCV's best pipeline (issue 25).
 
 The capture: :func:`tiltcal.sim.rig.stereo_piv_rig` (two cameras at +-35 deg from a light sheet, 5 deg
-Scheimpflug tilts, 50 mm lenses at 450 mm, a 11 x 8 checkerboard traversed through the sheet in 15 poses, the
-last two seen by one camera only), 0.1 px noise; ``seeds`` captures.
+Scheimpflug tilts, 50 mm lenses focused at 450 mm, a 19 x 14 checkerboard of 1.9 mm squares traversed through the
+sheet in 15 poses, the last two seen by one camera only), 0.1 px noise; ``seeds`` captures.
 
 * tiltcal: ``calibrate_rig`` (the library call of ``tiltcal rig calibrate``) with the default ``--model auto`` and
   with ``k2+tilt`` named (the truth's family).
@@ -31,9 +31,8 @@ import cv2
 import numpy as np
 
 from tiltcal.model.camera import Pose
-from tiltcal.model.points import PointSet, label_indices
 from tiltcal.model.rotations import matrix_to_rodrigues, rodrigues
-from tiltcal.sim.rig import stereo_piv_rig, volume_points
+from tiltcal.sim.rig import point_sets, stereo_piv_rig, volume_points
 from tiltcal.solve.pipeline import CalibrationOptions
 from tiltcal.solve.rig import calibrate_rig, triangulate_rig
 
@@ -41,14 +40,6 @@ NOISE_PX = 0.1
 HELD_OUT = 200
 FIX = cv2.CALIB_TILTED_MODEL | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3 | cv2.CALIB_FIX_ASPECT_RATIO
 MODELS = ("auto", "k2+tilt")
-
-
-def point_sets(scene) -> list[PointSet]:
-    out = []
-    for d in scene.captures:
-        view, ids = label_indices(np.array(scene.view_ids)[d.view])
-        out.append(PointSet(ids, view, d.points_w, d.pixels))
-    return out
 
 
 def pose_errors(rvec, tvec, truth: Pose) -> tuple[float, float, np.ndarray]:

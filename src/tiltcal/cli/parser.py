@@ -6,7 +6,7 @@ import argparse
 import math
 
 from tiltcal import __version__
-from tiltcal.formats.export import EXPORT_FORMATS
+from tiltcal.formats.export import EXPORT_FORMATS, RIG_EXPORT_FORMATS
 from tiltcal.images.detect import DETECTOR_CHOICES, REFINERS
 from tiltcal.model.parameters import lens_model
 from tiltcal.solve.cod import COD_METHODS
@@ -126,7 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_seed(d)
 
     s = sub.add_parser("simulate", help="write a simulated points CSV (or checkerboard images) and its truth")
-    s.add_argument("--output", "-o", required=True, help="points CSV to write (with --images: a folder)")
+    s.add_argument(
+        "--output", "-o", required=True, help="points CSV to write (with --images, --laser or --rig: a folder)"
+    )
     s.add_argument("--images", action="store_true", help="render images of the --board target instead of points")
     s.add_argument(
         "--planar",
@@ -169,12 +171,20 @@ def build_parser() -> argparse.ArgumentParser:
         type=number(int, 1, 10_000),
         help="points: 1 (default) the paper's single 2.5-D view, more: camera placements around a 2.5-D board; "
         "images: board poses (default 8) or, with --manifest, camera placements (default 3); "
-        "--laser: board poses (default 10)",
+        "--laser: board poses (default 10); --rig: board poses (default 15)",
     )
     s.add_argument(
         "--corners", type=number(int, 2, 1000), help="points (2.5-D): board corners per side (default 21)"
     )
     s.add_argument("--noise", type=NOISE_PX, default=0.1, help="points: Gaussian pixel noise per coordinate, px")
+    s.add_argument(
+        "--rig",
+        type=number(int, 2, 8),
+        metavar="N",
+        help="a stereo-PIV rig of N Scheimpflug cameras viewing a light sheet: a folder with a points CSV per "
+        "camera (CAM.csv; with --images, CAM/VIEW.png), pixels.csv and points_truth.csv (held-out points of the "
+        "measurement volume, its reference camera's frame) and truth.json",
+    )
     tilt = number(float, -89.0, 89.0, unit=" deg")
     s.add_argument(
         "--tilt",
@@ -250,9 +260,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="folder for the undistorted images (same names) and camera_matrix.yml, their pinhole camera",
     )
 
-    r = sub.add_parser("report", help="figures and an HTML page of a calibration")
-    r.add_argument("camera", help="calibration JSON from tiltcal calibrate")
-    r.add_argument("points", help="the points CSV it was calibrated from")
+    r = sub.add_parser("report", help="figures and an HTML page of a calibration (or of a rig)")
+    r.add_argument("camera", help="calibration JSON from tiltcal calibrate, or RIG.json from tiltcal rig calibrate")
+    r.add_argument(
+        "points", nargs="+", help="the points CSV it was calibrated from (a rig: each camera's, in the rig's order)"
+    )
     r.add_argument("--output", "-o", required=True, help="folder for the PNGs and index.html")
     add_quiet(r)
 
@@ -316,6 +328,41 @@ def build_parser() -> argparse.ArgumentParser:
     lm.add_argument("plane", help="PLANE.json from tiltcal laser calibrate")
     lm.add_argument("profile", help="CSV with columns u,v (and any others, passed through)")
     lm.add_argument("--output", "-o", required=True, help="write the points CSV here (adds x_mm,y_mm,z_mm,sigma_mm)")
+
+    rg = sub.add_parser("rig", help="multi-camera rigs: calibrate jointly, triangulate points, export for OpenCV")
+    rsub = rg.add_subparsers(dest="rig_command", required=True, parser_class=Parser)
+    rc = rsub.add_parser(
+        "calibrate", help="calibrate every camera, its pose in the rig and every target pose jointly"
+    )
+    rc.add_argument(
+        "points", nargs="+", metavar="CAM.csv",
+        help="one points CSV per camera (view,X,Y,Z,u,v), two or more; a view label two CSVs share is one target "
+        "pose seen by both; the first camera is the rig's reference",
+    )
+    add_pixel_size(rc, "pixel pitch of every camera, mm; 1 1 when unknown (lengths are then in pixels)", True)
+    add_image_size(rc, "image size of every camera, px (default: each CSV's detect sidecar)")
+    rc.add_argument("--names", metavar="A,B", help="the cameras' names, comma-separated (default: the CSV file names)")
+    add_calibration_options(rc, METHODS, COD_METHODS, SELECTIONS)
+    rc.add_argument(
+        "--uncertainty-distance", type=DISTANCE_MM, metavar="MM",
+        help="each camera's projection uncertainty of the points at this range (default: of directions)",
+    )
+    rc.add_argument("--output", "-o", required=True, help="write the rig JSON (RIG.json) here")
+    rt = rsub.add_parser("triangulate", help="3-D points (mm, reference camera's frame) of pixels seen by 2+ cameras")
+    rt.add_argument("rig", help="RIG.json from tiltcal rig calibrate")
+    rt.add_argument("pixels", help="CSV with the header point,camera,u,v (camera by name or index)")
+    rt.add_argument("--output", "-o", required=True, help="write POINTS.csv (point,x_mm,y_mm,z_mm,sigma_mm,rms_px)")
+    rx = rsub.add_parser("export", help="export two cameras of a rig as OpenCV's stereo calibration file")
+    rx.add_argument("rig", help="RIG.json from tiltcal rig calibrate")
+    rx.add_argument("--format", choices=RIG_EXPORT_FORMATS, default="opencv", help="opencv: a cv2.FileStorage YAML")
+    rx.add_argument(
+        "--cameras", metavar="A,B", help="the two cameras, by name or index (default: the first two)"
+    )
+    rx.add_argument(
+        "--alpha", type=number(float, -1.0, 1.0), default=-1.0,
+        help="stereoRectify's free scaling: -1 (OpenCV's default), 0 (only valid pixels) to 1 (every pixel kept)",
+    )
+    rx.add_argument("--output", "-o", required=True, help="write the YAML here")
 
     b = sub.add_parser("batch", help="calibrate many cameras (one points CSV each) in parallel")
     b.add_argument("inputs", nargs="*", help="points CSV files")

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import math
 import os
+from contextlib import ExitStack
 from dataclasses import replace
 from pathlib import Path
+
+import numpy as np
 
 from tiltcal.base.atomic import check_outputs, output_files, write_json, write_text
 from tiltcal.base.errors import InputError
@@ -16,6 +19,7 @@ from tiltcal.formats.points_csv import write_points_csv
 from tiltcal.images.image_files import write_image
 from tiltcal.images.targets import parse_target
 from tiltcal.sim.render import capture, capture_names, target_pixels
+from tiltcal.sim.rig import render_rig, rig_images, rig_truth, stereo_piv_rig, volume_points
 from tiltcal.sim.simulate import (
     PAPER_IMAGE_SIZE,
     laser_scene,
@@ -36,6 +40,8 @@ def simulate_command(args) -> int:
         cam = replace(cam, rho=math.radians(args.tilt[0]), sigma=math.radians(args.tilt[1]))
     if args.saturate and not (args.laser and args.images):
         raise InputError("--saturate needs --images --laser (it makes the rendered laser line clip)")
+    if args.rig:
+        return _simulate_rig(args)
     if args.laser:
         return _simulate_laser(args)
     if args.images:
@@ -105,6 +111,68 @@ def _simulate_laser(args) -> int:
         write_json(stage / "truth.json", truth)
     what = names[-4:] if not args.images else [f"{len(pixels)} images"] + names[-2:]
     print(f"wrote {', '.join(what)} to {args.output}")
+    return 0
+
+
+RIG_VOLUME_POINTS = 1000  # held-out points of a rig's measurement volume (pixels.csv, points_truth.csv)
+
+
+def _simulate_rig(args) -> int:
+    """``--rig N``: a folder with each camera's points CSV (or images), the volume's pixels and truth, truth.json."""
+    refused = {
+        "--laser": args.laser,
+        "--planar": args.planar,
+        "--manifest": args.manifest,
+        "--truth (truth.json is in the folder)": args.truth is not None,
+        "--board": args.board is not None,
+        "--square-mm": args.square_mm is not None,
+        "--corners": args.corners is not None,
+        "--tilt (the sensors have the Scheimpflug tilt of the sheet, 5 deg)": args.tilt is not None,
+        "--noise-gray without --images": args.noise_gray is not None and not args.images,
+    }
+    given = [name for name, on in refused.items() if on]
+    if given:
+        raise InputError(f"{given[0]} does not apply to --rig (its cameras and board are the stereo-PIV rig's)")
+    if args.views is not None and args.views < 3:
+        raise InputError("--rig needs --views 3 or more (the last two poses are seen by one camera each)")
+    scene = stereo_piv_rig(args.rig, args.views or 15, args.noise, seed=args.seed)
+    points, pixels = volume_points(scene, RIG_VOLUME_POINTS, args.noise, np.random.default_rng((args.seed, 1)))
+    out = Path(args.output)
+    images = rig_images(scene) if args.images else ()
+    csvs = [] if args.images else [f"{n}.csv" for n in scene.names]
+    names = csvs + ["pixels.csv", "points_truth.csv", "truth.json"]
+    check_outputs([out / n for n in names] + [out / c / f"{v}.png" for c, v in images], folders="created")
+    seen = [
+        {"point": i, "camera": name, "u": repr(u), "v": repr(v)}
+        for i, row in enumerate(np.stack(pixels, axis=1).tolist())
+        for name, (u, v) in zip(scene.names, row)
+        if math.isfinite(u)
+    ]
+    truth_rows = [
+        {"point": i, "x_mm": repr(x), "y_mm": repr(y), "z_mm": repr(z)} for i, (x, y, z) in enumerate(points.tolist())
+    ]
+    with ExitStack() as stack:  # the cameras' folders, then the top folder's files (truth.json last) appear on success
+        stage = stack.enter_context(output_files(out, names))
+        if args.images:
+            folders = {
+                name: stack.enter_context(output_files(out / name, [f"{v}.png" for c, v in images if c == name]))
+                for name in dict.fromkeys(c for c, _ in images)
+            }
+            gray = 1.5 if args.noise_gray is None else args.noise_gray
+            rendered = render_rig(scene, np.random.default_rng((args.seed, 2)), gray, progress_of(args))
+            for (name, label), image in zip(images, rendered):
+                write_image(folders[name] / f"{label}.png", image)
+        else:
+            for name, d in zip(scene.names, scene.captures):
+                write_points_csv(stage / f"{name}.csv", scene.view_ids, d.view, d.points_w, d.pixels)
+        write_text(stage / "pixels.csv", rows_to_csv(seen, ["point", "camera", "u", "v"]))
+        write_text(stage / "points_truth.csv", rows_to_csv(truth_rows))
+        write_json(stage / "truth.json", rig_truth(scene, args.noise))
+    what = f"{len(images)} images" if args.images else f"{len(scene.names)} points CSVs"
+    print(
+        f"wrote {what}, pixels.csv ({len(points)} held-out points), points_truth.csv and truth.json to {args.output}: "
+        f"{len(scene.names)} cameras, {len(scene.view_ids)} board poses"
+    )
     return 0
 
 

@@ -33,6 +33,7 @@ __all__ = [
     "paper_camera",
     "paper_pose",
     "board_points",
+    "visible_pixels",
     "simulate_view",
     "paper_dataset",
 
@@ -94,20 +95,30 @@ def _board_centred_on_axis(pose: Pose, corners: int, pitch_mm: float, depth_mm: 
     return float(p[0] - half), float(p[1] - half)
 
 
-def simulate_view(intr, pose, points_w, image_size, noise_px, rng):
-    """Project, add Gaussian pixel noise, keep the points a detector would report.
+def visible_pixels(intr, pose, points_w, image_size, noise_px, rng) -> np.ndarray:
+    """The noisy pixels ``(N, 2)`` a detector would report of points ``(N, 3)`` mm, NaN rows for the others.
 
-    A point is kept when its true pixel lies at least ``4 noise_px`` inside the image, so that the
-    noise is not truncated by the border (a detector needs a margin around a corner too), and its
-    noisy pixel lies in the image (``calibrate`` refuses a pixel outside as an input error).
+    A point is seen when it is in front of the lens, its true pixel lies at least ``4 noise_px``
+    inside the image, so that the noise is not truncated by the border (a detector needs a margin
+    around a corner too), and its noisy pixel lies in the image (``calibrate`` refuses a pixel
+    outside as an input error). Gaussian noise of ``noise_px`` per coordinate is drawn from ``rng``
+    for the first two kinds only, in order.
     """
     pix = project(intr, pose, points_w)
     w, h = image_size
     inside = lambda p, m: (p[:, 0] >= m) & (p[:, 0] <= w - 1 - m) & (p[:, 1] >= m) & (p[:, 1] <= h - 1 - m)  # noqa: E731
     keep = inside(pix, 4.0 * noise_px) & (pose.to_lens(points_w)[:, 2] > 0)
-    pix = pix[keep] + rng.normal(0.0, noise_px, size=(int(keep.sum()), 2)) if noise_px else pix[keep]
-    seen = inside(pix, 0.0)
-    return points_w[keep][seen], pix[seen]
+    if noise_px:
+        pix[keep] += rng.normal(0.0, noise_px, size=(int(keep.sum()), 2))
+    pix[~(keep & inside(pix, 0.0))] = np.nan
+    return pix
+
+
+def simulate_view(intr, pose, points_w, image_size, noise_px, rng):
+    """Project, add Gaussian pixel noise, keep the points a detector would report (:func:`visible_pixels`)."""
+    pix = visible_pixels(intr, pose, points_w, image_size, noise_px, rng)
+    seen = np.isfinite(pix[:, 0])
+    return points_w[seen], pix[seen]
 
 
 def paper_dataset(noise_px: float = 0.1, seed: int = 0, intrinsics: Intrinsics | None = None) -> Dataset:

@@ -209,9 +209,9 @@ class Calibration:
             cov = self.view_noise.widen(cov)
         if self.profile is not None:
             cov = cov + self.profile.extra
-        return cov + self._nuisance_extra() if self.bias is None else cov + self._nuisance_extra() + self.bias
+        return cov + self.nuisance_extra() if self.bias is None else cov + self.nuisance_extra() + self.bias
 
-    def _nuisance_extra(self) -> np.ndarray | float:
+    def nuisance_extra(self) -> np.ndarray | float:
         """What an estimated pixel aspect and board warp add to the intrinsics' covariance (C, C), or 0."""
         extra = [x.extra for x in (self.pixel_aspect, self.target_warp) if x is not None and x.extra is not None]
         return sum(extra) if extra else 0.0
@@ -262,7 +262,7 @@ class Calibration:
         actual error on the panel's planar captures)."""
         cov = self.refinement.intrinsic_covariance
         cov = cov if self.view_noise is None else self.view_noise.widen(cov)
-        cov = cov + self._nuisance_extra()
+        cov = cov + self.nuisance_extra()
         names, ls = self.model.parameter_names, self.refinement.parameter_covariance
         return CameraCovariance.from_parameter_covariance(names, ls, cov)
 

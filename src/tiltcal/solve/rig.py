@@ -45,6 +45,7 @@ __all__ = [
     "RigCalibration",
     "calibrate_rig",
     "compose",
+    "compose_pose",
     "invert",
     "rig_layout",
     "RigPoints",
@@ -78,6 +79,12 @@ def compose(rig: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray
     d_target[..., :3, :3] = back @ r_r @ left_jacobian(target[..., :3])
     d_target[..., 3:, 3:] = r_r
     return pose, d_rig, d_target
+
+
+def compose_pose(outer: Pose, inner: Pose) -> Pose:
+    """The :class:`~tiltcal.model.camera.Pose` ``outer o inner`` (:func:`compose`): ``P = R_o (R_i X + t_i) + t_o``."""
+    p = compose(outer.vector(), inner.vector())[0]
+    return Pose.from_arrays(p[:3], p[3:])
 
 
 def invert(pose: np.ndarray) -> np.ndarray:
@@ -140,22 +147,21 @@ class RigCalibration:
     converged: bool
     warnings: tuple[dict, ...] = ()
     spread: tuple[np.ndarray, ...] = ()
-
     fit_spread: tuple[np.ndarray, ...] = ()
 
     @property
     def rig_covariance(self) -> np.ndarray:
         """Covariance (G, G) of the rig block (:attr:`parameter_names`): the joint least squares' plus, through each
-        camera's intrinsics, what its calibration alone adds to its least-squares covariance (``spread[c]``: the
-        widening for correlated errors, the tilt's profile, an ambiguous term's bias), carried by the regression of
-        the rig block on the camera's intrinsics ``R_c = K_{.c} K_cc^-1``: ``K + sum_c R_c E_c R_c^T``. The sigmas
-        of the rig poses and the intrinsics: the camera frame's orientation, as a calibration's poses."""
+        camera's intrinsics, what its calibration alone adds to its least-squares covariance (``spread[c]``: an
+        estimated pitch ratio's share, the tilt's profile, an ambiguous term's bias; :func:`_spread`), carried by the
+        regression of the rig block on the camera's intrinsics ``R_c = K_{.c} K_cc^-1``: ``K + sum_c R_c E_c R_c^T``.
+        The sigmas of the rig poses and the intrinsics: the camera frame's orientation, as a calibration's poses."""
         return self._widened(self.spread)
 
     @property
     def fit_covariance(self) -> np.ndarray:
-        """:attr:`rig_covariance` with each camera's fit spread only (``fit_spread[c]``: the widening for correlated
-        errors and an estimated pitch ratio, not the model choice's profile and bias; as
+        """:attr:`rig_covariance` with each camera's fit spread only (``fit_spread[c]``: an estimated pitch ratio's
+        share, not the model choice's profile and bias; as
         :attr:`~tiltcal.solve.pipeline.Calibration.fit_camera_covariance`): what moves the rays, for triangulation.
         The model choice's terms move the camera frame along the tilt-decentering valley, where the rays do not
         move; carried linearly into triangulated points they would move them (35 times the actual error on the
@@ -419,9 +425,18 @@ def _merged(fit: _JointFit, v: int) -> _JointFit:
     return _refined(fit.x, free, data, fit.layout, fit.label)
 
 
-def _spread(cal: Calibration, widened: np.ndarray) -> np.ndarray:
-    """What a camera's calibration alone adds (``widened``, (C, C)) to its least-squares covariance."""
-    extra = widened - cal.refinement.intrinsic_covariance
+def _spread(cal: Calibration, model_choice: bool) -> np.ndarray:
+    """What a camera's calibration alone adds to its least-squares covariance (C, C) that the rig carries: an estimated
+    pitch ratio's share and, with ``model_choice``, the tilt's profile and an ambiguous term's bias.
+
+    Not the widening for errors correlated within views (``view_noise``): on the stereo PIV benchmark's white noise
+    it widened u0 by 1.17 in the median and the rig poses' sigmas by 20-30 % (RMS z 0.65-0.81, against 0.85-1.03
+    without it); the rig's sigmas assume independent corner errors.
+    """
+    extra = cal.nuisance_extra()
+    if model_choice:
+        extra = extra + cal.intrinsic_covariance - cal.fit_camera_covariance.intrinsic
+    extra = np.zeros_like(cal.refinement.intrinsic_covariance) + extra
     return 0.5 * (extra + extra.T)
 
 
@@ -643,8 +658,7 @@ def _result(fit: _JointFit, names, cals, captures, view_ids, camera_views, warni
         tuple(names), tuple(cals), intr, rig_poses, view_ids,
         tuple(Pose.from_arrays(p[:3], p[3:]) for p in targets), camera_views, residuals, inliers,
         tuple(float(np.sqrt(1.0 / d.weight)) for d in fit.data), covariance, fit.iterations, fit.converged, warnings,
-        tuple(_spread(cal, cal.intrinsic_covariance) for cal in cals),
-        tuple(_spread(cal, cal.fit_camera_covariance.intrinsic) for cal in cals),
+        tuple(_spread(cal, True) for cal in cals), tuple(_spread(cal, False) for cal in cals),
     )
 
 

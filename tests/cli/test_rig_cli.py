@@ -1,0 +1,115 @@
+"""``tiltcal rig calibrate / triangulate / export``, ``report RIG.json`` and ``simulate --rig`` end to end."""
+
+import csv
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from tiltcal.cli.main import main
+
+PITCH = ["--pixel-size", "0.0055", "0.0055", "--image-size", "1280", "1024"]
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.reader(fh))
+
+
+@pytest.fixture(scope="module")
+def piv(tmp_path_factory):
+    """A simulated stereo PIV rig (simulate --rig 2) calibrated by the CLI with the truth's model named."""
+    d = tmp_path_factory.mktemp("rig")
+    assert main(["simulate", "--rig", "2", "--seed", "4", "--output", str(d / "sim")]) == 0
+    sim = d / "sim"
+    rig = d / "rig.json"
+    args = ["rig", "calibrate", str(sim / "cam0.csv"), str(sim / "cam1.csv"), *PITCH, "--model", "k2+tilt"]
+    assert main(args + ["-o", str(rig)]) == 0  # the cameras named as the CSVs: cam0, cam1
+    return sim, rig, json.loads((sim / "truth.json").read_text())
+
+
+def test_the_rig_against_its_truth(piv):
+    sim, rig_path, truth = piv
+    rig = json.loads(rig_path.read_text())
+    assert rig["schema"] == "tiltcal-rig/1" and [c["name"] for c in rig["cameras"]] == ["cam0", "cam1"]
+    pose, true = rig["cameras"][1]["rig_pose"], truth["cameras"][1]["rig_pose"]
+    for key, sig in (("rvec", "rvec_sigma"), ("tvec_mm", "tvec_sigma_mm")):
+        z = (np.array(pose[key]) - true[key]) / np.array(pose[sig])
+        assert np.all(np.abs(z) < 4), (key, z)
+    for cam, t in zip(rig["cameras"], truth["cameras"]):
+        assert abs(cam["focal_length_mm"] - t["focal_length_mm"]) < 4 * cam["uncertainty"]["focal_length_mm"]
+        assert abs(cam["tilt_deg"]["sigma"] - t["tilt_deg"]["sigma"]) < 4 * cam["uncertainty"]["tilt_deg"]["sigma"]
+    assert set(rig["target_poses"]) == set(truth["target_poses"])
+    stereo = rig["opencv_stereo"]["cam1"]
+    np.testing.assert_allclose(stereo["R"], cv2.Rodrigues(np.array(pose["rvec"]))[0])
+
+
+def test_triangulated_points_against_the_truth(piv, tmp_path, capsys):
+    sim, rig, _ = piv
+    out = tmp_path / "points.csv"
+    assert main(["rig", "triangulate", str(rig), str(sim / "pixels.csv"), "-o", str(out)]) == 0
+    rows = _rows(out)
+    assert rows[0] == ["point", "x_mm", "y_mm", "z_mm", "sigma_mm", "rms_px", "n_cameras"]
+    truth = {r[0]: np.array(r[1:4], float) for r in _rows(sim / "points_truth.csv")[1:]}
+    xyz = np.array([r[1:4] for r in rows[1:]], float)
+    err = np.linalg.norm(xyz - np.array([truth[r[0]] for r in rows[1:]]), axis=1)
+    sigma = np.array([r[4] for r in rows[1:]], float)
+    # one rig: its error is shared by every point, the ratio is about one draw
+    assert 0.1 < np.sqrt(np.mean(err**2)) / np.sqrt(np.mean(sigma**2)) < 2.5
+    assert "1000 points from 2000 pixels" in capsys.readouterr().out
+
+
+def test_the_stereo_export_and_the_report(piv, tmp_path):
+    sim, rig, _ = piv
+    yml = tmp_path / "stereo.yml"
+    assert main(["rig", "export", str(rig), "--cameras", "cam1,0", "-o", str(yml)]) == 0
+    fs = cv2.FileStorage(str(yml), cv2.FILE_STORAGE_READ)
+    assert fs.getNode("camera_1").string() == "cam1"
+    r = fs.getNode("R").mat()
+    doc = json.loads(rig.read_text())
+    np.testing.assert_allclose(r, cv2.Rodrigues(np.array(doc["cameras"][1]["rig_pose"]["rvec"]))[0].T, atol=1e-12)
+    out = tmp_path / "report"
+    assert main(["report", str(rig), str(sim / "cam0.csv"), str(sim / "cam1.csv"), "-q", "-o", str(out)]) == 0
+    assert {p.name for p in out.iterdir()} == {"index.html", "rig.png", "camera_1", "camera_2"}
+    assert (out / "camera_2" / "residual_scatter.png").stat().st_size > 0
+    assert "cam1" in (out / "index.html").read_text()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["rig", "calibrate", "{sim}/cam0.csv", *PITCH, "-o", "{tmp}/r.json"], "two points CSVs or more"),
+        (["rig", "calibrate", "{sim}/cam0.csv", "{sim}/cam1.csv", *PITCH, "--names", "a", "-o", "{tmp}/r.json"],
+         "--names gives 1 names for 2"),
+        (["rig", "calibrate", "{sim}/cam0.csv", "{tmp}/other.csv", *PITCH, "--model", "k2+tilt", "-o", "{tmp}/r.json"],
+         "other.csv: camera other shares no view label with any other camera"),
+        (["rig", "triangulate", "{rig}", "{sim}/cam0.csv", "-o", "{tmp}/p.csv"], "missing point"),
+        (["rig", "export", "{rig}", "--cameras", "cam0,x", "-o", "{tmp}/s.yml"], "no camera 'x'"),
+        (["rig", "export", "{sim}/truth.json", "-o", "{tmp}/s.yml"], "not a tiltcal rig"),
+        (["report", "{rig}", "{sim}/cam1.csv", "{sim}/cam0.csv", "-o", "{tmp}/rep"], "camera cam0: not its points"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(piv, tmp_path, capsys, args, message):
+    sim, rig, _ = piv
+    other = _rows(sim / "cam1.csv")
+    with open(tmp_path / "other.csv", "w", newline="") as fh:
+        csv.writer(fh).writerows([other[0]] + [[f"x{r[0]}", *r[1:]] for r in other[1:]])
+    filled = [a.format(sim=sim, tmp=tmp_path, rig=rig) for a in args]
+    assert main(filled) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
+    assert not any(p.name in ("r.json", "p.csv", "s.yml", "rep") for p in tmp_path.iterdir())
+
+
+def test_a_label_for_two_poses_is_refused_naming_the_view(piv, tmp_path, capsys):
+    sim, _, _ = piv
+    rows = _rows(sim / "cam1.csv")
+    swap = {"3": "6", "6": "3"}  # camera 1's images of poses 3 and 6 under each other's label
+    with open(tmp_path / "cam1.csv", "w", newline="") as fh:
+        csv.writer(fh).writerows([rows[0]] + [[swap.get(r[0], r[0]), *r[1:]] for r in rows[1:]])
+    args = ["rig", "calibrate", str(sim / "cam0.csv"), str(tmp_path / "cam1.csv"), *PITCH, "--model", "k2+tilt"]
+    assert main(args + ["-o", str(tmp_path / "r.json")]) == 2
+    err = capsys.readouterr().err
+    assert "view '3'" in err or "view '6'" in err, err
+    assert "one label for two target poses" in err and not (tmp_path / "r.json").exists()
