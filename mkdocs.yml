@@ -42,6 +42,7 @@ nav:
       - Points to a camera: points.md
       - Images to a camera: images.md
       - Laser triangulation: laser.md
+      - Rigs of cameras: rig.md
       - Fleets: fleet.md
       - OpenCV in and out: opencv.md
   - Reference:

@@ -137,42 +137,55 @@ def rms(x) -> float:
     return float(np.sqrt(np.mean(np.square(x))))
 
 
-def main(argv: list[str]) -> None:
-    seeds = int(argv[0]) if argv else 50
-    t0 = time.perf_counter()
+def run(seeds: int) -> list[dict]:
+    """Every capture's outcomes (:func:`one`), on two workers."""
     with ProcessPoolExecutor(2) as pool:
-        runs = list(pool.map(one, range(seeds)))
+        return list(pool.map(one, range(seeds)))
+
+
+def report(runs: list[dict]) -> str:
+    """The table of :func:`run`'s outcomes (Markdown)."""
     cv = [r["opencv"] for r in runs]
-    cv_angle, cv_centre, cv_tri = rms([c["angle"] for c in cv]), rms([c["centre"] for c in cv]), rms(
-        [c["tri"] for c in cv])
+    cv_angle, cv_centre = rms([c["angle"] for c in cv]), rms([c["centre"] for c in cv])
+    cv_tri = rms([c["tri"] for c in cv])
     cv_time = [r["opencv_time"] for r in runs]
-    print(f"stereo PIV rig, {seeds} captures, {NOISE_PX} px ({time.perf_counter() - t0:.0f} s)")
-    print(f"OpenCV's best (fixed {sum(c['mode'] == 'fixed' for c in cv)}, refined "
-          f"{sum(c['mode'] == 'refined' for c in cv)}): rotation {cv_angle:.4g} deg, centre {cv_centre:.4g} mm, "
-          f"held-out points {cv_tri:.4g} mm, time {np.median(cv_time):.3f} s ({min(cv_time):.3f}-{max(cv_time):.3f})")
-    print("| tiltcal | refused | rotation error, deg (ratio to OpenCV) | centre error, mm (ratio) | RMS z of the "
-          "relative pose (rx ry rz tx ty tz) | held-out points, mm (ratio) | sigma / error | time, s (ratio) |")
-    print("|---|---|---|---|---|---|---|---|")
+    lines = [
+        f"stereo PIV rig, {len(runs)} captures, {NOISE_PX} px. OpenCV's best (fixed "
+        f"{sum(c['mode'] == 'fixed' for c in cv)}, refined {sum(c['mode'] == 'refined' for c in cv)}): rotation "
+        f"{cv_angle:.4g} deg, centre {cv_centre:.4g} mm, held-out points {cv_tri:.4g} mm, time "
+        f"{np.median(cv_time):.3f} s ({min(cv_time):.3f}-{max(cv_time):.3f})",
+        "",
+        "| tiltcal | refused | rotation error, deg (ratio to OpenCV) | centre error, mm (ratio) | RMS z of the "
+        "relative pose (rx ry rz tx ty tz) | held-out points, mm (ratio) | sigma / error | time, s (ratio) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for model in MODELS:
         ok = [r[model] for r in runs if "refused" not in r[model]]
-        refused = seeds - len(ok)
+        refused = len(runs) - len(ok)
         if not ok:
-            print(f"| {model} | {refused} | | | | | | |")
+            lines.append(f"| {model} | {refused} | | | | | | |")
             continue
         angle, centre = rms([c["angle"] for c in ok]), rms([c["centre"] for c in ok])
         z = np.sqrt(np.mean(np.square([c["z"] for c in ok]), axis=0))
         tri, tri_sigma = rms([c["tri"] for c in ok]), rms([c["tri_sigma"] for c in ok])
         times = [c["time"] for c in ok]
         speed = np.median(times) / np.median(cv_time)
-        print(
+        lines.append(
             f"| {model} | {refused} | {angle:.4g} ({angle / cv_angle:.2f}) | {centre:.4g} ({centre / cv_centre:.2f}) "
             f"| {' '.join(f'{v:.2f}' for v in z)} | {tri:.4g} ({tri / cv_tri:.2f}) | {tri_sigma / tri:.2f} | "
             f"{np.median(times):.2f} ({min(times):.2f}-{max(times):.2f}; {speed:.1f}x) |"
         )
-    for model in MODELS:
-        for s, r in enumerate(runs):
-            if "refused" in r[model]:
-                print(f"  {model}, seed {s} refused: {r[model]['refused']}")
+    lines += [f"- {model}, seed {s} refused: {r[model]['refused']}" for model in MODELS for s, r in enumerate(runs)
+              if "refused" in r[model]]
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> None:
+    seeds = int(argv[0]) if argv else 50
+    t0 = time.perf_counter()
+    runs = run(seeds)
+    print(report(runs))
+    print(f"({time.perf_counter() - t0:.0f} s)")
 
 
 if __name__ == "__main__":

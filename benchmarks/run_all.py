@@ -17,6 +17,7 @@ import bench_io  # noqa: E402
 import bench_laser  # noqa: E402
 import bench_models  # noqa: E402
 import bench_outliers  # noqa: E402
+import bench_rig  # noqa: E402
 import bench_selection  # noqa: E402
 import bench_sigma  # noqa: E402
 import bench_speed  # noqa: E402
@@ -48,6 +49,7 @@ def main():
     parts.append("## Reading a 1,000,000-row CSV\n\n" + bench_io.report(bench_io.main()))
     parts.append("## Experiments and fleets (1 and 2 workers)\n\n" + bench_experiments.report(bench_experiments.main()))
     parts.append("## Laser triangulation against OpenCV\n\n" + bench_laser.report(bench_laser.run(range(1000))))
+    parts.append("## A stereo PIV rig against OpenCV\n\n" + bench_rig.report(bench_rig.run(50)))
     text = "\n\n".join(parts) + "\n"
     (HERE / "RESULTS.md").write_text(text)
     print(text)

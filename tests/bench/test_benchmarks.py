@@ -13,6 +13,7 @@ import bench_experiments  # noqa: E402
 import bench_io  # noqa: E402
 import bench_models  # noqa: E402
 import bench_outliers  # noqa: E402
+import bench_rig  # noqa: E402
 import bench_selection  # noqa: E402
 import bench_speed  # noqa: E402
 
@@ -139,3 +140,12 @@ def test_trust_benchmark_sorts_outcomes():
     assert rows[2]["warned"] == 1 and "target-warp:1" in rows[2]["warnings"]
     text = bench_trust.report({"cases": rows, "real": [], "seconds": 1})
     assert "Good captures" in text and "| pitch 0.3 % off | 1 | 1 |" in text
+
+
+def test_rig_benchmark_runs_and_scores_a_capture():
+    run = bench_rig.one(1)
+    for model in bench_rig.MODELS:
+        assert "refused" not in run[model] and np.all(np.abs(run[model]["z"]) < 5)
+        assert run[model]["tri"] < 3 * run["opencv"]["tri"] + 0.1
+    assert run["opencv"]["mode"] in ("fixed", "refined")
+    assert "| k2+tilt | 0 |" in bench_rig.report([run])
