@@ -11,7 +11,8 @@ from tiltcal.formats.calibration_file import CalibrationFile
 from tiltcal.formats.points_csv import write_points_csv
 from tiltcal.model.rotations import matrix_to_rodrigues, nearest_rotation, rodrigues
 from tiltcal.report.projection_diff import projection_diff
-from tiltcal.sim.simulate import multiview_dataset, paper_camera, planar_dataset
+from tiltcal.sim.rig import point_sets, stereo_piv_rig
+from tiltcal.sim.simulate import multiview_dataset, paper_camera, planar_dataset, visible_pixels
 from tiltcal.solve.model_selection import held_out_errors
 from tiltcal.solve.pipeline import CalibrationError, calibrate
 from tiltcal.solve.refine import refine
@@ -197,3 +198,39 @@ def test_a_named_model_with_a_tilt_is_never_said_to_fix_it_at_0():
     assert cal.tilt_evidence.verdict == "decentering" and cal.model.has("tilt")
     assert cal.verdict.startswith("the data alone would choose k2+tangential, not k2+tangential+tilt: ")
     assert "fixed at 0" not in cal.verdict and "fixed at 0" in cal.tilt_evidence.sentence
+
+
+def test_a_degenerate_rational_candidate_is_dropped_not_the_calibration():
+    """A Scheimpflug camera of the stereo PIV rig (narrow field, weak distortion) whose held-out errors pick the
+    rational model, its numerator trading with its denominator: auto judges the next simpler radial part (it was
+    refused, "the model's own distortion terms trade against each other")."""
+    scene = stereo_piv_rig(seed=65)
+    pts = point_sets(scene)[0]
+    cal = calibrate(pts.points_w, pts.pixels, pts.view, (0.0055, 0.0055), scene.image_size, view_ids=pts.view_ids)
+    assert cal.model.radial != "rational"
+    names = ("lambda", "u0", "v0", "rho", "sigma")
+    idx = cal.model.index(*names)
+    z = cal.errors(scene.intrinsics[0])[idx] / cal.intrinsic_sigma[idx]
+    assert np.all(np.abs(z) < 4), dict(zip(names, z))
+
+
+def test_indistinguishable_tilt_and_decentering_with_a_degenerate_both_model_fit_the_tilt():
+    """A Scheimpflug camera with weak distortion and a narrow field: tilt and decentering cannot be told apart and
+    the model with both leaves a combination free (it was refused). auto fits the tilt, its sigmas including the
+    decentering-only explanation, and the sentence says so."""
+    scene = stereo_piv_rig(seed=0)
+    intr = replace(scene.intrinsics[0], k1=-1e-4)
+    board = scene.target_points.reshape(14, 19, 3)[::2, ::2].reshape(-1, 3)
+    rng = np.random.default_rng(0)
+    pw, pix, view = [], [], []
+    for v, pose in enumerate(scene.captures[0].poses[:13]):
+        p = visible_pixels(intr, pose, board, scene.image_size, 0.1, rng)
+        seen = np.isfinite(p[:, 0])
+        pw, pix, view = pw + [board[seen]], pix + [p[seen]], view + [np.full(int(seen.sum()), v)]
+    cal = calibrate(np.vstack(pw), np.vstack(pix), np.concatenate(view), (0.0055, 0.0055), scene.image_size)
+    ev = cal.tilt_evidence
+    assert ev.verdict == "indistinguishable" and ev.both_free and cal.model.name == "k2+tilt"
+    assert "estimating both leaves a combination free" in cal.verdict
+    i = cal.model.index("sigma")[0]
+    assert abs(cal.intrinsics.sigma - intr.sigma) < 4 * cal.intrinsic_sigma[i]
+    assert cal.intrinsic_sigma[i] > 0.3 * abs(intr.sigma)  # the decentering-only explanation: no tilt

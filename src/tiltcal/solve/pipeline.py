@@ -872,9 +872,14 @@ def _calibrate_points(
     return _with_sentence_sigmas(cal)
 
 
-def _leaves_free(fit: Refinement) -> bool:
-    """Whether a fit leaves a combination of its parameters free: what the gate refuses (``NEAR_SINGULAR``)."""
-    return bool(fit.normal_equations.free(fit.free).null_directions(NEAR_SINGULAR))
+def _leaves_free(fit: Refinement, group: str | None = None) -> bool:
+    """Whether a fit leaves a combination of its parameters free: what the gate refuses (``NEAR_SINGULAR``); with
+    ``group`` (``"radial"``...), one that is mostly (half its squared length or more) that group's parameters."""
+    nulls = fit.normal_equations.free(fit.free).null_directions(NEAR_SINGULAR)
+    if group is None:
+        return bool(nulls)
+    idx = list(getattr(fit.model, f"{group}_idxs"))
+    return any(np.sum(n.intrinsics[idx] ** 2) >= 0.5 * np.sum(n.intrinsics**2) > 0 for n in nulls)
 
 
 def _with_sentence_sigmas(cal: Calibration) -> Calibration:
@@ -991,7 +996,9 @@ def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel
     ``start`` is a fit on these points (the outlier screen's). Returns ``(model, ModelSelection or None,
     TiltEvidence or None, fits)`` with ``fits`` every refinement made, by model. A model asked by name
     (``fixed``) is kept; with ``method="grac"`` its evidence is computed all the same, unless ``with_evidence``
-    is False.
+    is False. When the evidence's model leaves a combination of its radial terms free (the rational model's
+    numerator against its denominator: a degenerate candidate, which the gate would refuse), the next simpler
+    radial part is judged instead (issue 23: a degenerate candidate is dropped, not the calibration refused).
 
     Tilt and decentering trade along a curved valley with more than one minimum (a simulated decentered
     lens: a spurious one at a 2.8 deg tilt, 16 noise variances above the true one), so each fit of the
@@ -1042,6 +1049,11 @@ def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel
     radial, criterion = select_radial([c for c in candidates() if c.model in rich])
     if tilted:
         evidence = evidence_of(radial.model, radial.refinement)
+        at = [r.model for r in radial_fits].index(radial.model)
+        while at > 0 and _leaves_free(fits[evidence.model], "radial"):  # its radial terms trade: a simpler one
+            at -= 1
+            radial = next(c for c in candidates() if c.model == radial_fits[at].model)
+            evidence = evidence_of(radial.model, radial.refinement)
         chosen = evidence.model
     else:
         evidence = None
