@@ -147,6 +147,8 @@ def test_a_rig_needs_two_named_cameras(scene):
         calibrate_rig(sets[:1], PITCH, [scene.image_size], scene.names[:1], NAMED)
     with pytest.raises(CalibrationError, match="one distinct name each"):
         calibrate_rig(sets, PITCH, [scene.image_size] * 2, ["a", "a"], NAMED)
+    with pytest.raises(CalibrationError, match="a tilt prior is not taken by a rig"):
+        calibrate_rig(sets, PITCH, [scene.image_size] * 2, scene.names, replace(NAMED, tilt_prior=(0.0, 5.0, 1.0)))
 
 
 def test_a_camera_that_cannot_be_calibrated_is_named(scene):

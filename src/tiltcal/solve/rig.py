@@ -284,7 +284,8 @@ def calibrate_rig(
     image_sizes : one ``(width, height)`` per camera, px.
     names : the cameras' names (unique), the first the reference.
     options : each camera's calibration options (:class:`~tiltcal.solve.pipeline.CalibrationOptions`): its lens
-        model (``"auto"`` chooses per camera) and the rest; the rig holds the target as given (flat).
+        model (``"auto"`` chooses per camera) and the rest; the rig holds the target as given (flat) and takes no
+        tilt prior.
 
     Every camera is calibrated alone (:func:`~tiltcal.solve.pipeline.calibrate`), the rig poses start at the
     medoid of the relative poses the shared views give, then one Levenberg-Marquardt refinement estimates every
@@ -301,6 +302,9 @@ def calibrate_rig(
         raise CalibrationError("a rig needs two cameras or more")
     if len(set(names)) != len(names) or len(names) != len(captures):
         raise CalibrationError(f"the cameras need one distinct name each, got {list(names)}")
+    if options.tilt_prior is not None:
+        raise CalibrationError("a tilt prior is not taken by a rig (one prior for every camera's tilt): calibrate "
+                               "the cameras alone with it, or the rig without it")
     options = CalibrationOptions(**{**vars(options), "target_warp": False})
     cals = []
     for name, pts, size in zip(names, captures, image_sizes):
