@@ -50,7 +50,8 @@ def test_triangulated_points_against_the_truth(piv, tmp_path, capsys):
     out = tmp_path / "points.csv"
     assert main(["rig", "triangulate", str(rig), str(sim / "pixels.csv"), "-o", str(out)]) == 0
     rows = _rows(out)
-    assert rows[0] == ["point", "x_mm", "y_mm", "z_mm", "sigma_mm", "rms_px", "n_cameras"]
+    assert rows[0] == ["point", "x_mm", "y_mm", "z_mm", "sigma_mm", "rms_px", "n_cameras", "sigma_pixels_mm",
+                       "sigma_rig_mm", "p_value"]
     truth = {r[0]: np.array(r[1:4], float) for r in _rows(sim / "points_truth.csv")[1:]}
     xyz = np.array([r[1:4] for r in rows[1:]], float)
     err = np.linalg.norm(xyz - np.array([truth[r[0]] for r in rows[1:]]), axis=1)
@@ -58,6 +59,25 @@ def test_triangulated_points_against_the_truth(piv, tmp_path, capsys):
     # one rig: its error is shared by every point, the ratio is about one draw
     assert 0.1 < np.sqrt(np.mean(err**2)) / np.sqrt(np.mean(sigma**2)) < 2.5
     assert "1000 points from 2000 pixels" in capsys.readouterr().out
+    parts = np.array([r[7:9] for r in rows[1:]], float)
+    np.testing.assert_allclose(np.hypot(parts[:, 0], parts[:, 1]), sigma, rtol=1e-9)
+    p = np.array([r[9] for r in rows[1:]], float)
+    assert 0.3 < np.mean(p < 0.5) < 0.7  # uniform under the right noise: the simulated pixels' 0.1 px
+
+
+def test_wrong_correspondences_are_named(piv, tmp_path, capsys):
+    sim, rig, _ = piv
+    rows = _rows(sim / "pixels.csv")
+    a, b = rows[2], rows[4]  # points 0 and 1 in camera cam1: their pixels swapped
+    rows[2], rows[4] = [a[0], a[1], *b[2:]], [b[0], b[1], *a[2:]]
+    with open(tmp_path / "pixels.csv", "w", newline="") as fh:
+        csv.writer(fh).writerows(rows)
+    out = tmp_path / "points.csv"
+    assert main(["rig", "triangulate", str(rig), str(tmp_path / "pixels.csv"), "-o", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "2 points reproject beyond their pixel noise" in err, err
+    assert main(["rig", "triangulate", str(rig), str(sim / "pixels.csv"), "--pixel-noise", "0.01", "-o", str(out)]) == 1
+    assert "reproject beyond their pixel noise" in capsys.readouterr().err
 
 
 def test_the_stereo_export_and_the_report(piv, tmp_path):

@@ -351,7 +351,15 @@ def build_parser() -> argparse.ArgumentParser:
     rt = rsub.add_parser("triangulate", help="3-D points (mm, reference camera's frame) of pixels seen by 2+ cameras")
     rt.add_argument("rig", help="RIG.json from tiltcal rig calibrate")
     rt.add_argument("pixels", help="CSV with the header point,camera,u,v (camera by name or index)")
-    rt.add_argument("--output", "-o", required=True, help="write POINTS.csv (point,x_mm,y_mm,z_mm,sigma_mm,rms_px)")
+    rt.add_argument(
+        "--pixel-noise", type=number(float, 0.0, 100.0, low_open=True, unit=" px"), metavar="PX",
+        help="noise sigma of the pixels measured, per coordinate, every camera's (default: each camera's calibration "
+        "noise, noise_px in RIG.json)",
+    )
+    rt.add_argument(
+        "--output", "-o", required=True,
+        help="write POINTS.csv (point,x_mm,y_mm,z_mm,sigma_mm,rms_px,n_cameras,sigma_pixels_mm,sigma_rig_mm,p_value)",
+    )
     rx = rsub.add_parser("export", help="export two cameras of a rig as OpenCV's stereo calibration file")
     rx.add_argument("rig", help="RIG.json from tiltcal rig calibrate")
     rx.add_argument("--format", choices=RIG_EXPORT_FORMATS, default="opencv", help="opencv: a cv2.FileStorage YAML")
@@ -361,6 +369,11 @@ def build_parser() -> argparse.ArgumentParser:
     rx.add_argument(
         "--alpha", type=number(float, -1.0, 1.0), default=-1.0,
         help="stereoRectify's free scaling: -1 (OpenCV's default), 0 (only valid pixels) to 1 (every pixel kept)",
+    )
+    rx.add_argument(
+        "--rectify", choices=("zero-disparity", "free"), default="zero-disparity",
+        help="stereoRectify's principal points: zero-disparity (OpenCV's default, CALIB_ZERO_DISPARITY: the same in "
+        "both rectified images) or free (flags 0: each image kept in its frame; for convergent rigs)",
     )
     rx.add_argument("--output", "-o", required=True, help="write the YAML here")
 

@@ -6,6 +6,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from tiltcal.base.atomic import check_outputs, write_text
 from tiltcal.base.errors import CalibrationError, InputError, shorten
 from tiltcal.cli.parser import calibration_options
@@ -84,28 +86,35 @@ def _triangulate(args) -> int:
     check_outputs([args.output], [args.rig, args.pixels])
     rig = RigFile.load(args.rig)
     pixels = read_rig_pixels(args.pixels, rig)
+    noise = [c.noise_px for c in rig.cameras] if args.pixel_noise is None else [args.pixel_noise] * len(rig.cameras)
     result = triangulate_rig(
         [c.calibration.intrinsics for c in rig.cameras], [c.calibration.model for c in rig.cameras],
-        [c.rig_pose for c in rig.cameras], [c.noise_px for c in rig.cameras], rig.covariance, pixels.point,
-        pixels.camera, pixels.pixels,
+        [c.rig_pose for c in rig.cameras], noise, rig.covariance, pixels.point, pixels.camera, pixels.pixels,
     )
     write_rig_points(args.output, pixels.point_ids, result)
     bad = int((~result.converged).sum())
     print(
         f"{len(pixels.point_ids)} points from {len(pixels.pixels)} pixels: median sigma "
-        f"{_median(result.sigma_mm):.3g} mm, median rms {_median(result.rms_px):.3g} px"
+        f"{_median(result.sigma_mm):.3g} mm ({_median(result.sigma_pixels_mm):.3g} from the pixels, "
+        f"{_median(result.sigma_rig_mm):.3g} from the rig), median rms {_median(result.rms_px):.3g} px"
     )
     print(f"wrote {args.output}")
     if bad:
         print(f"tiltcal: warning: {bad} points not triangulated (fewer than two cameras, parallel rays or behind a "
               "camera): their rows are empty", file=sys.stderr)
-        return 1
-    return 0
+    far = np.flatnonzero(result.p_value < MISMATCH_P)
+    if len(far):
+        worst = far[np.argmax(result.rms_px[far])]
+        print(f"tiltcal: warning: {len(far)} points reproject beyond their pixel noise (p < {MISMATCH_P:g}; the worst, "
+              f"point {shorten(pixels.point_ids[worst])!r}, by {result.rms_px[worst]:.3g} px RMS): wrong "
+              "correspondences, or pixels noisier than --pixel-noise (column p_value)", file=sys.stderr)
+    return 1 if bad or len(far) else 0
+
+
+MISMATCH_P = 1e-6  # a point reprojecting beyond this chi-square tail is named: a wrong correspondence
 
 
 def _median(x) -> float:
-    import numpy as np  # deferred: start-up time
-
     x = np.asarray(x, float)
     x = x[np.isfinite(x)]
     return float(np.median(x)) if len(x) else float("nan")
@@ -123,6 +132,6 @@ def _export(args) -> int:
         raise InputError(f"{args.rig}: --cameras: {exc}") from None
     if first == second:
         raise InputError("--cameras: two different cameras")
-    write_text(args.output, stereo_yaml(rig, first, second, args.alpha))
+    write_text(args.output, stereo_yaml(rig, first, second, args.alpha, args.rectify == "zero-disparity"))
     print(f"wrote {args.output} ({rig.names[first]} and {rig.names[second]})")
     return 0

@@ -19,8 +19,9 @@ read it.
 ``tiltcal rig export --format opencv`` (:func:`stereo_yaml`): OpenCV's stereo calibration file of two cameras of
 a rig, ``M1 D1 M2 D2 R T E F`` as ``cv2.stereoCalibrate`` returns them (camera 2 from camera 1: ``P_2 = R P_1 +
 T``; ``D`` the 14 coefficients above) and ``R1 R2 P1 P2 Q`` as ``cv2.stereoRectify`` returns them for the first
-camera's image size and ``alpha``, plus ``image_width``, ``image_height``, ``camera_1``, ``camera_2`` (the names),
-``alpha``.
+camera's image size, ``alpha`` and its flags (``CALIB_ZERO_DISPARITY`` or 0), plus ``image_width``,
+``image_height``, ``camera_1``, ``camera_2`` (the names), ``alpha``, ``rectify_flags``. ``F`` maps undistorted
+pixels (``cv2.undistortPoints`` with ``P = M``), as OpenCV's.
 """
 
 from __future__ import annotations
@@ -108,7 +109,7 @@ def undistorted_camera_yaml(
     return fs.releaseAndGetString()
 
 
-def stereo_yaml(rig: RigFile, first: int, second: int, alpha: float = -1.0) -> str:
+def stereo_yaml(rig: RigFile, first: int, second: int, alpha: float = -1.0, zero_disparity: bool = True) -> str:
     """OpenCV's stereo calibration file (module docstring) of cameras ``first`` and ``second`` of ``rig``, as text."""
     import cv2  # deferred: start-up time
 
@@ -117,7 +118,9 @@ def stereo_yaml(rig: RigFile, first: int, second: int, alpha: float = -1.0) -> s
     relative = compose(cams[1].rig_pose.vector(), invert(cams[0].rig_pose.vector()))[0]  # camera 2 from camera 1
     stereo = opencv_stereo(k1, k2, Pose.from_arrays(relative[:3], relative[3:]))
     size = tuple(int(s) for s in cams[0].calibration.image_size)
-    r1, r2, p1, p2, q, _, _ = cv2.stereoRectify(k1, d1, k2, d2, size, stereo["R"], stereo["T"], alpha=alpha)
+    flags = cv2.CALIB_ZERO_DISPARITY if zero_disparity else 0
+    r1, r2, p1, p2, q, _, _ = cv2.stereoRectify(k1, d1, k2, d2, size, stereo["R"], stereo["T"], flags=flags,
+                                                alpha=alpha)
     fs = _memory_yaml()
     fs.write("camera_1", cams[0].name)
     fs.write("camera_2", cams[1].name)
@@ -130,4 +133,5 @@ def stereo_yaml(rig: RigFile, first: int, second: int, alpha: float = -1.0) -> s
     for key, value in (("R1", r1), ("R2", r2), ("P1", p1), ("P2", p2), ("Q", q)):
         fs.write(key, value)
     fs.write("alpha", float(alpha))
+    fs.write("rectify_flags", "CALIB_ZERO_DISPARITY" if zero_disparity else "0")
     return fs.releaseAndGetString()

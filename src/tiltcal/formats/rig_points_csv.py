@@ -3,9 +3,11 @@
 PIXELS.csv has the header ``point,camera,u,v`` (any order, other columns ignored): ``point`` a label of the 3-D
 point, ``camera`` a camera of the rig by name or by index (0 the first), ``u, v`` its pixel (column, row, OpenCV's
 origin); a point needs two cameras or more. POINTS.csv has one row per point, in order of first appearance:
-``point,x_mm,y_mm,z_mm,sigma_mm,rms_px,n_cameras`` with the point in the reference camera's frame, ``sigma_mm`` the
-RMS of its 3-D error (the pixel noise and the rig's uncertainty) and ``rms_px`` its reprojection RMS; empty
-fields for a point that could not be triangulated.
+``point,x_mm,y_mm,z_mm,sigma_mm,rms_px,n_cameras,sigma_pixels_mm,sigma_rig_mm,p_value`` with the point in the
+reference camera's frame, ``sigma_mm`` the RMS of its 3-D error, ``rms_px`` its reprojection RMS, then the two parts
+of ``sigma_mm`` (the pixels' noise, independent between points; the rig's calibration, shared by nearby points) and
+the reprojection's chi-square tail under the pixel noise (tiny for a wrong correspondence); empty fields for a
+point that could not be triangulated.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from tiltcal.formats.rig_file import RigFile
 __all__ = ["PIXEL_COLUMNS", "POINT_COLUMNS", "RigPixels", "read_rig_pixels", "write_rig_points"]
 
 PIXEL_COLUMNS = ("point", "camera", "u", "v")
-POINT_COLUMNS = ("point", "x_mm", "y_mm", "z_mm", "sigma_mm", "rms_px", "n_cameras")
+POINT_COLUMNS = ("point", "x_mm", "y_mm", "z_mm", "sigma_mm", "rms_px", "n_cameras", "sigma_pixels_mm", "sigma_rig_mm",
+                 "p_value")
 MAX_FILE_BYTES = 1 << 30
 
 
@@ -96,7 +99,10 @@ def write_rig_points(path: str | os.PathLike, point_ids, result) -> None:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(POINT_COLUMNS)
-    for label, x, s, r, n, ok in zip(point_ids, result.points_mm, result.sigma_mm, result.rms_px, result.n_cameras,
-                                     result.converged):
-        w.writerow([label, *(repr(float(t)) if ok else "" for t in (*x, s, r)), int(n)])
+    for i, label in enumerate(point_ids):
+        values = [*result.points_mm[i], result.sigma_mm[i], result.rms_px[i]]
+        more = [result.sigma_pixels_mm[i], result.sigma_rig_mm[i], result.p_value[i]]
+        ok = bool(result.converged[i])
+        w.writerow([label, *(repr(float(t)) if ok else "" for t in values), int(result.n_cameras[i]),
+                    *(repr(float(t)) if ok else "" for t in more)])
     write_text(path, buf.getvalue())

@@ -28,7 +28,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from tiltcal.base.errors import CalibrationError, shorten
-from tiltcal.model.camera import Intrinsics, Pose
+from tiltcal.model.camera import Intrinsics, Pose, project
 from tiltcal.model.covariance import CameraCovariance
 from tiltcal.model.parameters import POSE_NAMES, POSE_SIZE, LensModel
 from tiltcal.model.points import PointSet
@@ -668,15 +668,23 @@ def _result(fit: _JointFit, names, cals, captures, view_ids, camera_views, warni
 
 @dataclass(frozen=True)
 class RigPoints:
-    """Points triangulated by a rig (:func:`triangulate_rig`): ``points_mm`` (P, 3) in the reference camera's frame,
-    ``covariance_mm2`` (P, 3, 3) from the pixel noise and the rig's covariance, ``sigma_mm`` (P,) the RMS 3-D error
-    ``sqrt(trace)``, ``rms_px`` (P,) each point's reprojection RMS, ``n_cameras`` and ``converged`` (P,); NaN rows
-    where a point could not be triangulated."""
+    """Points triangulated by a rig (:func:`triangulate_rig`); NaN rows where a point could not be triangulated.
+
+    ``points_mm`` (P, 3) in the reference camera's frame; ``covariance_mm2`` (P, 3, 3), the pixel noise's part plus
+    the rig's; ``sigma_mm`` (P,) the RMS 3-D error ``sqrt(trace)``, and its two parts ``sigma_pixels_mm`` (the
+    measurement's noise: independent between points) and ``sigma_rig_mm`` (the calibration's: shared by nearby
+    points, a displacement between two exposures does not carry it); ``rms_px`` (P,) each point's reprojection
+    RMS and ``p_value`` (P,) its chi-square tail under the pixel noise (a wrong correspondence: tiny);
+    ``n_cameras`` and ``converged`` (P,).
+    """
 
     points_mm: np.ndarray
     covariance_mm2: np.ndarray
     sigma_mm: np.ndarray
+    sigma_pixels_mm: np.ndarray
+    sigma_rig_mm: np.ndarray
     rms_px: np.ndarray
+    p_value: np.ndarray
     n_cameras: np.ndarray
     converged: np.ndarray
 
@@ -687,8 +695,9 @@ def triangulate_rig(
 ) -> RigPoints:
     """Triangulate pixels seen by two or more cameras of a rig, with the uncertainty of the pixels and of the rig.
 
-    ``covariance`` (G, G) is the rig block's (:func:`rig_layout`: every camera's ``models[c]`` intrinsics, then the
-    rig poses after the first; :attr:`RigCalibration.fit_covariance`). The points come from
+    ``noise_px`` is each camera's noise sigma of the pixels measured (their weights and the pixel part of the
+    covariance); ``covariance`` (G, G) the rig block's (:func:`rig_layout`: every camera's ``models[c]`` intrinsics,
+    then the rig poses after the first; :attr:`RigCalibration.fit_covariance`). The points come from
     :func:`tiltcal.solve.triangulate.triangulate` (the exact forward model, no iterative undistortion); their
     covariance is the pixel noise's ``(J^T W J)^-1`` plus ``D K D^T``, ``D`` the derivative of the points by the rig
     block (central differences of the solve restarted at the points, a step of 1e-3 sigma).
@@ -714,6 +723,19 @@ def triangulate_rig(
         step = np.zeros_like(theta)
         step[j] = h
         d[:, :, j] = (solved(theta + step) - solved(theta - step)) / (2.0 * h)
-    cov = tri.covariance_mm2 + d @ covariance @ np.swapaxes(d, 1, 2)
+    from_rig = d @ covariance @ np.swapaxes(d, 1, 2)
+    cov = tri.covariance_mm2 + from_rig
     cov[~ok] = np.nan
-    return RigPoints(tri.points_mm, cov, np.sqrt(np.trace(cov, axis1=1, axis2=2)), tri.rms_px, tri.n_cameras, ok)
+    chi2 = np.zeros(len(ok))
+    for c, (intr, pose) in enumerate(zip(intrinsics, rig_poses)):
+        m = np.asarray(camera) == c
+        r = np.asarray(pixels, float)[m] - project(intr, pose, np.nan_to_num(tri.points_mm[np.asarray(point)[m]]))
+        chi2 += np.bincount(np.asarray(point)[m], np.sum(r**2, axis=1) / noise_px[c] ** 2, len(ok))
+    dof = 2 * np.bincount(np.asarray(point), minlength=len(ok)) - 3
+    p = np.full(len(ok), np.nan)
+    for k in np.unique(dof[ok]):  # a handful of camera counts
+        at_k = ok & (dof == k)
+        p[at_k] = chi2_tail(int(k), chi2[at_k])
+    trace = lambda a: np.sqrt(np.where(ok, np.trace(a, axis1=1, axis2=2), np.nan))  # noqa: E731
+    return RigPoints(tri.points_mm, cov, trace(cov), trace(tri.covariance_mm2), trace(from_rig), tri.rms_px, p,
+                     tri.n_cameras, ok)
