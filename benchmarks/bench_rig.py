@@ -16,7 +16,8 @@ the RMS z of the six relative-pose parameters against tiltcal's sigmas; the RMS 
 of the measurement volume (:func:`tiltcal.sim.rig.volume_points`, 0.1 px) triangulated by tiltcal
 (``triangulate_rig``) and by OpenCV (``cv2.undistortPoints``, its default iterations, then
 ``cv2.triangulatePoints``), and
-the reported sigma's ratio to the actual error; the time of each whole rig calibration (medians and min-max).
+the reported sigma's ratio to the actual error; the time of each whole rig calibration (medians and min-max); and the
+Cramer-Rao bound of the relative pose (:func:`cramer_rao`), the floor no pipeline fed these points reaches below.
 
 ``python benchmarks/bench_rig.py [seeds]`` (default 50); ``make bench`` runs it.
 """
@@ -88,6 +89,24 @@ def opencv_triangulate(k1, d1, k2, d2, r, t, pix1, pix2):
     return (x[:3] / x[3]).T
 
 
+def cramer_rao(rig, noise_px: float) -> tuple[float, float]:
+    """The expected RMS rotation (deg) and centre (mm) errors of camera 1's rig pose that the joint least squares'
+    covariance gives at the true noise: the Cramer-Rao bound of an unbiased estimator (first order, at the
+    estimate), for any pipeline fed these points."""
+    _, at = rig.layout
+    r = slice(int(at[1]), int(at[1]) + 6)
+    scale = (noise_px / np.mean(rig.noise_px)) ** 2
+    cov = rig.covariance.intrinsic[r, r] * scale
+    p = rig.rig_poses[1].vector()
+
+    def centre(v):
+        return -rodrigues(v[:3]).T @ v[3:]
+
+    step = 1e-7
+    jac = np.array([(centre(p + step * e) - centre(p - step * e)) / (2 * step) for e in np.eye(6)]).T
+    return float(np.degrees(np.sqrt(np.trace(cov[:3, :3])))), float(np.sqrt(np.trace(jac @ cov @ jac.T)))
+
+
 def one(seed: int) -> dict:
     scene = stereo_piv_rig(seed=seed, noise_px=NOISE_PX)
     truth = scene.rig_poses[1]
@@ -114,6 +133,8 @@ def one(seed: int) -> dict:
         tri = triangulate_rig(rig.intrinsics, [c.model for c in rig.calibrations], rig.rig_poses, rig.noise_px,
                               rig.fit_covariance, point[keep], camera[keep], pixels[keep])
         e3 = np.linalg.norm(tri.points_mm[both] - held[both], axis=1)
+        if model == "k2+tilt":
+            out["bound"] = cramer_rao(rig, NOISE_PX)
         out[model] = {
             "time": dt, "angle": angle, "centre": centre, "z": err / rig.rig_pose_sigma(1),
             "tri": float(np.sqrt(np.mean(e3**2))), "tri_sigma": float(np.sqrt(np.mean(tri.sigma_mm[both] ** 2))),
@@ -159,6 +180,15 @@ def report(runs: list[dict]) -> str:
         "relative pose (rx ry rz tx ty tz) | held-out points, mm (ratio) | sigma / error | time, s (ratio) |",
         "|---|---|---|---|---|---|---|---|",
     ]
+    bounds = np.array([r["bound"] for r in runs if "bound" in r])
+    if len(bounds):
+        b_angle, b_centre = rms(bounds[:, 0]), rms(bounds[:, 1])
+        lines.insert(
+            1,
+            f"Cramer-Rao bound (k2+tilt's joint least squares at {NOISE_PX} px): rotation {b_angle:.4g} deg, "
+            f"centre {b_centre:.4g} mm; OpenCV's best is {cv_angle / b_angle:.2f}x and "
+            f"{cv_centre / b_centre:.2f}x the bound",
+        )
     for model in MODELS:
         ok = [r[model] for r in runs if "refused" not in r[model]]
         refused = len(runs) - len(ok)

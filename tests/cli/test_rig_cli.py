@@ -133,3 +133,12 @@ def test_a_label_for_two_poses_is_refused_naming_the_view(piv, tmp_path, capsys)
     err = capsys.readouterr().err
     assert "view '3'" in err or "view '6'" in err, err
     assert "one label for two target poses" in err and not (tmp_path / "r.json").exists()
+
+
+def test_rig_calibrate_has_no_flat_target_or_tilt_prior(capsys):
+    # the rig fits neither a board warp nor a tilt prior: the options are not offered rather than ignored
+    for flag in (["--flat-target"], ["--tilt-prior", "0", "5", "1"]):
+        with pytest.raises(SystemExit) as exc:
+            main(["rig", "calibrate", "a.csv", "b.csv", "--pixel-size", "1", "1", "-o", "r.json", *flag])
+        assert exc.value.code == 2
+        assert "unrecognized arguments" in capsys.readouterr().err

@@ -342,7 +342,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_pixel_size(rc, "pixel pitch of every camera, mm; 1 1 when unknown (lengths are then in pixels)", True)
     add_image_size(rc, "image size of every camera, px (default: each CSV's detect sidecar)")
     rc.add_argument("--names", metavar="A,B", help="the cameras' names, comma-separated (default: the CSV file names)")
-    add_calibration_options(rc, METHODS, COD_METHODS, SELECTIONS)
+    add_calibration_options(rc, METHODS, COD_METHODS, SELECTIONS, rig=True)
     rc.add_argument(
         "--uncertainty-distance", type=DISTANCE_MM, metavar="MM",
         help="each camera's projection uncertainty of the points at this range (default: of directions)",
@@ -389,8 +389,9 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def add_calibration_options(p, methods, cod_methods, selections) -> None:
-    """The options of ``calibrate`` that ``batch`` shares (:class:`tiltcal.solve.pipeline.CalibrationOptions`)."""
+def add_calibration_options(p, methods, cod_methods, selections, rig: bool = False) -> None:
+    """The options of ``calibrate`` that ``batch`` shares (:class:`tiltcal.solve.pipeline.CalibrationOptions`);
+    ``rig``: without ``--tilt-prior`` and ``--flat-target`` (a rig holds its target flat and takes no prior)."""
     p.add_argument("--method", choices=methods, default="grac", help="grac (tilted sensor) or rac (frontal)")
     p.add_argument(
         "--cod-method",
@@ -426,25 +427,27 @@ def add_calibration_options(p, methods, cod_methods, selections) -> None:
         help="lens model: auto (default: chosen from the data) or a radial part k1|k2|k3|rational, then any "
         "of +tangential +prism +tilt; e.g. k2+tilt (the paper's model), k2 (Tsai's), k3+tangential+tilt",
     )
-    p.add_argument(
-        "--tilt-prior",
-        nargs=3,
-        action=_TiltPrior,
-        metavar=("RHO", "SIGMA", "SD"),
-        help="a Gaussian prior on the sensor tilt, degrees: means RHO, SIGMA within (-90, 90), one-sigma SD > 0 "
-        "(the model gets the tilt if it lacks it)",
-    )
+    if not rig:
+        p.add_argument(
+            "--tilt-prior",
+            nargs=3,
+            action=_TiltPrior,
+            metavar=("RHO", "SIGMA", "SD"),
+            help="a Gaussian prior on the sensor tilt, degrees: means RHO, SIGMA within (-90, 90), one-sigma SD > 0 "
+            "(the model gets the tilt if it lacks it)",
+        )
     p.add_argument(
         "--no-tilt-evidence",
         action="store_true",
         help="with --model NAME: skip the tilt-against-decentering tests (three fewer fits)",
     )
-    p.add_argument(
-        "--flat-target",
-        action="store_true",
-        help="hold a planar board flat (default: its bow, mrcal's two-parameter warp, is fitted when the data "
-        "show one; flat compares with tools that assume it, such as OpenCV)",
-    )
+    if not rig:
+        p.add_argument(
+            "--flat-target",
+            action="store_true",
+            help="hold a planar board flat (default: its bow, mrcal's two-parameter warp, is fitted when the data "
+            "show one; flat compares with tools that assume it, such as OpenCV)",
+        )
     p.add_argument(
         "--free-aspect",
         action="store_true",
@@ -491,10 +494,10 @@ def calibration_options(args):
         outlier_sigma=args.outlier_sigma,
         max_tilt_deg=args.max_tilt_deg,
         model=args.model,
-        tilt_prior=args.tilt_prior,
+        tilt_prior=getattr(args, "tilt_prior", None),
         tilt_evidence=not args.no_tilt_evidence,
         free_aspect=args.free_aspect,
-        target_warp=not args.flat_target,
+        target_warp=not getattr(args, "flat_target", False),
     )
 
 
