@@ -192,3 +192,27 @@ def test_pose_class_roundtrip_of_the_composition(scene):
             p = compose(scene.rig_poses[c].vector(), target.vector())[0]
             np.testing.assert_allclose(p, scene.captures[c].poses[v].vector(), atol=1e-9)
     assert isinstance(scene.rig_poses[0], Pose)
+
+
+def test_a_term_a_camera_dropped_on_ambiguous_evidence_is_judged_by_the_rig():
+    """Seed 2: both cameras alone leave decentering "not ruled out" (p < 0.1), and their own sigmas carry the change
+    it makes (the camera frame along the tilt-decentering valley); the rig rules it out (the other camera pins the
+    target poses), so auto's rig sigmas are the named model's. Seed 7: the rig too leans to camera 1's decentering,
+    and the change it makes to the rig block widens the sigmas (one direction: rank one)."""
+    plain = stereo_piv_rig(seed=2)
+    auto = calibrate_rig(point_sets(plain), PITCH, [plain.image_size] * 2, plain.names, CalibrationOptions())
+    named = calibrate_rig(point_sets(plain), PITCH, [plain.image_size] * 2, plain.names, NAMED)
+    assert [c.tilt_evidence.ambiguous() for c in auto.calibrations] == [("both",), ("both",)]
+    assert all(c.bias is not None for c in auto.calibrations)
+    assert auto.choice_bias is None
+    np.testing.assert_allclose(auto.rig_pose_sigma(1), named.rig_pose_sigma(1), rtol=1e-6)
+
+    leaning = stereo_piv_rig(seed=7)
+    auto = calibrate_rig(point_sets(leaning), PITCH, [leaning.image_size] * 2, leaning.names, CalibrationOptions())
+    named = calibrate_rig(point_sets(leaning), PITCH, [leaning.image_size] * 2, leaning.names, NAMED)
+    assert auto.choice_bias is not None
+    assert np.linalg.matrix_rank(auto.choice_bias, tol=1e-9 * np.abs(auto.choice_bias).max()) == 1
+    assert np.all(auto.rig_pose_sigma(1) >= named.rig_pose_sigma(1)) and np.any(
+        auto.rig_pose_sigma(1) > 1.5 * named.rig_pose_sigma(1))
+    err = auto.rig_poses[1].vector() - leaning.rig_poses[1].vector()
+    assert np.all(np.abs(err) <= 4 * auto.rig_pose_sigma(1))

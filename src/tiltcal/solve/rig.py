@@ -18,6 +18,10 @@ the chain rule through the composition (:func:`compose`) maps them onto the rig 
 Each camera is first calibrated alone (:func:`tiltcal.solve.pipeline.calibrate`: no guess, its lens model chosen,
 its outliers rejected); the rig starts from those fits. Each camera's residuals are weighted by its own noise
 variance (from its fit alone), so the covariance ``s^2 (J^T W J)^-1`` weighs the cameras as their noise does.
+
+A term a camera's verdict dropped on ambiguous evidence (:meth:`~tiltcal.solve.tilt_evidence.TiltEvidence.ambiguous`)
+is judged again in the rig (:func:`_choice_bias`): the other cameras pin the target poses, so the rig often tells
+what the camera alone could not.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from tiltcal.model.rotations import left_jacobian, matrix_to_rodrigues, rodrigue
 from tiltcal.solve.normal_equations import NormalEquations, ParameterCovariance
 from tiltcal.solve.pipeline import DEFAULTS, Calibration, CalibrationOptions, calibrate, distinct_rows
 from tiltcal.solve.refine import ReprojectionProblem, _wrap_rotations, levenberg_marquardt
+from tiltcal.solve.tilt_evidence import AMBIGUOUS_P, f_tail
 from tiltcal.solve.triangulate import triangulate
 from tiltcal.solve.view_noise import chi2_tail
 
@@ -129,7 +134,9 @@ class RigCalibration:
     used (each distinct row once); ``noise_px[c]`` the camera's noise sigma, its residuals' weight;
     ``covariance`` the joint least-squares covariance, its ``intrinsic`` block the rig block (:func:`rig_layout`),
     its pose blocks the target poses; ``spread`` and ``fit_spread`` what each camera's calibration alone adds to its
-    least squares (:attr:`rig_covariance`, :attr:`fit_covariance`); ``warnings`` the rig's own (``rig-view``).
+    least squares (:attr:`rig_covariance`, :attr:`fit_covariance`); ``choice_bias`` (G, G) the rig's covariance of
+    the terms its cameras' verdicts dropped on evidence the rig finds ambiguous too (:func:`_choice_bias`), or None;
+    ``warnings`` the rig's own (``rig-view``).
     """
 
     names: tuple[str, ...]
@@ -148,15 +155,18 @@ class RigCalibration:
     warnings: tuple[dict, ...] = ()
     spread: tuple[np.ndarray, ...] = ()
     fit_spread: tuple[np.ndarray, ...] = ()
+    choice_bias: np.ndarray | None = None
 
     @property
     def rig_covariance(self) -> np.ndarray:
         """Covariance (G, G) of the rig block (:attr:`parameter_names`): the joint least squares' plus, through each
         camera's intrinsics, what its calibration alone adds to its least-squares covariance (``spread[c]``: an
         estimated pitch ratio's share, the tilt's profile, an ambiguous term's bias; :func:`_spread`), carried by the
-        regression of the rig block on the camera's intrinsics ``R_c = K_{.c} K_cc^-1``: ``K + sum_c R_c E_c R_c^T``.
-        The sigmas of the rig poses and the intrinsics: the camera frame's orientation, as a calibration's poses."""
-        return self._widened(self.spread)
+        regression of the rig block on the camera's intrinsics ``R_c = K_{.c} K_cc^-1``: ``K + sum_c R_c E_c R_c^T``,
+        plus the rig's own ``choice_bias``. The sigmas of the rig poses and the intrinsics: the camera frame's
+        orientation, as a calibration's poses."""
+        out = self._widened(self.spread)
+        return out if self.choice_bias is None else out + self.choice_bias
 
     @property
     def fit_covariance(self) -> np.ndarray:
@@ -336,7 +346,8 @@ def calibrate_rig(
         raise CalibrationError(refused[0].message(names, view_ids, refused=True))
     warnings = tuple({"code": "rig-view", "message": d.message(names, view_ids, refused=False), "parameters": []}
                      for d in judged)
-    return _result(fit, names, cals, captures, view_ids, camera_views, warnings)
+    choice_bias = _choice_bias(fit, cals, captures)
+    return _result(fit, names, cals, captures, view_ids, camera_views, warnings, choice_bias)
 
 
 MAX_SPLIT_VIEWS = 5  # at most this many views set apart while the rig is judged (more: the worst is refused)
@@ -431,17 +442,84 @@ def _merged(fit: _JointFit, v: int) -> _JointFit:
 
 def _spread(cal: Calibration, model_choice: bool) -> np.ndarray:
     """What a camera's calibration alone adds to its least-squares covariance (C, C) that the rig carries: an estimated
-    pitch ratio's share and, with ``model_choice``, the tilt's profile and an ambiguous term's bias.
+    pitch ratio's share and, with ``model_choice``, the tilt's profile and a mirror minimum's bias (not the bias of a
+    term its verdict dropped: the rig judges that itself, :func:`_choice_bias`).
 
     Not the widening for errors correlated within views (``view_noise``): on the stereo PIV benchmark's white noise
     it widened u0 by 1.17 in the median and the rig poses' sigmas by 20-30 % (RMS z 0.65-0.81, against 0.85-1.03
     without it); the rig's sigmas assume independent corner errors.
     """
-    extra = cal.nuisance_extra()
-    if model_choice:
-        extra = extra + cal.intrinsic_covariance - cal.fit_camera_covariance.intrinsic
-    extra = np.zeros_like(cal.refinement.intrinsic_covariance) + extra
+    extra = np.zeros_like(cal.refinement.intrinsic_covariance) + cal.nuisance_extra()
+    if model_choice and cal.profile is not None:
+        extra = extra + cal.profile.extra
+    if model_choice and cal.mirror is not None:
+        names = cal.model.parameter_names
+        d = cal.mirror.intrinsics.vector(names) - cal.intrinsics.vector(names)
+        extra = extra + np.outer(d, d)
     return 0.5 * (extra + extra.T)
+
+
+def _choice_bias(fit: _JointFit, cals, captures) -> np.ndarray | None:
+    """The rig's covariance (G, G) of the terms its cameras' verdicts dropped on ambiguous evidence, or None.
+
+    For each camera whose model was chosen (``auto``) and each term its verdict dropped with the term's test below
+    ``AMBIGUOUS_P``, the rig is fitted again with that camera's model holding the term (:func:`_with_model`: from
+    the rig's answer, the term at zero; the camera alone often leaves it free) and the term tested in the rig, ``F``
+    on its two parameters as the camera's own test. Where the rig too leans to the term (``p < AMBIGUOUS_P``) the
+    difference ``d`` of the rig block between the two rig fits enters the sigmas, ``d d^T``; where it does not,
+    nothing does. Carried from the camera alone instead, the camera's difference moved the relative pose's sigmas to
+    4-68 times the least squares' where the rig pins the term down (RMS z 0.64-0.89 on the stereo PIV benchmark).
+    """
+    starts, at = fit.layout
+    n_rig = fit.n_rig
+    cost, n_obs = float(np.sum(fit.r**2)), int(fit.r.size)
+    bias = None
+    for c, cal in enumerate(cals):
+        evidence = cal.tilt_evidence
+        if cal.model_selection is None or evidence is None:
+            continue
+        for term in evidence.ambiguous():
+            alt = _with_model(fit, cals, captures, c, evidence.models[term])
+            q = int(alt.free.sum()) - int(fit.free.sum())
+            s2 = float(np.sum(alt.r**2)) / max(n_obs - int(alt.free.sum()), 1)
+            f = (cost - float(np.sum(alt.r**2))) / max(q, 1) / max(s2, 1e-300)
+            if q != 2 or f_tail(f, q, n_obs - int(alt.free.sum())) >= AMBIGUOUS_P:
+                continue
+            d = np.zeros(n_rig)
+            alt_starts, _ = alt.layout
+            for k in range(len(cals)):
+                x_k = alt.x[alt_starts[k] : alt_starts[k + 1]]
+                names = cals[k].model.parameter_names
+                alt_k = alt.data[k].problem.intrinsics(x_k).vector(names)
+                d[starts[k] : starts[k + 1]] = alt_k - fit.x[starts[k] : starts[k + 1]]
+            d[starts[-1] :] = alt.x[alt_starts[-1] : alt.n_rig] - fit.x[starts[-1] : n_rig]
+            d[~fit.free[:n_rig]] = 0.0
+            bias = np.outer(d, d) if bias is None else bias + np.outer(d, d)
+    return bias
+
+
+def _with_model(fit: _JointFit, cals, captures, c: int, model: LensModel) -> _JointFit:
+    """The rig refitted from ``fit`` with camera ``c`` in ``model`` (its parameters nested in ``model``'s, the others
+    started at zero and estimated), on the same points with the same weights: the costs compare."""
+    cal, pts = cals[c], captures[c]
+    starts, _ = fit.layout
+    chosen = cal.model.parameter_names
+    intrinsics = fit.data[c].problem.intrinsics(fit.x[starts[c] : starts[c + 1]])
+    was_free = dict(zip(chosen, fit.data[c].free))
+    rows = np.flatnonzero(_used(cal, pts))
+    problem = ReprojectionProblem.from_points(
+        pts.points_w[rows], pts.pixels[rows], cal.view_of_point[rows], intrinsics.pixel_size_mm, model, intrinsics
+    )
+    data = list(fit.data)
+    data[c] = replace(data[c], problem=problem, free=np.array([was_free.get(n, True) for n in model.parameter_names]))
+    layout = rig_layout([model.n_parameters if k == c else cals[k].model.n_parameters for k in range(len(cals))])
+    vectors = [fit.x[starts[k] : starts[k + 1]] for k in range(len(cals))]
+    vectors[c] = intrinsics.vector(model.parameter_names)
+    x0 = np.concatenate(vectors + [fit.x[starts[-1] :]])
+    free = np.ones(len(x0), bool)
+    for k, d in enumerate(data):
+        free[layout[0][k] : layout[0][k + 1]] = d.free
+    return _refined(x0, free, data, layout, fit.label)
 
 
 def _rig_views(cals: Sequence[Calibration]) -> tuple[tuple[str, ...], tuple[np.ndarray, ...]]:
@@ -642,7 +720,7 @@ def _disagreeing(fit: _JointFit, warn: bool = False) -> list[_Disagreement]:
     return sorted(out, key=lambda d: -d.rise)
 
 
-def _result(fit: _JointFit, names, cals, captures, view_ids, camera_views, warnings) -> RigCalibration:
+def _result(fit: _JointFit, names, cals, captures, view_ids, camera_views, warnings, choice_bias) -> RigCalibration:
     """The :class:`RigCalibration` of a joint fit without split views."""
     starts, at = fit.layout
     n_rig = fit.n_rig
@@ -662,7 +740,7 @@ def _result(fit: _JointFit, names, cals, captures, view_ids, camera_views, warni
         tuple(names), tuple(cals), intr, rig_poses, view_ids,
         tuple(Pose.from_arrays(p[:3], p[3:]) for p in targets), camera_views, residuals, inliers,
         tuple(float(np.sqrt(1.0 / d.weight)) for d in fit.data), covariance, fit.iterations, fit.converged, warnings,
-        tuple(_spread(cal, True) for cal in cals), tuple(_spread(cal, False) for cal in cals),
+        tuple(_spread(cal, True) for cal in cals), tuple(_spread(cal, False) for cal in cals), choice_bias,
     )
 
 

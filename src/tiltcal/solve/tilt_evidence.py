@@ -323,7 +323,7 @@ def _sig(sigma_deg: float) -> str:
     return f"{sigma_deg:.2f}" if sigma_deg >= 0.01 or sigma_deg == 0 else f"{sigma_deg:.2g}"
 
 
-def _f_tail(f: float, q: int, dof: int) -> float:
+def f_tail(f: float, q: int, dof: int) -> float:
     """``P(F(q, dof) > f)`` for ``q = 2``: exactly ``(1 + 2 f / dof)^(-dof / 2)``."""
     return float((1.0 + q * max(f, 0.0) / max(dof, 1)) ** (-max(dof, 1) / 2.0))
 
@@ -377,8 +377,8 @@ def f_test(
         diff = np.asarray(held_out[0]) - np.asarray(held_out[1])
         gain, se = float(np.sum(diff)), float(np.sqrt(len(diff)) * np.std(diff, ddof=1))
     kappa, n_groups = correlation_factor(null, alt, groups)
-    robust = _f_tail(f / kappa, q, n_groups - 1) if kappa > 1.0 else _f_tail(f, q, dof)
-    return NestedTest(name, null.model.name, alt.model.name, f, (q, dof), _f_tail(f, q, dof), gain, se, robust, kappa)
+    robust = f_tail(f / kappa, q, n_groups - 1) if kappa > 1.0 else f_tail(f, q, dof)
+    return NestedTest(name, null.model.name, alt.model.name, f, (q, dof), f_tail(f, q, dof), gain, se, robust, kappa)
 
 
 def noise_variance(ref: Refinement) -> tuple[float, int]:
