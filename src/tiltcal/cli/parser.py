@@ -391,7 +391,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def add_calibration_options(p, methods, cod_methods, selections, rig: bool = False) -> None:
     """The options of ``calibrate`` that ``batch`` shares (:class:`tiltcal.solve.pipeline.CalibrationOptions`);
-    ``rig``: without ``--tilt-prior`` and ``--flat-target`` (a rig holds its target flat and takes no prior)."""
+    ``rig``: without ``--tilt-prior``, ``--flat-target`` and ``--refine-target`` (a rig holds its target as given and
+    takes no prior)."""
     p.add_argument("--method", choices=methods, default="grac", help="grac (tilted sensor) or rac (frontal)")
     p.add_argument(
         "--cod-method",
@@ -448,6 +449,12 @@ def add_calibration_options(p, methods, cod_methods, selections, rig: bool = Fal
             help="hold a planar board flat (default: its bow, mrcal's two-parameter warp, is fitted when the data "
             "show one; flat compares with tools that assume it, such as OpenCV)",
         )
+        p.add_argument(
+            "--refine-target",
+            action="store_true",
+            help="estimate every target point's position with the camera (as OpenCV's calibrateCameraRO; the gauge "
+            "held by three points): a print stretched, a plate whose holes wander; the deviations in the JSON",
+        )
     p.add_argument(
         "--free-aspect",
         action="store_true",
@@ -498,6 +505,7 @@ def calibration_options(args):
         tilt_evidence=not args.no_tilt_evidence,
         free_aspect=args.free_aspect,
         target_warp=not getattr(args, "flat_target", False),
+        refine_target=getattr(args, "refine_target", False),
     )
 
 

@@ -65,6 +65,10 @@ pixel and the distortion coefficients are in px^-n; the key names stay, as scrip
                              against the one given (tiltcal.solve.pixel_aspect); estimated with --free-aspect
     target_warp              {coefficients_mm, sigma_mm, chi2, estimated, extent_mm}: a planar board's bow
                              (tiltcal.solve.target_warp), null for a 2.5-D target; estimated when fitted
+    target_points            {gauge, fixed ([point, axis] of the seven coordinates held), nominal_mm (M x 3),
+                             deviation_mm (M x 3, found minus nominal), sigma_mm (M x 3), rms_deviation_mm,
+                             max_deviation_mm, chi2, dof, p_value, shown}: the target's points estimated with
+                             --refine-target (tiltcal.solve.target_points), or null
     outlier_rejection        bool
     n_outliers, outliers     [{view (label), row (0-based data row), residual_px}]
     projection_uncertainty   {definition ("frame-aligned": mrcal's, points fixed in the targets' frames after the
@@ -105,6 +109,7 @@ from tiltcal.model.covariance import CameraCovariance
 from tiltcal.model.parameters import DEFAULT_MODEL, LENS_PARAMETER_NAMES, LensModel, lens_model
 from tiltcal.model.points import PointSet
 from tiltcal.model.rotations import matrix_to_euler
+from tiltcal.solve.target_points import moved_points
 from tiltcal.solve.target_warp import warped
 from tiltcal.solve.uncertainty import DEFINITIONS, projection_uncertainty
 
@@ -295,6 +300,7 @@ class CalibrationFile:
     camera_covariance: CameraCovariance | None = field(default=None, compare=False)
     pixel_aspect: dict | None = None
     target_warp: dict | None = None
+    target_points: dict | None = None
 
     def __post_init__(self):
         sigma = np.asarray(self.intrinsic_sigma, float)
@@ -326,8 +332,13 @@ class CalibrationFile:
         return bool(self.pixel_aspect and self.pixel_aspect.get("estimated"))
 
     def fitted_points(self, points_w: np.ndarray) -> np.ndarray:
-        """The target points the calibration fitted: ``points_w`` (N, 3) as given, or on the bowed board when it
-        fitted one (``target_warp.estimated``: :func:`tiltcal.solve.target_warp.warped`)."""
+        """The target points the calibration fitted: ``points_w`` (N, 3) as given, the points it found
+        (``target_points``: :func:`tiltcal.solve.target_points.moved_points`), or on the bowed board when it fitted
+        one (``target_warp.estimated``: :func:`tiltcal.solve.target_warp.warped`)."""
+        if self.target_points:
+            tp = self.target_points
+            found = np.asarray(tp["nominal_mm"], float) + np.asarray(tp["deviation_mm"], float)
+            return moved_points(points_w, tp["nominal_mm"], found)
         warp = self.target_warp
         if not warp or not warp.get("estimated"):
             return np.asarray(points_w, float)
@@ -401,6 +412,7 @@ class CalibrationFile:
             camera_covariance=_camera_covariance(cal),
             pixel_aspect=None if cal.pixel_aspect is None else cal.pixel_aspect.record(),
             target_warp=None if cal.target_warp is None else cal.target_warp.record(),
+            target_points=None if cal.target_points is None else cal.target_points.record(),
         )
 
     def refitted(
@@ -506,6 +518,7 @@ class CalibrationFile:
             "profile": self.profile,
             "pixel_aspect": self.pixel_aspect,
             "target_warp": self.target_warp,
+            "target_points": self.target_points,
             "covariance": _covariance_record(self.camera_covariance),
             "outlier_rejection": bool(self.outlier_rejection),
             "n_outliers": len(self.outliers),
@@ -588,6 +601,7 @@ class CalibrationFile:
             target_warp=None if doc.get("target_warp") is None else dict(
                 jv.json_object(doc["target_warp"], "target_warp")
             ),
+            target_points=_target_points(doc.get("target_points")),
             excluded_views=tuple(
                 jv.label(x, f"excluded_views[{i}]")
                 for i, x in enumerate(jv.json_list(doc.get("excluded_views", []), "excluded_views"))
@@ -797,6 +811,22 @@ def _tilt_evidence(te) -> dict | None:
         if name in te:
             jv.text(te[name], f"tilt_evidence.{name}")
     return dict(te)
+
+
+def _target_points(tp) -> dict | None:
+    """The ``target_points`` object (or null): its nominal points and deviations, M x 3 finite numbers each."""
+    if tp is None:
+        return None
+    key = "target_points"
+    tp = dict(jv.json_object(tp, key))
+    rows = {}
+    for name in ("nominal_mm", "deviation_mm"):
+        values = jv.json_list(jv.member(tp, name, key), f"{key}.{name}")
+        rows[name] = [jv.numbers(v, 3, f"{key}.{name}[{i}]") for i, v in enumerate(values)]
+        jv.within([x for v in rows[name] for x in v], MAX_COORDINATE, f"{key}.{name}")
+    if len(rows["nominal_mm"]) != len(rows["deviation_mm"]):
+        raise ValueError(f"{key}: {len(rows['nominal_mm'])} nominal points but {len(rows['deviation_mm'])} deviations")
+    return {**tp, **rows}
 
 
 def _tilt_prior(tp) -> dict | None:

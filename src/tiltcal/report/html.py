@@ -765,6 +765,31 @@ def _worst_html(v, points_w: np.ndarray | None) -> str:
     return f"<td>{v.worst_row}</td><td>{where}</td><td>{v.worst_residual_px:.3f}</td>"
 
 
+MAX_TARGET_ROWS = 10  # the target points' section lists this many of the largest deviations
+
+
+def _target_points_html(tp: dict | None) -> str:
+    """The target's points found (``--refine-target``): the summary and the largest deviations, or nothing."""
+    if not tp:
+        return ""
+    nominal, dev = np.asarray(tp["nominal_mm"], float), np.asarray(tp["deviation_mm"], float)
+    sigma = np.asarray(tp.get("sigma_mm", np.zeros_like(dev)), float)
+    order = np.argsort(-np.linalg.norm(dev, axis=1))[:MAX_TARGET_ROWS]
+    rows = "".join(
+        "<tr><td>" + ", ".join(f"{c:g}" for c in nominal[m]) + "</td>"
+        + "".join(f"<td>{d:+.4f} &plusmn; {s:.4f}</td>" for d, s in zip(dev[m], sigma[m])) + "</tr>"
+        for m in order
+    )
+    verdict = "differ from the nominal ones beyond chance" if tp.get("shown") else "agree with the nominal ones"
+    return (
+        f"<h2>Target points (--refine-target)</h2>\n<p>{len(nominal)} points estimated with the camera, the gauge "
+        f"{html.escape(str(tp.get('gauge', '')))}: they {verdict} (chi-square {tp['chi2']:.4g} on {tp['dof']} "
+        f"degrees of freedom, p = {tp['p_value']:.2g}); deviations {tp['rms_deviation_mm']:.4f} mm RMS, "
+        f"{tp['max_deviation_mm']:.4f} mm at most.</p>\n<table><tr><th>point declared at (mm)</th><th>dx (mm)</th>"
+        f"<th>dy (mm)</th><th>dz (mm)</th></tr>{rows}</table>"
+    )
+
+
 def html_page(cf: CalibrationFile, points_w: np.ndarray | None = None) -> str:
     """The ``index.html`` of a report: the file's parameters, RMS, views, outliers, warnings, figures.
 
@@ -845,6 +870,7 @@ image {cf.image_size[0]} x {cf.image_size[1]} px, pixel pitch {pitch}.</p>
 {_tilt_prior_html(cf.tilt_prior)}
 {_tilt_evidence_html(cf.tilt_evidence)}
 {_model_selection_html(cf.model_selection)}
+{_target_points_html(cf.target_points)}
 <h2>Views</h2>
 <table><tr><th>view</th><th>points</th><th>rejected</th><th>RMS over the points used (px)</th>
 <th>initialisation</th><th>worst point: data row (0-based)</th><th>X, Y, Z</th><th>its residual (px)</th></tr>

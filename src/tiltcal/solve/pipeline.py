@@ -54,6 +54,7 @@ from tiltcal.solve.pixel_aspect import LINEAR_Z, PixelAspect, measure_aspect, wi
 from tiltcal.solve.profile import Profile, needs_profile, profile_widening
 from tiltcal.solve.refine import GaussianPrior, Refinement, refine
 from tiltcal.solve.robust import median, ransac_view, refit_inliers, robust_refine
+from tiltcal.solve.target_points import TargetPoints, refine_target_points
 from tiltcal.solve.target_warp import TargetWarp, board_extent, measure_warp, warped, with_warp_sensitivity
 from tiltcal.solve.tilt_evidence import evidence_models, f_test, noise_variance, tilt_evidence
 from tiltcal.solve.uncertainty import projection_uncertainty
@@ -109,6 +110,7 @@ class CalibrationOptions:
     tilt_evidence: bool = True
     free_aspect: bool = False
     target_warp: bool = True
+    refine_target: bool = False
 
 
 DEFAULTS = CalibrationOptions()
@@ -156,6 +158,8 @@ class Calibration:
         ``target_warp=False``.
     mirror : the tilt's other minimum, a mirror image within the noise (:func:`~tiltcal.solve.mirror.mirror_ambiguity`:
         the tilt's direction is undetermined, and ``bias`` covers both), or None.
+    target_points : the target's points estimated with the camera (``refine_target``,
+        :class:`~tiltcal.solve.target_points.TargetPoints`; the refinement is of them), or None.
     """
 
     method: str
@@ -183,6 +187,7 @@ class Calibration:
     pixel_aspect: PixelAspect | None = None
     mirror: Refinement | None = None
     target_warp: TargetWarp | None = None
+    target_points: TargetPoints | None = None
 
     @property
     def outliers(self) -> np.ndarray:
@@ -212,8 +217,10 @@ class Calibration:
         return cov + self.nuisance_extra() if self.bias is None else cov + self.nuisance_extra() + self.bias
 
     def nuisance_extra(self) -> np.ndarray | float:
-        """What an estimated pixel aspect and board warp add to the intrinsics' covariance (C, C), or 0."""
-        extra = [x.extra for x in (self.pixel_aspect, self.target_warp) if x is not None and x.extra is not None]
+        """What an estimated pixel aspect, board warp and target points add to the intrinsics' covariance (C, C),
+        or 0."""
+        parts = (self.pixel_aspect, self.target_warp, self.target_points)
+        extra = [x.extra for x in parts if x is not None and x.extra is not None]
         return sum(extra) if extra else 0.0
 
     @property
@@ -385,6 +392,7 @@ def calibrate(
     data_rows=None,
     free_aspect: bool = DEFAULTS.free_aspect,
     target_warp: bool = DEFAULTS.target_warp,
+    refine_target: bool = DEFAULTS.refine_target,
 ) -> Calibration:
     """Calibrate from 3-D target points and their pixels; no initial guess.
 
@@ -452,6 +460,12 @@ def calibrate(
         Default True: a planar target's bow (mrcal's two-parameter warp, :mod:`tiltcal.solve.target_warp`) is fitted
         when the data show one (``Calibration.target_warp``, a ``target-warp`` warning). False holds the board
         flat (``tiltcal calibrate --flat-target``: to compare with a tool that does, such as OpenCV).
+    refine_target : bool
+        Default False. True estimates every target point's position with the camera (as OpenCV's
+        ``calibrateCameraRO``; :mod:`tiltcal.solve.target_points`: the gauge held by three points): for a print
+        stretched, a plate whose holes wander. The calibration is then of the points found
+        (``Calibration.target_points``, a ``target-points`` warning when they differ from the nominal ones beyond
+        chance), their share in every sigma; the board's warp is not fitted besides (the points hold it).
     data_rows : array_like of int, optional
         (N,) the 0-based data row of each point in its file, default its position: the messages that
         name a data row then count the file's rows (``tiltcal calibrate --exclude-views`` calibrates
@@ -497,11 +511,13 @@ def calibrate(
     repeats += repeated_points(view[kept], pw[kept], rows[kept], view_ids)
     with single_threaded_blas():
         try:
+            args = (view_ids, pixel_size_mm, image_size, method, cod_method, selection, outlier_rejection,
+                    outlier_sigma, model, tilt_prior, tilt_evidence, free_aspect)
             cal = _calibrate_points(
-                pw[kept], pix[kept], view[kept], view_ids, pixel_size_mm, image_size, method, cod_method, selection,
-                outlier_rejection, outlier_sigma, model, tilt_prior, tilt_evidence, free_aspect,
-                None if target_warp else FLAT,
+                pw[kept], pix[kept], view[kept], *args, None if target_warp and not refine_target else FLAT
             )
+            if refine_target:
+                cal = _with_target_points(cal, pw[kept], pix[kept], view[kept], args)
         except np.linalg.LinAlgError as exc:
             raise CalibrationError(f"the data are degenerate ({exc})") from None
         aspect = cal.pixel_aspect
@@ -536,6 +552,8 @@ def calibrate(
         diagnosis += mirror_warning(cal)
     if cal.target_warp is not None:
         diagnosis += cal.target_warp.warnings()
+    if cal.target_points is not None:
+        diagnosis += cal.target_points.warnings()
     if cal.view_noise is not None:
         diagnosis += cal.view_noise.warnings(cal.model.parameter_names, view_ids)
     if repeats:
@@ -706,12 +724,14 @@ def repeated_points(view, points_w, rows, view_ids) -> list[dict]:
 
 def _calibrate_points(
     pw, pix, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection, outlier_rejection, outlier_sigma,
-    model=AUTO, tilt_prior=None, with_evidence=True, free_aspect=False, board_warp=None,
+    model=AUTO, tilt_prior=None, with_evidence=True, free_aspect=False, board_warp=None, board=None,
 ) -> Calibration:
     """:func:`calibrate` on checked, distinct rows, before the gate (no warnings yet).
 
     ``board_warp`` (:class:`~tiltcal.solve.target_warp.TargetWarp`): fit the board warped so (the closed forms
     from the flat one); ``FLAT``: hold it flat; None: fit the warp when the data show one (a planar target).
+    ``board`` (N, 3): the points to fit instead of ``pw`` (the target's points found, ``refine_target``), the
+    closed forms from ``pw`` (a planar board's are Zhang's); with ``board_warp`` ``FLAT``.
     """
     fixed = None if model == AUTO else lens_model(model)
     tilted = method == "grac" and (fixed is None or fixed.has("tilt"))
@@ -733,6 +753,8 @@ def _calibrate_points(
     flat = pw  # the target as declared; pw is the one fitted (bowed, when a warp is fitted)
     if board_warp is not None and board_warp is not FLAT:  # closed forms from the flat board, fits of the bowed one
         pw = warped(flat, board_warp.coefficients_mm, board_warp.extent_mm)
+    if board is not None:
+        pw = np.asarray(board, float)
     # outliers against an adequate model: the one asked for, or (auto) a flexible one, and again after the choice
     screen = fixed or lens_model(SCREEN_MODEL).with_parts(tilt=method == "grac")
     rejection = outlier_sigma if outlier_rejection else None
@@ -756,7 +778,7 @@ def _calibrate_points(
             pitch = (ratio * pixel_size_mm[1], pixel_size_mm[1])
             cal = _calibrate_points(
                 flat, pix, view, view_ids, pitch, image_size, method, cod_method, selection, outlier_rejection,
-                outlier_sigma, model, tilt_prior, with_evidence, board_warp=inner,
+                outlier_sigma, model, tilt_prior, with_evidence, board_warp=inner, board=board,
             )
             there = cal.pixel_aspect
             if not np.isfinite(there.sigma) or abs(there.ratio - ratio) <= there.sigma:
@@ -902,6 +924,33 @@ def mirror_warning(cal: Calibration) -> list[dict]:
         f"{np.degrees(intr.sigma):.2f} deg, RMS {cal.rms_px:.5f} px); the sigmas cover both"
     )
     return [{"code": "tilt-direction", "message": message, "parameters": []}]
+
+
+MAX_TARGET_ROUNDS = 3  # --refine-target: the points found, the calibration of them, again while its model changes
+
+
+def _with_target_points(cal: Calibration, pw, pix, view, args) -> Calibration:
+    """``refine_target``: the target's points estimated with the camera from the calibration ``cal`` of the nominal
+    ones (:func:`~tiltcal.solve.target_points.refine_target_points`, on its inliers), then the whole calibration of
+    the points found (board held as found), again while its lens model changes. Its noise variance is the joint
+    fit's (the points' ``3M - 7`` degrees of freedom counted)."""
+    def target_points(cal: Calibration) -> TargetPoints:
+        used = slice(None) if cal.inliers is None else cal.inliers
+        ref = replace(cal.refinement, residuals_px=cal.refinement.residuals_px[used])
+        return refine_target_points(ref, pw[used], pix[used], view[used])
+
+    for _ in range(MAX_TARGET_ROUNDS):
+        points = target_points(cal)
+        found = _calibrate_points(pw, pix, view, *args, FLAT, points.moved(pw))
+        same = found.model == cal.model
+        cal = found
+        if same:
+            break
+    else:  # the model still changing: the points' share of the last one's
+        points = target_points(cal)
+    ref = cal.refinement
+    pc = replace(ref.parameter_covariance, noise_variance=points.noise_variance)
+    return replace(cal, refinement=replace(ref, parameter_covariance=pc), target_points=points)
 
 
 def _fitted_warp(warp: TargetWarp, cal: Calibration, flat: np.ndarray, view: np.ndarray) -> TargetWarp:

@@ -315,6 +315,9 @@ def calibrate_rig(
     if options.tilt_prior is not None:
         raise CalibrationError("a tilt prior is not taken by a rig (one prior for every camera's tilt): calibrate "
                                "the cameras alone with it, or the rig without it")
+    if options.refine_target:
+        raise CalibrationError("a rig holds its target as given: refine the target's points with one camera "
+                               "(calibrate --refine-target) and give the rig the points found")
     options = CalibrationOptions(**{**vars(options), "target_warp": False})
     cals = []
     for name, pts, size in zip(names, captures, image_sizes):
