@@ -142,3 +142,54 @@ def test_rig_calibrate_has_no_flat_target_or_tilt_prior(capsys):
             main(["rig", "calibrate", "a.csv", "b.csv", "--pixel-size", "1", "1", "-o", "r.json", *flag])
         assert exc.value.code == 2
         assert "unrecognized arguments" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("edit, key", [
+    (lambda d: d["cameras"][1].update(noise_px=0.0), "cameras[1].noise_px"),
+    (lambda d: d["cameras"][0]["rig_pose"].update(tvec_mm=[100.0, 0.0, 0.0]), "cameras[0].rig_pose"),
+    (lambda d: d["cameras"][1]["rig_pose"].update(tvec_mm=[0.0, 0.0, 0.0]), "cameras[1].rig_pose.tvec_mm"),
+    (lambda d: d["covariance"].update(matrix=(np.array(d["covariance"]["matrix"]) * 1e300).tolist()),
+     "covariance.matrix"),
+])
+def test_a_rig_file_edited_out_of_range_is_refused_by_key(piv, tmp_path, capsys, edit, key):
+    sim, rig, _ = piv
+    doc = json.loads(rig.read_text())
+    edit(doc)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    for args in (["rig", "triangulate", str(bad), str(sim / "pixels.csv"), "-o", str(tmp_path / "o.csv")],
+                 ["rig", "export", str(bad), "-o", str(tmp_path / "o.yml")]):
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and key in err and "Traceback" not in err, err
+    assert not (tmp_path / "o.csv").exists() and not (tmp_path / "o.yml").exists()
+
+
+def test_one_cameras_points_twice_is_refused_and_a_single_shared_view_is_warned_of(piv, tmp_path, capsys):
+    sim, _, _ = piv
+    cam0 = str(sim / "cam0.csv")
+    assert main(["rig", "calibrate", cam0, cam0, *PITCH, "--names", "a,b", "-o", str(tmp_path / "r.json")]) == 2
+    assert "the same pixels in the same views" in capsys.readouterr().err
+    rows = _rows(sim / "cam1.csv")
+    first = rows[1][0]
+    one = tmp_path / "one.csv"  # camera 1 shares only its first view's label with camera 0
+    with open(one, "w", newline="") as fh:
+        csv.writer(fh).writerows([rows[0]] + [[r[0] if r[0] == first else f"b{r[0]}", *r[1:]] for r in rows[1:]])
+    assert main(["rig", "calibrate", cam0, str(one), *PITCH, "--model", "k2+tilt", "-o", str(tmp_path / "r.json")]) == 0
+    assert f"share one view only with the others ('{first}')" in capsys.readouterr().err
+
+
+def test_report_of_a_broken_rig_file_says_what_is_wrong(piv, tmp_path, capsys):
+    sim, rig, _ = piv
+    cut = tmp_path / "cut.json"
+    cut.write_text(rig.read_text()[:500])
+    assert main(["report", str(cut), str(sim / "cam0.csv"), str(sim / "cam1.csv"), "-o", str(tmp_path / "rep")]) == 2
+    assert "not a JSON file" in capsys.readouterr().err
+
+
+def test_the_stereo_files_rectify_flags_are_the_integer_given_to_opencv(piv, tmp_path):
+    _, rig, _ = piv
+    out = tmp_path / "s.yml"
+    assert main(["rig", "export", str(rig), "-o", str(out)]) == 0
+    fs = cv2.FileStorage(str(out), cv2.FILE_STORAGE_READ)
+    assert int(fs.getNode("rectify_flags").real()) == cv2.CALIB_ZERO_DISPARITY

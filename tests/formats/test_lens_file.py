@@ -234,7 +234,7 @@ OLD_KEYS = {  # what a file written before the other lens models holds (tiltcal 
 }
 NEW_KEYS = {
     "model", "distortion_mm", "model_selection", "tilt_evidence", "tilt_prior", "excluded_views", "view_noise",
-    "covariance", "projection_uncertainty_camera_frame", "profile", "pixel_aspect", "target_warp",
+    "covariance", "projection_uncertainty_camera_frame", "profile", "pixel_aspect", "target_warp", "target_points",
 }
 
 

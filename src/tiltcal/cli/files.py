@@ -66,6 +66,7 @@ def report_command(args) -> int:
     if is_rig_file(args.camera):
         return _rig_report(args)
     if len(args.points) != 1:
+        CalibrationFile.load(args.camera)  # not a calibration either: its reader names what is wrong
         raise InputError(f"{args.camera} is one camera's calibration: give its one points CSV")
     args.points = args.points[0]
     check_outputs([Path(args.output) / f for f in REPORT_FILES], [args.camera, args.points], folders="created")

@@ -352,7 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("rig", help="RIG.json from tiltcal rig calibrate")
     rt.add_argument("pixels", help="CSV with the header point,camera,u,v (camera by name or index)")
     rt.add_argument(
-        "--pixel-noise", type=number(float, 0.0, 100.0, low_open=True, unit=" px"), metavar="PX",
+        "--pixel-noise", type=number(float, 1e-9, 100.0, unit=" px"), metavar="PX",
         help="noise sigma of the pixels measured, per coordinate, every camera's (default: each camera's calibration "
         "noise, noise_px in RIG.json)",
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 import time
 from pathlib import Path
@@ -26,7 +27,11 @@ def rig_command(args) -> int:
 def _names(args) -> list[str]:
     if args.names is None:
         names = [Path(p).stem for p in args.points]
-        return names if len(set(names)) == len(names) else [str(i) for i in range(len(args.points))]
+        if len(set(names)) == len(names):
+            return names
+        print("tiltcal: warning: two CSVs share a file name: the cameras are named by their positions, 0, 1, ... "
+              "(--names to name them)", file=sys.stderr)
+        return [str(i) for i in range(len(args.points))]
     names = [n.strip() for n in args.names.split(",")]
     if len(names) != len(args.points):
         raise InputError(f"--names gives {len(names)} names for {len(args.points)} points CSVs")
@@ -75,11 +80,10 @@ def _calibrate(args) -> int:
 
 
 def _files(points, names, message: str) -> str:
-    """A library message naming a camera: the camera's file added."""
-    for p, n in zip(points, names):
-        if message.startswith(f"camera {shorten(n)}:") or message.startswith(f"camera {shorten(n)} "):
-            return f"{p}: {message}"
-    return message
+    """A library message naming a camera: the file of the camera it names first added."""
+    found = [(m.start(), p) for p, n in zip(points, names)
+             if (m := re.search(rf"camera {re.escape(shorten(n))}(?=[: ]|'s)", message))]
+    return f"{min(found)[1]}: {message}" if found else message
 
 
 def _triangulate(args) -> int:

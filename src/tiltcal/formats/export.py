@@ -20,7 +20,8 @@ read it.
 a rig, ``M1 D1 M2 D2 R T E F`` as ``cv2.stereoCalibrate`` returns them (camera 2 from camera 1: ``P_2 = R P_1 +
 T``; ``D`` the 14 coefficients above) and ``R1 R2 P1 P2 Q`` as ``cv2.stereoRectify`` returns them for the first
 camera's image size, ``alpha`` and its flags (``CALIB_ZERO_DISPARITY`` or 0), plus ``image_width``,
-``image_height``, ``camera_1``, ``camera_2`` (the names), ``alpha``, ``rectify_flags``. ``F`` maps undistorted
+``image_height``, ``camera_1``, ``camera_2`` (the names), ``alpha``, ``rectify_flags`` (the integer passed to
+``stereoRectify``: ``cv2.CALIB_ZERO_DISPARITY``, 1024, or 0). ``F`` maps undistorted
 pixels (``cv2.undistortPoints`` with ``P = M``), as OpenCV's.
 """
 
@@ -133,5 +134,5 @@ def stereo_yaml(rig: RigFile, first: int, second: int, alpha: float = -1.0, zero
     for key, value in (("R1", r1), ("R2", r2), ("P1", p1), ("P2", p2), ("Q", q)):
         fs.write(key, value)
     fs.write("alpha", float(alpha))
-    fs.write("rectify_flags", "CALIB_ZERO_DISPARITY" if zero_disparity else "0")
+    fs.write("rectify_flags", int(flags))
     return fs.releaseAndGetString()

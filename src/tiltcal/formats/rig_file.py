@@ -23,7 +23,9 @@ Schema (``tiltcal-rig/1``; angles in radians in rotation vectors, lengths in mm)
     warnings        [{code, message, parameters}]: the rig's own (rig-view)
     elapsed_s       wall time (optional)
 
-A bad file is one line naming the file and the key (``cameras[1].rig_pose.rvec: ...``).
+A bad file is one line naming the file and the key (``cameras[1].rig_pose.rvec: ...``): among the checks, the
+reference camera's ``rig_pose`` the identity, every other camera away from it (a baseline above 0), ``noise_px``
+within [1e-9, 1e3] px, the covariance's entries within 1e30.
 """
 
 from __future__ import annotations
@@ -47,6 +49,8 @@ __all__ = ["SCHEMA", "RigCamera", "RigFile", "opencv_stereo", "is_rig_file"]
 
 SCHEMA = "tiltcal-rig/1"
 _RIG_KEYS = ("name", "rig_pose", "noise_px")
+MIN_NOISE_PX, MAX_NOISE_PX = 1e-9, 1e3  # a camera's noise sigma: the weights of triangulation (its squares inverted)
+MAX_COVARIANCE = 1e30  # beyond it a product of two entries overflows (the sigmas would come out NaN)
 
 
 @dataclass(frozen=True)
@@ -153,6 +157,12 @@ class RigFile:
         cams = tuple(_camera(c, f"cameras[{i}]") for i, c in enumerate(listed))
         if len({c.name for c in cams}) != len(cams):
             raise ValueError("cameras: two cameras share a name")
+        if np.any(cams[0].rig_pose.vector() != 0):
+            raise ValueError("cameras[0].rig_pose: the reference camera's pose in the rig is the identity (rvec and "
+                             f"tvec_mm zeros), got {jv.shown(cams[0].rig_pose.vector().tolist())}")
+        for i, cam in enumerate(cams[1:], 1):
+            if not np.linalg.norm(cam.rig_pose.tvec_mm) > 0:
+                raise ValueError(f"cameras[{i}].rig_pose.tvec_mm: a camera at the reference's centre (baseline 0)")
         targets = jv.json_object(jv.member(doc, "target_poses"), "target_poses")
         poses = [_pose(p, f"target_poses.{jv.label(v, 'target_poses')}") for v, p in targets.items()]
         cov = jv.json_object(jv.member(doc, "covariance"), "covariance")
@@ -168,6 +178,8 @@ class RigFile:
         if matrix.shape != (len(names),) * 2 or not np.all(np.isfinite(matrix)):
             raise ValueError(f"covariance.matrix: expected {len(names)} x {len(names)} finite numbers")
         check_covariance(matrix, "covariance.matrix")
+        if not np.abs(matrix).max(initial=0.0) <= MAX_COVARIANCE:
+            raise ValueError(f"covariance.matrix: an entry beyond {MAX_COVARIANCE:g} (a variance no calibration gives)")
         ref = jv.json_object(doc.get("refinement") or {}, "refinement")
         warnings = jv.json_list(doc.get("warnings", []), "warnings")
         return cls(
@@ -243,6 +255,9 @@ def _camera(c, key: str) -> RigCamera:
     name = jv.label(jv.member(c, "name", key), f"{key}.name")
     pose, sigma = _pose(jv.member(c, "rig_pose", key), f"{key}.rig_pose")
     noise = jv.nonnegative(jv.member(c, "noise_px", key), f"{key}.noise_px")
+    if not MIN_NOISE_PX <= noise <= MAX_NOISE_PX:
+        raise ValueError(f"{key}.noise_px: expected a noise sigma within [{MIN_NOISE_PX:g}, {MAX_NOISE_PX:g}] px, "
+                         f"got {jv.shown(noise)}")
     try:
         cf = CalibrationFile.from_dict({k: v for k, v in c.items() if k not in _RIG_KEYS})
     except KeyError as exc:

@@ -585,11 +585,12 @@ def plot_poses(
     ax.set(xlim=(mid[0] - span[0] / 2, mid[0] + span[0] / 2), ylim=(mid[1] - span[1] / 2, mid[1] + span[1] / 2))
     ax.set_zlim(mid[2] - span[2] / 2, mid[2] + span[2] / 2)
     ax.set_box_aspect(span)  # the limits' spans: one mm is as long on every axis
-    from matplotlib.ticker import MaxNLocator  # deferred: start-up time
+    from matplotlib.ticker import FixedLocator, MaxNLocator  # deferred: start-up time
 
-    # as many ticks as an axis is long: a short axis (a rig's Y) with the long ones' count overprints its labels
-    for axis, length in zip((ax.xaxis, ax.yaxis, ax.zaxis), span / span.max()):
-        axis.set_major_locator(MaxNLocator(max(2, round(6 * length))))
+    # as many ticks as an axis is long: a short axis (a rig's Y) with the long ones' count overprints its labels;
+    # one at its middle when it is too short for two
+    for axis, length, centre in zip((ax.xaxis, ax.yaxis, ax.zaxis), span / span.max(), mid):
+        axis.set_major_locator(MaxNLocator(round(6 * length)) if length >= 0.25 else FixedLocator([round(centre)]))
     ax.set(xlabel="X (mm)", ylabel="Y (mm)")
     ax.set_zlabel("Z (mm)", labelpad=12)
     ax.legend(fontsize=8, loc="upper left")

@@ -328,6 +328,7 @@ def calibrate_rig(
             raise CalibrationError(f"camera {shorten(name)}: {exc}") from None
     view_ids, camera_views = _rig_views(cals)
     _check_connected(names, camera_views)
+    _check_distinct(names, captures)
     rig0, targets0, each = _start(cals, camera_views, len(view_ids))
     data = [_camera_data(cal, pts, cv) for cal, pts, cv in zip(cals, captures, camera_views)]
     start = _Start(data, rig_layout([cal.model.n_parameters for cal in cals]),
@@ -348,7 +349,7 @@ def calibrate_rig(
     if refused:
         raise CalibrationError(refused[0].message(names, view_ids, refused=True))
     warnings = tuple({"code": "rig-view", "message": d.message(names, view_ids, refused=False), "parameters": []}
-                     for d in judged)
+                     for d in judged) + _single_shared_views(names, view_ids, camera_views)
     choice_bias = _choice_bias(fit, cals, captures)
     return _result(fit, names, cals, captures, view_ids, camera_views, warnings, choice_bias)
 
@@ -552,6 +553,35 @@ def _check_connected(names: Sequence[str], camera_views: Sequence[np.ndarray]) -
             + ("any other camera" if alone else f"camera {shorten(names[0])} or the cameras that share one with it")
             + ": its pose in the rig is undetermined (a view label shared by two cameras is one target pose)"
         )
+
+
+def _check_distinct(names: Sequence[str], captures: Sequence[PointSet]) -> None:
+    """Refuse two cameras with the same pixels in the same views (one CSV given twice: a rig of one camera)."""
+    for a in range(len(captures)):
+        for b in range(a + 1, len(captures)):
+            pa, pb = captures[a], captures[b]
+            if pa.pixels.shape == pb.pixels.shape and np.array_equal(pa.pixels, pb.pixels) and np.array_equal(
+                    np.asarray(pa.view_ids)[pa.view], np.asarray(pb.view_ids)[pb.view]):
+                raise CalibrationError(f"cameras {shorten(names[a])} and {shorten(names[b])} have the same pixels in "
+                                       "the same views: one camera's points given twice?")
+
+
+def _single_shared_views(names, view_ids, camera_views) -> tuple[dict, ...]:
+    """A ``rig-single-view`` warning for each view that is the only one a camera shares with the others: the rig
+    poses rest on that view alone, and a wrong label there (another pose under its label) cannot be detected."""
+    alone: dict[int, list[str]] = {}
+    for c, views in enumerate(camera_views):
+        others = set(np.concatenate([v for k, v in enumerate(camera_views) if k != c]).tolist())
+        shared = sorted(others & set(views.tolist()))
+        if len(shared) == 1:
+            alone.setdefault(shared[0], []).append(shorten(names[c]))
+    return tuple(
+        {"code": "rig-single-view", "parameters": [],
+         "message": f"camera{'s' if len(cams) > 1 else ''} {' and '.join(cams)} share{'' if len(cams) > 1 else 's'} "
+                    f"one view only with the others ('{shorten(view_ids[v])}'): the rig's poses rest on it, and a "
+                    "wrong label there cannot be detected; share two views or more"}
+        for v, cams in alone.items()
+    )
 
 
 def _start(cals, camera_views, n_views: int) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
