@@ -27,7 +27,8 @@ Imperfect ones (the plain lens, planar): ``pitch 0.3 % off`` and ``1 % off`` (sx
 0.3 %`` (the board 0.3 % wider in x than declared), ``bowed 0.2 mm`` and ``0.5 mm`` (the board a paraboloid of that
 sag over its half diagonal, declared flat), ``video stills`` (12 poses x 8 frames sharing one detector error),
 ``labels clash`` (two sessions of 6 views appended, their labels restarting at 0), ``image size swapped``
-(1024 x 1280 given). And one option: ``pitch 0.3 % off, --free-aspect`` (a good capture then).
+(1024 x 1280 given). And two options, good captures then: ``pitch 0.3 % off, --free-aspect`` and ``print
+stretched 0.3 %, --refine-target``; ``clean plain, --refine-target`` measures the option's false warnings.
 
 The real sets (``real``): Zhang's points, OpenCV's left samples (corners from ``tiltcal detect``) and the Udacity
 dash camera's corners (``tests/data/udacity_dashcam``), calibrated whole and in every leave-one-view-out fold:
@@ -193,8 +194,11 @@ def build(case: str, seed: int) -> Capture:
         c = _planar(plain, rng)
         off = 1.01 if "1 %" in case else 1.003
         return replace(c, pixel_size_mm=(PITCH * off, PITCH), options={"free_aspect": "free-aspect" in case})
-    if case == "print stretched 0.3 %":
-        return _planar(plain, rng, target_true=_board() * [1.003, 1.0, 1.0])
+    if case.startswith("print stretched 0.3 %"):
+        c = _planar(plain, rng, target_true=_board() * [1.003, 1.0, 1.0])
+        return replace(c, options={"refine_target": "refine-target" in case})
+    if case == "clean plain, --refine-target":
+        return replace(_planar(plain, rng), options={"refine_target": True})
     if case.startswith("bowed"):
         return _planar(plain, rng, target_true=_bowed(0.5 if "0.5" in case else 0.2))
     if case == "video stills":
@@ -221,6 +225,8 @@ CASES = (
     Case("circle grid", True),
     Case("ChArUco", True),
     Case("pitch 0.3 % off, --free-aspect", True, ("pixel-aspect",)),
+    Case("print stretched 0.3 %, --refine-target", True, ("target-points",)),
+    Case("clean plain, --refine-target", True),
     Case("pitch 0.3 % off", False, ("pixel-aspect",)),
     Case("pitch 1 % off", False, ("pixel-aspect",)),
     Case("print stretched 0.3 %", False, ("pixel-aspect", "systematic-residuals")),
