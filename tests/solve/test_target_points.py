@@ -12,7 +12,7 @@ from tiltcal.model.camera import Intrinsics, project
 from tiltcal.sim.simulate import planar_dataset
 from tiltcal.solve.pipeline import calibrate
 from tiltcal.solve.refine import ReprojectionProblem
-from tiltcal.solve.target_points import _TargetProblem, distinct_points, gauge_mask, moved_points, refine_target_points
+from tiltcal.solve.target_points import _TargetProblem, distinct_points, gauge_mask, moved_points
 
 PITCH = (0.005, 0.005)
 SIZE = (1280, 1024)
@@ -105,12 +105,11 @@ def test_a_board_as_declared_shows_no_deviation():
                          - LENS.vector(cal.model.parameter_names)) < 4 * cal.intrinsic_sigma)
 
 
-def test_too_few_views_leave_the_points_free():
+def test_fewer_than_five_views_are_refused():
     pw, pix, view, _ = _capture(3)
-    keep = view < 1
-    cal = calibrate(pw[keep], pix[keep], view[keep], PITCH, SIZE, model="k1", acceptance=False)
-    with pytest.raises(CalibrationError, match="do not determine the target's points"):
-        refine_target_points(cal.refinement, pw[keep], pix[keep], view[keep])
+    keep = view < 4
+    with pytest.raises(CalibrationError, match="needs 5 views or more, got 4"):
+        calibrate(pw[keep], pix[keep], view[keep], PITCH, SIZE, refine_target=True)
 
 
 def test_the_cli_writes_the_points_found_and_reads_them_back(stretched, tmp_path, capsys):

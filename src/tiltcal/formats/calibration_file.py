@@ -824,8 +824,22 @@ def _target_points(tp) -> dict | None:
         values = jv.json_list(jv.member(tp, name, key), f"{key}.{name}")
         rows[name] = [jv.numbers(v, 3, f"{key}.{name}[{i}]") for i, v in enumerate(values)]
         jv.within([x for v in rows[name] for x in v], MAX_COORDINATE, f"{key}.{name}")
-    if len(rows["nominal_mm"]) != len(rows["deviation_mm"]):
-        raise ValueError(f"{key}: {len(rows['nominal_mm'])} nominal points but {len(rows['deviation_mm'])} deviations")
+    m = len(rows["nominal_mm"])
+    if m != len(rows["deviation_mm"]):
+        raise ValueError(f"{key}: {m} nominal points but {len(rows['deviation_mm'])} deviations")
+    sigma = jv.json_list(tp.get("sigma_mm", [[0.0] * 3] * m), f"{key}.sigma_mm")
+    if len(sigma) != m:
+        raise ValueError(f"{key}.sigma_mm: {len(sigma)} rows for {m} points")
+    rows["sigma_mm"] = [[jv.nonnegative(x, f"{key}.sigma_mm[{i}]") for x in jv.numbers(v, 3, f"{key}.sigma_mm[{i}]")]
+                        for i, v in enumerate(sigma)]
+    for i, f in enumerate(jv.json_list(tp.get("fixed", []), f"{key}.fixed")):
+        point, axis = jv.pair(f, int, f"{key}.fixed[{i}]")
+        if not (0 <= point < m and 0 <= axis < 3):
+            raise ValueError(f"{key}.fixed[{i}]: expected [point < {m}, axis < 3], got {jv.shown(f)}")
+    for name in ("rms_deviation_mm", "max_deviation_mm", "chi2", "p_value"):
+        rows[name] = jv.nonnegative(jv.member(tp, name, key), f"{key}.{name}")
+    rows["dof"] = jv.count(jv.member(tp, "dof", key), f"{key}.dof")
+    rows["shown"] = jv.flag(tp.get("shown", False), f"{key}.shown")
     return {**tp, **rows}
 
 

@@ -932,25 +932,34 @@ MAX_TARGET_ROUNDS = 3  # --refine-target: the points found, the calibration of t
 def _with_target_points(cal: Calibration, pw, pix, view, args) -> Calibration:
     """``refine_target``: the target's points estimated with the camera from the calibration ``cal`` of the nominal
     ones (:func:`~tiltcal.solve.target_points.refine_target_points`, on its inliers), then the whole calibration of
-    the points found (board held as found), again while its lens model changes. Its noise variance is the joint
-    fit's (the points' ``3M - 7`` degrees of freedom counted)."""
-    def target_points(cal: Calibration) -> TargetPoints:
+    the points found (board held as found), again while its lens model changes. The first round estimates them in the
+    flexible model of the outlier screen (with the tilt for ``grac``): in the model chosen on the nominal board, a
+    stretched print's points came out so that the model choice stayed wrong (k2+tangential for a tilted lens, u0 32
+    sigma off). The sigmas' noise variance is the joint fit's (the points' ``3M - 7`` degrees of freedom counted)."""
+    method = args[3]
+
+    def target_points(cal: Calibration, model=None) -> TargetPoints:
         used = slice(None) if cal.inliers is None else cal.inliers
         ref = replace(cal.refinement, residuals_px=cal.refinement.residuals_px[used])
-        return refine_target_points(ref, pw[used], pix[used], view[used])
+        return refine_target_points(ref, pw[used], pix[used], view[used], model)
 
+    flexible = lens_model(SCREEN_MODEL).with_parts(tilt=method == "grac")
+    try:
+        points = target_points(cal, flexible)
+    except CalibrationError:  # the flexible model and the points together left free: the chosen model's (too few
+        points = target_points(cal)  # views: refused again)
     for _ in range(MAX_TARGET_ROUNDS):
-        points = target_points(cal)
         found = _calibrate_points(pw, pix, view, *args, FLAT, points.moved(pw))
-        same = found.model == cal.model
-        cal = found
-        if same:
+        if points.model_names == found.model.parameter_names:
+            cal = found
             break
-    else:  # the model still changing: the points' share of the last one's
+        cal = found
         points = target_points(cal)
     ref = cal.refinement
+    if points.model_names != cal.model.parameter_names:  # the model still changing: the points' share of the last
+        points = target_points(cal)
     pc = replace(ref.parameter_covariance, noise_variance=points.noise_variance)
-    return replace(cal, refinement=replace(ref, parameter_covariance=pc), target_points=points)
+    return _with_sentence_sigmas(replace(cal, refinement=replace(ref, parameter_covariance=pc), target_points=points))
 
 
 def _fitted_warp(warp: TargetWarp, cal: Calibration, flat: np.ndarray, view: np.ndarray) -> TargetWarp:

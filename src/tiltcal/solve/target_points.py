@@ -29,15 +29,19 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from tiltcal.base.errors import CalibrationError
-from tiltcal.model.parameters import POSE_SIZE
+from tiltcal.model.parameters import POSE_SIZE, LensModel
 from tiltcal.model.rotations import rodrigues
 from tiltcal.solve.normal_equations import NormalEquations
 from tiltcal.solve.refine import Refinement, ReprojectionProblem, levenberg_marquardt
 from tiltcal.solve.view_noise import chi2_tail
 
-__all__ = ["TARGET_P", "TargetPoints", "distinct_points", "gauge_mask", "moved_points", "refine_target_points"]
+__all__ = [
+    "MIN_TARGET_VIEWS", "TARGET_P", "TargetPoints", "distinct_points", "gauge_mask", "moved_points",
+    "refine_target_points",
+]
 
 TARGET_P = 1e-4  # the deviations are "shown" (a warning names them) with their chi-square tail below this
+MIN_TARGET_VIEWS = 5  # fewer are refused: 3 views of an exact board gave a chi-square of 420 on 155 and a false verdict
 MAX_ITERATIONS = 100
 
 
@@ -228,25 +232,34 @@ class _TargetProblem:
         return r, NormalEquations(u, w, v, g_c, g_p)
 
 
-def refine_target_points(ref: Refinement, points_w: np.ndarray, pixels: np.ndarray, view: np.ndarray) -> TargetPoints:
+def refine_target_points(
+    ref: Refinement, points_w: np.ndarray, pixels: np.ndarray, view: np.ndarray, model: LensModel | None = None
+) -> TargetPoints:
     """The target's points estimated with the intrinsics and the poses, from the converged fit ``ref`` of the nominal
-    points ``points_w`` (N, 3), ``pixels`` (N, 2) and views ``view`` (N,) (the fit's own points: its inliers).
+    points ``points_w`` (N, 3), ``pixels`` (N, 2) and views ``view`` (N,) (the fit's own points: its inliers), in
+    ``ref``'s lens model or ``model`` (every one of its intrinsics estimated, the terms ``ref`` lacks from 0).
 
     Raises
     ------
     CalibrationError
-        When the points do not span a plane, or the views do not determine them (too few views, in too few
-        orientations: a combination of the points and the intrinsics is left free).
+        With fewer than ``MIN_TARGET_VIEWS`` views; when the points do not span a plane, or the views do not
+        determine them (in too few orientations: a combination of the points and the intrinsics is left free).
     """
     nominal, point = distinct_points(points_w)
     fixed = gauge_mask(nominal)
-    problem = ReprojectionProblem.from_points(points_w, pixels, view, ref.intrinsics.pixel_size_mm, ref.model,
+    n_views = len(np.unique(view))
+    if n_views < MIN_TARGET_VIEWS:
+        raise CalibrationError(f"--refine-target needs {MIN_TARGET_VIEWS} views or more, got {n_views}: fewer do not "
+                               "determine the target's points well enough to judge them")
+    lens = ref.model if model is None else model
+    problem = ReprojectionProblem.from_points(points_w, pixels, view, ref.intrinsics.pixel_size_mm, lens,
                                               ref.intrinsics)
     joint = _TargetProblem(problem, nominal[point][problem.order], point[problem.order], len(nominal))
     c = problem.n_intrinsics
-    x0 = np.concatenate([ref.intrinsics.vector(ref.model.parameter_names), np.zeros(3 * len(nominal)),
+    x0 = np.concatenate([ref.intrinsics.vector(lens.parameter_names), np.zeros(3 * len(nominal)),
                          np.concatenate([p.vector() for p in ref.poses])])
-    free = np.concatenate([ref.free[:c], ~fixed.ravel(), ref.free[c:]])
+    free_c = ref.free[: ref.model.n_parameters] if model is None else np.ones(c, bool)
+    free = np.concatenate([free_c, ~fixed.ravel(), ref.free[ref.model.n_parameters :]])
     x, eq, r, _, _ = levenberg_marquardt(joint.evaluate, x0, free, MAX_ITERATIONS)
     n_free = int(free.sum())
     s2 = float(np.sum(r**2)) / max(r.size - n_free, 1)
@@ -269,7 +282,7 @@ def refine_target_points(ref: Refinement, points_w: np.ndarray, pixels: np.ndarr
     idx = 3 * np.arange(len(nominal))[:, None] + np.arange(3)
     blocks[:] = points_cov[idx[:, :, None], idx[:, None, :]]
     return TargetPoints(nominal, nominal + delta.reshape(-1, 3), blocks, fixed, point, extra,
-                        tuple(ref.model.parameter_names), chi2, int(est.sum()), s2)
+                        tuple(lens.parameter_names), chi2, int(est.sum()), s2)
 
 
 def _psd(a: np.ndarray) -> np.ndarray:
