@@ -10,7 +10,7 @@ from tiltcal.formats.points_csv import read_points_csv
 from tiltcal.model.camera import Intrinsics
 from tiltcal.model.parameters import lens_model
 from tiltcal.sim.simulate import planar_dataset
-from tiltcal.solve.mirror import mirror_starts
+from tiltcal.solve.mirror import mirror_starts, mirror_weight
 from tiltcal.solve.pipeline import calibrate
 from tiltcal.solve.refine import refine
 
@@ -32,10 +32,26 @@ def test_the_lower_of_two_mirror_minima_is_found_and_both_are_covered(dash):
     assert "the tilt's direction is undetermined" in w["message"] and "RMS 0.86667 px" in w["message"]
     other = dash.mirror.intrinsics
     assert np.degrees(other.sigma) < -4.0 and abs(other.cod_px[0] - dash.intrinsics.cod_px[0]) > 150
-    sigma = dict(zip(dash.model.parameter_names, dash.intrinsic_sigma))
     names = dash.model.parameter_names
     apart = np.abs(other.vector(names) - dash.intrinsics.vector(names))
-    assert np.all(apart <= 1.01 * np.array([sigma[n] for n in names]))  # each sigma covers the other minimum
+    # each sigma covers the other minimum by its share of the likelihood: the expected square error of the choice
+    used = dash.inliers if dash.inliers is not None else slice(None)
+    ref = replace(dash.refinement, residuals_px=dash.refinement.residuals_px[used])
+    w = mirror_weight(ref, dash.mirror, float(np.max(dash.view_noise.inflation[list(dash.model.tilt_idxs)])))
+    assert 0.1 < w <= 0.5
+    assert np.all(dash.intrinsic_sigma**2 >= w * apart**2 * (1 - 1e-6))
+    assert np.all(dash.intrinsic_sigma**2 <= w * apart**2 + dash.fit_camera_covariance.intrinsic.diagonal() * 10)
+
+
+def test_the_mirror_weight_is_the_other_minimums_share_of_the_likelihood(dash):
+    ref = dash.refinement
+    s2 = ref.parameter_covariance.noise_variance
+    same = replace(ref, residuals_px=ref.residuals_px.copy())
+    assert mirror_weight(ref, same) == pytest.approx(0.5)
+    rss = float(np.sum(ref.residuals_px**2))
+    worse = replace(ref, residuals_px=ref.residuals_px * np.sqrt((rss + 3.84 * s2) / rss))
+    assert mirror_weight(ref, worse) == pytest.approx(1 / (1 + np.exp(3.84 / 2)), rel=1e-6)
+    assert mirror_weight(ref, worse, inflation=2.0) == pytest.approx(1 / (1 + np.exp(3.84 / 4)), rel=1e-6)
 
 
 def test_mirror_starts_flip_each_significant_axis_keeping_the_frontal_centre(dash):

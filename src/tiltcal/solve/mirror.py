@@ -13,7 +13,10 @@ of it (``v0 + 2 f tan(rho)``, ``u0 - 2 f tan(sigma)``: the frontal image's centr
 mirror then fits to 0.01 px where the other sign leaves 5-6 px), the poses first refitted alone (the
 frame's turn), then everything. :func:`mirror_ambiguity` says when the lowest
 two are within the noise (``MIRROR_CHI2``, the 95 % point of a chi-square with one degree of freedom: the
-data cannot choose between them): their difference then widens every sigma as a bias term ``d d^T``.
+data cannot choose between them): their difference then widens every sigma as a bias term ``w d d^T``, ``w`` the
+other minimum's share of the likelihood (:func:`mirror_weight`): the expected square of the error of picking the
+lowest when either may hold (carried whole, ``d d^T`` made the sigmas of ``k2+tangential+tilt`` on a frontal
+lens, whose truth lies between the two, 1.6 times the scatter).
 A tilt prior is judged against the nearest of the minima within the noise (:func:`nearest_minimum`).
 """
 
@@ -26,7 +29,8 @@ import numpy as np
 from tiltcal.solve.refine import Refinement, refine
 
 __all__ = [
-    "MIRROR_SIGMAS", "MIRROR_CHI2", "fit_cost", "mirror_starts", "mirror_fits", "mirror_ambiguity", "nearest_minimum",
+    "MIRROR_SIGMAS", "MIRROR_CHI2", "fit_cost", "mirror_starts", "mirror_fits", "mirror_ambiguity", "mirror_weight",
+    "nearest_minimum",
 ]
 
 MIRROR_SIGMAS = 2.0
@@ -88,6 +92,15 @@ def mirror_ambiguity(best: Refinement, others: list[Refinement], inflation: floa
         if apart.any() and (fit_cost(other) - fit_cost(best)) / max(s2, 1e-300) < MIRROR_CHI2:
             return other
     return None
+
+
+def mirror_weight(best: Refinement, other: Refinement, inflation: float = 1.0) -> float:
+    """The share of the likelihood of ``other`` among the two minima (equal priors), ``1 / (1 + exp(D / 2))`` with
+    ``D`` their cost difference in noise variances times ``inflation`` (as :func:`mirror_ambiguity`): 1/2 at
+    equal costs, 0.13 at ``MIRROR_CHI2``."""
+    s2 = best.parameter_covariance.noise_variance * max(inflation, 1.0)
+    gap = max(fit_cost(other) - fit_cost(best), 0.0) / max(s2, 1e-300)
+    return float(1.0 / (1.0 + np.exp(0.5 * gap)))
 
 
 def nearest_minimum(best: Refinement, others: list[Refinement], tilt_rad, inflation: float = 1.0) -> Refinement:

@@ -48,7 +48,7 @@ from tiltcal.solve.cod import COD_METHODS, CodResult, search_cod
 from tiltcal.solve.grac import ClosedForm, closed_form
 from tiltcal.solve.identifiability import NEAR_SINGULAR, NO_DISTORTION_Z, diagnose, radial_distortion_z
 from tiltcal.solve.mirror import fit_cost as _cost
-from tiltcal.solve.mirror import mirror_ambiguity, mirror_fits, nearest_minimum
+from tiltcal.solve.mirror import mirror_ambiguity, mirror_fits, mirror_weight, nearest_minimum
 from tiltcal.solve.model_selection import AUTO, Candidate, ModelSelection, held_out_errors, radial_models, select_radial
 from tiltcal.solve.pixel_aspect import LINEAR_Z, PixelAspect, measure_aspect, with_sensitivity
 from tiltcal.solve.profile import Profile, needs_profile, profile_widening
@@ -858,9 +858,10 @@ def _calibrate_points(
         x = ref.intrinsics.vector(names)
         d = np.array([fits[evidence.models[k]].intrinsics.vector(names) - x for k in evidence.ambiguous()])
         bias = d.T @ d
-    if mirror is not None:  # two mirror minima within the noise: the sigmas cover both
+    if mirror is not None:  # two mirror minima within the noise: the sigmas cover both, each by its likelihood
         d = mirror.intrinsics.vector(names) - ref.intrinsics.vector(names)
-        bias = np.outer(d, d) if bias is None else bias + np.outer(d, d)
+        w = mirror_weight(replace(ref, residuals_px=ref.residuals_px[used]), mirror, scale)
+        bias = w * np.outer(d, d) if bias is None else bias + w * np.outer(d, d)
     cal = Calibration(
         method,
         image_size,
