@@ -73,6 +73,47 @@ def test_the_joint_normal_equations_are_those_of_the_residuals(stretched):
     np.testing.assert_allclose(jtr, jac.T @ r.ravel(), rtol=1e-4, atol=1e-6 * np.abs(jtr).max())
 
 
+def test_the_step_and_the_covariances_eliminating_the_points_are_the_dense_ones(stretched):
+    pw, pix, view, _ = stretched
+    keep = view < 6
+    pw, pix, view = pw[keep], pix[keep], view[keep]
+    cal = calibrate(pw, pix, view, PITCH, SIZE, model="k2", acceptance=False)
+    nominal, point = distinct_points(pw)
+    problem = ReprojectionProblem.from_points(pw, pix, view, PITCH, cal.model, cal.intrinsics)
+    joint = _TargetProblem(problem, nominal[point][problem.order], point[problem.order], len(nominal))
+    x = np.concatenate([cal.intrinsics.vector(cal.model.parameter_names), np.zeros(3 * len(nominal)),
+                        np.concatenate([p.vector() for p in cal.poses])])
+    _, eq = joint.evaluate(x)
+    c = problem.n_intrinsics
+    free = np.ones(len(x), bool)
+    free[c : c + 3 * len(nominal)] = ~gauge_mask(nominal).ravel()
+    free[1] = False  # a fixed intrinsic too
+    a, g = eq.dense()
+    idx = np.flatnonzero(free)
+    sub = a[np.ix_(idx, idx)]
+    for mu in (0.0, 1e-3):
+        step, predicted = eq.damped_step(free, mu)
+        damped = sub + mu * np.diag(np.diag(sub))
+        expected = np.zeros(len(x))
+        expected[idx] = np.linalg.solve(damped, g[idx])
+        np.testing.assert_allclose(step, expected, rtol=1e-6, atol=1e-9 * np.abs(expected).max())
+        assert predicted == pytest.approx(2 * expected[idx] @ g[idx] - expected[idx] @ sub @ expected[idx], rel=1e-6)
+    k_joint, k_fixed, points, info = eq.covariances(free, 0.01)
+    inv = np.zeros_like(a)
+    inv[np.ix_(idx, idx)] = 0.01 * np.linalg.inv(sub)
+    np.testing.assert_allclose(k_joint, inv[:c, :c], rtol=1e-6, atol=1e-12)
+    e = slice(c, c + 3 * len(nominal))
+    blocks = np.array([inv[e, e][3 * m : 3 * m + 3, 3 * m : 3 * m + 3] for m in range(len(nominal))])
+    np.testing.assert_allclose(points, blocks, rtol=1e-6, atol=1e-12)
+    held = np.setdiff1d(idx, np.arange(c, c + 3 * len(nominal)))
+    fixed_inv = np.linalg.inv(a[np.ix_(held, held)])
+    np.testing.assert_allclose(k_fixed[np.ix_([0, 2], [0, 2])], 0.01 * fixed_inv[np.ix_([0, 1], [0, 1])], rtol=1e-6)
+    delta = np.random.default_rng(1).normal(0, 0.01, 3 * len(nominal)) * free[e]
+    pe = np.flatnonzero(free[e])
+    assert info(delta) == pytest.approx(delta[pe] @ np.linalg.solve(inv[e, e][np.ix_(pe, pe)] / 0.01, delta[pe]),
+                                        rel=1e-6)
+
+
 def test_a_stretched_print_is_found_and_calibrated_right(stretched):
     pw, pix, view, real = stretched
     with pytest.raises(CalibrationError, match="systematic"):  # declared as printed, the fit is refused

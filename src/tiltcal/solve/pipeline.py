@@ -56,9 +56,9 @@ from tiltcal.solve.refine import GaussianPrior, Refinement, refine
 from tiltcal.solve.robust import median, ransac_view, refit_inliers, robust_refine
 from tiltcal.solve.target_points import TargetPoints, refine_target_points
 from tiltcal.solve.target_warp import TargetWarp, board_extent, measure_warp, warped, with_warp_sensitivity
-from tiltcal.solve.tilt_evidence import evidence_models, f_test, noise_variance, tilt_evidence
+from tiltcal.solve.tilt_evidence import ALPHA, evidence_models, f_test, noise_variance, tilt_evidence
 from tiltcal.solve.uncertainty import projection_uncertainty
-from tiltcal.solve.view_noise import MIN_CLUSTER_VIEWS, ViewNoise, same_pose_groups, view_noise
+from tiltcal.solve.view_noise import MIN_CLUSTER_VIEWS, ViewNoise, chi2_tail, same_pose_groups, view_noise
 from tiltcal.solve.views import ViewGeometry, view_geometry, view_rows
 from tiltcal.solve.zhang import homographies, planar_init, plane_coordinates
 
@@ -927,40 +927,49 @@ def mirror_warning(cal: Calibration) -> list[dict]:
     return [{"code": "tilt-direction", "message": message, "parameters": []}]
 
 
-MAX_TARGET_ROUNDS = 3  # --refine-target: the points found, the calibration of them, again while its model changes
-
-
 def _with_target_points(cal: Calibration, pw, pix, view, args) -> Calibration:
-    """``refine_target``: the target's points estimated with the camera from the calibration ``cal`` of the nominal
-    ones (:func:`~tiltcal.solve.target_points.refine_target_points`, on its inliers), then the whole calibration of
-    the points found (board held as found), again while its lens model changes. The first round estimates them in the
-    flexible model of the outlier screen (with the tilt for ``grac``): in the model chosen on the nominal board, a
-    stretched print's points came out so that the model choice stayed wrong (k2+tangential for a tilted lens, u0 32
-    sigma off). The sigmas' noise variance is the joint fit's (the points' ``3M - 7`` degrees of freedom counted)."""
-    method = args[3]
+    """``refine_target``: the target's points estimated with the camera (:mod:`tiltcal.solve.target_points`, on the
+    inliers of ``cal``, the calibration of the nominal points), then the calibration of the points found, its lens
+    model held.
+
+    The model: the one asked for, or (``auto``) the one chosen on the nominal points unless the flexible model of
+    the outlier screen (with the tilt for ``grac``), fitted with the points too, explains the data better beyond
+    chance (its cost's drop a chi-square of the extra terms, tail below the tilt evidence's ``ALPHA``). A model
+    chosen again on points found in a model confirms that model: found in the nominal choice, a stretched print's
+    points kept a wrong one (k2+tangential for a tilted lens, u0 32 sigma off); found in the flexible model, a
+    clean 30 x 30 board's points made decentering "detected" (p = 0) and moved f 6 sigma. For the same reason the
+    tilt evidence is not computed on the points found (its tests would need every model fitted with the points).
+    The sigmas' noise variance is the joint fit's (the points' degrees of freedom counted), the pitch ratio's
+    sigma widened by the points' freedom."""
+    method, asked = args[3], args[8]
 
     def target_points(cal: Calibration, model=None) -> TargetPoints:
         used = slice(None) if cal.inliers is None else cal.inliers
         ref = replace(cal.refinement, residuals_px=cal.refinement.residuals_px[used])
         return refine_target_points(ref, pw[used], pix[used], view[used], model)
 
+    points, model = target_points(cal), cal.model
     flexible = lens_model(SCREEN_MODEL).with_parts(tilt=method == "grac")
-    try:
-        points = target_points(cal, flexible)
-    except CalibrationError:  # the flexible model and the points together left free: the chosen model's (too few
-        points = target_points(cal)  # views: refused again)
-    for _ in range(MAX_TARGET_ROUNDS):
-        found = _calibrate_points(pw, pix, view, *args, FLAT, points.moved(pw))
-        if points.model_names == found.model.parameter_names:
-            cal = found
-            break
-        cal = found
-        points = target_points(cal)
+    if asked == AUTO and flexible != cal.model:
+        try:
+            wide = target_points(cal, flexible)
+        except CalibrationError:  # the flexible model and the points together left free: the chosen one stands
+            wide = None
+        extra = flexible.n_parameters - cal.model.n_parameters
+        if wide is not None and extra > 0:
+            drop = max(points.rss - wide.rss, 0.0) / wide.noise_variance
+            if chi2_tail(extra, np.array([drop]))[0] < ALPHA:
+                points, model = wide, flexible
+    named = list(args)
+    named[8], named[10] = model.name, False
+    cal = _calibrate_points(pw, pix, view, *named, FLAT, points.moved(pw))
     ref = cal.refinement
-    if points.model_names != cal.model.parameter_names:  # the model still changing: the points' share of the last
-        points = target_points(cal)
     pc = replace(ref.parameter_covariance, noise_variance=points.noise_variance)
-    return _with_sentence_sigmas(replace(cal, refinement=replace(ref, parameter_covariance=pc), target_points=points))
+    cal = replace(cal, refinement=replace(ref, parameter_covariance=pc), target_points=points)
+    if cal.pixel_aspect is not None:  # the ratio against points that are themselves estimated: its sigma widened
+        aspect = cal.pixel_aspect
+        cal = replace(cal, pixel_aspect=replace(aspect, sigma=aspect.sigma * np.sqrt(max(points.aspect_widening, 1.0))))
+    return _with_sentence_sigmas(cal)
 
 
 def _fitted_warp(warp: TargetWarp, cal: Calibration, flat: np.ndarray, view: np.ndarray) -> TargetWarp:

@@ -8,8 +8,8 @@ block, ``P_m = P_m^nominal + delta_m``,
 
     x = [intrinsics (C) | delta_0 ... delta_{M-1} (3M) | pose 0 | ... | pose V-1],
 
-one Levenberg-Marquardt refinement over all of it (the arrow matrix of :mod:`tiltcal.solve.normal_equations`, the
-points in the global block: ``O((C + 3M)^2 V)`` a step). The board's position, orientation and scale are the poses'
+one Levenberg-Marquardt refinement over all of it, each step with the points eliminated first
+(:class:`PointNormalEquations`: ``O(M (C + 6V)^2)``). The board's position, orientation and scale are the poses'
 (a similarity of every point moved with the inverse of every pose predicts the same pixels): seven coordinates are
 held at their nominal values, the gauge (:func:`gauge_mask`): all three of the first point, all three of the point
 farthest from it (its distance, the board's scale, stays the nominal one: a print uniformly too large changes only
@@ -31,7 +31,7 @@ import numpy as np
 from tiltcal.base.errors import CalibrationError
 from tiltcal.model.parameters import POSE_SIZE, LensModel
 from tiltcal.model.rotations import rodrigues
-from tiltcal.solve.normal_equations import NormalEquations
+from tiltcal.solve.normal_equations import UNCONSTRAINED
 from tiltcal.solve.refine import Refinement, ReprojectionProblem, levenberg_marquardt
 from tiltcal.solve.view_noise import chi2_tail
 
@@ -50,11 +50,16 @@ class TargetPoints:
     """The target's points as the data show them (:func:`refine_target_points`).
 
     ``nominal_mm`` (M, 3) the distinct points as declared (first appearance order), ``refined_mm`` (M, 3) their
-    estimates, ``covariance_mm2`` (M, 3, 3) each point's covariance (0 on the gauge's coordinates), ``fixed``
-    (M, 3) the gauge's seven coordinates, ``point_of_row`` (N,) each input row's point; ``extra`` (C, C) what the
+    estimates, ``covariance_mm2`` (M, 3, 3) each point's covariance (0 on the coordinates held), ``fixed``
+    (M, 3) the coordinates held: the gauge's seven, and every coordinate of a point seen in one view only (it could
+    lie anywhere along its ray); ``point_of_row`` (N,) each input row's point; ``extra`` (C, C) what the
     points' freedom adds to the intrinsics' covariance (``model_names`` order); ``chi2`` the deviations' Mahalanobis
-    distance from the nominal board, squared, over ``dof = 3 M - 7`` degrees of freedom; ``noise_variance`` the
-    joint fit's, px^2 (the points' degrees of freedom counted).
+    distance from the nominal board, squared, over ``dof`` degrees of freedom (``3 M - 7`` when every point is seen
+    twice or more); ``noise_variance`` the
+    joint fit's, px^2 (the points' degrees of freedom counted); ``aspect_widening`` how much the points' freedom
+    widens the variance of the pixel pitch ratio (:meth:`_TargetProblem.aspect_widening`: a print stretched along
+    one axis and a pitch ratio typed wrong differ only through the board's turns in the image); ``rss`` the joint
+    fit's sum of squares, px^2 (models compare by it).
     """
 
     nominal_mm: np.ndarray
@@ -67,6 +72,8 @@ class TargetPoints:
     chi2: float
     dof: int
     noise_variance: float
+    aspect_widening: float = 1.0
+    rss: float = 0.0
 
     @property
     def deviations_mm(self) -> np.ndarray:
@@ -96,7 +103,7 @@ class TargetPoints:
         sigma = np.sqrt(np.clip(np.diagonal(self.covariance_mm2, axis1=1, axis2=2), 0.0, None))
         return {
             "gauge": "three points held: all of the first and of the farthest from it, the normal coordinate of "
-                     "the farthest from their line",
+                     "the farthest from their line; a point seen in one view held too",
             "fixed": [[int(m), int(a)] for m, a in zip(*np.nonzero(self.fixed))],
             "nominal_mm": self.nominal_mm.tolist(),
             "deviation_mm": self.deviations_mm.tolist(),
@@ -177,6 +184,154 @@ def gauge_mask(nominal_mm: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class PointNormalEquations:
+    """``J^T J`` and ``J^T r`` of the joint problem in blocks, the parameter vector ``[intrinsics (C) | points (3M) |
+    poses (6V)]``: ``u`` (C, C), ``ce`` (M, C, 3) intrinsics-point, ``ee`` (M, 3, 3) each point's own, ``wc`` (V, C,
+    6) intrinsics-pose, ``we`` (V, M, 3, 6) point-pose, ``v`` (V, 6, 6); ``g_c`` (C,), ``g_e`` (M, 3), ``g_p``
+    (V, 6).
+
+    A step eliminates the points first (each a 3 x 3 block: bundle adjustment's Schur complement), leaving the
+    dense system of the intrinsics and the poses, ``S = A_yy - A_ye E^-1 A_ey`` (``(C + 6V)^2``): ``O(M (C + 6V)^2)``
+    a step, linear in the points (a 30 x 30 board in 20 views: the dense global block took 107 s).
+    """
+
+    u: np.ndarray
+    ce: np.ndarray
+    ee: np.ndarray
+    wc: np.ndarray
+    we: np.ndarray
+    v: np.ndarray
+    g_c: np.ndarray
+    g_e: np.ndarray
+    g_p: np.ndarray
+
+    @property
+    def sizes(self) -> tuple[int, int, int]:
+        """``(C, M, V)``."""
+        return self.u.shape[0], self.ee.shape[0], self.v.shape[0]
+
+    def _blocks(self, free: np.ndarray):
+        """``A_yy`` (Y, Y) over ``y = [intrinsics | poses]``, ``A_ye`` (Y, M, 3), ``E`` (M, 3, 3), ``g_y``, ``g_e`` with
+        the fixed parameters' rows and columns zero, and the masks."""
+        c, m, n_v = self.sizes
+        free = np.asarray(free, bool)
+        fy = np.concatenate([free[:c], free[c + 3 * m :]])
+        fe = free[c : c + 3 * m].reshape(m, 3)
+        ny = c + POSE_SIZE * n_v
+        a_yy = np.zeros((ny, ny))
+        a_yy[:c, :c] = self.u
+        a_yy[:c, c:] = self.wc.transpose(1, 0, 2).reshape(c, -1)
+        a_yy[c:, :c] = a_yy[:c, c:].T
+        idx = c + POSE_SIZE * np.arange(n_v)[:, None] + np.arange(POSE_SIZE)
+        a_yy[idx[:, :, None], idx[:, None, :]] = self.v
+        a_ye = np.concatenate([self.ce.transpose(1, 0, 2), self.we.transpose(0, 3, 1, 2).reshape(-1, m, 3)])
+        a_yy *= np.outer(fy, fy)
+        a_ye = a_ye * fy[:, None, None] * fe[None]
+        ee = self.ee * (fe[:, :, None] & fe[:, None, :])
+        g_y = np.concatenate([self.g_c, self.g_p.ravel()]) * fy
+        return a_yy, a_ye, ee, g_y, self.g_e * fe, fy, fe
+
+    def damped_step(self, free: np.ndarray, mu: float) -> tuple[np.ndarray, float]:
+        """The Levenberg-Marquardt step ``(A + mu diag A)^-1 J^T r`` over the whole vector (0 where fixed) and the
+        decrease of ``|r|^2`` its linear model predicts, as :meth:`NormalEquations.damped_step`; raises
+        ``numpy.linalg.LinAlgError`` when the damped system is singular."""
+        a_yy, a_ye, ee, g_y, g_e, fy, fe = self._blocks(free)
+        d_y, d_e = np.diag(a_yy).copy(), np.diagonal(ee, axis1=1, axis2=2).copy()
+        a_yy[np.diag_indices(len(d_y))] = np.where(fy, d_y * (1.0 + mu), 1.0)
+        three = np.arange(3)
+        ee[:, three, three] = np.where(fe, d_e * (1.0 + mu), 1.0)
+        y, e = _solve(a_yy, a_ye, ee, g_y, g_e)
+        c, m, _ = self.sizes
+        step = np.concatenate([y[:c], e.ravel(), y[c:]])
+        g = np.concatenate([g_y[:c], g_e.ravel(), g_y[c:]])
+        damping = np.concatenate([d_y[:c], d_e.ravel(), d_y[c:]])
+        return step, float(step @ g + mu * np.sum(damping * step**2))
+
+    def dense(self) -> tuple[np.ndarray, np.ndarray]:
+        """The full ``J^T J`` (P, P) and ``J^T r`` (P,) in the vector's order: for tests and small problems."""
+        c, m, n_v = self.sizes
+        a_yy, a_ye, _, g_y, _, _, _ = self._blocks(np.ones(c + 3 * m + POSE_SIZE * n_v, bool))
+        y = np.r_[np.arange(c), c + 3 * m + np.arange(POSE_SIZE * n_v)]
+        e = c + np.arange(3 * m)
+        a = np.zeros((len(y) + len(e),) * 2)
+        a[np.ix_(y, y)] = a_yy
+        a[np.ix_(y, e)] = a_ye.reshape(len(y), -1)
+        a[np.ix_(e, y)] = a[np.ix_(y, e)].T
+        blocks = c + 3 * np.arange(m)[:, None] + np.arange(3)
+        a[blocks[:, :, None], blocks[:, None, :]] = self.ee
+        g = np.zeros(len(a))
+        g[y], g[e] = g_y, self.g_e.ravel()
+        return a, g
+
+    def covariances(self, free: np.ndarray, noise_variance: float):
+        """``(K_joint, K_fixed, points, info)`` at the undamped system: the intrinsics' covariance (C, C) with the
+        points estimated and with them held, each point's covariance (M, 3, 3) (0 on fixed coordinates), and
+        ``info(delta)``, the points' marginal information ``delta^T Sigma_ee^-1 delta`` of a displacement (3M,)
+        (``E - A_ey A_yy^-1 A_ye``); None when the system leaves a combination free."""
+        a_yy, a_ye, ee, _, _, fy, fe = self._blocks(free)
+        a_yy[np.diag_indices(len(fy))] = np.where(fy, np.diag(a_yy), 1.0)
+        three = np.arange(3)
+        ee[:, three, three] = np.where(fe, np.diagonal(ee, axis1=1, axis2=2), 1.0)
+        w = np.linalg.eigvalsh(ee)
+        if not np.all(w[:, 0] > UNCONSTRAINED ** 0.5 * w[:, -1]):  # a point the views leave free (rays too alike)
+            return None
+        try:
+            e_inv = np.linalg.inv(ee)
+            t = np.einsum("ymk,mkl->yml", a_ye, e_inv)
+            schur = a_yy - t.reshape(len(fy), -1) @ a_ye.reshape(len(fy), -1).T
+            s_inv, a_inv = _scaled_inverse(schur), _scaled_inverse(a_yy)
+        except np.linalg.LinAlgError:
+            return None
+        if s_inv is None or a_inv is None:
+            return None
+        c, _, _ = self.sizes
+        points = (e_inv + np.einsum("ymk,yz,zml->mkl", t, s_inv, t)) * (fe[:, :, None] & fe[:, None, :])
+        ye = a_ye.reshape(len(fy), -1)
+
+        def info(delta: np.ndarray) -> float:
+            d = np.asarray(delta, float).reshape(-1, 3) * fe
+            b = ye @ d.ravel()
+            return float(np.einsum("mk,mkl,ml->", d, ee, d) - b @ a_inv @ b)
+
+        k_joint = noise_variance * s_inv[:c, :c] * np.outer(fy[:c], fy[:c])
+        k_fixed = noise_variance * a_inv[:c, :c] * np.outer(fy[:c], fy[:c])
+        return k_joint, k_fixed, noise_variance * points, info
+
+
+def _quadratic(eq: PointNormalEquations, free: np.ndarray) -> float:
+    """``g^T A^-1 g`` over the free parameters of ``eq``'s undamped system and right-hand side."""
+    a_yy, a_ye, ee, g_y, g_e, fy, fe = eq._blocks(free)
+    a_yy[np.diag_indices(len(fy))] = np.where(fy, np.diag(a_yy), 1.0)
+    three = np.arange(3)
+    ee[:, three, three] = np.where(fe, np.diagonal(ee, axis1=1, axis2=2), 1.0)
+    y, e = _solve(a_yy, a_ye, ee, g_y, g_e)
+    return float(y @ g_y + e.ravel() @ g_e.ravel())
+
+
+def _solve(a_yy, a_ye, ee, g_y, g_e) -> tuple[np.ndarray, np.ndarray]:
+    """``A [y; e] = [g_y; g_e]`` with the points' blocks eliminated (:class:`PointNormalEquations`)."""
+    e_inv = np.linalg.inv(ee)
+    t = np.einsum("ymk,mkl->yml", a_ye, e_inv).reshape(len(g_y), -1)
+    schur = a_yy - t @ a_ye.reshape(len(g_y), -1).T
+    d = np.sqrt(np.abs(np.diag(schur)))
+    d = np.where(d > 0, d, 1.0)
+    y = np.linalg.solve(schur / np.outer(d, d), (g_y - t @ g_e.ravel()) / d) / d
+    e = np.einsum("mkl,ml->mk", e_inv, g_e - np.einsum("ymk,y->mk", a_ye, y))
+    return y, e
+
+
+def _scaled_inverse(a: np.ndarray) -> np.ndarray | None:
+    """The inverse of a symmetric positive matrix by its Jacobi-scaled eigen-decomposition; None when an eigenvalue
+    is below ``UNCONSTRAINED`` of the largest (a direction the data leave free)."""
+    d = np.sqrt(np.abs(np.diag(a)))
+    d = np.where(d > 0, d, 1.0)
+    w, vec = np.linalg.eigh(a / np.outer(d, d))
+    if not w[0] > UNCONSTRAINED * w[-1]:
+        return None
+    return (vec / w) @ vec.T / np.outer(d, d)
+
+
+@dataclass(frozen=True)
 class _TargetProblem:
     """The joint problem: the camera's problem (its points moved each evaluation), each sorted row's point."""
 
@@ -194,8 +349,39 @@ class _TargetProblem:
         c, g = self.problem.n_intrinsics, self.n_global
         return np.concatenate([x[:c], x[g:]]), x[c:g].reshape(-1, 3)
 
+    def aspect_widening(self, x: np.ndarray, free: np.ndarray) -> float:
+        """The variance factor of the pixel pitch ratio ``sx / sy`` that the points' freedom adds: its information
+        ``j^T j - g^T A^-1 g`` (``j`` the predictions' derivative by the ratio, ``-(u - u0)``, ``g = J^T j``, ``A``
+        the normal matrix) with the points held over the same with them estimated, at ``x``."""
+        r, eq = self.evaluate(x)
+        cam, _ = self.split(x)
+        moved_u = self.problem.pixels[:, 0] - r[:, 0]  # the predicted u of each sorted row
+        column = np.zeros_like(r)
+        column[:, 0] = -(moved_u - self.problem.intrinsics(cam).cod_px[0])
+        rows = self._rows(x)
+        c = self.problem.n_intrinsics
+        jc, jp, jw = rows[:, :, :c], rows[:, :, c : c + POSE_SIZE], rows[:, :, c + POSE_SIZE :]
+        g_e = np.zeros_like(eq.g_e)
+        np.add.at(g_e, self.point_sorted, np.einsum("nai,na->ni", jw, column))
+        g_p = np.zeros_like(eq.g_p)
+        np.add.at(g_p, self.problem.view, np.einsum("nai,na->ni", jp, column))
+        j = replace(eq, g_c=np.einsum("nai,na->i", jc, column), g_e=g_e, g_p=g_p)  # J^T j in the place of J^T r
+        jj = float(np.sum(column**2))
+        held = np.asarray(free, bool).copy()
+        held[c : self.n_global] = False
+        info = [jj - _quadratic(j, f) for f in (held, free)]
+        return info[0] / info[1] if info[1] > 0 else float("inf")
+
+    def _rows(self, x: np.ndarray) -> np.ndarray:
+        """Every sorted row's prediction derivatives (N, 2, C + 6 + 3): intrinsics, pose, world point."""
+        cam, delta = self.split(x)
+        moved = replace(self.problem, points_w=np.ascontiguousarray(self.nominal_sorted + delta[self.point_sorted]))
+        _, rows = moved.jacobian_rows(cam)
+        rot = rodrigues(moved.pose_blocks(cam)[:, :3].copy())[self.problem.view]
+        return np.concatenate([rows, rows[:, :, -3:] @ rot], axis=2)
+
     def evaluate(self, x: np.ndarray, jacobian: bool = True):
-        """Residuals (N, 2, sorted) and the normal equations with the points in the global block (module docstring)."""
+        """Residuals (N, 2, sorted) and the normal equations in blocks (:class:`PointNormalEquations`)."""
         cam, delta = self.split(x)
         moved = replace(self.problem, points_w=np.ascontiguousarray(self.nominal_sorted + delta[self.point_sorted]))
         if not jacobian:
@@ -206,30 +392,22 @@ class _TargetProblem:
         rot = rodrigues(moved.pose_blocks(cam)[:, :3].copy())[view]
         jc, jp = rows[:, :, :c], rows[:, :, c:]
         jw = rows[:, :, c + 3 :] @ rot  # d prediction / d P_w = d/dt R (P_l = R P_w + t)
-        g = self.n_global
-        u = np.zeros((g, g))
-        u[:c, :c] = np.einsum("nai,naj->ij", jc, jc)
+        u = np.einsum("nai,naj->ij", jc, jc)
         ce = np.zeros((m, c, 3))
         np.add.at(ce, point, np.einsum("nai,naj->nij", jc, jw))
-        u[:c, c:] = ce.transpose(1, 0, 2).reshape(c, 3 * m)
-        u[c:, :c] = u[:c, c:].T
         ee = np.zeros((m, 3, 3))
         np.add.at(ee, point, np.einsum("nai,naj->nij", jw, jw))
-        diag = c + 3 * np.arange(m)[:, None] + np.arange(3)
-        u[diag[:, :, None], diag[:, None, :]] = ee
-        w = np.zeros((n_v, g, POSE_SIZE))
-        np.add.at(w[:, :c], view, np.einsum("nai,naj->nij", jc, jp))
+        wc = np.zeros((n_v, c, POSE_SIZE))
+        np.add.at(wc, view, np.einsum("nai,naj->nij", jc, jp))
         we = np.zeros((n_v, m, 3, POSE_SIZE))
         np.add.at(we, (view, point), np.einsum("nai,naj->nij", jw, jp))
-        w[:, c:] = we.reshape(n_v, 3 * m, POSE_SIZE)
         v = np.zeros((n_v, POSE_SIZE, POSE_SIZE))
         np.add.at(v, view, np.einsum("nai,naj->nij", jp, jp))
         g_e = np.zeros((m, 3))
         np.add.at(g_e, point, np.einsum("nai,na->ni", jw, r))
-        g_c = np.concatenate([np.einsum("nai,na->i", jc, r), g_e.ravel()])
         g_p = np.zeros((n_v, POSE_SIZE))
         np.add.at(g_p, view, np.einsum("nai,na->ni", jp, r))
-        return r, NormalEquations(u, w, v, g_c, g_p)
+        return r, PointNormalEquations(u, ce, ee, wc, we, v, np.einsum("nai,na->i", jc, r), g_e, g_p)
 
 
 def refine_target_points(
@@ -247,6 +425,8 @@ def refine_target_points(
     """
     nominal, point = distinct_points(points_w)
     fixed = gauge_mask(nominal)
+    pairs = np.unique(np.column_stack([point, np.asarray(view)]), axis=0)
+    fixed[np.bincount(pairs[:, 0], minlength=len(nominal)) < 2] = True  # seen once: anywhere along its ray
     n_views = len(np.unique(view))
     if n_views < MIN_TARGET_VIEWS:
         raise CalibrationError(f"--refine-target needs {MIN_TARGET_VIEWS} views or more, got {n_views}: fewer do not "
@@ -263,26 +443,17 @@ def refine_target_points(
     x, eq, r, _, _ = levenberg_marquardt(joint.evaluate, x0, free, MAX_ITERATIONS)
     n_free = int(free.sum())
     s2 = float(np.sum(r**2)) / max(r.size - n_free, 1)
-    cov = eq.free(free).covariance(s2).intrinsic  # (C + 3M)^2: the intrinsics and the points, the poses marginalised
-    points_cov = cov[c:, c:]
-    if not np.all(np.isfinite(points_cov)):
+    found = eq.covariances(free, s2)
+    if found is None:
         raise CalibrationError(
             "--refine-target: the views do not determine the target's points (a combination of the points and the "
             "intrinsics is left free): give more views, in more orientations"
         )
-    held = free.copy()
-    held[c : joint.n_global] = False
-    fixed_cov = eq.free(held).covariance(s2).intrinsic[:c, :c]
-    extra = _psd(cov[:c, :c] - fixed_cov)
+    k_joint, k_fixed, blocks, info = found
     delta = x[c : joint.n_global]
-    est = free[c : joint.n_global]
-    sub = points_cov[np.ix_(est, est)]
-    chi2 = float(delta[est] @ np.linalg.solve(sub, delta[est]))
-    blocks = np.zeros((len(nominal), 3, 3))
-    idx = 3 * np.arange(len(nominal))[:, None] + np.arange(3)
-    blocks[:] = points_cov[idx[:, :, None], idx[:, None, :]]
-    return TargetPoints(nominal, nominal + delta.reshape(-1, 3), blocks, fixed, point, extra,
-                        tuple(lens.parameter_names), chi2, int(est.sum()), s2)
+    return TargetPoints(nominal, nominal + delta.reshape(-1, 3), blocks, fixed, point, _psd(k_joint - k_fixed),
+                        tuple(lens.parameter_names), info(delta) / s2, int((~fixed).sum()), s2,
+                        joint.aspect_widening(x, free), float(np.sum(r**2)))
 
 
 def _psd(a: np.ndarray) -> np.ndarray:
