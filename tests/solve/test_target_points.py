@@ -170,3 +170,17 @@ def test_the_cli_writes_the_points_found_and_reads_them_back(stretched, tmp_path
     assert np.linalg.norm(fitted - pw, axis=1).max() == pytest.approx(tp["max_deviation_mm"], rel=1e-9)
     assert main(["report", str(out), str(csv), "-o", str(tmp_path / "rep")]) == 0
     assert "Target points (--refine-target)" in (tmp_path / "rep" / "index.html").read_text()
+
+
+def test_a_target_point_declared_wrong_is_named_not_only_rejected():
+    pw, pix, view, _ = _capture(4)
+    typo = np.all(pw == [40.0, 20.0, 0.0], axis=1)
+    assert typo.sum() >= 10
+    bad = pw.copy()
+    bad[typo, 0] += 1.0  # typed 41 for 40 in every view
+    cal = calibrate(bad, pix, view, PITCH, SIZE)
+    assert np.all(~cal.inliers[typo])
+    (w,) = [w for w in cal.warnings if w["code"] == "target-point-outliers"]
+    assert "declared at (41, 20, 0)" in w["message"] and f"{typo.sum()} of {typo.sum()} views" in w["message"]
+    clean = calibrate(pw, pix, view, PITCH, SIZE)  # as declared: no point named
+    assert "target-point-outliers" not in [w["code"] for w in clean.warnings]

@@ -54,7 +54,7 @@ from tiltcal.solve.pixel_aspect import LINEAR_Z, PixelAspect, measure_aspect, wi
 from tiltcal.solve.profile import Profile, needs_profile, profile_widening
 from tiltcal.solve.refine import GaussianPrior, Refinement, refine
 from tiltcal.solve.robust import median, ransac_view, refit_inliers, robust_refine
-from tiltcal.solve.target_points import TargetPoints, refine_target_points
+from tiltcal.solve.target_points import TargetPoints, distinct_points, refine_target_points
 from tiltcal.solve.target_warp import TargetWarp, board_extent, measure_warp, warped, with_warp_sensitivity
 from tiltcal.solve.tilt_evidence import ALPHA, evidence_models, f_test, noise_variance, tilt_evidence
 from tiltcal.solve.uncertainty import projection_uncertainty
@@ -554,6 +554,8 @@ def calibrate(
         diagnosis += cal.target_warp.warnings()
     if cal.target_points is not None:
         diagnosis += cal.target_points.warnings()
+    if cal.inliers is not None:
+        diagnosis += wrong_target_points(pw[kept], view[kept], cal.inliers)
     if cal.view_noise is not None:
         diagnosis += cal.view_noise.warnings(cal.model.parameter_names, view_ids)
     if repeats:
@@ -680,6 +682,33 @@ def _unique_rows(view, pw, pix, rows) -> tuple[np.ndarray, np.ndarray, list[dict
 
 
 TWO_POSES_FRACTION = 0.25  # a view with this share of its target points twice (at other pixels) holds two images
+
+
+WRONG_POINT_VIEWS = 3  # a target point rejected in this many of its views or more, and in ...
+WRONG_POINT_FRACTION = 2 / 3  # ... this share of them: its declared position is the likelier error
+
+
+def wrong_target_points(points_w: np.ndarray, view: np.ndarray, inliers: np.ndarray) -> list[dict]:
+    """A ``target-point-outliers`` warning naming the target points rejected as outliers in most of the views that
+    see them (``WRONG_POINT_VIEWS`` and ``WRONG_POINT_FRACTION``): a detection error is one view's, a target point
+    declared wrong (a typo, a damaged board) is wrong in every view, and the outlier rejection alone hides it (a
+    point typed 1 mm off in the 12 views of a capture: 12 rows rejected, nothing said)."""
+    nominal, point = distinct_points(points_w)
+    pairs, where = np.unique(np.column_stack([point, view]), axis=0, return_inverse=True)
+    bad_pair = np.zeros(len(pairs), bool)
+    np.logical_or.at(bad_pair, np.ravel(where), ~np.asarray(inliers, bool))
+    seen = np.bincount(pairs[:, 0], minlength=len(nominal))
+    rejected = np.bincount(pairs[:, 0], bad_pair.astype(int), minlength=len(nominal)).astype(int)
+    wrong = np.flatnonzero((rejected >= WRONG_POINT_VIEWS) & (rejected >= WRONG_POINT_FRACTION * seen))
+    if not len(wrong):
+        return []
+    named = "; ".join(f"({', '.join(f'{c:g}' for c in nominal[m])}): {rejected[m]} of {seen[m]} views"
+                      for m in wrong[:5])
+    more = f" and {len(wrong) - 5} more" if len(wrong) > 5 else ""
+    message = (f"target point{'s' if len(wrong) > 1 else ''} rejected as outliers in most of the views that see "
+               f"{'them' if len(wrong) > 1 else 'it'}, declared at {named}{more}: the declared position is likelier "
+               "wrong than every detection (a typo, a damaged board); check the target's coordinates")
+    return [{"code": "target-point-outliers", "message": message, "parameters": []}]
 
 
 def repeated_points(view, points_w, rows, view_ids) -> list[dict]:
