@@ -51,17 +51,24 @@ def test_distinct_points_and_moving_them():
     assert moved.tolist() == [[1.5, 0.5, 0.5], [0.5, 0.5, 0.5], [1.5, 0.5, 0.5], [2, 2, 0], [9, 9, 9]]
 
 
-def test_the_joint_normal_equations_are_those_of_the_residuals(stretched):
-    pw, pix, view, _ = stretched
-    keep = view < 3
+def _joint(capture, n_views: int, delta_sd: float):
+    """The joint problem of the first ``n_views`` views of ``capture`` at a k2 fit, the points moved by
+    ``delta_sd`` mm at random: ``(joint, x, nominal)``."""
+    pw, pix, view, _ = capture
+    keep = view < n_views
     pw, pix, view = pw[keep], pix[keep], view[keep]
     cal = calibrate(pw, pix, view, PITCH, SIZE, model="k2", acceptance=False)
     nominal, point = distinct_points(pw)
     problem = ReprojectionProblem.from_points(pw, pix, view, PITCH, cal.model, cal.intrinsics)
     joint = _TargetProblem(problem, nominal[point][problem.order], point[problem.order], len(nominal))
-    rng = np.random.default_rng(0)
-    x = np.concatenate([cal.intrinsics.vector(cal.model.parameter_names), rng.normal(0, 0.05, 3 * len(nominal)),
+    delta = np.random.default_rng(0).normal(0, delta_sd, 3 * len(nominal))
+    x = np.concatenate([cal.intrinsics.vector(cal.model.parameter_names), delta,
                         np.concatenate([p.vector() for p in cal.poses])])
+    return joint, x, nominal
+
+
+def test_the_joint_normal_equations_are_those_of_the_residuals(stretched):
+    joint, x, _ = _joint(stretched, 3, 0.05)
     r, eq = joint.evaluate(x)
     jtj, jtr = eq.dense()
     step = 1e-6 * np.maximum(np.abs(x), 1.0)
@@ -74,17 +81,9 @@ def test_the_joint_normal_equations_are_those_of_the_residuals(stretched):
 
 
 def test_the_step_and_the_covariances_eliminating_the_points_are_the_dense_ones(stretched):
-    pw, pix, view, _ = stretched
-    keep = view < 6
-    pw, pix, view = pw[keep], pix[keep], view[keep]
-    cal = calibrate(pw, pix, view, PITCH, SIZE, model="k2", acceptance=False)
-    nominal, point = distinct_points(pw)
-    problem = ReprojectionProblem.from_points(pw, pix, view, PITCH, cal.model, cal.intrinsics)
-    joint = _TargetProblem(problem, nominal[point][problem.order], point[problem.order], len(nominal))
-    x = np.concatenate([cal.intrinsics.vector(cal.model.parameter_names), np.zeros(3 * len(nominal)),
-                        np.concatenate([p.vector() for p in cal.poses])])
+    joint, x, nominal = _joint(stretched, 6, 0.0)
     _, eq = joint.evaluate(x)
-    c = problem.n_intrinsics
+    c = joint.problem.n_intrinsics
     free = np.ones(len(x), bool)
     free[c : c + 3 * len(nominal)] = ~gauge_mask(nominal).ravel()
     free[1] = False  # a fixed intrinsic too
