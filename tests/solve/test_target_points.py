@@ -141,6 +141,8 @@ def test_a_board_as_declared_shows_no_deviation():
     # the points' freedom widens every sigma; the noise is counted over the joint fit's degrees of freedom
     assert np.all(cal.intrinsic_sigma >= plain.intrinsic_sigma * (1 - 1e-9))
     assert tp.noise_variance > plain.refinement.parameter_covariance.noise_variance
+    # a stretch of the points trades with the pitch ratio: its check's sigma widens (held, it refused clean boards)
+    assert 1.0 < tp.aspect_widening < 100 and cal.pixel_aspect.sigma > plain.pixel_aspect.sigma
     assert np.all(np.abs(cal.intrinsics.vector(cal.model.parameter_names)
                          - LENS.vector(cal.model.parameter_names)) < 4 * cal.intrinsic_sigma)
 

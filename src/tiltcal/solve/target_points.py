@@ -247,6 +247,15 @@ class PointNormalEquations:
         damping = np.concatenate([d_y[:c], d_e.ravel(), d_y[c:]])
         return step, float(step @ g + mu * np.sum(damping * step**2))
 
+    def quadratic(self, free: np.ndarray) -> float:
+        """``g^T A^-1 g`` over the free parameters of the undamped system and its right-hand side."""
+        a_yy, a_ye, ee, g_y, g_e, fy, fe = self._blocks(free)
+        a_yy[np.diag_indices(len(fy))] = np.where(fy, np.diag(a_yy), 1.0)
+        three = np.arange(3)
+        ee[:, three, three] = np.where(fe, np.diagonal(ee, axis1=1, axis2=2), 1.0)
+        y, e = _solve(a_yy, a_ye, ee, g_y, g_e)
+        return float(y @ g_y + e.ravel() @ g_e.ravel())
+
     def dense(self) -> tuple[np.ndarray, np.ndarray]:
         """The full ``J^T J`` (P, P) and ``J^T r`` (P,) in the vector's order: for tests and small problems."""
         c, m, n_v = self.sizes
@@ -296,16 +305,6 @@ class PointNormalEquations:
         k_joint = noise_variance * s_inv[:c, :c] * np.outer(fy[:c], fy[:c])
         k_fixed = noise_variance * a_inv[:c, :c] * np.outer(fy[:c], fy[:c])
         return k_joint, k_fixed, noise_variance * points, info
-
-
-def _quadratic(eq: PointNormalEquations, free: np.ndarray) -> float:
-    """``g^T A^-1 g`` over the free parameters of ``eq``'s undamped system and right-hand side."""
-    a_yy, a_ye, ee, g_y, g_e, fy, fe = eq._blocks(free)
-    a_yy[np.diag_indices(len(fy))] = np.where(fy, np.diag(a_yy), 1.0)
-    three = np.arange(3)
-    ee[:, three, three] = np.where(fe, np.diagonal(ee, axis1=1, axis2=2), 1.0)
-    y, e = _solve(a_yy, a_ye, ee, g_y, g_e)
-    return float(y @ g_y + e.ravel() @ g_e.ravel())
 
 
 def _solve(a_yy, a_ye, ee, g_y, g_e) -> tuple[np.ndarray, np.ndarray]:
@@ -369,7 +368,7 @@ class _TargetProblem:
         jj = float(np.sum(column**2))
         held = np.asarray(free, bool).copy()
         held[c : self.n_global] = False
-        info = [jj - _quadratic(j, f) for f in (held, free)]
+        info = [jj - j.quadratic(f) for f in (held, free)]
         return info[0] / info[1] if info[1] > 0 else float("inf")
 
     def _rows(self, x: np.ndarray) -> np.ndarray:
