@@ -386,3 +386,13 @@ def test_two_images_under_one_label_are_refused_naming_it():
     (w,) = [w for w in cal.warnings if w["code"] == "repeated-points"]
     assert w["message"].startswith("view 0: 1 of its") and "appears more than once" in w["message"]
     assert len(a.view) in cal.outliers
+
+
+def test_no_distortion_is_three_sigma_in_as_many_dimensions_as_radial_terms():
+    from tiltcal.solve.identifiability import NO_DISTORTION_Z, no_distortion_z
+    from tiltcal.solve.view_noise import chi2_tail
+
+    assert no_distortion_z(2) == pytest.approx(NO_DISTORTION_Z, abs=1e-3)
+    for n in range(1, 9):  # the 99.73 % point of a chi-square with n degrees of freedom
+        assert chi2_tail(n, np.array([no_distortion_z(n) ** 2]))[0] == pytest.approx(0.0027, rel=2e-3)
+    assert no_distortion_z(3) > no_distortion_z(2) and no_distortion_z(12) == no_distortion_z(8)

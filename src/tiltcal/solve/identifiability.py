@@ -3,14 +3,14 @@
 :func:`diagnose` returns warnings, each ``{code, message, parameters}``:
 
 ``no-distortion``
-    ``(k1, k2)`` is not significantly different from 0: its Mahalanobis distance from 0 (with their
-    2 x 2 covariance) is below ``NO_DISTORTION_Z`` (3.44, the 99.73 % point of a chi with 2 degrees of
-    freedom: "3 sigma" in two dimensions). Without radial distortion a tilted sensor is a frontal
-    camera with a rotated pose and a shifted principal point: a model with the tilt free cannot
-    determine the tilt nor the centre (both marked, and the gate refuses it), while a frontal model's
-    principal point rests on perspective alone, as in Zhang's method (nothing marked: a sensor tilt,
-    if there is one, is then in ``u0, v0`` and the poses, the projection exact). ``model="auto"``
-    chooses the frontal model then (:func:`tiltcal.solve.pipeline.calibrate`).
+    ``(k1, k2)`` is not significantly different from 0: its Mahalanobis distance from 0 (with their 2 x 2
+    covariance) is below ``NO_DISTORTION_Z`` (3.44, the 99.73 % point of a chi with 2 degrees of freedom: "3 sigma"
+    in two dimensions; :func:`no_distortion_z` for another number of radial terms). Without radial distortion a
+    tilted sensor is a frontal camera with a rotated pose and a shifted principal point: a model with the tilt free
+    cannot determine the tilt nor the centre (both marked, and the gate refuses it), while a frontal model's
+    principal point rests on perspective alone, as in Zhang's method (nothing marked: a sensor tilt, if there is
+    one, is then in ``u0, v0`` and the poses, the projection exact). ``model="auto"`` chooses the frontal model then
+    (:func:`tiltcal.solve.pipeline.calibrate`).
 ``weak-distortion``
     The distance is below ``WEAK_DISTORTION_Z`` (20): the centre and the tilt are identified only
     through a distortion the data barely measure, where the model is far from linear, so their
@@ -40,12 +40,28 @@ from tiltcal.model.parameters import parameter_names
 from tiltcal.solve.views import view_geometry
 
 __all__ = [
-    "diagnose", "radial_distortion_z", "NEAR_SINGULAR", "NO_DISTORTION_Z", "WEAK_DISTORTION_Z", "NEGLIGIBLE_SHIFT_PX",
+    "diagnose", "radial_distortion_z", "no_distortion_z", "shows_no_distortion", "NEAR_SINGULAR", "NO_DISTORTION_Z",
+    "WEAK_DISTORTION_Z", "NEGLIGIBLE_SHIFT_PX",
 ]
 
 NEAR_SINGULAR = 1e-9
 NEGLIGIBLE_SHIFT_PX = 1e-6  # radial terms that move the image corner less than this: no distortion
 NO_DISTORTION_Z = 3.44  # sqrt of the 99.73 % point of chi-square with 2 degrees of freedom (11.83)
+# the same point for 1..8 radial terms ("3 sigma" in that many dimensions): k3's three terms need 3.76, not 3.44
+_NO_DISTORTION_Z_BY_TERMS = (3.0, 3.439, 3.762, 4.031, 4.267, 4.479, 4.674, 4.855)
+
+
+def no_distortion_z(n_terms: int) -> float:
+    """The Mahalanobis distance from 0 below which ``n_terms`` radial terms show no distortion: the square root of
+    the 99.73 % point of a chi-square with ``n_terms`` degrees of freedom (``NO_DISTORTION_Z`` for two). Held at
+    two's for every model, a telephoto lens without distortion whose data chose ``k3`` (its radial terms at 3.71)
+    was taken for a weakly distorted one, its tilt free, and refused as near-singular."""
+    return _NO_DISTORTION_Z_BY_TERMS[min(max(int(n_terms), 1), len(_NO_DISTORTION_Z_BY_TERMS)) - 1]
+
+
+def shows_no_distortion(ref, image_size) -> bool:
+    """Whether a fit's radial terms are within :func:`no_distortion_z` of 0 (:func:`radial_distortion_z`)."""
+    return radial_distortion_z(ref, image_size) < no_distortion_z(len(ref.model.radial_idxs))
 WEAK_DISTORTION_Z = 20.0
 
 
@@ -115,7 +131,7 @@ def _distortion_significance(cal, radial, tilt_free: bool) -> list[dict]:
     model = cal.refinement.model
     terms = ", ".join(model.parameter_names[i] for i in radial)
     z = radial_distortion_z(cal.refinement, cal.image_size)
-    if z < NO_DISTORTION_Z:
+    if z < no_distortion_z(len(radial)):
         if not tilt_free:  # a frontal model: the principal point from perspective (Zhang), nothing marked
             message = (
                 f"no measurable radial distortion ({terms} jointly {z:.1f} sigma from 0): the principal point "

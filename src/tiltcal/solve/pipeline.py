@@ -46,7 +46,7 @@ from tiltcal.solve.acceptance import (
 )
 from tiltcal.solve.cod import COD_METHODS, CodResult, search_cod
 from tiltcal.solve.grac import ClosedForm, closed_form
-from tiltcal.solve.identifiability import NEAR_SINGULAR, NO_DISTORTION_Z, diagnose, radial_distortion_z
+from tiltcal.solve.identifiability import NEAR_SINGULAR, diagnose, radial_distortion_z, shows_no_distortion
 from tiltcal.solve.mirror import fit_cost as _cost
 from tiltcal.solve.mirror import mirror_ambiguity, mirror_fits, mirror_weight, nearest_minimum
 from tiltcal.solve.model_selection import AUTO, Candidate, ModelSelection, held_out_errors, radial_models, select_radial
@@ -829,8 +829,9 @@ def _calibrate_points(
         )
         aspect = _pixel_aspect(pw[used], pix[used], view[used], on_used, image_size, tilt_fit, front_fit)
     if fixed is None and tilt_prior is None and evidence is not None:
-        z = min(radial_distortion_z(fits[m], image_size) for m in {evidence.models["tilt"], chosen} if m in fits)
-        if z < NO_DISTORTION_Z:  # no distortion: a tilt is a homography of the frontal image (docs/model.md s. 6)
+        judged = [fits[m] for m in {evidence.models["tilt"], chosen} if m in fits]
+        z = min(radial_distortion_z(f, image_size) for f in judged)
+        if any(shows_no_distortion(f, image_size) for f in judged):  # a tilt is a homography of the frontal image
             evidence = evidence.without_distortion(z)
         elif evidence.verdict == "indistinguishable" and _leaves_free(fits[chosen]):
             evidence = evidence.with_both_free()  # a degenerate candidate dropped, not the calibration refused
@@ -1038,7 +1039,7 @@ def _pixel_aspect(pw, pix, view, screen: Refinement, image_size, base=None, fron
         model, flat_model = lens_model(ASPECT_MODEL), lens_model(ASPECT_MODEL).with_parts(tilt=False)
         base = refine(pw, pix, view, restricted(screen.intrinsics, model), screen.poses, model=model)
         front = refine(pw, pix, view, restricted(screen.intrinsics, flat_model), screen.poses, model=flat_model)
-    frontal = radial_distortion_z(base, image_size) < NO_DISTORTION_Z
+    frontal = shows_no_distortion(base, image_size)
     if frontal:  # no distortion: the tilt is not identifiable, the frontal camera is (with its aspect)
         model = flat_model
         aspect, at_ratio = measure_aspect(front, pw, pix, view)
