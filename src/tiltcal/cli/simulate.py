@@ -65,6 +65,13 @@ def simulate_command(args) -> int:
     return 0
 
 
+def _refuse_inapplicable(options: dict[str, bool], mode: str) -> None:
+    """One line naming the first of the ``options`` given (their flags true) that ``mode`` does not take."""
+    given = [name for name, on in options.items() if on]
+    if given:
+        raise InputError(f"{given[0]} does not apply to {mode}")
+
+
 def _simulate_laser(args) -> int:
     ignored = {
         "--planar": args.planar,
@@ -75,9 +82,7 @@ def _simulate_laser(args) -> int:
         "--corners": args.corners is not None,
         "--noise-gray without --images": args.noise_gray is not None and not args.images,
     }
-    given = [name for name, on in ignored.items() if on]
-    if given:
-        raise InputError(f"{given[0]} does not apply to --laser (its board is 11x8 corners of 7 mm)")
+    _refuse_inapplicable(ignored, "--laser (its board is 11x8 corners of 7 mm)")
     if args.views is not None and args.views < 2:
         raise InputError("--laser needs --views 2 or more (the sheet needs lines in two board poses)")
     cam = scheimpflug_camera()
@@ -130,9 +135,7 @@ def _simulate_rig(args) -> int:
         "--tilt (the sensors have the Scheimpflug tilt of the sheet, 5 deg)": args.tilt is not None,
         "--noise-gray without --images": args.noise_gray is not None and not args.images,
     }
-    given = [name for name, on in refused.items() if on]
-    if given:
-        raise InputError(f"{given[0]} does not apply to --rig (its cameras and board are the stereo-PIV rig's)")
+    _refuse_inapplicable(refused, "--rig (its cameras and board are the stereo-PIV rig's)")
     if args.views is not None and args.views < 3:
         raise InputError("--rig needs --views 3 or more (the last two poses are seen by one camera each)")
     scene = stereo_piv_rig(args.rig, args.views or 15, args.noise, seed=args.seed)

@@ -636,13 +636,20 @@ class CalibrationFile:
         return read_json_document(path, MAX_FILE_BYTES, "a calibration file", "tiltcal calibration", cls.from_dict)
 
 
-def _view(v, key: str) -> ViewRecord:
-    v = jv.json_object(v, key)
-    rvec = jv.numbers(jv.member(v, "rvec", key), 3, f"{key}.rvec")
-    tvec = jv.numbers(jv.member(v, "tvec_mm", key), 3, f"{key}.tvec_mm")
+def pose_vectors(doc: dict, key: str) -> tuple[list[float], list[float]]:
+    """``(rvec, tvec_mm)`` of a pose object ``doc`` (a view's, a rig pose), checked: three numbers each, the rotation
+    at most ``MAX_ROTATION_RAD``, the translation within ``MAX_COORDINATE``; ``ValueError`` naming ``key``."""
+    rvec = jv.numbers(jv.member(doc, "rvec", key), 3, f"{key}.rvec")
+    tvec = jv.numbers(jv.member(doc, "tvec_mm", key), 3, f"{key}.tvec_mm")
     if not math.hypot(*rvec) <= MAX_ROTATION_RAD:
         raise ValueError(f"{key}.rvec: expected a rotation of at most 4 pi rad, got {jv.shown(rvec)}")
     jv.within(tvec, MAX_COORDINATE, f"{key}.tvec_mm")
+    return rvec, tvec
+
+
+def _view(v, key: str) -> ViewRecord:
+    v = jv.json_object(v, key)
+    rvec, tvec = pose_vectors(v, key)
     return ViewRecord(
         jv.label(jv.member(v, "id", key), f"{key}.id"),
         jv.count(v.get("n_points", 0), f"{key}.n_points"),

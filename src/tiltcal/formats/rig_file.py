@@ -30,7 +30,6 @@ within [1e-9, 1e3] px, the covariance's entries within 1e30.
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass
 
@@ -40,7 +39,7 @@ from tiltcal.base.atomic import write_json
 from tiltcal.base.errors import InputError
 from tiltcal.base.files import read_json_document
 from tiltcal.formats import json_values as jv
-from tiltcal.formats.calibration_file import MAX_COORDINATE, MAX_FILE_BYTES, MAX_ROTATION_RAD, CalibrationFile
+from tiltcal.formats.calibration_file import MAX_FILE_BYTES, CalibrationFile, pose_vectors
 from tiltcal.model.camera import Pose, to_opencv
 from tiltcal.model.covariance import check_covariance
 from tiltcal.model.rotations import skew
@@ -237,11 +236,7 @@ def _pose_record(pose: Pose, sigma) -> dict:
 
 def _pose(p, key: str) -> tuple[Pose, tuple[float, ...]]:
     p = jv.json_object(p, key)
-    rvec = jv.numbers(jv.member(p, "rvec", key), 3, f"{key}.rvec")
-    tvec = jv.numbers(jv.member(p, "tvec_mm", key), 3, f"{key}.tvec_mm")
-    if not math.hypot(*rvec) <= MAX_ROTATION_RAD:
-        raise ValueError(f"{key}.rvec: expected a rotation of at most 4 pi rad, got {jv.shown(rvec)}")
-    jv.within(tvec, MAX_COORDINATE, f"{key}.tvec_mm")
+    rvec, tvec = pose_vectors(p, key)
     sigma = tuple(
         jv.nonnegative(x, f"{key}.{name}")
         for name in ("rvec_sigma", "tvec_sigma_mm")
