@@ -65,24 +65,28 @@ def simulate_command(args) -> int:
     return 0
 
 
-def _refuse_inapplicable(options: dict[str, bool], mode: str) -> None:
-    """One line naming the first of the ``options`` given (their flags true) that ``mode`` does not take."""
-    given = [name for name, on in options.items() if on]
-    if given:
-        raise InputError(f"{given[0]} does not apply to {mode}")
-
-
-def _simulate_laser(args) -> int:
-    ignored = {
+def _refuse_inapplicable(args, mode: str, first: dict[str, bool] | None = None,
+                         last: dict[str, bool] | None = None) -> None:
+    """One line naming the first option given that ``mode`` (a scene of its own board: ``--laser``, ``--rig``) does
+    not take: the board's and the output's options, with the mode's own ``first`` and ``last``."""
+    options = {
+        **(first or {}),
         "--planar": args.planar,
         "--manifest": args.manifest,
         "--truth (truth.json is in the folder)": args.truth is not None,
         "--board": args.board is not None,
         "--square-mm": args.square_mm is not None,
         "--corners": args.corners is not None,
+        **(last or {}),
         "--noise-gray without --images": args.noise_gray is not None and not args.images,
     }
-    _refuse_inapplicable(ignored, "--laser (its board is 11x8 corners of 7 mm)")
+    given = [name for name, on in options.items() if on]
+    if given:
+        raise InputError(f"{given[0]} does not apply to {mode}")
+
+
+def _simulate_laser(args) -> int:
+    _refuse_inapplicable(args, "--laser (its board is 11x8 corners of 7 mm)")
     if args.views is not None and args.views < 2:
         raise InputError("--laser needs --views 2 or more (the sheet needs lines in two board poses)")
     cam = scheimpflug_camera()
@@ -124,18 +128,10 @@ RIG_VOLUME_POINTS = 1000  # held-out points of a rig's measurement volume (pixel
 
 def _simulate_rig(args) -> int:
     """``--rig N``: a folder with each camera's points CSV (or images), the volume's pixels and truth, truth.json."""
-    refused = {
-        "--laser": args.laser,
-        "--planar": args.planar,
-        "--manifest": args.manifest,
-        "--truth (truth.json is in the folder)": args.truth is not None,
-        "--board": args.board is not None,
-        "--square-mm": args.square_mm is not None,
-        "--corners": args.corners is not None,
-        "--tilt (the sensors have the Scheimpflug tilt of the sheet, 5 deg)": args.tilt is not None,
-        "--noise-gray without --images": args.noise_gray is not None and not args.images,
-    }
-    _refuse_inapplicable(refused, "--rig (its cameras and board are the stereo-PIV rig's)")
+    _refuse_inapplicable(
+        args, "--rig (its cameras and board are the stereo-PIV rig's)", first={"--laser": args.laser},
+        last={"--tilt (the sensors have the Scheimpflug tilt of the sheet, 5 deg)": args.tilt is not None},
+    )
     if args.views is not None and args.views < 3:
         raise InputError("--rig needs --views 3 or more (the last two poses are seen by one camera each)")
     scene = stereo_piv_rig(args.rig, args.views or 15, args.noise, seed=args.seed)
