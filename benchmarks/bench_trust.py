@@ -59,7 +59,6 @@ import bench_coverage as cov  # noqa: E402
 from tiltcal.base.errors import CalibrationError, InputError  # noqa: E402
 from tiltcal.model.camera import Intrinsics, Pose, project  # noqa: E402
 from tiltcal.solve.pipeline import calibrate  # noqa: E402
-from tiltcal.solve.target_warp import warped  # noqa: E402
 from tiltcal.solve.uncertainty import aligned_errors, grid_pixels, projection_covariance  # noqa: E402
 
 WRONG_Z = 4.0
@@ -229,7 +228,7 @@ CASES = (
     Case("clean plain, --refine-target", True),
     Case("pitch 0.3 % off", False, ("pixel-aspect",)),
     Case("pitch 1 % off", False, ("pixel-aspect",)),
-    Case("print stretched 0.3 %", False, ("pixel-aspect", "systematic-residuals")),
+    Case("print stretched 0.3 %", False, ("target-stretch", "pixel-aspect", "systematic-residuals")),
     Case("bowed 0.2 mm", False, ("target-warp", "systematic-residuals")),
     Case("bowed 0.5 mm", False, ("target-warp", "systematic-residuals")),
     Case("video stills", False, ("same-pose",)),
@@ -320,7 +319,7 @@ def real_fold(args) -> dict:
             return {"sse": np.nan, "n": int(sel.sum()), "refused": str(exc)[:80]}
         board = pw[sel]  # the held-out view sees the board the calibration fitted (bowed, if it fitted a warp)
         if cal.target_warp is not None and cal.target_warp.estimated:
-            board = warped(board, cal.target_warp.coefficients_mm, cal.target_warp.extent_mm)
+            board = cal.target_warp.board(board)
         sse = bench_models.pose_refit_sse(cal.intrinsics, cal.model, board, pix[sel])
         return {"sse": sse, "n": int(sel.sum()), "sigma_sign": float(np.sign(cal.intrinsics.sigma)),
                 "tilted": cal.model.has("tilt"), "mirror": cal.mirror is not None}

@@ -298,13 +298,19 @@ def _planar_capture(intr, n_views=15, noise_px=0.1, seed=0, corners=10, pitch_mm
     return np.vstack(pts), np.vstack(pixs), np.concatenate(views)
 
 
-def test_a_board_printed_wider_than_declared_is_refused_on_a_sparse_planar_capture():
+def test_a_board_printed_wider_than_declared_is_fitted_or_refused_on_a_sparse_planar_capture():
     pw, pix, view = _planar_capture(TRUTH)
     cal = calibrate(pw, pix, view, TRUTH.pixel_size_mm, (640, 480))  # 10 x 10 corners a view
     assert np.all(np.abs(cal.errors(TRUTH)) < 4 * cal.intrinsic_sigma)
+    assert not cal.target_warp.stretch_shown and "target-stretch" not in [w["code"] for w in cal.warnings]
     pw[:, 0] /= 1.005  # the printer made it 0.5 % wider: once 35 sigma of tilt, exit 0
-    with pytest.raises(CalibrationError, match="the residuals are systematic, not noise"):
-        calibrate(pw, pix, view, TRUTH.pixel_size_mm, (640, 480))
+    cal = calibrate(pw, pix, view, TRUTH.pixel_size_mm, (640, 480))  # the stretch fitted, the camera right
+    warp = cal.target_warp
+    assert warp.estimated and abs(warp.stretch - 0.005) < 4 * warp.stretch_sigma < 0.005
+    assert np.all(np.abs(cal.errors(TRUTH)) < 4 * cal.intrinsic_sigma)
+    assert "target-stretch" in [w["code"] for w in cal.warnings]
+    with pytest.raises(CalibrationError, match="the residuals are systematic, not noise"):  # held as declared
+        calibrate(pw, pix, view, TRUTH.pixel_size_mm, (640, 480), target_warp=False)
 
 
 def test_a_strongly_tilted_sensor_on_a_planar_capture_converges():

@@ -13,12 +13,13 @@ CAM = Intrinsics(12.0, (652.0, 498.0), -0.12 / 12.0**2, 0.05 / 12.0**4, 0.0, 0.0
 SIZE = (1280, 1024)
 
 
-def _capture(sag_mm, seed, n_views=15):
-    """15 planar views of an 11 x 8 board (20 mm) bowed by ``sag_mm`` along x, declared flat."""
+def _capture(sag_mm, seed, n_views=15, scale=(1.0, 1.0)):
+    """15 planar views of an 11 x 8 board (20 mm) bowed by ``sag_mm`` along x, its x and y printed ``scale`` times
+    the declared pitch, declared flat and as designed."""
     rng = np.random.default_rng(seed)
     gx, gy = np.meshgrid(np.arange(11) * 20.0, np.arange(8) * 20.0)
     flat = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
-    real = warped(flat, (sag_mm, 0.0), board_extent(flat))
+    real = warped(flat, (sag_mm, 0.0), board_extent(flat)) * [*scale, 1.0]
     centre = np.array([100.0, 70.0, 0.0])
     pts, pix, view, poses = [], [], [], []
     for v in range(n_views):
@@ -65,3 +66,39 @@ def test_a_flat_board_is_checked_and_left_flat(seed):
     cal = calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE)
     assert not cal.target_warp.estimated and cal.target_warp.chi2 < 18.42
     assert "target-warp" not in [w["code"] for w in cal.warnings]
+    assert not cal.target_warp.stretch_shown and "target-stretch" not in [w["code"] for w in cal.warnings]
+
+
+def test_warped_stretches_x_about_the_extent_centre():
+    flat = np.array([[0.0, 0.0, 0.0], [100.0, 70.0, 0.0], [200.0, 140.0, 0.0]])
+    out = warped(flat, (0.0, 0.0), board_extent(flat), 0.01)
+    np.testing.assert_allclose(out[:, 0], [-1.0, 100.0, 201.0])
+    np.testing.assert_array_equal(out[:, 1:], flat[:, 1:])
+
+
+@pytest.mark.parametrize("scale, stretch", [((1.003, 1.0), 0.003), ((1.0, 1.003), 1 / 1.003 - 1)])
+def test_a_stretched_print_is_fitted_and_the_camera_is_right(scale, stretch):
+    """x printed 0.3 % wide, or y: the y pitch is the gauge, so a y stretch is an x one of the other sign."""
+    pw, pix, view = _capture(0.0, seed=4, scale=scale)
+    cal = calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE)
+    warp = cal.target_warp
+    assert warp.estimated and warp.fits_stretch and not warp.fits_bow
+    assert abs(warp.stretch - stretch) < 4 * warp.stretch_sigma < 0.002
+    z = np.abs(cal.errors(CAM)[:3] / cal.intrinsic_sigma[:3])
+    assert z.max() < 4 and cal.rms_px < 0.145
+    (w,) = [w for w in cal.warnings if w["code"] == "target-stretch"]
+    assert w["message"].startswith("the board is stretched: its x pitch is 0.") and "y pitch" in w["message"]
+    cf = CalibrationFile.from_calibration(cal)
+    record = cf.to_dict()["target_warp"]
+    assert record["stretch_estimated"] is True and record["bow_estimated"] is False
+    np.testing.assert_allclose(cf.fitted_points(pw), warp.board(pw))  # the points the file's residuals are of
+    assert np.ptp(cf.fitted_points(pw)[:, 0]) == pytest.approx(200.0 * (1 + warp.stretch))
+    assert np.all(cf.fitted_points(pw)[:, 2] == 0)
+
+
+def test_a_stretch_held_as_declared_is_warned_of():
+    pw, pix, view = _capture(0.0, seed=4, scale=(1.003, 1.0))
+    cal = calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE, target_warp=False, acceptance=False)
+    assert not cal.target_warp.estimated and cal.target_warp.stretch_shown
+    (w,) = [w for w in cal.warnings if w["code"] == "target-stretch"]
+    assert "held as declared (--flat-target)" in w["message"] and "the sigmas do not include it" in w["message"]

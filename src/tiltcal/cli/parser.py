@@ -446,8 +446,9 @@ def add_calibration_options(p, methods, cod_methods, selections, rig: bool = Fal
         p.add_argument(
             "--flat-target",
             action="store_true",
-            help="hold a planar board flat (default: its bow, mrcal's two-parameter warp, is fitted when the data "
-            "show one; flat compares with tools that assume it, such as OpenCV)",
+            help="hold a planar board as declared, flat and unstretched (default: its bow, mrcal's two-parameter "
+            "warp, and its stretch along x are each fitted when the data show them; as declared compares with tools "
+            "that assume it, such as OpenCV)",
         )
         p.add_argument(
             "--refine-target",

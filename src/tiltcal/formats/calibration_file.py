@@ -342,7 +342,9 @@ class CalibrationFile:
         warp = self.target_warp
         if not warp or not warp.get("estimated"):
             return np.asarray(points_w, float)
-        return warped(points_w, warp["coefficients_mm"], warp["extent_mm"])
+        bow = warp["coefficients_mm"] if warp.get("bow_estimated", True) else (0.0, 0.0)  # files of 0.3: a bow only
+        stretch = warp.get("stretch", 0.0) if warp.get("stretch_estimated") else 0.0
+        return warped(points_w, bow, warp["extent_mm"], stretch)
 
     @property
     def uncertainty(self) -> dict[str, float]:

@@ -55,7 +55,7 @@ from tiltcal.solve.profile import Profile, needs_profile, profile_widening
 from tiltcal.solve.refine import GaussianPrior, Refinement, refine
 from tiltcal.solve.robust import median, ransac_view, refit_inliers, robust_refine
 from tiltcal.solve.target_points import TargetPoints, distinct_points, refine_target_points
-from tiltcal.solve.target_warp import TargetWarp, board_extent, measure_warp, warped, with_warp_sensitivity
+from tiltcal.solve.target_warp import TargetWarp, board_extent, measure_warp, with_warp_sensitivity
 from tiltcal.solve.tilt_evidence import ALPHA, evidence_models, f_test, noise_variance, tilt_evidence
 from tiltcal.solve.uncertainty import projection_uncertainty
 from tiltcal.solve.view_noise import MIN_CLUSTER_VIEWS, ViewNoise, chi2_tail, same_pose_groups, view_noise
@@ -153,9 +153,9 @@ class Calibration:
     pixel_aspect : the pitch ratio the data show against the one given
         (:class:`~tiltcal.solve.pixel_aspect.PixelAspect`); estimated with ``free_aspect``, its variance then
         carried into every sigma.
-    target_warp : a planar board's warp (:class:`~tiltcal.solve.target_warp.TargetWarp`): fitted (``estimated``,
-        its covariance in every sigma) when the data show one, else the check; None for a 2.5-D target or
-        ``target_warp=False``.
+    target_warp : a planar board's bow and stretch (:class:`~tiltcal.solve.target_warp.TargetWarp`): fitted
+        (``estimated``, the parts the data show, their covariance in every sigma), else the check; None for a 2.5-D
+        target or ``refine_target``; measured, not fitted, with ``target_warp=False``.
     mirror : the tilt's other minimum, a mirror image within the noise (:func:`~tiltcal.solve.mirror.mirror_ambiguity`:
         the tilt's direction is undetermined, and ``bias`` covers both), or None.
     target_points : the target's points estimated with the camera (``refine_target``,
@@ -457,9 +457,11 @@ def calibrate(
         (as OpenCV's ``fx != fy``), the calibration runs at it (``intrinsics.pixel_size_mm[0]`` is then
         ``sy`` times the ratio found) and its variance enters every sigma.
     target_warp : bool
-        Default True: a planar target's bow (mrcal's two-parameter warp, :mod:`tiltcal.solve.target_warp`) is fitted
-        when the data show one (``Calibration.target_warp``, a ``target-warp`` warning). False holds the board
-        flat (``tiltcal calibrate --flat-target``: to compare with a tool that does, such as OpenCV).
+        Default True: a planar target's bow (mrcal's two-parameter warp) and its stretch along x (a print's scale,
+        :mod:`tiltcal.solve.target_warp`) are each fitted when the data show them (``Calibration.target_warp``,
+        ``target-warp`` and ``target-stretch`` warnings). False holds the board as declared, flat and unstretched
+        (``tiltcal calibrate --flat-target``: to compare with a tool that does, such as OpenCV); a deformation
+        the data show is then warned of.
     refine_target : bool
         Default False. True estimates every target point's position with the camera (as OpenCV's
         ``calibrateCameraRO``; :mod:`tiltcal.solve.target_points`: the gauge held by three points): for a print
@@ -757,7 +759,7 @@ def _calibrate_points(
 ) -> Calibration:
     """:func:`calibrate` on checked, distinct rows, before the gate (no warnings yet).
 
-    ``board_warp`` (:class:`~tiltcal.solve.target_warp.TargetWarp`): fit the board warped so (the closed forms
+    ``board_warp`` (:class:`~tiltcal.solve.target_warp.TargetWarp`): fit the board deformed so (the closed forms
     from the flat one); ``FLAT``: hold it flat; None: fit the warp when the data show one (a planar target).
     ``board`` (N, 3): the points to fit instead of ``pw`` (the target's points found, ``refine_target``), the
     closed forms from ``pw`` (a planar board's are Zhang's); with ``board_warp`` ``FLAT``.
@@ -781,7 +783,7 @@ def _calibrate_points(
         analytic, poses = _planar_start(pw[fit], pix[fit], view[fit], analytic, poses, image_size, free)
     flat = pw  # the target as declared; pw is the one fitted (bowed, when a warp is fitted)
     if board_warp is not None and board_warp is not FLAT:  # closed forms from the flat board, fits of the bowed one
-        pw = warped(flat, board_warp.coefficients_mm, board_warp.extent_mm)
+        pw = board_warp.board(flat)
     if board is not None:
         pw = np.asarray(board, float)
     # outliers against an adequate model: the one asked for, or (auto) a flexible one, and again after the choice
@@ -795,7 +797,7 @@ def _calibrate_points(
     if extent is not None:  # a bowed board (solve/target_warp): fitted when the data show it, like a lens term
         warp = replace(_target_warp(pw[used], pix[used], view[used], on_used, extent), held_flat=board_warp is FLAT)
         if warp.significant:  # the fits from here on are of the bowed board, from the flat one's
-            pw = warped(flat, warp.coefficients_mm, extent)
+            pw = warp.board(flat)
             ref, inliers = _fit(pw, pix, view, view_ids, ref.intrinsics, ref.poses, screen, None, rejection, inliers)
             used = slice(None) if inliers is None else inliers
             on_used = replace(ref, residuals_px=ref.residuals_px[used])
@@ -1017,7 +1019,7 @@ def _target_warp(pw, pix, view, screen: Refinement, extent) -> TargetWarp:
     noise = view_noise(screen, screen.residuals_px, view, pw)
     widen = float(max(noise.inflation[screen.model.focal_length_idxs[0]], 1.0))
     few = noise.n_groups < MIN_CLUSTER_VIEWS or noise.undetermined
-    return replace(warp, covariance=warp.covariance * widen, few_poses=bool(few))
+    return replace(warp.widened(widen), few_poses=bool(few))
 
 
 def _pixel_aspect(pw, pix, view, screen: Refinement, image_size, base=None, front=None) -> PixelAspect:

@@ -1,4 +1,5 @@
-"""A board that is not flat: mrcal's two-parameter warp, chosen like the lens model (docs/model.md section 6).
+"""A board that is not the one declared: mrcal's two-parameter warp and a stretch, chosen like the lens model
+(docs/model.md section 6).
 
 A printed board bows. Declared flat, a sag of 0.5 mm over 200 mm moved the focal length by 0.6-0.8 % (3-4
 sigma on 12 views, 11 with 15) with nothing in the residuals to warn: the poses and the distortion absorb
@@ -6,13 +7,22 @@ most of it. mrcal's deformation of a flat board, ``z = c_x (1 - x_n^2) + c_y (1 
 the board coordinates scaled to ``[-1, 1]`` over its extent, is two parameters shared by every view (the
 sag at the board's centre along x and along y, mm).
 
-:func:`measure_warp` takes the Gauss-Newton step on ``(c_x, c_y)`` with every other parameter refitted to
-first order (:mod:`tiltcal.solve.nuisance`), and refits with the points warped while the step is long. The
-warp is part of the calibration when its two coefficients are jointly beyond chance: their Mahalanobis
-distance squared above ``WARP_CHI2`` (18.4, a chi-square with 2 degrees of freedom at ``p = 1e-4``, the tilt
-evidence's ``ALPHA``), their covariance widened as the focal length's for errors correlated within views.
-The calibration then fits the warped board (``Calibration.target_warp``), and every sigma gains
-``G^T cov(c) G``, ``G`` (2, C) each intrinsic's change per unit of each coefficient. Only for a planar target
+A print also stretches: a printer's or a plotter's feed scales one axis, 0.3 % is common. Declared as
+printed, 15 views of a print 0.3 % wide in x were refused as systematic in 16 of 20 captures and returned 4 to
+40 sigma wrong in the others (the tilt and the decentering absorb it). The stretch ``s`` scales the board's x
+about its centre, ``x' = x_c + (x - x_c)(1 + s)``; the y pitch is the gauge (a uniform scale of a planar board
+only scales the poses' translations, which the data cannot tell from the pitch given), so ``s`` is the x pitch
+over the y pitch, minus 1. Separable from a wrong pixel pitch ratio because the board turns in its plane
+between views (the pixel aspect is in the image's axes, the stretch in the board's).
+
+:func:`measure_warp` takes the Gauss-Newton step on ``(c_x, c_y, s)`` together with every other parameter
+refitted to first order (:mod:`tiltcal.solve.nuisance`), and refits with the points deformed while the step is
+long. Each part is fitted when it is beyond chance, like a lens term: the bow when its two coefficients'
+Mahalanobis distance squared is above ``WARP_CHI2`` (18.4, a chi-square with 2 degrees of freedom at ``p =
+1e-4``, the tilt evidence's ``ALPHA``), the stretch when it is more than ``STRETCH_Z`` (3.89, the same ``p``
+with one degree of freedom) sigmas from 0, the covariance widened as the focal length's for errors correlated
+within views. The calibration then fits the deformed board (``Calibration.target_warp``), and every sigma gains
+``G^T cov G``, ``G`` (k, C) each intrinsic's change per unit of each fitted part. Only for a planar target
 declared in a plane ``Z = constant`` (a board declared in another plane, ``X = 0``, is not checked).
 """
 
@@ -23,24 +33,28 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from tiltcal.model.covariance import mahalanobis
-from tiltcal.solve.nuisance import NuisanceStep, nuisance_step, point_jacobians
+from tiltcal.solve.nuisance import PointJacobians, nuisance_step, point_jacobians
 from tiltcal.solve.refine import Refinement, refine
 
 __all__ = [
-    "WARP_CHI2", "TargetWarp", "board_extent", "warp_basis", "warped", "warp_step", "measure_warp",
-    "with_warp_sensitivity",
+    "WARP_CHI2", "STRETCH_Z", "TargetWarp", "board_extent", "warp_basis", "warped", "deformation_columns",
+    "measure_warp", "with_warp_sensitivity",
 ]
 
 WARP_CHI2 = 18.42  # chi-square with 2 degrees of freedom at p = 1e-4
+STRETCH_Z = 3.891  # sqrt of the chi-square with 1 degree of freedom at p = 1e-4
 LINEAR_Z = 3.0  # a step this many sigmas long or less is taken as it is; a longer one is refitted
 MAX_WARP_STEPS = 4
 
 
 @dataclass(frozen=True)
 class TargetWarp:
-    """The board's warp: ``coefficients_mm`` ``(c_x, c_y)`` and their ``covariance`` (2, 2), mm, over the board's
-    ``extent_mm`` ``(x_min, x_max, y_min, y_max)``; ``estimated`` when the calibration fits the warped board, with
-    ``sensitivity`` (2, C), the change of each intrinsic per mm of each coefficient."""
+    """The board's deformation from the one declared: the bow ``coefficients_mm`` ``(c_x, c_y)`` and their
+    ``covariance`` (2, 2), mm, over the board's ``extent_mm`` ``(x_min, x_max, y_min, y_max)``, and the ``stretch``
+    of its x pitch (relative) with its ``stretch_sigma``; ``estimated`` when the calibration fits the deformed
+    board (the parts :attr:`fits_bow` and :attr:`fits_stretch`), with ``sensitivity`` (k, C), the change of each
+    intrinsic per unit of each fitted part; ``joint_covariance`` (3, 3) is that of ``(c_x, c_y, s)`` measured
+    together."""
 
     coefficients_mm: np.ndarray
     covariance: np.ndarray
@@ -49,21 +63,54 @@ class TargetWarp:
     sensitivity: np.ndarray | None = None
     few_poses: bool = False  # fewer than 5 distinct poses: measured, never fitted (correlated errors unsized)
     held_flat: bool = False  # target_warp=False (--flat-target): measured, not fitted
+    stretch: float = 0.0  # the x pitch over the y pitch, minus 1
+    stretch_sigma: float = np.inf
+    joint_covariance: np.ndarray | None = None
 
     @property
     def chi2(self) -> float:
-        """The coefficients' Mahalanobis distance from a flat board, squared."""
+        """The bow coefficients' Mahalanobis distance from a flat board, squared."""
         return mahalanobis(self.coefficients_mm, self.covariance) ** 2
 
     @property
     def shown(self) -> bool:
-        """Beyond chance: ``chi2`` above ``WARP_CHI2``."""
+        """A bow beyond chance: ``chi2`` above ``WARP_CHI2``."""
         return bool(np.isfinite(self.chi2) and self.chi2 > WARP_CHI2)
 
     @property
-    def significant(self) -> bool:
-        """Shown by the data, and to be fitted: not held flat, 5 distinct poses or more."""
+    def stretch_z(self) -> float:
+        """How many sigmas the stretch lies from 0."""
+        return abs(self.stretch) / self.stretch_sigma if self.stretch_sigma > 0 else 0.0
+
+    @property
+    def stretch_shown(self) -> bool:
+        """A stretch beyond chance: ``stretch_z`` above ``STRETCH_Z``."""
+        return bool(np.isfinite(self.stretch_z) and self.stretch_z > STRETCH_Z)
+
+    @property
+    def fits_bow(self) -> bool:
+        """The bow is shown by the data and fitted: not held flat, 5 distinct poses or more."""
         return self.shown and not (self.few_poses or self.held_flat)
+
+    @property
+    def fits_stretch(self) -> bool:
+        """The stretch is shown by the data and fitted (as :attr:`fits_bow`)."""
+        return self.stretch_shown and not (self.few_poses or self.held_flat)
+
+    @property
+    def significant(self) -> bool:
+        """Some part is shown by the data, and to be fitted."""
+        return self.fits_bow or self.fits_stretch
+
+    @property
+    def parts(self) -> tuple[bool, bool, bool]:
+        """Which of ``(c_x, c_y, s)`` the deformed board has."""
+        return (self.fits_bow, self.fits_bow, self.fits_stretch)
+
+    def board(self, points_w: np.ndarray) -> np.ndarray:
+        """The declared board's points ``points_w`` on the board as fitted (the parts shown)."""
+        return warped(points_w, self.coefficients_mm if self.fits_bow else (0.0, 0.0), self.extent_mm,
+                      self.stretch if self.fits_stretch else 0.0)
 
     @property
     def sigma_mm(self) -> np.ndarray:
@@ -71,26 +118,52 @@ class TargetWarp:
 
     @property
     def extra(self) -> np.ndarray | None:
-        """``G^T cov(c) G`` (C, C): what the estimated warp adds to the intrinsics' covariance; None when not fitted."""
+        """``G^T cov G`` (C, C): what the fitted deformation adds to the intrinsics' covariance; None if not fitted."""
         if not self.estimated or self.sensitivity is None:
             return None
-        return self.sensitivity.T @ self.covariance @ self.sensitivity
+        parts = np.asarray(self.parts, bool)
+        return self.sensitivity.T @ self.joint_covariance[np.ix_(parts, parts)] @ self.sensitivity
+
+    def widened(self, factor: float) -> TargetWarp:
+        """The warp with every variance ``factor`` times larger (errors correlated within views)."""
+        joint = None if self.joint_covariance is None else self.joint_covariance * factor
+        return replace(self, covariance=self.covariance * factor, stretch_sigma=self.stretch_sigma * np.sqrt(factor),
+                       joint_covariance=joint)
 
     def warnings(self) -> list[dict]:
-        """A ``target-warp`` warning when the calibration fits the warped board, or the data show a bow it does not."""
+        """A ``target-warp`` warning when the calibration fits the bowed board, or the data show a bow it does not;
+        a ``target-stretch`` warning likewise for the stretch."""
+        return self._bow_warnings() + self._stretch_warnings()
+
+    def _why_not(self) -> str:
+        return "held as declared (--flat-target)" if self.held_flat else "not fitted with fewer than 5 distinct poses"
+
+    def _bow_warnings(self) -> list[dict]:
         (cx, cy), (sx, sy) = self.coefficients_mm, self.sigma_mm
-        if not self.estimated and self.shown:
-            why = "held flat (--flat-target)" if self.held_flat else "not fitted with fewer than 5 distinct poses"
+        if not self.fits_bow and self.shown:
             message = (f"the board may not be flat: the data show a bow of {cx:.3f} +- {sx:.2g} mm along x and "
-                       f"{cy:.3f} +- {sy:.2g} mm along y (chi-square {self.chi2:.0f}), {why}: the sigmas do not "
-                       "include it")
+                       f"{cy:.3f} +- {sy:.2g} mm along y (chi-square {self.chi2:.0f}), {self._why_not()}: the sigmas "
+                       "do not include it")
             return [{"code": "target-warp", "message": message, "parameters": []}]
-        if not self.estimated:
+        if not (self.estimated and self.fits_bow):
             return []
         message = (f"the board is not flat: it bows by {cx:.3f} +- {sx:.2g} mm along x and {cy:.3f} +- {sy:.2g} mm "
                    f"along y at its centre (chi-square {self.chi2:.0f}); the calibration fits the bowed board, and "
                    "the sigmas include the warp's")
         return [{"code": "target-warp", "message": message, "parameters": []}]
+
+    def _stretch_warnings(self) -> list[dict]:
+        said = (f"{100 * abs(self.stretch):.3f} +- {100 * self.stretch_sigma:.2g} % "
+                f"{'longer' if self.stretch > 0 else 'shorter'} than its y pitch ({self.stretch_z:.0f} sigma)")
+        if not self.fits_stretch and self.stretch_shown:
+            message = (f"the board may be stretched: the data say its x pitch is {said}, {self._why_not()}: the "
+                       "sigmas do not include it; measure the print, or estimate every point (--refine-target)")
+            return [{"code": "target-stretch", "message": message, "parameters": []}]
+        if not (self.estimated and self.fits_stretch):
+            return []
+        message = (f"the board is stretched: its x pitch is {said}; the calibration fits the stretched board, and "
+                   "the sigmas include the stretch's")
+        return [{"code": "target-stretch", "message": message, "parameters": []}]
 
     def record(self) -> dict:
         """The JSON-ready ``target_warp`` of the calibration file."""
@@ -102,6 +175,11 @@ class TargetWarp:
             "held_flat": bool(self.held_flat),
             "few_poses": bool(self.few_poses),
             "extent_mm": [float(e) for e in self.extent_mm],
+            "bow_estimated": bool(self.estimated and self.fits_bow),
+            "stretch": float(self.stretch),
+            "stretch_sigma": float(self.stretch_sigma),
+            "stretch_z": float(self.stretch_z),
+            "stretch_estimated": bool(self.estimated and self.fits_stretch),
         }
 
 
@@ -124,41 +202,55 @@ def warp_basis(points_w: np.ndarray, extent) -> np.ndarray:
     return np.column_stack([1.0 - xn**2, 1.0 - yn**2])
 
 
-def warped(points_w: np.ndarray, coefficients_mm, extent) -> np.ndarray:
-    """The points of the flat board ``points_w`` on the board warped by ``coefficients_mm``."""
+def warped(points_w: np.ndarray, coefficients_mm, extent, stretch: float = 0.0) -> np.ndarray:
+    """The points of the flat board ``points_w`` on the board warped by ``coefficients_mm`` and its x stretched
+    by ``1 + stretch`` about the extent's centre."""
     pw = np.array(points_w, float)
     pw[:, 2] += warp_basis(points_w, extent) @ np.asarray(coefficients_mm, float)
+    if stretch:
+        x_c = 0.5 * (extent[0] + extent[1])
+        pw[:, 0] = x_c + (pw[:, 0] - x_c) * (1.0 + stretch)
     return pw
 
 
-def warp_step(ref: Refinement, points_w, view, basis: np.ndarray) -> NuisanceStep:
-    """The :func:`~tiltcal.solve.nuisance.nuisance_step` on ``(c_x, c_y)`` at the fit ``ref`` of ``points_w``
-    (warped or not): a point moves along the board's normal (its world ``Z``) by ``basis`` (N, 2) per mm."""
-    jac = point_jacobians(ref, points_w, view)
-    columns = jac.d_world[:, :, 2:3] * np.asarray(basis, float)[:, None, :]
-    return nuisance_step(ref, points_w, view, columns, jac)
+def deformation_columns(ref: Refinement, points_w, view, flat: np.ndarray, extent, parts=(True, True, True),
+                        jacobians: PointJacobians | None = None) -> tuple[np.ndarray, PointJacobians]:
+    """``d prediction / d (c_x, c_y, s)`` (N, 2, k) at the fit ``ref`` of ``points_w`` (the board as fitted, of the
+    views ``view``), the ``parts`` asked: a point moves along the board's normal (world ``Z``) by the bow's basis
+    per mm (of its declared place ``flat``), and along x by ``x - x_c`` per unit of stretch."""
+    jac = jacobians or point_jacobians(ref, points_w, view)
+    flat = np.asarray(flat, float)
+    x_c = 0.5 * (extent[0] + extent[1])
+    per_unit = np.column_stack([warp_basis(flat, extent), flat[:, 0] - x_c])  # (N, 3): dZ, dZ, dX
+    axis = np.array([2, 2, 0])
+    columns = jac.d_world[:, :, axis] * per_unit[:, None, :]
+    return columns[:, :, np.asarray(parts, bool)], jac
 
 
 def measure_warp(ref: Refinement, pw, pix, view, extent) -> tuple[TargetWarp, Refinement]:
-    """The :class:`TargetWarp` of a converged fit ``ref`` of the flat board's points ``(pw, pix, view)``, and the
-    fit of the warped board nearest it (``ref`` unless the step was long: then refitted, ``MAX_WARP_STEPS`` at most).
-    """
-    basis = warp_basis(pw, extent)
-    c, fit = np.zeros(2), ref
+    """The :class:`TargetWarp` of a converged fit ``ref`` of the declared board's points ``(pw, pix, view)``, and
+    the fit of the deformed board nearest it (``ref`` unless the step was long: then refitted, ``MAX_WARP_STEPS``
+    at most)."""
+    c, fit = np.zeros(3), ref
     for _ in range(MAX_WARP_STEPS):
-        step = warp_step(fit, warped(pw, c, extent), view, basis)
+        columns, jac = deformation_columns(fit, warped(pw, c[:2], extent, c[2]), view, pw, extent)
+        step = nuisance_step(fit, None, view, columns, jac)
         if not np.all(np.isfinite(step.covariance)) or not np.all(np.isfinite(step.step)):
             return TargetWarp(np.zeros(2), np.diag([np.inf, np.inf]), extent), ref
         if step.z <= LINEAR_Z:
             break
         c = c + step.step
-        fit = refine(warped(pw, c, extent), pix, view, fit.intrinsics, fit.poses, model=fit.model, prior=fit.prior)
-        step = replace(step, step=np.zeros(2))
-    return TargetWarp(c + step.step, step.covariance, extent), fit
+        fit = refine(warped(pw, c[:2], extent, c[2]), pix, view, fit.intrinsics, fit.poses, model=fit.model,
+                     prior=fit.prior)
+        step = replace(step, step=np.zeros(3))
+    c, cov = c + step.step, step.covariance
+    warp = TargetWarp(c[:2], cov[:2, :2], extent, stretch=float(c[2]), stretch_sigma=float(np.sqrt(cov[2, 2])),
+                      joint_covariance=cov)
+    return warp, fit
 
 
 def with_warp_sensitivity(warp: TargetWarp, ref: Refinement, pw, view) -> TargetWarp:
-    """``warp`` fitted by ``ref`` (on the warped points): with each intrinsic's change per mm of each coefficient."""
-    basis = warp_basis(pw, warp.extent_mm)
-    step = warp_step(ref, warped(pw, warp.coefficients_mm, warp.extent_mm), view, basis)
-    return replace(warp, estimated=True, sensitivity=step.sensitivity)
+    """``warp`` fitted by ``ref`` (on the declared points ``pw`` deformed): with each intrinsic's change per unit of
+    each fitted part."""
+    columns, jac = deformation_columns(ref, warp.board(pw), view, pw, warp.extent_mm, warp.parts)
+    return replace(warp, estimated=True, sensitivity=nuisance_step(ref, None, view, columns, jac).sensitivity)
