@@ -142,6 +142,15 @@ def test_trust_benchmark_sorts_outcomes():
     assert "Good captures" in text and "| pitch 0.3 % off | 1 | 1 |" in text
 
 
+def test_the_trust_panels_once_refused_captures_are_calibrated_right():
+    import bench_trust
+
+    telephoto = bench_trust.trial(("telephoto", 10))  # k3 chosen left u0 free (near-singular): refused
+    assert telephoto["outcome"] == "warned" and telephoto["model"] == "k2" and telephoto["codes"] == ["no-distortion"]
+    stretched = bench_trust.trial(("print stretched 0.3 %", 0))  # refused as systematic, or wrong
+    assert stretched["outcome"] == "warned" and stretched["codes"] == ["target-stretch"] and stretched["z"] < 4
+
+
 def test_rig_benchmark_runs_and_scores_a_capture():
     run = bench_rig.one(1)
     for model in bench_rig.MODELS:

@@ -402,3 +402,30 @@ def test_no_distortion_is_three_sigma_in_as_many_dimensions_as_radial_terms():
     for n in range(1, 9):  # the 99.73 % point of a chi-square with n degrees of freedom
         assert chi2_tail(n, np.array([no_distortion_z(n) ** 2]))[0] == pytest.approx(0.0027, rel=2e-3)
     assert no_distortion_z(3) > no_distortion_z(2) and no_distortion_z(12) == no_distortion_z(8)
+
+
+def test_a_named_model_that_lacks_what_the_data_show_is_refused():
+    """k2+tilt on a decentered lens: residuals like noise (the tilt absorbs the rest), u0 tens of sigma off."""
+    from dataclasses import replace
+
+    from tiltcal.sim.simulate import multiview_dataset, paper_camera
+
+    cam = replace(paper_camera(), sigma=0.0, p1=8e-4, p2=-5e-4)
+    data = multiview_dataset(cam, 8, 0.1, seed=1, corners=13)
+    args = (data.points_w, data.pixels, data.view, cam.pixel_size_mm, data.image_size)
+    named = (r"the data show decentering beyond a sensor tilt \(p = .*\), which the model asked for \(k2\+tilt\) "
+             r"lacks: .*; ask for k2\+tangential or auto")
+    with pytest.raises(CalibrationError, match=named):
+        calibrate(*args, model="k2+tilt")
+    biased = calibrate(*args, model="k2+tilt", acceptance=False)
+    assert biased.tilt_evidence.missing(biased.model)
+    assert np.max(np.abs(biased.errors(cam)[1:3] / biased.intrinsic_sigma[1:3])) > 5
+    for model in ("k2+tangential+tilt", "auto"):
+        cal = calibrate(*args, model=model)
+        names = [n for n in ("lambda", "u0", "v0") if n in cal.model.parameter_names]
+        sigma = dict(zip(cal.model.parameter_names, cal.intrinsic_sigma))
+        assert all(abs(cal.intrinsics.value(n) - cam.value(n)) < 4 * sigma[n] for n in names), model
+        assert cal.tilt_evidence.missing(cal.model) is None
+    tilted = multiview_dataset(paper_camera(), 8, 0.1, seed=1, corners=13)  # a tilt: k2+tilt holds it
+    cal = calibrate(tilted.points_w, tilted.pixels, tilted.view, cam.pixel_size_mm, tilted.image_size, model="k2+tilt")
+    assert cal.tilt_evidence.missing(cal.model) is None

@@ -56,7 +56,7 @@ from tiltcal.solve.refine import GaussianPrior, Refinement, refine
 from tiltcal.solve.robust import median, ransac_view, refit_inliers, robust_refine
 from tiltcal.solve.target_points import TargetPoints, distinct_points, refine_target_points
 from tiltcal.solve.target_warp import TargetWarp, board_extent, measure_warp, with_warp_sensitivity
-from tiltcal.solve.tilt_evidence import ALPHA, evidence_models, f_test, noise_variance, tilt_evidence
+from tiltcal.solve.tilt_evidence import ALPHA, TiltEvidence, evidence_models, f_test, noise_variance, tilt_evidence
 from tiltcal.solve.uncertainty import projection_uncertainty
 from tiltcal.solve.view_noise import MIN_CLUSTER_VIEWS, ViewNoise, chi2_tail, same_pose_groups, view_noise
 from tiltcal.solve.views import ViewGeometry, view_geometry, view_rows
@@ -528,6 +528,13 @@ def calibrate(
                 f"{aspect.sentence}: a fit at the given ratio takes it for a sensor tilt and decentering; check the "
                 "pixel size, or estimate the ratio (--free-aspect)"
             )
+        evidence = cal.tilt_evidence
+        lacking = None if evidence is None or model == AUTO else evidence.missing(cal.model)
+        if acceptance and lacking:  # the model asked for is biased by what it lacks (TiltEvidence.missing)
+            raise CalibrationError(
+                f"the data show {lacking}, which the model asked for ({cal.model.name}) lacks: its principal point "
+                f"and tilt would be biased beyond their sigmas; ask for {evidence.model.name} or auto"
+            )
         diagnosis = diagnose(cal, pw[kept])
         used = np.ones(len(kept), bool) if cal.inliers is None else cal.inliers
         ref = cal.refinement
@@ -937,6 +944,12 @@ def _leaves_free(fit: Refinement, group: str | None = None) -> bool:
     return any(np.sum(n.intrinsics[idx] ** 2) >= 0.5 * np.sum(n.intrinsics**2) > 0 for n in nulls)
 
 
+def _degenerate(evidence: TiltEvidence, fits: dict) -> bool:
+    """Whether the evidence's radial part is a degenerate candidate: its model leaves a combination of radial terms
+    free (with each other), or its frontal model leaves any free (a weak distortion's centre against u0, v0)."""
+    return _leaves_free(fits[evidence.model], "radial") or _leaves_free(fits[evidence.models["neither"]])
+
+
 def _with_sentence_sigmas(cal: Calibration) -> Calibration:
     """The calibration with its tilt evidence's sigmas those of its table (its covariance, all terms included)."""
     evidence = cal.tilt_evidence
@@ -1097,8 +1110,10 @@ def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel
     TiltEvidence or None, fits)`` with ``fits`` every refinement made, by model. A model asked by name
     (``fixed``) is kept; with ``method="grac"`` its evidence is computed all the same, unless ``with_evidence``
     is False. When the evidence's model leaves a combination of its radial terms free (the rational model's
-    numerator against its denominator: a degenerate candidate, which the gate would refuse), the next simpler
-    radial part is judged instead (issue 23: a degenerate candidate is dropped, not the calibration refused).
+    numerator against its denominator: a degenerate candidate, which the gate would refuse), or its frontal model
+    leaves any free (a distortion too weak to place its centre: ``k3`` on a telephoto lens, f 20,000 px, left
+    ``u0`` free), the next simpler radial part is judged instead (issue 23: a degenerate candidate is dropped, not
+    the calibration refused).
 
     Tilt and decentering trade along a curved valley with more than one minimum (a simulated decentered
     lens: a spurious one at a 2.8 deg tilt, 16 noise variances above the true one), so each fit of the
@@ -1150,7 +1165,7 @@ def choose_model(pw, pix, view, start: Refinement, method: str, fixed: LensModel
     if tilted:
         evidence = evidence_of(radial.model, radial.refinement)
         at = [r.model for r in radial_fits].index(radial.model)
-        while at > 0 and _leaves_free(fits[evidence.model], "radial"):  # its radial terms trade: a simpler one
+        while at > 0 and _degenerate(evidence, fits):
             at -= 1
             radial = next(c for c in candidates() if c.model == radial_fits[at].model)
             evidence = evidence_of(radial.model, radial.refinement)

@@ -223,6 +223,25 @@ class TiltEvidence:
     def test(self, name: str) -> NestedTest:
         return next(t for t in self.tests if t.name == name)
 
+    def missing(self, model: LensModel) -> str | None:
+        """What the data show beyond chance (:attr:`NestedTest.significant`) that ``model`` lacks, as a phrase, or
+        None: decentering beyond a tilt for a model without the tangential terms, a tilt beyond decentering for
+        one without the tilt (or the thin prism, which models one), either against neither for a frontal model
+        without decentering. A model asked by name that lacks it is biased by what it lacks: ``k2+tilt`` on a
+        decentered lens (p1 8e-4) gave u0, v0 9-12 sigma off on 15 planar views and 65-83 on 11 2.5-D ones,
+        with residuals that look like noise (the tilt absorbs the rest)."""
+        has_tilt, has_decentering = model.has("tilt") or model.has("prism"), model.has("tangential")
+        beyond_t, beyond_d = self.test("tilt beyond decentering"), self.test("decentering beyond tilt")
+        if beyond_d.significant and not has_decentering:
+            return f"decentering beyond a sensor tilt (p = {beyond_d.p_value:.2g})"
+        if beyond_t.significant and not has_tilt:
+            return f"a sensor tilt beyond decentering (p = {beyond_t.p_value:.2g})"
+        against = [self.test("tilt against neither"), self.test("decentering against neither")]
+        shown = [t for t in against if t.significant]
+        if shown and not (has_tilt or has_decentering):
+            return f"a sensor tilt or decentering (p = {min(t.p_value for t in shown):.2g} against neither)"
+        return None
+
     @property
     def sentence(self) -> str:
         """The verdict in one plain sentence (what ``tiltcal calibrate`` prints on stderr), with what it fixes."""
