@@ -102,3 +102,47 @@ def test_a_stretch_held_as_declared_is_warned_of():
     assert not cal.target_warp.estimated and cal.target_warp.stretch_shown
     (w,) = [w for w in cal.warnings if w["code"] == "target-stretch"]
     assert "held as declared (--flat-target)" in w["message"] and "the sigmas do not include it" in w["message"]
+
+
+def _target_25d(depth_scale=1.0, xy_scale=1.0, seed=0, n_views=8):
+    """8 views of a 2.5-D target (13 x 13 corners at 4 depths), built ``xy_scale`` and ``depth_scale`` times the
+    declared one."""
+    from tiltcal.sim.simulate import multiview_dataset
+
+    data = multiview_dataset(CAM_25D, n_views, 0.1, seed=seed, corners=13)
+    real = data.points_w * [xy_scale, xy_scale, depth_scale]
+    poses = data.poses
+    pix = np.vstack([project(CAM_25D, poses[v], real[data.view == v]) for v in range(n_views)])
+    pix += np.random.default_rng(seed).normal(0, 0.1, pix.shape)
+    return data.points_w, pix, data.view, data.image_size
+
+
+CAM_25D = Intrinsics(8.4, (320.0, 240.0), 0.0021966, -1.3001e-05, 0.0, np.radians(4.0), (0.01, 0.01))
+
+
+@pytest.mark.parametrize("depth_scale, xy_scale", [(1.01, 1.0), (1.0, 1.002)])
+def test_a_25d_target_whose_depths_are_off_is_fitted_and_the_camera_is_right(depth_scale, xy_scale):
+    """Depth steps 1 % long, or the grids 0.2 % large (the y pitch is the gauge: the depths then 0.2 % short)."""
+    pw, pix, view, size = _target_25d(depth_scale, xy_scale)
+    cal = calibrate(pw, pix, view, CAM_25D.pixel_size_mm, size)
+    warp = cal.target_warp
+    expected = depth_scale / xy_scale - 1
+    assert warp.estimated and warp.fits_depth and not warp.fits_bow and warp.depth_range_mm == (0.0, 45.0)
+    assert abs(warp.depth_scale - expected) < 4 * warp.depth_scale_sigma < abs(expected)
+    z = np.abs(cal.errors(CAM_25D)[:3] / cal.intrinsic_sigma[:3])
+    assert z.max() < 4
+    (w,) = [w for w in cal.warnings if w["code"] == "target-depth"]
+    assert w["message"].startswith("the target's depths are not as declared: its depth steps are ")
+    cf = CalibrationFile.from_calibration(cal)
+    assert cf.to_dict()["target_warp"]["depth_scale_estimated"] is True
+    np.testing.assert_allclose(cf.fitted_points(pw), warp.board(pw))
+    assert np.ptp(cf.fitted_points(pw)[:, 2]) == pytest.approx(45.0 * (1 + warp.depth_scale))
+
+
+def test_a_25d_target_as_declared_is_left_as_declared():
+    pw, pix, view, size = _target_25d()
+    cal = calibrate(pw, pix, view, CAM_25D.pixel_size_mm, size)
+    assert not cal.target_warp.estimated and cal.target_warp.depth_z < 3.891
+    assert not {"target-depth", "target-stretch", "target-warp"} & {w["code"] for w in cal.warnings}
+    record = CalibrationFile.from_calibration(cal).to_dict()["target_warp"]
+    assert record["depth_range_mm"] == [0.0, 45.0] and record["depth_scale_estimated"] is False

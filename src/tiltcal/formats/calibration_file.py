@@ -344,7 +344,8 @@ class CalibrationFile:
             return np.asarray(points_w, float)
         bow = warp["coefficients_mm"] if warp.get("bow_estimated", True) else (0.0, 0.0)  # files of 0.3: a bow only
         stretch = warp.get("stretch", 0.0) if warp.get("stretch_estimated") else 0.0
-        return warped(points_w, bow, warp["extent_mm"], stretch)
+        depth = warp.get("depth_scale", 0.0) if warp.get("depth_scale_estimated") else 0.0
+        return warped(points_w, bow, warp["extent_mm"], stretch, depth, warp.get("depth_range_mm"))
 
     @property
     def uncertainty(self) -> dict[str, float]:

@@ -55,7 +55,7 @@ from tiltcal.solve.profile import Profile, needs_profile, profile_widening
 from tiltcal.solve.refine import GaussianPrior, Refinement, refine
 from tiltcal.solve.robust import median, ransac_view, refit_inliers, robust_refine
 from tiltcal.solve.target_points import TargetPoints, distinct_points, refine_target_points
-from tiltcal.solve.target_warp import TargetWarp, board_extent, measure_warp, with_warp_sensitivity
+from tiltcal.solve.target_warp import TargetWarp, depth_range, measure_warp, target_extent, with_warp_sensitivity
 from tiltcal.solve.tilt_evidence import ALPHA, TiltEvidence, evidence_models, f_test, noise_variance, tilt_evidence
 from tiltcal.solve.uncertainty import projection_uncertainty
 from tiltcal.solve.view_noise import MIN_CLUSTER_VIEWS, ViewNoise, chi2_tail, same_pose_groups, view_noise
@@ -528,13 +528,6 @@ def calibrate(
                 f"{aspect.sentence}: a fit at the given ratio takes it for a sensor tilt and decentering; check the "
                 "pixel size, or estimate the ratio (--free-aspect)"
             )
-        evidence = cal.tilt_evidence
-        lacking = None if evidence is None or model == AUTO else evidence.missing(cal.model)
-        if acceptance and lacking:  # the model asked for is biased by what it lacks (TiltEvidence.missing)
-            raise CalibrationError(
-                f"the data show {lacking}, which the model asked for ({cal.model.name}) lacks: its principal point "
-                f"and tilt would be biased beyond their sigmas; ask for {evidence.model.name} or auto"
-            )
         diagnosis = diagnose(cal, pw[kept])
         used = np.ones(len(kept), bool) if cal.inliers is None else cal.inliers
         ref = cal.refinement
@@ -547,14 +540,24 @@ def calibrate(
                 f"{cal.view_noise.n_groups} distinct poses are too few to measure by how much the sigmas must widen: "
                 "give 5 views or more"
             )
+        noise = cal.view_noise  # with 5 poses or more the sigmas are widened by the views' scatter
+        widened = noise is not None and noise.n_groups >= MIN_CLUSTER_VIEWS and not noise.undetermined
         if acceptance:
             check_result(
                 ref.intrinsics, ref.poses, ref, pw[kept], view[kept], used, image_size, max_tilt_deg,
                 diagnosis=diagnosis,
                 systematic=z_sys,
                 view_ids=view_ids,
+                widened=widened,
             )
-    diagnosis += systematic_warning(z_sys)
+        evidence = cal.tilt_evidence
+        lacking = None if evidence is None or model == AUTO else evidence.missing(cal.model)
+        if acceptance and lacking:  # the model asked for is biased by what it lacks (TiltEvidence.missing)
+            raise CalibrationError(
+                f"the data show {lacking}, which the model asked for ({cal.model.name}) lacks: its principal point "
+                f"and tilt would be biased beyond their sigmas; ask for {evidence.model.name} or auto"
+            )
+    diagnosis += systematic_warning(z_sys, widened)
     if cal.pixel_aspect is not None:
         diagnosis += cal.pixel_aspect.warnings()
     if cal.mirror is not None:
@@ -799,10 +802,12 @@ def _calibrate_points(
     ref, inliers = _fit(pw, pix, view, view_ids, analytic, poses, screen, None, rejection, keep)
     used = slice(None) if inliers is None else inliers
     on_used = replace(ref, residuals_px=ref.residuals_px[used])  # robust_refine gives every point's residual
-    extent = board_extent(pw[used]) if board_warp is None or board_warp is FLAT else None
+    extent = target_extent(pw[used]) if board_warp is None or board_warp is FLAT else None
     warp = None
-    if extent is not None:  # a bowed board (solve/target_warp): fitted when the data show it, like a lens term
-        warp = replace(_target_warp(pw[used], pix[used], view[used], on_used, extent), held_flat=board_warp is FLAT)
+    if extent is not None:  # a bowed or stretched target (solve/target_warp): fitted when the data show it
+        depths = depth_range(pw[used])
+        warp = replace(_target_warp(pw[used], pix[used], view[used], on_used, extent, depths),
+                       held_flat=board_warp is FLAT)
         if warp.significant:  # the fits from here on are of the bowed board, from the flat one's
             pw = warp.board(flat)
             ref, inliers = _fit(pw, pix, view, view_ids, ref.intrinsics, ref.poses, screen, None, rejection, inliers)
@@ -1024,11 +1029,16 @@ def _fitted_warp(warp: TargetWarp, cal: Calibration, flat: np.ndarray, view: np.
     return with_warp_sensitivity(warp, final, flat[kept], view[kept])
 
 
-def _target_warp(pw, pix, view, screen: Refinement, extent) -> TargetWarp:
-    """The board's warp (:func:`~tiltcal.solve.target_warp.measure_warp`) at the outlier screen's fit, its covariance
+def _target_warp(pw, pix, view, screen: Refinement, extent, depths=None) -> TargetWarp:
+    """The target's deformation (:func:`~tiltcal.solve.target_warp.measure_warp`) at the outlier screen's fit with
+    the decentering and the tilt free (refitted when a model asked by name lacks them: the check is of the target,
+    and a lens misfit leaks into it, ``k2+tilt`` on a decentered lens fitted a stretch at 11 sigma), its covariance
     widened as the focal length's for correlated errors; never fitted with fewer than ``MIN_CLUSTER_VIEWS``
     distinct poses (their errors' correlation, which a warp could fit, is not measurable): warned of."""
-    warp, _ = measure_warp(screen, pw, pix, view, extent)
+    wide = screen.model.with_parts(tangential=True, tilt=True)
+    if wide != screen.model:
+        screen = refine(pw, pix, view, restricted(screen.intrinsics, wide), screen.poses, model=wide)
+    warp, _ = measure_warp(screen, pw, pix, view, extent, depths)
     noise = view_noise(screen, screen.residuals_px, view, pw)
     widen = float(max(noise.inflation[screen.model.focal_length_idxs[0]], 1.0))
     few = noise.n_groups < MIN_CLUSTER_VIEWS or noise.undetermined

@@ -37,8 +37,8 @@ from tiltcal.solve.nuisance import PointJacobians, nuisance_step, point_jacobian
 from tiltcal.solve.refine import Refinement, refine
 
 __all__ = [
-    "WARP_CHI2", "STRETCH_Z", "TargetWarp", "board_extent", "warp_basis", "warped", "deformation_columns",
-    "measure_warp", "with_warp_sensitivity",
+    "WARP_CHI2", "STRETCH_Z", "TargetWarp", "board_extent", "target_extent", "depth_range", "warp_basis", "warped",
+    "deformation_columns", "measure_warp", "with_warp_sensitivity",
 ]
 
 WARP_CHI2 = 18.42  # chi-square with 2 degrees of freedom at p = 1e-4
@@ -49,12 +49,14 @@ MAX_WARP_STEPS = 4
 
 @dataclass(frozen=True)
 class TargetWarp:
-    """The board's deformation from the one declared: the bow ``coefficients_mm`` ``(c_x, c_y)`` and their
-    ``covariance`` (2, 2), mm, over the board's ``extent_mm`` ``(x_min, x_max, y_min, y_max)``, and the ``stretch``
-    of its x pitch (relative) with its ``stretch_sigma``; ``estimated`` when the calibration fits the deformed
-    board (the parts :attr:`fits_bow` and :attr:`fits_stretch`), with ``sensitivity`` (k, C), the change of each
-    intrinsic per unit of each fitted part; ``joint_covariance`` (3, 3) is that of ``(c_x, c_y, s)`` measured
-    together."""
+    """The target's deformation from the one declared: a planar board's bow ``coefficients_mm`` ``(c_x, c_y)`` and
+    their ``covariance`` (2, 2), mm, over the target's ``extent_mm`` ``(x_min, x_max, y_min, y_max)``; the ``stretch``
+    of its x pitch (relative) with its ``stretch_sigma``; a 2.5-D target's ``depth_scale`` (relative, of its depths
+    about the middle of its ``depth_range_mm`` ``(z_min, z_max)``) with its ``depth_scale_sigma``. ``estimated``
+    when the calibration fits the deformed target (the parts :attr:`parts`), with ``sensitivity`` (k, C), the change
+    of each intrinsic per unit of each fitted part; ``joint_covariance`` (4, 4) is that of ``(c_x, c_y, s, d)``
+    measured together (infinite variances for the parts a target does not have: a 2.5-D target's bow, a planar
+    board's depth scale)."""
 
     coefficients_mm: np.ndarray
     covariance: np.ndarray
@@ -66,6 +68,9 @@ class TargetWarp:
     stretch: float = 0.0  # the x pitch over the y pitch, minus 1
     stretch_sigma: float = np.inf
     joint_covariance: np.ndarray | None = None
+    depth_range_mm: tuple[float, float] | None = None  # a 2.5-D target's; None for a planar board
+    depth_scale: float = 0.0  # the depths over the y pitch, minus 1
+    depth_scale_sigma: float = np.inf
 
     @property
     def chi2(self) -> float:
@@ -88,6 +93,16 @@ class TargetWarp:
         return bool(np.isfinite(self.stretch_z) and self.stretch_z > STRETCH_Z)
 
     @property
+    def depth_z(self) -> float:
+        """How many sigmas the depth scale lies from 0."""
+        return abs(self.depth_scale) / self.depth_scale_sigma if self.depth_scale_sigma > 0 else 0.0
+
+    @property
+    def depth_shown(self) -> bool:
+        """A depth scale beyond chance: ``depth_z`` above ``STRETCH_Z``."""
+        return bool(np.isfinite(self.depth_z) and self.depth_z > STRETCH_Z)
+
+    @property
     def fits_bow(self) -> bool:
         """The bow is shown by the data and fitted: not held flat, 5 distinct poses or more."""
         return self.shown and not (self.few_poses or self.held_flat)
@@ -98,19 +113,24 @@ class TargetWarp:
         return self.stretch_shown and not (self.few_poses or self.held_flat)
 
     @property
-    def significant(self) -> bool:
-        """Some part is shown by the data, and to be fitted."""
-        return self.fits_bow or self.fits_stretch
+    def fits_depth(self) -> bool:
+        """The depth scale is shown by the data and fitted (as :attr:`fits_bow`)."""
+        return self.depth_shown and not (self.few_poses or self.held_flat)
 
     @property
-    def parts(self) -> tuple[bool, bool, bool]:
-        """Which of ``(c_x, c_y, s)`` the deformed board has."""
-        return (self.fits_bow, self.fits_bow, self.fits_stretch)
+    def significant(self) -> bool:
+        """Some part is shown by the data, and to be fitted."""
+        return self.fits_bow or self.fits_stretch or self.fits_depth
+
+    @property
+    def parts(self) -> tuple[bool, bool, bool, bool]:
+        """Which of ``(c_x, c_y, s, d)`` the deformed target has."""
+        return (self.fits_bow, self.fits_bow, self.fits_stretch, self.fits_depth)
 
     def board(self, points_w: np.ndarray) -> np.ndarray:
-        """The declared board's points ``points_w`` on the board as fitted (the parts shown)."""
-        return warped(points_w, self.coefficients_mm if self.fits_bow else (0.0, 0.0), self.extent_mm,
-                      self.stretch if self.fits_stretch else 0.0)
+        """The declared target's points ``points_w`` on the target as fitted (the parts shown)."""
+        c = np.where(self.parts, [*self.coefficients_mm, self.stretch, self.depth_scale], 0.0)
+        return warped(points_w, c[:2], self.extent_mm, c[2], c[3], self.depth_range_mm)
 
     @property
     def sigma_mm(self) -> np.ndarray:
@@ -128,12 +148,12 @@ class TargetWarp:
         """The warp with every variance ``factor`` times larger (errors correlated within views)."""
         joint = None if self.joint_covariance is None else self.joint_covariance * factor
         return replace(self, covariance=self.covariance * factor, stretch_sigma=self.stretch_sigma * np.sqrt(factor),
-                       joint_covariance=joint)
+                       depth_scale_sigma=self.depth_scale_sigma * np.sqrt(factor), joint_covariance=joint)
 
     def warnings(self) -> list[dict]:
         """A ``target-warp`` warning when the calibration fits the bowed board, or the data show a bow it does not;
         a ``target-stretch`` warning likewise for the stretch."""
-        return self._bow_warnings() + self._stretch_warnings()
+        return self._bow_warnings() + self._stretch_warnings() + self._depth_warnings()
 
     def _why_not(self) -> str:
         return "held as declared (--flat-target)" if self.held_flat else "not fitted with fewer than 5 distinct poses"
@@ -165,22 +185,45 @@ class TargetWarp:
                    "the sigmas include the stretch's")
         return [{"code": "target-stretch", "message": message, "parameters": []}]
 
+    def _depth_warnings(self) -> list[dict]:
+        said = (f"{100 * abs(self.depth_scale):.3f} +- {100 * self.depth_scale_sigma:.2g} % "
+                f"{'longer' if self.depth_scale > 0 else 'shorter'} than declared against its y pitch "
+                f"({self.depth_z:.0f} sigma)")
+        if not self.fits_depth and self.depth_shown:
+            message = (f"the target's depths may be wrong: the data say its depth steps are {said}, "
+                       f"{self._why_not()}: the sigmas do not include it; measure the target")
+            return [{"code": "target-depth", "message": message, "parameters": []}]
+        if not (self.estimated and self.fits_depth):
+            return []
+        message = (f"the target's depths are not as declared: its depth steps are {said}; the calibration fits the "
+                   "target so scaled, and the sigmas include it")
+        return [{"code": "target-depth", "message": message, "parameters": []}]
+
     def record(self) -> dict:
-        """The JSON-ready ``target_warp`` of the calibration file."""
+        """The JSON-ready ``target_warp`` of the calibration file (null for what the target does not have)."""
         return {
             "coefficients_mm": [float(c) for c in self.coefficients_mm],
-            "sigma_mm": [float(s) for s in self.sigma_mm],
-            "chi2": float(self.chi2),
+            "sigma_mm": [_finite(s) for s in self.sigma_mm],
+            "chi2": _finite(self.chi2),
             "estimated": bool(self.estimated),
             "held_flat": bool(self.held_flat),
             "few_poses": bool(self.few_poses),
             "extent_mm": [float(e) for e in self.extent_mm],
             "bow_estimated": bool(self.estimated and self.fits_bow),
             "stretch": float(self.stretch),
-            "stretch_sigma": float(self.stretch_sigma),
-            "stretch_z": float(self.stretch_z),
+            "stretch_sigma": _finite(self.stretch_sigma),
+            "stretch_z": _finite(self.stretch_z),
             "stretch_estimated": bool(self.estimated and self.fits_stretch),
+            "depth_range_mm": None if self.depth_range_mm is None else [float(z) for z in self.depth_range_mm],
+            "depth_scale": float(self.depth_scale),
+            "depth_scale_sigma": _finite(self.depth_scale_sigma),
+            "depth_scale_z": _finite(self.depth_z),
+            "depth_scale_estimated": bool(self.estimated and self.fits_depth),
         }
+
+
+def _finite(x) -> float | None:
+    return float(x) if np.isfinite(x) else None
 
 
 def board_extent(points_w: np.ndarray) -> tuple[float, float, float, float] | None:
@@ -193,6 +236,22 @@ def board_extent(points_w: np.ndarray) -> tuple[float, float, float, float] | No
     return (float(x0), float(x1), float(y0), float(y1)) if x1 > x0 and y1 > y0 else None
 
 
+def target_extent(points_w: np.ndarray) -> tuple[float, float, float, float] | None:
+    """``(x_min, x_max, y_min, y_max)`` of any target's points (N, 3), or None without an extent in x and in y."""
+    pw = np.asarray(points_w, float)
+    if not len(pw):
+        return None
+    (x0, y0), (x1, y1) = pw[:, :2].min(axis=0), pw[:, :2].max(axis=0)
+    return (float(x0), float(x1), float(y0), float(y1)) if x1 > x0 and y1 > y0 else None
+
+
+def depth_range(points_w: np.ndarray) -> tuple[float, float] | None:
+    """``(z_min, z_max)`` of a 2.5-D target's points (N, 3), or None when every point is at one ``Z`` (a planar
+    board)."""
+    z = np.asarray(points_w, float)[:, 2]
+    return (float(z.min()), float(z.max())) if len(z) and z.max() > z.min() else None
+
+
 def warp_basis(points_w: np.ndarray, extent) -> np.ndarray:
     """``(1 - x_n^2, 1 - y_n^2)`` (N, 2) of each point, ``x_n, y_n`` its board coordinates scaled to ``[-1, 1]``."""
     x0, x1, y0, y1 = extent
@@ -202,55 +261,72 @@ def warp_basis(points_w: np.ndarray, extent) -> np.ndarray:
     return np.column_stack([1.0 - xn**2, 1.0 - yn**2])
 
 
-def warped(points_w: np.ndarray, coefficients_mm, extent, stretch: float = 0.0) -> np.ndarray:
-    """The points of the flat board ``points_w`` on the board warped by ``coefficients_mm`` and its x stretched
-    by ``1 + stretch`` about the extent's centre."""
+def warped(points_w: np.ndarray, coefficients_mm, extent, stretch: float = 0.0, depth_scale: float = 0.0,
+           depth_range_mm=None) -> np.ndarray:
+    """The declared points ``points_w`` on the target warped by ``coefficients_mm`` (a planar board's bow), its x
+    stretched by ``1 + stretch`` about the extent's centre and its depths scaled by ``1 + depth_scale`` about the
+    middle of ``depth_range_mm``."""
     pw = np.array(points_w, float)
-    pw[:, 2] += warp_basis(points_w, extent) @ np.asarray(coefficients_mm, float)
+    if np.any(np.asarray(coefficients_mm, float) != 0):
+        pw[:, 2] += warp_basis(points_w, extent) @ np.asarray(coefficients_mm, float)
     if stretch:
         x_c = 0.5 * (extent[0] + extent[1])
         pw[:, 0] = x_c + (pw[:, 0] - x_c) * (1.0 + stretch)
+    if depth_scale:
+        z_c = 0.5 * (depth_range_mm[0] + depth_range_mm[1])
+        pw[:, 2] = z_c + (pw[:, 2] - z_c) * (1.0 + depth_scale)
     return pw
 
 
-def deformation_columns(ref: Refinement, points_w, view, flat: np.ndarray, extent, parts=(True, True, True),
-                        jacobians: PointJacobians | None = None) -> tuple[np.ndarray, PointJacobians]:
-    """``d prediction / d (c_x, c_y, s)`` (N, 2, k) at the fit ``ref`` of ``points_w`` (the board as fitted, of the
-    views ``view``), the ``parts`` asked: a point moves along the board's normal (world ``Z``) by the bow's basis
-    per mm (of its declared place ``flat``), and along x by ``x - x_c`` per unit of stretch."""
+def deformation_columns(ref: Refinement, points_w, view, flat: np.ndarray, extent, depth_range_mm=None,
+                        parts=(True, True, True, False), jacobians: PointJacobians | None = None):
+    """``d prediction / d (c_x, c_y, s, d)`` (N, 2, k) at the fit ``ref`` of ``points_w`` (the target as fitted, of the
+    views ``view``), the ``parts`` asked, and the point Jacobians: a point moves along world ``Z`` by the bow's basis
+    per mm (of its declared place ``flat``), along x by ``x - x_c`` per unit of stretch, and along ``Z`` by ``z - z_c``
+    per unit of depth scale."""
     jac = jacobians or point_jacobians(ref, points_w, view)
     flat = np.asarray(flat, float)
     x_c = 0.5 * (extent[0] + extent[1])
-    per_unit = np.column_stack([warp_basis(flat, extent), flat[:, 0] - x_c])  # (N, 3): dZ, dZ, dX
-    axis = np.array([2, 2, 0])
-    columns = jac.d_world[:, :, axis] * per_unit[:, None, :]
-    return columns[:, :, np.asarray(parts, bool)], jac
+    z_c = 0.0 if depth_range_mm is None else 0.5 * (depth_range_mm[0] + depth_range_mm[1])
+    per_unit = np.column_stack([warp_basis(flat, extent), flat[:, 0] - x_c, flat[:, 2] - z_c])  # (N, 4)
+    axis = np.array([2, 2, 0, 2])[np.asarray(parts, bool)]
+    columns = jac.d_world[:, :, axis] * per_unit[:, None, np.asarray(parts, bool)]
+    return columns, jac
 
 
-def measure_warp(ref: Refinement, pw, pix, view, extent) -> tuple[TargetWarp, Refinement]:
-    """The :class:`TargetWarp` of a converged fit ``ref`` of the declared board's points ``(pw, pix, view)``, and
-    the fit of the deformed board nearest it (``ref`` unless the step was long: then refitted, ``MAX_WARP_STEPS``
+def measure_warp(ref: Refinement, pw, pix, view, extent, depth_range_mm=None) -> tuple[TargetWarp, Refinement]:
+    """The :class:`TargetWarp` of a converged fit ``ref`` of the declared target's points ``(pw, pix, view)``: a
+    planar board's bow and stretch, or (``depth_range_mm`` given) a 2.5-D target's stretch and depth scale; and
+    the fit of the deformed target nearest it (``ref`` unless the step was long: then refitted, ``MAX_WARP_STEPS``
     at most)."""
-    c, fit = np.zeros(3), ref
+    measured = np.array([depth_range_mm is None] * 2 + [True, depth_range_mm is not None])
+    c, fit = np.zeros(4), ref
+
+    def deformed(c):
+        return warped(pw, c[:2], extent, c[2], c[3], depth_range_mm)
+
     for _ in range(MAX_WARP_STEPS):
-        columns, jac = deformation_columns(fit, warped(pw, c[:2], extent, c[2]), view, pw, extent)
+        columns, jac = deformation_columns(fit, deformed(c), view, pw, extent, depth_range_mm, measured)
         step = nuisance_step(fit, None, view, columns, jac)
         if not np.all(np.isfinite(step.covariance)) or not np.all(np.isfinite(step.step)):
-            return TargetWarp(np.zeros(2), np.diag([np.inf, np.inf]), extent), ref
+            return TargetWarp(np.zeros(2), np.diag([np.inf, np.inf]), extent, depth_range_mm=depth_range_mm), ref
         if step.z <= LINEAR_Z:
             break
-        c = c + step.step
-        fit = refine(warped(pw, c[:2], extent, c[2]), pix, view, fit.intrinsics, fit.poses, model=fit.model,
-                     prior=fit.prior)
-        step = replace(step, step=np.zeros(3))
-    c, cov = c + step.step, step.covariance
-    warp = TargetWarp(c[:2], cov[:2, :2], extent, stretch=float(c[2]), stretch_sigma=float(np.sqrt(cov[2, 2])),
-                      joint_covariance=cov)
+        c[measured] += step.step
+        fit = refine(deformed(c), pix, view, fit.intrinsics, fit.poses, model=fit.model, prior=fit.prior)
+        step = replace(step, step=np.zeros_like(step.step))
+    c[measured] += step.step
+    cov = np.diag(np.where(measured, 0.0, np.inf))
+    cov[np.ix_(measured, measured)] = step.covariance
+    sigma = np.sqrt(np.diag(cov))
+    warp = TargetWarp(c[:2], cov[:2, :2], extent, stretch=float(c[2]), stretch_sigma=float(sigma[2]),
+                      joint_covariance=cov, depth_range_mm=depth_range_mm, depth_scale=float(c[3]),
+                      depth_scale_sigma=float(sigma[3]))
     return warp, fit
 
 
 def with_warp_sensitivity(warp: TargetWarp, ref: Refinement, pw, view) -> TargetWarp:
     """``warp`` fitted by ``ref`` (on the declared points ``pw`` deformed): with each intrinsic's change per unit of
     each fitted part."""
-    columns, jac = deformation_columns(ref, warp.board(pw), view, pw, warp.extent_mm, warp.parts)
+    columns, jac = deformation_columns(ref, warp.board(pw), view, pw, warp.extent_mm, warp.depth_range_mm, warp.parts)
     return replace(warp, estimated=True, sensitivity=nuisance_step(ref, None, view, columns, jac).sensitivity)
