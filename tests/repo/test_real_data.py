@@ -113,7 +113,8 @@ def test_opencv_left_images_rac_equals_opencv_on_the_same_corners(left_points):
         "rac",
         outlier_rejection=False,
         model="k2",
-    )  # the same points and model as OpenCV's fit
+        target_warp=False,
+    )  # the same points, model and flat board as OpenCV's fit (the board bows: judged with a tilt free, it is fitted)
     rms, k, d, *_ = _opencv_fit(left_points, cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3, 5)
     sig = cal.intrinsic_sigma
     kc, dc = to_opencv(cal.intrinsics)

@@ -1031,12 +1031,13 @@ def _fitted_warp(warp: TargetWarp, cal: Calibration, flat: np.ndarray, view: np.
 
 def _target_warp(pw, pix, view, screen: Refinement, extent, depths=None) -> TargetWarp:
     """The target's deformation (:func:`~tiltcal.solve.target_warp.measure_warp`) at the outlier screen's fit with
-    the decentering and the tilt free (refitted when a model asked by name lacks them: the check is of the target,
-    and a lens misfit leaks into it, ``k2+tilt`` on a decentered lens fitted a stretch at 11 sigma), its covariance
-    widened as the focal length's for correlated errors; never fitted with fewer than ``MIN_CLUSTER_VIEWS``
-    distinct poses (their errors' correlation, which a warp could fit, is not measurable): warned of."""
+    the decentering and the tilt free (refitted so when a model asked by name lacks them: the check is of the
+    target, and a lens misfit leaks into it, ``k2+tilt`` on a decentered lens fitted a stretch at 11 sigma), its
+    covariance widened as the focal length's for correlated errors; never fitted with fewer than
+    ``MIN_CLUSTER_VIEWS`` distinct poses (their errors' correlation, which a warp could fit, is not measurable):
+    warned of."""
     wide = screen.model.with_parts(tangential=True, tilt=True)
-    if wide != screen.model:
+    if wide != screen.model:  # a step with their columns freed to first order is not enough: the valley curves
         screen = refine(pw, pix, view, restricted(screen.intrinsics, wide), screen.poses, model=wide)
     warp, _ = measure_warp(screen, pw, pix, view, extent, depths)
     noise = view_noise(screen, screen.residuals_px, view, pw)

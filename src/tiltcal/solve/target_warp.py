@@ -1,5 +1,5 @@
-"""A board that is not the one declared: mrcal's two-parameter warp and a stretch, chosen like the lens model
-(docs/model.md section 6).
+"""A target that is not the one declared: mrcal's two-parameter warp, a stretch and a depth scale, chosen like the
+lens model (docs/model.md section 6).
 
 A printed board bows. Declared flat, a sag of 0.5 mm over 200 mm moved the focal length by 0.6-0.8 % (3-4
 sigma on 12 views, 11 with 15) with nothing in the residuals to warn: the poses and the distortion absorb
@@ -15,15 +15,20 @@ only scales the poses' translations, which the data cannot tell from the pitch g
 over the y pitch, minus 1. Separable from a wrong pixel pitch ratio because the board turns in its plane
 between views (the pixel aspect is in the image's axes, the stretch in the board's).
 
-:func:`measure_warp` takes the Gauss-Newton step on ``(c_x, c_y, s)`` together with every other parameter
-refitted to first order (:mod:`tiltcal.solve.nuisance`), and refits with the points deformed while the step is
-long. Each part is fitted when it is beyond chance, like a lens term: the bow when its two coefficients'
-Mahalanobis distance squared is above ``WARP_CHI2`` (18.4, a chi-square with 2 degrees of freedom at ``p =
-1e-4``, the tilt evidence's ``ALPHA``), the stretch when it is more than ``STRETCH_Z`` (3.89, the same ``p``
-with one degree of freedom) sigmas from 0, the covariance widened as the focal length's for errors correlated
-within views. The calibration then fits the deformed board (``Calibration.target_warp``), and every sigma gains
-``G^T cov G``, ``G`` (k, C) each intrinsic's change per unit of each fitted part. Only for a planar target
-declared in a plane ``Z = constant`` (a board declared in another plane, ``X = 0``, is not checked).
+A 2.5-D target's depths can be off the same way (a spacer 1 % thick, grids printed large: the same against the y
+pitch): ``d`` scales them about the middle of their range, ``z' = z_c + (z - z_c)(1 + d)``. Declared as built, 11
+views with the depth steps 1 % long were refused as systematic; fitted, every estimate was within 1 sigma. A
+2.5-D target has no bow here (mrcal's warp is of one plane).
+
+:func:`measure_warp` takes the Gauss-Newton step on ``(c_x, c_y, s)`` (``(s, d)`` for a 2.5-D target) with every
+other parameter refitted to first order (:mod:`tiltcal.solve.nuisance`), and refits with the points deformed while
+the step is long. Each part is fitted when it is beyond chance, like a lens term: the bow when its two
+coefficients' Mahalanobis distance squared is above ``WARP_CHI2`` (18.4, a chi-square with 2 degrees of freedom
+at ``p = 1e-4``, the tilt evidence's ``ALPHA``), the stretch and the depth scale when more than ``STRETCH_Z`` (3.89,
+the same ``p`` with one degree of freedom) sigmas from 0, the covariance widened as the focal length's for errors
+correlated within views. The calibration then fits the deformed target (``Calibration.target_warp``), and every
+sigma gains ``G^T cov G``, ``G`` (k, C) each intrinsic's change per unit of each fitted part. Only for a target
+with an extent in x and y (a board declared in another plane, ``X = 0``, is not checked).
 """
 
 from __future__ import annotations
