@@ -87,25 +87,11 @@ class TargetWarp:
         """A bow beyond chance: ``chi2`` above ``WARP_CHI2``."""
         return bool(np.isfinite(self.chi2) and self.chi2 > WARP_CHI2)
 
-    @property
-    def stretch_z(self) -> float:
-        """How many sigmas the stretch lies from 0."""
-        return abs(self.stretch) / self.stretch_sigma if self.stretch_sigma > 0 else 0.0
-
-    @property
-    def stretch_shown(self) -> bool:
-        """A stretch beyond chance: ``stretch_z`` above ``STRETCH_Z``."""
-        return bool(np.isfinite(self.stretch_z) and self.stretch_z > STRETCH_Z)
-
-    @property
-    def depth_z(self) -> float:
-        """How many sigmas the depth scale lies from 0."""
-        return abs(self.depth_scale) / self.depth_scale_sigma if self.depth_scale_sigma > 0 else 0.0
-
-    @property
-    def depth_shown(self) -> bool:
-        """A depth scale beyond chance: ``depth_z`` above ``STRETCH_Z``."""
-        return bool(np.isfinite(self.depth_z) and self.depth_z > STRETCH_Z)
+    stretch_z = property(lambda self: _sigmas(self.stretch, self.stretch_sigma), doc="The stretch's sigmas from 0.")
+    depth_z = property(lambda self: _sigmas(self.depth_scale, self.depth_scale_sigma),
+                       doc="The depth scale's sigmas from 0.")
+    stretch_shown = property(lambda self: _beyond(self.stretch_z), doc="A stretch beyond chance (``STRETCH_Z``).")
+    depth_shown = property(lambda self: _beyond(self.depth_z), doc="A depth scale beyond chance (``STRETCH_Z``).")
 
     @property
     def fits_bow(self) -> bool:
@@ -156,53 +142,40 @@ class TargetWarp:
                        depth_scale_sigma=self.depth_scale_sigma * np.sqrt(factor), joint_covariance=joint)
 
     def warnings(self) -> list[dict]:
-        """A ``target-warp`` warning when the calibration fits the bowed board, or the data show a bow it does not;
-        a ``target-stretch`` warning likewise for the stretch."""
-        return self._bow_warnings() + self._stretch_warnings() + self._depth_warnings()
-
-    def _why_not(self) -> str:
-        return "held as declared (--flat-target)" if self.held_flat else "not fitted with fewer than 5 distinct poses"
-
-    def _bow_warnings(self) -> list[dict]:
+        """For each part (the bow, the stretch, the depth scale), a warning (``target-warp``, ``target-stretch``,
+        ``target-depth``) when the calibration fits it, or when the data show it and it is not fitted."""
         (cx, cy), (sx, sy) = self.coefficients_mm, self.sigma_mm
-        if not self.fits_bow and self.shown:
-            message = (f"the board may not be flat: the data show a bow of {cx:.3f} +- {sx:.2g} mm along x and "
-                       f"{cy:.3f} +- {sy:.2g} mm along y (chi-square {self.chi2:.0f}), {self._why_not()}: the sigmas "
-                       "do not include it")
-            return [{"code": "target-warp", "message": message, "parameters": []}]
-        if not (self.estimated and self.fits_bow):
-            return []
-        message = (f"the board is not flat: it bows by {cx:.3f} +- {sx:.2g} mm along x and {cy:.3f} +- {sy:.2g} mm "
-                   f"along y at its centre (chi-square {self.chi2:.0f}); the calibration fits the bowed board, and "
-                   "the sigmas include the warp's")
-        return [{"code": "target-warp", "message": message, "parameters": []}]
+        bow = f"{cx:.3f} +- {sx:.2g} mm along x and {cy:.3f} +- {sy:.2g} mm along y"
+        stretch = _relative(self.stretch, self.stretch_sigma, self.stretch_z, "than its y pitch")
+        depth = _relative(self.depth_scale, self.depth_scale_sigma, self.depth_z, "than declared against its y pitch")
+        return [
+            *self._warning("target-warp", self.shown, self.fits_bow,
+                           f"the board may not be flat: the data show a bow of {bow} (chi-square {self.chi2:.0f})",
+                           f"the board is not flat: it bows by {bow} at its centre (chi-square {self.chi2:.0f}); the "
+                           "calibration fits the bowed board, and the sigmas include the warp's"),
+            *self._warning("target-stretch", self.stretch_shown, self.fits_stretch,
+                           f"the board may be stretched: the data say its x pitch is {stretch}",
+                           f"the board is stretched: its x pitch is {stretch}; the calibration fits the stretched "
+                           "board, and the sigmas include the stretch's",
+                           "; measure the print, or estimate every point (--refine-target)"),
+            *self._warning("target-depth", self.depth_shown, self.fits_depth,
+                           f"the target's depths may be wrong: the data say its depth steps are {depth}",
+                           f"the target's depths are not as declared: its depth steps are {depth}; the calibration "
+                           "fits the target so scaled, and the sigmas include it", "; measure the target"),
+        ]
 
-    def _stretch_warnings(self) -> list[dict]:
-        said = (f"{100 * abs(self.stretch):.3f} +- {100 * self.stretch_sigma:.2g} % "
-                f"{'longer' if self.stretch > 0 else 'shorter'} than its y pitch ({self.stretch_z:.0f} sigma)")
-        if not self.fits_stretch and self.stretch_shown:
-            message = (f"the board may be stretched: the data say its x pitch is {said}, {self._why_not()}: the "
-                       "sigmas do not include it; measure the print, or estimate every point (--refine-target)")
-            return [{"code": "target-stretch", "message": message, "parameters": []}]
-        if not (self.estimated and self.fits_stretch):
+    def _warning(self, code: str, shown: bool, fits: bool, seen: str, fitted: str, hint: str = "") -> list[dict]:
+        """One part's warning: ``fitted`` when the calibration fits it, ``seen`` (and why not, ``hint``) when the data
+        show it and it is not fitted, else none."""
+        if shown and not fits:
+            why = ("held as declared (--flat-target)" if self.held_flat
+                   else "not fitted with fewer than 5 distinct poses")
+            message = f"{seen}, {why}: the sigmas do not include it{hint}"
+        elif self.estimated and fits:
+            message = fitted
+        else:
             return []
-        message = (f"the board is stretched: its x pitch is {said}; the calibration fits the stretched board, and "
-                   "the sigmas include the stretch's")
-        return [{"code": "target-stretch", "message": message, "parameters": []}]
-
-    def _depth_warnings(self) -> list[dict]:
-        said = (f"{100 * abs(self.depth_scale):.3f} +- {100 * self.depth_scale_sigma:.2g} % "
-                f"{'longer' if self.depth_scale > 0 else 'shorter'} than declared against its y pitch "
-                f"({self.depth_z:.0f} sigma)")
-        if not self.fits_depth and self.depth_shown:
-            message = (f"the target's depths may be wrong: the data say its depth steps are {said}, "
-                       f"{self._why_not()}: the sigmas do not include it; measure the target")
-            return [{"code": "target-depth", "message": message, "parameters": []}]
-        if not (self.estimated and self.fits_depth):
-            return []
-        message = (f"the target's depths are not as declared: its depth steps are {said}; the calibration fits the "
-                   "target so scaled, and the sigmas include it")
-        return [{"code": "target-depth", "message": message, "parameters": []}]
+        return [{"code": code, "message": message, "parameters": []}]
 
     def record(self) -> dict:
         """The JSON-ready ``target_warp`` of the calibration file (null for what the target does not have)."""
@@ -225,6 +198,20 @@ class TargetWarp:
             "depth_scale_z": _finite(self.depth_z),
             "depth_scale_estimated": bool(self.estimated and self.fits_depth),
         }
+
+
+def _relative(value: float, sigma: float, z: float, than: str) -> str:
+    """``0.298 +- 0.027 % longer than ... (11 sigma)`` of a relative change ``value``."""
+    longer = "longer" if value > 0 else "shorter"
+    return f"{100 * abs(value):.3f} +- {100 * sigma:.2g} % {longer} {than} ({z:.0f} sigma)"
+
+
+def _sigmas(value: float, sigma: float) -> float:
+    return abs(value) / sigma if sigma > 0 else 0.0
+
+
+def _beyond(z: float) -> bool:
+    return bool(np.isfinite(z) and z > STRETCH_Z)
 
 
 def _finite(x) -> float | None:
