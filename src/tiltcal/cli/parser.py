@@ -446,9 +446,9 @@ def add_calibration_options(p, methods, cod_methods, selections, rig: bool = Fal
         p.add_argument(
             "--flat-target",
             action="store_true",
-            help="hold a planar board as declared, flat and unstretched (default: its bow, mrcal's two-parameter "
-            "warp, and its stretch along x are each fitted when the data show them; as declared compares with tools "
-            "that assume it, such as OpenCV)",
+            help="hold the target as declared: a planar board flat, its x pitch and a 2.5-D target's depths as given "
+            "(default: a board's bow, mrcal's two-parameter warp, its stretch along x and a 2.5-D target's depth scale "
+            "are each fitted when the data show them; as declared compares with tools that assume it, such as OpenCV)",
         )
         p.add_argument(
             "--refine-target",

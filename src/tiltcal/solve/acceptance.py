@@ -164,8 +164,8 @@ def systematic_warning(z: float, widened: bool = False) -> list[dict]:
         message = (
             f"the residuals have a smooth pattern ({z:.0f} sigma beyond noise over the image): errors correlated "
             "within views, or a misfit of the target or the camera that differs between views; the intrinsics' "
-            "sigmas are widened by the scatter between the views, which covers these (not a misfit common to every "
-            "view); each pose's sigmas are not (a view's pose absorbs its own errors)"
+            "sigmas are widened by the scatter between the views, which covers errors that differ from view to "
+            "view; each pose's sigmas are not (a view's pose absorbs its own errors)"
         )
         return [{"code": "systematic-residuals", "message": message, "parameters": []}]
     if not WARN_SYSTEMATIC_Z < z <= MAX_SYSTEMATIC_Z:

@@ -1026,7 +1026,9 @@ def _fitted_warp(warp: TargetWarp, cal: Calibration, flat: np.ndarray, view: np.
     """``warp`` as the calibration ``cal`` fitted it (on the flat points ``flat`` warped): with its sensitivity."""
     kept = slice(None) if cal.inliers is None else cal.inliers
     final = replace(cal.refinement, residuals_px=cal.refinement.residuals_px[kept])  # of the points it fitted
-    return with_warp_sensitivity(warp, final, flat[kept], view[kept])
+    f = final.model.focal_length_idxs[0]
+    widen = 1.0 if cal.view_noise is None else float(max(cal.view_noise.inflation[f], 1.0))
+    return with_warp_sensitivity(warp, final, flat[kept], view[kept], widen)
 
 
 def _target_warp(pw, pix, view, screen: Refinement, extent, depths=None) -> TargetWarp:

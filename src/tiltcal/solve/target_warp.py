@@ -317,8 +317,16 @@ def measure_warp(ref: Refinement, pw, pix, view, extent, depth_range_mm=None) ->
     return warp, fit
 
 
-def with_warp_sensitivity(warp: TargetWarp, ref: Refinement, pw, view) -> TargetWarp:
+def with_warp_sensitivity(warp: TargetWarp, ref: Refinement, pw, view, widen: float = 1.0) -> TargetWarp:
     """``warp`` fitted by ``ref`` (on the declared points ``pw`` deformed): with each intrinsic's change per unit of
-    each fitted part."""
-    columns, jac = deformation_columns(ref, warp.board(pw), view, pw, warp.extent_mm, warp.depth_range_mm, warp.parts)
-    return replace(warp, estimated=True, sensitivity=nuisance_step(ref, None, view, columns, jac).sensitivity)
+    each fitted part, and the fitted parts' covariance as this fit gives it (times ``widen``, the focal length's
+    widening for correlated errors). The check's, at a fit without the deformation, holds its misfit: measured
+    there, a print 2 % stretched widened u0's sigma 5.5 times."""
+    parts = np.asarray(warp.parts, bool)
+    columns, jac = deformation_columns(ref, warp.board(pw), view, pw, warp.extent_mm, warp.depth_range_mm, parts)
+    step = nuisance_step(ref, None, view, columns, jac)
+    joint = np.array(warp.joint_covariance, float)
+    joint[np.ix_(parts, parts)] = step.covariance * widen
+    sigma = np.sqrt(np.diag(joint))
+    return replace(warp, estimated=True, sensitivity=step.sensitivity, joint_covariance=joint,
+                   covariance=joint[:2, :2], stretch_sigma=float(sigma[2]), depth_scale_sigma=float(sigma[3]))
