@@ -309,8 +309,8 @@ def test_a_board_printed_wider_than_declared_is_fitted_or_refused_on_a_sparse_pl
     assert warp.estimated and abs(warp.stretch - 0.005) < 4 * warp.stretch_sigma < 0.005
     assert np.all(np.abs(cal.errors(TRUTH)) < 4 * cal.intrinsic_sigma)
     assert "target-stretch" in [w["code"] for w in cal.warnings]
-    held = calibrate(pw, pix, view, TRUTH.pixel_size_mm, (640, 480), target_warp=False)  # held as declared: warned
-    assert {"target-stretch", "systematic-residuals"} <= {w["code"] for w in held.warnings}
+    with pytest.raises(CalibrationError, match="the residuals are systematic, not noise"):  # held as declared
+        calibrate(pw, pix, view, TRUTH.pixel_size_mm, (640, 480), target_warp=False)
 
 
 def test_a_strongly_tilted_sensor_on_a_planar_capture_converges():

@@ -115,8 +115,8 @@ def test_the_step_and_the_covariances_eliminating_the_points_are_the_dense_ones(
 
 def test_a_stretched_print_is_found_and_calibrated_right(stretched):
     pw, pix, view, real = stretched
-    held = calibrate(pw, pix, view, PITCH, SIZE, target_warp=False)  # declared as printed and held so: warned
-    assert {"target-stretch", "systematic-residuals"} <= {w["code"] for w in held.warnings}
+    with pytest.raises(CalibrationError, match="systematic"):  # declared as printed and held so, refused
+        calibrate(pw, pix, view, PITCH, SIZE, target_warp=False)
     cal = calibrate(pw, pix, view, PITCH, SIZE, refine_target=True)
     sigma = dict(zip(cal.model.parameter_names, cal.intrinsic_sigma))
     for name in ("lambda", "u0", "v0"):

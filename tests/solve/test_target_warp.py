@@ -101,7 +101,7 @@ def test_a_stretch_held_as_declared_is_warned_of():
     cal = calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE, target_warp=False, acceptance=False)
     assert not cal.target_warp.estimated and cal.target_warp.stretch_shown
     (w,) = [w for w in cal.warnings if w["code"] == "target-stretch"]
-    assert "held as declared (--flat-target)" in w["message"] and "the sigmas do not include it" in w["message"]
+    assert "held as declared (--flat-target" in w["message"] and "the sigmas do not include it" in w["message"]
 
 
 def _target_25d(depth_scale=1.0, xy_scale=1.0, seed=0, n_views=8):
@@ -146,3 +146,28 @@ def test_a_25d_target_as_declared_is_left_as_declared():
     assert not {"target-depth", "target-stretch", "target-warp"} & {w["code"] for w in cal.warnings}
     record = CalibrationFile.from_calibration(cal).to_dict()["target_warp"]
     assert record["depth_range_mm"] == [0.0, 45.0] and record["depth_scale_estimated"] is False
+
+
+def test_a_board_declared_with_depths_jittered_by_rounding_is_a_board():
+    """Z within 1e-9 mm of 0 (a CSV's rounding): once taken for a 2.5-D target, its bow unchecked and f 8 sigma off."""
+    pw, pix, view = _capture(0.5, seed=3)
+    pw = pw + [0.0, 0.0, 1e-9] * np.sign(np.sin(np.arange(len(pw))))[:, None]
+    cal = calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE)
+    assert cal.target_warp.estimated and cal.target_warp.fits_bow and cal.target_warp.depth_range_mm is None
+    assert np.all(np.abs(cal.errors(CAM)[:3] / cal.intrinsic_sigma[:3]) < 4)
+
+
+@pytest.mark.parametrize("edit, key", [
+    ({"depth_range_mm": None, "depth_scale_estimated": True}, "target_warp.depth_range_mm"),
+    ({"depth_range_mm": [0.0]}, "target_warp.depth_range_mm"),
+    ({"stretch": "0.003"}, "target_warp.stretch"),
+    ({"coefficients_mm": [0.1, 0.2, 0.3]}, "target_warp.coefficients_mm"),
+    ({"estimated": "no"}, "target_warp.estimated"),
+    ({"extent_mm": [0.0, 200.0]}, "target_warp.extent_mm"),
+])
+def test_a_calibration_file_with_a_broken_target_warp_is_refused_naming_the_key(edit, key):
+    pw, pix, view = _capture(0.0, seed=4, scale=(1.003, 1.0))
+    doc = CalibrationFile.from_calibration(calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE)).to_dict()
+    doc["target_warp"].update(edit)
+    with pytest.raises((TypeError, ValueError), match=key.replace(".", r"\.")):
+        CalibrationFile.from_dict(doc)

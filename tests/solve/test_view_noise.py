@@ -142,24 +142,3 @@ def test_the_chi_square_tail_is_scipys(dof):
     assert SAME_POSE_CHI2 == pytest.approx(chdtri(6, 1e-6), rel=1e-12)
     with pytest.raises(ValueError, match="dof"):
         chi2_tail(2.5, x)
-
-
-def test_dense_views_with_correlated_errors_are_calibrated_with_widened_sigmas_not_refused():
-    """8 2.5-D views of 676 points with smooth errors per view of 3 times the noise: the residuals are systematic far
-    beyond the gate's 15, which refused every such capture before; with 5 poses or more the cluster-robust sigmas
-    cover them. With 3 views the same errors are still refused (the views cannot size them)."""
-    from tiltcal.base.errors import CalibrationError
-    from tiltcal.sim.simulate import multiview_dataset
-    from tiltcal.solve.acceptance import MAX_SYSTEMATIC_Z
-
-    cam = paper_camera()
-    data = multiview_dataset(cam, 8, 0.1, seed=4, corners=13)
-    pix = smooth_view_errors(data, 0.3, np.random.default_rng(7))
-    cal = calibrate(data.points_w, pix, data.view, cam.pixel_size_mm, data.image_size, model="k2+tilt")
-    (w,) = [w for w in cal.warnings if w["code"] == "systematic-residuals"]
-    assert float(w["message"].split("(")[1].split()[0]) > MAX_SYSTEMATIC_Z and "widened" in w["message"]
-    assert np.all(np.abs(cal.errors(cam) / cal.intrinsic_sigma) < 4)
-    assert np.max(np.abs(cal.errors(cam) / cal.refinement.intrinsic_sigma)) > 4  # unwidened, they would not cover
-    few = data.view < 3  # refused: as systematic, as correlated, or for a decentering the errors mimic beyond chance
-    with pytest.raises(CalibrationError, match="systematic, not noise|correlated within views|lacks"):
-        calibrate(data.points_w[few], pix[few], data.view[few], cam.pixel_size_mm, data.image_size, model="k2+tilt")

@@ -601,9 +601,7 @@ class CalibrationFile:
             pixel_aspect=None if doc.get("pixel_aspect") is None else dict(
                 jv.json_object(doc["pixel_aspect"], "pixel_aspect")
             ),
-            target_warp=None if doc.get("target_warp") is None else dict(
-                jv.json_object(doc["target_warp"], "target_warp")
-            ),
+            target_warp=_target_warp(doc.get("target_warp")),
             target_points=_target_points(doc.get("target_points")),
             excluded_views=tuple(
                 jv.label(x, f"excluded_views[{i}]")
@@ -821,6 +819,29 @@ def _tilt_evidence(te) -> dict | None:
         if name in te:
             jv.text(te[name], f"tilt_evidence.{name}")
     return dict(te)
+
+
+def _target_warp(tw) -> dict | None:
+    """The ``target_warp`` object (or null), what :meth:`CalibrationFile.fitted_points` reads of it checked: the bow's
+    two coefficients and the extent's four values, finite; the flags true or false; the stretch and the depth scale
+    numbers, and the depth range two when the depth scale is fitted (a file of 0.3 without the later keys: a bow)."""
+    if tw is None:
+        return None
+    key = "target_warp"
+    tw = dict(jv.json_object(tw, key))
+    for name, n in (("coefficients_mm", 2), ("extent_mm", 4)):
+        values = jv.numbers(jv.member(tw, name, key), n, f"{key}.{name}")
+        jv.within(values, MAX_COORDINATE, f"{key}.{name}")
+    for name in ("estimated", "bow_estimated", "stretch_estimated", "depth_scale_estimated"):
+        if name in tw:
+            jv.flag(tw[name], f"{key}.{name}")
+    for name in ("stretch", "depth_scale"):
+        if name in tw:
+            jv.within([jv.number(tw[name], f"{key}.{name}")], MAX_COORDINATE, f"{key}.{name}")
+    if tw.get("depth_scale_estimated") or tw.get("depth_range_mm") is not None:
+        jv.within(jv.numbers(jv.member(tw, "depth_range_mm", key), 2, f"{key}.depth_range_mm"), MAX_COORDINATE,
+                  f"{key}.depth_range_mm")
+    return tw
 
 
 def _target_points(tp) -> dict | None:

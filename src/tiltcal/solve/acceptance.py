@@ -22,15 +22,7 @@ The limits, and why:
   simulated 2.5-D view: a pixel pitch 1 % wrong gives 263, a target 0.2 % too large 27, a camera
   bumped 3 px between two depths 45; 15 planar 10 x 10 views of a board 0.2 % wider than declared
   22-33. Between ``WARN_SYSTEMATIC_Z`` (5) and 15 the result is returned with a
-  ``systematic-residuals`` warning (:func:`systematic_warning`): its sigmas do not include that misfit.
-  Beyond 15 it is refused only when the sigmas are not ``widened`` by the scatter between views (fewer
-  than 5 distinct poses, :mod:`tiltcal.solve.view_noise`): with 5 or more the cluster-robust sigmas cover
-  errors that differ between views, correlated errors (11 2.5-D views with smooth errors of 1-3 times the
-  noise per image: systematic z 350-450, every estimate within 1 widened sigma, all 50 of 50 refused
-  before) and misfits of the target or the camera that differ between poses (a camera bumped 3 px within
-  one view, one depth of the target 0.3 mm off, a print stretched but held as declared: within 2.7
-  widened sigmas), and the result carries the warning instead; a misfit common to every view is the
-  lens model's or the target's (the model choice, the target's warp, stretch and depth scale);
+  ``systematic-residuals`` warning (:func:`systematic_warning`): its sigmas do not include that misfit;
 - the RMS is below ``MAX_RMS_FRACTION`` of the image diagonal (a fit 2 % of the image off is not a
   calibration, whatever the noise), and at least ``MIN_INLIER_FRACTION`` of the points were kept;
 - at least ``MIN_NOISE_DOF`` (30) residuals beyond the parameters measure the noise (with 3 to 10, a
@@ -157,17 +149,8 @@ def systematic_z(residuals_px: np.ndarray, pixels: np.ndarray, view: np.ndarray,
     return (t - 2 * cells) / np.sqrt(4 * cells)
 
 
-def systematic_warning(z: float, widened: bool = False) -> list[dict]:
-    """The ``systematic-residuals`` warning for a :func:`systematic_z` between the two limits (or beyond the upper
-    one with sigmas ``widened`` by the views' scatter, :func:`check_result`), else ``[]``."""
-    if widened and z > MAX_SYSTEMATIC_Z:
-        message = (
-            f"the residuals have a smooth pattern ({z:.0f} sigma beyond noise over the image): errors correlated "
-            "within views, or a misfit of the target or the camera that differs between views; the intrinsics' "
-            "sigmas are widened by the scatter between the views, which covers errors that differ from view to "
-            "view; each pose's sigmas are not (a view's pose absorbs its own errors)"
-        )
-        return [{"code": "systematic-residuals", "message": message, "parameters": []}]
+def systematic_warning(z: float) -> list[dict]:
+    """The ``systematic-residuals`` warning for a :func:`systematic_z` between the two limits, else ``[]``."""
     if not WARN_SYSTEMATIC_Z < z <= MAX_SYSTEMATIC_Z:
         return []
     message = (
@@ -189,7 +172,6 @@ def check_result(
     diagnosis=(),
     systematic: float = 0.0,
     view_ids=None,
-    widened: bool = False,
 ) -> None:
     """Raise :class:`CalibrationError` unless the final refinement is an acceptable calibration.
 
@@ -206,8 +188,6 @@ def check_result(
         converge.
     systematic : :func:`systematic_z` of the inliers' residuals (the caller has it for the warning too).
     view_ids : the view labels, for the messages (default: the view indices).
-    widened : the sigmas are widened by the scatter between 5 or more distinct poses (module docstring): a
-        systematic z beyond ``MAX_SYSTEMATIC_Z`` is then a warning, not a refusal.
     """
     because = [d["message"] for d in diagnosis]
     diagonal_px = float(np.hypot(*image_size))
@@ -263,7 +243,7 @@ def check_result(
             f"the residuals' RMS is {ratio:.2f} times their robust noise estimate (each view by its own; at most "
             f"{MAX_RMS_OVER_ROBUST:g}): outliers the fit kept, or a lens the model does not describe"
         )
-    if systematic > MAX_SYSTEMATIC_Z and not widened:
+    if systematic > MAX_SYSTEMATIC_Z:
         raise CalibrationError(
             f"the residuals are systematic, not noise: their means over image regions lie {systematic:.0f} sigma "
             f"beyond what noise gives (at most {MAX_SYSTEMATIC_Z:g}): wrong pixel size or target dimensions, "

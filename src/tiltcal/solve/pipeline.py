@@ -540,24 +540,22 @@ def calibrate(
                 f"{cal.view_noise.n_groups} distinct poses are too few to measure by how much the sigmas must widen: "
                 "give 5 views or more"
             )
-        noise = cal.view_noise  # with 5 poses or more the sigmas are widened by the views' scatter
-        widened = noise is not None and noise.n_groups >= MIN_CLUSTER_VIEWS and not noise.undetermined
         if acceptance:
             check_result(
                 ref.intrinsics, ref.poses, ref, pw[kept], view[kept], used, image_size, max_tilt_deg,
                 diagnosis=diagnosis,
                 systematic=z_sys,
                 view_ids=view_ids,
-                widened=widened,
             )
         evidence = cal.tilt_evidence
         lacking = None if evidence is None or model == AUTO else evidence.missing(cal.model)
         if acceptance and lacking:  # the model asked for is biased by what it lacks (TiltEvidence.missing)
             raise CalibrationError(
-                f"the data show {lacking}, which the model asked for ({cal.model.name}) lacks: its principal point "
-                f"and tilt would be biased beyond their sigmas; ask for {evidence.model.name} or auto"
+                f"the data show {lacking}, which the model asked for ({cal.model.name}) lacks: its principal point"
+                f"{' and tilt' if cal.model.has('tilt') else ''} would be biased beyond the sigmas; ask for "
+                f"{evidence.model.name} or auto"
             )
-    diagnosis += systematic_warning(z_sys, widened)
+    diagnosis += systematic_warning(z_sys)
     if cal.pixel_aspect is not None:
         diagnosis += cal.pixel_aspect.warnings()
     if cal.mirror is not None:

@@ -40,6 +40,7 @@ import numpy as np
 from tiltcal.model.covariance import mahalanobis
 from tiltcal.solve.nuisance import PointJacobians, nuisance_step, point_jacobians
 from tiltcal.solve.refine import Refinement, refine
+from tiltcal.solve.views import PLANAR_RTOL
 
 __all__ = [
     "WARP_CHI2", "STRETCH_Z", "TargetWarp", "board_extent", "target_extent", "depth_range", "warp_basis", "warped",
@@ -73,6 +74,7 @@ class TargetWarp:
     stretch: float = 0.0  # the x pitch over the y pitch, minus 1
     stretch_sigma: float = np.inf
     joint_covariance: np.ndarray | None = None
+    fitted: tuple[bool, bool, bool] | None = None  # (bow, stretch, depth) as the calibration fitted them
     depth_range_mm: tuple[float, float] | None = None  # a 2.5-D target's; None for a planar board
     depth_scale: float = 0.0  # the depths over the y pitch, minus 1
     depth_scale_sigma: float = np.inf
@@ -93,20 +95,14 @@ class TargetWarp:
     stretch_shown = property(lambda self: _beyond(self.stretch_z), doc="A stretch beyond chance (``STRETCH_Z``).")
     depth_shown = property(lambda self: _beyond(self.depth_z), doc="A depth scale beyond chance (``STRETCH_Z``).")
 
-    @property
-    def fits_bow(self) -> bool:
-        """The bow is shown by the data and fitted: not held flat, 5 distinct poses or more."""
-        return self.shown and not (self.few_poses or self.held_flat)
+    def _fits(self, part: int, shown: bool) -> bool:
+        """Part ``part`` (bow, stretch, depth) fitted: as decided when the calibration fitted it (``fitted``: its
+        final sigmas may put it either side of the threshold), else shown and not held, with 5 poses or more."""
+        return self.fitted[part] if self.fitted is not None else shown and not (self.few_poses or self.held_flat)
 
-    @property
-    def fits_stretch(self) -> bool:
-        """The stretch is shown by the data and fitted (as :attr:`fits_bow`)."""
-        return self.stretch_shown and not (self.few_poses or self.held_flat)
-
-    @property
-    def fits_depth(self) -> bool:
-        """The depth scale is shown by the data and fitted (as :attr:`fits_bow`)."""
-        return self.depth_shown and not (self.few_poses or self.held_flat)
+    fits_bow = property(lambda self: self._fits(0, self.shown), doc="The bow is (to be) fitted.")
+    fits_stretch = property(lambda self: self._fits(1, self.stretch_shown), doc="The stretch is (to be) fitted.")
+    fits_depth = property(lambda self: self._fits(2, self.depth_shown), doc="The depth scale is (to be) fitted.")
 
     @property
     def significant(self) -> bool:
@@ -168,7 +164,7 @@ class TargetWarp:
         """One part's warning: ``fitted`` when the calibration fits it, ``seen`` (and why not, ``hint``) when the data
         show it and it is not fitted, else none."""
         if shown and not fits:
-            why = ("held as declared (--flat-target)" if self.held_flat
+            why = ("held as declared (--flat-target; a rig's cameras always)" if self.held_flat
                    else "not fitted with fewer than 5 distinct poses")
             message = f"{seen}, {why}: the sigmas do not include it{hint}"
         elif self.estimated and fits:
@@ -219,9 +215,10 @@ def _finite(x) -> float | None:
 
 
 def board_extent(points_w: np.ndarray) -> tuple[float, float, float, float] | None:
-    """``(x_min, x_max, y_min, y_max)`` of a planar target (every point at one ``Z``, a non-zero extent), else None."""
+    """``(x_min, x_max, y_min, y_max)`` of a planar target (every point at one ``Z``, to ``PLANAR_RTOL`` of its
+    extent: as the views' geometry judges a plane), else None."""
     pw = np.asarray(points_w, float)
-    if not len(pw) or np.any(pw[:, 2] != pw[0, 2]):
+    if not len(pw) or depth_range(pw) is not None:
         return None
     x0, y0 = pw[:, :2].min(axis=0)
     x1, y1 = pw[:, :2].max(axis=0)
@@ -239,9 +236,14 @@ def target_extent(points_w: np.ndarray) -> tuple[float, float, float, float] | N
 
 def depth_range(points_w: np.ndarray) -> tuple[float, float] | None:
     """``(z_min, z_max)`` of a 2.5-D target's points (N, 3), or None when every point is at one ``Z`` (a planar
-    board)."""
-    z = np.asarray(points_w, float)[:, 2]
-    return (float(z.min()), float(z.max())) if len(z) and z.max() > z.min() else None
+    board: its depths' range at most ``PLANAR_RTOL`` of its extent in x or y; a board declared with ``Z`` jittered by
+    1e-9 mm was taken for a 2.5-D target, its bow left unchecked and f 8 sigma off)."""
+    pw = np.asarray(points_w, float)
+    if not len(pw):
+        return None
+    z = pw[:, 2]
+    span = float(np.max(np.ptp(pw[:, :2], axis=0)))
+    return (float(z.min()), float(z.max())) if np.ptp(z) > PLANAR_RTOL * span else None
 
 
 def warp_basis(points_w: np.ndarray, extent) -> np.ndarray:
@@ -328,5 +330,6 @@ def with_warp_sensitivity(warp: TargetWarp, ref: Refinement, pw, view, widen: fl
     joint = np.array(warp.joint_covariance, float)
     joint[np.ix_(parts, parts)] = step.covariance * widen
     sigma = np.sqrt(np.diag(joint))
-    return replace(warp, estimated=True, sensitivity=step.sensitivity, joint_covariance=joint,
+    return replace(warp, estimated=True, fitted=(warp.fits_bow, warp.fits_stretch, warp.fits_depth),
+                   sensitivity=step.sensitivity, joint_covariance=joint,
                    covariance=joint[:2, :2], stretch_sigma=float(sigma[2]), depth_scale_sigma=float(sigma[3]))
