@@ -153,9 +153,10 @@ class Calibration:
     pixel_aspect : the pitch ratio the data show against the one given
         (:class:`~tiltcal.solve.pixel_aspect.PixelAspect`); estimated with ``free_aspect``, its variance then
         carried into every sigma.
-    target_warp : a planar board's bow and stretch (:class:`~tiltcal.solve.target_warp.TargetWarp`): fitted
-        (``estimated``, the parts the data show, their covariance in every sigma), else the check; None for a 2.5-D
-        target or ``refine_target``; measured, not fitted, with ``target_warp=False``.
+    target_warp : the target's deformation (:class:`~tiltcal.solve.target_warp.TargetWarp`: a planar board's bow
+        and stretch, a 2.5-D target's stretch and depth scale): fitted (``estimated``, the parts the data show,
+        their covariance in every sigma), else the check; measured, not fitted, with ``target_warp=False`` or
+        ``refine_target``; None for a target with no extent in x or y.
     mirror : the tilt's other minimum, a mirror image within the noise (:func:`~tiltcal.solve.mirror.mirror_ambiguity`:
         the tilt's direction is undetermined, and ``bias`` covers both), or None.
     target_points : the target's points estimated with the camera (``refine_target``,
@@ -457,11 +458,11 @@ def calibrate(
         (as OpenCV's ``fx != fy``), the calibration runs at it (``intrinsics.pixel_size_mm[0]`` is then
         ``sy`` times the ratio found) and its variance enters every sigma.
     target_warp : bool
-        Default True: a planar target's bow (mrcal's two-parameter warp) and its stretch along x (a print's scale,
-        :mod:`tiltcal.solve.target_warp`) are each fitted when the data show them (``Calibration.target_warp``,
-        ``target-warp`` and ``target-stretch`` warnings). False holds the board as declared, flat and unstretched
-        (``tiltcal calibrate --flat-target``: to compare with a tool that does, such as OpenCV); a deformation
-        the data show is then warned of.
+        Default True: a planar target's bow (mrcal's two-parameter warp), its stretch along x (a print's scale) and
+        a 2.5-D target's depth scale (:mod:`tiltcal.solve.target_warp`) are each fitted when the data show them
+        (``Calibration.target_warp``, ``target-warp``, ``target-stretch`` and ``target-depth`` warnings). False holds
+        the target as declared (``tiltcal calibrate --flat-target``: to compare with a tool that does, such as
+        OpenCV); a deformation the data show is then warned of.
     refine_target : bool
         Default False. True estimates every target point's position with the camera (as OpenCV's
         ``calibrateCameraRO``; :mod:`tiltcal.solve.target_points`: the gauge held by three points): for a print
@@ -1030,20 +1031,26 @@ def _fitted_warp(warp: TargetWarp, cal: Calibration, flat: np.ndarray, view: np.
 
 
 def _target_warp(pw, pix, view, screen: Refinement, extent, depths=None) -> TargetWarp:
-    """The target's deformation (:func:`~tiltcal.solve.target_warp.measure_warp`) at the outlier screen's fit with
-    the decentering and the tilt free (refitted so when a model asked by name lacks them: the check is of the
-    target, and a lens misfit leaks into it, ``k2+tilt`` on a decentered lens fitted a stretch at 11 sigma), its
+    """The target's deformation (:func:`~tiltcal.solve.target_warp.measure_warp`) at the outlier screen's fit, its
     covariance widened as the focal length's for correlated errors; never fitted with fewer than
     ``MIN_CLUSTER_VIEWS`` distinct poses (their errors' correlation, which a warp could fit, is not measurable):
-    warned of."""
+    warned of. A part the data show at a fit without the decentering or the tilt (a model asked by name) is
+    measured again with them free: the check is of the target, and a lens misfit leaks into it (``k2+tilt`` on a
+    decentered lens fitted a stretch at 11 sigma; freeing their columns to first order in the step was not
+    enough, the valley curves). Nothing shown, no refit: a named model's time is unchanged on a clean capture."""
+
+    def measured(fit: Refinement) -> TargetWarp:
+        warp, _ = measure_warp(fit, pw, pix, view, extent, depths)
+        noise = view_noise(fit, fit.residuals_px, view, pw)
+        widen = float(max(noise.inflation[fit.model.focal_length_idxs[0]], 1.0))
+        few = noise.n_groups < MIN_CLUSTER_VIEWS or noise.undetermined
+        return replace(warp.widened(widen), few_poses=bool(few))
+
+    warp = measured(screen)
     wide = screen.model.with_parts(tangential=True, tilt=True)
-    if wide != screen.model:  # a step with their columns freed to first order is not enough: the valley curves
-        screen = refine(pw, pix, view, restricted(screen.intrinsics, wide), screen.poses, model=wide)
-    warp, _ = measure_warp(screen, pw, pix, view, extent, depths)
-    noise = view_noise(screen, screen.residuals_px, view, pw)
-    widen = float(max(noise.inflation[screen.model.focal_length_idxs[0]], 1.0))
-    few = noise.n_groups < MIN_CLUSTER_VIEWS or noise.undetermined
-    return replace(warp.widened(widen), few_poses=bool(few))
+    if wide != screen.model and (warp.shown or warp.stretch_shown or warp.depth_shown):
+        warp = measured(refine(pw, pix, view, restricted(screen.intrinsics, wide), screen.poses, model=wide))
+    return warp
 
 
 def _pixel_aspect(pw, pix, view, screen: Refinement, image_size, base=None, front=None) -> PixelAspect:
