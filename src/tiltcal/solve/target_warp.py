@@ -302,7 +302,8 @@ def measure_warp(ref: Refinement, pw, pix, view, extent, depth_range_mm=None) ->
     for _ in range(MAX_WARP_STEPS):
         columns, jac = deformation_columns(fit, deformed(c), view, pw, extent, depth_range_mm, measured)
         step = nuisance_step(fit, None, view, columns, jac)
-        if not np.all(np.isfinite(step.covariance)) or not np.all(np.isfinite(step.step)):
+        bad = not (np.all(np.isfinite(step.covariance)) and np.all(np.isfinite(step.step)))
+        if bad or np.any(np.diag(step.covariance) <= 0):  # the data do not measure it
             return TargetWarp(np.zeros(2), np.diag([np.inf, np.inf]), extent, depth_range_mm=depth_range_mm), ref
         if step.z <= LINEAR_Z:
             break
