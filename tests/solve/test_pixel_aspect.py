@@ -58,3 +58,23 @@ def test_the_command_line_estimates_the_ratio(tmp_path, capsys):
     assert main(["calibrate", *common, "--free-aspect", "-o", str(tmp_path / "b.json")]) == 0
     doc = json.loads((tmp_path / "b.json").read_text())
     assert doc["pixel_aspect"]["estimated"] is True and abs(doc["pixel_aspect"]["ratio"] - 1) < 5e-4
+
+
+@pytest.mark.parametrize("p1, p2", [(8e-4, 0.0), (0.0, 8e-4)])
+def test_a_lens_decentered_along_one_axis_is_not_taken_for_a_wrong_pitch(p1, p2):
+    """Measured without decentering, its ratio was 16-41 sigma off, refused with every model; the evidence's
+    decentering explains the data at the ratio given (a wrong pitch gives the verdict "both")."""
+    from dataclasses import replace as replaced
+
+    from tiltcal.sim.simulate import multiview_dataset, paper_camera
+
+    cam = replaced(paper_camera(), sigma=0.0, p1=p1, p2=p2)
+    data = multiview_dataset(cam, 11, 0.1, seed=0, corners=13)
+    cal = calibrate(data.points_w, data.pixels, data.view, cam.pixel_size_mm, data.image_size)
+    assert cal.tilt_evidence.verdict == "decentering" and cal.pixel_aspect.decentered and not cal.pixel_aspect.wrong
+    sigma = dict(zip(cal.model.parameter_names, cal.intrinsic_sigma))
+    assert all(abs(cal.intrinsics.value(n) - cam.value(n)) < 4 * sigma[n] for n in ("lambda", "u0", "v0"))
+    (w,) = [w for w in cal.warnings if w["code"] == "pixel-aspect"]
+    assert "or the lens is decentered" in w["message"] and "--free-aspect" not in w["message"]
+    with pytest.raises(CalibrationError, match="pixel pitch ratio"):  # typed 0.3 % off, the same lens: refused
+        calibrate(data.points_w, data.pixels, data.view, (0.01003, 0.01), data.image_size)

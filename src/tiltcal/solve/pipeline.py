@@ -841,6 +841,8 @@ def _calibrate_points(
             fits.get(evidence.models["tilt"]), fits.get(evidence.models["neither"])
         )
         aspect = _pixel_aspect(pw[used], pix[used], view[used], on_used, image_size, tilt_fit, front_fit)
+    if evidence is not None and evidence.verdict == "decentering":  # it explains the data at the given ratio
+        aspect = replace(aspect, decentered=True)
     if fixed is None and tilt_prior is None and evidence is not None:
         judged = [fits[m] for m in {evidence.models["tilt"], chosen} if m in fits]
         z = min(radial_distortion_z(f, image_size) for f in judged)

@@ -54,6 +54,12 @@ class PixelAspect:
         other rules name it).
     frontal : measured with a frontal model, the radial distortion not being measurable: a sensor tilt then
         changes the frontal camera's aspect too (``1 - cos tilt``), so the ratio is reported, never refused.
+    decentered : the tilt evidence's verdict at the given ratio is decentering alone, which explains the data as a
+        wrong ratio with a tilt would (the ratio is measured without decentering): the simpler explanation is kept,
+        the ratio reported, not refused. A lens decentered along one axis (p1 8e-4, p2 0) showed a ratio 16-41
+        sigma off and was refused with every model, the true one included; a pitch typed 0.3 % off gave the
+        verdict "both" in 48 of 48 captures (planar and 2.5-D, four lenses), one-axis decentering "decentering"
+        in 32 of 32.
     """
 
     given: float
@@ -64,6 +70,7 @@ class PixelAspect:
     explains: bool = True  # the fit at the ratio found leaves noise: the misfit is the aspect's, not another's
     frontal: bool = False  # measured with a frontal model: the distortion is not measurable (a tilt would bias it)
     few_poses: bool = False  # fewer than 5 distinct poses: correlated errors unsized, refused beyond FEW_POSES_ASPECT_Z
+    decentered: bool = False  # the tilt evidence's verdict is decentering alone: it explains the data at this ratio
 
     @property
     def z(self) -> float:
@@ -78,7 +85,8 @@ class PixelAspect:
     @property
     def wrong(self) -> bool:
         """The given ratio is refuted: beyond :attr:`limit_z` sigmas, and the ratio found explains the misfit."""
-        return bool(self.explains and not self.frontal and np.isfinite(self.z) and self.z > self.limit_z)
+        return bool(self.explains and not (self.frontal or self.decentered) and np.isfinite(self.z)
+                    and self.z > self.limit_z)
 
     @property
     def extra(self) -> np.ndarray | None:
@@ -102,6 +110,9 @@ class PixelAspect:
         if self.estimated:
             message = (f"the pixel pitch ratio sx/sy is estimated: {self.ratio:.5f} +- {self.sigma:.2g} "
                        f"({self.given:.5f} given; its variance is in every sigma)")
+        elif self.decentered and np.isfinite(self.z) and self.z >= WARN_ASPECT_Z:
+            message = (f"{self.sentence}: or the lens is decentered, which the data show and which explains them at "
+                       "the ratio given, so that ratio is kept; if the pixel size is in doubt, measure it")
         elif self.frontal and np.isfinite(self.z) and self.z >= WARN_ASPECT_Z:
             message = (f"{self.sentence}: without measurable distortion a sensor tilt changes the frontal camera's "
                        "aspect too (1 - cos tilt); check the pixel size; --free-aspect fits the camera the data show")
@@ -123,6 +134,7 @@ class PixelAspect:
             "z": float(self.z),
             "estimated": bool(self.estimated),
             "frontal": bool(self.frontal),
+            "decentered": bool(self.decentered),
         }
 
 
