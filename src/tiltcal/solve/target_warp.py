@@ -164,7 +164,7 @@ class TargetWarp:
         """One part's warning: ``fitted`` when the calibration fits it, ``seen`` (and why not, ``hint``) when the data
         show it and it is not fitted, else none."""
         if shown and not fits:
-            why = ("held as declared (--flat-target; a rig's cameras always)" if self.held_flat
+            why = ("held as declared (--flat-target, or a camera of a rig)" if self.held_flat
                    else "not fitted with fewer than 5 distinct poses")
             message = f"{seen}, {why}: the sigmas do not include it{hint}"
         elif self.estimated and fits:
