@@ -217,12 +217,7 @@ def _finite(x) -> float | None:
 def board_extent(points_w: np.ndarray) -> tuple[float, float, float, float] | None:
     """``(x_min, x_max, y_min, y_max)`` of a planar target (every point at one ``Z``, to ``PLANAR_RTOL`` of its
     extent: as the views' geometry judges a plane), else None."""
-    pw = np.asarray(points_w, float)
-    if not len(pw) or depth_range(pw) is not None:
-        return None
-    x0, y0 = pw[:, :2].min(axis=0)
-    x1, y1 = pw[:, :2].max(axis=0)
-    return (float(x0), float(x1), float(y0), float(y1)) if x1 > x0 and y1 > y0 else None
+    return None if depth_range(points_w) is not None else target_extent(points_w)
 
 
 def target_extent(points_w: np.ndarray) -> tuple[float, float, float, float] | None:
@@ -273,12 +268,12 @@ def warped(points_w: np.ndarray, coefficients_mm, extent, stretch: float = 0.0, 
 
 
 def deformation_columns(ref: Refinement, points_w, view, flat: np.ndarray, extent, depth_range_mm=None,
-                        parts=(True, True, True, False), jacobians: PointJacobians | None = None):
+                        parts=(True, True, True, False)) -> tuple[np.ndarray, PointJacobians]:
     """``d prediction / d (c_x, c_y, s, d)`` (N, 2, k) at the fit ``ref`` of ``points_w`` (the target as fitted, of the
     views ``view``), the ``parts`` asked, and the point Jacobians: a point moves along world ``Z`` by the bow's basis
     per mm (of its declared place ``flat``), along x by ``x - x_c`` per unit of stretch, and along ``Z`` by ``z - z_c``
     per unit of depth scale."""
-    jac = jacobians or point_jacobians(ref, points_w, view)
+    jac = point_jacobians(ref, points_w, view)
     flat = np.asarray(flat, float)
     x_c = 0.5 * (extent[0] + extent[1])
     z_c = 0.0 if depth_range_mm is None else 0.5 * (depth_range_mm[0] + depth_range_mm[1])
