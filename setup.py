@@ -3,8 +3,8 @@ everything else is in pyproject.toml.
 
 They need only a C99 compiler and CPython's headers, which ``pip install .`` finds on the machine. Built without
 fused multiply-adds (``-ffp-contract=off``): the same numbers from the AVX2 and the baseline builds of a loop (GCC's
-``target_clones``), so a calibration does not depend on the machine's instruction set (they cost 5-10 %), and the
-renderer's image is the NumPy path's bit for bit.
+``target_clones``), so neither a calibration nor a rendered image depends on the machine's instruction set (they
+cost 5-10 %).
 """
 
 from setuptools import Extension, setup

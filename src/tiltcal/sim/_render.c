@@ -1,9 +1,12 @@
-/* The renderer's sampling of a checkerboard (tiltcal.sim.render._sample): the grey of every sample ray of every
- * pixel, the rays interpolated bilinearly between the exact rays of the pixel's corners on their homogeneous
- * board points, divided, and shaded by the board (tiltcal.images.targets.Target.reflectance, the checkerboard).
+/* The renderer's checkerboard (tiltcal.sim.render.render_target): the grey of every fine pixel as the exact mean of
+ * the board over its footprint. A checkerboard's edges are straight lines of its plane (x or y a multiple of the
+ * pitch, and the printed board's extent), so the mean is a sum of polygon areas: the footprint, the quadrilateral
+ * of the board points of the fine pixel's four corner rays, cut along each line that crosses it into pieces that
+ * each lie in one square (Sutherland-Hodgman against one line at a time), each piece's area times its square's
+ * grey (tiltcal.images.targets.Target.reflectance, the checkerboard, then render._shade).
  *
- * The same operations in the same order as the NumPy path, which stays for every other target and is the
- * reference the tests hold this kernel to (the same image, bit for bit: built with -ffp-contract=off). Plain
+ * The corner rays are interpolated bilinearly between the exact rays of the pixel's corners, on their homogeneous
+ * board points (render._board_homogeneous), as the point-sampling NumPy path does for every other target. Plain
  * C99 and CPython's buffer API.
  */
 #include "../_buffers.h"
@@ -12,21 +15,38 @@
 typedef struct {
     double pitch, x0, y0, x1, y1;
     long long cols, rows;
+    double per_mm; /* 1 / pitch */
 } Checkerboard;
 
+typedef struct {
+    double x, y;
+} Point;
+
+/* The loop built for AVX2 too (GCC target_clones, chosen at load; SSE4.1's rounding makes floor an instruction), its
+ * helpers inlined into each build: the same numbers, as no operation is fused. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#define TARGET_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
+#define INLINE static inline __attribute__((always_inline))
+#else
+#define TARGET_CLONES
+#define INLINE static inline
+#endif
+
+enum { MAX_LINES = 16, MAX_VERTICES = 4 + 4 * MAX_LINES }; /* each cut adds at most two vertices to a piece */
+
 /* Target.reflectance of a checkerboard, then _shade: black 0.08, white 0.92, off the board (or no hit) 0.45. */
-static double shade(const Checkerboard *b, double x, double y)
+INLINE double shade(const Checkerboard *b, double x, double y)
 {
     if (!(x >= b->x0 && x < b->x1 && y >= b->y0 && y < b->y1))
         return 0.45;
-    const double a = floor(x / b->pitch), c = floor(y / b->pitch);
+    const double a = floor(x * b->per_mm), c = floor(y * b->per_mm);
     const int even = ((((long long)a) + ((long long)c)) & 1) == 0;
     const int black = even && a >= -1 && a < (double)b->cols && c >= -1 && c < (double)b->rows;
     return 0.08 + 0.84 * (black ? 0.0 : 1.0);
 }
 
-/* _bilinear of one component: top + (bottom - top) fv with top = c00 + (c01 - c00) fu. */
-static double bilinear(double c00, double c01, double c10, double c11, double fu, double fv)
+/* top + (bottom - top) fv with top = c00 + (c01 - c00) fu. */
+INLINE double bilinear(double c00, double c01, double c10, double c11, double fu, double fv)
 {
     const double top = fu * (c01 - c00) + c00;
     double out = fu * (c11 - c10) + c10;
@@ -35,96 +55,246 @@ static double bilinear(double c00, double c01, double c10, double c11, double fu
     return out + top;
 }
 
-/* Built for AVX2 too (GCC target_clones, chosen at load; SSE4.1's rounding makes floor an instruction): the same
- * numbers, as no operation is fused. */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
-#define TARGET_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
-#else
-#define TARGET_CLONES
-#endif
+INLINE double coord(Point p, int axis) { return axis ? p.y : p.x; }
 
-/* The grey of every sample of every pixel (checker_grey's docstring); ju, jv NULL: the cells' centres. */
-TARGET_CLONES static void sample_all(const double *hom, Py_ssize_t width, const long long *pix, Py_ssize_t n_pix,
-                                     Py_ssize_t n, const double *ju, const double *jv, double depth_sign,
-                                     const Checkerboard *b, double *out)
+/* The convex polygon p (n vertices) cut by the line coord(axis) = c into its parts below (lo) and at or above (hi). */
+INLINE void split(const Point *p, int n, int axis, double c, Point *lo, int *n_lo, Point *hi, int *n_hi)
 {
-    const Py_ssize_t per = n * n;
-    const Py_ssize_t row = (width + 1) * 3;
-    for (Py_ssize_t p = 0; p < n_pix; p++) {
-        const double *c00 = hom + pix[2 * p + 1] * row + pix[2 * p] * 3, *c01 = c00 + 3, *c10 = c00 + row;
-        const double *c11 = c10 + 3;
-        for (Py_ssize_t i = 0; i < n; i++) /* sample k = i n + j: row i, column j (no integer division) */
-            for (Py_ssize_t j = 0; j < n; j++) {
-                const Py_ssize_t at = p * per + i * n + j;
-                const double fu = ((double)j + (ju ? ju[at] : 0.5)) / (double)n;
-                const double fv = ((double)i + (jv ? jv[at] : 0.5)) / (double)n;
-                const double x = bilinear(c00[0], c01[0], c10[0], c11[0], fu, fv);
-                const double y = bilinear(c00[1], c01[1], c10[1], c11[1], fu, fv);
-                const double w = bilinear(c00[2], c01[2], c10[2], c11[2], fu, fv);
-                /* t = (z_mm - c_z) / d_z must be positive: a ray behind the camera hits nothing */
-                out[at] = w * depth_sign > 0 ? shade(b, x / w, y / w) : 0.45;
-            }
+    *n_lo = *n_hi = 0;
+    for (int i = 0; i < n; i++) {
+        const Point a = p[i], b = p[(i + 1) % n];
+        const double da = coord(a, axis) - c, db = coord(b, axis) - c;
+        if (da < 0)
+            lo[(*n_lo)++] = a;
+        else
+            hi[(*n_hi)++] = a;
+        if ((da < 0) != (db < 0)) { /* the edge crosses: its point on the line belongs to both */
+            const double t = da / (da - db);
+            Point q = {a.x + t * (b.x - a.x), a.y + t * (b.y - a.y)};
+            if (axis)
+                q.y = c;
+            else
+                q.x = c;
+            lo[(*n_lo)++] = q;
+            hi[(*n_hi)++] = q;
+        }
     }
 }
 
-PyDoc_STRVAR(checker_grey_doc,
-"checker_grey(hom, height, width, pixels, n, jitter_u, jitter_v, depth_sign, board, out)\n\n"
-"hom (height + 1, width + 1, 3) float64: the homogeneous board points of the pixels' corner rays; pixels (P, 2)\n"
-"int64 (u, v); n samples a side; jitter_u, jitter_v (P, n n) float64 or empty (the cell centres); depth_sign:\n"
-"z_mm minus the camera centre's z (a ray meets the board when w times it is positive); board: (pitch, x0, y0,\n"
-"x1, y1, cols, rows). Writes the grey of every sample into out (P, n n), sample k at column k % n, row k / n.");
+/* Twice the signed area (the shoelace formula) and the vertices' mean, a point inside a convex polygon. */
+INLINE double area2(const Point *p, int n, Point *mean)
+{
+    double a = 0.0, mx = 0.0, my = 0.0;
+    for (int i = 0; i < n; i++) {
+        const Point u = p[i], v = p[(i + 1) % n];
+        a += u.x * v.y - v.x * u.y;
+        mx += u.x;
+        my += u.y;
+    }
+    mean->x = mx / n;
+    mean->y = my / n;
+    return a;
+}
 
-enum { N_BUF = 5 };
+/* The lines x (axis 0) or y (axis 1) = const of the board strictly inside (lo, hi), sorted: the multiples of the
+ * pitch, then the extent's two (merged in order); -1 when there are more than MAX_LINES. */
+INLINE int lines_between(const Checkerboard *b, int axis, double lo, double hi, double *out)
+{
+    const double e0 = axis ? b->y0 : b->x0, e1 = axis ? b->y1 : b->x1;
+    int n = 0;
+    double k = floor(lo / b->pitch) + 1.0;
+    for (double at = k * b->pitch; at < hi; k += 1.0, at = k * b->pitch) {
+        if (at <= lo)
+            continue;
+        if (n == MAX_LINES)
+            return -1;
+        out[n++] = at;
+    }
+    const double extent[2] = {e0, e1};
+    for (int e = 0; e < 2; e++) {
+        const double at = extent[e];
+        if (!(at > lo && at < hi))
+            continue;
+        int i = n, same = 0;
+        for (int j = 0; j < n; j++)
+            same |= out[j] == at;
+        if (same)
+            continue;
+        if (n == MAX_LINES)
+            return -1;
+        while (i > 0 && out[i - 1] > at) {
+            out[i] = out[i - 1];
+            i--;
+        }
+        out[i] = at;
+        n++;
+    }
+    return n;
+}
 
-static PyObject *checker_grey(PyObject *self, PyObject *args)
+/* The footprint's grey: the area-weighted shade of its pieces, each cut off along the x lines then the y lines. */
+INLINE double footprint_grey(const Checkerboard *b, const Point *quad)
+{
+    double xmin = quad[0].x, xmax = quad[0].x, ymin = quad[0].y, ymax = quad[0].y;
+    for (int i = 1; i < 4; i++) { /* not fmin and fmax: library calls */
+        xmin = quad[i].x < xmin ? quad[i].x : xmin;
+        xmax = quad[i].x > xmax ? quad[i].x : xmax;
+        ymin = quad[i].y < ymin ? quad[i].y : ymin;
+        ymax = quad[i].y > ymax ? quad[i].y : ymax;
+    }
+    const double cx = 0.25 * (quad[0].x + quad[1].x + quad[2].x + quad[3].x);
+    const double cy = 0.25 * (quad[0].y + quad[1].y + quad[2].y + quad[3].y);
+    const double per_mm = b->per_mm;
+    if (floor(xmin * per_mm) == floor(xmax * per_mm) && floor(ymin * per_mm) == floor(ymax * per_mm) &&
+        !(b->x0 > xmin && b->x0 < xmax) && !(b->x1 > xmin && b->x1 < xmax) && !(b->y0 > ymin && b->y0 < ymax) &&
+        !(b->y1 > ymin && b->y1 < ymax))
+        return shade(b, cx, cy); /* inside one square: no edge (most fine pixels) */
+    double xs[MAX_LINES], ys[MAX_LINES];
+    const int nx = lines_between(b, 0, xmin, xmax, xs), ny = lines_between(b, 1, ymin, ymax, ys);
+    Point centre;
+    const double total = area2(quad, 4, &centre);
+    if (nx == 0 && ny == 0)
+        return shade(b, cx, cy);
+    if (nx < 0 || ny < 0 || !(fabs(total) > 0.0))
+        return shade(b, centre.x, centre.y); /* squares smaller than a fine pixel (or no area): its centre */
+    Point strip[MAX_VERTICES], rest[MAX_VERTICES], next[MAX_VERTICES], piece[MAX_VERTICES], rest_y[MAX_VERTICES],
+        next_y[MAX_VERTICES];
+    int n_rest = 4;
+    for (int i = 0; i < 4; i++)
+        rest[i] = quad[i];
+    double sum = 0.0;
+    for (int i = 0; i <= nx; i++) {
+        int n_strip, n_next;
+        if (i < nx) {
+            split(rest, n_rest, 0, xs[i], strip, &n_strip, next, &n_next);
+        } else {
+            n_strip = n_rest;
+            for (int k = 0; k < n_rest; k++)
+                strip[k] = rest[k];
+            n_next = 0;
+        }
+        int n_ry = n_strip;
+        for (int k = 0; k < n_strip; k++)
+            rest_y[k] = strip[k];
+        for (int j = 0; j <= ny && n_ry >= 3; j++) {
+            int n_piece, n_ny;
+            if (j < ny) {
+                split(rest_y, n_ry, 1, ys[j], piece, &n_piece, next_y, &n_ny);
+            } else {
+                n_piece = n_ry;
+                for (int k = 0; k < n_ry; k++)
+                    piece[k] = rest_y[k];
+                n_ny = 0;
+            }
+            if (n_piece >= 3) {
+                Point inside;
+                const double a = area2(piece, n_piece, &inside);
+                if (a != 0.0)
+                    sum += a * shade(b, inside.x, inside.y);
+            }
+            n_ry = n_ny;
+            for (int k = 0; k < n_ny; k++)
+                rest_y[k] = next_y[k];
+        }
+        n_rest = n_next;
+        for (int k = 0; k < n_next; k++)
+            rest[k] = next[k];
+        if (n_rest < 3 && i < nx)
+            break;
+    }
+    return sum / total;
+}
+
+/* The grey of every fine pixel of every pixel (checker_coverage's docstring); -1 when out of memory. */
+TARGET_CLONES static int coverage_all(const double *hom, Py_ssize_t height, Py_ssize_t width, Py_ssize_t f, double depth_sign,
+                         const Checkerboard *b, double *out)
+{
+    const Py_ssize_t row = (width + 1) * 3, per = f * f, side = f + 1;
+    Point *grid = (Point *)PyMem_RawMalloc(sizeof(Point) * side * side);
+    unsigned char *front = (unsigned char *)PyMem_RawMalloc(side * side);
+    if (!grid || !front) {
+        PyMem_RawFree(grid);
+        PyMem_RawFree(front);
+        return -1;
+    }
+    for (Py_ssize_t v = 0; v < height; v++)
+        for (Py_ssize_t u = 0; u < width; u++) {
+            const double *c00 = hom + v * row + u * 3, *c01 = c00 + 3, *c10 = c00 + row, *c11 = c10 + 3;
+            for (Py_ssize_t i = 0; i <= f; i++) /* the fine pixels' corners: (f + 1)^2 board points */
+                for (Py_ssize_t j = 0; j <= f; j++) {
+                    const double fu = (double)j / (double)f, fv = (double)i / (double)f;
+                    const double x = bilinear(c00[0], c01[0], c10[0], c11[0], fu, fv);
+                    const double y = bilinear(c00[1], c01[1], c10[1], c11[1], fu, fv);
+                    const double w = bilinear(c00[2], c01[2], c10[2], c11[2], fu, fv);
+                    front[i * side + j] = w * depth_sign > 0; /* the ray meets the board in front of the camera */
+                    const double per_w = 1.0 / w;
+                    grid[i * side + j].x = x * per_w;
+                    grid[i * side + j].y = y * per_w;
+                }
+            double *o = out + (v * width + u) * per;
+            for (Py_ssize_t i = 0; i < f; i++)
+                for (Py_ssize_t j = 0; j < f; j++) {
+                    const Py_ssize_t a = i * side + j;
+                    const Point quad[4] = {grid[a], grid[a + 1], grid[a + side + 1], grid[a + side]};
+                    if (front[a] && front[a + 1] && front[a + side] && front[a + side + 1]) {
+                        o[i * f + j] = footprint_grey(b, quad);
+                        continue;
+                    }
+                    /* a fine pixel on the horizon: its centre's ray, as a point sample */
+                    const double fu = ((double)j + 0.5) / (double)f, fv = ((double)i + 0.5) / (double)f;
+                    const double x = bilinear(c00[0], c01[0], c10[0], c11[0], fu, fv);
+                    const double y = bilinear(c00[1], c01[1], c10[1], c11[1], fu, fv);
+                    const double w = bilinear(c00[2], c01[2], c10[2], c11[2], fu, fv);
+                    o[i * f + j] = w * depth_sign > 0 ? shade(b, x / w, y / w) : 0.45;
+                }
+        }
+    PyMem_RawFree(grid);
+    PyMem_RawFree(front);
+    return 0;
+}
+
+PyDoc_STRVAR(checker_coverage_doc,
+"checker_coverage(hom, height, width, f, depth_sign, board, out)\n\n"
+"hom (height + 1, width + 1, 3) float64: the homogeneous board points of the pixels' corner rays; f fine pixels a\n"
+"pixel side (1 to 64); depth_sign: z_mm minus the camera centre's z (a ray meets the board when w times it is\n"
+"positive); board: (pitch, x0, y0, x1, y1, cols, rows). Writes into out (height width, f f) the grey of each fine\n"
+"pixel, the board's exact mean over its footprint: pixel (u, v) at row v width + u, fine pixel (i, j) (row i,\n"
+"column j) at column i f + j.");
+
+enum { N_BUF = 2, MAX_FINE = 64 };
+
+static PyObject *checker_coverage(PyObject *self, PyObject *args)
 {
     (void)self;
-    PyObject *o_hom, *o_pix, *o_ju, *o_jv, *o_out;
-    Py_ssize_t height, width, n;
+    PyObject *o_hom, *o_out;
+    Py_ssize_t height, width, f;
     double depth_sign;
     Checkerboard b;
-    if (!PyArg_ParseTuple(args, "OnnOnOOd(dddddLL)O", &o_hom, &height, &width, &o_pix, &n, &o_ju, &o_jv, &depth_sign,
-                          &b.pitch, &b.x0, &b.y0, &b.x1, &b.y1, &b.cols, &b.rows, &o_out))
+    if (!PyArg_ParseTuple(args, "Onnnd(dddddLL)O", &o_hom, &height, &width, &f, &depth_sign, &b.pitch, &b.x0, &b.y0,
+                          &b.x1, &b.y1, &b.cols, &b.rows, &o_out))
         return NULL;
-    if (height < 1 || width < 1 || height > 1 << 20 || width > 1 << 20 || n < 1 || n > 4096 || !(b.pitch > 0.0)) {
+    if (height < 1 || width < 1 || height > 1 << 20 || width > 1 << 20 || f < 1 || f > MAX_FINE || !(b.pitch > 0.0)) {
         PyErr_SetString(PyExc_ValueError,
-                        "the image 1 to 2^20 pixels a side, the samples 1 to 4096 a side, the pitch positive");
+                        "the image 1 to 2^20 pixels a side, 1 to 64 fine pixels a pixel side, the pitch positive");
         return NULL;
     }
     Py_buffer buf[N_BUF];
-    int got = 0;
+    int got = 0, status = 0;
     PyObject *result = NULL;
     if (get_buffer(o_hom, &buf[0], 0, (height + 1) * (width + 1) * 3, FLOAT64, "hom") < 0) goto done;
     got |= 1;
-    if (get_buffer(o_pix, &buf[1], 0, -1, INT64, "pixels") < 0) goto done;
+    if (get_buffer(o_out, &buf[1], 1, height * width * f * f, FLOAT64, "out") < 0) goto done;
     got |= 2;
-    const Py_ssize_t n_pix = buf[1].len / 16, per = n * n;
-    if (buf[1].len % 16) {
-        PyErr_SetString(PyExc_ValueError, "pixels: (P, 2)");
-        goto done;
-    }
-    if (get_buffer(o_ju, &buf[2], 0, -1, FLOAT64, "jitter_u") < 0) goto done;
-    got |= 4;
-    if (get_buffer(o_jv, &buf[3], 0, buf[2].len / 8, FLOAT64, "jitter_v") < 0) goto done;
-    got |= 8;
-    const int jittered = buf[2].len != 0;
-    if (jittered && buf[2].len != n_pix * per * 8) {
-        PyErr_SetString(PyExc_ValueError, "jitter: one per sample or none");
-        goto done;
-    }
-    if (get_buffer(o_out, &buf[4], 1, n_pix * per, FLOAT64, "out") < 0) goto done;
-    got |= 16;
-    const long long *pix = buf[1].buf;
-    for (Py_ssize_t p = 0; p < n_pix; p++)
-        if (pix[2 * p] < 0 || pix[2 * p] >= width || pix[2 * p + 1] < 0 || pix[2 * p + 1] >= height) {
-            PyErr_SetString(PyExc_ValueError, "a pixel outside the image");
-            goto done;
-        }
-    const double *hom = buf[0].buf, *ju = buf[2].buf, *jv = buf[3].buf;
-    double *out = buf[4].buf;
+    const double *hom = buf[0].buf;
+    double *out = buf[1].buf;
+    b.per_mm = 1.0 / b.pitch;
     Py_BEGIN_ALLOW_THREADS
-    sample_all(hom, width, pix, n_pix, n, jittered ? ju : NULL, jittered ? jv : NULL, depth_sign, &b, out);
+    status = coverage_all(hom, height, width, f, depth_sign, &b, out);
     Py_END_ALLOW_THREADS
+    if (status < 0) {
+        PyErr_NoMemory();
+        goto done;
+    }
     Py_INCREF(Py_None);
     result = Py_None;
 done:
@@ -135,13 +305,14 @@ done:
 }
 
 static PyMethodDef methods[] = {
-    {"checker_grey", checker_grey, METH_VARARGS, checker_grey_doc},
+    {"checker_coverage", checker_coverage, METH_VARARGS, checker_coverage_doc},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_render",
-    "The compiled checkerboard sampling of tiltcal.sim.render (see _render.c).", -1, methods, NULL, NULL, NULL, NULL,
+    "The compiled checkerboard of tiltcal.sim.render: exact area coverage (see _render.c).", -1, methods, NULL, NULL,
+    NULL, NULL,
 };
 
 PyMODINIT_FUNC PyInit__render(void)

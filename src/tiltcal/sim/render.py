@@ -2,9 +2,10 @@
 
 :func:`render_target` renders any :class:`tiltcal.images.targets.Target` (checkerboard, ChArUco, circle
 grids) or checkerboard :class:`~tiltcal.images.targets.Board`: the lens blur on a grid finer than the
-pixels, the edge pixels sampled with stratified rays (``EDGE_SUPERSAMPLE``), which keeps the rendered
-truth within about 0.002 px (3 x 3 rays per pixel, blurred on the pixel grid, moved detected points by
-0.01-0.08 px).
+pixels. A checkerboard's fine pixels are the board's exact mean over their footprints (its edges are straight
+in its plane: the compiled :mod:`tiltcal.sim._render` cuts each footprint along them), which keeps the rendered
+truth within about 0.002 px; every other target's are point-sampled, their edge pixels with stratified rays
+(``EDGE_SUPERSAMPLE``; 3 x 3 rays per pixel, blurred on the pixel grid, moved detected points by 0.01-0.08 px).
 
 Each ray is found by the exact back-projection (:func:`tiltcal.model.camera.pixels_to_normalized`) at the
 pixels' corners, interpolated inside a pixel, intersected with the board plane and shaded by what it
@@ -109,14 +110,10 @@ def _sample(
     hom = _board_homogeneous(intr, pose, corners, z_mm)
     out = np.empty((len(pixels), n * n))
     step = max(1, chunk // (n * n))
-    compiled = getattr(target, "kind", None) == "checkerboard"
     for a in range(0, len(pixels), step):
         p = pixels[a : a + step]
         shape = (len(p), n * n)
         ju, jv = (jitter.random(shape), jitter.random(shape)) if jitter is not None else (0.5, 0.5)
-        if compiled:  # the same numbers from the compiled loop (_render.c): a checkerboard's hot path
-            _checker_grey(target, hom, p, n, ju, jv, z_mm - _centre_z(pose), out[a : a + step])
-            continue
         fu, fv = (cell_u + ju) / n, (cell_v + jv) / n  # the samples' place in their pixel, 0..1 from its corner
         iu, iv = p[:, 0].astype(np.int64), p[:, 1].astype(np.int64)
         c00, c01, c10, c11 = hom[iv, iu], hom[iv, iu + 1], hom[iv + 1, iu], hom[iv + 1, iu + 1]  # (p, 3) each
@@ -130,14 +127,17 @@ def _sample(
     return out.reshape(len(pixels), n, n)
 
 
-def _checker_grey(target, hom, pixels, n: int, ju, jv, depth_sign: float, out: np.ndarray) -> None:
-    """:func:`_sample`'s grey of a checkerboard's samples into ``out`` (P, n n), by the compiled kernel."""
+def _checker_coverage(target: Target, intr: Intrinsics, pose: Pose, corners, f: int, z_mm: float) -> np.ndarray:
+    """A checkerboard's grey ``(H W, f, f)`` of each pixel's ``f x f`` fine pixels, each the board's exact mean over
+    its footprint (the compiled :mod:`tiltcal.sim._render`): the quadrilateral of the board points of its corner
+    rays, interpolated as :func:`_sample` interpolates its samples', cut along the board's edges."""
+    hom = np.ascontiguousarray(_board_homogeneous(intr, pose, corners, z_mm))
+    h, w = hom.shape[0] - 1, hom.shape[1] - 1
     x0, y0, x1, y1 = target.extent_mm
     board = (float(target.pitch_mm), float(x0), float(y0), float(x1), float(y1), int(target.cols), int(target.rows))
-    jitter = [np.ascontiguousarray(j, float) if np.ndim(j) else np.empty(0) for j in (ju, jv)]
-    h, w = hom.shape[0] - 1, hom.shape[1] - 1
-    _render.checker_grey(np.ascontiguousarray(hom, float), h, w, np.ascontiguousarray(pixels, np.int64), n, *jitter,
-                         float(depth_sign), board, out)
+    out = np.empty((h * w, f, f))
+    _render.checker_coverage(hom, h, w, f, z_mm - _centre_z(pose), board, out)
+    return out
 
 
 def _bilinear(c00, c01, c10, c11, fu, fv) -> np.ndarray:
@@ -164,11 +164,11 @@ def _centre_z(pose: Pose) -> float:
 DEPTHS_MM = (0.0, 15.0, 30.0, 45.0)  # a 2.5-D capture's board offsets along its normal
 
 
-# The edge pixels' rays per side in render_target (stratified). The saddle fit's error against the
-# truth on noise-free 640x480 checkerboards (0.8 px blur, the fine grid 4x): 16: 0.0025 px RMS, 24:
-# 0.0016 px (0.0015 at an 8x fine grid); a regular 16 x 16 grid instead: 0.0012 px in general but
-# 0.02-0.08 px on corners whose edges run along the pixel rows. About 1.3 s (16) and 2.3 s (24) per
-# image on the loaded 2-core machine.
+# The edge pixels' rays per side in render_target (stratified), for targets other than checkerboards. The saddle
+# fit's error against the truth on noise-free 640x480 checkerboards (0.8 px blur, the fine grid 4x) when they were
+# sampled so too: 16: 0.0025 px RMS, 24: 0.0016 px (0.0015 at an 8x fine grid); a regular 16 x 16 grid instead:
+# 0.0012 px in general but 0.02-0.08 px on corners whose edges run along the pixel rows. About 1.3 s (16) and 2.3 s
+# (24) per image on the loaded 2-core machine; a checkerboard's exact coverage takes 0.25 s.
 EDGE_SUPERSAMPLE = 24
 EDGE_JITTER_SEED = 20261213  # the stratified samples' positions at the edges
 
@@ -187,15 +187,20 @@ def render_target(
 ) -> np.ndarray:
     """A ``uint8`` image (H x W) of any :class:`tiltcal.images.targets.Target` (or :class:`Board`) seen by the camera.
 
-    The image is rendered on a grid ``supersample`` times finer than the pixels, one ray per fine
-    pixel; in the pixels where those rays differ or differ from a neighbour's, and their eight
-    neighbours, each fine pixel is the mean of stratified random rays, ``edge_supersample`` per pixel
-    side (None: not; the same positions for the same arguments). The lens blur (Gaussian, ``blur_px``) acts on the
-    fine image, as the optics blur the image before the sensor integrates it; then each pixel is the
-    mean of its fine pixels, the noise is added and the grey quantised to 8 bits. Blurring the pixel
-    grid instead (each pixel's area first) gives an edge profile that depends on where the edge
-    crosses its pixel: 0.011-0.013 px of corner error that no detector can remove, against 0.0016
-    px this way (noise-free images, the corner fit of :mod:`tiltcal.images.corners`). Grey: black 0.08,
+    The image is rendered on a grid ``supersample`` times finer than the pixels. A checkerboard's fine pixel is
+    the board's exact mean over its footprint: the quadrilateral of the board points of its corner rays
+    (interpolated between the exact rays of the pixel's corners, within 1e-4 px), cut along the squares' and the
+    board's edges, its pieces' areas weighted by their grey (the area is the board's, not the image's: the
+    difference across a fine pixel is of the order of its size over the focal length, 1e-4 of its area). Any
+    other target's fine pixel is one ray; in the pixels where those rays differ or differ from a neighbour's,
+    and their eight neighbours, each fine pixel is the mean of stratified random rays, ``edge_supersample`` per
+    pixel side (None: not; the same positions for the same arguments; a checkerboard needs none). The lens blur
+    (Gaussian, ``blur_px``) acts on the fine image, as the optics blur the image before the sensor integrates it;
+    then each pixel is the mean of its fine pixels, the noise is added and the grey quantised to 8 bits.
+    Blurring the pixel grid instead (each pixel's area first) gives an edge profile that depends on where the
+    edge crosses its pixel: 0.011-0.013 px of corner error that no detector can remove, against 0.0023 px this
+    way (noise-free checkerboards, 0.8 px blur, 4x fine grid, 8 poses; 0.0022 at 8x: the saddle model's own; the
+    corner fit of :mod:`tiltcal.images.corners`; 0.0034 px with the stratified rays). Grey: black 0.08,
     white 0.92, 0.45 off the board.
     """
     import cv2  # deferred: start-up time
@@ -207,8 +212,12 @@ def render_target(
     vv, uu = np.mgrid[0:h, 0:w]
     pixels = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
     corners = _corner_rays(intr, image_size)
-    fine = _sample(intr, pose, target, pixels, f, z_mm, corners)  # (P, f, f): one ray per fine pixel
-    if edge_supersample and int(edge_supersample) > f:
+    checker = getattr(target, "kind", None) == "checkerboard"
+    if checker:  # straight edges: each fine pixel's exact coverage
+        fine = _checker_coverage(target, intr, pose, corners, f, z_mm)
+    else:
+        fine = _sample(intr, pose, target, pixels, f, z_mm, corners)  # (P, f, f): one ray per fine pixel
+    if not checker and edge_supersample and int(edge_supersample) > f:
         # an edge pixel: its rays differ, or its neighbours' do (an edge between two rows of rays)
         mean = fine.mean(axis=(1, 2)).reshape(h, w)
         box = np.ones((3, 3), np.uint8)
