@@ -86,7 +86,9 @@ RMS_RTOL = 1e-6  # recomputed against the file's RMS, relative ...
 RMS_ATOL_PX = 1e-6  # ... plus absolute (noise-free data), px: CSV rounding is far below both
 
 MAX_LEGEND_VIEWS = 12  # more views: no per-view legend in the scatter
-MAX_ARROWS = 20_000  # residual vectors and observed-point markers drawn at most (every k-th point beyond)
+MAX_ARROWS = 10_000  # residual vectors and observed-point markers drawn at most (every k-th point beyond; 20,000
+# arrows overprinted each other and took a sixth of a 1,000-view report)
+MAX_FRUSTA = 200  # cameras drawn at most in the 3-D figure (every k-th beyond)
 MAX_SCATTER_POINTS = 100_000  # residuals drawn at most in the scatter (every k-th point beyond)
 MAX_POSE_LABELS = 12  # at most this many cameras are labelled in the poses figure
 FRUSTUM_DEPTH = 0.2  # frustum depth over the median camera-to-target distance
@@ -536,19 +538,26 @@ def plot_poses(
     view_ids : sequence of str
         The view labels (V,).
     points_w : (N, 3) array
-        The target points, world mm.
+        The target points, world mm (each drawn once, however many views hold it).
     intrinsics : the calibrated camera (the frustums' field of view), or one per pose (a rig's cameras).
     image_size : ``(W, H)``, px, or one per pose.
     path : path of the PNG.
 
     Each frustum (:func:`camera_frustum`) points from the camera's centre along its optic axis,
     ``FRUSTUM_DEPTH`` of the median camera-to-target distance deep; a dotted line continues the
-    axis to the target. Each label sits just beyond its camera, away from the target, or beside
+    axis to the target; of more than ``MAX_FRUSTA`` cameras every k-th is drawn (the title says so). Each label
+    sits just beyond its camera, away from the target, or beside
     that place when it would overlap another label (:func:`_place_pose_labels`); a label that
     cannot be placed is left out, and the title says how many cameras are labelled.
     """
     plt = pyplot()
-    pw = np.asarray(points_w, float)
+    pw = np.unique(np.asarray(points_w, float), axis=0)  # each target point once, not once a view (drawn twice)
+    n_all = len(poses)
+    k = max(1, math.ceil(n_all / MAX_FRUSTA))  # very many cameras: every k-th drawn (a thousand took 0.9 s)
+    if k > 1:
+        poses, view_ids = list(poses)[::k], list(view_ids)[::k]
+        if not isinstance(intrinsics, Intrinsics):
+            intrinsics, image_size = list(intrinsics)[::k], list(image_size)[::k]
     n_views = len(poses)
     styles = view_styles(n_views)
     centroid = pw.mean(axis=0)
@@ -596,7 +605,8 @@ def plot_poses(
     ax.legend(fontsize=8, loc="upper left")
     n_labelled = _place_pose_labels(fig, ax, label_at, view_ids, [c for c, _ in styles])
     which = "every camera labelled" if n_labelled == n_views else f"{n_labelled} of {n_views} cameras labelled"
-    ax.set_title(f"{n_views} camera(s) and the target, equal scale on X, Y, Z ({which})", fontsize=10)
+    drawn = "" if k == 1 else f", every {k}th of {n_all} drawn"
+    ax.set_title(f"{n_all} camera(s) and the target, equal scale on X, Y, Z ({which}{drawn})", fontsize=10)
     save_figure(fig, path)
     plt.close(fig)
 
