@@ -7,7 +7,7 @@ from tiltcal.formats.calibration_file import CalibrationFile
 from tiltcal.model.camera import Intrinsics, project
 from tiltcal.sim.simulate import look_at_pose
 from tiltcal.solve.pipeline import calibrate
-from tiltcal.solve.target_warp import board_extent, warp_basis, warped
+from tiltcal.solve.target_warp import depth_range, target_extent, warp_basis, warped
 
 CAM = Intrinsics(12.0, (652.0, 498.0), -0.12 / 12.0**2, 0.05 / 12.0**4, 0.0, 0.0, (0.005, 0.005))
 SIZE = (1280, 1024)
@@ -19,7 +19,7 @@ def _capture(sag_mm, seed, n_views=15, scale=(1.0, 1.0)):
     rng = np.random.default_rng(seed)
     gx, gy = np.meshgrid(np.arange(11) * 20.0, np.arange(8) * 20.0)
     flat = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
-    real = warped(flat, (sag_mm, 0.0), board_extent(flat)) * [*scale, 1.0]
+    real = warped(flat, (sag_mm, 0.0), target_extent(flat)) * [*scale, 1.0]
     centre = np.array([100.0, 70.0, 0.0])
     pts, pix, view, poses = [], [], [], []
     for v in range(n_views):
@@ -37,10 +37,10 @@ def _capture(sag_mm, seed, n_views=15, scale=(1.0, 1.0)):
 
 def test_the_basis_is_mrcals_and_zero_at_the_edges():
     flat = np.array([[0.0, 0.0, 0.0], [100.0, 35.0, 0.0], [200.0, 70.0, 0.0], [200.0, 0.0, 0.0]])
-    basis = warp_basis(flat, board_extent(flat))
+    basis = warp_basis(flat, target_extent(flat))
     assert basis[:, 0].tolist() == [0.0, 1.0, 0.0, 0.0] and basis[:, 1].tolist() == [0.0, 1.0, 0.0, 0.0]
-    assert board_extent(flat + [0, 0, 5.0]) == board_extent(flat)  # any one Z
-    assert board_extent(np.vstack([flat, flat + [0, 0, 5.0]])) is None  # two depths: a 2.5-D target, no warp
+    assert target_extent(flat + [0, 0, 5.0]) == target_extent(flat) and depth_range(flat + [0, 0, 5.0]) is None
+    assert depth_range(np.vstack([flat, flat + [0, 0, 5.0]])) == (0.0, 5.0)  # two depths: a 2.5-D target, no bow
 
 
 def test_a_bowed_board_is_fitted_and_its_sigmas_cover_the_truth():
@@ -71,7 +71,7 @@ def test_a_flat_board_is_checked_and_left_flat(seed):
 
 def test_warped_stretches_x_about_the_extent_centre():
     flat = np.array([[0.0, 0.0, 0.0], [100.0, 70.0, 0.0], [200.0, 140.0, 0.0]])
-    out = warped(flat, (0.0, 0.0), board_extent(flat), 0.01)
+    out = warped(flat, (0.0, 0.0), target_extent(flat), 0.01)
     np.testing.assert_allclose(out[:, 0], [-1.0, 100.0, 201.0])
     np.testing.assert_array_equal(out[:, 1:], flat[:, 1:])
 

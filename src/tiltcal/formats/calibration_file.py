@@ -110,7 +110,7 @@ from tiltcal.model.parameters import DEFAULT_MODEL, LENS_PARAMETER_NAMES, LensMo
 from tiltcal.model.points import PointSet
 from tiltcal.model.rotations import matrix_to_euler
 from tiltcal.solve.target_points import moved_points
-from tiltcal.solve.target_warp import warped
+from tiltcal.solve.target_warp import fitted_board
 from tiltcal.solve.uncertainty import DEFINITIONS, projection_uncertainty
 
 if TYPE_CHECKING:
@@ -333,19 +333,13 @@ class CalibrationFile:
 
     def fitted_points(self, points_w: np.ndarray) -> np.ndarray:
         """The target points the calibration fitted: ``points_w`` (N, 3) as given, the points it found
-        (``target_points``: :func:`tiltcal.solve.target_points.moved_points`), or on the bowed board when it fitted
-        one (``target_warp.estimated``: :func:`tiltcal.solve.target_warp.warped`)."""
+        (``target_points``: :func:`tiltcal.solve.target_points.moved_points`), or on the deformed target when it
+        fitted one (``target_warp.estimated``: :func:`tiltcal.solve.target_warp.fitted_board`)."""
         if self.target_points:
             tp = self.target_points
             found = np.asarray(tp["nominal_mm"], float) + np.asarray(tp["deviation_mm"], float)
             return moved_points(points_w, tp["nominal_mm"], found)
-        warp = self.target_warp
-        if not warp or not warp.get("estimated"):
-            return np.asarray(points_w, float)
-        bow = warp["coefficients_mm"] if warp.get("bow_estimated", True) else (0.0, 0.0)  # files of 0.3: a bow only
-        stretch = warp.get("stretch", 0.0) if warp.get("stretch_estimated") else 0.0
-        depth = warp.get("depth_scale", 0.0) if warp.get("depth_scale_estimated") else 0.0
-        return warped(points_w, bow, warp["extent_mm"], stretch, depth, warp.get("depth_range_mm"))
+        return fitted_board(self.target_warp, points_w)
 
     @property
     def uncertainty(self) -> dict[str, float]:

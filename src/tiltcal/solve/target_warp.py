@@ -43,7 +43,7 @@ from tiltcal.solve.refine import Refinement, refine
 from tiltcal.solve.views import PLANAR_RTOL
 
 __all__ = [
-    "WARP_CHI2", "STRETCH_Z", "TargetWarp", "board_extent", "target_extent", "depth_range", "warp_basis", "warped",
+    "WARP_CHI2", "STRETCH_Z", "TargetWarp", "fitted_board", "target_extent", "depth_range", "warp_basis", "warped",
     "deformation_columns", "measure_warp", "with_warp_sensitivity",
 ]
 
@@ -174,7 +174,8 @@ class TargetWarp:
         return [{"code": code, "message": message, "parameters": []}]
 
     def record(self) -> dict:
-        """The JSON-ready ``target_warp`` of the calibration file (null for what the target does not have)."""
+        """The JSON-ready ``target_warp`` of the calibration file (null for what the target does not have); read back
+        by :func:`fitted_board`."""
         return {
             "coefficients_mm": [float(c) for c in self.coefficients_mm],
             "sigma_mm": [_finite(s) for s in self.sigma_mm],
@@ -214,10 +215,16 @@ def _finite(x) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
-def board_extent(points_w: np.ndarray) -> tuple[float, float, float, float] | None:
-    """``(x_min, x_max, y_min, y_max)`` of a planar target (every point at one ``Z``, to ``PLANAR_RTOL`` of its
-    extent: as the views' geometry judges a plane), else None."""
-    return None if depth_range(points_w) is not None else target_extent(points_w)
+def fitted_board(record: dict | None, points_w: np.ndarray) -> np.ndarray:
+    """The declared points ``points_w`` on the target as a calibration file's ``target_warp`` ``record``
+    (:meth:`TargetWarp.record`, checked) says it was fitted: as given when not estimated (or no record), else
+    with the parts estimated (a file of 0.3, without the ``*_estimated`` keys, fitted a bow only)."""
+    if not record or not record.get("estimated"):
+        return np.asarray(points_w, float)
+    bow = record["coefficients_mm"] if record.get("bow_estimated", True) else (0.0, 0.0)
+    stretch = record.get("stretch", 0.0) if record.get("stretch_estimated") else 0.0
+    depth = record.get("depth_scale", 0.0) if record.get("depth_scale_estimated") else 0.0
+    return warped(points_w, bow, record["extent_mm"], stretch, depth, record.get("depth_range_mm"))
 
 
 def target_extent(points_w: np.ndarray) -> tuple[float, float, float, float] | None:
