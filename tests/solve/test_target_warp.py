@@ -5,9 +5,10 @@ import pytest
 
 from tiltcal.formats.calibration_file import CalibrationFile
 from tiltcal.model.camera import Intrinsics, project
+from tiltcal.model.rotations import rodrigues
 from tiltcal.sim.simulate import look_at_pose
 from tiltcal.solve.pipeline import calibrate
-from tiltcal.solve.target_warp import depth_range, target_extent, warp_basis, warped
+from tiltcal.solve.target_warp import board_frame, depth_range, target_extent, warp_basis, warped
 
 CAM = Intrinsics(12.0, (652.0, 498.0), -0.12 / 12.0**2, 0.05 / 12.0**4, 0.0, 0.0, (0.005, 0.005))
 SIZE = (1280, 1024)
@@ -171,3 +172,36 @@ def test_a_calibration_file_with_a_broken_target_warp_is_refused_naming_the_key(
     doc["target_warp"].update(edit)
     with pytest.raises((TypeError, ValueError), match=key.replace(".", r"\.")):
         CalibrationFile.from_dict(doc)
+
+
+@pytest.mark.parametrize("declared", ["X-Z plane", "any plane"])
+def test_a_board_declared_in_another_plane_is_deformed_in_its_own(declared):
+    """The bowed, stretched board of the Z = 0 test declared in the plane Y = 0, or turned and moved anyhow: the
+    same calibration (its frame along the grid, its normal the bow's direction), and the file's points on it. Taken
+    for a 2.5-D target before, a 1 mm bow gave f 3-3.5 sigma off or was refused as systematic."""
+    pw, pix, view = _capture(1.0, seed=1, scale=(1.003, 1.0))
+    turn = (np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]) if declared == "X-Z plane"
+            else rodrigues(np.array([0.7, -0.4, 0.3])))
+    other = pw @ turn.T + [10.0, -5.0, 3.0]
+    frame = board_frame(other)
+    assert board_frame(pw) is None and frame is not None
+    np.testing.assert_allclose(frame.to_world(frame.to_board(other)), other, atol=1e-9)
+    np.testing.assert_allclose(np.abs(frame.rotation @ turn[:, 0]), [1.0, 0.0, 0.0], atol=1e-9)  # x along the grid
+    flat, turned = calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE), calibrate(other, pix, view, CAM.pixel_size_mm,
+                                                                                 SIZE)
+    assert flat.target_warp.fits_bow and flat.target_warp.fits_stretch
+    for name in ("fits_bow", "fits_stretch", "fits_depth"):
+        assert getattr(turned.target_warp, name) == getattr(flat.target_warp, name)
+    # the bow's sign is along the frame's normal (+Y for Y = 0): the same board either way (the points below)
+    np.testing.assert_allclose(np.abs(turned.target_warp.coefficients_mm), np.abs(flat.target_warp.coefficients_mm),
+                               atol=1e-6)
+    assert turned.target_warp.stretch == pytest.approx(flat.target_warp.stretch, abs=1e-8)
+    np.testing.assert_allclose(turned.intrinsics.vector(flat.model.parameter_names),
+                               flat.intrinsics.vector(flat.model.parameter_names), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(turned.intrinsic_sigma, flat.intrinsic_sigma, rtol=1e-4)
+    assert [w["code"] for w in turned.warnings] == [w["code"] for w in flat.warnings]
+    cf = CalibrationFile.from_dict(CalibrationFile.from_calibration(turned).to_dict())  # through the JSON
+    assert cf.target_warp["board_frame"] is not None
+    np.testing.assert_allclose(cf.fitted_points(other), turned.target_warp.board(other), atol=1e-9)
+    np.testing.assert_allclose(cf.fitted_points(other), flat.target_warp.board(pw) @ turn.T + [10.0, -5.0, 3.0],
+                               atol=1e-6)  # the same deformed board, turned

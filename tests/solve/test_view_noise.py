@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from tiltcal.formats.calibration_file import CalibrationFile
+from tiltcal.model.covariance import CameraCovariance
+from tiltcal.model.rotations import left_jacobian, matrix_to_rodrigues, rodrigues
 from tiltcal.sim.simulate import paper_camera, planar_dataset
 from tiltcal.solve.pipeline import calibrate
 from tiltcal.solve.view_noise import HETEROGENEITY_P, bartlett_p, inflation, view_variances
@@ -142,3 +144,44 @@ def test_the_chi_square_tail_is_scipys(dof):
     assert SAME_POSE_CHI2 == pytest.approx(chdtri(6, 1e-6), rel=1e-12)
     with pytest.raises(ValueError, match="dof"):
         chi2_tail(2.5, x)
+
+
+def _orientation_z(cal, truth_poses, pose_cov):
+    """(V, 3): each view's orientation error (true frame to estimate, rad) over its sigma from ``pose_cov``."""
+    est = np.array([p.rvec for p in cal.poses])
+    err = matrix_to_rodrigues(rodrigues(est) @ rodrigues(np.array([p.rvec for p in truth_poses])).transpose(0, 2, 1))
+    jl = left_jacobian(est)
+    sigma = np.sqrt(np.diagonal(jl @ pose_cov[:, :3, :3] @ jl.transpose(0, 2, 1), axis1=1, axis2=2))
+    return err.reshape(-1, 3) / sigma
+
+
+@pytest.mark.parametrize("amplitude_px", [0.0, 0.05], ids=["white", "smooth field"])
+def test_each_pose_is_widened_by_the_field_its_image_shares(amplitude_px):
+    """Errors smooth over each image (a field of the target's coordinates, not the image polynomials the model
+    assumes) move each pose as a whole: its sigma about the optic axis was 3-6 times too small; white noise is
+    left as it was."""
+    with_field, without = [], []
+    for seed in range(8):
+        data = planar_dataset(CAM, n_views=12, noise_px=0.1, seed=seed)
+        pix = smooth_view_errors(data, amplitude_px, np.random.default_rng(2000 + seed))
+        cal = calibrate(data.points_w, pix, data.view, CAM.pixel_size_mm, data.image_size, model="k2+tilt",
+                        tilt_evidence=False)
+        field = cal.view_noise.field
+        plain = CameraCovariance.from_parameter_covariance(cal.model.parameter_names,
+                                                           cal.refinement.parameter_covariance,
+                                                           cal.intrinsic_covariance, cal.bias)
+        with_field.append(_orientation_z(cal, data.poses, cal.camera_covariance.pose))
+        without.append(_orientation_z(cal, data.poses, plain.pose))
+        if amplitude_px == 0:
+            assert field.field_px == 0 and not field.pose_extra.any() and field.p_value > 1e-3
+            assert field.noise_px == pytest.approx(0.1, rel=0.15)
+        else:
+            assert field.field_px > 0.02 and field.p_value < 1e-3
+    z, z0 = rms(np.vstack(with_field)), rms(np.vstack(without))
+    if amplitude_px == 0:
+        np.testing.assert_array_equal(z, z0)
+        assert z.max() < 1.35
+    else:
+        assert z0.max() > 2.5  # the least-squares poses' sigmas, too small
+        assert 0.7 < z.min() and z.max() < 1.35
+    assert json.loads(json.dumps(cal.view_noise.record(cal.model.parameter_names)))["smooth_field"]["field_px"] >= 0

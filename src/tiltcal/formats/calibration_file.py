@@ -818,7 +818,8 @@ def _tilt_evidence(te) -> dict | None:
 def _target_warp(tw) -> dict | None:
     """The ``target_warp`` object (or null), what :meth:`CalibrationFile.fitted_points` reads of it checked: the bow's
     two coefficients and the extent's four values, finite; the flags true or false; the stretch and the depth scale
-    numbers, and the depth range two when the depth scale is fitted (a file of 0.3 without the later keys: a bow)."""
+    numbers, and the depth range two when the depth scale is fitted (a file of 0.3 without the later keys: a bow);
+    the board's frame, when given, a rotation and an origin."""
     if tw is None:
         return None
     key = "target_warp"
@@ -835,6 +836,14 @@ def _target_warp(tw) -> dict | None:
     if tw.get("depth_scale_estimated") or tw.get("depth_range_mm") is not None:
         jv.within(jv.numbers(jv.member(tw, "depth_range_mm", key), 2, f"{key}.depth_range_mm"), MAX_COORDINATE,
                   f"{key}.depth_range_mm")
+    if tw.get("board_frame") is not None:  # a board declared in another plane than Z = const
+        frame = jv.json_object(tw["board_frame"], f"{key}.board_frame")
+        rows = jv.json_list(jv.member(frame, "rotation", f"{key}.board_frame"), f"{key}.board_frame.rotation")
+        rotation = np.array([jv.numbers(r, 3, f"{key}.board_frame.rotation[{i}]") for i, r in enumerate(rows)])
+        if rotation.shape != (3, 3) or not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-6):
+            raise ValueError(f"{key}.board_frame.rotation: not a rotation (3 orthonormal rows)")
+        jv.within(jv.numbers(jv.member(frame, "origin_mm", f"{key}.board_frame"), 3, f"{key}.board_frame.origin_mm"),
+                  MAX_COORDINATE, f"{key}.board_frame.origin_mm")
     return tw
 
 

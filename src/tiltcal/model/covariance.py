@@ -18,7 +18,8 @@ calibration JSON's ``uncertainty`` reports); the poses follow it through the lea
 ``C_v``: ``X_v = B_v K``, ``P_v = C_v + B_v K B_v^T``. ``spread`` is the part of ``K`` that is the model
 spread (tilt evidence: how far the explanations the data cannot rule out move the intrinsics): not
 information from the corners about the model fitted, so :meth:`whitening` (the corners as a prior)
-leaves it out.
+leaves it out. Each ``C_v`` gains what an error field smooth over the view's image adds to its pose when the data
+show one (:func:`tiltcal.solve.view_noise.smooth_field`): a pose is one view's, no scatter between views sizes it.
 """
 
 from __future__ import annotations
@@ -77,16 +78,20 @@ class CameraCovariance:
     def from_calibration(cls, cal) -> CameraCovariance:
         """The blocks of a :class:`~tiltcal.solve.pipeline.Calibration`: its widened intrinsic covariance, and
         the poses following it through the refinement's least-squares blocks (module docstring)."""
+        noise = cal.view_noise
         return cls.from_parameter_covariance(
-            cal.model.parameter_names, cal.refinement.parameter_covariance, cal.intrinsic_covariance, cal.bias
+            cal.model.parameter_names, cal.refinement.parameter_covariance, cal.intrinsic_covariance, cal.bias,
+            None if noise is None else noise.pose_extra,
         )
 
     @classmethod
-    def from_parameter_covariance(cls, names, ls, intrinsic=None, spread=None) -> CameraCovariance:
+    def from_parameter_covariance(cls, names, ls, intrinsic=None, spread=None, pose_extra=None) -> CameraCovariance:
         """The blocks of a least-squares :class:`~tiltcal.solve.normal_equations.ParameterCovariance` ``ls`` (e.g.
         :func:`~tiltcal.solve.refine.cramer_rao_bound`'s), the intrinsics' block replaced by ``intrinsic`` when given
-        (``spread`` the model spread within it)."""
-        return _following(tuple(names), ls.intrinsic, ls.cross().transpose(0, 2, 1), ls.pose(), intrinsic, spread)
+        (``spread`` the model spread within it), each pose's covariance given the intrinsics plus ``pose_extra``
+        (V, 6, 6) when given (an error field each view's pose takes up)."""
+        return _following(tuple(names), ls.intrinsic, ls.cross().transpose(0, 2, 1), ls.pose(), intrinsic, spread,
+                          pose_extra)
 
     def with_intrinsic(self, intrinsic: np.ndarray, spread: np.ndarray | None = None) -> CameraCovariance:
         """The intrinsics' block replaced by ``intrinsic`` (C, C) (``spread`` the model spread within it), the poses
@@ -134,11 +139,13 @@ class CameraCovariance:
         return idx, np.linalg.inv(lk), np.linalg.inv(lv), b
 
 
-def _following(names, k_ls, cross, pose, intrinsic=None, spread=None) -> CameraCovariance:
+def _following(names, k_ls, cross, pose, intrinsic=None, spread=None, pose_extra=None) -> CameraCovariance:
     """The blocks with the intrinsics' ``k_ls`` replaced by ``intrinsic``: ``X_v = B_v K``, ``P_v = C_v + B_v K B_v^T``
-    (module docstring)."""
+    (module docstring), ``C_v`` plus ``pose_extra`` when given."""
     b = _regression(cross, k_ls)
     cond = pose - b @ np.swapaxes(cross, 1, 2)
+    if pose_extra is not None:
+        cond = cond + pose_extra
     k = k_ls if intrinsic is None else np.asarray(intrinsic, float)
     pose = cond + b @ k @ np.swapaxes(b, 1, 2)
     return CameraCovariance(names, k, b @ k, 0.5 * (pose + np.swapaxes(pose, 1, 2)), spread)  # symmetric to rounding

@@ -55,10 +55,24 @@ from tiltcal.solve.profile import Profile, needs_profile, profile_widening
 from tiltcal.solve.refine import GaussianPrior, Refinement, refine
 from tiltcal.solve.robust import median, ransac_view, refit_inliers, robust_refine
 from tiltcal.solve.target_points import TargetPoints, distinct_points, refine_target_points
-from tiltcal.solve.target_warp import TargetWarp, depth_range, measure_warp, target_extent, with_warp_sensitivity
+from tiltcal.solve.target_warp import (
+    TargetWarp,
+    board_frame,
+    depth_range,
+    measure_warp,
+    target_extent,
+    with_warp_sensitivity,
+)
 from tiltcal.solve.tilt_evidence import ALPHA, TiltEvidence, evidence_models, f_test, noise_variance, tilt_evidence
 from tiltcal.solve.uncertainty import projection_uncertainty
-from tiltcal.solve.view_noise import MIN_CLUSTER_VIEWS, ViewNoise, chi2_tail, same_pose_groups, view_noise
+from tiltcal.solve.view_noise import (
+    MIN_CLUSTER_VIEWS,
+    ViewNoise,
+    chi2_tail,
+    same_pose_groups,
+    smooth_field,
+    view_noise,
+)
 from tiltcal.solve.views import ViewGeometry, view_geometry, view_rows
 from tiltcal.solve.zhang import homographies, planar_init, plane_coordinates
 
@@ -272,7 +286,8 @@ class Calibration:
         cov = cov if self.view_noise is None else self.view_noise.widen(cov)
         cov = cov + self.nuisance_extra()
         names, ls = self.model.parameter_names, self.refinement.parameter_covariance
-        return CameraCovariance.from_parameter_covariance(names, ls, cov)
+        extra = None if self.view_noise is None else self.view_noise.pose_extra  # the poses' share of smooth errors
+        return CameraCovariance.from_parameter_covariance(names, ls, cov, pose_extra=extra)
 
     @property
     def pose_sigma(self) -> np.ndarray:
@@ -801,11 +816,13 @@ def _calibrate_points(
     ref, inliers = _fit(pw, pix, view, view_ids, analytic, poses, screen, None, rejection, keep)
     used = slice(None) if inliers is None else inliers
     on_used = replace(ref, residuals_px=ref.residuals_px[used])  # robust_refine gives every point's residual
-    extent = target_extent(pw[used]) if board_warp is None or board_warp is FLAT else None
+    frame = board_frame(pw[used])  # a planar board declared in another plane than Z = const: its own frame
+    board_pw = pw[used] if frame is None else frame.to_board(pw[used])
+    extent = target_extent(board_pw) if board_warp is None or board_warp is FLAT else None
     warp = None
     if extent is not None:  # a bowed or stretched target (solve/target_warp): fitted when the data show it
-        depths = depth_range(pw[used])
-        warp = replace(_target_warp(pw[used], pix[used], view[used], on_used, extent, depths),
+        depths = depth_range(board_pw)
+        warp = replace(_target_warp(pw[used], pix[used], view[used], on_used, extent, depths, frame),
                        held_flat=board_warp is FLAT)
         if warp.significant:  # the fits from here on are of the bowed board, from the flat one's
             pw = warp.board(flat)
@@ -897,6 +914,8 @@ def _calibrate_points(
             used = slice(None) if inliers is None else inliers
             noise = view_noise(ref, ref.residuals_px[used], view[used], pw[used])
             profile = profile_widening(ref, pw[used], pix[used], view[used], noise.widen(ref.intrinsic_covariance))
+    # the poses' share of errors smooth over each image (solve/view_noise): no scatter between views sizes it
+    noise = replace(noise, field=smooth_field(ref, pw[used], pix[used], view[used], image_size))
     bias = None
     names = ref.model.parameter_names
     if evidence is not None and fixed is None and prior is None and evidence.ambiguous():
@@ -1032,7 +1051,7 @@ def _fitted_warp(warp: TargetWarp, cal: Calibration, flat: np.ndarray, view: np.
     return with_warp_sensitivity(warp, final, flat[kept], view[kept], widen)
 
 
-def _target_warp(pw, pix, view, screen: Refinement, extent, depths=None) -> TargetWarp:
+def _target_warp(pw, pix, view, screen: Refinement, extent, depths=None, frame=None) -> TargetWarp:
     """The target's deformation (:func:`~tiltcal.solve.target_warp.measure_warp`) at the outlier screen's fit, its
     covariance widened as the focal length's for correlated errors; never fitted with fewer than
     ``MIN_CLUSTER_VIEWS`` distinct poses (their errors' correlation, which a warp could fit, is not measurable):
@@ -1042,7 +1061,7 @@ def _target_warp(pw, pix, view, screen: Refinement, extent, depths=None) -> Targ
     enough, the valley curves). Nothing shown, no refit: a named model's time is unchanged on a clean capture."""
 
     def measured(fit: Refinement) -> TargetWarp:
-        warp, _ = measure_warp(fit, pw, pix, view, extent, depths)
+        warp, _ = measure_warp(fit, pw, pix, view, extent, depths, frame)
         noise = view_noise(fit, fit.residuals_px, view, pw)
         widen = float(max(noise.inflation[fit.model.focal_length_idxs[0]], 1.0))
         few = noise.n_groups < MIN_CLUSTER_VIEWS or noise.undetermined

@@ -27,8 +27,12 @@ coefficients' Mahalanobis distance squared is above ``WARP_CHI2`` (18.4, a chi-s
 at ``p = 1e-4``, the tilt evidence's ``ALPHA``), the stretch and the depth scale when more than ``STRETCH_Z`` (3.89,
 the same ``p`` with one degree of freedom) sigmas from 0, the covariance widened as the focal length's for errors
 correlated within views. The calibration then fits the deformed target (``Calibration.target_warp``), and every
-sigma gains ``G^T cov G``, ``G`` (k, C) each intrinsic's change per unit of each fitted part. Only for a target
-with an extent in x and y (a board declared in another plane, ``X = 0``, is not checked).
+sigma gains ``G^T cov G``, ``G`` (k, C) each intrinsic's change per unit of each fitted part.
+
+A planar board declared in another plane than ``Z = const`` (``Y = 0``, or measured points in any plane) is
+deformed in its own frame (:class:`BoardFrame`): its x axis along its grid, its normal the bow's direction.
+Taken for a 2.5-D target, such a board 1 mm bowed gave f 3-3.5 sigma off with a warning, or was refused as
+systematic; now it is fitted as the same board declared at ``Z = 0``.
 """
 
 from __future__ import annotations
@@ -43,7 +47,8 @@ from tiltcal.solve.refine import Refinement, refine
 from tiltcal.solve.views import PLANAR_RTOL
 
 __all__ = [
-    "WARP_CHI2", "STRETCH_Z", "TargetWarp", "fitted_board", "target_extent", "depth_range", "warp_basis", "warped",
+    "WARP_CHI2", "STRETCH_Z", "BoardFrame", "board_frame", "TargetWarp", "fitted_board", "target_extent",
+    "depth_range", "warp_basis", "warped",
     "deformation_columns", "measure_warp", "with_warp_sensitivity",
 ]
 
@@ -51,6 +56,55 @@ WARP_CHI2 = 18.42  # chi-square with 2 degrees of freedom at p = 1e-4
 STRETCH_Z = 3.891  # sqrt of the chi-square with 1 degree of freedom at p = 1e-4
 LINEAR_Z = 3.0  # a step this many sigmas long or less is taken as it is; a longer one is refitted
 MAX_WARP_STEPS = 4
+MAX_FRAME_POINTS = 2000  # distinct points searched for the grid's direction (board_frame)
+
+
+@dataclass(frozen=True)
+class BoardFrame:
+    """A planar board's own frame: ``rotation`` (3, 3), its rows the board's x, y and normal in world
+    coordinates, and ``origin_mm`` (3,), a point of the plane; board coordinates ``(p - origin) R^T``."""
+
+    rotation: np.ndarray
+    origin_mm: np.ndarray
+
+    def to_board(self, points_w: np.ndarray) -> np.ndarray:
+        return (np.asarray(points_w, float) - self.origin_mm) @ self.rotation.T
+
+    def to_world(self, points_b: np.ndarray) -> np.ndarray:
+        return np.asarray(points_b, float) @ self.rotation + self.origin_mm
+
+    def record(self) -> dict:
+        return {"rotation": [[float(x) for x in row] for row in self.rotation],
+                "origin_mm": [float(x) for x in self.origin_mm]}
+
+
+def board_frame(points_w: np.ndarray) -> BoardFrame | None:
+    """The :class:`BoardFrame` of points (N, 3) that lie in one plane which is not ``Z = const`` (its smallest
+    principal spread at most ``PLANAR_RTOL`` of its largest, as the views' geometry judges a plane), else None: a
+    board at one ``Z`` is in its own frame, a 2.5-D target's depths are along ``Z``. The board's x runs along its
+    grid (the mean direction, modulo 90 deg, from each of its distinct points to its nearest neighbour: the bow's
+    basis and the stretch are along the board's edges), of the four such directions the one nearest the world's X
+    (or Y when X is the plane's normal); its normal, the bow's positive direction, points along the world axis
+    nearest it (``+Y`` for a board at ``Y = 0``)."""
+    pw = np.asarray(points_w, float)
+    if len(pw) < 3 or depth_range(pw) is None:
+        return None
+    origin = pw.mean(axis=0)
+    _, spread, axes = np.linalg.svd(pw - origin, full_matrices=False)
+    if not spread[0] > 0 or spread[2] > PLANAR_RTOL * spread[0]:
+        return None
+    normal = axes[2] * np.sign(axes[2][np.argmax(np.abs(axes[2]))])  # along the world axis nearest it: +Y for Y = 0
+    u, v = axes[0], np.cross(normal, axes[0])
+    q = np.unique(np.round((pw - origin) @ np.column_stack([u, v]), 9), axis=0)[:MAX_FRAME_POINTS]
+    gap = q[:, None, :] - q[None, :, :]
+    dist = np.einsum("ijk,ijk->ij", gap, gap)
+    np.fill_diagonal(dist, np.inf)
+    d = q[np.argmin(dist, axis=1)] - q
+    phi = 0.25 * np.angle(np.sum(np.exp(4j * np.arctan2(d[:, 1], d[:, 0]))))  # the grid's direction modulo 90 deg
+    world_x = np.eye(3)[0] if abs(normal[0]) < 0.9 else np.eye(3)[1]
+    candidates = [np.cos(phi + k * np.pi / 2) * u + np.sin(phi + k * np.pi / 2) * v for k in range(4)]
+    x = max(candidates, key=lambda c: float(c @ world_x))
+    return BoardFrame(np.array([x, np.cross(normal, x), normal]), origin)
 
 
 @dataclass(frozen=True)
@@ -78,6 +132,7 @@ class TargetWarp:
     depth_range_mm: tuple[float, float] | None = None  # a 2.5-D target's; None for a planar board
     depth_scale: float = 0.0  # the depths over the y pitch, minus 1
     depth_scale_sigma: float = np.inf
+    frame: BoardFrame | None = None  # a planar board declared in another plane than Z = const: its own frame
 
     @property
     def chi2(self) -> float:
@@ -117,7 +172,7 @@ class TargetWarp:
     def board(self, points_w: np.ndarray) -> np.ndarray:
         """The declared target's points ``points_w`` on the target as fitted (the parts shown)."""
         c = np.where(self.parts, [*self.coefficients_mm, self.stretch, self.depth_scale], 0.0)
-        return warped(points_w, c[:2], self.extent_mm, c[2], c[3], self.depth_range_mm)
+        return warped(points_w, c[:2], self.extent_mm, c[2], c[3], self.depth_range_mm, self.frame)
 
     @property
     def sigma_mm(self) -> np.ndarray:
@@ -194,6 +249,7 @@ class TargetWarp:
             "depth_scale_sigma": _finite(self.depth_scale_sigma),
             "depth_scale_z": _finite(self.depth_z),
             "depth_scale_estimated": bool(self.estimated and self.fits_depth),
+            "board_frame": None if self.frame is None else self.frame.record(),
         }
 
 
@@ -224,7 +280,10 @@ def fitted_board(record: dict | None, points_w: np.ndarray) -> np.ndarray:
     bow = record["coefficients_mm"] if record.get("bow_estimated", True) else (0.0, 0.0)
     stretch = record.get("stretch", 0.0) if record.get("stretch_estimated") else 0.0
     depth = record.get("depth_scale", 0.0) if record.get("depth_scale_estimated") else 0.0
-    return warped(points_w, bow, record["extent_mm"], stretch, depth, record.get("depth_range_mm"))
+    frame = record.get("board_frame")
+    frame = None if frame is None else BoardFrame(np.asarray(frame["rotation"], float),
+                                                    np.asarray(frame["origin_mm"], float))
+    return warped(points_w, bow, record["extent_mm"], stretch, depth, record.get("depth_range_mm"), frame)
 
 
 def target_extent(points_w: np.ndarray) -> tuple[float, float, float, float] | None:
@@ -258,10 +317,13 @@ def warp_basis(points_w: np.ndarray, extent) -> np.ndarray:
 
 
 def warped(points_w: np.ndarray, coefficients_mm, extent, stretch: float = 0.0, depth_scale: float = 0.0,
-           depth_range_mm=None) -> np.ndarray:
+           depth_range_mm=None, frame: BoardFrame | None = None) -> np.ndarray:
     """The declared points ``points_w`` on the target warped by ``coefficients_mm`` (a planar board's bow), its x
     stretched by ``1 + stretch`` about the extent's centre and its depths scaled by ``1 + depth_scale`` about the
-    middle of ``depth_range_mm``."""
+    middle of ``depth_range_mm``; in the board's ``frame`` when given (``extent`` then in its coordinates)."""
+    if frame is not None:
+        return frame.to_world(warped(frame.to_board(points_w), coefficients_mm, extent, stretch, depth_scale,
+                                     depth_range_mm))
     pw = np.array(points_w, float)
     if np.any(np.asarray(coefficients_mm, float) != 0):
         pw[:, 2] += warp_basis(points_w, extent) @ np.asarray(coefficients_mm, float)
@@ -275,38 +337,43 @@ def warped(points_w: np.ndarray, coefficients_mm, extent, stretch: float = 0.0, 
 
 
 def deformation_columns(ref: Refinement, points_w, view, flat: np.ndarray, extent, depth_range_mm=None,
-                        parts=(True, True, True, False)) -> tuple[np.ndarray, PointJacobians]:
+                        parts=(True, True, True, False), frame: BoardFrame | None = None
+                        ) -> tuple[np.ndarray, PointJacobians]:
     """``d prediction / d (c_x, c_y, s, d)`` (N, 2, k) at the fit ``ref`` of ``points_w`` (the target as fitted, of the
-    views ``view``), the ``parts`` asked, and the point Jacobians: a point moves along world ``Z`` by the bow's basis
-    per mm (of its declared place ``flat``), along x by ``x - x_c`` per unit of stretch, and along ``Z`` by ``z - z_c``
-    per unit of depth scale."""
+    views ``view``), the ``parts`` asked, and the point Jacobians: a point moves along the board's normal (world
+    ``Z``, or the ``frame``'s) by the bow's basis per mm (of its declared place ``flat``), along the board's x by
+    ``x - x_c`` per unit of stretch, and along ``Z`` by ``z - z_c`` per unit of depth scale."""
     jac = point_jacobians(ref, points_w, view)
-    flat = np.asarray(flat, float)
+    board = np.asarray(flat, float) if frame is None else frame.to_board(flat)
+    axes = np.eye(3) if frame is None else frame.rotation  # rows: the board's x, y and normal in the world
     x_c = 0.5 * (extent[0] + extent[1])
     z_c = 0.0 if depth_range_mm is None else 0.5 * (depth_range_mm[0] + depth_range_mm[1])
-    per_unit = np.column_stack([warp_basis(flat, extent), flat[:, 0] - x_c, flat[:, 2] - z_c])  # (N, 4)
-    axis = np.array([2, 2, 0, 2])[np.asarray(parts, bool)]
-    columns = jac.d_world[:, :, axis] * per_unit[:, None, np.asarray(parts, bool)]
+    per_unit = np.column_stack([warp_basis(board, extent), board[:, 0] - x_c, board[:, 2] - z_c])  # (N, 4)
+    chosen = np.asarray(parts, bool)
+    directions = axes[np.array([2, 2, 0, 2])[chosen]]  # (k, 3): where each part moves a point
+    columns = np.einsum("nij,kj->nik", jac.d_world, directions) * per_unit[:, None, chosen]
     return columns, jac
 
 
-def measure_warp(ref: Refinement, pw, pix, view, extent, depth_range_mm=None) -> tuple[TargetWarp, Refinement]:
+def measure_warp(ref: Refinement, pw, pix, view, extent, depth_range_mm=None,
+                 frame: BoardFrame | None = None) -> tuple[TargetWarp, Refinement]:
     """The :class:`TargetWarp` of a converged fit ``ref`` of the declared target's points ``(pw, pix, view)``: a
     planar board's bow and stretch, or (``depth_range_mm`` given) a 2.5-D target's stretch and depth scale; and
     the fit of the deformed target nearest it (``ref`` unless the step was long: then refitted, ``MAX_WARP_STEPS``
-    at most)."""
+    at most). ``extent`` and ``depth_range_mm`` are in the board's ``frame`` when it is given."""
     measured = np.array([depth_range_mm is None] * 2 + [True, depth_range_mm is not None])
     c, fit = np.zeros(4), ref
 
     def deformed(c):
-        return warped(pw, c[:2], extent, c[2], c[3], depth_range_mm)
+        return warped(pw, c[:2], extent, c[2], c[3], depth_range_mm, frame)
 
     for _ in range(MAX_WARP_STEPS):
-        columns, jac = deformation_columns(fit, deformed(c), view, pw, extent, depth_range_mm, measured)
+        columns, jac = deformation_columns(fit, deformed(c), view, pw, extent, depth_range_mm, measured, frame)
         step = nuisance_step(fit, None, view, columns, jac)
         bad = not (np.all(np.isfinite(step.covariance)) and np.all(np.isfinite(step.step)))
         if bad or np.any(np.diag(step.covariance) <= 0):  # the data do not measure it
-            return TargetWarp(np.zeros(2), np.diag([np.inf, np.inf]), extent, depth_range_mm=depth_range_mm), ref
+            return TargetWarp(np.zeros(2), np.diag([np.inf, np.inf]), extent, depth_range_mm=depth_range_mm,
+                              frame=frame), ref
         if step.z <= LINEAR_Z:
             break
         c[measured] += step.step
@@ -318,7 +385,7 @@ def measure_warp(ref: Refinement, pw, pix, view, extent, depth_range_mm=None) ->
     sigma = np.sqrt(np.diag(cov))
     warp = TargetWarp(c[:2], cov[:2, :2], extent, stretch=float(c[2]), stretch_sigma=float(sigma[2]),
                       joint_covariance=cov, depth_range_mm=depth_range_mm, depth_scale=float(c[3]),
-                      depth_scale_sigma=float(sigma[3]))
+                      depth_scale_sigma=float(sigma[3]), frame=frame)
     return warp, fit
 
 
@@ -328,7 +395,8 @@ def with_warp_sensitivity(warp: TargetWarp, ref: Refinement, pw, view, widen: fl
     widening for correlated errors). The check's, at a fit without the deformation, holds its misfit: measured
     there, a print 2 % stretched widened u0's sigma 5.5 times."""
     parts = np.asarray(warp.parts, bool)
-    columns, jac = deformation_columns(ref, warp.board(pw), view, pw, warp.extent_mm, warp.depth_range_mm, parts)
+    columns, jac = deformation_columns(ref, warp.board(pw), view, pw, warp.extent_mm, warp.depth_range_mm, parts,
+                                       warp.frame)
     step = nuisance_step(ref, None, view, columns, jac)
     joint = np.array(warp.joint_covariance, float)
     joint[np.ix_(parts, parts)] = step.covariance * widen

@@ -25,6 +25,17 @@ share of ``S``), and the ratio is taken against that expectation. It has about `
 freedom (``V`` views): with fewer than ``MIN_CLUSTER_VIEWS`` views it is not used. A bias common to
 every view (the same detector error in each image) moves the estimate without any scatter between
 views: no resampling of the views can see it, only a detector without it.
+
+**Each view's pose.** A pose is one view's alone, so no scatter between views measures its sigma, and an error
+field smooth over an image moves it as a whole: the field's components that look like a turn or a shift of the
+view are taken up by its pose, invisible in its residuals. :func:`smooth_field` models a view's errors as white
+noise ``s^2`` plus a field ``B a`` (``B`` the polynomials of the normalised image coordinates up to degree 2 on
+each axis, 12 columns; ``a`` with variance ``t^2`` a coefficient, drawn anew for each image) and estimates
+``s^2`` and ``t^2`` from the residuals' parts inside and outside the span of ``B`` (method of moments, pooled over
+the views). Beyond chance (``CORRELATED_P``), each pose's covariance given the intrinsics gains
+``t^2 (M B)(M B)^T``, ``M = (J^T J)^-1 J^T`` the view's pose estimator: the part of the field its pose took
+up. On the smooth fields of ``benchmarks/bench_coverage.py`` (1-3 times the noise) the views' orientations were
+5.6-6.1 times their sigma about the optic axis, 0.97-1.01 with it; with white noise nothing changes.
 """
 
 from __future__ import annotations
@@ -36,7 +47,7 @@ import numpy as np
 
 from tiltcal.base.errors import shorten
 from tiltcal.solve.model_selection import group_sums
-from tiltcal.solve.refine import Refinement
+from tiltcal.solve.refine import Refinement, ReprojectionProblem
 
 __all__ = [
     "HETEROGENEITY_P",
@@ -53,6 +64,9 @@ __all__ = [
     "sandwich",
     "inflation",
     "view_noise",
+    "SmoothField",
+    "field_basis",
+    "smooth_field",
 ]
 
 HETEROGENEITY_P = 1e-3  # Bartlett's p below this: the views' noises differ (reported)
@@ -84,6 +98,8 @@ class ViewNoise:
     shared : float
         :func:`shared_errors`: every variance is widened by this factor, then by :func:`inflation` of the
         ratios beyond it.
+    field : SmoothField or None
+        :func:`smooth_field`, the part of each view's errors its pose takes up (the calibration's final fit).
     """
 
     sigma_px: np.ndarray
@@ -92,6 +108,12 @@ class ViewNoise:
     inflation: np.ndarray
     groups: np.ndarray | None = None
     shared: float = 1.0  # the design effect of views of one pose (shared_errors)
+    field: SmoothField | None = None  # each view's smooth error field, which its pose takes up (smooth_field)
+
+    @property
+    def pose_extra(self) -> np.ndarray | None:
+        """What each pose's covariance given the intrinsics gains for the smooth field (V, 6, 6), or None."""
+        return None if self.field is None else self.field.pose_extra
 
     @property
     def n_groups(self) -> int:
@@ -154,6 +176,7 @@ class ViewNoise:
             "distinct_poses": self.n_groups,
             "shared_errors": float(self.shared),
             "pose_group": None if self.groups is None else [int(g) for g in self.groups],
+            "smooth_field": None if self.field is None else self.field.record(),
         }
 
 
@@ -374,3 +397,91 @@ def view_noise(ref: Refinement, residuals_px: np.ndarray, view: np.ndarray, poin
     shared = shared_errors(residuals_px, view, points_w, groups)
     ratios = cluster_ratios(ref, groups) / shared  # beyond what the views of one pose share
     return ViewNoise(np.sqrt(var), bartlett_p(var, dof), ratios, shared * inflation(ratios, n_groups), groups, shared)
+
+
+@dataclass(frozen=True)
+class SmoothField:
+    """Each view's errors as white noise plus a smooth field (module docstring, Each view's pose).
+
+    Attributes
+    ----------
+    noise_px : float
+        The white noise's sigma, px per coordinate (``s``).
+    field_px : float
+        The field's sigma per coefficient of :func:`field_basis` (``t``), px; 0 when not beyond chance.
+    p_value : float
+        The tail of "no field" (the residuals' part in the field's span against chi-square).
+    pose_extra : (V, 6, 6) array
+        What each pose's covariance given the intrinsics gains (rvec rad, tvec mm); zeros when ``field_px`` is 0.
+    """
+
+    noise_px: float
+    field_px: float
+    p_value: float
+    pose_extra: np.ndarray
+
+    def record(self) -> dict:
+        return {"noise_px": float(self.noise_px), "field_px": float(self.field_px), "p_value": float(self.p_value)}
+
+
+def field_basis(pixels: np.ndarray, image_size) -> np.ndarray:
+    """``(N, 6)``: ``1, x, y, x y, x^2, y^2`` of each pixel, ``x, y`` its coordinates scaled to ``[-1, 1]`` over the
+    image (``(W, H)``, px; None: over the pixels' extent). A field is ``B a`` on each axis, 12 coefficients."""
+    pix = np.asarray(pixels, float)
+    if image_size is None:
+        lo, hi = pix.min(axis=0), pix.max(axis=0)
+    else:
+        lo, hi = np.zeros(2), np.asarray(image_size, float) - 1.0
+    x = (2.0 * pix - (lo + hi)) / np.maximum(hi - lo, 1e-12)
+    return np.column_stack([np.ones(len(x)), x[:, 0], x[:, 1], x[:, 0] * x[:, 1], x[:, 0] ** 2, x[:, 1] ** 2])
+
+
+def smooth_field(ref: Refinement, points_w, pixels, view, image_size=None) -> SmoothField:
+    """The :class:`SmoothField` of a converged fit ``ref`` of the points ``(points_w, pixels, view)``.
+
+    Per view (sums over its points, no per-view loop): with ``P`` the projection on the span of its field ``B``
+    (2n x 12) and ``H`` the hat matrix of its pose (its share of the intrinsics left out, as ``view_variances``
+    leaves it), ``E[|P r|^2] = s^2 tr(P (I - H)) + t^2 |P (I - H) B|^2`` and ``E[|r|^2 - |P r|^2]`` likewise with
+    ``I - P``; summed over the views, two equations in ``s^2, t^2``. "No field" is tested by ``|P r|^2 / s^2``,
+    ``s^2`` from the part outside the span, against chi-square with ``sum tr(P (I - H))`` degrees of freedom.
+    """
+    problem = ReprojectionProblem.from_points(points_w, pixels, view, ref.intrinsics.pixel_size_mm, ref.model,
+                                              ref.intrinsics)
+    r, rows = problem.jacobian_rows(problem.pack(ref.intrinsics, ref.poses))
+    c, n_views = problem.n_intrinsics, problem.n_views
+    jp = rows[:, :, c:]  # (N, 2, 6): each point's two rows of its pose's Jacobian
+    b = field_basis(problem.pixels, image_size)  # (N, 6), the same on both axes
+    starts = problem.starts[:-1]
+    gram_b = np.add.reduceat(b[:, :, None] * b[:, None, :], starts)  # (V, 6, 6); B^T B is its two copies
+    bj = np.add.reduceat(b[:, None, :, None] * jp[:, :, None, :], starts).reshape(n_views, 12, 6)  # B^T J
+    jj = np.add.reduceat(np.swapaxes(jp, 1, 2) @ jp, starts)  # J^T J
+    br = np.add.reduceat(b[:, None, :] * r[:, :, None], starts).reshape(n_views, 12)  # B^T r
+    rr = np.add.reduceat(np.sum(r**2, axis=1), starts)
+    w, u = np.linalg.eigh(gram_b)  # one decomposition for the pseudo-inverse and the rank of B^T B
+    keep = w > w[:, -1:] * 1e-12
+    g_inv = (u * np.where(keep, 1.0 / np.where(keep, w, 1.0), 0.0)[:, None, :]) @ np.swapaxes(u, 1, 2)
+    zero = np.zeros_like(gram_b)
+    bb, bb_inv = (np.block([[g, zero], [zero, g]]) for g in (gram_b, g_inv))  # (V, 12, 12)
+    mb = np.linalg.solve(jj, np.swapaxes(bj, 1, 2))  # (V, 6, 12): (J^T J)^-1 J^T B
+    bhb = bj @ mb  # B^T H B
+    bd = bb - bhb  # B^T (I - H) B, symmetric
+    q = np.einsum("vi,vi->v", br, (bb_inv @ br[:, :, None])[..., 0])  # |P r|^2
+    tr_ph = np.sum(bb_inv * bhb, axis=(1, 2))  # tr(P H), both symmetric
+    rank = 2.0 * keep.sum(axis=1)
+    inside = np.sum((bd @ bb_inv) * bd, axis=(1, 2))  # |P (I - H) B|^2
+    n = np.diff(problem.starts).astype(float)
+    share = c * n / n.sum()  # the view's share of the intrinsics' degrees of freedom
+    a1, a2 = rank - tr_ph, inside
+    b1, b2 = 2.0 * n - 6.0 - share - a1, np.trace(bd, axis1=1, axis2=2) - inside
+    ok = b1 > 0
+    lhs = np.array([[a1[ok].sum(), a2[ok].sum()], [b1[ok].sum(), b2[ok].sum()]])
+    rhs = np.array([q[ok].sum(), (rr - q)[ok].sum()])
+    none = np.zeros((n_views, 6, 6))
+    s2_out = rhs[1] / lhs[1, 0] if lhs[1, 0] > 0 else 0.0
+    if not (s2_out > 0 and lhs[0, 0] >= 1 and abs(np.linalg.det(lhs)) > 0):
+        return SmoothField(float(np.sqrt(max(s2_out, 0.0))), 0.0, 1.0, none)
+    s2, t2 = np.linalg.solve(lhs, rhs)
+    p = float(chi2_tail(max(int(round(lhs[0, 0])), 1), rhs[0] / s2_out))
+    if not (t2 > 0 and p < CORRELATED_P):
+        return SmoothField(float(np.sqrt(s2_out)), 0.0, p, none)
+    return SmoothField(float(np.sqrt(max(s2, 0.0))), float(np.sqrt(t2)), p, t2 * mb @ np.swapaxes(mb, 1, 2))
