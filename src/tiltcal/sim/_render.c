@@ -81,6 +81,25 @@ INLINE void split(const Point *p, int n, int axis, double c, Point *lo, int *n_l
     }
 }
 
+/* The part of the convex polygon rest (*n_rest vertices) below line k of lines (n_lines, along axis) into piece, its
+ * returned count; rest keeps the part above. Past the last line the whole of rest is the piece and rest is left
+ * empty. */
+INLINE int cut_off(Point *rest, int *n_rest, int axis, const double *lines, int k, int n_lines, Point *piece)
+{
+    if (k == n_lines) {
+        const int n = *n_rest;
+        memcpy(piece, rest, sizeof(Point) * (size_t)n);
+        *n_rest = 0;
+        return n;
+    }
+    Point above[MAX_VERTICES];
+    int n_piece, n_above;
+    split(rest, *n_rest, axis, lines[k], piece, &n_piece, above, &n_above);
+    memcpy(rest, above, sizeof(Point) * (size_t)n_above);
+    *n_rest = n_above;
+    return n_piece;
+}
+
 /* Twice the signed area (the shoelace formula) and the vertices' mean, a point inside a convex polygon. */
 INLINE double area2(const Point *p, int n, Point *mean)
 {
@@ -157,50 +176,19 @@ INLINE double footprint_grey(const Checkerboard *b, const Point *quad)
         return shade(b, cx, cy);
     if (nx < 0 || ny < 0 || !(fabs(total) > 0.0))
         return shade(b, centre.x, centre.y); /* squares smaller than a fine pixel (or no area): its centre */
-    Point strip[MAX_VERTICES], rest[MAX_VERTICES], next[MAX_VERTICES], piece[MAX_VERTICES], rest_y[MAX_VERTICES],
-        next_y[MAX_VERTICES];
+    Point rest[MAX_VERTICES], strip[MAX_VERTICES], piece[MAX_VERTICES];
     int n_rest = 4;
-    for (int i = 0; i < 4; i++)
-        rest[i] = quad[i];
+    memcpy(rest, quad, sizeof(Point) * 4);
     double sum = 0.0;
-    for (int i = 0; i <= nx; i++) {
-        int n_strip, n_next;
-        if (i < nx) {
-            split(rest, n_rest, 0, xs[i], strip, &n_strip, next, &n_next);
-        } else {
-            n_strip = n_rest;
-            for (int k = 0; k < n_rest; k++)
-                strip[k] = rest[k];
-            n_next = 0;
+    for (int i = 0; i <= nx && n_rest >= 3; i++) { /* strips between the x lines, each cut along the y lines */
+        int n_strip = cut_off(rest, &n_rest, 0, xs, i, nx, strip);
+        for (int j = 0; j <= ny && n_strip >= 3; j++) {
+            const int n_piece = cut_off(strip, &n_strip, 1, ys, j, ny, piece);
+            Point inside;
+            const double a = n_piece >= 3 ? area2(piece, n_piece, &inside) : 0.0;
+            if (a != 0.0)
+                sum += a * shade(b, inside.x, inside.y);
         }
-        int n_ry = n_strip;
-        for (int k = 0; k < n_strip; k++)
-            rest_y[k] = strip[k];
-        for (int j = 0; j <= ny && n_ry >= 3; j++) {
-            int n_piece, n_ny;
-            if (j < ny) {
-                split(rest_y, n_ry, 1, ys[j], piece, &n_piece, next_y, &n_ny);
-            } else {
-                n_piece = n_ry;
-                for (int k = 0; k < n_ry; k++)
-                    piece[k] = rest_y[k];
-                n_ny = 0;
-            }
-            if (n_piece >= 3) {
-                Point inside;
-                const double a = area2(piece, n_piece, &inside);
-                if (a != 0.0)
-                    sum += a * shade(b, inside.x, inside.y);
-            }
-            n_ry = n_ny;
-            for (int k = 0; k < n_ny; k++)
-                rest_y[k] = next_y[k];
-        }
-        n_rest = n_next;
-        for (int k = 0; k < n_next; k++)
-            rest[k] = next[k];
-        if (n_rest < 3 && i < nx)
-            break;
     }
     return sum / total;
 }
