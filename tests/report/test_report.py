@@ -348,3 +348,9 @@ def test_a_figure_of_very_many_points_draws_every_kth_and_says_so(tmp_path, monk
     assert k == 1 and np.array_equal(mask, inlier)  # few points: all of them
     mask, k = rh.every_kth(inlier, 100)
     assert k == 10 and mask.sum() == 99 and not mask[~inlier].any()
+
+
+def test_thinned_figures_say_every_kth_in_english():
+    assert [rh.ordinal(k) for k in (1, 2, 3, 4, 11, 12, 13, 21, 22, 102, 111)] == [
+        "1st", "2nd", "3rd", "4th", "11th", "12th", "13th", "21st", "22nd", "102nd", "111th"]
+    assert rh._drawn(2, 18874) == "; every 2nd of 18,874 points drawn"

@@ -208,7 +208,7 @@ def _simulate_images(args, cam) -> int:
         if args.manifest:
             write_text(stage / "manifest.csv", rows_to_csv(manifest))
     extra = " and manifest.csv" if args.manifest else ""
-    print(f"wrote {len(shots)} images, truth.json{extra} to {args.output}")
+    print(f"wrote {len(shots)} image{'s' if len(shots) != 1 else ''}, truth.json{extra} to {args.output}")
     return 0
 
 

@@ -300,9 +300,15 @@ def every_kth(mask: np.ndarray, limit: int) -> tuple[np.ndarray, int]:
     return out, k
 
 
+def ordinal(k: int) -> str:
+    """``2nd``, ``3rd``, ``11th``, ``21st``: ``k`` with its English suffix."""
+    suffix = "th" if 10 <= k % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(k % 10, "th")
+    return f"{k}{suffix}"
+
+
 def _drawn(k: int, n: int) -> str:
     """The caption's note of a thinned figure: empty when every point is drawn."""
-    return "" if k == 1 else f"; every {k}th of {n:,} points drawn"
+    return "" if k == 1 else f"; every {ordinal(k)} of {n:,} points drawn"
 
 
 def plot_residual_scatter(
@@ -605,7 +611,7 @@ def plot_poses(
     ax.legend(fontsize=8, loc="upper left")
     n_labelled = _place_pose_labels(fig, ax, label_at, view_ids, [c for c, _ in styles])
     which = "every camera labelled" if n_labelled == n_views else f"{n_labelled} of {n_views} cameras labelled"
-    drawn = "" if k == 1 else f", every {k}th of {n_all} drawn"
+    drawn = "" if k == 1 else f", every {ordinal(k)} of {n_all} drawn"
     ax.set_title(f"{n_all} camera(s) and the target, equal scale on X, Y, Z ({which}{drawn})", fontsize=10)
     save_figure(fig, path)
     plt.close(fig)
