@@ -95,3 +95,16 @@ def test_the_kernel_refuses_sizes_it_cannot_render():
         _render.checker_coverage(hom, 2, 2, 0, 1.0, (10.0, 0.0, 0.0, 1.0, 1.0, 9, 6), np.empty(0))
     with pytest.raises(ValueError, match="out"):
         _render.checker_coverage(hom, 2, 2, 2, 1.0, (10.0, 0.0, 0.0, 1.0, 1.0, 9, 6), np.empty((4, 3)))
+
+
+def test_a_camera_touching_the_board_renders_the_squares_greys():
+    """Footprints of 1e-9 mm far from the board's origin: their areas about their own corner, not the origin's
+    (in absolute coordinates rounding gave coverages of -1.8 to 2.0)."""
+    board = Target("checkerboard", 9, 6, 10.0)
+    corner = np.array([40.0, 20.0, 0.0])  # an inner corner: four squares in view
+    for dist in (1e-6, 1e-3):
+        pose = look_at_pose(corner - [0.0, 0.0, dist], corner, 0.0)
+        grey = render._checker_coverage(board, paper_camera(), pose, render._corner_rays(paper_camera(), (640, 480)),
+                                        1, 0.0)
+        assert BLACK - 1e-9 <= grey.min() and grey.max() <= WHITE + 1e-9
+        assert grey.min() == pytest.approx(BLACK) and grey.max() == pytest.approx(WHITE)

@@ -205,3 +205,36 @@ def test_a_board_declared_in_another_plane_is_deformed_in_its_own(declared):
     np.testing.assert_allclose(cf.fitted_points(other), turned.target_warp.board(other), atol=1e-9)
     np.testing.assert_allclose(cf.fitted_points(other), flat.target_warp.board(pw) @ turn.T + [10.0, -5.0, 3.0],
                                atol=1e-6)  # the same deformed board, turned
+
+
+def test_a_board_jittered_in_z_or_turned_in_its_plane_is_one_bowed_board():
+    """Z jittered by 3e-7 of the extent (planar to the views, 2.5-D to a Z-range test: the bow went unchecked and u0
+    94 sigma off), or the grid turned 30 deg in the plane Z = 0 (the bow's basis along X and Y: 1.59 mm for 1 mm):
+    the bow fitted as the board's."""
+    pw, pix, view = _capture(1.0, seed=1)
+    flat = calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE)
+    _, point = np.unique(pw, axis=0, return_inverse=True)  # each board point's own Z error, the same in every view
+    jittered = pw + np.c_[np.zeros((len(pw), 2)), np.random.default_rng(0).normal(0, 4.6e-5, point.max() + 1)[point]]
+    assert depth_range(jittered) is None and board_frame(jittered) is not None
+    turn = rodrigues(np.array([0.0, 0.0, np.radians(30.0)]))
+    for declared in (jittered, pw @ turn.T):
+        cal = calibrate(declared, pix, view, CAM.pixel_size_mm, SIZE)
+        assert cal.target_warp.fits_bow and cal.target_warp.depth_range_mm is None
+        np.testing.assert_allclose(np.sort(np.abs(cal.target_warp.coefficients_mm)),
+                                   np.sort(np.abs(flat.target_warp.coefficients_mm)), atol=3e-3)
+        np.testing.assert_allclose(cal.intrinsics.vector(flat.model.parameter_names),
+                                   flat.intrinsics.vector(flat.model.parameter_names), rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("edit", ["reflection", "empty extent"])
+def test_an_edited_board_frame_or_extent_is_refused_on_reading(edit):
+    pw, pix, view = _capture(1.0, seed=1)
+    cal = calibrate(pw @ rodrigues(np.array([0.7, -0.4, 0.3])).T, pix, view, CAM.pixel_size_mm, SIZE)
+    doc = CalibrationFile.from_calibration(cal).to_dict()
+    if edit == "reflection":
+        rows = doc["target_warp"]["board_frame"]["rotation"]
+        rows[2] = [-x for x in rows[2]]
+    else:
+        doc["target_warp"]["extent_mm"][1] = doc["target_warp"]["extent_mm"][0]
+    with pytest.raises(ValueError, match="determinant|x_min < x_max"):
+        CalibrationFile.from_dict(doc)

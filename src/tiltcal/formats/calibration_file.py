@@ -827,6 +827,9 @@ def _target_warp(tw) -> dict | None:
     for name, n in (("coefficients_mm", 2), ("extent_mm", 4)):
         values = jv.numbers(jv.member(tw, name, key), n, f"{key}.{name}")
         jv.within(values, MAX_COORDINATE, f"{key}.{name}")
+    x0, x1, y0, y1 = tw["extent_mm"]
+    if not (x0 < x1 and y0 < y1):
+        raise ValueError(f"{key}.extent_mm: [x_min, x_max, y_min, y_max] with x_min < x_max and y_min < y_max")
     for name in ("estimated", "bow_estimated", "stretch_estimated", "depth_scale_estimated"):
         if name in tw:
             jv.flag(tw[name], f"{key}.{name}")
@@ -840,8 +843,9 @@ def _target_warp(tw) -> dict | None:
         frame = jv.json_object(tw["board_frame"], f"{key}.board_frame")
         rows = jv.json_list(jv.member(frame, "rotation", f"{key}.board_frame"), f"{key}.board_frame.rotation")
         rotation = np.array([jv.numbers(r, 3, f"{key}.board_frame.rotation[{i}]") for i, r in enumerate(rows)])
-        if rotation.shape != (3, 3) or not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-6):
-            raise ValueError(f"{key}.board_frame.rotation: not a rotation (3 orthonormal rows)")
+        if (rotation.shape != (3, 3) or not np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-6)
+                or np.linalg.det(rotation) <= 0):
+            raise ValueError(f"{key}.board_frame.rotation: not a rotation (3 orthonormal rows, determinant +1)")
         jv.within(jv.numbers(jv.member(frame, "origin_mm", f"{key}.board_frame"), 3, f"{key}.board_frame.origin_mm"),
                   MAX_COORDINATE, f"{key}.board_frame.origin_mm")
     return tw

@@ -170,15 +170,25 @@ INLINE double footprint_grey(const Checkerboard *b, const Point *quad)
         return shade(b, cx, cy); /* inside one square: no edge (most fine pixels) */
     double xs[MAX_LINES], ys[MAX_LINES];
     const int nx = lines_between(b, 0, xmin, xmax, xs), ny = lines_between(b, 1, ymin, ymax, ys);
-    Point centre;
-    const double total = area2(quad, 4, &centre);
     if (nx == 0 && ny == 0)
         return shade(b, cx, cy);
-    if (nx < 0 || ny < 0 || !(fabs(total) > 0.0))
-        return shade(b, centre.x, centre.y); /* squares smaller than a fine pixel (or no area): its centre */
+    /* the areas in coordinates about the footprint's first corner: far from the board's origin, a footprint of
+     * 1e-9 mm lost its area to rounding (coverage -1.8 to 2.0 with the camera 1e-6 mm above the board) */
+    const Point o = quad[0];
     Point rest[MAX_VERTICES], strip[MAX_VERTICES], piece[MAX_VERTICES];
+    for (int i = 0; i < 4; i++) {
+        rest[i].x = quad[i].x - o.x;
+        rest[i].y = quad[i].y - o.y;
+    }
+    for (int i = 0; i < nx; i++)
+        xs[i] -= o.x;
+    for (int j = 0; j < ny; j++)
+        ys[j] -= o.y;
+    Point centre;
+    const double total = area2(rest, 4, &centre);
+    if (nx < 0 || ny < 0 || !(fabs(total) > 0.0))
+        return shade(b, cx, cy); /* squares smaller than a fine pixel (or no area): its centre */
     int n_rest = 4;
-    memcpy(rest, quad, sizeof(Point) * 4);
     double sum = 0.0;
     for (int i = 0; i <= nx && n_rest >= 3; i++) { /* strips between the x lines, each cut along the y lines */
         int n_strip = cut_off(rest, &n_rest, 0, xs, i, nx, strip);
@@ -187,7 +197,7 @@ INLINE double footprint_grey(const Checkerboard *b, const Point *quad)
             Point inside;
             const double a = n_piece >= 3 ? area2(piece, n_piece, &inside) : 0.0;
             if (a != 0.0)
-                sum += a * shade(b, inside.x, inside.y);
+                sum += a * shade(b, inside.x + o.x, inside.y + o.y);
         }
     }
     return sum / total;

@@ -191,7 +191,8 @@ def render_target(
     the board's exact mean over its footprint: the quadrilateral of the board points of its corner rays
     (interpolated between the exact rays of the pixel's corners, within 1e-4 px), cut along the squares' and the
     board's edges, its pieces' areas weighted by their grey (the area is the board's, not the image's: the
-    difference across a fine pixel is of the order of its size over the focal length, 1e-4 of its area). Any
+    difference across a fine pixel is of the order of its size over the focal length, 1e-4 of its area; at grazing
+    incidence it is not: a board seen 89.9 deg off its normal rendered 136 grey where image-area rays give 142). Any
     other target's fine pixel is one ray; in the pixels where those rays differ or differ from a neighbour's,
     and their eight neighbours, each fine pixel is the mean of stratified random rays, ``edge_supersample`` per
     pixel side (None: not; the same positions for the same arguments; a checkerboard needs none). The lens blur

@@ -56,7 +56,7 @@ WARP_CHI2 = 18.42  # chi-square with 2 degrees of freedom at p = 1e-4
 STRETCH_Z = 3.891  # sqrt of the chi-square with 1 degree of freedom at p = 1e-4
 LINEAR_Z = 3.0  # a step this many sigmas long or less is taken as it is; a longer one is refitted
 MAX_WARP_STEPS = 4
-MAX_FRAME_POINTS = 2000  # distinct points searched for the grid's direction (board_frame)
+MAX_FRAME_POINTS = 256  # distinct points whose nearest neighbours give the grid's direction (board_frame)
 
 
 @dataclass(frozen=True)
@@ -78,33 +78,52 @@ class BoardFrame:
                 "origin_mm": [float(x) for x in self.origin_mm]}
 
 
+def _spread(points_w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The points' centroid (3,), principal spreads (3,) and axes (3, 3), largest first."""
+    origin = points_w.mean(axis=0)
+    _, spread, axes = np.linalg.svd(points_w - origin, full_matrices=False)
+    return origin, spread, axes
+
+
+def _planar(spread: np.ndarray) -> bool:
+    """One plane: the smallest principal spread at most ``PLANAR_RTOL`` of the largest, as the views' geometry
+    judges it (a board declared with ``Z`` jittered by 1e-9 mm, or by 3e-7 of its extent, is planar)."""
+    return bool(spread[0] > 0 and spread[2] <= PLANAR_RTOL * spread[0])
+
+
 def board_frame(points_w: np.ndarray) -> BoardFrame | None:
-    """The :class:`BoardFrame` of points (N, 3) that lie in one plane which is not ``Z = const`` (its smallest
-    principal spread at most ``PLANAR_RTOL`` of its largest, as the views' geometry judges a plane), else None: a
-    board at one ``Z`` is in its own frame, a 2.5-D target's depths are along ``Z``. The board's x runs along its
-    grid (the mean direction, modulo 90 deg, from each of its distinct points to its nearest neighbour: the bow's
-    basis and the stretch are along the board's edges), of the four such directions the one nearest the world's X
-    (or Y when X is the plane's normal); its normal, the bow's positive direction, points along the world axis
-    nearest it (``+Y`` for a board at ``Y = 0``)."""
+    """The :class:`BoardFrame` of points (N, 3) that lie in one plane (:func:`_planar`), else None (a 2.5-D target,
+    whose depths are along ``Z``); None too for a board at exactly one ``Z`` whose grid runs along X and Y, which is
+    its own frame. The board's x runs along its grid (the mean direction, modulo 90 deg, from each of up to
+    ``MAX_FRAME_POINTS`` of its distinct points to its nearest neighbour: the bow's basis and the stretch are along
+    the board's edges; a grid turned 30 deg in the plane Z = 0 had its 1 mm bow reported as 1.59 mm, 8 sigma, with
+    the basis along X and Y), of the four such directions the one nearest the world's X (or Y when X is the plane's
+    normal); its normal, the bow's positive direction, points along the world axis nearest it (``+Y`` for a board
+    at ``Y = 0``)."""
     pw = np.asarray(points_w, float)
-    if len(pw) < 3 or depth_range(pw) is None:
+    if len(pw) < 3:
         return None
-    origin = pw.mean(axis=0)
-    _, spread, axes = np.linalg.svd(pw - origin, full_matrices=False)
-    if not spread[0] > 0 or spread[2] > PLANAR_RTOL * spread[0]:
+    origin, spread, axes = _spread(pw)
+    if not _planar(spread):
         return None
     normal = axes[2] * np.sign(axes[2][np.argmax(np.abs(axes[2]))])  # along the world axis nearest it: +Y for Y = 0
-    u, v = axes[0], np.cross(normal, axes[0])
-    q = np.unique(np.round((pw - origin) @ np.column_stack([u, v]), 9), axis=0)[:MAX_FRAME_POINTS]
-    gap = q[:, None, :] - q[None, :, :]
+    u = axes[0] - (axes[0] @ normal) * normal
+    u /= np.linalg.norm(u)
+    v = np.cross(normal, u)
+    q = np.unique(np.round((pw - origin) @ np.column_stack([u, v]), 9), axis=0)
+    some = q[:: max(1, len(q) // MAX_FRAME_POINTS)][:MAX_FRAME_POINTS]  # nearest neighbours of these among all
+    gap = some[:, None, :] - q[None, :, :]
     dist = np.einsum("ijk,ijk->ij", gap, gap)
-    np.fill_diagonal(dist, np.inf)
-    d = q[np.argmin(dist, axis=1)] - q
+    dist[dist == 0] = np.inf  # the point itself
+    d = q[np.argmin(dist, axis=1)] - some
     phi = 0.25 * np.angle(np.sum(np.exp(4j * np.arctan2(d[:, 1], d[:, 0]))))  # the grid's direction modulo 90 deg
     world_x = np.eye(3)[0] if abs(normal[0]) < 0.9 else np.eye(3)[1]
     candidates = [np.cos(phi + k * np.pi / 2) * u + np.sin(phi + k * np.pi / 2) * v for k in range(4)]
     x = max(candidates, key=lambda c: float(c @ world_x))
-    return BoardFrame(np.array([x, np.cross(normal, x), normal]), origin)
+    rotation = np.array([x, np.cross(normal, x), normal])
+    if np.ptp(pw[:, 2]) == 0 and np.abs(rotation - np.eye(3)).max() <= 1e-9:
+        return None  # already the board's own frame
+    return BoardFrame(rotation, origin)
 
 
 @dataclass(frozen=True)
@@ -296,15 +315,13 @@ def target_extent(points_w: np.ndarray) -> tuple[float, float, float, float] | N
 
 
 def depth_range(points_w: np.ndarray) -> tuple[float, float] | None:
-    """``(z_min, z_max)`` of a 2.5-D target's points (N, 3), or None when every point is at one ``Z`` (a planar
-    board: its depths' range at most ``PLANAR_RTOL`` of its extent in x or y; a board declared with ``Z`` jittered by
-    1e-9 mm was taken for a 2.5-D target, its bow left unchecked and f 8 sigma off)."""
+    """``(z_min, z_max)`` of a 2.5-D target's points (N, 3), or None for a planar board (:func:`_planar`, the views'
+    criterion: measured on the ``Z`` range instead, a board jittered by 2.3e-7 of its extent was 2.5-D here and
+    planar to the views, its bow unchecked and u0 94 sigma off)."""
     pw = np.asarray(points_w, float)
-    if not len(pw):
+    if len(pw) < 3:
         return None
-    z = pw[:, 2]
-    span = float(np.max(np.ptp(pw[:, :2], axis=0)))
-    return (float(z.min()), float(z.max())) if np.ptp(z) > PLANAR_RTOL * span else None
+    return None if _planar(_spread(pw)[1]) else (float(pw[:, 2].min()), float(pw[:, 2].max()))
 
 
 def warp_basis(points_w: np.ndarray, extent) -> np.ndarray:
