@@ -816,9 +816,10 @@ def _calibrate_points(
     ref, inliers = _fit(pw, pix, view, view_ids, analytic, poses, screen, None, rejection, keep)
     used = slice(None) if inliers is None else inliers
     on_used = replace(ref, residuals_px=ref.residuals_px[used])  # robust_refine gives every point's residual
-    frame = board_frame(pw[used])  # a planar board declared in another plane than Z = const: its own frame
+    checked = board_warp is None or board_warp is FLAT
+    frame = board_frame(pw[used]) if checked else None  # a board in another plane, or its grid turned: its own frame
     board_pw = pw[used] if frame is None else frame.to_board(pw[used])
-    extent = target_extent(board_pw) if board_warp is None or board_warp is FLAT else None
+    extent = target_extent(board_pw) if checked else None
     warp = None
     if extent is not None:  # a bowed or stretched target (solve/target_warp): fitted when the data show it
         depths = depth_range(board_pw)
