@@ -238,3 +238,16 @@ def test_an_edited_board_frame_or_extent_is_refused_on_reading(edit):
         doc["target_warp"]["extent_mm"][1] = doc["target_warp"]["extent_mm"][0]
     with pytest.raises(ValueError, match="determinant|x_min < x_max"):
         CalibrationFile.from_dict(doc)
+
+
+@pytest.mark.parametrize("spec", ["9x6", "5x5", "circles:7x5:15", "acircles:4x11:20", "charuco:7x5:15:11:DICT_5X5_100"])
+def test_the_board_frame_runs_along_every_targets_edges(spec):
+    """At Z = 0 along X and Y: no frame (the board's own); turned 30 deg in its plane: its x at 30 deg. An asymmetric
+    circle grid's nearest neighbours are diagonal: its edges are the tighter box's."""
+    from tiltcal.images.targets import parse_target
+
+    xy = parse_target(spec, 10.0 if ":" not in spec else None).points_mm()
+    pw = np.column_stack([xy, np.zeros(len(xy))])
+    assert board_frame(pw) is None
+    frame = board_frame(pw @ rodrigues(np.array([0.0, 0.0, np.radians(30.0)])).T)
+    assert np.degrees(np.arctan2(frame.rotation[0, 1], frame.rotation[0, 0])) == pytest.approx(30.0, abs=1e-6)
