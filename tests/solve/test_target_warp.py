@@ -251,3 +251,17 @@ def test_the_board_frame_runs_along_every_targets_edges(spec):
     assert board_frame(pw) is None
     frame = board_frame(pw @ rodrigues(np.array([0.0, 0.0, np.radians(30.0)])).T)
     assert np.degrees(np.arctan2(frame.rotation[0, 1], frame.rotation[0, 0])) == pytest.approx(30.0, abs=1e-6)
+
+
+def test_points_without_one_grid_keep_the_declared_axes():
+    """Random points, or two boards turned 30 deg apart, have no one grid direction: their frame is the declared one
+    (a frame from their nearest neighbours turned the bow's basis: 8 of 13 bowed random boards were refused)."""
+    rng = np.random.default_rng(5)
+    scattered = np.column_stack([rng.uniform(0, 200, 88), rng.uniform(0, 140, 88), np.zeros(88)])
+    gx, gy = np.meshgrid(np.arange(6) * 20.0, np.arange(8) * 20.0)
+    board = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    two = np.vstack([board, board @ rodrigues(np.array([0.0, 0.0, np.radians(30.0)])).T + [200.0, 0.0, 0.0]])
+    for pw in (scattered, two):
+        assert board_frame(pw) is None
+        frame = board_frame(pw[:, [0, 2, 1]])  # the same points declared at Y = 0: x along the world's X
+        np.testing.assert_allclose(frame.rotation[0], [1.0, 0.0, 0.0], atol=1e-9)

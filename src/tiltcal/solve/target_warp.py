@@ -57,6 +57,7 @@ STRETCH_Z = 3.891  # sqrt of the chi-square with 1 degree of freedom at p = 1e-4
 LINEAR_Z = 3.0  # a step this many sigmas long or less is taken as it is; a longer one is refitted
 MAX_WARP_STEPS = 4
 MAX_FRAME_POINTS = 256  # distinct points whose nearest neighbours give the grid's direction (board_frame)
+GRID_COHERENCE = 0.9  # their directions' agreement modulo 90 deg (|mean exp(4 i theta)|) that makes them one grid
 
 
 @dataclass(frozen=True)
@@ -94,13 +95,16 @@ def _planar(spread: np.ndarray) -> bool:
 def board_frame(points_w: np.ndarray) -> BoardFrame | None:
     """The :class:`BoardFrame` of points (N, 3) that lie in one plane (:func:`_planar`), else None (a 2.5-D target,
     whose depths are along ``Z``); None too for a board at exactly one ``Z`` whose grid runs along X and Y, which is
-    its own frame. The board's x runs along its grid (the mean direction, modulo 90 deg, from each of up to
-    ``MAX_FRAME_POINTS`` of its distinct points to its nearest neighbour, or 45 deg from it when that gives the
-    tighter bounding box, as for an asymmetric circle grid whose nearest neighbours are diagonal: the bow's basis and
-    the stretch are along the board's edges; a grid turned 30 deg in the plane Z = 0 had its 1 mm bow reported as
-    1.59 mm, 8 sigma, with the basis along X and Y), of the four such directions the one nearest the world's X (or
-    Y when X is the plane's normal); its normal, the bow's positive direction, points along the world axis nearest
-    it (``+Y`` for a board at ``Y = 0``)."""
+    its own frame.
+
+    The board's x runs along its grid: the mean direction, modulo 90 deg, from each of up to ``MAX_FRAME_POINTS``
+    of its distinct points to its nearest neighbour, or 45 deg from it when that gives the tighter bounding box (an
+    asymmetric circle grid's nearest neighbours are diagonal); when those directions do not agree
+    (``GRID_COHERENCE``: random points, two boards turned apart), the world's X in the plane, as declared. The bow's
+    basis and the stretch are then along the board's edges: a grid turned 30 deg in the plane Z = 0 had its 1 mm
+    bow reported as 1.59 mm, 8 sigma, with the basis along X and Y. Of the four directions, the one nearest the
+    world's X (or Y when X is the plane's normal); the normal, the bow's positive direction, points along the world
+    axis nearest it (``+Y`` for a board at ``Y = 0``)."""
     pw = np.asarray(points_w, float)
     if len(pw) < 3:
         return None
@@ -117,11 +121,15 @@ def board_frame(points_w: np.ndarray) -> BoardFrame | None:
     dist = np.einsum("ijk,ijk->ij", gap, gap)
     dist[dist == 0] = np.inf  # the point itself
     d = q[np.argmin(dist, axis=1)] - some
-    phi = 0.25 * np.angle(np.sum(np.exp(4j * np.arctan2(d[:, 1], d[:, 0]))))  # the grid's direction modulo 90 deg
-    # an asymmetric circle grid's nearest neighbours are diagonal: of phi and phi + 45 deg, the edges of the tighter box
-    phi = min((phi, phi + np.pi / 4), key=lambda a: float(np.prod(np.ptp(q @ [[np.cos(a), -np.sin(a)],
-                                                                              [np.sin(a), np.cos(a)]], axis=0))))
+    resultant = np.mean(np.exp(4j * np.arctan2(d[:, 1], d[:, 0])))
     world_x = np.eye(3)[0] if abs(normal[0]) < 0.9 else np.eye(3)[1]
+    if abs(resultant) >= GRID_COHERENCE:  # a grid: its direction modulo 90 deg
+        phi = 0.25 * np.angle(resultant)
+        # an asymmetric circle grid's nearest neighbours are diagonal: of phi and phi + 45 deg, the tighter box's
+        phi = min((phi, phi + np.pi / 4), key=lambda a: float(np.prod(np.ptp(q @ [[np.cos(a), -np.sin(a)],
+                                                                                  [np.sin(a), np.cos(a)]], axis=0))))
+    else:  # no one grid (random points, two boards turned apart): the world's X in the plane, as declared
+        phi = float(np.arctan2(world_x @ v, world_x @ u))
     candidates = [np.cos(phi + k * np.pi / 2) * u + np.sin(phi + k * np.pi / 2) * v for k in range(4)]
     x = max(candidates, key=lambda c: float(c @ world_x))
     rotation = np.array([x, np.cross(normal, x), normal])
