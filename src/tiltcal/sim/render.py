@@ -210,15 +210,31 @@ def render_target(
         target = Target("checkerboard", target.cols, target.rows, target.square_mm)
     w, h = image_size
     f = int(supersample)
-    vv, uu = np.mgrid[0:h, 0:w]
-    pixels = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
     corners = _corner_rays(intr, image_size)
-    checker = getattr(target, "kind", None) == "checkerboard"
-    if checker:  # straight edges: each fine pixel's exact coverage
+    if getattr(target, "kind", None) == "checkerboard":  # straight edges: each fine pixel's exact coverage
         fine = _checker_coverage(target, intr, pose, corners, f, z_mm)
     else:
-        fine = _sample(intr, pose, target, pixels, f, z_mm, corners)  # (P, f, f): one ray per fine pixel
-    if not checker and edge_supersample and int(edge_supersample) > f:
+        fine = _point_sampled(intr, pose, target, image_size, f, z_mm, corners, edge_supersample)
+    img = fine.reshape(h, w, f, f).transpose(0, 2, 1, 3).reshape(h * f, w * f)
+    if blur_px > 0:  # the optics blur the image on the sensor, then each pixel integrates its area
+        img = cv2.GaussianBlur(img, (0, 0), blur_px * f)
+    img = img.reshape(h, f, w, f).mean(axis=(1, 3))
+    rng = rng or np.random.default_rng(0)
+    img = img * 255.0 + rng.normal(0.0, noise_gray, img.shape)
+    return np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+
+def _point_sampled(intr, pose, target, image_size, f: int, z_mm: float, corners, edge_supersample) -> np.ndarray:
+    """Any target's grey ``(H W, f, f)`` of each pixel's fine pixels: one ray each, and in the edge pixels (their
+    rays differ, or their neighbours' do) and their eight neighbours the mean of ``edge_supersample`` stratified
+    rays a pixel side (:func:`render_target`)."""
+    import cv2  # deferred: start-up time
+
+    w, h = image_size
+    vv, uu = np.mgrid[0:h, 0:w]
+    pixels = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
+    fine = _sample(intr, pose, target, pixels, f, z_mm, corners)  # (P, f, f): one ray per fine pixel
+    if edge_supersample and int(edge_supersample) > f:
         # an edge pixel: its rays differ, or its neighbours' do (an edge between two rows of rays)
         mean = fine.mean(axis=(1, 2)).reshape(h, w)
         box = np.ones((3, 3), np.uint8)
@@ -229,13 +245,7 @@ def render_target(
         jitter = np.random.default_rng(EDGE_JITTER_SEED)  # the same image for the same arguments
         rays = _sample(intr, pose, target, pixels[near], f * m, z_mm, corners, jitter)
         fine[near] = rays.reshape(-1, f, m, f, m).mean(axis=(2, 4))
-    img = fine.reshape(h, w, f, f).transpose(0, 2, 1, 3).reshape(h * f, w * f)
-    if blur_px > 0:  # the optics blur the image on the sensor, then each pixel integrates its area
-        img = cv2.GaussianBlur(img, (0, 0), blur_px * f)
-    img = img.reshape(h, f, w, f).mean(axis=(1, 3))
-    rng = rng or np.random.default_rng(0)
-    img = img * 255.0 + rng.normal(0.0, noise_gray, img.shape)
-    return np.clip(np.round(img), 0, 255).astype(np.uint8)
+    return fine
 
 
 def target_pixels(intr: Intrinsics, pose: Pose, target, z_mm: float = 0.0) -> np.ndarray:

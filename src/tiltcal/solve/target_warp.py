@@ -29,8 +29,9 @@ the same ``p`` with one degree of freedom) sigmas from 0, the covariance widened
 correlated within views. The calibration then fits the deformed target (``Calibration.target_warp``), and every
 sigma gains ``G^T cov G``, ``G`` (k, C) each intrinsic's change per unit of each fitted part.
 
-A planar board declared in another plane than ``Z = const`` (``Y = 0``, or measured points in any plane) is
-deformed in its own frame (:class:`BoardFrame`): its x axis along its grid, its normal the bow's direction.
+A planar board declared in another plane than ``Z = const`` (``Y = 0``, or any other), or at ``Z = 0`` with its grid
+turned in the plane, is deformed in its own frame (:class:`BoardFrame`): its x axis along its grid, its normal the
+bow's direction.
 Taken for a 2.5-D target, such a board 1 mm bowed gave f 3-3.5 sigma off with a warning, or was refused as
 systematic; now it is fitted as the same board declared at ``Z = 0``.
 """
@@ -44,7 +45,7 @@ import numpy as np
 from tiltcal.model.covariance import mahalanobis
 from tiltcal.solve.nuisance import PointJacobians, nuisance_step, point_jacobians
 from tiltcal.solve.refine import Refinement, refine
-from tiltcal.solve.views import PLANAR_RTOL
+from tiltcal.solve.views import planar_spread
 
 __all__ = [
     "WARP_CHI2", "STRETCH_Z", "BoardFrame", "board_frame", "TargetWarp", "fitted_board", "target_extent",
@@ -87,9 +88,9 @@ def _spread(points_w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _planar(spread: np.ndarray) -> bool:
-    """One plane: the smallest principal spread at most ``PLANAR_RTOL`` of the largest, as the views' geometry
-    judges it (a board declared with ``Z`` jittered by 1e-9 mm, or by 3e-7 of its extent, is planar)."""
-    return bool(spread[0] > 0 and spread[2] <= PLANAR_RTOL * spread[0])
+    """One plane, as the views' geometry judges it (:func:`~tiltcal.solve.views.planar_spread`; a board declared with
+    ``Z`` jittered by 1e-9 mm, or by 3e-7 of its extent, is planar), and not one point."""
+    return bool(spread[0] > 0 and planar_spread(spread))
 
 
 def board_frame(points_w: np.ndarray) -> BoardFrame | None:
@@ -163,7 +164,7 @@ class TargetWarp:
     depth_range_mm: tuple[float, float] | None = None  # a 2.5-D target's; None for a planar board
     depth_scale: float = 0.0  # the depths over the y pitch, minus 1
     depth_scale_sigma: float = np.inf
-    frame: BoardFrame | None = None  # a planar board declared in another plane than Z = const: its own frame
+    frame: BoardFrame | None = None  # a planar board's own frame (another plane, or its grid turned), or None
 
     @property
     def chi2(self) -> float:

@@ -34,8 +34,9 @@ each axis, 12 columns; ``a`` with variance ``t^2`` a coefficient, drawn anew for
 ``s^2`` and ``t^2`` from the residuals' parts inside and outside the span of ``B`` (method of moments, pooled over
 the views). Beyond chance (``CORRELATED_P``), each pose's covariance given the intrinsics gains
 ``t^2 (M B)(M B)^T``, ``M = (J^T J)^-1 J^T`` the view's pose estimator: the part of the field its pose took
-up. On the smooth fields of ``benchmarks/bench_coverage.py`` (1-3 times the noise) the views' orientations were
-5.6-6.1 times their sigma about the optic axis, 0.97-1.01 with it; with white noise nothing changes.
+up. On the smooth fields of ``benchmarks/bench_coverage.py`` (1-3 times the noise, planar) the views' orientations
+were 2.2-5.8 times their sigma on their worst axis (``auto`` on a plain, tilted or decentered lens, and ``k2+tilt``),
+0.93-1.20 with it; with white noise and video stills nothing changes.
 """
 
 from __future__ import annotations

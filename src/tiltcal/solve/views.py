@@ -20,6 +20,7 @@ __all__ = [
     "segment_gram",
     "target_neighbours",
     "PLANAR_RTOL",
+    "planar_spread",
     "COLLINEAR_RTOL",
 ]
 
@@ -46,13 +47,20 @@ class ViewGeometry:
 
     @property
     def planar(self) -> np.ndarray:
-        """(V,) bool: the view's world points lie on one plane (least spread below ``PLANAR_RTOL`` of the most)."""
-        return self.spread_mm[:, 2] <= PLANAR_RTOL * self.spread_mm[:, 0]
+        """(V,) bool: the view's world points lie on one plane (:func:`planar_spread`)."""
+        return planar_spread(self.spread_mm)
 
     @property
     def collinear(self) -> np.ndarray:
         """(V,) bool: the view's world points lie on one line (or one point)."""
         return self.spread_mm[:, 1] <= COLLINEAR_RTOL * self.spread_mm[:, 0]
+
+
+def planar_spread(spread_mm: np.ndarray) -> np.ndarray:
+    """Whether points of principal spreads ``spread_mm`` (..., 3), largest first, lie on one plane: the least spread
+    at most ``PLANAR_RTOL`` of the most (the one criterion of the views and of the target's deformation)."""
+    spread = np.asarray(spread_mm, float)
+    return spread[..., 2] <= PLANAR_RTOL * spread[..., 0]
 
 
 def view_order(view: np.ndarray) -> np.ndarray:
