@@ -17,6 +17,8 @@
    (``tests/data/opencv_left``), alternating.
 5. Peak memory (VmHWM) of ``tiltcal calibrate`` on 1,000 planar and 1,000 2.5-D views, fresh processes.
 ``plot`` draws time against views and against points, log-log (``docs/figures/speed.png``).
+``python benchmarks/bench_speed.py render``: seconds per rendered checkerboard image and for ``tiltcal report`` of
+1,000 views (:func:`render_and_report`).
 """
 
 from __future__ import annotations
@@ -272,8 +274,40 @@ def library_only(repeats: int = 3) -> str:
     return report({"views": res["views"], "points": [], "process": {}, "memory": {}})
 
 
+def render_and_report(repeats: int = 3, n_images: int = 6, report_views: int = 1000) -> str:
+    """Seconds per rendered 640 x 480 checkerboard image (``capture`` of ``n_images``) and for ``tiltcal report`` of
+    ``report_views`` planar views (the installed command, its calibration made first): medians of ``repeats`` runs
+    and their range (``python benchmarks/bench_speed.py render``)."""
+    from tiltcal.sim.render import Board, capture
+
+    render = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        capture(paper_camera(), Board(9, 6, 10.0), n_views=n_images, seed=0, progress=False)
+        render.append((time.perf_counter() - t0) / n_images)
+    with tempfile.TemporaryDirectory() as tmp:
+        csv, cal = _write(planar(report_views), Path(tmp) / "p.csv"), Path(tmp) / "c.json"
+        calibrate_cmd, _ = _commands(csv, cal)
+        _run([*calibrate_cmd, "--model", "k2+tilt", "--no-tilt-evidence"])
+        exe = str(Path(sys.executable).with_name("tiltcal"))
+        report = []
+        for k in range(repeats):
+            t0 = time.perf_counter()
+            _run([exe, "report", str(cal), str(csv), "-o", str(Path(tmp) / f"r{k}"), "-q"])
+            report.append(time.perf_counter() - t0)
+    return "\n".join([
+        "| what | median | range |", "|---|---|---|",
+        f"| rendering one 640 x 480 checkerboard image | {statistics.median(render):.3f} s | "
+        f"{min(render):.3f}-{max(render):.3f} s |",
+        f"| `tiltcal report` of {report_views:,} planar views | {statistics.median(report):.2f} s | "
+        f"{min(report):.2f}-{max(report):.2f} s |",
+    ])
+
+
 if __name__ == "__main__" and sys.argv[1:] == ["library"]:
     print(library_only())
+elif __name__ == "__main__" and sys.argv[1:] == ["render"]:
+    print(render_and_report())
 elif __name__ == "__main__":
     result = main()
     print(report(result))

@@ -50,6 +50,11 @@ def test_speed_benchmark_runs_side_by_side_and_plots(tmp_path):
     assert (tmp_path / "speed.png").stat().st_size > 1000
 
 
+def test_render_and_report_timings_run():
+    text = bench_speed.render_and_report(repeats=1, n_images=1, report_views=5)
+    assert "| rendering one 640 x 480 checkerboard image |" in text and "`tiltcal report` of 5 planar views" in text
+
+
 def test_experiments_benchmark_runs_on_local_workers():
     res = bench_experiments.main(trials=2, levels="0.1,0.2", cameras=3, workers_tried=(2,))  # one cluster each
     assert [r[0] for r in res["sweep"]] == [2] and all(r[4] == 3 for r in res["batch"])
