@@ -247,7 +247,7 @@ def test_a_signal_mid_run_exits_cleanly(tmp_path, sig, code, line):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == code
+    assert proc.returncode == code, err.decode()[-2000:]  # what the run printed, should it die otherwise
     assert err.decode() == f"tiltcal: {line} ({signal.Signals(sig).name})\n"
     left = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*"))
     assert left == [], (left, err.decode())  # no temporary file, no folder created by the run

@@ -68,7 +68,7 @@ def report(case):
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(rh, "save_figure", keep)
-        index = rh.write_report(case.cf, case.pts, case.folder / "out")
+        index = rh.write_report(case.cf, case.pts, case.folder / "out", processes=1)  # every figure drawn here
     return index, figures
 
 
@@ -143,6 +143,13 @@ def test_a_mismatched_pair_raises_before_creating_the_folder(case, tmp_path, mak
         rh.write_report(cf, pts, out)
     assert "\n" not in str(err.value)
     assert not (tmp_path / "never").exists()
+
+
+def test_the_report_drawn_in_two_processes_is_the_one_drawn_in_one(case, report, tmp_path):
+    index = rh.write_report(case.cf, case.pts, tmp_path / "two", processes=2)  # forked where it can be
+    one = report[0].parent
+    assert sorted(p.name for p in index.parent.iterdir()) == sorted(rh.REPORT_FILES)
+    assert all((index.parent / n).read_bytes() == (one / n).read_bytes() for n in rh.REPORT_FILES)
 
 
 # --- the page -------------------------------------------------------------------------------------

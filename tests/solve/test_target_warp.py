@@ -14,14 +14,14 @@ CAM = Intrinsics(12.0, (652.0, 498.0), -0.12 / 12.0**2, 0.05 / 12.0**4, 0.0, 0.0
 SIZE = (1280, 1024)
 
 
-def _capture(sag_mm, seed, n_views=15, scale=(1.0, 1.0)):
-    """15 planar views of an 11 x 8 board (20 mm) bowed by ``sag_mm`` along x, its x and y printed ``scale`` times
-    the declared pitch, declared flat and as designed."""
+def _capture(sag_mm, seed, n_views=15, scale=(1.0, 1.0), rows=8):
+    """15 planar views of an 11 x ``rows`` board (20 mm) bowed by ``sag_mm`` along x, its x and y printed ``scale``
+    times the declared pitch, declared flat and as designed."""
     rng = np.random.default_rng(seed)
-    gx, gy = np.meshgrid(np.arange(11) * 20.0, np.arange(8) * 20.0)
+    gx, gy = np.meshgrid(np.arange(11) * 20.0, np.arange(rows) * 20.0)
     flat = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
     real = warped(flat, (sag_mm, 0.0), target_extent(flat)) * [*scale, 1.0]
-    centre = np.array([100.0, 70.0, 0.0])
+    centre = np.array([100.0, 10.0 * (rows - 1), 0.0])
     pts, pix, view, poses = [], [], [], []
     for v in range(n_views):
         ang, az = np.radians(rng.uniform(5, 40)), rng.uniform(0, 2 * np.pi)
@@ -68,6 +68,23 @@ def test_a_flat_board_is_checked_and_left_flat(seed):
     assert not cal.target_warp.estimated and cal.target_warp.chi2 < 18.42
     assert "target-warp" not in [w["code"] for w in cal.warnings]
     assert not cal.target_warp.stretch_shown and "target-stretch" not in [w["code"] for w in cal.warnings]
+
+
+@pytest.mark.parametrize("sag_mm", [1.0, 0.0])
+def test_a_board_of_two_rows_has_its_bow_measured_along_x_alone(sag_mm):
+    # on two rows 1 - y_n^2 is 0 at every point: the bow's y coefficient is unmeasured, not the whole bow (which left
+    # f 5 sigma off with no warning)
+    pw, pix, view = _capture(sag_mm, seed=1, rows=2)
+    cal = calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE)
+    warp = cal.target_warp
+    assert warp.bow_measured.tolist() == [True, False]
+    assert abs(warp.coefficients_mm[0] - sag_mm) < 4 * warp.sigma_mm[0] and warp.coefficients_mm[1] == 0.0
+    assert abs(cal.errors(CAM)[0] / cal.intrinsic_sigma[0]) < 3
+    warned = [w["message"] for w in cal.warnings if w["code"] == "target-warp"]
+    assert warp.estimated == bool(sag_mm) and len(warned) == bool(sag_mm)
+    assert all("an unmeasured amount along y" in m for m in warned)
+    record = CalibrationFile.from_calibration(cal).to_dict()["target_warp"]
+    assert record["sigma_mm"][1] is None and np.isfinite(record["chi2"])
 
 
 def test_warped_stretches_x_about_the_extent_centre():

@@ -15,18 +15,25 @@ start, closed connections...) raises :class:`ClusterError` after the results tha
 dask's log messages and tracebacks are silenced while tasks run.
 
 dask.distributed is imported only when a cluster is asked for (the ``cluster`` extra).
+
+:func:`in_two_processes` is the small case: a few jobs that write files (a report's figures), half of them in a
+forked copy of this process.
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import pickle
+import signal
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import closing, contextmanager, suppress
 
 from tiltcal.base.errors import ClusterError, WorkerLost
 from tiltcal.base.progress import Progress
 
-__all__ = ["ClusterError", "WorkerLost", "require_cluster", "run_tasks"]
+__all__ = ["ClusterError", "WorkerLost", "require_cluster", "run_tasks", "can_fork", "in_two_processes"]
 
 LOCAL_ALLOWED_FAILURES = 1  # a task whose worker dies is run once more on the local cluster
 
@@ -179,3 +186,66 @@ def run_tasks(
     finally:
         bar.stop()
     return out
+
+
+def can_fork() -> bool:
+    """Linux with two cores or more for this process: :func:`in_two_processes` forks (macOS's system libraries are
+    not fork-safe, Windows cannot fork)."""
+    return sys.platform.startswith("linux") and len(os.sched_getaffinity(0)) >= 2
+
+
+def in_two_processes(jobs: Sequence[Callable[[], object]], on_done: Callable[[], None] | None = None) -> None:
+    """Run ``jobs``, whose effects are their output (files written), every second one in a forked child.
+
+    What the child raises is raised here (pickled back; a signal's exception too: ``KeyboardInterrupt``, the CLI's
+    ``Terminated``) after both halves have ended: a failure here kills the child first, so the caller's clean-up
+    never runs while it writes. The child never unwinds this process's frames (their ``finally`` blocks are the
+    parent's): it leaves by ``os._exit``. ``on_done()`` is called after each job (the child's at the end).
+    Sequential where :func:`can_fork` is False.
+    """
+    done = on_done or (lambda: None)
+    if len(jobs) < 2 or not can_fork():
+        for job in jobs:
+            job()
+            done()
+        return
+    read_end, write_end = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child
+        code = 0
+        try:
+            os.close(read_end)
+            for job in jobs[1::2]:
+                job()
+        except BaseException as exc:  # noqa: BLE001 (every failure goes to the parent)
+            code = 1
+            _send(write_end, exc)
+        finally:
+            os._exit(code)
+    os.close(write_end)
+    try:
+        for job in jobs[0::2]:
+            job()
+            done()
+    except BaseException:
+        with suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+        raise
+    finally:
+        with os.fdopen(read_end, "rb") as pipe:
+            failure = pipe.read()
+        _, status = os.waitpid(pid, 0)
+    if status:
+        raise pickle.loads(failure) if failure else RuntimeError(f"the second process ended with status {status}")
+    for _ in jobs[1::2]:
+        done()
+
+
+def _send(fd: int, exc: BaseException) -> None:
+    """The exception ``exc``, pickled, down the pipe ``fd`` (its type and message when it cannot be pickled)."""
+    try:
+        payload = pickle.dumps(exc)
+    except Exception:  # noqa: BLE001
+        payload = pickle.dumps(RuntimeError(f"{type(exc).__name__}: {exc}"))
+    with os.fdopen(fd, "wb") as pipe:
+        pipe.write(payload)

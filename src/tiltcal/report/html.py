@@ -26,12 +26,14 @@ import os
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from tiltcal.base.atomic import output_files, write_text
 from tiltcal.base.errors import InputError, shorten
+from tiltcal.base.parallel import in_two_processes
 from tiltcal.base.progress import Progress
 from tiltcal.formats.calibration_file import CalibrationFile, without_views
 from tiltcal.images.undistort import distort_points
@@ -347,11 +349,12 @@ def plot_residual_scatter(
         for v, (colour, marker) in enumerate(styles):
             m = drawn & (view == v)
             ax.plot(res[m, 0], res[m, 1], marker, ls="none", ms=3, mew=0, color=colour, label=str(view_ids[v]))
-    else:  # one series a marker, each point its view's colour: a thousand views drew in 3 s
-        colours, markers = np.array([c for c, _ in styles]), np.array([m for _, m in styles])
-        for marker in dict.fromkeys(markers):
-            m = drawn & (markers[view] == marker)
-            ax.scatter(res[m, 0], res[m, 1], s=9, marker=marker, c=colours[view[m]], linewidths=0)
+    else:  # one series a style (at most 100): a thousand views drew in 3 s a view, 2 s as coloured scatters
+        series: dict = {}
+        style = np.array([series.setdefault(st, len(series)) for st in styles])[view]
+        for s, (colour, marker) in enumerate(series):
+            m = drawn & (style == s)
+            ax.plot(res[m, 0], res[m, 1], marker, ls="none", ms=3, mew=0, color=colour)
     out = ~inlier
     if out.any():
         ax.plot(res[out, 0], res[out, 1], label=f"{OUTLIER_LABEL}: {int(out.sum())}", **_OUTLIER_STYLE)
@@ -901,7 +904,7 @@ image {cf.image_size[0]} x {cf.image_size[1]} px, pixel pitch {pitch}.</p>
 
 
 def write_report(
-    cf: CalibrationFile, pts: PointSet, out_dir: str | os.PathLike, progress: bool | None = None
+    cf: CalibrationFile, pts: PointSet, out_dir: str | os.PathLike, progress: bool | None = None, processes: int = 2
 ) -> Path:
     """Check the pair (:func:`check_pair`), then write the six figures and ``index.html`` into ``out_dir``.
 
@@ -914,6 +917,8 @@ def write_report(
     pts : the points CSV it was calibrated from.
     out_dir : the output folder, created (with its parents) only once the pair has been checked.
     progress : a bar on stderr over the figures (:class:`~tiltcal.base.progress.Progress`; None: on a terminal).
+    processes : 2 draws half of the figures in a forked copy of this process (on Linux with 2 cores or more,
+        :func:`~tiltcal.base.parallel.in_two_processes`); 1 draws them all here (a caller that inspects them).
 
     Returns
     -------
@@ -947,9 +952,14 @@ def write_report(
     bar = Progress(len(figures), "report", enabled=progress)
     try:
         with output_files(out_dir, REPORT_FILES) as stage:
-            for draw, name in zip(figures, REPORT_FILES, strict=True):
-                draw(stage / name)
-                bar.advance()
+            pyplot()  # imported once, before the fork
+            jobs = [partial(draw, stage / name) for draw, name in zip(figures, REPORT_FILES, strict=True)]
+            if processes > 1:  # a thousand views: 3.5-3.9 s in one process
+                in_two_processes(jobs, bar.advance)
+            else:
+                for job in jobs:
+                    job()
+                    bar.advance()
     finally:
         bar.stop()
     return Path(out_dir) / "index.html"

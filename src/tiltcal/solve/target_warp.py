@@ -167,14 +167,23 @@ class TargetWarp:
     frame: BoardFrame | None = None  # a planar board's own frame (another plane, or its grid turned), or None
 
     @property
+    def bow_measured(self) -> np.ndarray:
+        """Which of ``(c_x, c_y)`` the data measure (2,): not ``c_y`` on a board of two rows, whose ``1 - y_n^2`` is
+        0 at every point (nor ``c_x`` on two columns)."""
+        return np.isfinite(np.diag(self.covariance))
+
+    @property
     def chi2(self) -> float:
-        """The bow coefficients' Mahalanobis distance from a flat board, squared."""
-        return mahalanobis(self.coefficients_mm, self.covariance) ** 2
+        """The measured bow coefficients' Mahalanobis distance from a flat board, squared (NaN when none is)."""
+        m = self.bow_measured
+        return mahalanobis(self.coefficients_mm[m], self.covariance[np.ix_(m, m)]) ** 2 if m.any() else np.nan
 
     @property
     def shown(self) -> bool:
-        """A bow beyond chance: ``chi2`` above ``WARP_CHI2``."""
-        return bool(np.isfinite(self.chi2) and self.chi2 > WARP_CHI2)
+        """A bow beyond chance: ``chi2`` above ``WARP_CHI2`` (``STRETCH_Z^2`` when one coefficient is measured: the
+        same ``p``)."""
+        limit = WARP_CHI2 if self.bow_measured.all() else STRETCH_Z**2
+        return bool(np.isfinite(self.chi2) and self.chi2 > limit)
 
     stretch_z = property(lambda self: _sigmas(self.stretch, self.stretch_sigma), doc="The stretch's sigmas from 0.")
     depth_z = property(lambda self: _sigmas(self.depth_scale, self.depth_scale_sigma),
@@ -198,8 +207,9 @@ class TargetWarp:
 
     @property
     def parts(self) -> tuple[bool, bool, bool, bool]:
-        """Which of ``(c_x, c_y, s, d)`` the deformed target has."""
-        return (self.fits_bow, self.fits_bow, self.fits_stretch, self.fits_depth)
+        """Which of ``(c_x, c_y, s, d)`` the deformed target has (of the bow, the coefficients measured)."""
+        bow_x, bow_y = (bool(b) for b in self.fits_bow & self.bow_measured)
+        return (bow_x, bow_y, self.fits_stretch, self.fits_depth)
 
     def board(self, points_w: np.ndarray) -> np.ndarray:
         """The declared target's points ``points_w`` on the target as fitted (the parts shown)."""
@@ -227,8 +237,8 @@ class TargetWarp:
     def warnings(self) -> list[dict]:
         """For each part (the bow, the stretch, the depth scale), a warning (``target-warp``, ``target-stretch``,
         ``target-depth``) when the calibration fits it, or when the data show it and it is not fitted."""
-        (cx, cy), (sx, sy) = self.coefficients_mm, self.sigma_mm
-        bow = f"{cx:.3f} +- {sx:.2g} mm along x and {cy:.3f} +- {sy:.2g} mm along y"
+        bow = " and ".join(f"{c:.3f} +- {s:.2g} mm along {ax}" if np.isfinite(s) else f"an unmeasured amount along {ax}"
+                           for c, s, ax in zip(self.coefficients_mm, self.sigma_mm, "xy"))
         stretch = _relative(self.stretch, self.stretch_sigma, self.stretch_z, "than its y pitch")
         depth = _relative(self.depth_scale, self.depth_scale_sigma, self.depth_z, "than declared against its y pitch")
         return [
@@ -391,7 +401,9 @@ def measure_warp(ref: Refinement, pw, pix, view, extent, depth_range_mm=None,
     planar board's bow and stretch, or (``depth_range_mm`` given) a 2.5-D target's stretch and depth scale; and
     the fit of the deformed target nearest it (``ref`` unless the step was long: then refitted, ``MAX_WARP_STEPS``
     at most). ``extent`` and ``depth_range_mm`` are in the board's ``frame`` when it is given."""
-    measured = np.array([depth_range_mm is None] * 2 + [True, depth_range_mm is not None])
+    board = np.asarray(pw, float) if frame is None else frame.to_board(pw)
+    bow = (depth_range_mm is None) & np.any(warp_basis(board, extent) > 0, axis=0)  # 2 rows: no c_y
+    measured = np.array([*bow, True, depth_range_mm is not None])
     c, fit = np.zeros(4), ref
 
     def deformed(c):

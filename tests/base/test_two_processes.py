@@ -1,0 +1,80 @@
+"""tiltcal.base.parallel.in_two_processes: half of the jobs in a forked child, its failures raised here."""
+
+import os
+import signal
+import time
+
+import pytest
+
+from tiltcal.base.parallel import can_fork, in_two_processes
+
+forks = pytest.mark.skipif(not can_fork(), reason="forks on Linux with 2 cores only")
+
+
+def _writer(path, text):
+    return lambda: path.write_text(f"{text} {os.getpid()}")
+
+
+@forks
+def test_every_job_runs_once_half_of_them_in_another_process(tmp_path):
+    paths = [tmp_path / f"{i}.txt" for i in range(5)]
+    done = []
+    in_two_processes([_writer(p, i) for i, p in enumerate(paths)], lambda: done.append(1))
+    texts = [p.read_text().split() for p in paths]
+    assert [t[0] for t in texts] == ["0", "1", "2", "3", "4"] and len(done) == 5
+    pids = [int(t[1]) for t in texts]
+    assert pids[0::2] == [os.getpid()] * 3 and len(set(pids[1::2])) == 1 and pids[1] != os.getpid()
+
+
+@forks
+def test_the_childs_failure_is_raised_here_with_its_type_and_file(tmp_path):
+    def full():
+        raise OSError(28, "No space left on device", str(tmp_path / "b.png"))
+
+    with pytest.raises(OSError, match="No space") as info:
+        in_two_processes([_writer(tmp_path / "a.txt", "a"), full])
+    assert info.value.filename == str(tmp_path / "b.png") and (tmp_path / "a.txt").exists()
+
+
+@forks
+@pytest.mark.parametrize("exc", [KeyboardInterrupt(), ValueError(lambda: None)])  # a signal's; one not picklable
+def test_a_signal_or_an_unpicklable_error_in_the_child_comes_back(exc):
+    def fail():
+        raise exc
+
+    with pytest.raises((KeyboardInterrupt, RuntimeError)) as info:
+        in_two_processes([lambda: None, fail])
+    assert isinstance(info.value, KeyboardInterrupt) == isinstance(exc, KeyboardInterrupt)
+    assert isinstance(exc, KeyboardInterrupt) or str(info.value).startswith("ValueError: <function")
+
+
+@forks
+def test_a_failure_here_stops_the_child_before_the_caller_goes_on(tmp_path):
+    marker = tmp_path / "late.txt"
+
+    def slow():
+        time.sleep(3)
+        marker.write_text("written after the caller cleaned up")
+
+    def fail():
+        raise ValueError("here")
+
+    t0 = time.monotonic()
+    with pytest.raises(ValueError, match="here"):
+        in_two_processes([fail, slow])
+    assert time.monotonic() - t0 < 2.5  # killed, not awaited
+    time.sleep(0.2)
+    assert not marker.exists()
+
+
+@forks
+def test_a_child_killed_by_a_signal_is_an_error():
+    with pytest.raises(RuntimeError, match="second process ended"):
+        in_two_processes([lambda: None, lambda: os.kill(os.getpid(), signal.SIGKILL)])
+
+
+def test_without_fork_the_jobs_run_here_in_order(tmp_path, monkeypatch):
+    monkeypatch.setattr("tiltcal.base.parallel.can_fork", lambda: False)
+    order = []
+    in_two_processes([lambda i=i: order.append(i) for i in range(3)])
+    assert order == [0, 1, 2]
