@@ -2,11 +2,13 @@
 
 import os
 import signal
+import threading
 import time
 
 import pytest
 
 from tiltcal.base.parallel import can_fork, in_two_processes
+from tiltcal.base.progress import Progress
 
 forks = pytest.mark.skipif(not can_fork(), reason="forks on Linux with 2 cores only")
 
@@ -71,6 +73,25 @@ def test_a_failure_here_stops_the_child_before_the_caller_goes_on(tmp_path):
 def test_a_child_killed_by_a_signal_is_an_error():
     with pytest.raises(RuntimeError, match="second process ended"):
         in_two_processes([lambda: None, lambda: os.kill(os.getpid(), signal.SIGKILL)])
+
+
+@pytest.mark.parametrize("shown", [False, True])
+def test_a_progress_bar_starts_no_thread(shown, capsys):
+    bar = Progress(3, "x", enabled=shown)  # tqdm's monitor thread would keep report from forking
+    bar.advance()
+    assert [t.name for t in threading.enumerate()] == ["MainThread"]
+    bar.stop()
+
+
+def test_another_thread_running_means_no_fork():
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        assert not can_fork()
+    finally:
+        stop.set()
+        t.join()
 
 
 def test_without_fork_the_jobs_run_here_in_order(tmp_path, monkeypatch):

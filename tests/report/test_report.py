@@ -1,5 +1,7 @@
 """The visual report (tiltcal.report.html): it shows calibrate's numbers, marks the outliers, checks its inputs."""
 
+import os
+import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -9,6 +11,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.quiver import QuiverKey
 
 from tiltcal.base.errors import InputError
+from tiltcal.base.parallel import can_fork
 from tiltcal.formats.calibration_file import CalibrationFile
 from tiltcal.formats.points_csv import read_points_csv, write_points_csv
 from tiltcal.model.camera import look_at_pose, project
@@ -146,7 +149,9 @@ def test_a_mismatched_pair_raises_before_creating_the_folder(case, tmp_path, mak
 
 
 def test_the_report_drawn_in_two_processes_is_the_one_drawn_in_one(case, report, tmp_path):
-    index = rh.write_report(case.cf, case.pts, tmp_path / "two", processes=2)  # forked where it can be
+    if sys.platform.startswith("linux") and len(os.sched_getaffinity(0)) >= 2:
+        assert can_fork()  # two processes against one, not one against one
+    index = rh.write_report(case.cf, case.pts, tmp_path / "two", processes=2)
     one = report[0].parent
     assert sorted(p.name for p in index.parent.iterdir()) == sorted(rh.REPORT_FILES)
     assert all((index.parent / n).read_bytes() == (one / n).read_bytes() for n in rh.REPORT_FILES)

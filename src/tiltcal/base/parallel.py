@@ -27,6 +27,7 @@ import os
 import pickle
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import closing, contextmanager, suppress
 
@@ -189,9 +190,11 @@ def run_tasks(
 
 
 def can_fork() -> bool:
-    """Linux with two cores or more for this process: :func:`in_two_processes` forks (macOS's system libraries are
-    not fork-safe, Windows cannot fork)."""
-    return sys.platform.startswith("linux") and len(os.sched_getaffinity(0)) >= 2
+    """Linux, two cores or more for this process, and no other Python thread: :func:`in_two_processes` forks
+    (macOS's system libraries are not fork-safe, Windows cannot fork, and a lock another thread holds at the fork
+    stays held in the child)."""
+    return (sys.platform.startswith("linux") and len(os.sched_getaffinity(0)) >= 2
+            and threading.active_count() == 1)
 
 
 def in_two_processes(jobs: Sequence[Callable[[], object]], on_done: Callable[[], None] | None = None) -> None:

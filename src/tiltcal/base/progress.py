@@ -17,7 +17,10 @@ class Progress:
         shown = stream.isatty() if enabled is None else enabled
         from tqdm import tqdm  # deferred: start-up time (a calibration from a CSV shows no bar)
 
-        self._bar = tqdm(total=total, desc=label, file=stream, disable=not shown, leave=True, dynamic_ncols=True)
+        class Bar(tqdm):
+            monitor_interval = 0  # no monitor thread: a process with one thread can fork (report's figures)
+
+        self._bar = Bar(total=total, desc=label, file=stream, disable=not shown, leave=True, dynamic_ncols=True)
 
     def advance(self, n: int = 1) -> None:
         self._bar.update(n)
