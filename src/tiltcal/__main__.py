@@ -1,7 +1,5 @@
 """``python -m tiltcal``: the command line (as ``tiltcal``)."""
 
-import sys
+from tiltcal.cli.main import entry
 
-from tiltcal.cli.main import main
-
-sys.exit(main())
+entry()

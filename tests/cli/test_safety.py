@@ -253,6 +253,22 @@ def test_a_signal_mid_run_exits_cleanly(tmp_path, sig, code, line):
     assert left == [], (left, err.decode())  # no temporary file, no folder created by the run
 
 
+@posix
+@pytest.mark.parametrize("code", [130, 2])
+def test_a_stopped_command_ends_with_its_code_whatever_arrives_during_shut_down(code):
+    # a signal whose default action is back (Python's shut-down puts them back) ends a process by that signal: once in
+    # CI "interrupted" then SIGINT (-2); stopped, the process exits at once, with its code
+    child = (
+        "import atexit, os, signal, sys\n"
+        "from tiltcal.cli.signals import exit_process\n"
+        "atexit.register(lambda: (signal.signal(signal.SIGINT, signal.SIG_DFL), os.kill(os.getpid(), signal.SIGINT)))\n"
+        "print('flushed', end='')\n"
+        f"exit_process({code})\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", child], capture_output=True, timeout=60)
+    assert proc.returncode == (code if code >= 128 else -signal.SIGINT) and proc.stdout == b"flushed"
+
+
 def test_signal_handlers_are_restored(capsys, tmp_path):
     before = signal.getsignal(signal.SIGTERM)
     assert main(["simulate", "-o", str(tmp_path / "p.csv")]) == 0

@@ -1,6 +1,7 @@
 """The visual report (tiltcal.report.html): it shows calibrate's numbers, marks the outliers, checks its inputs."""
 
 import os
+import subprocess
 import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -11,7 +12,6 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.quiver import QuiverKey
 
 from tiltcal.base.errors import InputError
-from tiltcal.base.parallel import can_fork
 from tiltcal.formats.calibration_file import CalibrationFile
 from tiltcal.formats.points_csv import read_points_csv, write_points_csv
 from tiltcal.model.camera import look_at_pose, project
@@ -149,12 +149,23 @@ def test_a_mismatched_pair_raises_before_creating_the_folder(case, tmp_path, mak
 
 
 def test_the_report_drawn_in_two_processes_is_the_one_drawn_in_one(case, report, tmp_path):
-    if sys.platform.startswith("linux") and len(os.sched_getaffinity(0)) >= 2:
-        assert can_fork()  # two processes against one, not one against one
-    index = rh.write_report(case.cf, case.pts, tmp_path / "two", processes=2)
+    # the command, in a process of its own (one thread: it forks; this test process may hold other tests' threads)
+    script = (
+        "import os, sys\n"
+        "from tiltcal.cli.main import main\n"
+        "forks, real = [], os.fork\n"
+        "os.fork = lambda: forks.append(1) or real()\n"
+        "rc = main(['report', sys.argv[1], sys.argv[2], '-o', sys.argv[3], '-q'])\n"
+        "print(rc, len(forks))\n"
+    )
+    two = tmp_path / "two"
+    cmd = [sys.executable, "-c", script, str(case.folder / "cal.json"), str(case.folder / "points.csv"), str(two)]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    forked = sys.platform.startswith("linux") and len(os.sched_getaffinity(0)) >= 2
+    assert run.stdout.split()[-2:] == ["0", "1" if forked else "0"], run.stderr
     one = report[0].parent
-    assert sorted(p.name for p in index.parent.iterdir()) == sorted(rh.REPORT_FILES)
-    assert all((index.parent / n).read_bytes() == (one / n).read_bytes() for n in rh.REPORT_FILES)
+    assert sorted(p.name for p in two.iterdir()) == sorted(rh.REPORT_FILES)
+    assert all((two / n).read_bytes() == (one / n).read_bytes() for n in rh.REPORT_FILES)
 
 
 # --- the page -------------------------------------------------------------------------------------

@@ -76,14 +76,42 @@ def test_plainly_failed_fits_are_refused_or_right():
     sel = np.concatenate([rng.choice(np.flatnonzero(d.view == v), 8, replace=False) for v in range(100)])
     cal = calibrate(d.points_w[sel], d.pixels[sel], d.view[sel], TRUTH.pixel_size_mm, d.image_size)
     assert cal.rms_px < 0.3 and abs(cal.intrinsics.focal_length_mm - 8.4) < 4 * cal.intrinsic_sigma[0]
-    # a target 0.1 mm deep: honestly uncertain (warned), never confidently wrong
+    # one view of a target 0.1 mm deep over 100 mm is a plane (views.PLANAR_RTOL): refused as one planar view, never
+    # confidently wrong; 2 mm deep it is 2.5-D, honestly uncertain (warned)
     d = multiview_dataset(TRUTH, n_views=1, noise_px=0.1, seed=1, depths_mm=(0.0, 0.1))
+    with pytest.raises(CalibrationError, match="a single planar view"):
+        calibrate(d.points_w, d.pixels, d.view, TRUTH.pixel_size_mm, d.image_size)
+    d = multiview_dataset(TRUTH, n_views=1, noise_px=0.1, seed=1, depths_mm=(0.0, 2.0))
     cal = calibrate(d.points_w, d.pixels, d.view, TRUTH.pixel_size_mm, d.image_size)
     assert "little-depth" in [w["code"] for w in cal.warnings]
     assert np.all(np.abs(cal.errors(TRUTH)) < 4 * cal.intrinsic_sigma)
     # 640 x 480 data with --image-size 100000 100000: once a tilt of 88 deg with exit 0
     with pytest.raises(CalibrationError):
         calibrate(BASE.points_w, BASE.pixels, BASE.view, TRUTH.pixel_size_mm, (100000, 100000))
+
+
+@pytest.mark.parametrize("z_mm", [2e-4, 2e-3, 0.04])  # 1e-6 to 2e-4 of the board's extent
+def test_a_board_measured_with_small_z_errors_is_calibrated_as_a_board(z_mm):
+    # measured points off their plane by a CMM's error: 2.5-D to the closed form before (PLANAR_RTOL 1e-6), which
+    # found no solution (refused) or a pose without sigma (a traceback)
+    cam = paper_camera()
+    d = planar_dataset(cam, n_views=10, noise_px=0.1, seed=2, corners=(9, 6), pitch_mm=25.0)
+    rng = np.random.default_rng(0)
+    board, point = np.unique(d.points_w, axis=0, return_inverse=True)
+    measured = board + np.c_[np.zeros((len(board), 2)), rng.normal(0, z_mm, len(board))]
+    pix = np.empty_like(d.pixels)
+    for v in range(10):
+        pix[d.view == v] = project_view(cam, d, v, measured[point][d.view == v])
+    cal = calibrate(measured[point], pix, d.view, cam.pixel_size_mm, d.image_size)
+    assert np.all(np.abs(cal.errors(cam)[:3]) < 4 * cal.intrinsic_sigma[:3])
+    assert "little-depth" not in [w["code"] for w in cal.warnings]
+
+
+def project_view(cam, d, v, points):
+    """View ``v`` of ``d`` seeing ``points``, with 0.1 px of noise."""
+    from tiltcal.model.camera import project
+
+    return project(cam, d.poses[v], points) + np.random.default_rng(v).normal(0, 0.1, (len(points), 2))
 
 
 def test_the_tilt_limit_and_the_image_border():

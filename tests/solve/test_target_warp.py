@@ -157,6 +157,30 @@ def test_a_25d_target_whose_depths_are_off_is_fitted_and_the_camera_is_right(dep
     assert np.ptp(cf.fitted_points(pw)[:, 2]) == pytest.approx(45.0 * (1 + warp.depth_scale))
 
 
+@pytest.mark.parametrize("rvec", [(np.pi / 2, 0.0, 0.0), (0.4, 0.3, 0.2)])
+def test_a_25d_target_declared_turned_is_deformed_along_its_own_depth(rvec):
+    # its depths along Y, or along no axis: the depth scale was measured along Z and the stretch along X (a false
+    # 1 % stretch, or a refusal as systematic)
+    pw, pix, view, size = _target_25d(1.01)
+    turn = rodrigues(np.array(rvec))
+    ref = calibrate(pw, pix, view, CAM_25D.pixel_size_mm, size)
+    cal = calibrate(pw @ turn.T, pix, view, CAM_25D.pixel_size_mm, size)
+    warp = cal.target_warp
+    assert warp.frame is not None and abs(abs(warp.frame.rotation[2] @ turn[:, 2]) - 1) < 1e-9
+    assert warp.depth_scale == pytest.approx(ref.target_warp.depth_scale, abs=1e-6) and not warp.fits_stretch
+    np.testing.assert_allclose(cal.intrinsics.vector(), ref.intrinsics.vector(), rtol=1e-6, atol=1e-9)
+    assert [w["code"] for w in cal.warnings] == [w["code"] for w in ref.warnings]
+    cf = CalibrationFile.from_calibration(cal)
+    np.testing.assert_allclose(cf.fitted_points(pw @ turn.T), ref.target_warp.board(pw) @ turn.T, atol=1e-6)
+
+
+def test_a_target_that_is_no_stack_of_planes_keeps_its_declared_axes():
+    pts = np.random.default_rng(0).uniform(0, 100, (200, 3))
+    assert board_frame(pts) is None
+    grid = np.stack(np.meshgrid(np.arange(5.0) * 10, np.arange(5.0) * 10, [0.0, 15.0, 30.0, 45.0]), -1).reshape(-1, 3)
+    assert board_frame(grid) is None  # a stack along Z, deeper than wide: its own frame (once NaN axes)
+
+
 def test_a_25d_target_as_declared_is_left_as_declared():
     pw, pix, view, size = _target_25d()
     cal = calibrate(pw, pix, view, CAM_25D.pixel_size_mm, size)

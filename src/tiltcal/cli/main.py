@@ -10,10 +10,11 @@ import signal
 import sys
 import warnings
 from importlib import import_module
+from typing import NoReturn
 
 from tiltcal import __version__
 from tiltcal.base.errors import CalibrationError, ClusterError, InputError, one_line
-from tiltcal.cli.signals import Terminated, named_stdout, signals_raise, stopped
+from tiltcal.cli.signals import Terminated, exit_process, named_stdout, signals_raise, stopped
 
 # each command's module, imported when it runs: a command loads only the libraries it uses
 COMMANDS = {
@@ -61,6 +62,12 @@ def _run(argv: list[str] | None) -> int:
     except MemoryError:  # what a number of views the solver cannot hold asks for (issue 10 makes it linear)
         print("tiltcal: error: out of memory: the input is too large for this machine", file=sys.stderr)
         return EXIT_USAGE
+
+
+def entry() -> NoReturn:
+    """The ``tiltcal`` command and ``python -m tiltcal``: :func:`main`, then the process ends with its code
+    (:func:`~tiltcal.cli.signals.exit_process`)."""
+    exit_process(main())
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,4 +1,5 @@
-"""Signals and standard output: Ctrl-C and SIGTERM unwind the command; write errors name stdout."""
+"""Signals and standard output: Ctrl-C and SIGTERM unwind the command and end the process with its code; write
+errors name stdout."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from typing import NoReturn
 
 
 class Terminated(BaseException):
@@ -85,6 +87,26 @@ def signals_raise() -> Iterator[None]:
             sys.unraisablehook = hook
         for s, handler in saved.items():
             signal.signal(s, handler)
+
+
+def exit_process(code: int) -> NoReturn:
+    """End the process with ``code``: ``sys.exit``, or at once when the command was stopped by a signal (``code``
+    128 + N): its standard streams flushed, the stop signals ignored, then ``os._exit``.
+
+    Stopped, the command has unwound and said so; Python's own shut-down would put every signal's default action
+    back, and a signal still in flight then ends the process by that signal instead of the code (once in CI:
+    "interrupted" on stderr, then killed by SIGINT).
+    """
+    if code < 128:
+        sys.exit(code)
+    for s in (signal.SIGINT, *_TERMINATING):
+        signal.signal(s, signal.SIG_IGN)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
 
 
 def stopped(signum: int) -> int:

@@ -214,6 +214,14 @@ def check_result(
         free_combination = [d["message"] for d in diagnosis if d["code"] == "near-singular"] + because
         why = f": {free_combination[0]}" if free_combination else ""
         raise CalibrationError(f"the data do not determine {names}{why}")
+    # a pose the data leave free (views of a near-plane started as 2.5-D) has no sigma: the file would hold none, and
+    # the camera's joint covariance could not be formed (a traceback once)
+    loose = np.flatnonzero(~np.all(np.isfinite(refinement.pose_sigma), axis=1))
+    if len(loose):
+        name = (lambda v: shorten(view_ids[v])) if view_ids is not None else str
+        which = ", ".join(name(v) for v in loose[:5]) + (f" and {len(loose) - 5} more" if len(loose) > 5 else "")
+        raise CalibrationError(f"the data do not determine the pose of view {which}: too little depth, or too few "
+                               "points in it")
     names = [n for n, f in zip(model_names, free) if f]
     for warning in diagnosis:
         if any(p in names for p in warning["parameters"]):  # the data leave an estimated intrinsic free

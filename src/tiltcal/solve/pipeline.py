@@ -267,8 +267,9 @@ class Calibration:
 
     @property
     def determined(self) -> bool:
-        """Every sigma finite: the data determine every estimated intrinsic (the gate refuses a fit that is not)."""
-        return bool(np.all(np.isfinite(self.intrinsic_covariance)))
+        """Every sigma finite: the data determine every estimated intrinsic and every pose (the gate refuses a fit
+        that is not; a pose left free made the camera's joint covariance fail with a traceback)."""
+        return bool(np.all(np.isfinite(self.intrinsic_covariance)) and np.all(np.isfinite(self.refinement.pose_sigma)))
 
     @property
     def camera_covariance(self) -> CameraCovariance:

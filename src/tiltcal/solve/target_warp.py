@@ -94,9 +94,11 @@ def _planar(spread: np.ndarray) -> bool:
 
 
 def board_frame(points_w: np.ndarray) -> BoardFrame | None:
-    """The :class:`BoardFrame` of points (N, 3) that lie in one plane (:func:`_planar`), else None (a 2.5-D target,
-    whose depths are along ``Z``); None too for a board at exactly one ``Z`` whose grid runs along X and Y, which is
-    its own frame.
+    """The :class:`BoardFrame` of points (N, 3) that lie in one plane (:func:`_planar`), or of a 2.5-D target that
+    is a stack of parallel planes (its normal theirs: the depth scale is along it, the stretch along its grid; a
+    target declared with its depths along Y, 1 % deep off, got a false stretch, or was refused as systematic when
+    turned out of every axis); None for a board at exactly one ``Z`` (or a stack along ``Z``) whose grid runs along
+    X and Y, which is its own frame, and for a 3-D target that is no stack of planes.
 
     The board's x runs along its grid: the mean direction, modulo 90 deg, from each of up to ``MAX_FRAME_POINTS``
     of its distinct points to its nearest neighbour, or 45 deg from it when that gives the tighter bounding box (an
@@ -110,10 +112,13 @@ def board_frame(points_w: np.ndarray) -> BoardFrame | None:
     if len(pw) < 3:
         return None
     origin, spread, axes = _spread(pw)
-    if not _planar(spread):
+    planar = _planar(spread)
+    normal = axes[2] if planar else _depth_axis(pw, axes)
+    if normal is None:  # a 3-D target that is no stack of planes: its declared axes
         return None
-    normal = axes[2] * np.sign(axes[2][np.argmax(np.abs(axes[2]))])  # along the world axis nearest it: +Y for Y = 0
-    u = axes[0] - (axes[0] @ normal) * normal
+    normal = normal * np.sign(normal[np.argmax(np.abs(normal))])  # along the world axis nearest it: +Y for Y = 0
+    in_plane = axes - np.outer(axes @ normal, normal)  # a stack's planes: its depth may be its largest spread
+    u = in_plane[np.argmax(np.linalg.norm(in_plane, axis=1))]
     u /= np.linalg.norm(u)
     v = np.cross(normal, u)
     q = np.unique(np.round((pw - origin) @ np.column_stack([u, v]), 9), axis=0)
@@ -134,9 +139,28 @@ def board_frame(points_w: np.ndarray) -> BoardFrame | None:
     candidates = [np.cos(phi + k * np.pi / 2) * u + np.sin(phi + k * np.pi / 2) * v for k in range(4)]
     x = max(candidates, key=lambda c: float(c @ world_x))
     rotation = np.array([x, np.cross(normal, x), normal])
-    if np.ptp(pw[:, 2]) == 0 and np.abs(rotation - np.eye(3)).max() <= 1e-9:
+    if (np.ptp(pw[:, 2]) == 0 or not planar) and np.abs(rotation - np.eye(3)).max() <= 1e-9:
         return None  # already the board's own frame
     return BoardFrame(rotation, origin)
+
+
+def _depth_axis(points_w: np.ndarray, axes: np.ndarray) -> np.ndarray | None:
+    """The normal (3,) of a 2.5-D target's planes: of the directions normal to the points' steps to their nearest
+    neighbours (within a plane when its pitch is finer than the planes' spacing) and the principal ``axes`` (3, 3),
+    the one along which the points take the fewest distinct places, when those are at most a third of the distinct
+    points (a stack of planes); None for points that are no stack (a 3-D object, random points)."""
+    pts = np.unique(points_w, axis=0)
+    centred = pts - pts.mean(axis=0)
+    scale = np.abs(centred).max()
+    some = centred[:: max(1, len(centred) // MAX_FRAME_POINTS)][:MAX_FRAME_POINTS]
+    gap = some[:, None, :] - centred[None, :, :]
+    dist = np.einsum("ijk,ijk->ij", gap, gap)
+    dist[dist == 0] = np.inf
+    steps = centred[np.argmin(dist, axis=1)] - some
+    candidates = [np.linalg.eigh(steps.T @ steps)[1][:, 0], *axes]  # the steps' least direction first
+    levels = [len(np.unique(np.round(centred @ a / scale, 6))) for a in candidates]
+    k = int(np.argmin(levels))
+    return candidates[k] if levels[k] <= len(pts) / 3 else None
 
 
 @dataclass(frozen=True)

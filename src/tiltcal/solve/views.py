@@ -24,7 +24,7 @@ __all__ = [
     "COLLINEAR_RTOL",
 ]
 
-PLANAR_RTOL = 1e-6  # smallest principal spread below this fraction of the largest: a plane
+PLANAR_RTOL = 1e-2  # smallest principal spread below this fraction of the largest: a plane
 COLLINEAR_RTOL = 1e-9  # middle spread below this fraction of the largest: a line
 _GRAM_ROWS = 8192  # rows per block of segment_gram: bounded memory for any number of points
 
