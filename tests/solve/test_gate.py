@@ -107,6 +107,12 @@ def test_a_board_measured_with_small_z_errors_is_calibrated_as_a_board(z_mm):
     assert "little-depth" not in [w["code"] for w in cal.warnings]
 
 
+def test_target_coordinates_beyond_any_target_are_named_not_taken_for_identical_points():
+    d = planar_dataset(paper_camera(), n_views=3, seed=0)
+    with pytest.raises(CalibrationError, match=r"^data row 2: a target coordinate beyond 1e\+12 mm"):
+        calibrate(d.points_w * 1e300, d.pixels, d.view, (0.01, 0.01), d.image_size)  # once "all points identical"
+
+
 def project_view(cam, d, v, points):
     """View ``v`` of ``d`` seeing ``points``, with 0.1 px of noise."""
     from tiltcal.model.camera import project

@@ -95,6 +95,7 @@ SELECTIONS = ("reprojection", "radial-fit")
 RADIAL_FIT_MARGIN = 1.5
 TILTED_START_DEG = 10.0  # an implied tilt from which planar captures also try the tilted start (_planar_start)
 MIN_OUTLIER_SIGMA = 3.0
+MAX_COORDINATE_MM = 1e12  # a target point farther than this (a billion km) is no calibration target in mm
 # the model whose residuals decide the outliers before the model is chosen: flexible enough that the edge of a
 # real lens is not model error (23 of OpenCV's 648 sample corners went with k2+tilt), then decided again
 SCREEN_MODEL = "k3+tangential"
@@ -618,6 +619,12 @@ def _checked_input(
     if len(bad):
         raise CalibrationError(
             f"data row {rows[bad[0]] + 1}: a coordinate is not a finite number ({len(bad)} such rows)"
+        )
+    huge = np.flatnonzero(np.abs(pw).max(axis=1) > MAX_COORDINATE_MM)  # their squares overflow: "all identical" once
+    if len(huge):
+        raise CalibrationError(
+            f"data row {rows[huge[0]] + 1}: a target coordinate beyond {MAX_COORDINATE_MM:.0e} mm ({len(huge)} such "
+            "rows): not millimetres of a calibration target"
         )
     if sizes[0].shape != (2,) or not np.all(np.isfinite(sizes[0]) & (sizes[0] > 0)):
         raise CalibrationError(f"pixel_size_mm must be two positive numbers, got {pixel_size_mm!r}")
