@@ -2,6 +2,8 @@
 
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 
@@ -67,6 +69,40 @@ def test_a_failure_here_stops_the_child_before_the_caller_goes_on(tmp_path):
     assert time.monotonic() - t0 < 2.5  # killed, not awaited
     time.sleep(0.2)
     assert not marker.exists()
+
+
+@forks
+def test_the_child_dies_with_its_parent(tmp_path):
+    # the parent killed outright (SIGKILL): its child stops too, rather than writing on into a folder nobody cleans
+    script = (
+        "import os, sys, time\n"
+        "from tiltcal.base.parallel import in_two_processes\n"
+        "def parent(): print(os.getpid(), flush=True); time.sleep(30)\n"
+        "def child(): open(sys.argv[1], 'w').write(str(os.getpid())); time.sleep(30)\n"
+        "in_two_processes([parent, child])\n"
+    )
+    marker = tmp_path / "child.txt"
+    proc = subprocess.Popen([sys.executable, "-c", script, str(marker)], stdout=subprocess.PIPE, text=True)
+    pid = int(proc.stdout.readline())
+    deadline = time.monotonic() + 20
+    while not marker.exists() or not marker.read_text():
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    child = int(marker.read_text())
+    os.kill(pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 5
+    while _running(child):
+        assert time.monotonic() < deadline, "the child outlived its parent"
+        time.sleep(0.02)
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"  # not a zombie
+    except FileNotFoundError:
+        return False
 
 
 @forks

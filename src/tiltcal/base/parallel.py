@@ -203,8 +203,8 @@ def in_two_processes(jobs: Sequence[Callable[[], object]], on_done: Callable[[],
     What the child raises is raised here (pickled back; a signal's exception too: ``KeyboardInterrupt``, the CLI's
     ``Terminated``) after both halves have ended: a failure here kills the child first, so the caller's clean-up
     never runs while it writes. The child never unwinds this process's frames (their ``finally`` blocks are the
-    parent's): it leaves by ``os._exit``. ``on_done()`` is called after each job (the child's at the end).
-    Sequential where :func:`can_fork` is False.
+    parent's): it leaves by ``os._exit``, and is killed when this process ends, even by SIGKILL. ``on_done()`` is
+    called after each job (the child's at the end). Sequential where :func:`can_fork` is False.
     """
     done = on_done or (lambda: None)
     if len(jobs) < 2 or not can_fork():
@@ -213,11 +213,13 @@ def in_two_processes(jobs: Sequence[Callable[[], object]], on_done: Callable[[],
             done()
         return
     read_end, write_end = os.pipe()
+    parent = os.getpid()
     pid = os.fork()
     if pid == 0:  # the child
         code = 0
         try:
             os.close(read_end)
+            _die_with(parent)
             for job in jobs[1::2]:
                 job()
         except BaseException as exc:  # noqa: BLE001 (every failure goes to the parent)
@@ -242,6 +244,16 @@ def in_two_processes(jobs: Sequence[Callable[[], object]], on_done: Callable[[],
         raise pickle.loads(failure) if failure else RuntimeError(f"the second process ended with status {status}")
     for _ in jobs[1::2]:
         done()
+
+
+def _die_with(parent: int) -> None:
+    """This (forked) process is killed when ``parent`` ends (Linux's ``PR_SET_PDEATHSIG``): a parent killed outright
+    leaves no child writing on."""
+    import ctypes  # deferred: only a forked child needs it
+
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
+    if os.getppid() != parent:  # the parent ended before the request
+        os._exit(1)
 
 
 def _send(fd: int, exc: BaseException) -> None:

@@ -108,7 +108,7 @@ def board_frame(points_w: np.ndarray) -> BoardFrame | None:
     bow reported as 1.59 mm, 8 sigma, with the basis along X and Y. Of the four directions, the one nearest the
     world's X (or Y when X is the plane's normal); the normal, the bow's positive direction, points along the world
     axis nearest it (``+Y`` for a board at ``Y = 0``)."""
-    pw = np.asarray(points_w, float)
+    pw = _distinct(np.asarray(points_w, float))  # each target point once (a view each: 144,000 rows of 36 points)
     if len(pw) < 3:
         return None
     origin, spread, axes = _spread(pw)
@@ -121,12 +121,8 @@ def board_frame(points_w: np.ndarray) -> BoardFrame | None:
     u = in_plane[np.argmax(np.linalg.norm(in_plane, axis=1))]
     u /= np.linalg.norm(u)
     v = np.cross(normal, u)
-    q = np.unique(np.round((pw - origin) @ np.column_stack([u, v]), 9), axis=0)
-    some = q[:: max(1, len(q) // MAX_FRAME_POINTS)][:MAX_FRAME_POINTS]  # nearest neighbours of these among all
-    gap = some[:, None, :] - q[None, :, :]
-    dist = np.einsum("ijk,ijk->ij", gap, gap)
-    dist[dist == 0] = np.inf  # the point itself
-    d = q[np.argmin(dist, axis=1)] - some
+    q = _distinct(np.round((pw - origin) @ np.column_stack([u, v]), 9))
+    d = _nearest_steps(q)
     resultant = np.mean(np.exp(4j * np.arctan2(d[:, 1], d[:, 0])))
     world_x = np.eye(3)[0] if abs(normal[0]) < 0.9 else np.eye(3)[1]
     if abs(resultant) >= GRID_COHERENCE:  # a grid: its direction modulo 90 deg
@@ -144,19 +140,37 @@ def board_frame(points_w: np.ndarray) -> BoardFrame | None:
     return BoardFrame(rotation, origin)
 
 
+def _distinct(points: np.ndarray) -> np.ndarray:
+    """The distinct rows of ``points`` (N, D), in lexicographic order (``np.unique(axis=0)``'s, a tenth of its time)."""
+    if len(points) < 2:
+        return points
+    p = points[np.lexsort(points.T[::-1])]
+    return p[np.r_[True, np.any(p[1:] != p[:-1], axis=1)]]
+
+
+def _nearest_steps(points: np.ndarray, block: int = 16) -> np.ndarray:
+    """From each of up to ``MAX_FRAME_POINTS`` of the distinct ``points`` (N, D), evenly taken, the step (M, D) to its
+    nearest neighbour among all; ``block`` of them at a time (memory ``block N``, not ``M N D``: 200,000 points)."""
+    taken = np.arange(0, len(points), max(1, len(points) // MAX_FRAME_POINTS))[:MAX_FRAME_POINTS]
+    norms = np.einsum("ij,ij->i", points, points)
+    nearest = np.empty(len(taken), int)
+    for i in range(0, len(taken), block):
+        rows = taken[i : i + block]
+        dist = norms[None, :] - 2.0 * points[rows] @ points.T  # |a - b|^2 - |a|^2: the same order along each row
+        dist[np.arange(len(rows)), rows] = np.inf  # the point itself
+        nearest[i : i + block] = np.argmin(dist, axis=1)
+    return points[nearest] - points[taken]
+
+
 def _depth_axis(points_w: np.ndarray, axes: np.ndarray) -> np.ndarray | None:
     """The normal (3,) of a 2.5-D target's planes: of the directions normal to the points' steps to their nearest
     neighbours (within a plane when its pitch is finer than the planes' spacing) and the principal ``axes`` (3, 3),
     the one along which the points take the fewest distinct places, when those are at most a third of the distinct
     points (a stack of planes); None for points that are no stack (a 3-D object, random points)."""
-    pts = np.unique(points_w, axis=0)
+    pts = _distinct(points_w)
     centred = pts - pts.mean(axis=0)
     scale = np.abs(centred).max()
-    some = centred[:: max(1, len(centred) // MAX_FRAME_POINTS)][:MAX_FRAME_POINTS]
-    gap = some[:, None, :] - centred[None, :, :]
-    dist = np.einsum("ijk,ijk->ij", gap, gap)
-    dist[dist == 0] = np.inf
-    steps = centred[np.argmin(dist, axis=1)] - some
+    steps = _nearest_steps(centred)
     candidates = [np.linalg.eigh(steps.T @ steps)[1][:, 0], *axes]  # the steps' least direction first
     levels = [len(np.unique(np.round(centred @ a / scale, 6))) for a in candidates]
     k = int(np.argmin(levels))
