@@ -106,8 +106,33 @@ def _running(pid: int) -> bool:
 
 
 @forks
+def test_a_signal_while_waiting_for_the_child_stops_it(tmp_path):
+    # the parent's half done, a SIGTERM while it waits: the child was left drawing on, then a zombie
+    script = (
+        "import os, sys, time\n"
+        "from tiltcal.base.parallel import in_two_processes\n"
+        "from tiltcal.cli.signals import Terminated, signals_raise\n"
+        "def child(): time.sleep(1.5); open(sys.argv[1], 'w').write('late')\n"
+        "try:\n"
+        "    with signals_raise():\n"
+        "        in_two_processes([lambda: print('waiting', flush=True), child])\n"
+        "except Terminated:\n"
+        "    print(os.popen(f'ps --ppid {os.getpid()} -o stat= -o comm=').read().count('python'), flush=True)\n"
+    )
+    marker = tmp_path / "late.txt"
+    proc = subprocess.Popen([sys.executable, "-c", script, str(marker)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline() == "waiting\n"
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=30)
+    assert out == "0\n"  # no child left, not even a zombie
+    time.sleep(1.5)
+    assert not marker.exists()
+
+
+@forks
 def test_a_child_killed_by_a_signal_is_an_error():
-    with pytest.raises(RuntimeError, match="second process ended"):
+    with pytest.raises(ChildProcessError, match=r"^the second process ended before its jobs did \(killed by SIGKILL"):
         in_two_processes([lambda: None, lambda: os.kill(os.getpid(), signal.SIGKILL)])
 
 

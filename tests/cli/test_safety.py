@@ -254,6 +254,27 @@ def test_a_signal_mid_run_exits_cleanly(tmp_path, sig, code, line):
 
 
 @posix
+def test_a_second_signal_does_not_interrupt_the_clean_up_of_the_first():
+    # a burst (a signal every 3 ms) raised again in every clean-up; and one landing after the handlers came back ended
+    # the process by the signal (-2 and a traceback, 2 in 20 runs): with exiting=True they stay ignored after a stop
+    from tiltcal.cli.signals import signals_raise
+
+    cleaned = []
+    try:
+        with pytest.raises(KeyboardInterrupt), signals_raise(exiting=True):
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(5)
+            finally:
+                os.kill(os.getpid(), signal.SIGINT)  # the second, during the clean-up
+                time.sleep(0.05)
+                cleaned.append(True)
+        assert cleaned == [True] and signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+@posix
 @pytest.mark.parametrize("code", [130, 2])
 def test_a_stopped_command_ends_with_its_code_whatever_arrives_during_shut_down(code):
     # a signal whose default action is back (Python's shut-down puts them back) ends a process by that signal: once in

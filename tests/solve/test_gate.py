@@ -76,12 +76,9 @@ def test_plainly_failed_fits_are_refused_or_right():
     sel = np.concatenate([rng.choice(np.flatnonzero(d.view == v), 8, replace=False) for v in range(100)])
     cal = calibrate(d.points_w[sel], d.pixels[sel], d.view[sel], TRUTH.pixel_size_mm, d.image_size)
     assert cal.rms_px < 0.3 and abs(cal.intrinsics.focal_length_mm - 8.4) < 4 * cal.intrinsic_sigma[0]
-    # one view of a target 0.1 mm deep over 100 mm is a plane (views.PLANAR_RTOL): refused as one planar view, never
-    # confidently wrong; 2 mm deep it is 2.5-D, honestly uncertain (warned)
+    # one view of a target 0.1 mm deep: honestly uncertain (warned), never confidently wrong (one view alone is 2.5-D
+    # from views.SINGLE_VIEW_PLANAR_RTOL: Zhang's method cannot calibrate it)
     d = multiview_dataset(TRUTH, n_views=1, noise_px=0.1, seed=1, depths_mm=(0.0, 0.1))
-    with pytest.raises(CalibrationError, match="a single planar view"):
-        calibrate(d.points_w, d.pixels, d.view, TRUTH.pixel_size_mm, d.image_size)
-    d = multiview_dataset(TRUTH, n_views=1, noise_px=0.1, seed=1, depths_mm=(0.0, 2.0))
     cal = calibrate(d.points_w, d.pixels, d.view, TRUTH.pixel_size_mm, d.image_size)
     assert "little-depth" in [w["code"] for w in cal.warnings]
     assert np.all(np.abs(cal.errors(TRUTH)) < 4 * cal.intrinsic_sigma)

@@ -70,21 +70,29 @@ def test_a_flat_board_is_checked_and_left_flat(seed):
     assert not cal.target_warp.stretch_shown and "target-stretch" not in [w["code"] for w in cal.warnings]
 
 
-@pytest.mark.parametrize("sag_mm", [1.0, 0.0])
-def test_a_board_of_two_rows_has_its_bow_measured_along_x_alone(sag_mm):
+@pytest.mark.parametrize("sag_mm, declared", [(1.0, "Z = 0"), (0.0, "Z = 0"), (1.0, "Y = 0"), (1.0, "measured")])
+def test_a_board_of_two_rows_has_its_bow_measured_along_x_alone(sag_mm, declared):
     # on two rows 1 - y_n^2 is 0 at every point: the bow's y coefficient is unmeasured, not the whole bow (which left
-    # f 5 sigma off with no warning)
+    # f 5 sigma off with no warning); in the board's own frame it is 1e-15 or 4e-6, not 0 (a 5e11 mm bow in the file,
+    # which its reader then refused)
     pw, pix, view = _capture(sag_mm, seed=1, rows=2)
+    if declared == "Y = 0":
+        pw = pw[:, [0, 2, 1]] * [1.0, -1.0, 1.0]
+    elif declared == "measured":
+        board, point = np.unique(pw, axis=0, return_inverse=True)
+        pw = pw + np.c_[np.zeros((len(pw), 2)), np.random.default_rng(0).normal(0, 0.01, len(board))[point]]
     cal = calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE)
     warp = cal.target_warp
     assert warp.bow_measured.tolist() == [True, False]
-    assert abs(warp.coefficients_mm[0] - sag_mm) < 4 * warp.sigma_mm[0] and warp.coefficients_mm[1] == 0.0
+    sag = -sag_mm if declared == "Y = 0" else sag_mm  # (x, -Z, Y): the bow towards -Y, the frame's normal +Y
+    assert abs(warp.coefficients_mm[0] - sag) < 4 * warp.sigma_mm[0] and warp.coefficients_mm[1] == 0.0
     assert abs(cal.errors(CAM)[0] / cal.intrinsic_sigma[0]) < 3
     warned = [w["message"] for w in cal.warnings if w["code"] == "target-warp"]
     assert warp.estimated == bool(sag_mm) and len(warned) == bool(sag_mm)
     assert all("an unmeasured amount along y" in m for m in warned)
-    record = CalibrationFile.from_calibration(cal).to_dict()["target_warp"]
-    assert record["sigma_mm"][1] is None and np.isfinite(record["chi2"])
+    doc = CalibrationFile.from_calibration(cal).to_dict()
+    assert doc["target_warp"]["sigma_mm"][1] is None and np.isfinite(doc["target_warp"]["chi2"])
+    assert CalibrationFile.from_dict(doc).to_dict()["target_warp"] == doc["target_warp"]  # read back
 
 
 def test_warped_stretches_x_about_the_extent_centre():
@@ -157,21 +165,31 @@ def test_a_25d_target_whose_depths_are_off_is_fitted_and_the_camera_is_right(dep
     assert np.ptp(cf.fitted_points(pw)[:, 2]) == pytest.approx(45.0 * (1 + warp.depth_scale))
 
 
-@pytest.mark.parametrize("rvec", [(np.pi / 2, 0.0, 0.0), (0.4, 0.3, 0.2)])
-def test_a_25d_target_declared_turned_is_deformed_along_its_own_depth(rvec):
-    # its depths along Y, or along no axis: the depth scale was measured along Z and the stretch along X (a false
-    # 1 % stretch, or a refusal as systematic)
+@pytest.mark.parametrize("jitter_mm", [0.0, 0.001])
+def test_a_25d_target_declared_turned_is_deformed_along_its_own_depth(jitter_mm):
+    # its depths along no axis: the depth scale was measured along Z and the stretch along X (a refusal as systematic,
+    # 566-586 sigma); measured points (jitter_mm) too
     pw, pix, view, size = _target_25d(1.01)
-    turn = rodrigues(np.array(rvec))
+    board, point = np.unique(pw, axis=0, return_inverse=True)
+    pw = pw + np.random.default_rng(1).normal(0, jitter_mm, board.shape)[point]
+    turn = rodrigues(np.array((0.4, 0.3, 0.2)))
     ref = calibrate(pw, pix, view, CAM_25D.pixel_size_mm, size)
     cal = calibrate(pw @ turn.T, pix, view, CAM_25D.pixel_size_mm, size)
     warp = cal.target_warp
     assert warp.frame is not None and abs(abs(warp.frame.rotation[2] @ turn[:, 2]) - 1) < 1e-9
-    assert warp.depth_scale == pytest.approx(ref.target_warp.depth_scale, abs=1e-6) and not warp.fits_stretch
-    np.testing.assert_allclose(cal.intrinsics.vector(), ref.intrinsics.vector(), rtol=1e-6, atol=1e-9)
+    assert abs(warp.depth_scale - ref.target_warp.depth_scale) < 0.1 * warp.depth_scale_sigma and not warp.fits_stretch
+    assert np.all(np.abs(cal.intrinsics.vector() - ref.intrinsics.vector()) <= 0.1 * cal.intrinsic_sigma)
     assert [w["code"] for w in cal.warnings] == [w["code"] for w in ref.warnings]
     cf = CalibrationFile.from_calibration(cal)
-    np.testing.assert_allclose(cf.fitted_points(pw @ turn.T), ref.target_warp.board(pw) @ turn.T, atol=1e-6)
+    np.testing.assert_allclose(cf.fitted_points(pw @ turn.T), ref.target_warp.board(pw) @ turn.T, atol=1e-3)
+
+
+def test_a_stack_along_the_declared_z_keeps_it_also_when_its_steps_are_finer_than_its_pitch():
+    # a 9 x 6 grid (20 mm) in 10 steps of 10 mm, 1 % long: a lattice is a stack along each of its axes, and taken along
+    # X (its fewest places but Y's) the y pitch was no longer the gauge: every pose 1 % off, 33-51 sigma, exit 0
+    grid = np.stack(np.meshgrid(np.arange(9.0) * 20, np.arange(6.0) * 20, np.arange(10.0) * 10), -1).reshape(-1, 3)
+    assert board_frame(grid) is None
+    assert board_frame(grid[:, [2, 0, 1]]) is None  # declared with its steps along Y: Z still a stack axis (kept)
 
 
 def test_a_target_that_is_no_stack_of_planes_keeps_its_declared_axes():

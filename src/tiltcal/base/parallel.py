@@ -228,22 +228,37 @@ def in_two_processes(jobs: Sequence[Callable[[], object]], on_done: Callable[[],
         finally:
             os._exit(code)
     os.close(write_end)
-    try:
-        for job in jobs[0::2]:
-            job()
-            done()
-    except BaseException:
-        with suppress(ProcessLookupError):
-            os.kill(pid, signal.SIGKILL)
-        raise
-    finally:
-        with os.fdopen(read_end, "rb") as pipe:
-            failure = pipe.read()
-        _, status = os.waitpid(pid, 0)
-    if status:
-        raise pickle.loads(failure) if failure else RuntimeError(f"the second process ended with status {status}")
+    with os.fdopen(read_end, "rb") as pipe:
+        try:
+            for job in jobs[0::2]:
+                job()
+                done()
+            failure = pipe.read()  # until the child ends (a signal here too: it must not outlive the caller)
+            _, status = os.waitpid(pid, 0)
+        except BaseException:
+            _stop(pid)
+            raise
+    if status and failure:
+        raise pickle.loads(failure)
+    if status:  # killed (the out-of-memory killer's SIGKILL) or crashed: an OSError, one line from the CLI
+        how = (f"killed by {signal.Signals(os.WTERMSIG(status)).name}" if os.WIFSIGNALED(status)
+               else f"exit status {os.WEXITSTATUS(status)}")
+        raise ChildProcessError(f"the second process ended before its jobs did ({how})")
     for _ in jobs[1::2]:
         done()
+
+
+def _stop(pid: int) -> None:
+    """The child ``pid`` killed and reaped, the stop signals held meanwhile (one then is raised after)."""
+    stops = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, stops)
+    try:
+        with suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+        with suppress(ChildProcessError):
+            os.waitpid(pid, 0)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def _die_with(parent: int) -> None:

@@ -67,22 +67,23 @@ def _run(argv: list[str] | None) -> int:
 def entry() -> NoReturn:
     """The ``tiltcal`` command and ``python -m tiltcal``: :func:`main`, then the process ends with its code
     (:func:`~tiltcal.cli.signals.exit_process`)."""
-    exit_process(main())
+    exit_process(main(exiting=True))
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, exiting: bool = False) -> int:
     """Run one command; its exit code.
 
     0 success, 1 some items failed (batch, undistort), 2 an error (one line on stderr), 128 + N
     when stopped by signal N: 130 for Ctrl-C (SIGINT), 143 for SIGTERM, 129 for SIGHUP, after one
     line on stderr. Errors and signals unwind the command, so its temporary files are removed and
-    an output folder it created and left empty is removed again (:mod:`tiltcal.base.atomic`).
+    an output folder it created and left empty is removed again (:mod:`tiltcal.base.atomic`). ``exiting``: the
+    process ends with the code (:func:`entry`), so once stopped the stop signals stay ignored.
     """
     if (sys.argv[1:] if argv is None else argv) == ["--version"]:  # before the parser: its choices import NumPy
         print(f"tiltcal {__version__}")
         return 0
     try:
-        with signals_raise():
+        with signals_raise(exiting):
             return _run(argv)
     except KeyboardInterrupt:
         return stopped(signal.SIGINT)

@@ -33,12 +33,15 @@ GIVE_UP_S = 15.0
 
 
 @contextmanager
-def signals_raise() -> Iterator[None]:
+def signals_raise(exiting: bool = False) -> Iterator[None]:
     """SIGINT raises KeyboardInterrupt, SIGTERM and SIGHUP :class:`Terminated`, during the block.
 
     Only where their action is Python's default (an ignored signal stays ignored, as under ``nohup``),
-    and only in the main thread, the one that runs signal handlers. An exception Python drops (raised
-    inside a finaliser) is raised again; ``GIVE_UP_S`` after the signal the process exits regardless.
+    and only in the main thread, the one that runs signal handlers. The first signal raises; those after it are
+    ignored while the command unwinds (a burst every 3 ms interrupted its clean-up and its last line). An exception
+    Python drops (raised inside a finaliser) is raised again; ``GIVE_UP_S`` after the signal the process exits
+    regardless. ``exiting`` (the process ends after the block): once stopped, the stop signals stay ignored after
+    it instead of getting their handlers back, so that none lands before the process ends.
     """
     caught: list = []  # [signum, time of the signal]
 
@@ -46,9 +49,10 @@ def signals_raise() -> Iterator[None]:
         return KeyboardInterrupt() if signum == signal.SIGINT else Terminated(signum)
 
     def deliver(signum, frame):
-        if not caught:
-            caught[:] = [signum, time.monotonic()]
-            signal.setitimer(signal.ITIMER_REAL, GIVE_UP_S)
+        if caught:
+            return  # the command is already unwinding
+        caught[:] = [signum, time.monotonic()]
+        signal.setitimer(signal.ITIMER_REAL, GIVE_UP_S)
         raise exception(signum)
 
     def again(_signum, frame):
@@ -86,7 +90,7 @@ def signals_raise() -> Iterator[None]:
             signal.setitimer(signal.ITIMER_REAL, 0)
             sys.unraisablehook = hook
         for s, handler in saved.items():
-            signal.signal(s, handler)
+            signal.signal(s, signal.SIG_IGN if exiting and caught and s != signal.SIGALRM else handler)
 
 
 def exit_process(code: int) -> NoReturn:

@@ -57,6 +57,8 @@ WARP_CHI2 = 18.42  # chi-square with 2 degrees of freedom at p = 1e-4
 STRETCH_Z = 3.891  # sqrt of the chi-square with 1 degree of freedom at p = 1e-4
 LINEAR_Z = 3.0  # a step this many sigmas long or less is taken as it is; a longer one is refitted
 MAX_WARP_STEPS = 4
+STACK_TOL = 1e-3  # a 2.5-D target's planes: places along the normal told apart at this fraction of its size
+MIN_BOW_BASIS = 1e-3  # a bow coefficient whose basis stays below this at every point is not measured (2 rows)
 MAX_FRAME_POINTS = 256  # distinct points whose nearest neighbours give the grid's direction (board_frame)
 GRID_COHERENCE = 0.9  # their directions' agreement modulo 90 deg (|mean exp(4 i theta)|) that makes them one grid
 
@@ -163,16 +165,24 @@ def _nearest_steps(points: np.ndarray, block: int = 16) -> np.ndarray:
 
 
 def _depth_axis(points_w: np.ndarray, axes: np.ndarray) -> np.ndarray | None:
-    """The normal (3,) of a 2.5-D target's planes: of the directions normal to the points' steps to their nearest
-    neighbours (within a plane when its pitch is finer than the planes' spacing) and the principal ``axes`` (3, 3),
-    the one along which the points take the fewest distinct places, when those are at most a third of the distinct
-    points (a stack of planes); None for points that are no stack (a 3-D object, random points)."""
+    """The normal (3,) of a 2.5-D target's planes: the declared ``Z`` when the points are a stack along it (a lattice
+    is a stack along each of its axes: a 9 x 6 grid in 10 steps finer than its pitch was taken for a stack along X,
+    its y pitch no longer the gauge, every pose 1 % off); else, of the direction normal to the points' steps to their
+    nearest neighbours and the principal ``axes`` (3, 3), the one along which they take the fewest places. A stack:
+    at most a third as many places as distinct points, places told apart at ``STACK_TOL`` of the target's size (its
+    points measured); None for points that are no stack (a 3-D object, random points)."""
     pts = _distinct(points_w)
     centred = pts - pts.mean(axis=0)
     scale = np.abs(centred).max()
+
+    def places(a: np.ndarray) -> int:
+        return len(np.unique(np.round(centred @ a / (STACK_TOL * scale))))
+
+    if places(np.eye(3)[2]) <= len(pts) / 3:
+        return np.eye(3)[2]
     steps = _nearest_steps(centred)
     candidates = [np.linalg.eigh(steps.T @ steps)[1][:, 0], *axes]  # the steps' least direction first
-    levels = [len(np.unique(np.round(centred @ a / scale, 6))) for a in candidates]
+    levels = [places(a) for a in candidates]
     k = int(np.argmin(levels))
     return candidates[k] if levels[k] <= len(pts) / 3 else None
 
@@ -440,7 +450,9 @@ def measure_warp(ref: Refinement, pw, pix, view, extent, depth_range_mm=None,
     the fit of the deformed target nearest it (``ref`` unless the step was long: then refitted, ``MAX_WARP_STEPS``
     at most). ``extent`` and ``depth_range_mm`` are in the board's ``frame`` when it is given."""
     board = np.asarray(pw, float) if frame is None else frame.to_board(pw)
-    bow = (depth_range_mm is None) & np.any(warp_basis(board, extent) > 0, axis=0)  # 2 rows: no c_y
+    # 2 rows: no c_y (its basis 0 at every point; 1e-15 by rounding, 4e-6 with Z measured, in the board's own frame:
+    # a bow of 5e11 mm once)
+    bow = (depth_range_mm is None) & np.any(warp_basis(board, extent) > MIN_BOW_BASIS, axis=0)
     measured = np.array([*bow, True, depth_range_mm is not None])
     c, fit = np.zeros(4), ref
 

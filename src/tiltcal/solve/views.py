@@ -20,11 +20,15 @@ __all__ = [
     "segment_gram",
     "target_neighbours",
     "PLANAR_RTOL",
+    "SINGLE_VIEW_PLANAR_RTOL",
     "planar_spread",
     "COLLINEAR_RTOL",
 ]
 
 PLANAR_RTOL = 1e-2  # smallest principal spread below this fraction of the largest: a plane
+# one view alone: a plane below this (Zhang's method cannot calibrate one view; the 2.5-D closed form does from
+# about 1e-3, and one view of two grids 0.5 mm apart over 100 mm, 8.6e-3, was calibrated right in 20 of 20)
+SINGLE_VIEW_PLANAR_RTOL = 1e-6
 COLLINEAR_RTOL = 1e-9  # middle spread below this fraction of the largest: a line
 _GRAM_ROWS = 8192  # rows per block of segment_gram: bounded memory for any number of points
 
@@ -47,8 +51,9 @@ class ViewGeometry:
 
     @property
     def planar(self) -> np.ndarray:
-        """(V,) bool: the view's world points lie on one plane (:func:`planar_spread`)."""
-        return planar_spread(self.spread_mm)
+        """(V,) bool: the view's world points lie on one plane (:func:`planar_spread`; of a single view,
+        ``SINGLE_VIEW_PLANAR_RTOL``)."""
+        return planar_spread(self.spread_mm, PLANAR_RTOL if len(self.counts) > 1 else SINGLE_VIEW_PLANAR_RTOL)
 
     @property
     def collinear(self) -> np.ndarray:
@@ -56,11 +61,11 @@ class ViewGeometry:
         return self.spread_mm[:, 1] <= COLLINEAR_RTOL * self.spread_mm[:, 0]
 
 
-def planar_spread(spread_mm: np.ndarray) -> np.ndarray:
+def planar_spread(spread_mm: np.ndarray, rtol: float = PLANAR_RTOL) -> np.ndarray:
     """Whether points of principal spreads ``spread_mm`` (..., 3), largest first, lie on one plane: the least spread
-    at most ``PLANAR_RTOL`` of the most (the one criterion of the views and of the target's deformation)."""
+    at most ``rtol`` of the most (the one criterion of the views and of the target's deformation)."""
     spread = np.asarray(spread_mm, float)
-    return spread[..., 2] <= PLANAR_RTOL * spread[..., 0]
+    return spread[..., 2] <= rtol * spread[..., 0]
 
 
 def view_order(view: np.ndarray) -> np.ndarray:
