@@ -260,6 +260,8 @@ def test_a_second_signal_does_not_interrupt_the_clean_up_of_the_first():
     from tiltcal.cli.signals import signals_raise
 
     cleaned = []
+    stops = [signal.SIGINT, signal.SIGTERM, signal.SIGHUP]
+    saved = {s: signal.getsignal(s) for s in stops}
     try:
         with pytest.raises(KeyboardInterrupt), signals_raise(exiting=True):
             try:
@@ -269,9 +271,10 @@ def test_a_second_signal_does_not_interrupt_the_clean_up_of_the_first():
                 os.kill(os.getpid(), signal.SIGINT)  # the second, during the clean-up
                 time.sleep(0.05)
                 cleaned.append(True)
-        assert cleaned == [True] and signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+        assert cleaned == [True] and all(signal.getsignal(s) == signal.SIG_IGN for s in stops)
     finally:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        for s, handler in saved.items():  # this test process goes on
+            signal.signal(s, handler)
 
 
 @posix

@@ -165,31 +165,12 @@ def test_a_25d_target_whose_depths_are_off_is_fitted_and_the_camera_is_right(dep
     assert np.ptp(cf.fitted_points(pw)[:, 2]) == pytest.approx(45.0 * (1 + warp.depth_scale))
 
 
-@pytest.mark.parametrize("jitter_mm", [0.0, 0.001])
-def test_a_25d_target_declared_turned_is_deformed_along_its_own_depth(jitter_mm):
-    # its depths along no axis: the depth scale was measured along Z and the stretch along X (a refusal as systematic,
-    # 566-586 sigma); measured points (jitter_mm) too
-    pw, pix, view, size = _target_25d(1.01)
-    board, point = np.unique(pw, axis=0, return_inverse=True)
-    pw = pw + np.random.default_rng(1).normal(0, jitter_mm, board.shape)[point]
-    turn = rodrigues(np.array((0.4, 0.3, 0.2)))
-    ref = calibrate(pw, pix, view, CAM_25D.pixel_size_mm, size)
-    cal = calibrate(pw @ turn.T, pix, view, CAM_25D.pixel_size_mm, size)
-    warp = cal.target_warp
-    assert warp.frame is not None and abs(abs(warp.frame.rotation[2] @ turn[:, 2]) - 1) < 1e-9
-    assert abs(warp.depth_scale - ref.target_warp.depth_scale) < 0.1 * warp.depth_scale_sigma and not warp.fits_stretch
-    assert np.all(np.abs(cal.intrinsics.vector() - ref.intrinsics.vector()) <= 0.1 * cal.intrinsic_sigma)
-    assert [w["code"] for w in cal.warnings] == [w["code"] for w in ref.warnings]
-    cf = CalibrationFile.from_calibration(cal)
-    np.testing.assert_allclose(cf.fitted_points(pw @ turn.T), ref.target_warp.board(pw) @ turn.T, atol=1e-3)
-
-
-def test_a_stack_along_the_declared_z_keeps_it_also_when_its_steps_are_finer_than_its_pitch():
-    # a 9 x 6 grid (20 mm) in 10 steps of 10 mm, 1 % long: a lattice is a stack along each of its axes, and taken along
-    # X (its fewest places but Y's) the y pitch was no longer the gauge: every pose 1 % off, 33-51 sigma, exit 0
+def test_a_25d_target_keeps_its_declared_axes_turned_or_not():
+    # a 9 x 6 grid (20 mm) in 10 steps of 10 mm: a lattice is a stack along each of its axes; a frame found from the
+    # points' places took it for a stack along its y, turned or with its steps finer than its pitch: every pose 1 % off
     grid = np.stack(np.meshgrid(np.arange(9.0) * 20, np.arange(6.0) * 20, np.arange(10.0) * 10), -1).reshape(-1, 3)
-    assert board_frame(grid) is None
-    assert board_frame(grid[:, [2, 0, 1]]) is None  # declared with its steps along Y: Z still a stack axis (kept)
+    for turn in (np.eye(3), rodrigues(np.array((0.05, 0.02, 0.0))), rodrigues(np.array((0.4, 0.3, 0.2)))):
+        assert board_frame(grid @ turn.T) is None
 
 
 def test_a_target_that_is_no_stack_of_planes_keeps_its_declared_axes():

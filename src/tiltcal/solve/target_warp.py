@@ -57,7 +57,6 @@ WARP_CHI2 = 18.42  # chi-square with 2 degrees of freedom at p = 1e-4
 STRETCH_Z = 3.891  # sqrt of the chi-square with 1 degree of freedom at p = 1e-4
 LINEAR_Z = 3.0  # a step this many sigmas long or less is taken as it is; a longer one is refitted
 MAX_WARP_STEPS = 4
-STACK_TOL = 1e-3  # a 2.5-D target's planes: places along the normal told apart at this fraction of its size
 MIN_BOW_BASIS = 1e-3  # a bow coefficient whose basis stays below this at every point is not measured (2 rows)
 MAX_FRAME_POINTS = 256  # distinct points whose nearest neighbours give the grid's direction (board_frame)
 GRID_COHERENCE = 0.9  # their directions' agreement modulo 90 deg (|mean exp(4 i theta)|) that makes them one grid
@@ -96,11 +95,10 @@ def _planar(spread: np.ndarray) -> bool:
 
 
 def board_frame(points_w: np.ndarray) -> BoardFrame | None:
-    """The :class:`BoardFrame` of points (N, 3) that lie in one plane (:func:`_planar`), or of a 2.5-D target that
-    is a stack of parallel planes (its normal theirs: the depth scale is along it, the stretch along its grid; a
-    target declared with its depths along Y, 1 % deep off, got a false stretch, or was refused as systematic when
-    turned out of every axis); None for a board at exactly one ``Z`` (or a stack along ``Z``) whose grid runs along
-    X and Y, which is its own frame, and for a 3-D target that is no stack of planes.
+    """The :class:`BoardFrame` of points (N, 3) that lie in one plane (:func:`_planar`), else None (a 2.5-D target,
+    whose depths are along ``Z``: a lattice is a stack along each of its axes, and a frame found from the points'
+    places took a 9 x 6 grid in 10 steps for a stack along its y, every pose 1 % off with exit 0); None too for a
+    board at exactly one ``Z`` whose grid runs along X and Y, which is its own frame.
 
     The board's x runs along its grid: the mean direction, modulo 90 deg, from each of up to ``MAX_FRAME_POINTS``
     of its distinct points to its nearest neighbour, or 45 deg from it when that gives the tighter bounding box (an
@@ -114,13 +112,10 @@ def board_frame(points_w: np.ndarray) -> BoardFrame | None:
     if len(pw) < 3:
         return None
     origin, spread, axes = _spread(pw)
-    planar = _planar(spread)
-    normal = axes[2] if planar else _depth_axis(pw, axes)
-    if normal is None:  # a 3-D target that is no stack of planes: its declared axes
+    if not _planar(spread):
         return None
-    normal = normal * np.sign(normal[np.argmax(np.abs(normal))])  # along the world axis nearest it: +Y for Y = 0
-    in_plane = axes - np.outer(axes @ normal, normal)  # a stack's planes: its depth may be its largest spread
-    u = in_plane[np.argmax(np.linalg.norm(in_plane, axis=1))]
+    normal = axes[2] * np.sign(axes[2][np.argmax(np.abs(axes[2]))])  # along the world axis nearest it: +Y for Y = 0
+    u = axes[0] - (axes[0] @ normal) * normal
     u /= np.linalg.norm(u)
     v = np.cross(normal, u)
     q = _distinct(np.round((pw - origin) @ np.column_stack([u, v]), 9))
@@ -137,7 +132,7 @@ def board_frame(points_w: np.ndarray) -> BoardFrame | None:
     candidates = [np.cos(phi + k * np.pi / 2) * u + np.sin(phi + k * np.pi / 2) * v for k in range(4)]
     x = max(candidates, key=lambda c: float(c @ world_x))
     rotation = np.array([x, np.cross(normal, x), normal])
-    if (np.ptp(pw[:, 2]) == 0 or not planar) and np.abs(rotation - np.eye(3)).max() <= 1e-9:
+    if np.ptp(pw[:, 2]) == 0 and np.abs(rotation - np.eye(3)).max() <= 1e-9:
         return None  # already the board's own frame
     return BoardFrame(rotation, origin)
 
@@ -162,29 +157,6 @@ def _nearest_steps(points: np.ndarray, block: int = 16) -> np.ndarray:
         dist[np.arange(len(rows)), rows] = np.inf  # the point itself
         nearest[i : i + block] = np.argmin(dist, axis=1)
     return points[nearest] - points[taken]
-
-
-def _depth_axis(points_w: np.ndarray, axes: np.ndarray) -> np.ndarray | None:
-    """The normal (3,) of a 2.5-D target's planes: the declared ``Z`` when the points are a stack along it (a lattice
-    is a stack along each of its axes: a 9 x 6 grid in 10 steps finer than its pitch was taken for a stack along X,
-    its y pitch no longer the gauge, every pose 1 % off); else, of the direction normal to the points' steps to their
-    nearest neighbours and the principal ``axes`` (3, 3), the one along which they take the fewest places. A stack:
-    at most a third as many places as distinct points, places told apart at ``STACK_TOL`` of the target's size (its
-    points measured); None for points that are no stack (a 3-D object, random points)."""
-    pts = _distinct(points_w)
-    centred = pts - pts.mean(axis=0)
-    scale = np.abs(centred).max()
-
-    def places(a: np.ndarray) -> int:
-        return len(np.unique(np.round(centred @ a / (STACK_TOL * scale))))
-
-    if places(np.eye(3)[2]) <= len(pts) / 3:
-        return np.eye(3)[2]
-    steps = _nearest_steps(centred)
-    candidates = [np.linalg.eigh(steps.T @ steps)[1][:, 0], *axes]  # the steps' least direction first
-    levels = [places(a) for a in candidates]
-    k = int(np.argmin(levels))
-    return candidates[k] if levels[k] <= len(pts) / 3 else None
 
 
 @dataclass(frozen=True)
