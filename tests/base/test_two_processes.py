@@ -9,10 +9,20 @@ import time
 
 import pytest
 
+from tiltcal.base import parallel
 from tiltcal.base.parallel import can_fork, in_two_processes
 from tiltcal.base.progress import Progress
 
-forks = pytest.mark.skipif(not can_fork(), reason="forks on Linux with 2 cores only")
+LINUX_2_CORES = sys.platform.startswith("linux") and len(os.sched_getaffinity(0)) >= 2
+forks = pytest.mark.skipif(not LINUX_2_CORES, reason="forks on Linux with 2 cores only")
+
+
+@pytest.fixture(autouse=True)
+def _forking(request, monkeypatch):
+    """The in-process tests fork although earlier tests of this process left idle threads (dask's offload thread):
+    their jobs take no lock those threads could hold. The scripts run by the others fork on their own."""
+    if request.node.get_closest_marker("skipif"):
+        monkeypatch.setattr(parallel, "can_fork", lambda: True)
 
 
 def _writer(path, text):
@@ -138,9 +148,10 @@ def test_a_child_killed_by_a_signal_is_an_error():
 
 @pytest.mark.parametrize("shown", [False, True])
 def test_a_progress_bar_starts_no_thread(shown, capsys):
+    before = set(threading.enumerate())
     bar = Progress(3, "x", enabled=shown)  # tqdm's monitor thread would keep report from forking
     bar.advance()
-    assert [t.name for t in threading.enumerate()] == ["MainThread"]
+    assert set(threading.enumerate()) == before
     bar.stop()
 
 
