@@ -92,7 +92,7 @@ def test_the_child_dies_with_its_parent(tmp_path):
         "in_two_processes([parent, child])\n"
     )
     marker = tmp_path / "child.txt"
-    proc = subprocess.Popen([sys.executable, "-c", script, str(marker)], stdout=subprocess.PIPE, text=True)
+    proc = _started(script, marker)
     pid = int(proc.stdout.readline())
     deadline = time.monotonic() + 20
     while not marker.exists() or not marker.read_text():
@@ -105,6 +105,11 @@ def test_the_child_dies_with_its_parent(tmp_path):
     while _running(child):
         assert time.monotonic() < deadline, "the child outlived its parent"
         time.sleep(0.02)
+
+
+def _started(script: str, marker) -> subprocess.Popen:
+    """``script`` run by a Python of its own (one thread: it forks), the path ``marker`` its argument."""
+    return subprocess.Popen([sys.executable, "-c", script, str(marker)], stdout=subprocess.PIPE, text=True)
 
 
 def _running(pid: int) -> bool:
@@ -130,7 +135,7 @@ def test_a_signal_while_waiting_for_the_child_stops_it(tmp_path):
         "    print(os.popen(f'ps --ppid {os.getpid()} -o stat= -o comm=').read().count('python'), flush=True)\n"
     )
     marker = tmp_path / "late.txt"
-    proc = subprocess.Popen([sys.executable, "-c", script, str(marker)], stdout=subprocess.PIPE, text=True)
+    proc = _started(script, marker)
     assert proc.stdout.readline() == "waiting\n"
     time.sleep(0.3)
     proc.send_signal(signal.SIGTERM)

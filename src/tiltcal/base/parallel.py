@@ -197,17 +197,19 @@ def can_fork() -> bool:
             and threading.active_count() == 1)
 
 
-def in_two_processes(jobs: Sequence[Callable[[], object]], on_done: Callable[[], None] | None = None) -> None:
+def in_two_processes(jobs: Sequence[Callable[[], object]], on_done: Callable[[], None] | None = None,
+                     fork: bool = True) -> None:
     """Run ``jobs``, whose effects are their output (files written), every second one in a forked child.
 
     What the child raises is raised here (pickled back; a signal's exception too: ``KeyboardInterrupt``, the CLI's
     ``Terminated``) after both halves have ended: a failure here kills the child first, so the caller's clean-up
     never runs while it writes. The child never unwinds this process's frames (their ``finally`` blocks are the
     parent's): it leaves by ``os._exit``, and is killed when this process ends, even by SIGKILL. ``on_done()`` is
-    called after each job (the child's at the end). Sequential where :func:`can_fork` is False.
+    called after each job (the child's at the end). In order, here, with ``fork`` False or where :func:`can_fork`
+    is.
     """
     done = on_done or (lambda: None)
-    if len(jobs) < 2 or not can_fork():
+    if len(jobs) < 2 or not (fork and can_fork()):
         for job in jobs:
             job()
             done()

@@ -954,12 +954,7 @@ def write_report(
         with output_files(out_dir, REPORT_FILES) as stage:
             pyplot()  # imported once, before the fork
             jobs = [partial(draw, stage / name) for draw, name in zip(figures, REPORT_FILES, strict=True)]
-            if processes > 1:  # a thousand views: 3.5-3.9 s in one process
-                in_two_processes(jobs, bar.advance)
-            else:
-                for job in jobs:
-                    job()
-                    bar.advance()
+            in_two_processes(jobs, bar.advance, fork=processes > 1)  # a thousand views: 3.5-3.9 s in one process
     finally:
         bar.stop()
     return Path(out_dir) / "index.html"
