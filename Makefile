@@ -13,18 +13,20 @@ SOURCES := pyproject.toml setup.py MANIFEST.in $(shell find src -name '*.py' -o 
 
 $(STAMP): $(SOURCES)
 	test -x $(BIN)/pip || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q ".[test]"
+	$(BIN)/pip install -q --no-compile ".[test]"
 	touch $@
 
 demo: $(STAMP)
 	$(BIN)/tiltcal demo
 
-# ruff, the import layers (docs/architecture.md), the docs built strictly, then the tests on both cores
+# ruff, the import layers (docs/architecture.md), the docs built strictly, then the tests on both cores, each
+# worker (and each command it starts) with one BLAS and one OpenCV thread: two workers of two threads each
+# oversubscribed the two cores
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/lint-imports
 	$(BIN)/mkdocs build --strict --quiet --site-dir $(VENV)/site
-	$(BIN)/python -m pytest -n 2 --dist loadgroup
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 OPENCV_FOR_THREADS_NUM=1 $(BIN)/python -m pytest -n 2 --dist loadgroup
 
 docs: $(STAMP)
 	$(BIN)/mkdocs build --strict

@@ -259,6 +259,11 @@ def test_a_closed_pipe_only_stops_the_printing(tmp_path):
     err = p.stderr.read().decode()
     assert p.wait(timeout=60) == 0 and out.exists()
     assert [line for line in err.splitlines() if not line.startswith("tiltcal: ")] == []  # the verdict, no traceback
+    # `tiltcal --version | true`: once a BrokenPipeError traceback
+    p = subprocess.Popen([sys.executable, "-m", "tiltcal.cli", "--version"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE)
+    p.stdout.close()
+    assert p.stderr.read().decode() == "" and p.wait(timeout=60) == 0
 
 
 @pytest.mark.parametrize(

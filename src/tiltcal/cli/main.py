@@ -80,7 +80,8 @@ def main(argv: list[str] | None = None, exiting: bool = False) -> int:
     process ends with the code (:func:`entry`), so once stopped the stop signals stay ignored.
     """
     if (sys.argv[1:] if argv is None else argv) == ["--version"]:  # before the parser: its choices import NumPy
-        print(f"tiltcal {__version__}")
+        with named_stdout():  # `tiltcal --version | true`: a closed pipe only stops the printing
+            print(f"tiltcal {__version__}")
         return 0
     try:
         with signals_raise(exiting):
