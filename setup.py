@@ -1,4 +1,5 @@
-"""The compiled kernels (``src/tiltcal/solve/_reprojection.c``, ``_schur.c``, ``src/tiltcal/sim/_render.c``);
+"""The compiled kernels (``src/tiltcal/solve/_reprojection.c``, ``_schur.c``, ``src/tiltcal/sim/_render.c``,
+``src/tiltcal/images/_saddle.c``);
 everything else is in pyproject.toml.
 
 They need only a C99 compiler and CPython's headers, which ``pip install .`` finds on the machine. Built without
@@ -32,6 +33,6 @@ setup(
     ext_modules=[
         Extension(f"tiltcal.{package}.{name}", [f"src/tiltcal/{package}/{name}.c"], depends=[BUFFERS],
                   extra_compile_args=FLAGS)
-        for package, name in (("solve", "_reprojection"), ("solve", "_schur"), ("sim", "_render"))
+        for package, name in (("solve", "_reprojection"), ("solve", "_schur"), ("sim", "_render"), ("images", "_saddle"))
     ],
 )

@@ -1,4 +1,5 @@
-/* The checked buffers of tiltcal's compiled kernels (solve/_reprojection.c, solve/_schur.c, sim/_render.c).
+/* The checked buffers of tiltcal's compiled kernels (solve/_reprojection.c, solve/_schur.c, sim/_render.c,
+ * images/_saddle.c).
  *
  * get_buffer: a C-contiguous buffer of `obj` of 8-byte items, float64 ('d') or int64 ('q', 'l'), holding `items`
  * of them (any number when `items` < 0), writable when asked; else a Python exception naming the argument, -1.

@@ -197,3 +197,53 @@ def test_flat_and_malformed_input_gives_no_confident_corner():
         refine_corners(np.zeros((100, 100)), np.zeros((3, 2)) + 50, np.array([5, 6]))
     with pytest.raises(ValueError, match="empty"):
         refine_corners(np.zeros((0, 0)), start, 5)
+
+
+def _saddle_reference(h, k, r):
+    """``g`` by SciPy's Owen's T (Owen 1956, Eq. 2.1), the formula the compiled kernel replaced; its derivatives by
+    central differences."""
+    from scipy.special import owens_t
+
+    def g(h, k, r):
+        h, k = np.where(np.abs(h) < 1e-9, 1e-9, h), np.where(np.abs(k) < 1e-9, 1e-9, k)
+        q = np.sqrt(1.0 - r * r)
+        return 1.0 - 4.0 * (owens_t(h, (k - r * h) / (h * q)) + owens_t(k, (h - r * k) / (k * q)) + 0.5 * (h * k < 0))
+
+    e = 1e-6
+    return g(h, k, r), *((g(*a) - g(*b)) / (2 * e) for a, b in (
+        ((h + e, k, r), (h - e, k, r)), ((h, k + e, r), (h, k - e, r)), ((h, k, r + e), (h, k, r - e))))
+
+
+@pytest.mark.parametrize("r_max", [0.29, 0.74, 0.92, 0.99])  # each of the kernel's rules, and the split interval
+@pytest.mark.parametrize("scale", [0.5, 4.0, 20.0])  # near both edges, a window's typical pixel, far from both
+def test_the_compiled_saddle_is_scipys_owens_t(r_max, scale):
+    from tiltcal.images.corners import _saddle
+
+    rng = np.random.default_rng(int(100 * r_max + scale))
+    r = rng.uniform(-r_max, r_max, (40, 1))
+    r[:2, 0] = r_max, -r_max
+    h, k = rng.normal(0, scale, (2, 40, 300))
+    h[0, :3], k[0, :3] = (0.0, 0.0, 2e-9), (0.0, 2e-9, -3.0)  # at the corner, by an edge (the reference: 1e-9 off)
+    ours, ref = _saddle(h, k, r), _saddle_reference(h, k, r)
+    assert np.abs(ours[0] - ref[0]).max() < 2e-15
+    for d, d_ref in zip(ours[1:], ref[1:]):
+        assert np.abs(d - d_ref).max() < 1e-8
+    assert all(x.shape == h.shape for x in ours)
+
+
+def test_the_compiled_saddle_checks_its_buffers():
+    from tiltcal.images import _saddle
+
+    h, out = np.zeros((3, 4)), [np.empty((3, 4)) for _ in range(4)]
+    with pytest.raises(ValueError, match="not a whole number of the 5 rows"):
+        _saddle.saddle(h, h, np.zeros(5), *out)
+    with pytest.raises(ValueError, match="gr: 11 items, expected 12"):
+        _saddle.saddle(h, h, np.zeros(3), *out[:3], np.empty(11))
+    with pytest.raises(TypeError, match="float64"):
+        _saddle.saddle(h.astype(np.float32), h, np.zeros(3), *out)
+    read_only = np.zeros((3, 4))
+    read_only.setflags(write=False)
+    with pytest.raises((BufferError, ValueError), match="read-only"):
+        _saddle.saddle(h, h, np.zeros(3), *out[:3], read_only)
+    _saddle.saddle(h, h, np.full(3, np.nan), *out)  # a fit gone astray: not finite, not an error
+    assert np.all(np.isnan(out[0]))

@@ -44,6 +44,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tiltcal.base.compiled import kernel
+
+_saddle_kernel = kernel("tiltcal.images._saddle")
+
 __all__ = [
     "CornerFit",
     "refine_corners",
@@ -120,24 +124,19 @@ def half_window(corners_grid: np.ndarray) -> int:
 
 
 def _saddle(h: np.ndarray, k: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, ...]:
-    """``g(h, k; r)`` of the module docstring and its derivatives ``dg/dh, dg/dk, dg/dr``.
+    """``g(h, k; r)`` of the module docstring and its derivatives ``dg/dh, dg/dk, dg/dr``, each (N, P), of ``h, k``
+    (N, P) and ``r`` (N, 1): the compiled :mod:`tiltcal.images._saddle`.
 
-    ``Phi_2(h, k; r) = (Phi(h) + Phi(k)) / 2 - T(h, a_h) - T(k, a_k) - beta`` (Owen 1956, Eq. 2.1 of
-    "Tables for computing bivariate normal probabilities"), so
-    ``g = 1 - 4 (T(h, a_h) + T(k, a_k) + beta)``, ``a_h = (k - r h) / (h sqrt(1 - r^2))``,
-    ``beta = 1/2`` where ``h k < 0``, else 0.
+    ``g = erf(h / sqrt 2) erf(k / sqrt 2) + (2 / pi) int_0^asin(r) exp(-(h^2 - 2 h k sin t + k^2) / (2 cos^2 t)) dt``
+    (Plackett's identity, the integral by Gauss-Legendre as in Drezner and Wesolowsky 1990), ``dg/dh = 2 phi(h)
+    erf((k - r h) / (sqrt 2 q))``, ``dg/dr = 2 / (pi q) exp(-(h^2 - 2 r h k + k^2) / (2 q^2))``, ``q = sqrt(1 - r^2)``.
+    It replaces SciPy's Owen's T (``g = 1 - 4 (T(h, a_h) + T(k, a_k) + beta)``, Owen 1956, Eq. 2.1), its tests'
+    reference, which took half of a detection's time.
     """
-    from scipy.special import erf, owens_t  # deferred: start-up time (a calibration from a CSV needs neither)
-
-    h = np.where(np.abs(h) < 1e-9, 1e-9, h)
-    k = np.where(np.abs(k) < 1e-9, 1e-9, k)
-    q = np.sqrt(1.0 - r * r)
-    g = 1.0 - 4.0 * (owens_t(h, (k - r * h) / (h * q)) + owens_t(k, (h - r * k) / (k * q)) + 0.5 * (h * k < 0))
-    inv_sqrt2pi = 1.0 / np.sqrt(2.0 * np.pi)
-    gh = 2.0 * inv_sqrt2pi * np.exp(-0.5 * h * h) * erf((k - r * h) / (np.sqrt(2.0) * q))
-    gk = 2.0 * inv_sqrt2pi * np.exp(-0.5 * k * k) * erf((h - r * k) / (np.sqrt(2.0) * q))
-    gr = 4.0 / (2.0 * np.pi * q) * np.exp(-(h * h - 2.0 * r * h * k + k * k) / (2.0 * q * q))
-    return g, gh, gk, gr
+    h, k = np.ascontiguousarray(h, dtype=float), np.ascontiguousarray(k, dtype=float)
+    out = tuple(np.empty_like(h) for _ in range(4))
+    _saddle_kernel.saddle(h, k, np.ascontiguousarray(r, dtype=float).ravel(), *out)
+    return out
 
 
 def _geometry(p: np.ndarray, dx: np.ndarray, dy: np.ndarray) -> tuple[np.ndarray, ...]:
