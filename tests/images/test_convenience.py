@@ -374,3 +374,24 @@ def test_a_sidecar_is_used_only_with_the_csv_it_was_written_with(planar_csv, tmp
         assert _calibrate(planar_csv, "-o", tmp_path / "o.json") == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "give --image-size W H" in err[0] and not (tmp_path / "o.json").exists(), err
+
+
+@pytest.mark.parametrize("name,quick_start", [("left01.jpg", "fits"), ("left07.jpg", "fails"), ("left04.jpg", None)])
+def test_the_quick_search_gives_the_precise_searchs_corners(name, quick_start):
+    """With the saddle fit the sector-based detector searches with OpenCV's default flags first: left01's quick
+    start fits every corner, left07's leaves two 1.2-1.3 px off (so the precise search runs), in left04 it finds
+    nothing (the precise search finds it). Each gives the corners of the precise search's start."""
+    from tiltcal.images.corners import half_window, refine_corners
+    from tiltcal.images.detect import _find
+
+    gray = read_image(LEFT / name)
+    corners, used = find_corners(gray, (9, 6), "auto")
+    start = _find(gray, (9, 6), "sb")
+    precise = refine_corners(gray, start, half_window(start.reshape(6, 9, 2)))
+    assert used == "sb" and precise.ok.all() and np.abs(corners - precise.xy).max() < 1e-3
+    quick = _find(gray, (9, 6), "sb", quick=True)
+    if quick_start is None:
+        assert quick is None
+    else:
+        fits = refine_corners(gray, quick, half_window(quick.reshape(6, 9, 2))).ok.all()
+        assert fits == (quick_start == "fits")
