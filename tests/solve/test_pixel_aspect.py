@@ -78,3 +78,19 @@ def test_a_lens_decentered_along_one_axis_is_not_taken_for_a_wrong_pitch(p1, p2)
     assert "or the lens is decentered" in w["message"] and "--free-aspect" not in w["message"]
     with pytest.raises(CalibrationError, match="pixel pitch ratio"):  # typed 0.3 % off, the same lens: refused
         calibrate(data.points_w, data.pixels, data.view, (0.01003, 0.01), data.image_size)
+
+
+@pytest.mark.parametrize("geometry", ["2.5-D", "planar"])
+def test_free_aspect_on_a_lens_decentered_along_one_axis_keeps_the_ratio_the_decentering_explains(geometry):
+    """--free-aspect estimated the ratio without decentering: a phantom tilt, u0 28-40 sigma off, exit 0."""
+    from dataclasses import replace as replaced
+
+    from tiltcal.sim.simulate import multiview_dataset, paper_camera, planar_dataset
+
+    cam = replaced(paper_camera(), sigma=0.0, rho=0.0, p1=0.0, p2=8e-4)
+    d = multiview_dataset(cam, 11, 0.1, seed=0, corners=13) if geometry == "2.5-D" else planar_dataset(cam, 15, 0.1, 0)
+    cal = calibrate(d.points_w, d.pixels, d.view, cam.pixel_size_mm, d.image_size, free_aspect=True)
+    assert cal.tilt_evidence.verdict == "decentering" and cal.model.has("tangential") and not cal.model.has("tilt")
+    assert cal.pixel_aspect.decentered and not cal.pixel_aspect.estimated
+    sigma = dict(zip(cal.model.parameter_names, cal.intrinsic_sigma))
+    assert all(abs(cal.intrinsics.value(n) - cam.value(n)) < 4 * sigma[n] for n in ("lambda", "u0", "v0"))

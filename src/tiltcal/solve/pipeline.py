@@ -838,9 +838,15 @@ def _calibrate_points(
             ref, inliers = _fit(pw, pix, view, view_ids, ref.intrinsics, ref.poses, screen, None, rejection, inliers)
             used = slice(None) if inliers is None else inliers
             on_used = replace(ref, residuals_px=ref.residuals_px[used])
-    aspect = _pixel_aspect(pw[used], pix[used], view[used], on_used, image_size) if free_aspect else None
     if free_aspect:  # the whole calibration again at the ratio the data show, until they agree; its variance carried
         inner = warp if warp is not None and warp.significant else board_warp
+        at_given = _calibrate_points(
+            flat, pix, view, view_ids, pixel_size_mm, image_size, method, cod_method, selection, outlier_rejection,
+            outlier_sigma, model, tilt_prior, with_evidence, board_warp=inner, board=board,
+        )
+        if at_given.pixel_aspect.decentered:  # the evidence's decentering explains the data at the ratio given
+            return at_given
+        aspect = _pixel_aspect(pw[used], pix[used], view[used], on_used, image_size)
         ratio = aspect.ratio
         for _ in range(MAX_ASPECT_ROUNDS):  # far from the given ratio the first measure is not the last (5 % off)
             pitch = (ratio * pixel_size_mm[1], pixel_size_mm[1])
@@ -862,11 +868,10 @@ def _calibrate_points(
     chosen, selection_result, evidence, fits = choose_model(
         pw[used], pix[used], view[used], on_used, method, fixed, with_evidence
     )
-    if aspect is None:  # from the tilt evidence's tilt-only and frontal fits when there are some
-        tilt_fit, front_fit = (None, None) if evidence is None else (
-            fits.get(evidence.models["tilt"]), fits.get(evidence.models["neither"])
-        )
-        aspect = _pixel_aspect(pw[used], pix[used], view[used], on_used, image_size, tilt_fit, front_fit)
+    tilt_fit, front_fit = (None, None) if evidence is None else (  # the aspect from the evidence's fits if any
+        fits.get(evidence.models["tilt"]), fits.get(evidence.models["neither"])
+    )
+    aspect = _pixel_aspect(pw[used], pix[used], view[used], on_used, image_size, tilt_fit, front_fit)
     if evidence is not None and evidence.verdict == "decentering":  # it explains the data at the given ratio
         aspect = replace(aspect, decentered=True)
     if fixed is None and tilt_prior is None and evidence is not None:
