@@ -108,7 +108,12 @@ def test_little_depth_and_single_planar_view():
     cam = paper_camera()
     d = multiview_dataset(cam, n_views=3, noise_px=0.1, seed=5, corners=13, depths_mm=(0.0, 2.0))
     cal = calibrate(d.points_w, d.pixels, d.view, cam.pixel_size_mm, d.image_size)
-    assert sum(w["code"] == "little-depth" for w in diagnose(cal, d.points_w)) == 3
+    (w,) = [w for w in diagnose(cal, d.points_w) if w["code"] == "little-depth"]  # one warning for the three
+    assert w["message"].startswith("views 0, 1, 2: their depth ranges are ")
+    one = multiview_dataset(cam, n_views=1, noise_px=0.1, seed=1, depths_mm=(0.0, 0.1))
+    cal = calibrate(one.points_w, one.pixels, one.view, cam.pixel_size_mm, one.image_size)
+    (w,) = [w for w in cal.warnings if w["code"] == "little-depth"]
+    assert w["message"].startswith("view 0: its depth range is 0.")
     flat = d.points_w[:, 2] == 0
     one = flat & (d.view == 0)
     with pytest.raises(CalibrationError, match="a single planar view.*add views of the board.*; refused$"):
@@ -123,9 +128,9 @@ def test_warnings_reach_the_json_and_stderr(tmp_path, capsys):
     assert (
         main(["calibrate", str(csv), "--pixel-size", "0.01", "0.01", "--image-size", "640", "480", "-o", str(out)]) == 0
     )
-    assert "tiltcal: warning: view a: its depth range is" in capsys.readouterr().err
+    assert "tiltcal: warning: views a, b, c: their depth ranges are" in capsys.readouterr().err
     doc = json.loads(out.read_text())
-    assert [w["code"] for w in doc["warnings"]] == ["little-depth"] * 3
+    assert [w["code"] for w in doc["warnings"]] == ["little-depth"]
 
 
 def test_projection_uncertainty_matches_monte_carlo():

@@ -83,13 +83,17 @@ def diagnose(cal, points_w) -> list[dict]:
     geometry = view_geometry(pw[used], None, cal.view_of_point[used], len(ids))
     planar = geometry.planar
     extent = geometry.extent_mm  # along the principal axes
-    for v in np.flatnonzero(~planar & (extent[:, 2] < 0.05 * extent[:, 0])):
-        pct = 100 * extent[v, 2] / extent[v, 0]
+    shallow = np.flatnonzero(~planar & (extent[:, 2] < 0.05 * extent[:, 0]))
+    if len(shallow):  # one warning for them all (a line per view flooded the terminal of a long capture)
+        pct = 100 * extent[shallow, 2] / extent[shallow, 0]
+        names = ", ".join(shorten(ids[v]) for v in shallow[:5]) + (
+            f" and {len(shallow) - 5} more" if len(shallow) > 5 else "")
+        what = f"view {names}: its depth range is {pct[0]:.1f} %" if len(shallow) == 1 else (
+            f"views {names}: their depth ranges are {pct.min():.1f}-{pct.max():.1f} %")
         out.append(
             {
                 "code": "little-depth",
-                "message": f"view {shorten(ids[v])}: its depth range is {pct:.1f} % of its width; "
-                "the closed form needs depth (docs/model.md section 6)",
+                "message": f"{what} of the width; the closed form needs depth (docs/model.md section 6)",
                 "parameters": [],
             }
         )
