@@ -188,6 +188,20 @@ def test_a_full_standard_output_is_named(tmp_path, monkeypatch, capsys):
     _one_error(err, "standard output: No space left on device")
 
 
+def test_a_full_or_closed_standard_error_leaves_the_exit_code(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "stderr", _FullStream())  # the warnings and the verdict cannot be written
+    d = multiview_dataset(paper_camera(), n_views=3, noise_px=0.1, seed=5, corners=13, depths_mm=(0.0, 2.0))
+    write_points_csv(tmp_path / "p.csv", ["a", "b", "c"], d.view, d.points_w, d.pixels)  # a little-depth warning
+    assert main(["calibrate", str(tmp_path / "p.csv"), *CAL, "-o", str(tmp_path / "c.json")]) == 0
+    assert (tmp_path / "c.json").exists()
+    monkeypatch.undo()
+    # `tiltcal calibrate ... 2>&1 | head -1`: exit 1 in 4 of 8 runs when a warning met the closed pipe
+    p = subprocess.Popen([sys.executable, "-m", "tiltcal.cli", "calibrate", str(tmp_path / "p.csv"), *CAL, "-o",
+                          str(tmp_path / "d.json")], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    p.stdout.close()  # the reader is gone before the first line, of either stream
+    assert p.wait(timeout=60) == 0 and (tmp_path / "d.json").exists()
+
+
 def test_a_failed_report_leaves_the_previous_one(tmp_path, monkeypatch):
     d = multiview_dataset(paper_camera(), n_views=2, noise_px=0.1, seed=1, corners=7)
     cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)

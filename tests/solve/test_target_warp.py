@@ -61,6 +61,33 @@ def test_a_bowed_board_is_fitted_and_its_sigmas_cover_the_truth():
     assert w["message"].startswith("the board is not flat: it bows by 0.")
 
 
+def test_the_opencv_export_of_a_bowed_board_says_its_errors_are_of_the_fitted_board(tmp_path, capsys):
+    """The file's per-view errors reproduce with the fitted board's points; the export warns that the declared ones
+    add the bow's misfit (a new user found 0.172 px against the file's 0.156 on OpenCV's samples, silently)."""
+    import cv2
+
+    from tiltcal.cli.main import main
+
+    pw, pix, view = _capture(0.5, seed=3)
+    cal = calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE)
+    cf = CalibrationFile.from_calibration(cal)
+    cf.save(tmp_path / "c.json")
+    assert cf.target_fitted and main(["export", str(tmp_path / "c.json"), "-o", str(tmp_path / "c.yml")]) == 0
+    (line,) = [x for x in capsys.readouterr().err.splitlines() if "warning" in x]
+    assert "c.json: the calibration fitted the target" in line and "CalibrationFile.fitted_points" in line
+    fs = cv2.FileStorage(str(tmp_path / "c.yml"), cv2.FILE_STORAGE_READ)
+    k, d, ext = (fs.getNode(n).mat() for n in ("camera_matrix", "distortion_coefficients", "extrinsic_parameters"))
+    per_view = fs.getNode("per_view_reprojection_errors").mat().ravel()
+    for points, same in ((cf.fitted_points(pw), True), (pw, False)):
+        rms = []
+        for v in range(len(ext)):
+            got, _ = cv2.projectPoints(points[view == v], ext[v, :3], ext[v, 3:], k, d)
+            rms.append(np.sqrt(np.mean(np.sum((got[:, 0] - pix[view == v]) ** 2, axis=1))))
+        assert np.allclose(rms, per_view, rtol=1e-6) == same
+    flat = CalibrationFile.from_calibration(calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE, target_warp=False))
+    assert not flat.target_fitted
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_flat_board_is_checked_and_left_flat(seed):
     pw, pix, view = _capture(0.0, seed=seed)

@@ -20,7 +20,13 @@ from tiltcal.report.rig import RIG_FILES, camera_folder, write_rig_report
 
 def export_command(args) -> int:
     check_outputs([args.output], [args.camera])
-    export(CalibrationFile.load(args.camera), args.output, args.format)
+    cf = CalibrationFile.load(args.camera)
+    export(cf, args.output, args.format)
+    if cf.target_fitted:  # the file's per-view errors reproduce with the fitted target's points, not the declared
+        print(f"tiltcal: warning: {args.camera}: the calibration fitted the target (its deformation or its points), "
+              "which OpenCV's file cannot hold: its per-view errors are those of the fitted target's points "
+              "(CalibrationFile.fitted_points); the declared points project with the deformation's misfit added",
+              file=sys.stderr)
     print(f"wrote {args.output}")
     return 0
 

@@ -14,7 +14,7 @@ from typing import NoReturn
 
 from tiltcal import __version__
 from tiltcal.base.errors import CalibrationError, ClusterError, InputError, one_line
-from tiltcal.cli.signals import Terminated, exit_process, named_stdout, signals_raise, stopped
+from tiltcal.cli.signals import Terminated, exit_process, named_streams, signals_raise, stopped
 
 # each command's module, imported when it runs: a command loads only the libraries it uses
 COMMANDS = {
@@ -47,7 +47,7 @@ def _run(argv: list[str] | None) -> int:
     command = getattr(import_module(f"tiltcal.cli.{module}"), name)
     try:
         # numeric warnings of degenerate data are not for the user's terminal: errors are reported
-        with warnings.catch_warnings(), np.errstate(all="ignore"), named_stdout():
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", RuntimeWarning)
             return command(args)
     except (InputError, CalibrationError, ClusterError) as exc:
@@ -79,14 +79,14 @@ def main(argv: list[str] | None = None, exiting: bool = False) -> int:
     an output folder it created and left empty is removed again (:mod:`tiltcal.base.atomic`). ``exiting``: the
     process ends with the code (:func:`entry`), so once stopped the stop signals stay ignored.
     """
-    if (sys.argv[1:] if argv is None else argv) == ["--version"]:  # before the parser: its choices import NumPy
-        with named_stdout():  # `tiltcal --version | true`: a closed pipe only stops the printing
+    with named_streams():  # a closed pipe only stops the printing (`tiltcal --version | true`, `2>&1 | head`)
+        if (sys.argv[1:] if argv is None else argv) == ["--version"]:  # before the parser: its choices import NumPy
             print(f"tiltcal {__version__}")
-        return 0
-    try:
-        with signals_raise(exiting):
-            return _run(argv)
-    except KeyboardInterrupt:
-        return stopped(signal.SIGINT)
-    except Terminated as exc:
-        return stopped(exc.signum)
+            return 0
+        try:
+            with signals_raise(exiting):
+                return _run(argv)
+        except KeyboardInterrupt:
+            return stopped(signal.SIGINT)
+        except Terminated as exc:
+            return stopped(exc.signum)

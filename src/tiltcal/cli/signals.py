@@ -1,5 +1,5 @@
-"""Signals and standard output: Ctrl-C and SIGTERM unwind the command and end the process with its code; write
-errors name stdout."""
+"""Signals and the standard streams: Ctrl-C and SIGTERM unwind the command and end the process with its code; write
+errors name the stream, and a closed pipe only stops the printing."""
 
 from __future__ import annotations
 
@@ -123,15 +123,19 @@ def stopped(signum: int) -> int:
     return 128 + signum
 
 
-class _NamedStdout:
-    """``sys.stdout`` whose write errors (a full disk) name it, as every OSError names its file.
+class _NamedStream:
+    """``sys.stdout`` whose write errors (a full disk) name it, as every OSError names its file, or ``sys.stderr``,
+    whose write errors are dropped (there is nowhere left to report them; the exit code still says what happened).
 
-    A reader that closes the pipe early (``| head``) only stops the printing: the command goes on,
-    writes its files and exits with its own code, as the report it prints is not its output.
+    A reader that closes the pipe early (``| head``, also ``2>&1 | head``) only stops the printing: the command goes
+    on, writes its files and exits with its own code, as the report it prints is not its output. Before, a warning
+    written to a closed stderr ended the command with Python's exit code 1 (in 4 of 8 runs of ``tiltcal calibrate
+    ... 2>&1 | head -1``, as the reader happened to close first).
     """
 
-    def __init__(self, stream):
+    def __init__(self, stream, name: str):
         self._stream = stream
+        self._name = name
         self._closed_pipe = False
 
     def _call(self, method: str, *args):
@@ -141,13 +145,15 @@ class _NamedStdout:
             return getattr(self._stream, method)(*args)
         except BrokenPipeError:
             self._closed_pipe = True
-            try:  # the interpreter flushes stdout again at exit: point it where a write cannot fail
+            try:  # the interpreter flushes the stream again at exit: point it where a write cannot fail
                 os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
             except (OSError, ValueError):
                 pass
             return len(args[0]) if args else None
         except OSError as exc:
-            raise OSError(exc.errno, exc.strerror, "standard output") from None
+            if self._name == "standard error":  # a full disk under stderr: nowhere left to say it, the code stands
+                return len(args[0]) if args else None
+            raise OSError(exc.errno, exc.strerror, self._name) from None
 
     def write(self, text: str) -> int:
         return self._call("write", text)
@@ -160,12 +166,13 @@ class _NamedStdout:
 
 
 @contextmanager
-def named_stdout() -> Iterator[None]:
-    """``sys.stdout`` is a :class:`_NamedStdout` during the block, flushed at its end."""
-    saved = sys.stdout
-    sys.stdout = _NamedStdout(saved)
+def named_streams() -> Iterator[None]:
+    """``sys.stdout`` and ``sys.stderr`` are :class:`_NamedStream` during the block, flushed at its end."""
+    saved = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _NamedStream(saved[0], "standard output"), _NamedStream(saved[1], "standard error")
     try:
         yield
         sys.stdout.flush()
+        sys.stderr.flush()
     finally:
-        sys.stdout = saved
+        sys.stdout, sys.stderr = saved

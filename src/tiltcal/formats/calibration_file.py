@@ -331,6 +331,12 @@ class CalibrationFile:
         """Whether the calibration estimated the pixel pitch ratio (``--free-aspect``)."""
         return bool(self.pixel_aspect and self.pixel_aspect.get("estimated"))
 
+    @property
+    def target_fitted(self) -> bool:
+        """Whether the calibration fitted the target itself (its deformation or its points), which no OpenCV file
+        holds: its residuals are those of :meth:`fitted_points`."""
+        return bool(self.target_points) or bool(self.target_warp and self.target_warp.get("estimated"))
+
     def fitted_points(self, points_w: np.ndarray) -> np.ndarray:
         """The target points the calibration fitted: ``points_w`` (N, 3) as given, the points it found
         (``target_points``: :func:`tiltcal.solve.target_points.moved_points`), or on the deformed target when it

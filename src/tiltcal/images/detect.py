@@ -1,8 +1,8 @@
 """Checkerboard corner detection (OpenCV) into the points CSV of ``tiltcal calibrate``.
 
 Two OpenCV detectors find the board: ``"sb"`` (the sector-based ``findChessboardCornersSB`` with its
-accuracy flag) and ``"classic"`` (``findChessboardCorners`` then ``cornerSubPix``, 5x5 window, about
-100 times faster); ``"auto"`` (``tiltcal detect``'s default) runs the sector-based one and, in an
+accuracy flag) and ``"classic"`` (``findChessboardCorners`` then ``cornerSubPix``, 5x5 window,
+some 30 times faster); ``"auto"`` (``tiltcal detect``'s default) runs the sector-based one and, in an
 image where it finds nothing, the classic one (it finds the board in OpenCV's ``left05.jpg``, which
 the sector-based one misses); :attr:`ImageResult.detector` says which. Then (``refine="saddle"``, the
 default) every corner is fitted by :mod:`tiltcal.images.corners`: on rendered images 0.11-0.43 times the
