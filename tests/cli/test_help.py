@@ -56,3 +56,11 @@ def test_python_m_tiltcal_is_the_command_line():
 
     out = subprocess.run([sys.executable, "-m", "tiltcal", "--version"], capture_output=True, text=True, check=True)
     assert out.stdout.strip().startswith("tiltcal")
+
+
+def test_a_bare_tiltcal_says_where_the_commands_are(capsys):
+    with pytest.raises(SystemExit) as stop:
+        main([])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and err.count("\n") == 1
+    assert err.startswith("tiltcal: error: no command given: `tiltcal --help` lists them")

@@ -34,6 +34,8 @@ class Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
     def error(self, message: str):  # one line, no usage dump
+        if message == "the following arguments are required: command":  # a bare `tiltcal`: say where the list is
+            message = "no command given: `tiltcal --help` lists them, `tiltcal demo` runs one on built-in data"
         self.exit(EXIT_USAGE, f"tiltcal: error: {message}\n")
 
 
