@@ -58,6 +58,10 @@ def test_the_command_line_estimates_the_ratio(tmp_path, capsys):
     assert main(["calibrate", *common, "--free-aspect", "-o", str(tmp_path / "b.json")]) == 0
     doc = json.loads((tmp_path / "b.json").read_text())
     assert doc["pixel_aspect"]["estimated"] is True and abs(doc["pixel_aspect"]["ratio"] - 1) < 5e-4
+    (row,) = [line for line in capsys.readouterr().out.splitlines() if line.strip().startswith("pitch ratio")]
+    ratio, sigma = (float(x) for x in row.split()[2:4])  # the table says the ratio it estimated
+    assert ratio == pytest.approx(doc["pixel_aspect"]["ratio"], rel=1e-7) and row.endswith("estimated (1.003 given)")
+    assert sigma == pytest.approx(doc["pixel_aspect"]["sigma"], rel=1e-2)
 
 
 @pytest.mark.parametrize("p1, p2", [(8e-4, 0.0), (0.0, 8e-4)])

@@ -73,6 +73,10 @@ def format_table(cf: CalibrationFile) -> str:
     sigmas = intrinsic_rows(cf.intrinsic_sigma, cf.intrinsics.pixel_size_mm, cf.model)
     for (name, value, unit), (_, sigma, _) in zip(values, sigmas):
         lines.append(f"  {name:<14}{value:>16.8g}  {sigma:>12.3g}  {unit}")
+    if cf.aspect_estimated:  # --free-aspect: the focal length above is along y, lambda / sy
+        pa = cf.pixel_aspect
+        lines.append(f"  {'pitch ratio':<14}{pa['ratio']:>16.8g}  {pa['sigma']:>12.3g}  sx/sy, estimated "
+                     f"({pa['given_ratio']:.6g} given)")
     lines.append(f"  {'rms':<14}{cf.rms_px:>16.5f}  {'':>12}  px")
     if cf.projection_uncertainty:
         pu = cf.projection_uncertainty
