@@ -202,6 +202,25 @@ def test_a_full_or_closed_standard_error_leaves_the_exit_code(tmp_path, monkeypa
     assert p.wait(timeout=60) == 0 and (tmp_path / "d.json").exists()
 
 
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="no /dev/full here")
+def test_a_closed_or_full_standard_output_at_start(tmp_path):
+    """``>&-`` (sys.stdout None: an AttributeError traceback, exit 1) and ``> /dev/full`` (an OSError traceback)."""
+    csv = tmp_path / "p.csv"
+    d = multiview_dataset(paper_camera(), n_views=3, noise_px=0.1, seed=5, corners=13, depths_mm=(0.0, 2.0))
+    write_points_csv(csv, ["a", "b", "c"], d.view, d.points_w, d.pixels)
+    cli = [sys.executable, "-m", "tiltcal.cli"]
+    calibrate = [*cli, "calibrate", str(csv), *CAL, "-o"]
+    for argv, code in (([*cli, "--version"], 0), ([*calibrate, str(tmp_path / "a.json")], 0)):
+        r = subprocess.run(argv, stdout=None, stderr=subprocess.PIPE, text=True, timeout=120,
+                           preexec_fn=lambda: os.close(1))  # started with stdout closed
+        assert r.returncode == code and "Traceback" not in r.stderr
+    with open("/dev/full", "w") as full:
+        for argv in ([*cli, "--version"], [*calibrate, str(tmp_path / "b.json")]):
+            r = subprocess.run(argv, stdout=full, stderr=subprocess.PIPE, text=True, timeout=120)
+            errors = [line for line in r.stderr.splitlines() if "error" in line]
+            assert r.returncode == 2 and errors == ["tiltcal: error: standard output: No space left on device"]
+
+
 def test_a_failed_report_leaves_the_previous_one(tmp_path, monkeypatch):
     d = multiview_dataset(paper_camera(), n_views=2, noise_px=0.1, seed=1, corners=7)
     cal = calibrate(d.points_w, d.pixels, d.view, (0.01, 0.01), d.image_size)

@@ -247,3 +247,16 @@ def test_the_compiled_saddle_checks_its_buffers():
         _saddle.saddle(h, h, np.zeros(3), *out[:3], read_only)
     _saddle.saddle(h, h, np.full(3, np.nan), *out)  # a fit gone astray: not finite, not an error
     assert np.all(np.isnan(out[0]))
+    shared = np.zeros(13)  # an output overlapping an input or another output: refused (its values were wrong)
+    with pytest.raises(ValueError, match="g overlaps h"):
+        _saddle.saddle(shared[:12], h, np.zeros(3), shared[1:], *out[1:])
+    with pytest.raises(ValueError, match="gh overlaps gk"):
+        _saddle.saddle(h, h, np.zeros(3), out[0], out[1], out[1], out[3])
+    x = np.linspace(-2.0, 2.0, 12).reshape(3, 4)
+    expected = _saddle_reference(x, x, np.zeros((3, 1)))[0]
+    _saddle.saddle(x, x.copy(), np.zeros(3), x, *out[1:])  # g written over h exactly: each item read first
+    assert np.abs(x - expected).max() < 2e-15
+    from tiltcal.images.corners import _saddle as saddle
+
+    g = saddle(np.array([[np.inf, -np.inf]]), np.full((1, 2), 0.3), np.array([[0.5]]))[0]  # the limits, both ways
+    assert np.allclose(g, [[0.2358228, -0.2358228]], atol=1e-7)  # erf(0.3 / sqrt 2)

@@ -68,7 +68,7 @@ def calibrate_command(args) -> int:
     print(format_views(cf, pts.points_w))
     if args.output is not None:
         print(f"wrote {args.output}")
-    sys.stdout.flush()  # the table, then what to make of it: on a terminal the lines come in this order
+    print(end="", flush=True)  # the table, then what to make of it (on a terminal in this order; stdout may be None)
     for w in cf.warnings:
         print(f"tiltcal: warning: {w['message']}", file=sys.stderr)
     if cal.verdict:

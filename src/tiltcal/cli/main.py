@@ -80,13 +80,27 @@ def main(argv: list[str] | None = None, exiting: bool = False) -> int:
     process ends with the code (:func:`entry`), so once stopped the stop signals stay ignored.
     """
     with named_streams():  # a closed pipe only stops the printing (`tiltcal --version | true`, `2>&1 | head`)
-        if (sys.argv[1:] if argv is None else argv) == ["--version"]:  # before the parser: its choices import NumPy
-            print(f"tiltcal {__version__}")
-            return 0
+        code = 0
         try:
-            with signals_raise(exiting):
-                return _run(argv)
-        except KeyboardInterrupt:
-            return stopped(signal.SIGINT)
-        except Terminated as exc:
-            return stopped(exc.signum)
+            code = _stopped_or_run(argv, exiting)
+            print(end="", flush=True)  # what is still buffered, written before the code says it was
+            return code
+        except OSError as exc:  # standard output itself failed (`> /dev/full`): said once, exit 2
+            if code == 0:
+                from tiltcal.base.atomic import os_error_text  # deferred: start-up time (`tiltcal --version`)
+
+                print(f"tiltcal: error: {one_line(os_error_text(exc))}", file=sys.stderr)
+            return code or 2
+
+
+def _stopped_or_run(argv: list[str] | None, exiting: bool) -> int:
+    if (sys.argv[1:] if argv is None else argv) == ["--version"]:  # before the parser: its choices import NumPy
+        print(f"tiltcal {__version__}")
+        return 0
+    try:
+        with signals_raise(exiting):
+            return _run(argv)
+    except KeyboardInterrupt:
+        return stopped(signal.SIGINT)
+    except Terminated as exc:
+        return stopped(exc.signum)

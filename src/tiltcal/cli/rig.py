@@ -67,8 +67,7 @@ def _calibrate(args) -> int:
             f"{len(cf.views)} views; {where}"
         )
     print(f"rig: {len(rf.view_ids)} target poses, rms {rf.rms_px:.4f} px")
-    print(f"wrote {args.output}")
-    sys.stdout.flush()
+    print(f"wrote {args.output}", flush=True)
     for c, cal in enumerate(rig.calibrations):
         for w in cal.warnings:
             print(f"tiltcal: warning: {rig.names[c]}: {w['message']}", file=sys.stderr)

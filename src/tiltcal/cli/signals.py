@@ -107,7 +107,8 @@ def exit_process(code: int) -> NoReturn:
         signal.signal(s, signal.SIG_IGN)
     for stream in (sys.stdout, sys.stderr):
         try:
-            stream.flush()
+            if stream is not None:
+                stream.flush()
         except (OSError, ValueError):
             pass
     os._exit(code)
@@ -169,10 +170,16 @@ class _NamedStream:
 def named_streams() -> Iterator[None]:
     """``sys.stdout`` and ``sys.stderr`` are :class:`_NamedStream` during the block, flushed at its end."""
     saved = sys.stdout, sys.stderr
-    sys.stdout, sys.stderr = _NamedStream(saved[0], "standard output"), _NamedStream(saved[1], "standard error")
+    # a stream closed when the process started is None (`>&-`): print writes nothing there, so it is left as it is
+    sys.stdout, sys.stderr = (None if stream is None else _NamedStream(stream, name)
+                              for stream, name in zip(saved, ("standard output", "standard error")))
     try:
         yield
-        sys.stdout.flush()
-        sys.stderr.flush()
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                if stream is not None:
+                    stream.flush()
+            except OSError:  # a failed standard output is the caller's to report (cli.main), once
+                pass
     finally:
         sys.stdout, sys.stderr = saved

@@ -5,8 +5,9 @@
  *     g = erf(h / sqrt 2) erf(k / sqrt 2) + (2 / pi) int_0^asin(r) exp(-(h^2 - 2 h k sin t + k^2) / (2 cos^2 t)) dt,
  * the integral by Gauss-Legendre of 6, 12 or 20 points as |r| grows (Drezner and Wesolowsky 1990, Genz's BVND for
  * |r| < 0.925; the integrand is smooth there, and the fit's corners are refused beyond |r| = cos 25 deg = 0.906).
- * Beyond 0.925 the interval is split in four, 20 points each. Within 1e-15 of SciPy's Owen's T formula, which it
- * replaces, up to |r| = 0.99, 5e-11 at 0.999 (tested). Plain C99, CPython's buffer API.
+ * Beyond 0.925 the interval is split in four, 20 points each (not Genz's treatment of the singularity at |r| = 1):
+ * within 1e-15 of SciPy's Owen's T formula, which it replaces, up to |r| = 0.99, 5e-11 at 0.999 and 1e-5 at
+ * 0.99998 (tested to 0.99), where no corner is accepted. Plain C99, CPython's buffer API.
  */
 #include "../_buffers.h"
 #include <math.h>
@@ -80,15 +81,21 @@ static void saddle_all(const double *h, const double *k, const double *r, Py_ssi
         const double rn = r[n], q = sqrt(1.0 - rn * rn);
         const int points = rule(rn, sin_t, half_sec2, weight);
         for (Py_ssize_t j = n * per_row; j < (n + 1) * per_row; j++) {
-            const double hj = h[j], kj = k[j], hh = hj * hj + kj * kj, hk2 = 2.0 * hj * kj;
-            double area = 0.0; /* h^2 - 2 h k s + k^2 >= max(h^2, k^2) (1 - s^2): far from both edges it vanishes */
-            if (hj * hj < NEGLIGIBLE_H2 || kj * kj < NEGLIGIBLE_H2)
-                for (int i = 0; i < points; i++)
-                    area += weight[i] * exp(-(hh - hk2 * sin_t[i]) * half_sec2[i]);
+            const double hj = h[j], kj = k[j], across = hj - rn * kj;
+            /* (h^2 - 2 h k s + k^2) / (2 cos^2 t) = (h - k s)^2 / (2 cos^2 t) + k^2 / 2: no cancellation, and at
+             * least max(h^2, k^2) / 2, so far from both edges the integral vanishes */
+            double area = 0.0;
+            if (hj * hj < NEGLIGIBLE_H2 || kj * kj < NEGLIGIBLE_H2) {
+                for (int i = 0; i < points; i++) {
+                    const double d = hj - kj * sin_t[i];
+                    area += weight[i] * exp(-d * d * half_sec2[i]);
+                }
+                area *= exp(-0.5 * kj * kj);
+            }
             g[j] = erf(sqrt_half * hj) * erf(sqrt_half * kj) + area;
             gh[j] = two_over_sqrt2pi * exp(-0.5 * hj * hj) * erf(sqrt_half * (kj - rn * hj) / q);
             gk[j] = two_over_sqrt2pi * exp(-0.5 * kj * kj) * erf(sqrt_half * (hj - rn * kj) / q);
-            gr[j] = two_over_pi / q * exp(-(hh - rn * hk2) / (2.0 * q * q));
+            gr[j] = two_over_pi / q * exp(-across * across / (2.0 * q * q) - 0.5 * kj * kj);
         }
     }
 }
@@ -130,6 +137,16 @@ static PyObject *saddle(PyObject *self, PyObject *args)
             goto done;
         got |= 1 << b;
     }
+    for (int out = 3; out < N_BUF; out++) /* an output may be an input exactly (each item is read before it is
+                                             * written), never overlap one or another output otherwise */
+        for (int b = 0; b < N_BUF; b++) {
+            const char *o = buf[out].buf, *x = buf[b].buf;
+            const int overlap = b != out && o < x + buf[b].len && x < o + buf[out].len;
+            if (overlap && !(b < 3 && b != 2 && o == x)) {
+                PyErr_Format(PyExc_ValueError, "%s overlaps %s", names[out], names[b]);
+                goto done;
+            }
+        }
     Py_BEGIN_ALLOW_THREADS
     saddle_all(buf[0].buf, buf[1].buf, buf[2].buf, rows, rows ? items / rows : 0, buf[3].buf, buf[4].buf, buf[5].buf,
                buf[6].buf);

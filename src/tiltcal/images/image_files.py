@@ -90,7 +90,7 @@ def muted_stderr() -> Iterator[None]:
     process's descriptor, so whatever another thread writes to it meanwhile is lost as well;
     tiltcal reads and writes images from one thread. Without a descriptor 2 nothing is muted.
     """
-    sys.stderr.flush()
+    print(end="", file=sys.stderr, flush=True)  # (stderr is None when closed at start)
     try:
         saved = os.dup(2)
     except OSError:

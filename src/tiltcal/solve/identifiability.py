@@ -65,6 +65,12 @@ def shows_no_distortion(ref, image_size) -> bool:
 WEAK_DISTORTION_Z = 20.0
 
 
+def _span(values: np.ndarray) -> str:
+    """``"1.2-3.4"``, or ``"3.3"`` when the two ends print alike."""
+    lo, hi = f"{values.min():.1f}", f"{values.max():.1f}"
+    return lo if lo == hi else f"{lo}-{hi}"
+
+
 def diagnose(cal, points_w) -> list[dict]:
     """Identifiability warnings for a :class:`~tiltcal.solve.pipeline.Calibration` of the world points ``points_w``.
 
@@ -89,7 +95,7 @@ def diagnose(cal, points_w) -> list[dict]:
         names = ", ".join(shorten(ids[v]) for v in shallow[:5]) + (
             f" and {len(shallow) - 5} more" if len(shallow) > 5 else "")
         what = f"view {names}: its depth range is {pct[0]:.1f} %" if len(shallow) == 1 else (
-            f"views {names}: their depth ranges are {pct.min():.1f}-{pct.max():.1f} %")
+            f"views {names}: their depth ranges are {_span(pct)} %")
         out.append(
             {
                 "code": "little-depth",
