@@ -20,7 +20,8 @@ def test_a_pitch_typed_0_3_percent_off_is_named_not_taken_for_a_tilt(cam):
     assert right.pixel_aspect.z < 3.5 and not right.pixel_aspect.estimated
     assert not [w for w in right.warnings if w["code"] == "pixel-aspect"]
     with pytest.raises(CalibrationError, match=r"the data say the pixel pitch ratio sx/sy is 1\.000\d \+- .*, not the "
-                       r"1\.0030 given \(\d+ sigma.*estimate the ratio \(--free-aspect\)"):
+                       r"1\.0030 given \(\d+ sigma.*estimate the ratio \(--free-aspect, which takes the lens for one "
+                       r"without decentering"):
         calibrate(d.points_w, d.pixels, d.view, (0.01003, 0.01), d.image_size)
     free = calibrate(d.points_w, d.pixels, d.view, (0.01003, 0.01), d.image_size, free_aspect=True)
     aspect = free.pixel_aspect

@@ -544,7 +544,8 @@ def calibrate(
         if acceptance and aspect is not None and aspect.wrong and not aspect.estimated:
             raise CalibrationError(
                 f"{aspect.sentence}: a fit at the given ratio takes it for a sensor tilt and decentering; check the "
-                "pixel size, or estimate the ratio (--free-aspect)"
+                "pixel size, or estimate the ratio (--free-aspect, which takes the lens for one without decentering: "
+                "a lens both tilted and decentered, which a wrong ratio mimics, is then wrong)"
             )
         diagnosis = diagnose(cal, pw[kept])
         used = np.ones(len(kept), bool) if cal.inliers is None else cal.inliers

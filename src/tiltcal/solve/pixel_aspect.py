@@ -109,7 +109,8 @@ class PixelAspect:
         """A ``pixel-aspect`` warning: the estimated ratio, or a given one ``WARN_ASPECT_Z`` sigmas or more off."""
         if self.estimated:
             message = (f"the pixel pitch ratio sx/sy is estimated: {self.ratio:.5f} +- {self.sigma:.2g} "
-                       f"({self.given:.5f} given; its variance is in every sigma)")
+                       f"({self.given:.5f} given; its variance is in every sigma), with a lens model without "
+                       "decentering: a decentered lens would be taken for this ratio and a tilt")
         elif self.decentered and np.isfinite(self.z) and self.z >= WARN_ASPECT_Z:
             message = (f"{self.sentence}: or the lens is decentered, which the data show and which explains them at "
                        "the ratio given, so that ratio is kept; if the pixel size is in doubt, measure it")
