@@ -10,7 +10,7 @@ sector-based detector's RMS error, whichever detector found it (``benchmarks/ben
 only a start within a pixel, so before it the sector-based detector first searches with OpenCV's default flags (a
 third of the time), and with its accuracy and exhaustive flags only where that finds nothing or a corner's fit
 fails from its start: the corners are those of the precise search to 1e-3 px on OpenCV's samples and the dash
-camera's images, in 0.85-0.88 of the time.
+camera's images, in 0.84-0.96 of the time (an image without a board pays for both searches).
 
 Corners are ordered row by row so that the first is the one nearest the image's top-left: OpenCV
 may return a board rotated by 180 degrees from one image to the next (a square board, ``cols ==
@@ -211,7 +211,7 @@ def find_corners(
     if min(small.shape[:2]) < MIN_SIDE_PX:
         return None, None
     # with the saddle fit, the sector-based detector's quick search first: where the fit takes every corner from it,
-    # the same corners (to 1e-4 px) in a third of the time; where it finds nothing or a corner's fit fails (its start
+    # the same corners (to 1e-3 px) in a third of the time; where it finds nothing or a corner's fit fails (its start
     # too far off), the precise search, as without the fit (on OpenCV's samples a quick start left 4 of 702 corners
     # 1.2-1.5 px off, outliers to the calibration)
     quick = refine == "saddle" and method in ("sb", "auto")
