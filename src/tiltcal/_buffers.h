@@ -4,6 +4,7 @@
  * get_buffer: a C-contiguous buffer of `obj` of 8-byte items, float64 ('d') or int64 ('q', 'l'), holding `items`
  * of them (any number when `items` < 0), writable when asked; else a Python exception naming the argument, -1.
  * A caller computing `items` from sizes it was given bounds those first (MAX_ITEMS), so the product cannot wrap.
+ * release_buffers: releases those a call got, by the bits of a mask.
  */
 #ifndef TILTCAL_BUFFERS_H
 #define TILTCAL_BUFFERS_H
@@ -43,6 +44,14 @@ static int get_buffer(PyObject *obj, Py_buffer *view, int writable, Py_ssize_t i
         return -1;
     }
     return 0;
+}
+
+/* Release the buffers of `b` (n of them) whose bit is set in `got`: the ones get_buffer gave. */
+static void release_buffers(Py_buffer *b, int got, int n)
+{
+    for (int k = 0; k < n; k++)
+        if (got & (1 << k))
+            PyBuffer_Release(&b[k]);
 }
 
 #endif

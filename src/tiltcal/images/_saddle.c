@@ -154,9 +154,7 @@ static PyObject *saddle(PyObject *self, PyObject *args)
     Py_INCREF(Py_None);
     result = Py_None;
 done:
-    for (int b = 0; b < N_BUF; b++)
-        if (got & (1 << b))
-            PyBuffer_Release(&buf[b]);
+    release_buffers(buf, got, N_BUF);
     return result;
 }
 

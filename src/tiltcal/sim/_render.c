@@ -296,9 +296,7 @@ static PyObject *checker_coverage(PyObject *self, PyObject *args)
     Py_INCREF(Py_None);
     result = Py_None;
 done:
-    for (int k = 0; k < N_BUF; k++)
-        if (got & (1 << k))
-            PyBuffer_Release(&buf[k]);
+    release_buffers(buf, got, N_BUF);
     return result;
 }
 

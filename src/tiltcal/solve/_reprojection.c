@@ -331,9 +331,7 @@ static PyObject *evaluate(PyObject *self, PyObject *args)
 bad_starts:
     PyErr_SetString(PyExc_ValueError, "starts must begin at 0 and not decrease");
 done:
-    for (int k = 0; k < N_ARGS; k++)
-        if (got & (1 << k))
-            PyBuffer_Release(&b[k]);
+    release_buffers(b, got, N_ARGS);
     return result;
 }
 

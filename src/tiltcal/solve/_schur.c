@@ -139,9 +139,7 @@ typedef struct {
 
 static void release(Buffers *bufs)
 {
-    for (int k = 0; k < 9; k++)
-        if (bufs->got & (1 << k))
-            PyBuffer_Release(&bufs->b[k]);
+    release_buffers(bufs->b, bufs->got, 9);
 }
 
 /* u, w, v, g_c, g_p into bufs->b[0..4]; c and V from g_c and g_p. -1 on error. */
