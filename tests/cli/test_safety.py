@@ -210,15 +210,46 @@ def test_a_closed_or_full_standard_output_at_start(tmp_path):
     write_points_csv(csv, ["a", "b", "c"], d.view, d.points_w, d.pixels)
     cli = [sys.executable, "-m", "tiltcal.cli"]
     calibrate = [*cli, "calibrate", str(csv), *CAL, "-o"]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # buffered, as users run it
     for argv, code in (([*cli, "--version"], 0), ([*calibrate, str(tmp_path / "a.json")], 0)):
-        r = subprocess.run(argv, stdout=None, stderr=subprocess.PIPE, text=True, timeout=120,
+        r = subprocess.run(argv, stdout=None, stderr=subprocess.PIPE, text=True, timeout=120, env=env,
                            preexec_fn=lambda: os.close(1))  # started with stdout closed
         assert r.returncode == code and "Traceback" not in r.stderr
     with open("/dev/full", "w") as full:
-        for argv in ([*cli, "--version"], [*calibrate, str(tmp_path / "b.json")]):
-            r = subprocess.run(argv, stdout=full, stderr=subprocess.PIPE, text=True, timeout=120)
-            errors = [line for line in r.stderr.splitlines() if "error" in line]
-            assert r.returncode == 2 and errors == ["tiltcal: error: standard output: No space left on device"]
+        for argv in ([*cli, "--version"], [*calibrate, str(tmp_path / "b.json")], [*cli, "--help"]):
+            r = subprocess.run(argv, stdout=full, stderr=subprocess.PIPE, text=True, timeout=120, env=env)
+            # once also "Exception ignored ... OSError" and exit 120, when Python flushed the buffer again at exit
+            assert r.returncode == 2 and r.stderr == "tiltcal: error: standard output: No space left on device\n"
+        r = subprocess.run([*cli, "export", str(tmp_path / "b.json"), "-o", str(tmp_path / "b.yml")],
+                           stdout=subprocess.DEVNULL, stderr=full, timeout=120, env=env)
+        assert r.returncode == 0 and (tmp_path / "b.yml").exists()  # a full stderr: once exit 120
+    r = subprocess.run([*cli, "calibrate", str(tmp_path / "none.csv"), *CAL, "-o", str(tmp_path / "n.json")],
+                       stdout=subprocess.PIPE, text=True, timeout=120, env=env, preexec_fn=lambda: os.close(2))
+    assert r.returncode == 2 and r.stdout == ""  # stderr closed: its error line once went to stdout
+    help_ = subprocess.Popen([*cli, "--help"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    help_.stdout.close()
+    assert help_.wait(timeout=60) == 0 and help_.stderr.read() == b""  # once "Exception ignored", exit 120
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="F_SETPIPE_SZ")
+def test_a_signal_while_stdout_is_blocked_stops_the_command():
+    """A full pipe nobody reads (``| less`` not scrolled): Ctrl-C once gave a KeyboardInterrupt traceback and death
+    by SIGINT, and, handled, the stopped command's flush waited for ever."""
+    import fcntl
+
+    r, w = os.pipe()
+    try:
+        fcntl.fcntl(w, 1031, 4096)  # F_SETPIPE_SZ: a small pipe, filled but for a few bytes
+        os.write(w, b"x" * 4090)
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+        p = subprocess.Popen([sys.executable, "-m", "tiltcal.cli", "--version"], stdout=w, stderr=subprocess.PIPE,
+                             env=env)
+        time.sleep(1.5)  # started, blocked in its flush
+        p.send_signal(signal.SIGINT)
+        assert p.wait(timeout=30) == 130 and p.stderr.read() == b"tiltcal: interrupted (SIGINT)\n"
+    finally:
+        os.close(r)
+        os.close(w)
 
 
 def test_a_failed_report_leaves_the_previous_one(tmp_path, monkeypatch):

@@ -14,7 +14,7 @@ class Progress:
 
     def __init__(self, total: int, label: str, stream=None, enabled: bool | None = None):
         stream = stream or sys.stderr
-        shown = stream.isatty() if enabled is None else enabled
+        shown = stream is not None and (stream.isatty() if enabled is None else enabled)  # None: stderr closed
         from tqdm import tqdm  # deferred: start-up time (a calibration from a CSV shows no bar)
 
         class Bar(tqdm):

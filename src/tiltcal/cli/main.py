@@ -14,7 +14,7 @@ from typing import NoReturn
 
 from tiltcal import __version__
 from tiltcal.base.errors import CalibrationError, ClusterError, InputError, one_line
-from tiltcal.cli.signals import Terminated, exit_process, named_streams, signals_raise, stopped
+from tiltcal.cli.signals import Terminated, drop_stdout, exit_process, named_streams, signals_raise, stopped
 
 # each command's module, imported when it runs: a command loads only the libraries it uses
 COMMANDS = {
@@ -80,27 +80,51 @@ def main(argv: list[str] | None = None, exiting: bool = False) -> int:
     process ends with the code (:func:`entry`), so once stopped the stop signals stay ignored.
     """
     with named_streams():  # a closed pipe only stops the printing (`tiltcal --version | true`, `2>&1 | head`)
-        code = 0
         try:
             code = _stopped_or_run(argv, exiting)
-            print(end="", flush=True)  # what is still buffered, written before the code says it was
+            if exiting and code >= 128:  # stopped: what stdout still buffers is dropped, not waited for (a full pipe)
+                drop_stdout()
             return code
-        except OSError as exc:  # standard output itself failed (`> /dev/full`): said once, exit 2
-            if code == 0:
+        except _OutputFailed as failed:  # standard output itself failed (`> /dev/full`): said once, exit 2
+            if failed.code == 0:
                 from tiltcal.base.atomic import os_error_text  # deferred: start-up time (`tiltcal --version`)
 
-                print(f"tiltcal: error: {one_line(os_error_text(exc))}", file=sys.stderr)
-            return code or 2
+                print(f"tiltcal: error: {one_line(os_error_text(failed.error))}", file=sys.stderr)
+            return failed.code or 2
+
+
+class _OutputFailed(Exception):
+    """Standard output could not take what the command printed (``error``), after the command ended with ``code``."""
+
+    def __init__(self, error: OSError, code: int):
+        super().__init__(error)
+        self.error, self.code = error, code
 
 
 def _stopped_or_run(argv: list[str] | None, exiting: bool) -> int:
-    if (sys.argv[1:] if argv is None else argv) == ["--version"]:  # before the parser: its choices import NumPy
-        print(f"tiltcal {__version__}")
-        return 0
     try:
-        with signals_raise(exiting):
-            return _run(argv)
+        with signals_raise(exiting):  # the final flush too: a blocked pipe's reader may be stopped while it waits
+            code = 0
+            try:
+                if (sys.argv[1:] if argv is None else argv) == ["--version"]:  # no parser: its choices import NumPy
+                    print(f"tiltcal {__version__}")
+                else:
+                    code = _run(argv)
+            except SystemExit as exc:  # argparse: --help (0) or a usage error (2), printed but not yet flushed
+                code = exc.code if isinstance(exc.code, int) else 2
+                _flush(code)
+                raise
+            _flush(code)
+            return code
     except KeyboardInterrupt:
         return stopped(signal.SIGINT)
     except Terminated as exc:
         return stopped(exc.signum)
+
+
+def _flush(code: int) -> None:
+    """What stdout still buffers, written before the code says it was (:class:`_OutputFailed` if it cannot be)."""
+    try:
+        print(end="", flush=True)
+    except OSError as exc:
+        raise _OutputFailed(exc, code) from None

@@ -144,17 +144,15 @@ class _NamedStream:
             return len(args[0]) if args else None
         try:
             return getattr(self._stream, method)(*args)
-        except BrokenPipeError:
-            self._closed_pipe = True
-            try:  # the interpreter flushes the stream again at exit: point it where a write cannot fail
-                os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
-            except (OSError, ValueError):
-                pass
-            return len(args[0]) if args else None
         except OSError as exc:
-            if self._name == "standard error":  # a full disk under stderr: nowhere left to say it, the code stands
-                return len(args[0]) if args else None
-            raise OSError(exc.errno, exc.strerror, self._name) from None
+            self._closed_pipe = True  # nothing more is written there
+            try:  # what the stream still buffers is flushed again at exit: point it where a write cannot fail
+                os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
+            except (AttributeError, OSError, ValueError):  # not a descriptor
+                pass
+            if isinstance(exc, BrokenPipeError) or self._name == "standard error":
+                return len(args[0]) if args else None  # a reader gone, or a full stderr: the code stands
+            raise OSError(exc.errno, exc.strerror, self._name) from None  # a full stdout: the command failed
 
     def write(self, text: str) -> int:
         return self._call("write", text)
@@ -168,18 +166,42 @@ class _NamedStream:
 
 @contextmanager
 def named_streams() -> Iterator[None]:
-    """``sys.stdout`` and ``sys.stderr`` are :class:`_NamedStream` during the block, flushed at its end."""
+    """``sys.stdout`` and ``sys.stderr`` are :class:`_NamedStream` during the block, flushed at its end (a failed
+    flush of stdout raises there only if the caller did not flush it first)."""
     saved = sys.stdout, sys.stderr
-    # a stream closed when the process started is None (`>&-`): print writes nothing there, so it is left as it is
-    sys.stdout, sys.stderr = (None if stream is None else _NamedStream(stream, name)
-                              for stream, name in zip(saved, ("standard output", "standard error")))
+    # a stream closed when the process started is None (`>&-`): print writes nothing to a None stdout, but
+    # print(..., file=None) writes to stdout, so a None stderr becomes one that discards
+    sys.stdout = None if saved[0] is None else _NamedStream(saved[0], "standard output")
+    sys.stderr = _Discarding() if saved[1] is None else _NamedStream(saved[1], "standard error")
     try:
         yield
+    finally:  # also after SystemExit (argparse's --help)
         for stream in (sys.stdout, sys.stderr):
             try:
                 if stream is not None:
                     stream.flush()
             except OSError:  # a failed standard output is the caller's to report (cli.main), once
                 pass
-    finally:
         sys.stdout, sys.stderr = saved
+
+
+def drop_stdout() -> None:
+    """Point the process's standard output at the null device: what it still buffers goes nowhere, at once (a
+    stopped command's flush into a pipe nobody reads waited for ever)."""
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (AttributeError, OSError, ValueError):  # None, or not a descriptor (a test's capture)
+        pass
+
+
+class _Discarding:
+    """A closed stderr: writes go nowhere, and it is no terminal (no progress bar)."""
+
+    def write(self, text: str) -> int:
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+    def isatty(self) -> bool:
+        return False
