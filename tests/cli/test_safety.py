@@ -217,9 +217,11 @@ def test_a_closed_or_full_standard_output_at_start(tmp_path):
         assert r.returncode == code and "Traceback" not in r.stderr
     with open("/dev/full", "w") as full:
         for argv in ([*cli, "--version"], [*calibrate, str(tmp_path / "b.json")], [*cli, "--help"]):
-            r = subprocess.run(argv, stdout=full, stderr=subprocess.PIPE, text=True, timeout=120, env=env)
-            # once also "Exception ignored ... OSError" and exit 120, when Python flushed the buffer again at exit
-            assert r.returncode == 2 and r.stderr == "tiltcal: error: standard output: No space left on device\n"
+            for mode in (env, {**env, "PYTHONUNBUFFERED": "1"}):  # the write or the last flush fails
+                r = subprocess.run(argv, stdout=full, stderr=subprocess.PIPE, text=True, timeout=120, env=mode)
+                # once "Exception ignored ... OSError" too and exit 120 (Python flushed the buffer again at exit), a
+                # traceback (--version, unbuffered) or exit 0 (--help: argparse drops its write errors)
+                assert r.returncode == 2 and r.stderr == "tiltcal: error: standard output: No space left on device\n"
         r = subprocess.run([*cli, "export", str(tmp_path / "b.json"), "-o", str(tmp_path / "b.yml")],
                            stdout=subprocess.DEVNULL, stderr=full, timeout=120, env=env)
         assert r.returncode == 0 and (tmp_path / "b.yml").exists()  # a full stderr: once exit 120

@@ -107,7 +107,10 @@ def _stopped_or_run(argv: list[str] | None, exiting: bool) -> int:
             code = 0
             try:
                 if (sys.argv[1:] if argv is None else argv) == ["--version"]:  # no parser: its choices import NumPy
-                    print(f"tiltcal {__version__}")
+                    try:
+                        print(f"tiltcal {__version__}")
+                    except OSError:  # the stream keeps it: _flush says it
+                        pass
                 else:
                     code = _run(argv)
             except SystemExit as exc:  # argparse: --help (0) or a usage error (2), printed but not yet flushed
@@ -123,8 +126,12 @@ def _stopped_or_run(argv: list[str] | None, exiting: bool) -> int:
 
 
 def _flush(code: int) -> None:
-    """What stdout still buffers, written before the code says it was (:class:`_OutputFailed` if it cannot be)."""
+    """What stdout still buffers, written before the code says it was: :class:`_OutputFailed` if it cannot be, or
+    if a write failed before (argparse's help swallows its write errors)."""
     try:
         print(end="", flush=True)
     except OSError as exc:
         raise _OutputFailed(exc, code) from None
+    failed = getattr(sys.stdout, "failed", None)
+    if failed is not None:
+        raise _OutputFailed(failed, code)

@@ -138,6 +138,7 @@ class _NamedStream:
         self._stream = stream
         self._name = name
         self._closed_pipe = False
+        self.failed: OSError | None = None  # stdout's first write error, named (also one a caller swallowed)
 
     def _call(self, method: str, *args):
         if self._closed_pipe:
@@ -152,7 +153,8 @@ class _NamedStream:
                 pass
             if isinstance(exc, BrokenPipeError) or self._name == "standard error":
                 return len(args[0]) if args else None  # a reader gone, or a full stderr: the code stands
-            raise OSError(exc.errno, exc.strerror, self._name) from None  # a full stdout: the command failed
+            self.failed = OSError(exc.errno, exc.strerror, self._name)
+            raise self.failed from None  # a full stdout: the command failed
 
     def write(self, text: str) -> int:
         return self._call("write", text)
