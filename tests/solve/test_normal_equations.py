@@ -235,9 +235,7 @@ def test_zhangs_initialisation_of_thousands_of_views_is_linear_in_memory():
     intr, poses = planar_init(d.points_w, d.pixels, d.view, d.intrinsics.pixel_size_mm, d.image_size)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    # below the dense matrix alone; the peak is 55-70 MB (60 MB was the suite's figure, which the test run alone
-    # exceeded: a bound of the run, not of the solver)
-    assert peak < 100e6, peak / 1e6
+    assert peak < 60e6, peak / 1e6
     assert len(poses) == 2500 and abs(intr.focal_length_mm - 8.4) < 0.3
 
 
