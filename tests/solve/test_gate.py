@@ -465,3 +465,4 @@ def test_a_named_model_that_lacks_what_the_data_show_is_refused():
     tilted = multiview_dataset(paper_camera(), 8, 0.1, seed=1, corners=13)  # a tilt: k2+tilt holds it
     cal = calibrate(tilted.points_w, tilted.pixels, tilted.view, cam.pixel_size_mm, tilted.image_size, model="k2+tilt")
     assert cal.tilt_evidence.missing(cal.model) is None
+

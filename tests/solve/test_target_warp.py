@@ -332,3 +332,40 @@ def test_points_without_one_grid_keep_the_declared_axes():
         assert board_frame(pw) is None
         frame = board_frame(pw[:, [0, 2, 1]])  # the same points declared at Y = 0: x along the world's X
         np.testing.assert_allclose(frame.rotation[0], [1.0, 0.0, 0.0], atol=1e-9)
+
+
+def test_the_warp_steps_cluster_ratio_is_one_with_white_noise_and_grows_with_errors_shared_within_views():
+    """The views' scores sum to the step's score (the step is ``S^-1`` of their sum), their cluster ratio is about
+    1 with independent noise (the fit's leverage within a view makes it a little less) and grows when each view's
+    errors share a smooth field, which widens the step's variance (``cluster_widened``) beyond the model's."""
+    from tiltcal.solve.nuisance import nuisance_step
+    from tiltcal.solve.refine import refine
+    from tiltcal.solve.target_warp import cluster_widened, deformation_columns
+
+    white, shared = [], []
+    for seed in range(6):
+        pw, pix, view = _capture(0.0, seed=seed)
+        cal = calibrate(pw, pix, view, CAM.pixel_size_mm, SIZE, model="k2", target_warp=False)
+        extent = target_extent(pw)
+        measured = np.array([True, True, True, False])
+        for pixels, out in ((pix, white), (pix + _fields(pix, view, seed), shared)):
+            ref = refine(pw, pixels, view, cal.intrinsics, cal.poses, model=cal.model)
+            columns, jac = deformation_columns(ref, pw, view, pw, extent, None, measured, None)
+            step = nuisance_step(ref, None, view, columns, jac)
+            inv = step.covariance / step.noise_variance
+            assert inv @ step.view_scores.sum(axis=0) == pytest.approx(step.step, rel=1e-6, abs=1e-12)
+            out.append(step.cluster_ratio(np.arange(view.max() + 1)))
+            if out is shared:
+                wide = cluster_widened(step, np.arange(view.max() + 1))
+                assert np.all(np.diag(wide) >= np.diag(step.covariance) * (1 - 1e-12))
+    assert 0.5 < np.mean(white) < 1.3
+    assert np.mean(shared) > 3 * np.mean(white)
+
+
+def _fields(pix, view, seed):
+    """Each view's own smooth error field (quadratic in the image, 3 times the 0.1 px noise)."""
+    rng = np.random.default_rng(100 + seed)
+    x = (pix - np.array(SIZE) / 2) / (np.array(SIZE) / 2)
+    basis = np.column_stack([np.ones(len(x)), x[:, 0], x[:, 1], x[:, 0] * x[:, 1], x[:, 0] ** 2, x[:, 1] ** 2])
+    coefficients = rng.normal(0.0, 0.3, (view.max() + 1, 6, 2))
+    return np.einsum("nb,nbk->nk", basis, coefficients[view])

@@ -185,3 +185,61 @@ def test_each_pose_is_widened_by_the_field_its_image_shares(amplitude_px):
         assert z0.max() > 2.5  # the least-squares poses' sigmas, too small
         assert 0.7 < z.min() and z.max() < 1.35
     assert json.loads(json.dumps(cal.view_noise.record(cal.model.parameter_names)))["smooth_field"]["field_px"] >= 0
+
+
+def test_sign_flip_p_finds_a_common_pattern_and_not_patterns_that_differ():
+    """Fisher's randomisation test: the least p (2^(1-G)) for a pattern every group shares, about uniform for
+    patterns drawn independently for each group however they correlate over the cells; exact enumeration up to
+    12 groups, drawn sign patterns beyond."""
+    from tiltcal.solve.acceptance import sign_flip_p
+
+    rng = np.random.default_rng(0)
+    cell = np.repeat(np.arange(16), 5)  # 16 cells of 5 points
+    for n_groups in (8, 20):
+        group = np.repeat(np.arange(n_groups), len(cell))
+        cells = np.tile(cell, n_groups)
+        shared = rng.normal(size=(16, 2))[cell]
+        common = np.tile(shared, (n_groups, 1)) + rng.normal(0, 0.3, (len(group), 2))
+        least = 2.0 ** (1 - n_groups) if n_groups <= 12 else 1 / 4096
+        assert sign_flip_p(common, cells, group) == pytest.approx(least)
+        ps = []
+        for _ in range(300 if n_groups == 8 else 60):
+            # each group its own smooth pattern: one draw for all its cells (strongly correlated over the image)
+            fields = rng.normal(size=(n_groups, 1, 2)) * np.linspace(-1, 1, 16)[None, :, None] + rng.normal(
+                size=(n_groups, 1, 2))
+            values = fields[:, cell].reshape(-1, 2) + rng.normal(0, 0.3, (len(group), 2))
+            ps.append(sign_flip_p(values, cells, group))
+        ps = np.array(ps)
+        assert 0.01 < np.mean(ps < 0.1) < 0.22 and 0.35 < np.mean(ps < 0.5) < 0.65
+
+
+def test_errors_correlated_within_images_are_calibrated_a_common_misfit_refused():
+    """8 2.5-D views with smooth errors of 3 times the noise in each image: the residuals are systematic far beyond
+    the gate's 15 (every such capture was refused before), but their pattern differs between the images, and the
+    widened sigmas cover the truth. What is common to every image is still refused: a named model that misses the
+    lens (k2 on a tilted one; k2+prism with white noise too) and a stretched print held as declared; and so are
+    the same errors on too few views for the test."""
+    from tiltcal.base.errors import CalibrationError
+    from tiltcal.sim.simulate import multiview_dataset
+    from tiltcal.solve.acceptance import MAX_SYSTEMATIC_Z
+
+    cam = paper_camera()
+    data = multiview_dataset(cam, 8, 0.1, seed=4, corners=13)
+    pix = smooth_view_errors(data, 0.3, np.random.default_rng(7))
+    args = (cam.pixel_size_mm, data.image_size)
+    cal = calibrate(data.points_w, pix, data.view, *args, model="k2+tilt")
+    (w,) = [w for w in cal.warnings if w["code"] == "systematic-residuals"]
+    assert float(w["message"].split("(")[1].split()[0]) > MAX_SYSTEMATIC_Z
+    assert "differs between the images" in w["message"]
+    assert np.all(np.abs(cal.errors(cam) / cal.intrinsic_sigma) < 4)
+    assert np.max(np.abs(cal.errors(cam) / cal.refinement.intrinsic_sigma)) > 4  # unwidened, they would not cover
+    systematic = "systematic, not noise"
+    for model, pixels in (("k2", pix), ("k2+prism", pix), ("k2+prism", data.pixels)):
+        with pytest.raises(CalibrationError, match=systematic):
+            calibrate(data.points_w, pixels, data.view, *args, model=model)
+    stretched = data.points_w * [1 / 1.003, 1.0, 1.0]  # the print 0.3 % wider than declared
+    with pytest.raises(CalibrationError, match=systematic):
+        calibrate(stretched, pix, data.view, *args, model="k2+tilt", target_warp=False)
+    few = data.view < 7  # 7 poses: the sign-flip test cannot reach its level
+    with pytest.raises(CalibrationError, match=f"{systematic}|correlated within views|lacks"):
+        calibrate(data.points_w[few], pix[few], data.view[few], *args, model="k2+tilt")

@@ -60,6 +60,10 @@ __all__ = [
     "WARN_SYSTEMATIC_Z",
     "systematic_warning",
     "systematic_z",
+    "common_pattern_p",
+    "sign_flip_p",
+    "COMMON_P",
+    "MIN_COMMON_POSES",
     "MAX_RMS_FRACTION",
     "MAX_VIEW_NOISE_RATIO",
     "MIN_NOISE_DOF",
@@ -73,6 +77,8 @@ PIXEL_MARGIN_PX = 2.0
 MAX_RMS_OVER_ROBUST = 1.5
 MAX_SYSTEMATIC_Z = 15.0
 WARN_SYSTEMATIC_Z = 5.0
+COMMON_P = 0.05  # a pattern common to the poses at this level refuses a systematic z beyond MAX_SYSTEMATIC_Z
+MIN_COMMON_POSES = 8  # fewer: common_pattern_p cannot reach COMMON_P (its least value is 2^(1 - G))
 SYSTEMATIC_GRID = 6
 SYSTEMATIC_CELL_POINTS = 10
 MAX_RMS_FRACTION = 0.02
@@ -149,8 +155,87 @@ def systematic_z(residuals_px: np.ndarray, pixels: np.ndarray, view: np.ndarray,
     return (t - 2 * cells) / np.sqrt(4 * cells)
 
 
-def systematic_warning(z: float) -> list[dict]:
-    """The ``systematic-residuals`` warning for a :func:`systematic_z` between the two limits, else ``[]``."""
+def common_pattern_p(
+    residuals_px: np.ndarray,
+    pixels: np.ndarray,
+    points_w: np.ndarray,
+    rotations: np.ndarray,
+    view: np.ndarray,
+    groups: np.ndarray,
+    image_size,
+) -> float:
+    """p-value of "no misfit common to the poses", in the image and on the target (sign-flip tests).
+
+    A misfit of the lens or of the pixel geometry is the same in every image; one of the target's geometry is
+    the same on every view of the target. Errors correlated within each image (a detector's, the lighting's)
+    differ from image to image. :func:`sign_flip_p` tests the residuals' means over cells of the image and,
+    turned into the target's frame by each view's rotation, over cells of the target's two main axes; the
+    smaller p-value, doubled (Bonferroni), is returned.
+
+    Parameters
+    ----------
+    residuals_px, pixels : (N, 2) arrays, px. points_w : (N, 3) target points, mm. rotations : (V, 3, 3) each
+        view's rotation, world to camera. view : (N,) view indices. groups : (V,) the pose of each view
+        (:func:`~tiltcal.solve.view_noise.same_pose_groups`). image_size : ``(width, height)``, px.
+    """
+    g = np.asarray(groups)[view]
+    n = SYSTEMATIC_GRID
+    scale = n / np.asarray(image_size, float)
+    cx, cy = (np.clip((pixels[:, k] * scale[k]).astype(int), 0, n - 1) for k in (0, 1))
+    in_image = sign_flip_p(residuals_px, cy * n + cx, g)
+    centred = points_w - points_w.mean(axis=0)
+    axes = np.linalg.svd(centred, full_matrices=False)[2][:2]  # (2, 3): the target's two main axes
+    uv = centred @ axes.T
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    tx, ty = (np.clip(((uv[:, k] - lo[k]) / max(hi[k] - lo[k], 1e-12) * n).astype(int), 0, n - 1) for k in (0, 1))
+    lifted = np.column_stack([residuals_px, np.zeros(len(residuals_px))])
+    on_target = np.einsum("nji,nj->ni", rotations[view], lifted)  # R^T r: the residual turned into the target's frame
+    return min(1.0, 2.0 * min(in_image, sign_flip_p(on_target, ty * n + tx, g)))
+
+
+def sign_flip_p(values: np.ndarray, cell: np.ndarray, group: np.ndarray) -> float:
+    """Fisher's randomisation test that the groups' mean patterns do not agree.
+
+    ``m_gc`` is the mean of ``values`` (a vector) over group ``g``'s points in cell ``c`` (0 where it holds fewer than
+    3). The statistic ``T = sum_c |sum_g m_gc|^2 / sum_g |m_gc|^2`` is large when the groups' patterns agree.
+    Patterns independent between groups and symmetric leave the distribution of ``T`` unchanged when any group's
+    whole pattern changes sign, whatever their correlation within the group; the p-value is the share of the
+    ``2^(G-1)`` sign patterns (up to 12 groups; beyond, 4,095 drawn with a fixed seed and the identity) whose
+    ``T`` is at least the observed one. It cannot be below ``2^(1-G)`` (``MIN_COMMON_POSES``). A fit takes up
+    part of a common pattern, which makes the test conservative.
+
+    Parameters
+    ----------
+    values : (N, d) array. cell, group : (N,) non-negative int arrays.
+    """
+    n_groups, n_cells, dim = int(np.max(group)) + 1, int(np.max(cell)) + 1, values.shape[1]
+    key = group * n_cells + cell
+    n = np.bincount(key, minlength=n_groups * n_cells)
+    sums = np.stack([np.bincount(key, values[:, k], minlength=len(n)) for k in range(dim)], axis=-1)
+    means = np.where((n >= 3)[:, None], sums / np.maximum(n, 1)[:, None], 0.0).reshape(n_groups, n_cells * dim)
+    spread = np.sum(means.reshape(n_groups, n_cells, dim) ** 2, axis=(0, 2))
+    cells = spread > 0
+    if n_groups <= 12:  # every sign pattern, the first group's sign fixed (T is even)
+        signs = 1.0 - 2.0 * ((np.arange(2 ** (n_groups - 1))[:, None] >> np.arange(n_groups)) & 1)
+    else:
+        drawn = np.random.default_rng(0).choice([-1.0, 1.0], size=(4095, n_groups))
+        signs = np.vstack([np.ones(n_groups), drawn])
+    flipped = (signs @ means).reshape(len(signs), n_cells, dim)
+    t = np.sum(np.sum(flipped**2, axis=-1)[:, cells] / spread[cells], axis=1)
+    return float(np.mean(t >= t[0] * (1 - 1e-12)))  # signs[0] is the identity
+
+
+def systematic_warning(z: float, common_p: float | None = None) -> list[dict]:
+    """The ``systematic-residuals`` warning for a :func:`systematic_z` between the two limits, or beyond the upper
+    one with no pattern common to the poses (``common_p``, :func:`common_pattern_p`, at least ``COMMON_P``), else
+    ``[]``."""
+    if z > MAX_SYSTEMATIC_Z and common_p is not None and common_p >= COMMON_P:
+        message = (
+            f"the residuals have a smooth pattern in each image ({z:.0f} sigma beyond noise) that differs between the "
+            f"images (no pattern common to them: p = {common_p:.2g}): errors correlated within images; the sigmas "
+            "are widened for them (the intrinsics' by the scatter between the views, each pose's by its image's field)"
+        )
+        return [{"code": "systematic-residuals", "message": message, "parameters": []}]
     if not WARN_SYSTEMATIC_Z < z <= MAX_SYSTEMATIC_Z:
         return []
     message = (
@@ -172,6 +257,7 @@ def check_result(
     diagnosis=(),
     systematic: float = 0.0,
     view_ids=None,
+    common_p: float | None = None,
 ) -> None:
     """Raise :class:`CalibrationError` unless the final refinement is an acceptable calibration.
 
@@ -188,6 +274,9 @@ def check_result(
         converge.
     systematic : :func:`systematic_z` of the inliers' residuals (the caller has it for the warning too).
     view_ids : the view labels, for the messages (default: the view indices).
+    common_p : :func:`common_pattern_p`, given only when the sigmas are widened by the scatter between
+        ``MIN_COMMON_POSES`` distinct poses or more: a ``systematic`` beyond ``MAX_SYSTEMATIC_Z`` is then refused
+        only when ``common_p`` is below ``COMMON_P`` (module docstring).
     """
     because = [d["message"] for d in diagnosis]
     diagonal_px = float(np.hypot(*image_size))
@@ -251,7 +340,7 @@ def check_result(
             f"the residuals' RMS is {ratio:.2f} times their robust noise estimate (each view by its own; at most "
             f"{MAX_RMS_OVER_ROBUST:g}): outliers the fit kept, or a lens the model does not describe"
         )
-    if systematic > MAX_SYSTEMATIC_Z:
+    if systematic > MAX_SYSTEMATIC_Z and (common_p is None or common_p < COMMON_P):
         raise CalibrationError(
             f"the residuals are systematic, not noise: their means over image regions lie {systematic:.0f} sigma "
             f"beyond what noise gives (at most {MAX_SYSTEMATIC_Z:g}): wrong pixel size or target dimensions, "

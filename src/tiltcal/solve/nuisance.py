@@ -37,6 +37,24 @@ class NuisanceStep:
     step: np.ndarray
     covariance: np.ndarray
     sensitivity: np.ndarray
+    view_scores: np.ndarray | None = None  # (V, k): each view's share of the score, sum_n (j - J D)_n . r_n
+    noise_variance: float = 1.0  # the s^2 of covariance = s^2 S^-1
+
+    def cluster_ratio(self, groups: np.ndarray | None = None) -> np.ndarray:
+        """(k,): the step's cluster-robust variance over its model one, the views of one pose (``groups``, (V,))
+        summed: ``diag(S^-1 (sum_g u_g u_g^T) S^-1) / diag(s^2 S^-1)``, ``u_g`` the views' scores. About 1 with
+        independent errors (the fit's leverage within a view neglected: slightly less); errors correlated within
+        views make it larger, and the step's sigma then too small by its square root (as
+        :func:`~tiltcal.solve.view_noise.cluster_ratios` for the intrinsics)."""
+        u = self.view_scores
+        if groups is not None:
+            u = np.stack([np.bincount(groups, u[:, i], minlength=int(np.max(groups)) + 1) for i in range(u.shape[1])],
+                         axis=1)
+        model = np.diag(self.covariance)
+        inv = self.covariance / max(self.noise_variance, 1e-300)
+        robust = np.einsum("ik,gk,gl,il->i", inv, u, u, inv)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return robust / model
 
     @property
     def z(self) -> float:
@@ -80,6 +98,7 @@ def nuisance_step(
     eq = ref.normal_equations
     n_c = eq.n_intrinsics
     jac = jacobians or point_jacobians(ref, points_w, view)
+    view = np.asarray(view)
     g_c = np.einsum("nac,nak->kc", jac.d_intrinsics, columns)
     g_p = np.zeros((eq.n_views, 6, k))
     np.add.at(g_p, np.asarray(view), np.einsum("nap,nak->npk", jac.d_pose, columns))  # each view's J_p^T j
@@ -98,4 +117,9 @@ def nuisance_step(
     except np.linalg.LinAlgError:
         inv = np.full((k, k), np.inf)
     step = inv @ (jr - d @ jtr)
-    return NuisanceStep(step, s2 * inv, -d[:, :n_c])
+    poses = d[:, n_c:].reshape(k, eq.n_views, 6)[:, view]  # (k, N, 6): each point's view's rows of D
+    reduced = columns - np.einsum("nac,kc->nak", jac.d_intrinsics, d[:, :n_c]) - np.einsum(
+        "nap,knp->nak", jac.d_pose, poses)  # j - J D: the part of j the fit's parameters cannot take up
+    scores = np.einsum("nak,na->nk", reduced, ref.residuals_px)
+    view_scores = np.stack([np.bincount(view, scores[:, i], minlength=eq.n_views) for i in range(k)], axis=1)
+    return NuisanceStep(step, s2 * inv, -d[:, :n_c], view_scores, s2)

@@ -33,13 +33,16 @@ from tiltcal.model.parameters import (
     lens_model,
 )
 from tiltcal.model.points import label_indices
-from tiltcal.model.rotations import matrix_to_rodrigues, tilt_matrix
+from tiltcal.model.rotations import matrix_to_rodrigues, rodrigues, tilt_matrix
 from tiltcal.solve.acceptance import (
+    MAX_SYSTEMATIC_Z,
     MAX_TILT_DEG,
+    MIN_COMMON_POSES,
     ROUNDING_PX,
     WARN_SYSTEMATIC_Z,
     check_pixels,
     check_result,
+    common_pattern_p,
     systematic_warning,
     systematic_z,
     tilt_angle_deg,
@@ -559,14 +562,22 @@ def calibrate(
                 f"{cal.view_noise.n_groups} distinct poses are too few to measure by how much the sigmas must widen: "
                 "give 5 views or more"
             )
+        common_p = None  # errors correlated within images, sigmas widened by enough poses: is any pattern common?
+        noise, evidence = cal.view_noise, cal.tilt_evidence
+        if z_sys > MAX_SYSTEMATIC_Z and _may_differ_between_views(cal, model, noise):
+            groups = np.arange(len(view_ids)) if noise.groups is None else noise.groups
+            rotations = rodrigues(np.array([pose.rvec for pose in ref.poses]))
+            common_p = common_pattern_p(
+                ref.residuals_px[used], pix[kept][used], pw[kept][used], rotations, view[kept][used], groups, image_size
+            )
         if acceptance:
             check_result(
                 ref.intrinsics, ref.poses, ref, pw[kept], view[kept], used, image_size, max_tilt_deg,
                 diagnosis=diagnosis,
                 systematic=z_sys,
                 view_ids=view_ids,
+                common_p=common_p,
             )
-        evidence = cal.tilt_evidence
         lacking = None if evidence is None or model == AUTO else evidence.missing(cal.model)
         if acceptance and lacking:  # the model asked for is biased by what it lacks (TiltEvidence.missing)
             raise CalibrationError(
@@ -574,7 +585,7 @@ def calibrate(
                 f"{' and tilt' if cal.model.has('tilt') else ''} would be biased beyond the sigmas; ask for "
                 f"{evidence.model.name} or auto"
             )
-    diagnosis += systematic_warning(z_sys)
+    diagnosis += systematic_warning(z_sys, common_p)
     if cal.pixel_aspect is not None:
         diagnosis += cal.pixel_aspect.warnings()
     if cal.mirror is not None:
@@ -592,6 +603,26 @@ def calibrate(
         inliers = None if cal.inliers is None else cal.inliers[to_kept]
         cal = replace(cal, refinement=ref, inliers=inliers, view_of_point=view)
     return replace(cal, warnings=tuple(repeats + diagnosis))
+
+
+LACKING_P = 0.01  # a named model lacking a term its evidence leans to at this level is not spared (below)
+
+
+def _may_differ_between_views(cal: Calibration, model: str, noise: ViewNoise | None) -> bool:
+    """Whether systematic residuals may be errors correlated within images, to be told from a common misfit by
+    :func:`~tiltcal.solve.acceptance.common_pattern_p` (``systematic-residuals``, docs/judgment.md): the sigmas are
+    widened by ``MIN_COMMON_POSES`` distinct poses or more, the tilt evidence was computed and a model asked by name
+    lacks nothing it leans to at ``LACKING_P`` (with correlated errors its robust tests are weak: ``k2`` on a
+    decentered lens, 11 2.5-D views, came back 4-10 sigma off at robust p 4e-4 to 3e-2; at 0.05 the errors
+    themselves lean to decentering often enough to refuse good captures), and no deformation of
+    the target that the data show is held as declared (a stretched print held: 13-36 sigma off). Each of these
+    misfits leaves residuals that differ little between views: the pose takes them up."""
+    evidence = cal.tilt_evidence
+    if noise is None or noise.n_groups < max(MIN_COMMON_POSES, MIN_CLUSTER_VIEWS) or evidence is None:
+        return False
+    if model != AUTO and evidence.missing(cal.model, LACKING_P):
+        return False
+    return cal.target_warp is None or not cal.target_warp.unfitted
 
 
 def _checked_input(
@@ -1062,13 +1093,16 @@ def _fitted_warp(warp: TargetWarp, cal: Calibration, flat: np.ndarray, view: np.
     kept = slice(None) if cal.inliers is None else cal.inliers
     final = replace(cal.refinement, residuals_px=cal.refinement.residuals_px[kept])  # of the points it fitted
     f = final.model.focal_length_idxs[0]
-    widen = 1.0 if cal.view_noise is None else float(max(cal.view_noise.inflation[f], 1.0))
-    return with_warp_sensitivity(warp, final, flat[kept], view[kept], widen)
+    noise = cal.view_noise
+    widen = 1.0 if noise is None else float(max(noise.inflation[f], 1.0))
+    groups = None if noise is None else (np.arange(len(noise.sigma_px)) if noise.groups is None else noise.groups)
+    return with_warp_sensitivity(warp, final, flat[kept], view[kept], widen, groups)
 
 
 def _target_warp(pw, pix, view, screen: Refinement, extent, depths=None, frame=None) -> TargetWarp:
     """The target's deformation (:func:`~tiltcal.solve.target_warp.measure_warp`) at the outlier screen's fit, its
-    covariance widened as the focal length's for correlated errors; never fitted with fewer than
+    covariance widened for correlated errors (the focal length's widening, or each part's own cluster ratio where
+    larger: :func:`~tiltcal.solve.target_warp.cluster_widened`); never fitted with fewer than
     ``MIN_CLUSTER_VIEWS`` distinct poses (their errors' correlation, which a warp could fit, is not measurable):
     warned of. A part the data show at a fit without the decentering or the tilt (a model asked by name) is
     measured again with them free: the check is of the target, and a lens misfit leaks into it (``k2+tilt`` on a
@@ -1076,11 +1110,12 @@ def _target_warp(pw, pix, view, screen: Refinement, extent, depths=None, frame=N
     enough, the valley curves). Nothing shown, no refit: a named model's time is unchanged on a clean capture."""
 
     def measured(fit: Refinement) -> TargetWarp:
-        warp, _ = measure_warp(fit, pw, pix, view, extent, depths, frame)
         noise = view_noise(fit, fit.residuals_px, view, pw)
         widen = float(max(noise.inflation[fit.model.focal_length_idxs[0]], 1.0))
+        groups = np.arange(len(noise.sigma_px)) if noise.groups is None else noise.groups
+        warp, _ = measure_warp(fit, pw, pix, view, extent, depths, frame, groups, widen)
         few = noise.n_groups < MIN_CLUSTER_VIEWS or noise.undetermined
-        return replace(warp.widened(widen), few_poses=bool(few))
+        return replace(warp, few_poses=bool(few))
 
     warp = measured(screen)
     wide = screen.model.with_parts(tangential=True, tilt=True)

@@ -223,23 +223,32 @@ class TiltEvidence:
     def test(self, name: str) -> NestedTest:
         return next(t for t in self.tests if t.name == name)
 
-    def missing(self, model: LensModel) -> str | None:
+    def missing(self, model: LensModel, alpha: float = ALPHA) -> str | None:
         """What the data show beyond chance (:attr:`NestedTest.significant`) that ``model`` lacks, as a phrase, or
         None: decentering beyond a tilt for a model without the tangential terms, a tilt beyond decentering for
         one without the tilt (or the thin prism, which models one), either against neither for a frontal model
         without decentering. A model asked by name that lacks it is biased by what it lacks: ``k2+tilt`` on a
         decentered lens (p1 8e-4) gave u0, v0 9-12 sigma off on 15 planar views and 65-83 on 11 2.5-D ones,
-        with residuals that look like noise (the tilt absorbs the rest)."""
+        with residuals that look like noise (the tilt absorbs the rest). ``alpha`` is the level of both the plain
+        and the cluster-robust test (default ``ALPHA``); a p-value of the message is the robust one when it is the
+        larger."""
         has_tilt, has_decentering = model.has("tilt") or model.has("prism"), model.has("tangential")
         beyond_t, beyond_d = self.test("tilt beyond decentering"), self.test("decentering beyond tilt")
-        if beyond_d.significant and not has_decentering:
-            return f"decentering beyond a sensor tilt (p = {beyond_d.p_value:.2g})"
-        if beyond_t.significant and not has_tilt:
-            return f"a sensor tilt beyond decentering (p = {beyond_t.p_value:.2g})"
+
+        def shows(t: NestedTest) -> bool:
+            return t.p_value < alpha and t.robust_p_value < alpha and t.generalises
+
+        def p(t: NestedTest) -> float:
+            return max(t.p_value, t.robust_p_value)
+
+        if shows(beyond_d) and not has_decentering:
+            return f"decentering beyond a sensor tilt (p = {p(beyond_d):.2g})"
+        if shows(beyond_t) and not has_tilt:
+            return f"a sensor tilt beyond decentering (p = {p(beyond_t):.2g})"
         against = [self.test("tilt against neither"), self.test("decentering against neither")]
-        shown = [t for t in against if t.significant]
+        shown = [t for t in against if shows(t)]
         if shown and not (has_tilt or has_decentering):
-            return f"a sensor tilt or decentering (p = {min(t.p_value for t in shown):.2g} against neither)"
+            return f"a sensor tilt or decentering (p = {min(p(t) for t in shown):.2g} against neither)"
         return None
 
     @property
