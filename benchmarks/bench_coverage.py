@@ -93,8 +93,9 @@ def _field(pix: np.ndarray, rng) -> np.ndarray:
     return f * rng.uniform(1.0, 3.0) * NOISE_PX / np.sqrt(np.mean(np.sum(f**2, axis=1)) / 2)
 
 
-def capture(truth: str, geometry: str, errors: str, seed: int) -> Capture:
-    """One seeded capture of the panel (module docstring)."""
+def capture(truth: str, geometry: str, errors: str, seed: int, scale=(1.0, 1.0, 1.0)) -> Capture:
+    """One seeded capture of the panel (module docstring); the target really ``scale`` times the one declared
+    (bench_trust's imperfect prints)."""
     rng = np.random.default_rng([seed, GEOMETRIES.index(geometry), ERRORS.index(errors), list(TRUTHS).index(truth)])
     intr = camera(truth)
     if geometry == "planar":
@@ -112,7 +113,8 @@ def capture(truth: str, geometry: str, errors: str, seed: int) -> Capture:
     frames = 8 if errors == "video" else 1
     pts, pixs, views, poses = [], [], [], []
     for k, pose in enumerate(_poses(rng, centre, distance, n_poses)):
-        pw, pix = simulate_view(intr, pose, target, IMAGE_SIZE, NOISE_PX, rng)
+        pw, pix = simulate_view(intr, pose, target * scale, IMAGE_SIZE, NOISE_PX, rng)
+        pw = pw / scale
         if errors == "correlated":
             pix = pix + _field(pix, rng)
         for f in range(frames):

@@ -18,8 +18,8 @@ Good captures (the coverage panel's lens, ``bench_coverage.camera``: f 2400 px, 
 k2 0.05; 15 planar views of an 11 x 8 board or 11 placements of a 2.5-D target; 0.1 px):
 
 * ``clean plain``, ``clean tilted`` (3, -4 deg), ``clean 2.5-D``, ``correlated`` (smooth errors per image of
-  1-3 times the noise, the panel's), ``no distortion`` (frontal and tilted), ``telephoto`` (f 20,000 px, no
-  distortion);
+  1-3 times the noise, the panel's), ``correlated 2.5-D`` (the same on the 2.5-D capture, the lens plain or
+  ``tilted``), ``no distortion`` (frontal and tilted), ``telephoto`` (f 20,000 px, no distortion);
 * rendered images, detected by tiltcal (``rendered planar``: 10 views of a 9 x 6 board at 640 x 480;
   ``rendered 2.5-D``: 3 placements x 4 depths; ``circle grid`` 4 x 11; ``ChArUco`` 11 x 8), the paper's camera.
 
@@ -27,8 +27,11 @@ Imperfect ones (the plain lens, planar): ``pitch 0.3 % off`` and ``1 % off`` (sx
 0.3 %`` (the board 0.3 % wider in x than declared), ``bowed 0.2 mm`` and ``0.5 mm`` (the board a paraboloid of that
 sag over its half diagonal, declared flat), ``video stills`` (12 poses x 8 frames sharing one detector error),
 ``labels clash`` (two sessions of 6 views appended, their labels restarting at 0), ``image size swapped``
-(1024 x 1280 given). And two options, good captures then: ``pitch 0.3 % off, --free-aspect`` and ``print
-stretched 0.3 %, --refine-target``; ``clean plain, --refine-target`` measures the option's false warnings.
+(1024 x 1280 given); with the 2.5-D capture's correlated errors, a misfit common to every image that those
+errors must not hide: ``correlated 2.5-D, print stretched 0.3 %`` (x), ``pitch 0.3 % off`` and ``k2 asked, tilted``
+(a frontal model asked by name for the tilted lens). And two options, good captures then: ``pitch 0.3 % off,
+--free-aspect`` and ``print stretched 0.3 %, --refine-target``; ``clean plain, --refine-target`` measures the
+option's false warnings.
 
 The real sets (``real``): Zhang's points, OpenCV's left samples (corners from ``tiltcal detect``) and the Udacity
 dash camera's corners (``tests/data/udacity_dashcam``), calibrated whole and in every leave-one-view-out fold:
@@ -124,8 +127,8 @@ def _inside(pix, margin: float = 0.0):
     return (pix[:, 0] >= margin) & (pix[:, 0] <= w - 1 - margin) & (pix[:, 1] >= margin) & (pix[:, 1] <= h - 1 - margin)
 
 
-def _from_coverage(truth, geometry, errors, seed) -> Capture:
-    c = cov.capture(truth, geometry, errors, seed)
+def _from_coverage(truth, geometry, errors, seed, scale=(1.0, 1.0, 1.0)) -> Capture:
+    c = cov.capture(truth, geometry, errors, seed, scale)
     return Capture(c.points_w, c.pixels, c.view, c.intrinsics, c.poses)
 
 
@@ -181,6 +184,12 @@ def build(case: str, seed: int) -> Capture:
         return _from_coverage("plain", "2.5-D", "white", seed)
     if case == "correlated":
         return _from_coverage("plain", "planar", "correlated", seed)
+    if case.startswith("correlated 2.5-D"):
+        c = _from_coverage("tilt" if "tilted" in case else "plain", "2.5-D", "correlated", seed,
+                           (1.003, 1.0, 1.0) if "stretched" in case else (1.0, 1.0, 1.0))
+        if "pitch" in case:
+            return replace(c, pixel_size_mm=(PITCH * 1.003, PITCH))
+        return replace(c, options={"model": "k2"}) if "k2 asked" in case else c
     if case == "no distortion":
         return _planar(_lens(k=False), rng)
     if case == "no distortion, tilted":
@@ -216,6 +225,8 @@ CASES = (
     Case("clean tilted", True),
     Case("clean 2.5-D", True),
     Case("correlated", True),
+    Case("correlated 2.5-D", True),
+    Case("correlated 2.5-D, tilted", True),
     Case("no distortion", True, ("no-distortion",)),
     Case("no distortion, tilted", True, ("no-distortion",), projection_only=True),
     Case("telephoto", True, ("no-distortion",)),
@@ -234,6 +245,9 @@ CASES = (
     Case("video stills", False, ("same-pose",)),
     Case("labels clash", False, ("repeated-points",)),
     Case("image size swapped", False),
+    Case("correlated 2.5-D, print stretched 0.3 %", False, ("target-stretch", "pixel-aspect")),
+    Case("correlated 2.5-D, pitch 0.3 % off", False, ("pixel-aspect",)),
+    Case("correlated 2.5-D, k2 asked, tilted", False),
 )
 RENDERED = ("rendered planar", "rendered 2.5-D", "circle grid", "ChArUco")
 

@@ -22,7 +22,16 @@ The limits, and why:
   simulated 2.5-D view: a pixel pitch 1 % wrong gives 263, a target 0.2 % too large 27, a camera
   bumped 3 px between two depths 45; 15 planar 10 x 10 views of a board 0.2 % wider than declared
   22-33. Between ``WARN_SYSTEMATIC_Z`` (5) and 15 the result is returned with a
-  ``systematic-residuals`` warning (:func:`systematic_warning`): its sigmas do not include that misfit;
+  ``systematic-residuals`` warning (:func:`systematic_warning`): its sigmas do not include that misfit.
+  Beyond 15 a pattern that differs from image to image is errors correlated within images (a detector's),
+  which the sigmas are widened for (:mod:`tiltcal.solve.view_noise`), not a misfit: with ``MIN_COMMON_POSES``
+  (8) distinct poses or more, the tilt evidence computed, a named model lacking nothing it leans to and no
+  deformation of the target shown and held (:func:`tiltcal.solve.pipeline.calibrate` decides), the result is
+  refused only when :func:`common_pattern_p` finds a pattern common to the poses (``p < COMMON_P``, 0.05), and
+  otherwise returned with the warning. 11 2.5-D views with smooth errors of 1-3 times the noise in each image
+  (systematic z 250-530, every one refused before): none of 108 refused over 9 good cases; the misfits common to
+  every image (a frontal ``k2`` or ``k2+prism`` on a tilted lens, ``--method rac --model k2`` on a decentered
+  one, with white noise too, a stretched print held as declared) refused in 96 of 96;
 - the RMS is below ``MAX_RMS_FRACTION`` of the image diagonal (a fit 2 % of the image off is not a
   calibration, whatever the noise), and at least ``MIN_INLIER_FRACTION`` of the points were kept;
 - at least ``MIN_NOISE_DOF`` (30) residuals beyond the parameters measure the noise (with 3 to 10, a

@@ -256,12 +256,6 @@ class TargetWarp:
         parts = np.asarray(self.parts, bool)
         return self.sensitivity.T @ self.joint_covariance[np.ix_(parts, parts)] @ self.sensitivity
 
-    def widened(self, factor: float) -> TargetWarp:
-        """The warp with every variance ``factor`` times larger (errors correlated within views)."""
-        joint = None if self.joint_covariance is None else self.joint_covariance * factor
-        return replace(self, covariance=self.covariance * factor, stretch_sigma=self.stretch_sigma * np.sqrt(factor),
-                       depth_scale_sigma=self.depth_scale_sigma * np.sqrt(factor), joint_covariance=joint)
-
     def warnings(self) -> list[dict]:
         """For each part (the bow, the stretch, the depth scale), a warning (``target-warp``, ``target-stretch``,
         ``target-depth``) when the calibration fits it, or when the data show it and it is not fitted."""
