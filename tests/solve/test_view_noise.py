@@ -243,3 +243,14 @@ def test_errors_correlated_within_images_are_calibrated_a_common_misfit_refused(
     few = data.view < 7  # 7 poses: the sign-flip test cannot reach its level
     with pytest.raises(CalibrationError, match=f"{systematic}|correlated within views|lacks"):
         calibrate(data.points_w[few], pix[few], data.view[few], *args, model="k2+tilt")
+
+
+def test_sign_flip_p_without_a_cell_two_groups_share_cannot_spare_anything():
+    """Views too sparse for a cell of 3 points, or each in its own cells: nothing shows their patterns differ."""
+    from tiltcal.solve.acceptance import sign_flip_p
+
+    rng = np.random.default_rng(1)
+    values = rng.normal(size=(16, 2))
+    assert sign_flip_p(values, np.arange(16) % 8, np.arange(16) // 2) == 0.0  # 2 points a cell and group
+    values = rng.normal(size=(24, 2))
+    assert sign_flip_p(values, np.arange(24) // 3, np.arange(24) // 3) == 0.0  # each group its own cell

@@ -211,7 +211,8 @@ def sign_flip_p(values: np.ndarray, cell: np.ndarray, group: np.ndarray) -> floa
     whole pattern changes sign, whatever their correlation within the group; the p-value is the share of the
     ``2^(G-1)`` sign patterns (up to 12 groups; beyond, 4,095 drawn with a fixed seed and the identity) whose
     ``T`` is at least the observed one. It cannot be below ``2^(1-G)`` (``MIN_COMMON_POSES``). A fit takes up
-    part of a common pattern, which makes the test conservative.
+    part of a common pattern, which makes the test conservative. Only cells with 3 points of two groups or more
+    count; with none, 0 (sparse views: the test cannot show that the patterns differ).
 
     Parameters
     ----------
@@ -223,7 +224,9 @@ def sign_flip_p(values: np.ndarray, cell: np.ndarray, group: np.ndarray) -> floa
     sums = np.stack([np.bincount(key, values[:, k], minlength=len(n)) for k in range(dim)], axis=-1)
     means = np.where((n >= 3)[:, None], sums / np.maximum(n, 1)[:, None], 0.0).reshape(n_groups, n_cells * dim)
     spread = np.sum(means.reshape(n_groups, n_cells, dim) ** 2, axis=(0, 2))
-    cells = spread > 0
+    cells = (spread > 0) & (np.sum((n >= 3).reshape(n_groups, n_cells), axis=0) >= 2)
+    if not cells.any():  # no cell holds 3 points of two groups: nothing shows that the patterns differ
+        return 0.0
     if n_groups <= 12:  # every sign pattern, the first group's sign fixed (T is even)
         signs = 1.0 - 2.0 * ((np.arange(2 ** (n_groups - 1))[:, None] >> np.arange(n_groups)) & 1)
     else:
