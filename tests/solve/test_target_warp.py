@@ -337,10 +337,11 @@ def test_points_without_one_grid_keep_the_declared_axes():
 def test_the_warp_steps_cluster_ratio_is_one_with_white_noise_and_grows_with_errors_shared_within_views():
     """The views' scores sum to the step's score (the step is ``S^-1`` of their sum), their cluster ratio is about
     1 with independent noise (the fit's leverage within a view makes it a little less) and grows when each view's
-    errors share a smooth field, which widens the step's variance (``cluster_widened``) beyond the model's."""
+    errors share a smooth field, which widens the step's variance (``NuisanceStep.cluster_covariance``) beyond the
+    model's."""
     from tiltcal.solve.nuisance import nuisance_step
     from tiltcal.solve.refine import refine
-    from tiltcal.solve.target_warp import cluster_widened, deformation_columns
+    from tiltcal.solve.target_warp import deformation_columns
 
     white, shared = [], []
     for seed in range(6):
@@ -356,7 +357,7 @@ def test_the_warp_steps_cluster_ratio_is_one_with_white_noise_and_grows_with_err
             assert inv @ step.view_scores.sum(axis=0) == pytest.approx(step.step, rel=1e-6, abs=1e-12)
             out.append(step.cluster_ratio(np.arange(view.max() + 1)))
             if out is shared:
-                wide = cluster_widened(step, np.arange(view.max() + 1))
+                wide = step.cluster_covariance(np.arange(view.max() + 1))
                 assert np.all(np.diag(wide) >= np.diag(step.covariance) * (1 - 1e-12))
     assert 0.5 < np.mean(white) < 1.3
     assert np.mean(shared) > 3 * np.mean(white)

@@ -270,6 +270,7 @@ def check_result(
     systematic: float = 0.0,
     view_ids=None,
     common_p: float | None = None,
+    not_correlated: str | None = None,
 ) -> None:
     """Raise :class:`CalibrationError` unless the final refinement is an acceptable calibration.
 
@@ -289,6 +290,8 @@ def check_result(
     common_p : :func:`common_pattern_p`, given only when the sigmas are widened by the scatter between
         ``MIN_COMMON_POSES`` distinct poses or more: a ``systematic`` beyond ``MAX_SYSTEMATIC_Z`` is then refused
         only when ``common_p`` is below ``COMMON_P`` (module docstring).
+    not_correlated : why such residuals cannot be taken for errors correlated within images (the caller's
+        reason, ending the refusal's message), or None.
     """
     because = [d["message"] for d in diagnosis]
     diagonal_px = float(np.hypot(*image_size))
@@ -357,6 +360,8 @@ def check_result(
             f"the residuals are systematic, not noise: their means over image regions lie {systematic:.0f} sigma "
             f"beyond what noise gives (at most {MAX_SYSTEMATIC_Z:g}): wrong pixel size or target dimensions, "
             "a camera that moved between the images of a view, or a lens the model does not describe"
+            + (f" (a pattern common to every image: p = {common_p:.2g})" if common_p is not None else "")
+            + (f"; not taken for errors correlated within images: {not_correlated}" if not_correlated else "")
         )
     _check_physical(intrinsics, poses, kept_w, kept_view, image_size, max_tilt_deg)
 

@@ -23,6 +23,7 @@ import numpy as np
 from tiltcal.model.covariance import mahalanobis
 from tiltcal.model.rotations import rodrigues
 from tiltcal.solve.refine import Refinement, ReprojectionProblem
+from tiltcal.solve.view_noise import inflation
 
 __all__ = ["NuisanceStep", "PointJacobians", "point_jacobians", "nuisance_step"]
 
@@ -55,6 +56,19 @@ class NuisanceStep:
         robust = np.einsum("ik,gk,gl,il->i", inv, u, u, inv)
         with np.errstate(divide="ignore", invalid="ignore"):
             return robust / model
+
+    def cluster_covariance(self, groups: np.ndarray | None, widen: float = 1.0) -> np.ndarray:
+        """:attr:`covariance` widened for errors correlated within views: each parameter's variance times the larger
+        of ``widen`` (the focal length's widening) and its own :func:`~tiltcal.solve.view_noise.inflation` of
+        :meth:`cluster_ratio` over the poses ``groups`` (V,; None: ``widen`` alone). The focal length's alone was
+        not enough: 11 2.5-D views with smooth errors per image of 1-3 times the noise showed a stretch beyond
+        ``target_warp.STRETCH_Z`` in 3 of 20 captures of a flat-printed target (the fitted stretch then left a
+        pattern common to every view), and a pitch ratio estimated 9 sigma from the truth."""
+        factor = np.full(len(self.step), max(float(widen), 1.0))
+        if groups is not None and self.view_scores is not None:
+            factor = np.maximum(factor, inflation(self.cluster_ratio(groups), int(np.max(groups)) + 1))
+        root = np.sqrt(factor)
+        return self.covariance * root[:, None] * root[None, :]
 
     @property
     def z(self) -> float:

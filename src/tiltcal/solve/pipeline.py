@@ -53,7 +53,7 @@ from tiltcal.solve.identifiability import NEAR_SINGULAR, diagnose, radial_distor
 from tiltcal.solve.mirror import fit_cost as _cost
 from tiltcal.solve.mirror import mirror_ambiguity, mirror_fits, mirror_weight, nearest_minimum
 from tiltcal.solve.model_selection import AUTO, Candidate, ModelSelection, held_out_errors, radial_models, select_radial
-from tiltcal.solve.pixel_aspect import LINEAR_Z, PixelAspect, measure_aspect, with_sensitivity
+from tiltcal.solve.pixel_aspect import LINEAR_Z, PixelAspect, aspect_step, measure_aspect, with_sensitivity
 from tiltcal.solve.profile import Profile, needs_profile, profile_widening
 from tiltcal.solve.refine import GaussianPrior, Refinement, refine
 from tiltcal.solve.robust import median, ransac_view, refit_inliers, robust_refine
@@ -541,6 +541,13 @@ def calibrate(
             )
             if refine_target:
                 cal = _with_target_points(cal, pw[kept], pix[kept], view[kept], args)
+            if model == AUTO and _tilt_may_hide(cal, pix[kept]):  # the tilt free, which such errors can hide
+                args = (*args[:8], cal.model.with_parts(tilt=True).name, *args[9:])
+                cal = _calibrate_points(
+                    pw[kept], pix[kept], view[kept], *args, None if target_warp and not refine_target else FLAT
+                )
+                if refine_target:
+                    cal = _with_target_points(cal, pw[kept], pix[kept], view[kept], args)
         except np.linalg.LinAlgError as exc:
             raise CalibrationError(f"the data are degenerate ({exc})") from None
         aspect = cal.pixel_aspect
@@ -564,7 +571,8 @@ def calibrate(
             )
         common_p = None  # errors correlated within images, sigmas widened by enough poses: is any pattern common?
         noise, evidence = cal.view_noise, cal.tilt_evidence
-        if z_sys > MAX_SYSTEMATIC_Z and _may_differ_between_views(cal, model, noise):
+        unlike = _not_correlated_errors(cal) if z_sys > MAX_SYSTEMATIC_Z else None
+        if z_sys > MAX_SYSTEMATIC_Z and not unlike:
             groups = np.arange(len(view_ids)) if noise.groups is None else noise.groups
             rotations = rodrigues(np.array([pose.rvec for pose in ref.poses]))
             common_p = common_pattern_p(
@@ -577,6 +585,7 @@ def calibrate(
                 systematic=z_sys,
                 view_ids=view_ids,
                 common_p=common_p,
+                not_correlated=unlike,
             )
         lacking = None if evidence is None or model == AUTO else evidence.missing(cal.model)
         if acceptance and lacking:  # the model asked for is biased by what it lacks (TiltEvidence.missing)
@@ -605,24 +614,57 @@ def calibrate(
     return replace(cal, warnings=tuple(repeats + diagnosis))
 
 
-LACKING_P = 0.01  # a named model lacking a term its evidence leans to at this level is not spared (below)
+LACKING_P = 0.01  # a model lacking a term its evidence leans to at this level is not spared (below)
 
 
-def _may_differ_between_views(cal: Calibration, model: str, noise: ViewNoise | None) -> bool:
-    """Whether systematic residuals may be errors correlated within images, to be told from a common misfit by
-    :func:`~tiltcal.solve.acceptance.common_pattern_p` (``systematic-residuals``, docs/judgment.md): the sigmas are
-    widened by ``MIN_COMMON_POSES`` distinct poses or more, the tilt evidence was computed and a model asked by name
-    lacks nothing it leans to at ``LACKING_P`` (with correlated errors its robust tests are weak: ``k2`` on a
+def _tilt_may_hide(cal: Calibration, pix: np.ndarray) -> bool:
+    """``auto`` chose a model without the tilt (nor the prism), from a distortion that makes a tilt measurable, for
+    residuals systematic beyond ``MAX_SYSTEMATIC_Z`` over ``MIN_COMMON_POSES`` distinct poses or more: errors
+    correlated within images that strong leave the tilt's tests without power, and can hide a real one (the paper's
+    tilted camera, 8-11 views at 3 times the noise with fields of 3 times that: verdict "neither", u0 18-32 sigma
+    off in 11 of 16 captures, the tilt's robust p 0.07-0.4). The calibration is then redone with the tilt free,
+    whose sigmas hold it (docs/judgment.md)."""
+    ev, noise, ref = cal.tilt_evidence, cal.view_noise, cal.refinement
+    if ev is None or ev.distortion_z is not None or noise is None or noise.n_groups < MIN_COMMON_POSES:
+        return False
+    if cal.model.has("tilt") or cal.model.has("prism"):
+        return False
+    used = np.ones(len(pix), bool) if cal.inliers is None else cal.inliers
+    z = systematic_z(ref.residuals_px[used], pix[used], cal.view_of_point[used], len(noise.sigma_px))
+    return bool(z > MAX_SYSTEMATIC_Z)
+
+
+def _not_correlated_errors(cal: Calibration) -> str | None:
+    """Why residuals systematic beyond ``MAX_SYSTEMATIC_Z`` cannot be taken for errors correlated within images and
+    told from a common misfit by :func:`~tiltcal.solve.acceptance.common_pattern_p` (docs/judgment.md), or None.
+
+    The sigmas must be widened by ``MIN_COMMON_POSES`` distinct poses or more; the tilt evidence computed; the model
+    must hold the tilt (a frontal one's principal point is biased by any tilt the errors hide) and lack nothing
+    the evidence leans to at ``LACKING_P`` (under correlated errors the robust tests are weak: ``k2`` asked for a
     decentered lens, 11 2.5-D views, came back 4-10 sigma off at robust p 4e-4 to 3e-2; at 0.05 the errors
-    themselves lean to decentering often enough to refuse good captures), and no deformation of
-    the target that the data show is held as declared (a stretched print held: 13-36 sigma off). Each of these
-    misfits leaves residuals that differ little between views: the pose takes them up."""
-    evidence = cal.tilt_evidence
-    if noise is None or noise.n_groups < max(MIN_COMMON_POSES, MIN_CLUSTER_VIEWS) or evidence is None:
-        return False
-    if model != AUTO and evidence.missing(cal.model, LACKING_P):
-        return False
-    return cal.target_warp is None or not cal.target_warp.unfitted
+    themselves lean to decentering often enough to refuse good captures); no pixel pitch ratio the data refute
+    held as given (a pitch 0.3 % off: f 11-18 sigma off, the ratio 49-88 sigma from the one given, which the
+    aspect check could not call the cause as the residuals stay systematic at any ratio); no deformation of the
+    target that the data show held as declared (a stretched print held: 13-36 sigma off). Each of these misfits
+    leaves residuals that differ little between views: the fit takes them up."""
+    noise, evidence, aspect, warp = cal.view_noise, cal.tilt_evidence, cal.pixel_aspect, cal.target_warp
+    if noise is None or noise.n_groups < max(MIN_COMMON_POSES, MIN_CLUSTER_VIEWS):
+        n = 1 if noise is None else noise.n_groups
+        return (f"{n} distinct poses are too few to tell them from a misfit common to every image "
+                f"({MIN_COMMON_POSES} or more)")
+    if evidence is None:
+        return "without the tilt evidence (--no-tilt-evidence) a lens term the model lacks is not looked for"
+    if not (cal.model.has("tilt") or cal.model.has("prism")) and evidence.distortion_z is None:
+        return (f"errors this correlated can hide a sensor tilt, which would bias {cal.model.name}'s principal point; "
+                "ask for a model with the tilt (auto holds it free)")
+    lacking = evidence.missing(cal.model, LACKING_P)
+    if lacking:
+        return f"the data lean to {lacking}, which {cal.model.name} lacks"
+    if aspect is not None and not aspect.estimated and not aspect.frontal and aspect.z > aspect.limit_z:
+        return f"{aspect.sentence} (--free-aspect estimates it)"
+    if warp is not None and warp.unfitted:
+        return "the data show the target deformed (its target_warp), and it is held as declared"
+    return None
 
 
 def _checked_input(
@@ -1102,7 +1144,7 @@ def _fitted_warp(warp: TargetWarp, cal: Calibration, flat: np.ndarray, view: np.
 def _target_warp(pw, pix, view, screen: Refinement, extent, depths=None, frame=None) -> TargetWarp:
     """The target's deformation (:func:`~tiltcal.solve.target_warp.measure_warp`) at the outlier screen's fit, its
     covariance widened for correlated errors (the focal length's widening, or each part's own cluster ratio where
-    larger: :func:`~tiltcal.solve.target_warp.cluster_widened`); never fitted with fewer than
+    larger: :meth:`~tiltcal.solve.nuisance.NuisanceStep.cluster_covariance`); never fitted with fewer than
     ``MIN_CLUSTER_VIEWS`` distinct poses (their errors' correlation, which a warp could fit, is not measurable):
     warned of. A part the data show at a fit without the decentering or the tilt (a model asked by name) is
     measured again with them free: the check is of the target, and a lens misfit leaks into it (``k2+tilt`` on a
@@ -1159,10 +1201,13 @@ def _pixel_aspect(pw, pix, view, screen: Refinement, image_size, base=None, fron
                              ratio=aspect.ratio)
     if not np.isfinite(aspect.sigma):
         return aspect
-    noise = view_noise(at_ratio, at_ratio.residuals_px, view, pw)  # widened as the focal length is
+    noise = view_noise(at_ratio, at_ratio.residuals_px, view, pw)  # widened as the focal length is, or by its own
     n_views = at_ratio.normal_equations.n_views
     clean = systematic_z(at_ratio.residuals_px, pix, view, n_views) <= WARN_SYSTEMATIC_Z and not noise.undetermined
-    widen = float(np.sqrt(max(noise.inflation[model.focal_length_idxs[0]], 1.0)))
+    groups = np.arange(n_views) if noise.groups is None else noise.groups
+    step = aspect_step(at_ratio, pw, view)
+    wide = step.cluster_covariance(groups, noise.inflation[model.focal_length_idxs[0]])
+    widen = float(np.sqrt(wide[0, 0] / step.covariance[0, 0])) if step.covariance[0, 0] > 0 else 1.0
     # a ratio change that moves no pixel by more than the input's rounding is not measured (noise-free CSV data
     # gave a ratio 5e-10 off at 44 sigma): the sigma is at least ROUNDING_PX over the image's half width
     width = float(image_size[0]) if image_size else float(np.ptp(np.asarray(pix, float)[:, 0]))

@@ -43,9 +43,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from tiltcal.model.covariance import mahalanobis
-from tiltcal.solve.nuisance import NuisanceStep, PointJacobians, nuisance_step, point_jacobians
+from tiltcal.solve.nuisance import PointJacobians, nuisance_step, point_jacobians
 from tiltcal.solve.refine import Refinement, refine
-from tiltcal.solve.view_noise import inflation
 from tiltcal.solve.views import planar_spread
 
 __all__ = [
@@ -424,8 +423,8 @@ def measure_warp(ref: Refinement, pw, pix, view, extent, depth_range_mm=None,
     planar board's bow and stretch, or (``depth_range_mm`` given) a 2.5-D target's stretch and depth scale; and
     the fit of the deformed target nearest it (``ref`` unless the step was long: then refitted, ``MAX_WARP_STEPS``
     at most). ``extent`` and ``depth_range_mm`` are in the board's ``frame`` when it is given. Each part's
-    variance is widened (:func:`cluster_widened`) by at least ``widen`` and by its own cluster-robust ratio over
-    the views' poses ``groups`` (V,), when given."""
+    variance is widened for correlated errors by at least ``widen`` and by its own cluster-robust ratio over the
+    views' poses ``groups`` (V,), when given (:meth:`~tiltcal.solve.nuisance.NuisanceStep.cluster_covariance`)."""
     board = np.asarray(pw, float) if frame is None else frame.to_board(pw)
     # 2 rows: no c_y (its basis 0 at every point; 1e-15 by rounding, 4e-6 with Z measured, in the board's own frame:
     # a bow of 5e11 mm once)
@@ -450,7 +449,7 @@ def measure_warp(ref: Refinement, pw, pix, view, extent, depth_range_mm=None,
         step = replace(step, step=np.zeros_like(step.step))
     c[measured] += step.step
     cov = np.diag(np.where(measured, 0.0, np.inf))
-    cov[np.ix_(measured, measured)] = cluster_widened(step, groups, widen)
+    cov[np.ix_(measured, measured)] = step.cluster_covariance(groups, widen)
     sigma = np.sqrt(np.diag(cov))
     warp = TargetWarp(c[:2], cov[:2, :2], extent, stretch=float(c[2]), stretch_sigma=float(sigma[2]),
                       joint_covariance=cov, depth_range_mm=depth_range_mm, depth_scale=float(c[3]),
@@ -458,31 +457,19 @@ def measure_warp(ref: Refinement, pw, pix, view, extent, depth_range_mm=None,
     return warp, fit
 
 
-def cluster_widened(step: NuisanceStep, groups: np.ndarray | None, widen: float = 1.0) -> np.ndarray:
-    """``step``'s covariance, each part's variance times the larger of ``widen`` (the focal length's widening for
-    errors correlated within views) and its own :func:`~tiltcal.solve.view_noise.inflation` of its cluster ratio
-    over the poses ``groups`` (V,; None: ``widen`` alone). The focal length's alone was not enough: 11 2.5-D views
-    with smooth errors per image of 1-3 times the noise showed a stretch beyond ``STRETCH_Z`` in 3 of 20
-    captures of a flat-printed target, and the fitted stretch then left a pattern common to every view."""
-    factor = np.full(len(step.step), max(float(widen), 1.0))
-    if groups is not None and step.view_scores is not None:
-        factor = np.maximum(factor, inflation(step.cluster_ratio(groups), int(np.max(groups)) + 1))
-    root = np.sqrt(factor)
-    return step.covariance * root[:, None] * root[None, :]
-
-
 def with_warp_sensitivity(warp: TargetWarp, ref: Refinement, pw, view, widen: float = 1.0,
                           groups: np.ndarray | None = None) -> TargetWarp:
     """``warp`` fitted by ``ref`` (on the declared points ``pw`` deformed): with each intrinsic's change per unit of
-    each fitted part, and the fitted parts' covariance as this fit gives it, widened for correlated errors
-    (:func:`cluster_widened` of ``widen`` and ``groups``). The check's, at a fit without the deformation, holds its
-    misfit: measured there, a print 2 % stretched widened u0's sigma 5.5 times."""
+    each fitted part, and the fitted parts' covariance as this fit gives it, widened for correlated errors by
+    ``widen`` and the parts' own ratios over ``groups``
+    (:meth:`~tiltcal.solve.nuisance.NuisanceStep.cluster_covariance`). The check's, at a fit without the
+    deformation, holds its misfit: measured there, a print 2 % stretched widened u0's sigma 5.5 times."""
     parts = np.asarray(warp.parts, bool)
     columns, jac = deformation_columns(ref, warp.board(pw), view, pw, warp.extent_mm, warp.depth_range_mm, parts,
                                        warp.frame)
     step = nuisance_step(ref, None, view, columns, jac)
     joint = np.array(warp.joint_covariance, float)
-    joint[np.ix_(parts, parts)] = cluster_widened(step, groups, widen)
+    joint[np.ix_(parts, parts)] = step.cluster_covariance(groups, widen)
     sigma = np.sqrt(np.diag(joint))
     return replace(warp, estimated=True, fitted=(warp.fits_bow, warp.fits_stretch, warp.fits_depth),
                    sensitivity=step.sensitivity, joint_covariance=joint,
