@@ -237,6 +237,11 @@ def test_errors_correlated_within_images_are_calibrated_a_common_misfit_refused(
     for model, pixels in (("k2", pix), ("k2+prism", pix), ("k2+prism", data.pixels)):
         with pytest.raises(CalibrationError, match=systematic):
             calibrate(data.points_w, pixels, data.view, *args, model=model)
+    with pytest.raises(CalibrationError, match="can hide a sensor tilt"):  # a frontal model asked by name
+        calibrate(data.points_w, pix, data.view, *args, model="k3")
+    wrong_pitch = (cam.pixel_size_mm[0] * 1.003, cam.pixel_size_mm[1])  # the fit takes it up: no common pattern
+    with pytest.raises(CalibrationError, match="not taken for errors correlated within images: the data (say|lean)"):
+        calibrate(data.points_w, pix, data.view, wrong_pitch, data.image_size, model="k2+tilt")
     stretched = data.points_w * [1 / 1.003, 1.0, 1.0]  # the print 0.3 % wider than declared
     with pytest.raises(CalibrationError, match=systematic):
         calibrate(stretched, pix, data.view, *args, model="k2+tilt", target_warp=False)
@@ -254,3 +259,20 @@ def test_sign_flip_p_without_a_cell_two_groups_share_cannot_spare_anything():
     assert sign_flip_p(values, np.arange(16) % 8, np.arange(16) // 2) == 0.0  # 2 points a cell and group
     values = rng.normal(size=(24, 2))
     assert sign_flip_p(values, np.arange(24) // 3, np.arange(24) // 3) == 0.0  # each group its own cell
+
+
+def test_auto_holds_the_tilt_free_when_errors_correlated_within_images_could_hide_it():
+    """The paper's tilted camera, 11 views at 3 times the noise with smooth fields of 3 times that per image: the
+    tilt's robust tests have no power, and auto's frontal choice came back with u0 26 sigma off; with the tilt held
+    free (its sigmas hold it) the centre is within its sigmas."""
+    from tiltcal.sim.simulate import multiview_dataset
+
+    cam = paper_camera()
+    data = multiview_dataset(cam, 11, 0.3, seed=0, corners=13)
+    pix = smooth_view_errors(data, 0.9, np.random.default_rng(50))
+    cal = calibrate(data.points_w, pix, data.view, cam.pixel_size_mm, data.image_size)
+    assert cal.model.has("tilt") and cal.tilt_evidence.verdict == "neither"  # the data alone choose no tilt
+    assert "differs between the images" in " ".join(w["message"] for w in cal.warnings)
+    names = cal.model.parameter_names
+    z = cal.errors(cam) / cal.intrinsic_sigma
+    assert all(abs(z[names.index(n)]) < 4 for n in ("lambda", "u0", "v0", "rho", "sigma"))
