@@ -35,7 +35,7 @@ import numpy as np
 
 from tiltcal.model.camera import Intrinsics, Pose
 from tiltcal.model.rotations import left_jacobian, matrix_to_rodrigues, rodrigues
-from tiltcal.sim.simulate import board_points, look_at_pose, simulate_view
+from tiltcal.sim.simulate import board_points, look_at_pose, visible_pixels
 from tiltcal.solve.pipeline import CalibrationError, calibrate
 from tiltcal.solve.uncertainty import aligned_errors, grid_pixels, projection_covariance
 
@@ -93,9 +93,9 @@ def _field(pix: np.ndarray, rng) -> np.ndarray:
     return f * rng.uniform(1.0, 3.0) * NOISE_PX / np.sqrt(np.mean(np.sum(f**2, axis=1)) / 2)
 
 
-def capture(truth: str, geometry: str, errors: str, seed: int, scale=(1.0, 1.0, 1.0)) -> Capture:
-    """One seeded capture of the panel (module docstring); the target really ``scale`` times the one declared
-    (bench_trust's imperfect prints)."""
+def capture(truth: str, geometry: str, errors: str, seed: int, real=None) -> Capture:
+    """One seeded capture of the panel (module docstring); ``real`` maps the declared target's points (K, 3) to the
+    target as it really is (bench_trust's imperfect prints), row for row."""
     rng = np.random.default_rng([seed, GEOMETRIES.index(geometry), ERRORS.index(errors), list(TRUTHS).index(truth)])
     intr = camera(truth)
     if geometry == "planar":
@@ -109,12 +109,14 @@ def capture(truth: str, geometry: str, errors: str, seed: int, scale=(1.0, 1.0, 
         centre = np.array([50.0, 50.0, 22.5])
         distance = 200.0 + 22.5
         n_views = 11
+    actual = target if real is None else real(target)
     n_poses = 12 if errors == "video" else n_views
     frames = 8 if errors == "video" else 1
     pts, pixs, views, poses = [], [], [], []
     for k, pose in enumerate(_poses(rng, centre, distance, n_poses)):
-        pw, pix = simulate_view(intr, pose, target * scale, IMAGE_SIZE, NOISE_PX, rng)
-        pw = pw / scale
+        pix = visible_pixels(intr, pose, actual, IMAGE_SIZE, NOISE_PX, rng)  # simulate_view's, of the real target
+        seen = np.isfinite(pix[:, 0])
+        pw, pix = target[seen], pix[seen]
         if errors == "correlated":
             pix = pix + _field(pix, rng)
         for f in range(frames):

@@ -29,7 +29,8 @@ sag over its half diagonal, declared flat), ``video stills`` (12 poses x 8 frame
 ``labels clash`` (two sessions of 6 views appended, their labels restarting at 0), ``image size swapped``
 (1024 x 1280 given); with the 2.5-D capture's correlated errors, a misfit common to every image that those
 errors must not hide: ``correlated 2.5-D, print stretched 0.3 %`` (x), ``pitch 0.3 % off`` and ``k2 asked, tilted``
-(a frontal model asked by name for the tilted lens). And two options, good captures then: ``pitch 0.3 % off,
+(a frontal model asked by name for the tilted lens), ``k2+tilt asked, decentered`` (the data cannot tell the two
+apart) and ``one depth 0.3 mm off`` (the target's third depth). And two options, good captures then: ``pitch 0.3 % off,
 --free-aspect`` and ``print stretched 0.3 %, --refine-target``; ``clean plain, --refine-target`` measures the
 option's false warnings.
 
@@ -127,9 +128,18 @@ def _inside(pix, margin: float = 0.0):
     return (pix[:, 0] >= margin) & (pix[:, 0] <= w - 1 - margin) & (pix[:, 1] >= margin) & (pix[:, 1] <= h - 1 - margin)
 
 
-def _from_coverage(truth, geometry, errors, seed, scale=(1.0, 1.0, 1.0)) -> Capture:
-    c = cov.capture(truth, geometry, errors, seed, scale)
+def _from_coverage(truth, geometry, errors, seed, real=None) -> Capture:
+    c = cov.capture(truth, geometry, errors, seed, real)
     return Capture(c.points_w, c.pixels, c.view, c.intrinsics, c.poses)
+
+
+def _stretched(target: np.ndarray) -> np.ndarray:
+    return target * [1.003, 1.0, 1.0]
+
+
+def _one_depth_off(target: np.ndarray) -> np.ndarray:
+    """The 2.5-D target with its third depth (30 mm) 0.3 mm deeper than declared."""
+    return target + np.where(np.isclose(target[:, 2:], 30.0), [0.0, 0.0, 0.3], 0.0)
 
 
 def _bowed(sag_mm: float):
@@ -185,11 +195,13 @@ def build(case: str, seed: int) -> Capture:
     if case == "correlated":
         return _from_coverage("plain", "planar", "correlated", seed)
     if case.startswith("correlated 2.5-D"):
-        c = _from_coverage("tilt" if "tilted" in case else "plain", "2.5-D", "correlated", seed,
-                           (1.003, 1.0, 1.0) if "stretched" in case else (1.0, 1.0, 1.0))
+        truth = "tilt" if "tilted" in case else "decentering" if "decentered" in case else "plain"
+        real = _stretched if "stretched" in case else _one_depth_off if "depth" in case else None
+        c = _from_coverage(truth, "2.5-D", "correlated", seed, real)
         if "pitch" in case:
             return replace(c, pixel_size_mm=(PITCH * 1.003, PITCH))
-        return replace(c, options={"model": "k2"}) if "k2 asked" in case else c
+        asked = re.search(r"(k2\S*) asked", case)
+        return replace(c, options={"model": asked.group(1)}) if asked else c
     if case == "no distortion":
         return _planar(_lens(k=False), rng)
     if case == "no distortion, tilted":
@@ -248,6 +260,8 @@ CASES = (
     Case("correlated 2.5-D, print stretched 0.3 %", False, ("target-stretch", "pixel-aspect")),
     Case("correlated 2.5-D, pitch 0.3 % off", False, ("pixel-aspect",)),
     Case("correlated 2.5-D, k2 asked, tilted", False),
+    Case("correlated 2.5-D, k2+tilt asked, decentered", False),
+    Case("correlated 2.5-D, one depth 0.3 mm off", False, ("target-depth",)),
 )
 RENDERED = ("rendered planar", "rendered 2.5-D", "circle grid", "ChArUco")
 

@@ -25,13 +25,13 @@ The limits, and why:
   ``systematic-residuals`` warning (:func:`systematic_warning`): its sigmas do not include that misfit.
   Beyond 15 a pattern that differs from image to image is errors correlated within images (a detector's),
   which the sigmas are widened for (:mod:`tiltcal.solve.view_noise`), not a misfit: with ``MIN_COMMON_POSES``
-  (8) distinct poses or more, the tilt evidence computed, a named model lacking nothing it leans to and no
-  deformation of the target shown and held (:func:`tiltcal.solve.pipeline.calibrate` decides), the result is
-  refused only when :func:`common_pattern_p` finds a pattern common to the poses (``p < COMMON_P``, 0.05), and
-  otherwise returned with the warning. 11 2.5-D views with smooth errors of 1-3 times the noise in each image
-  (systematic z 250-530, every one refused before): none of 108 refused over 9 good cases; the misfits common to
-  every image (a frontal ``k2`` or ``k2+prism`` on a tilted lens, ``--method rac --model k2`` on a decentered
-  one, with white noise too, a stretched print held as declared) refused in 96 of 96;
+  (8) distinct poses or more, the tilt evidence computed, a model that holds the tilt and lacks nothing the
+  evidence leans to, no pitch ratio the data refute and no deformation of the target shown and held
+  (``not_correlated``, decided by :func:`tiltcal.solve.pipeline.calibrate`), the result is refused only when
+  :func:`common_pattern_p` finds a pattern common to the poses (``p < COMMON_P``, 0.05), and otherwise returned
+  with the warning (11 2.5-D views with smooth errors of 1-3 times the noise per image give systematic z
+  250-530: every one was refused before; ``benchmarks/bench_trust.py`` and ``bench_coverage.py`` measure both
+  error rates, docs/benchmarks.md);
 - the RMS is below ``MAX_RMS_FRACTION`` of the image diagonal (a fit 2 % of the image off is not a
   calibration, whatever the noise), and at least ``MIN_INLIER_FRACTION`` of the points were kept;
 - at least ``MIN_NOISE_DOF`` (30) residuals beyond the parameters measure the noise (with 3 to 10, a
@@ -237,15 +237,16 @@ def sign_flip_p(values: np.ndarray, cell: np.ndarray, group: np.ndarray) -> floa
     return float(np.mean(t >= t[0] * (1 - 1e-12)))  # signs[0] is the identity
 
 
-def systematic_warning(z: float, common_p: float | None = None) -> list[dict]:
+def systematic_warning(z: float, common_p: float | None = None, widening: float = 1.0) -> list[dict]:
     """The ``systematic-residuals`` warning for a :func:`systematic_z` between the two limits, or beyond the upper
-    one with no pattern common to the poses (``common_p``, :func:`common_pattern_p`, at least ``COMMON_P``), else
-    ``[]``."""
+    one with no pattern common to the poses (``common_p``, :func:`common_pattern_p`, at least ``COMMON_P``; its
+    message gives ``widening``, the largest factor the intrinsics' sigmas are widened by), else ``[]``."""
     if z > MAX_SYSTEMATIC_Z and common_p is not None and common_p >= COMMON_P:
         message = (
             f"the residuals have a smooth pattern in each image ({z:.0f} sigma beyond noise) that differs between the "
-            f"images (no pattern common to them: p = {common_p:.2g}): errors correlated within images; the sigmas "
-            "are widened for them (the intrinsics' by the scatter between the views, each pose's by its image's field)"
+            f"images (no pattern common to them: p = {common_p:.2g}): errors correlated within images (a detector's); "
+            f"the intrinsics' sigmas are widened for them by the scatter between the views (up to {widening:.2g} "
+            "times), each pose's by its image's field; a misfit the fit takes up in every image alike is not seen"
         )
         return [{"code": "systematic-residuals", "message": message, "parameters": []}]
     if not WARN_SYSTEMATIC_Z < z <= MAX_SYSTEMATIC_Z:

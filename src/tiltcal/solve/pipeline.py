@@ -594,7 +594,8 @@ def calibrate(
                 f"{' and tilt' if cal.model.has('tilt') else ''} would be biased beyond the sigmas; ask for "
                 f"{evidence.model.name} or auto"
             )
-    diagnosis += systematic_warning(z_sys, common_p)
+    widening = 1.0 if cal.view_noise is None else float(np.sqrt(np.nanmax(cal.view_noise.inflation)))
+    diagnosis += systematic_warning(z_sys, common_p, widening)
     if cal.pixel_aspect is not None:
         diagnosis += cal.pixel_aspect.warnings()
     if cal.mirror is not None:
