@@ -216,9 +216,10 @@ def test_sign_flip_p_finds_a_common_pattern_and_not_patterns_that_differ():
 def test_errors_correlated_within_images_are_calibrated_a_common_misfit_refused():
     """8 2.5-D views with smooth errors of 3 times the noise in each image: the residuals are systematic far beyond
     the gate's 15 (every such capture was refused before), but their pattern differs between the images, and the
-    widened sigmas cover the truth. What is common to every image is still refused: a named model that misses the
-    lens (k2 on a tilted one; k2+prism with white noise too) and a stretched print held as declared; and so are
-    the same errors on too few views for the test."""
+    widened sigmas cover the truth (auto: the evidence cannot tell the tilt from decentering, and keeps both).
+    What is common to every image is still refused: a named model that misses the lens (k2 on a tilted one;
+    k2+prism with white noise too), or lacks what the evidence keeps (k2+tilt), a stretched print held as
+    declared; and so are the same errors on too few views for the test."""
     from tiltcal.base.errors import CalibrationError
     from tiltcal.sim.simulate import multiview_dataset
     from tiltcal.solve.acceptance import MAX_SYSTEMATIC_Z
@@ -227,13 +228,16 @@ def test_errors_correlated_within_images_are_calibrated_a_common_misfit_refused(
     data = multiview_dataset(cam, 8, 0.1, seed=4, corners=13)
     pix = smooth_view_errors(data, 0.3, np.random.default_rng(7))
     args = (cam.pixel_size_mm, data.image_size)
-    cal = calibrate(data.points_w, pix, data.view, *args, model="k2+tilt")
+    cal = calibrate(data.points_w, pix, data.view, *args)
+    assert cal.tilt_evidence.verdict == "indistinguishable" and cal.model.has("tangential")
     (w,) = [w for w in cal.warnings if w["code"] == "systematic-residuals"]
     assert float(w["message"].split("(")[1].split()[0]) > MAX_SYSTEMATIC_Z
     assert "differs between the images" in w["message"]
     assert np.all(np.abs(cal.errors(cam) / cal.intrinsic_sigma) < 4)
     assert np.max(np.abs(cal.errors(cam) / cal.refinement.intrinsic_sigma)) > 4  # unwidened, they would not cover
     systematic = "systematic, not noise"
+    with pytest.raises(CalibrationError, match=r"keeps decentering, which k2\+tilt lacks"):
+        calibrate(data.points_w, pix, data.view, *args, model="k2+tilt")
     for model, pixels in (("k2", pix), ("k2+prism", pix), ("k2+prism", data.pixels)):
         with pytest.raises(CalibrationError, match=systematic):
             calibrate(data.points_w, pixels, data.view, *args, model=model)

@@ -640,10 +640,12 @@ def _not_correlated_errors(cal: Calibration) -> str | None:
     told from a common misfit by :func:`~tiltcal.solve.acceptance.common_pattern_p` (docs/judgment.md), or None.
 
     The sigmas must be widened by ``MIN_COMMON_POSES`` distinct poses or more; the tilt evidence computed; the model
-    must hold the tilt (a frontal one's principal point is biased by any tilt the errors hide) and lack nothing
+    must hold the tilt (a frontal one's principal point is biased by any tilt the errors hide), lack nothing
     the evidence leans to at ``LACKING_P`` (under correlated errors the robust tests are weak: ``k2`` asked for a
     decentered lens, 11 2.5-D views, came back 4-10 sigma off at robust p 4e-4 to 3e-2; at 0.05 the errors
-    themselves lean to decentering often enough to refuse good captures); no pixel pitch ratio the data refute
+    themselves lean to decentering often enough to refuse good captures) and hold what the evidence's model holds
+    (``k2+tilt`` asked for a decentered lens the evidence finds indistinguishable: 12 of 20 captures 4-6 sigma
+    off); no pixel pitch ratio the data refute
     held as given (a pitch 0.3 % off: f 11-18 sigma off, the ratio 49-88 sigma from the one given, which the
     aspect check could not call the cause as the residuals stay systematic at any ratio); no deformation of the
     target that the data show held as declared (a stretched print held: 13-36 sigma off). Each of these misfits
@@ -661,6 +663,11 @@ def _not_correlated_errors(cal: Calibration) -> str | None:
     lacking = evidence.missing(cal.model, LACKING_P)
     if lacking:
         return f"the data lean to {lacking}, which {cal.model.name} lacks"
+    held = [part for part in ("tilt", "tangential") if evidence.model.has(part) and not cal.model.has(part)]
+    if held and evidence.distortion_z is None:
+        what = " and ".join({"tilt": "a sensor tilt", "tangential": "decentering"}[p] for p in held)
+        return (f"the tilt evidence ({evidence.verdict}) keeps {what}, which {cal.model.name} lacks and errors this "
+                f"correlated cannot rule out; ask for {evidence.model.name} or auto")
     if aspect is not None and not aspect.estimated and not aspect.frontal and aspect.z > aspect.limit_z:
         return f"{aspect.sentence} (--free-aspect estimates it)"
     if warp is not None and warp.unfitted:
