@@ -249,6 +249,8 @@ def test_errors_correlated_within_images_are_calibrated_a_common_misfit_refused(
     stretched = data.points_w * [1 / 1.003, 1.0, 1.0]  # the print 0.3 % wider than declared
     with pytest.raises(CalibrationError, match=systematic):
         calibrate(stretched, pix, data.view, *args, model="k2+tilt", target_warp=False)
+    with pytest.raises(CalibrationError, match="points estimated .--refine-target., whose fit computes no tilt"):
+        calibrate(data.points_w, pix, data.view, *args, refine_target=True)  # not "--no-tilt-evidence"
     few = data.view < 7  # 7 poses: the sign-flip test cannot reach its level
     with pytest.raises(CalibrationError, match=f"{systematic}|correlated within views|lacks"):
         calibrate(data.points_w[few], pix[few], data.view[few], *args, model="k2+tilt")

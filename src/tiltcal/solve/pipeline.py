@@ -656,7 +656,9 @@ def _not_correlated_errors(cal: Calibration) -> str | None:
         return (f"{n} distinct poses are too few to tell them from a misfit common to every image "
                 f"({MIN_COMMON_POSES} or more)")
     if evidence is None:
-        return "without the tilt evidence (--no-tilt-evidence) a lens term the model lacks is not looked for"
+        why = ("the target's points estimated (--refine-target), whose fit computes no tilt evidence"
+               if cal.target_points is not None else "without the tilt evidence (--no-tilt-evidence)")
+        return f"{why}, a lens term the model lacks is not looked for"
     if not (cal.model.has("tilt") or cal.model.has("prism")) and evidence.distortion_z is None:
         return (f"errors this correlated can hide a sensor tilt, which would bias {cal.model.name}'s principal point; "
                 "ask for a model with the tilt (auto holds it free)")
