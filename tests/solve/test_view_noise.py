@@ -278,7 +278,7 @@ def test_auto_holds_the_tilt_free_when_errors_correlated_within_images_could_hid
     pix = smooth_view_errors(data, 0.9, np.random.default_rng(50))
     cal = calibrate(data.points_w, pix, data.view, cam.pixel_size_mm, data.image_size)
     assert cal.model.has("tilt") and cal.tilt_evidence.verdict == "neither"  # the data alone choose no tilt
-    assert "differs between the images" in " ".join(w["message"] for w in cal.warnings)
+    assert "auto holds the sensor tilt free" in " ".join(w["message"] for w in cal.warnings)
     names = cal.model.parameter_names
     z = cal.errors(cam) / cal.intrinsic_sigma
     assert all(abs(z[names.index(n)]) < 4 for n in ("lambda", "u0", "v0", "rho", "sigma"))

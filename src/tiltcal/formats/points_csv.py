@@ -611,7 +611,15 @@ def _label_field(label) -> str:
 
 
 def write_points_csv(path: str | os.PathLike, view_ids, view, points_w, pixels) -> None:
-    """Write a points CSV (atomically) in the format :func:`read_points_csv` reads."""
+    """Write a points CSV (atomically) in the format :func:`read_points_csv` reads.
+
+    Parameters
+    ----------
+    path : the file to write (replaced whole, or left as it was on failure).
+    view_ids : (V,) the view labels, as the CSV's ``view`` column spells them.
+    view : (N,) int array, each point's view as an index into ``view_ids``.
+    points_w : (N, 3) target points, mm. pixels : (N, 2) their pixels.
+    """
     lines = [",".join(COLUMNS)]
     labels = [_label_field(v) for v in view_ids]
     for v, pw, px in zip(view, np.asarray(points_w), np.asarray(pixels)):

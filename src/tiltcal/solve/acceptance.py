@@ -237,16 +237,18 @@ def sign_flip_p(values: np.ndarray, cell: np.ndarray, group: np.ndarray) -> floa
     return float(np.mean(t >= t[0] * (1 - 1e-12)))  # signs[0] is the identity
 
 
-def systematic_warning(z: float, common_p: float | None = None, widening: float = 1.0) -> list[dict]:
+def systematic_warning(z: float, common_p: float | None = None, widening: float = 1.0, held: str = "") -> list[dict]:
     """The ``systematic-residuals`` warning for a :func:`systematic_z` between the two limits, or beyond the upper
     one with no pattern common to the poses (``common_p``, :func:`common_pattern_p`, at least ``COMMON_P``; its
-    message gives ``widening``, the largest factor the intrinsics' sigmas are widened by), else ``[]``."""
+    message gives ``widening``, the largest factor the intrinsics' sigmas are widened by, and ``held``, a clause
+    on what the model holds free because of it), else ``[]``."""
     if z > MAX_SYSTEMATIC_Z and common_p is not None and common_p >= COMMON_P:
         message = (
             f"the residuals have a smooth pattern in each image ({z:.0f} sigma beyond noise) that differs between the "
             f"images (no pattern common to them: p = {common_p:.2g}): errors correlated within images (a detector's); "
             f"the intrinsics' sigmas are widened for them by the scatter between the views (up to {widening:.2g} "
-            "times), each pose's by its image's field; a misfit the fit takes up in every image alike is not seen"
+            f"times), each pose's by its image's field{held}; a misfit the fit takes up in every image alike is not "
+            "seen"
         )
         return [{"code": "systematic-residuals", "message": message, "parameters": []}]
     if not WARN_SYSTEMATIC_Z < z <= MAX_SYSTEMATIC_Z:

@@ -595,7 +595,13 @@ def calibrate(
                 f"{evidence.model.name} or auto"
             )
     widening = 1.0 if cal.view_noise is None else float(np.sqrt(np.nanmax(cal.view_noise.inflation)))
-    diagnosis += systematic_warning(z_sys, common_p, widening)
+    held = ""
+    if model == AUTO and cal.tilt_evidence is not None and not cal.tilt_evidence.model.has("tilt") and cal.model.has(
+        "tilt"
+    ):  # _tilt_may_hide refitted with the tilt free
+        held = (f"; auto holds the sensor tilt free, which errors this correlated can hide (the data alone choose "
+                f"{cal.tilt_evidence.model.name})")
+    diagnosis += systematic_warning(z_sys, common_p, widening, held)
     if cal.pixel_aspect is not None:
         diagnosis += cal.pixel_aspect.warnings()
     if cal.mirror is not None:
