@@ -232,7 +232,7 @@ def test_errors_correlated_within_images_are_calibrated_a_common_misfit_refused(
     assert cal.tilt_evidence.verdict == "indistinguishable" and cal.model.has("tangential")
     (w,) = [w for w in cal.warnings if w["code"] == "systematic-residuals"]
     assert float(w["message"].split("(")[1].split()[0]) > MAX_SYSTEMATIC_Z
-    assert "differs between the images" in w["message"]
+    assert "differs from image to image" in w["message"]
     assert np.all(np.abs(cal.errors(cam) / cal.intrinsic_sigma) < 4)
     assert np.max(np.abs(cal.errors(cam) / cal.refinement.intrinsic_sigma)) > 4  # unwidened, they would not cover
     systematic = "systematic, not noise"
@@ -241,7 +241,7 @@ def test_errors_correlated_within_images_are_calibrated_a_common_misfit_refused(
     for model, pixels in (("k2", pix), ("k2+prism", pix), ("k2+prism", data.pixels)):
         with pytest.raises(CalibrationError, match=systematic):
             calibrate(data.points_w, pixels, data.view, *args, model=model)
-    with pytest.raises(CalibrationError, match="can hide a sensor tilt"):  # a frontal model asked by name
+    with pytest.raises(CalibrationError, match="k3 fixes the sensor tilt at 0"):  # a frontal model asked by name
         calibrate(data.points_w, pix, data.view, *args, model="k3")
     wrong_pitch = (cam.pixel_size_mm[0] * 1.003, cam.pixel_size_mm[1])  # the fit takes it up: no common pattern
     with pytest.raises(CalibrationError, match="not taken for errors correlated within images: the data (say|lean)"):

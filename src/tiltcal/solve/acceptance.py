@@ -244,11 +244,12 @@ def systematic_warning(z: float, common_p: float | None = None, widening: float 
     on what the model holds free because of it), else ``[]``."""
     if z > MAX_SYSTEMATIC_Z and common_p is not None and common_p >= COMMON_P:
         message = (
-            f"the residuals have a smooth pattern in each image ({z:.0f} sigma beyond noise) that differs between the "
-            f"images (no pattern common to them: p = {common_p:.2g}): errors correlated within images (a detector's); "
-            f"the intrinsics' sigmas are widened for them by the scatter between the views (up to {widening:.2g} "
-            f"times), each pose's by its image's field{held}; a misfit the fit takes up in every image alike is not "
-            "seen"
+            f"the corner errors are correlated within each image: a smooth pattern per image ({z:.0f} sigma beyond "
+            f"white noise) that differs from image to image (p = {common_p:.2g} for a pattern common to them), as a "
+            "corner detector's errors do, not a lens or target misfit; the values stand, the intrinsics' sigmas are "
+            f"widened for these errors (up to {widening:.2g} times) and each pose's by its image's pattern{held}. "
+            "Not seen this way: an error alike in every image. Fewer such errors: a better sub-pixel detector; "
+            "narrower sigmas: more views"
         )
         return [{"code": "systematic-residuals", "message": message, "parameters": []}]
     if not WARN_SYSTEMATIC_Z < z <= MAX_SYSTEMATIC_Z:

@@ -599,8 +599,8 @@ def calibrate(
     if model == AUTO and cal.tilt_evidence is not None and not cal.tilt_evidence.model.has("tilt") and cal.model.has(
         "tilt"
     ):  # _tilt_may_hide refitted with the tilt free
-        held = (f"; auto holds the sensor tilt free, which errors this correlated can hide (the data alone choose "
-                f"{cal.tilt_evidence.model.name})")
+        held = (f"; auto holds the sensor tilt free, which errors this correlated can hide (the tilt tests alone would "
+                f"choose {cal.tilt_evidence.model.name}, which has none)")
     diagnosis += systematic_warning(z_sys, common_p, widening, held)
     if cal.pixel_aspect is not None:
         diagnosis += cal.pixel_aspect.warnings()
@@ -666,8 +666,9 @@ def _not_correlated_errors(cal: Calibration) -> str | None:
                if cal.target_points is not None else "without the tilt evidence (--no-tilt-evidence)")
         return f"{why}, a lens term the model lacks is not looked for"
     if not (cal.model.has("tilt") or cal.model.has("prism")) and evidence.distortion_z is None:
-        return (f"errors this correlated can hide a sensor tilt, which would bias {cal.model.name}'s principal point; "
-                "ask for a model with the tilt (auto holds it free)")
+        return (f"{cal.model.name} fixes the sensor tilt at 0, and errors this correlated leave the data unable to "
+                "rule a tilt out (it would bias the principal point): ask for the model with +tilt, or auto, which "
+                "then holds it free")
     lacking = evidence.missing(cal.model, LACKING_P)
     if lacking:
         return f"the data lean to {lacking}, which {cal.model.name} lacks"
