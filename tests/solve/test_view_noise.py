@@ -282,3 +282,21 @@ def test_auto_holds_the_tilt_free_when_errors_correlated_within_images_could_hid
     names = cal.model.parameter_names
     z = cal.errors(cam) / cal.intrinsic_sigma
     assert all(abs(z[names.index(n)]) < 4 for n in ("lambda", "u0", "v0", "rho", "sigma"))
+
+
+def test_the_tilt_evidences_sigma_is_widened_as_the_calibrations():
+    """The verdict sentence of a model that is not the calibration's (asked by name) gives the evidence fit's tilt
+    sigma: widened for correlated errors as the calibration's own (a tilt-only fit's read 4.88 +- 0.007 deg where
+    the calibration said +- 0.11)."""
+    from tiltcal.solve.tilt_evidence import _widened
+
+    cam = paper_camera()
+    data = planar_dataset(cam, n_views=12, noise_px=0.1, seed=3)
+    pix = smooth_view_errors(data, 0.5, np.random.default_rng(3))
+    cal = calibrate(data.points_w, pix, data.view, cam.pixel_size_mm, data.image_size, model="k2+tilt",
+                    tilt_evidence=False, acceptance=False)  # the covariances alone
+    ref = cal.refinement
+    tilt = list(ref.model.tilt_idxs)
+    widened = np.diag(_widened(ref, cal.view_noise.groups))[tilt]
+    assert widened == pytest.approx(np.diag(cal.view_noise.widen(ref.intrinsic_covariance))[tilt], rel=1e-9)
+    assert np.all(widened > 2 * np.diag(ref.intrinsic_covariance)[tilt])  # the errors' correlation counted

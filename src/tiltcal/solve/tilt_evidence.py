@@ -67,7 +67,7 @@ from tiltcal.model.parameters import LensModel
 from tiltcal.model.rotations import left_jacobian, matrix_to_rodrigues, nearest_rotation, rodrigues
 from tiltcal.solve.model_selection import MIN_CV_VIEWS
 from tiltcal.solve.refine import Refinement
-from tiltcal.solve.view_noise import MIN_CLUSTER_VIEWS, sandwich, significant
+from tiltcal.solve.view_noise import MIN_CLUSTER_VIEWS, cluster_ratios, inflation, sandwich, significant
 
 __all__ = [
     "ALPHA",
@@ -443,7 +443,7 @@ def tilt_evidence(
     else:
         verdict = "indistinguishable" if any(t.significant or t.predicts for t in tests[2:]) else "neither"
     used = fits["both" if verdict == "indistinguishable" else verdict]
-    tilt, tilt_sigma = _tilt_deg(used)
+    tilt, tilt_sigma = _tilt_deg(used, _widened(used, groups))
     aic = {k: float(np.sum(r.residuals_px**2)) / s2 + 2 * int(np.sum(r.free)) for k, r in fits.items()}
     low = min(aic.values())
     raw = {k: np.exp(-0.5 * (a - low)) for k, a in aic.items()}
@@ -458,8 +458,19 @@ def tilt_evidence(
         frame_difference_deg(fits["tilt"], fits["decentering"]),
         frame_sigma_deg(used),
         weights,
-        _tilt_deg(fits["both"]),
+        _tilt_deg(fits["both"], _widened(fits["both"], groups)),
     )
+
+
+def _widened(ref: Refinement, groups: np.ndarray | None) -> np.ndarray:
+    """``ref``'s intrinsic covariance widened for errors correlated within views (each variance times its
+    :func:`~tiltcal.solve.view_noise.inflation`): the sentence's tilt sigma of a model that is not the calibration's
+    (a model asked by name; the calibration's own are replaced by its table's). Unwidened, a tilt-only fit's read
+    4.88 +- 0.007 deg where the calibration's said +- 0.11 (2.5-D views with smooth errors per image)."""
+    n_groups = ref.normal_equations.n_views if groups is None else int(np.max(groups)) + 1
+    factor = inflation(np.nan_to_num(cluster_ratios(ref, groups), nan=1.0), n_groups)
+    root = np.sqrt(factor)
+    return ref.intrinsic_covariance * root[:, None] * root[None, :]
 
 
 def _tilt_deg(ref: Refinement, covariance: np.ndarray | None = None) -> tuple[float, float]:
