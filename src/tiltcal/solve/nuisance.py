@@ -22,8 +22,9 @@ import numpy as np
 
 from tiltcal.model.covariance import mahalanobis
 from tiltcal.model.rotations import rodrigues
+from tiltcal.solve.model_selection import group_sums
 from tiltcal.solve.refine import Refinement, ReprojectionProblem
-from tiltcal.solve.view_noise import inflation
+from tiltcal.solve.view_noise import inflation, widened
 
 __all__ = ["NuisanceStep", "PointJacobians", "point_jacobians", "nuisance_step"]
 
@@ -47,10 +48,7 @@ class NuisanceStep:
         independent errors (the fit's leverage within a view neglected: slightly less); errors correlated within
         views make it larger, and the step's sigma then too small by its square root (as
         :func:`~tiltcal.solve.view_noise.cluster_ratios` for the intrinsics)."""
-        u = self.view_scores
-        if groups is not None:
-            u = np.stack([np.bincount(groups, u[:, i], minlength=int(np.max(groups)) + 1) for i in range(u.shape[1])],
-                         axis=1)
+        u = self.view_scores if groups is None else group_sums(self.view_scores, groups)
         model = np.diag(self.covariance)
         inv = self.covariance / max(self.noise_variance, 1e-300)
         robust = np.einsum("ik,gk,gl,il->i", inv, u, u, inv)
@@ -67,8 +65,7 @@ class NuisanceStep:
         factor = np.full(len(self.step), max(float(widen), 1.0))
         if groups is not None and self.view_scores is not None:
             factor = np.maximum(factor, inflation(self.cluster_ratio(groups), int(np.max(groups)) + 1))
-        root = np.sqrt(factor)
-        return self.covariance * root[:, None] * root[None, :]
+        return widened(self.covariance, factor)
 
     @property
     def z(self) -> float:

@@ -67,7 +67,7 @@ from tiltcal.model.parameters import LensModel
 from tiltcal.model.rotations import left_jacobian, matrix_to_rodrigues, nearest_rotation, rodrigues
 from tiltcal.solve.model_selection import MIN_CV_VIEWS
 from tiltcal.solve.refine import Refinement
-from tiltcal.solve.view_noise import MIN_CLUSTER_VIEWS, cluster_ratios, inflation, sandwich, significant
+from tiltcal.solve.view_noise import MIN_CLUSTER_VIEWS, cluster_ratios, inflation, sandwich, significant, widened
 
 __all__ = [
     "ALPHA",
@@ -468,9 +468,7 @@ def _widened(ref: Refinement, groups: np.ndarray | None) -> np.ndarray:
     (a model asked by name; the calibration's own are replaced by its table's). Unwidened, a tilt-only fit's read
     4.88 +- 0.007 deg where the calibration's said +- 0.11 (2.5-D views with smooth errors per image)."""
     n_groups = ref.normal_equations.n_views if groups is None else int(np.max(groups)) + 1
-    factor = inflation(np.nan_to_num(cluster_ratios(ref, groups), nan=1.0), n_groups)
-    root = np.sqrt(factor)
-    return ref.intrinsic_covariance * root[:, None] * root[None, :]
+    return widened(ref.intrinsic_covariance, inflation(np.nan_to_num(cluster_ratios(ref, groups), nan=1.0), n_groups))
 
 
 def _tilt_deg(ref: Refinement, covariance: np.ndarray | None = None) -> tuple[float, float]:

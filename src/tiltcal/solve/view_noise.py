@@ -64,6 +64,7 @@ __all__ = [
     "shared_errors",
     "sandwich",
     "inflation",
+    "widened",
     "view_noise",
     "SmoothField",
     "field_basis",
@@ -163,8 +164,7 @@ class ViewNoise:
 
     def widen(self, covariance: np.ndarray) -> np.ndarray:
         """A (C, C) covariance of the model's intrinsics with each variance multiplied by its ``inflation``."""
-        f = np.sqrt(self.inflation)
-        return covariance * np.outer(f, f)
+        return widened(covariance, self.inflation)
 
     def record(self, names: tuple[str, ...]) -> dict:
         """The JSON record: per-view sigmas, the test, and per-intrinsic ratio and inflation by name."""
@@ -351,6 +351,13 @@ def inflation(ratios: np.ndarray, n_views: int) -> np.ndarray:
         strong = significant(ratios, n_views)
         out[strong] = ratios[strong] * nu / (nu - 2)
     return out
+
+
+def widened(covariance: np.ndarray, factor: np.ndarray) -> np.ndarray:
+    """``covariance`` (K, K) with each variance multiplied by ``factor`` (K,) and each covariance by the factors'
+    geometric mean (the correlations kept)."""
+    root = np.sqrt(np.asarray(factor, float))
+    return np.asarray(covariance, float) * np.outer(root, root)
 
 
 def shared_errors(residuals_px: np.ndarray, view: np.ndarray, points_w: np.ndarray, groups: np.ndarray) -> float:
